@@ -1,0 +1,1 @@
+"""Generated C sources (import package ``opvc_generated``); regenerate with ``opvc codegen``."""

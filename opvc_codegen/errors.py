@@ -1,0 +1,39 @@
+"""Typed exceptions of opvc. The CLI maps every :class:`OpvcError` to one line and exit status 2."""
+
+from __future__ import annotations
+
+
+class OpvcError(ValueError):
+    """Base class: a user-facing problem with a message that names the cause and the fix."""
+
+
+class ScenarioError(OpvcError):
+    """Unknown scenario, malformed TOML, unknown key or out-of-range parameter."""
+
+
+class PathExpressionError(OpvcError):
+    """A parametric path expression uses something other than ``s``, numbers and elementary functions."""
+
+
+class UnreachablePathError(OpvcError):
+    """The tip path leaves the workspace, or inverse kinematics cannot follow it (names the s)."""
+
+
+class JointLimitError(UnreachablePathError):
+    """Following the path forces a joint past its position limit (names the s and the joint)."""
+
+
+class ToppInfeasibleError(OpvcError):
+    """The time-optimal path parameterization has no feasible solution (names the s and the constraint)."""
+
+
+class CodegenError(OpvcError):
+    """Generated code is missing or stale, or could not be compiled (names the command that fixes it)."""
+
+
+class InputShapeError(OpvcError):
+    """An array argument has the wrong shape, dtype, or non-finite entries."""
+
+
+class SimulationError(OpvcError):
+    """The closed loop diverged (non-finite state): names the time and s."""

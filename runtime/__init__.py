@@ -1,0 +1,2 @@
+"""opvc online side (import package ``opvc_runtime``): generated-solver loader, DART plant,
+computed-torque controller, path-velocity reference generators, closed-loop simulation, CLI."""
