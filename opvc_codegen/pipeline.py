@@ -1,0 +1,99 @@
+"""The offline pipeline of a scenario: model -> path -> joint path -> TOPP -> critical regions.
+
+Everything the online controllers need, computed once before the 1 kHz loop starts.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import ik, mvc, path, topp
+from .joint_path import JointPath
+from .model import RobotModel, load_panda
+from .path import CartesianPath
+from .scenario import Scenario
+from .topp import ToppProfile
+
+
+@dataclass
+class OfflineResult:
+    """Nominal and true models, the joint path, both TOPP profiles and the critical regions."""
+
+    scenario: Scenario
+    robot: RobotModel
+    robot_true: RobotModel
+    path: CartesianPath
+    joint_path: JointPath
+    profile: ToppProfile
+    profile_true: ToppProfile
+    critical_regions: list[tuple[float, float]]
+    critical_points: list[dict]
+    infeasible_regions: list[list[float]]
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def T_nominal(self) -> float:
+        return float(self.profile.T)
+
+    @property
+    def T_true(self) -> float:
+        return float(self.profile_true.T)
+
+    def weighting(self, s, w_low: float, w_high: float) -> np.ndarray:
+        """w(s) of eq. (33) built from the critical regions."""
+        return mvc.weighting(s, self.critical_regions, w_low, w_high)
+
+
+def build_path(scenario: Scenario) -> CartesianPath:
+    spec = scenario.path
+    if spec.builtin is not None:
+        return path.builtin_path(spec.builtin)
+    if spec.expressions is not None:
+        x, y, z = spec.expressions
+        return path.parametric(x, y, z, name=scenario.name)
+    return path.waypoints(np.asarray(spec.waypoints, float), name=scenario.name)
+
+
+def build_robots(scenario: Scenario) -> tuple[RobotModel, RobotModel]:
+    """Nominal (controller) model and true (plant) model of the scenario."""
+    nominal = load_panda(scenario.torque_limits, tip_frame=scenario.tip_frame)
+    true = load_panda(
+        scenario.torque_limits,
+        mass_scale=scenario.mass_scale,
+        payload_kg=scenario.payload_kg,
+        payload_com=np.asarray(scenario.payload_com, float),
+        tip_frame=scenario.tip_frame,
+    )
+    return nominal, true
+
+
+def run_offline(scenario: Scenario) -> OfflineResult:
+    """Solve the offline side of ``scenario``: IK, nominal and true TOPP, regions."""
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    robot, robot_true = build_robots(scenario)
+    cart = build_path(scenario)
+    jp = ik.solve_ik(robot, cart, n_points=scenario.ik_points)
+    timings["ik_s"] = time.perf_counter() - t0
+    profile = topp.solve_topp(robot, jp, K=scenario.topp_intervals)
+    profile_true = topp.solve_topp(robot_true, jp, K=scenario.topp_intervals)
+    regions = mvc.critical_regions(profile, eps=scenario.eps)
+    points = mvc.critical_points(profile)
+    infeasible = mvc.infeasible_regions(profile, robot_true, jp)
+    timings["total_s"] = time.perf_counter() - t0
+    return OfflineResult(
+        scenario=scenario,
+        robot=robot,
+        robot_true=robot_true,
+        path=cart,
+        joint_path=jp,
+        profile=profile,
+        profile_true=profile_true,
+        critical_regions=regions,
+        critical_points=points,
+        infeasible_regions=infeasible,
+        timings=timings,
+    )

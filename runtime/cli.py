@@ -1,0 +1,165 @@
+"""The ``opvc`` command line.
+
+Every user-facing error (:class:`opvc_codegen.errors.OpvcError`) becomes one line on stderr and
+exit status 2; argparse usage errors exit 2 as well.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Sequence
+
+from opvc_codegen.errors import OpvcError
+
+
+def _print_json(obj) -> None:
+    json.dump(obj, sys.stdout, indent=2, sort_keys=False)
+    sys.stdout.write("\n")
+
+
+def _regions(regions) -> list[list[float]]:
+    return [[round(float(a), 4), round(float(b), 4)] for a, b in regions]
+
+
+# --------------------------------------------------------------------------------------- scenario
+def cmd_scenario(args: argparse.Namespace) -> int:
+    from opvc_codegen.scenario import builtin_scenario_text
+
+    sys.stdout.write(builtin_scenario_text(args.name))
+    return 0
+
+
+# ------------------------------------------------------------------------------------------- topp
+def topp_summary(off) -> dict:
+    """The JSON object of ``opvc topp``."""
+    from opvc_codegen import mvc
+
+    prof = off.profile
+    binding = mvc.binding_summary(prof)
+    return {
+        "scenario": off.scenario.name,
+        "T_nominal": float(prof.T),
+        "T_true": float(off.profile_true.T),
+        "solve_time_s": float(prof.solve_time_s),
+        "solve_time_true_s": float(off.profile_true.solve_time_s),
+        "ik_time_s": float(off.timings.get("ik_s", float("nan"))),
+        "grid_points": int(len(prof.s)),
+        "critical_points": off.critical_points,
+        "critical_regions": _regions(off.critical_regions),
+        "infeasible_regions": _regions(off.infeasible_regions),
+        "binding": binding,
+        "mass_scale": off.scenario.mass_scale,
+        "payload_kg": off.scenario.payload_kg,
+        "torque_limits": off.scenario.torque_limits,
+    }
+
+
+def cmd_topp(args: argparse.Namespace) -> int:
+    from opvc_codegen.pipeline import run_offline
+    from opvc_codegen.scenario import load_scenario
+
+    off = run_offline(load_scenario(args.scenario))
+    summary = topp_summary(off)
+    if args.plot:
+        from opvc_codegen.report import plot_topp
+
+        plot_topp(off, args.plot)
+        summary["plot"] = str(args.plot)
+    if args.json:
+        _print_json(summary)
+        return 0
+    print(f"scenario            {summary['scenario']}  (torque limits {summary['torque_limits']},"
+          f" true masses x{summary['mass_scale']})")
+    print(f"grid points         {summary['grid_points']}")
+    print(f"T nominal           {summary['T_nominal']:.4f} s  (solved in {summary['solve_time_s']:.2f} s)")
+    print(f"T true model        {summary['T_true']:.4f} s  (solved in {summary['solve_time_true_s']:.2f} s)")
+    print("critical points     " + (", ".join(
+        f"s={p['s']:.3f} ({p['type']})" for p in summary["critical_points"]) or "none"))
+    print("critical regions    " + (", ".join(
+        f"[{a:.3f}, {b:.3f}]" for a, b in summary["critical_regions"]) or "none"))
+    print("infeasible on true  " + (", ".join(
+        f"[{a:.3f}, {b:.3f}]" for a, b in summary["infeasible_regions"]) or "none"))
+    print("binding constraints " + ", ".join(f"{k}: {v:.1%}" for k, v in summary["binding"].items()))
+    if args.plot:
+        print(f"figure              {args.plot}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------- codegen
+def cmd_codegen(args: argparse.Namespace) -> int:
+    from opvc_codegen.codegen import main_codegen
+
+    return main_codegen(check=args.check)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from opvc_runtime.bench import bench_all, format_bench
+
+    result = bench_all(n=args.n)
+    if args.json:
+        _print_json(result)
+    else:
+        print(format_bench(result))
+    return 0
+
+
+# ---------------------------------------------------------------------------------------- main
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="opvc",
+        description="Optimization-based path-velocity control: offline TOPP, generated solvers, DART simulation",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+
+    sc = sub.add_parser("scenario", help="built-in scenarios")
+    scs = sc.add_subparsers(dest="action", required=True)
+    show = scs.add_parser("show", help="print a built-in scenario TOML (copy it and edit)")
+    show.add_argument("name")
+    show.set_defaults(func=cmd_scenario)
+
+    tp = sub.add_parser("topp", help="nominal and true-model TOPP, critical points, infeasible regions")
+    tp.add_argument("scenario", help="built-in name (cylinder, zigzag) or path to a .toml file")
+    tp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    tp.add_argument("--plot", metavar="FILE.png", help="save a figure like the paper's Fig. 1")
+    tp.set_defaults(func=cmd_topp)
+
+    cg = sub.add_parser("codegen", help="regenerate the C sources in generated/ (or --check them)")
+    cg.add_argument("--check", action="store_true", help="exit 1 if generated/ is stale")
+    cg.set_defaults(func=cmd_codegen)
+
+    bn = sub.add_parser("bench", help="generated C vs Python call vs reference solvers, side by side")
+    bn.add_argument("--json", action="store_true")
+    bn.add_argument("-n", type=int, default=20000, help="QP instances (default 20000)")
+    bn.set_defaults(func=cmd_bench)
+
+    try:
+        from opvc_runtime.commands import add_online_commands
+    except ImportError:  # online commands not installed yet
+        pass
+    else:
+        add_online_commands(sub)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    t0 = time.perf_counter()
+    try:
+        code = args.func(args)
+    except OpvcError as exc:
+        print(f"opvc {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    if getattr(args, "verbose", False):
+        print(f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
