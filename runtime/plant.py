@@ -1,0 +1,306 @@
+"""The simulated "true" Panda of the paper's Sec. IV, integrated by DART.
+
+The plant is the same example-robot-data URDF the nominal pinocchio model (``opvc_codegen.model``)
+is built from, loaded into DART with:
+
+* a fixed base (the URDF root is welded to the world);
+* the two finger joints turned into fixed joints, so the robot has 7 DOF and the hand and fingers
+  ride on link 7 exactly like pinocchio's ``buildReducedModel`` at the neutral finger position;
+* every joint's viscous damping set to 0 (the URDF declares some; the nominal model has none);
+* no visual or collision geometry (stripped from the URDF text before parsing), so the world has
+  no collision work to do; joint position limits are not enforced (no constraint forces), the
+  path planner keeps the reference inside them;
+* every body's mass *and* rotational inertia multiplied by ``mass_scale`` (default 1.1: the paper's
+  10 % heavier robot, hand included), the centre of mass unchanged - the DART counterpart of
+  :func:`opvc_codegen.model.scale_inertias`;
+* an optional point payload of ``payload_kg`` at the ``panda_hand_tcp`` frame (plus an offset
+  ``payload_com`` expressed in that frame), not scaled by ``mass_scale`` - the counterpart of
+  :func:`opvc_codegen.model.add_tip_payload`, so ``PandaPlant(m, p, c)`` and
+  ``load_panda(mass_scale=m, payload_kg=p, payload_com=c)`` have the same inverse dynamics.
+
+Integration: ``World.step`` with time step ``dt`` (1 ms), gravity (0, 0, -9.81) m/s². DART's
+scheme is semi-implicit (symplectic) Euler: from the applied torque it computes the forward
+dynamics q̈_k = B(q_k)^-1 (τ_k - C(q_k, q̇_k) - G(q_k)), integrates the velocity first,
+q̇_{k+1} = q̇_k + dt q̈_k, then the position with the *new* velocity, q_{k+1} = q_k + dt q̇_{k+1}.
+The torque is held constant (zero-order hold) over the step.
+
+The actuators cannot exceed Table I: :meth:`PandaPlant.step` clips the command to ±``tau_max``,
+reports whether any joint saturated and counts those steps in :attr:`PandaPlant.saturated_steps`.
+Non-finite inputs or states raise :class:`~opvc_codegen.errors.InputShapeError` /
+:class:`~opvc_codegen.errors.SimulationError` (DART itself would only print warnings).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import dartpy as dart
+import numpy as np
+
+from opvc_codegen.errors import InputShapeError, ScenarioError, SimulationError
+from opvc_codegen.model import (
+    FINGER_JOINTS,
+    N_JOINTS,
+    TIP_FRAME,
+    TORQUE_LIMIT_SETS,
+    package_dir,
+    urdf_path,
+)
+
+GRAVITY = np.array([0.0, 0.0, -9.81])
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, N_JOINTS + 1))
+
+
+def _vector(name: str, value, n: int = N_JOINTS) -> np.ndarray:
+    """``value`` as a finite float array of shape (n,), else a clear :class:`InputShapeError`."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputShapeError(f"{name} must be a numeric array of shape ({n},), got {value!r}") from None
+    if arr.shape != (n,):
+        raise InputShapeError(f"{name} must have shape ({n},), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputShapeError(f"{name} must be finite, got {arr}")
+    return arr
+
+
+def _plant_urdf_text() -> str:
+    """The Panda URDF with finger joints fixed, no mimic tag and no visual/collision geometry."""
+    text = urdf_path().read_text()
+    text = re.sub(r"<visual\b.*?</visual>", "", text, flags=re.S)
+    text = re.sub(r"<collision\b.*?</collision>", "", text, flags=re.S)
+    text = re.sub(r"<mimic\b[^>]*/>", "", text)
+    for name in FINGER_JOINTS:
+        text, count = re.subn(
+            rf'<joint\s+name="{name}"\s+type="prismatic"\s*>', f'<joint name="{name}" type="fixed">', text
+        )
+        if count != 1:
+            raise ScenarioError(f"finger joint {name!r} not found as a prismatic joint in {urdf_path()}")
+    return text
+
+
+def _load_skeleton() -> dart.dynamics.Skeleton:
+    loader = dart.utils.DartLoader()
+    # package://example-robot-data/... URIs; no mesh is loaded (geometry is stripped), but keep
+    # the loader able to resolve them.
+    loader.addPackageDirectory("example-robot-data", str(package_dir() / "example-robot-data"))
+    options = dart.utils.DartLoader.Options()
+    options.mDefaultRootJointType = dart.utils.DartLoader.RootJointType.FIXED
+    loader.setOptions(options)
+    path = urdf_path()
+    skel = loader.parseSkeletonString(_plant_urdf_text(), dart.common.Uri.createFromPath(str(path)))
+    if skel is None:
+        raise SimulationError(f"DART could not parse the Panda URDF {path}")
+    return skel
+
+
+class PandaPlant:
+    """DART simulation of the Panda with scaled masses, optional tip payload and torque clipping.
+
+    Parameters
+    ----------
+    mass_scale:
+        Factor on every body's mass and rotational inertia (1.1 = the paper's true robot).
+    payload_kg, payload_com:
+        Point mass at the ``panda_hand_tcp`` frame, ``payload_com`` (3,) offset in that frame.
+    tau_max:
+        Symmetric actuator limits (7,), default the cylindrical set of Table I.
+    dt:
+        Integration step (s).
+    """
+
+    def __init__(
+        self,
+        mass_scale: float = 1.1,
+        payload_kg: float = 0.0,
+        payload_com=None,
+        tau_max: np.ndarray | None = None,
+        dt: float = 1e-3,
+    ) -> None:
+        if not (isinstance(mass_scale, (int, float)) and math.isfinite(mass_scale) and mass_scale > 0):
+            raise ScenarioError(f"mass_scale must be a positive number, got {mass_scale!r}")
+        if not (isinstance(payload_kg, (int, float)) and math.isfinite(payload_kg) and payload_kg >= 0):
+            raise ScenarioError(f"payload mass must be >= 0 kg, got {payload_kg!r}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ScenarioError(f"dt must be a positive number of seconds, got {dt!r}")
+        if tau_max is None:
+            tau_max = TORQUE_LIMIT_SETS["cylindrical"]
+        tau_max = _vector("tau_max", tau_max)
+        if np.any(tau_max <= 0):
+            raise ScenarioError(f"tau_max must be positive for every joint, got {tau_max}")
+        com = np.zeros(3) if payload_com is None else _vector("payload_com", payload_com, 3)
+
+        self.mass_scale = float(mass_scale)
+        self.payload_kg = float(payload_kg)
+        self.payload_com = com.copy()
+        self.tau_max = tau_max.copy()
+        self.dt = float(dt)
+
+        skel = _load_skeleton()
+        if skel.getNumDofs() != N_JOINTS:
+            raise SimulationError(f"DART Panda has {skel.getNumDofs()} DOF, expected {N_JOINTS}")
+        for i in range(skel.getNumJoints()):
+            joint = skel.getJoint(i)
+            joint.setLimitEnforcement(False)
+            for k in range(joint.getNumDofs()):
+                joint.setDampingCoefficient(k, 0.0)
+                joint.setSpringStiffness(k, 0.0)
+                joint.setCoulombFriction(k, 0.0)
+        names = tuple(skel.getDof(i).getName() for i in range(N_JOINTS))
+        if names != ARM_JOINTS:
+            raise SimulationError(f"unexpected DART DOF order {names}, expected {ARM_JOINTS}")
+        if self.mass_scale != 1.0:
+            for i in range(skel.getNumBodyNodes()):
+                body = skel.getBodyNode(i)
+                inertia = body.getInertia()
+                body.setInertia(
+                    dart.dynamics.Inertia(
+                        self.mass_scale * inertia.getMass(),
+                        inertia.getLocalCOM(),
+                        self.mass_scale * inertia.getMoment(),
+                    )
+                )
+        tip = skel.getBodyNode(TIP_FRAME)
+        if tip is None:
+            raise SimulationError(f"tip body {TIP_FRAME!r} is not in the DART Panda")
+        if self.payload_kg > 0:
+            # The tcp body carries no mass in the URDF; give it the point payload (combined with
+            # whatever it had, via the parallel-axis theorem, in case that ever changes).
+            old = tip.getInertia()
+            m0, c0, I0 = old.getMass(), old.getLocalCOM(), old.getMoment()
+            m = m0 + self.payload_kg
+            c = (m0 * c0 + self.payload_kg * com) / m
+            d0, d1 = c0 - c, com - c
+            I = (I0 + m0 * (d0 @ d0 * np.eye(3) - np.outer(d0, d0))
+                 + self.payload_kg * (d1 @ d1 * np.eye(3) - np.outer(d1, d1)))
+            tip.setInertia(dart.dynamics.Inertia(m, c, I))
+        self._skel = skel
+        self._tip = tip
+
+        world = dart.simulation.World()
+        world.setGravity(GRAVITY)
+        world.setTimeStep(self.dt)
+        world.addSkeleton(skel)
+        self._world = world
+
+        # Separate copy for inverse_dynamics(), so queries never disturb the simulated state.
+        self._id_skel = skel.clone()
+        self._id_skel.setGravity(GRAVITY)
+
+        self._tau = np.zeros(N_JOINTS)          # clipped torque of the last step
+        self._abs = np.zeros(N_JOINTS)          # scratch
+        self._neg_tau_max = -self.tau_max
+        self._inv_tau_max = 1.0 / self.tau_max
+        self.saturated_steps = 0
+        self.steps = 0
+        self.reset(np.zeros(N_JOINTS))
+
+    # ------------------------------------------------------------------ state
+    def reset(self, q0, dq0=None) -> None:
+        """Set the state (q0, dq0 default 0), time 0, and the saturation counter to 0."""
+        q0 = np.asarray(q0, dtype=float)
+        dq0 = np.zeros(N_JOINTS) if dq0 is None else np.asarray(dq0, dtype=float)
+        for name, v in (("q0", q0), ("dq0", dq0)):
+            if v.shape != (N_JOINTS,):
+                raise InputShapeError(f"{name} must have shape ({N_JOINTS},), got shape {v.shape}")
+            if not np.all(np.isfinite(v)):
+                raise SimulationError(f"non-finite initial state at t = 0.000 s: {name} = {v}")
+        self._world.reset()
+        self._world.setTime(0.0)
+        self._skel.setPositions(q0)
+        self._skel.setVelocities(dq0)
+        self._skel.resetAccelerations()
+        self._skel.resetGeneralizedForces()
+        self._tau.fill(0.0)
+        self._q = q0.copy()
+        self._dq = dq0.copy()
+        self.saturated_steps = 0
+        self.steps = 0
+
+    @property
+    def q(self) -> np.ndarray:
+        return self._q.copy()
+
+    @property
+    def dq(self) -> np.ndarray:
+        return self._dq.copy()
+
+    @property
+    def time(self) -> float:
+        return self._world.getTime()
+
+    @property
+    def tau_applied(self) -> np.ndarray:
+        """The (clipped) torque applied during the last step."""
+        return self._tau.copy()
+
+    @property
+    def ndof(self) -> int:
+        return self._skel.getNumDofs()
+
+    @property
+    def skeleton(self) -> dart.dynamics.Skeleton:
+        return self._skel
+
+    # ------------------------------------------------------------------ dynamics
+    def step(self, tau_cmd) -> bool:
+        """Clip ``tau_cmd`` to ±tau_max, apply it for one ``dt`` step; True if any joint saturated.
+
+        Raises :class:`InputShapeError` for a wrong shape and :class:`SimulationError` for a
+        non-finite command or a non-finite state after the step (naming the time).
+        """
+        tau = np.asarray(tau_cmd, dtype=float)
+        if tau.shape != (N_JOINTS,):
+            raise InputShapeError(f"tau_cmd must have shape ({N_JOINTS},), got shape {tau.shape}")
+        # Largest |tau_i| / tau_max_i in three ufunc calls; NaN propagates through maximum.
+        ratio = self._abs
+        np.abs(tau, out=ratio)
+        np.multiply(ratio, self._inv_tau_max, out=ratio)
+        r = float(np.maximum.reduce(ratio))
+        saturated = False
+        if not r <= 1.0:
+            if not math.isfinite(r):
+                raise SimulationError(f"non-finite torque command at t = {self.time:.3f} s: {tau}")
+            saturated = True
+            self.saturated_steps += 1
+            np.minimum(tau, self.tau_max, out=self._tau)
+            np.maximum(self._tau, self._neg_tau_max, out=self._tau)
+        else:
+            self._tau[:] = tau
+        skel = self._skel
+        skel.setForces(self._tau)
+        self._world.step()
+        q = skel.getPositions()
+        dq = skel.getVelocities()
+        self.steps += 1
+        # q . dq is non-finite whenever any entry of q or dq is (inf * 0 = nan, inf + x = inf).
+        if not math.isfinite(float(np.dot(q, dq))):
+            raise SimulationError(
+                f"simulation diverged at t = {self.time:.3f} s: q = {q}, dq = {dq}"
+            )
+        self._q = q
+        self._dq = dq
+        return saturated
+
+    def tip_position(self) -> np.ndarray:
+        """Position (m) of the ``panda_hand_tcp`` frame in the base (world) frame."""
+        return self._tip.getWorldTransform().translation()
+
+    def inverse_dynamics(self, q, dq, ddq) -> np.ndarray:
+        """DART's τ = B(q) q̈ + C(q, q̇) + G(q) of the plant (on a copy; the state is untouched)."""
+        q = _vector("q", q)
+        dq = _vector("dq", dq)
+        ddq = _vector("ddq", ddq)
+        s = self._id_skel
+        s.setPositions(q)
+        s.setVelocities(dq)
+        s.setAccelerations(ddq)
+        s.computeInverseDynamics()
+        return s.getForces()
+
+    def mass_matrix(self, q) -> np.ndarray:
+        """DART's joint-space mass matrix B(q) of the plant (on a copy)."""
+        s = self._id_skel
+        s.setPositions(_vector("q", q))
+        return s.getMassMatrix()
