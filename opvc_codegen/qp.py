@@ -1,0 +1,294 @@
+"""OPVC quadratic program (paper eqs. 33-36): symbolic formulation, exact explicit solver, reference.
+
+The problem solved at every control instant i (decision ``x = gamma**2``, a scalar)::
+
+    maximise    J(x) = x - (1/N) sum_k w_k (x_prev - x)**2                     (33)
+    subject to  tau_min <= a_k x + c_k <= tau_max,   k = 0..N-1  (7N rows)      (34)-(35)
+                0 <= x <= 1                                                    (36)
+
+with ``a_k = (Gamma1 s''_r + Gamma2 s'_r**2)(s_k)`` the scalable torque and ``c_k = G_k + B_k dv``.
+
+Semantics shared by the generated C solver and :class:`ReferenceOpvcSolver` (``solve`` returns
+``(x, status)``):
+
+* ``"optimal"``: the constraints admit some x in [0, 1]; x is the maximiser of J over them.
+* ``"infeasible"``: no x in [0, 1] satisfies the rows; x maximises J among the minimisers over
+  [0, 1] of the largest violation ``V(x) = max_{k,j} max(tau_min - tau, tau - tau_max, 0)``.
+* ``"invalid_input"``: some input is NaN/inf, or some ``w_k < 0``; then ``x = 0``.
+
+x is always finite and in [0, 1].
+
+Explicit solution (:func:`build_explicit_solver`).  Because x is a scalar the QP is solved exactly
+by a fixed, branch-free expression graph; the coefficients are *derived* from the symbolic problem
+(``casadi.hessian``/``jacobian``/``substitute``), never retyped:
+
+* ``H = d2J/dx2`` (= -2 mean(w)); unconstrained maximiser ``x_u = x_prev - J'(x_prev)/H`` if
+  ``H < 0`` else ``+inf``.  (A Newton step from ``x_prev``; for a quadratic this equals
+  ``-J'(0)/H`` exactly in real arithmetic but is better conditioned in floating point: for huge w
+  it tends to ``x_prev`` instead of ``0/0``.)
+* Rows ``g(x) = A x + C`` with ``A = dg/dx``, ``C = g(0)``.  Each row with ``A > 0`` gives
+  ``(lb - C)/A <= x <= (ub - C)/A`` (reversed for ``A < 0``); a row with ``A == 0`` is satisfied
+  iff ``lb <= C <= ub``.  ``[lo, hi]`` = intersection of all rows and of [0, 1].
+* Feasible (``lo <= hi`` and every zero row satisfied, tested exactly in floating point, no
+  tolerance): ``x = clamp(x_u, lo, hi)``  (w = 0 gives ``x_u = inf`` so ``x = hi``).
+* Otherwise (a separate casadi Function selected by a ``Function.conditional`` switch, so the
+  generated C evaluates it only when needed): ``V* = min_{x in [0,1]} V(x)``.  Every row yields an
+  increasing violation line and a decreasing one (slopes ``+|A|`` and ``-|A|``; constant for zero
+  rows).  The sublevel sets ``{x in [0,1]: f(x) <= t}`` are intervals, so by Helly's theorem in 1-D
+  they all intersect iff every pair does; two intervals of lines with the same monotonicity always
+  share an end point of [0, 1]; hence ``V* = max(0, max over (increasing p, decreasing q) of
+  min_{x in [0,1]} max(f_p, f_q))`` and the inner minimum is attained at the crossing point
+  clamped to [0, 1] (evaluating ``max(f_p, f_q)`` there is robust to rounding of the crossing).
+  Then ``[lo', hi']`` = feasible interval of the rows relaxed by ``V*`` (zero rows are implied by
+  ``V*``); if rounding inverts it (unique minimiser: ``lo' ~= hi'``) the midpoint is used; finally
+  ``x = clamp(x_u, lo', hi')``.  The status is ``infeasible`` iff the computed ``V* > 0``; a
+  degenerate instance that is feasible in exact arithmetic but whose interval is inverted by
+  rounding (tangent rows) yields ``V* = 0`` or a rounding-level ``V*`` and x at the tangency point.
+* Validation inside the graph: every input is tested with ``|v| < inf`` (false for NaN and inf)
+  and every ``w >= 0``; invalid input gives ``x = 0``, status 2.  Status codes: 0 optimal,
+  1 infeasible, 2 invalid_input.  The output x is finally clamped with fmin/fmax to [0, 1]
+  (C99 fmin/fmax drop NaN), so it is always finite.
+
+Floating-point notes: the explicit solver needs IEEE inf/NaN semantics (never build with
+``-ffast-math``).  It uses no tolerance; its results are exact up to a few roundings of the
+input magnitudes (row bounds ``(ub - C)/A`` are correctly rounded quotients).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+N_JOINTS = 7
+DEFAULT_N = 5
+
+STATUS_OPTIMAL = 0
+STATUS_INFEASIBLE = 1
+STATUS_INVALID = 2
+STATUS_NAMES = {STATUS_OPTIMAL: "optimal", STATUS_INFEASIBLE: "infeasible", STATUS_INVALID: "invalid_input"}
+
+#: names and shapes (Python/numpy view) of the parameters, in the argument order of ``solve``
+#: and of the generated C function.
+PARAM_NAMES = ("a", "c", "w", "x_prev", "tau_min", "tau_max")
+
+
+def param_shapes(N: int) -> dict[str, tuple[int, ...]]:
+    return {"a": (N, N_JOINTS), "c": (N, N_JOINTS), "w": (N,), "x_prev": (), "tau_min": (N_JOINTS,),
+            "tau_max": (N_JOINTS,)}
+
+
+@dataclass(frozen=True)
+class OpvcQpFormulation:
+    """The symbolic OPVC QP.  ``a`` and ``c`` are stored flat, row-major: ``a[7*k + j]`` is joint j at
+    point k (the memory layout of a C ``double a[N][7]`` and of a C-ordered numpy (N, 7) array).
+    Row ``7*k + j`` of ``g`` is ``a_k[j] x + c_k[j]`` with bounds ``lbg``/``ubg`` (expressions of
+    tau_min/tau_max)."""
+
+    N: int
+    x: ca.SX
+    params: tuple[ca.SX, ...]  # (a, c, w, x_prev, tau_min, tau_max), dense column vectors
+    J: ca.SX                   # objective to maximise (33)
+    g: ca.SX                   # (7N,) constraint expressions (34)
+    lbg: ca.SX                 # (7N,) lower bounds (35)
+    ubg: ca.SX                 # (7N,) upper bounds (35)
+    lbx: float = 0.0           # (36)
+    ubx: float = 1.0
+
+    def function(self) -> ca.Function:
+        """(x, a, c, w, x_prev, tau_min, tau_max) -> (J, g, lbg, ubg): a canonical, serialisable view."""
+        return ca.Function("opvc_qp_formulation", [self.x, *self.params], [self.J, self.g, self.lbg, self.ubg],
+                           ["x", *PARAM_NAMES], ["J", "g", "lbg", "ubg"])
+
+
+def formulation(N: int = DEFAULT_N) -> OpvcQpFormulation:
+    """Build the symbolic problem (33)-(36) for a horizon of N points."""
+    if int(N) != N or N < 1:
+        raise ValueError(f"N must be a positive integer, got {N!r}")
+    N = int(N)
+    nj = N_JOINTS
+    x = ca.SX.sym("x")
+    a = ca.SX.sym("a", nj * N)
+    c = ca.SX.sym("c", nj * N)
+    w = ca.SX.sym("w", N)
+    x_prev = ca.SX.sym("x_prev")
+    tau_min = ca.SX.sym("tau_min", nj)
+    tau_max = ca.SX.sym("tau_max", nj)
+    J = x - ca.sum1(w * (x_prev - x) ** 2) / N
+    g = a * x + c
+    lbg = ca.repmat(tau_min, N, 1)
+    ubg = ca.repmat(tau_max, N, 1)
+    return OpvcQpFormulation(N, x, (a, c, w, x_prev, tau_min, tau_max), J, g, lbg, ubg)
+
+
+def _derived(F: OpvcQpFormulation):
+    """Coefficients of the explicit solution derived from the symbolic problem."""
+    x = F.x
+    x_prev = F.params[3]
+    H, grad = ca.hessian(F.J, x)            # H = d2J/dx2 (constant), grad = dJ/dx
+    H = ca.simplify(H)
+    if ca.depends_on(H, x):
+        raise AssertionError("OPVC objective is not quadratic in x")
+    g_at_prev = ca.substitute(grad, x, x_prev)  # J'(x_prev)
+    x_u = ca.if_else(H < 0, x_prev - g_at_prev / H, ca.inf)
+    A = ca.jacobian(F.g, x)                  # (7N, 1)
+    if ca.depends_on(A, x):
+        raise AssertionError("OPVC constraints are not affine in x")
+    C = ca.substitute(F.g, x, 0)
+    return x_u, A, C, F.lbg, F.ubg
+
+
+def _row_interval(A, C, lb, ub):
+    """Per-row interval of x (vectors), and per-row flag 'zero row out of its limits'."""
+    pos = A > 0
+    neg = A < 0
+    zero = A == 0
+    lo_i = ca.if_else(zero, -ca.inf, (ca.if_else(pos, lb, ub) - C) / A)
+    hi_i = ca.if_else(zero, ca.inf, (ca.if_else(pos, ub, lb) - C) / A)
+    del neg
+    return lo_i, hi_i, zero
+
+
+def _valid(F: OpvcQpFormulation):
+    """1 iff every input is finite and every w >= 0 (|v| < inf is false for NaN and +-inf)."""
+    allp = ca.vertcat(*F.params)
+    n_ok = ca.sum1(ca.fabs(allp) < ca.inf)
+    w = F.params[2]
+    n_wok = ca.sum1(w >= 0)
+    return ca.logic_and(n_ok == allp.numel(), n_wok == w.numel())
+
+
+def _mmax(v):
+    return ca.mmax(v) if v.numel() > 1 else v
+
+
+def _mmin(v):
+    return ca.mmin(v) if v.numel() > 1 else v
+
+
+def build_explicit_solver(N: int = DEFAULT_N, name: str | None = None) -> ca.Function:
+    """The exact explicit solver as a casadi Function ``(a, c, w, x_prev, tau_min, tau_max) -> (x, status)``.
+
+    An MX function calling an SX pre-stage (validation, feasible interval, feasible solution) and a
+    ``Function.conditional`` switch whose branch 1 holds the O((7N)^2) infeasible-case stage."""
+    name = name or f"opvc_qp_N{N}"
+    F = formulation(N)
+    x_u, A, C, lb, ub = _derived(F)
+    lo_i, hi_i, zero = _row_interval(A, C, lb, ub)
+    zero_ok = ca.sum1(ca.logic_and(zero, ca.logic_or(C < lb, C > ub))) == 0
+    lo = ca.fmax(F.lbx, _mmax(lo_i))
+    hi = ca.fmin(F.ubx, _mmin(hi_i))
+    valid = _valid(F)
+    feasible = ca.logic_and(zero_ok, lo <= hi)
+    x_feas = ca.fmin(ca.fmax(x_u, lo), hi)
+    flag = ca.if_else(valid, ca.if_else(feasible, STATUS_OPTIMAL, STATUS_INFEASIBLE), STATUS_INVALID)
+    x_pre = ca.if_else(ca.logic_and(valid, feasible), x_feas, 0)
+    pre = ca.Function(f"{name}_pre", list(F.params), [x_pre, flag], list(PARAM_NAMES), ["x", "flag"])
+
+    # ---- infeasible stage: V* by Helly pairs, then maximise J over the relaxed rows
+    absA = ca.fabs(A)
+    # increasing line of each row: slope |A|; intercept = violation of the bound approached as x grows
+    inc_b = ca.if_else(A > 0, C - ub, ca.if_else(A < 0, lb - C, C - ub))
+    dec_b = ca.if_else(A > 0, lb - C, ca.if_else(A < 0, C - ub, lb - C))
+    n = A.numel()
+    vals = []
+    for p in range(n):
+        for q in range(n):
+            ap, bp = absA[p], inc_b[p]
+            aq, bq = -absA[q], dec_b[q]
+            den = ap - aq
+            xc = ca.if_else(den > 0, ca.fmin(ca.fmax((bq - bp) / den, 0), 1), 0)
+            vals.append(ca.fmax(ap * xc + bp, aq * xc + bq))
+    Vstar = ca.fmax(0, _mmax(ca.vertcat(*vals)))
+    lo_r, hi_r, _ = _row_interval(A, C, lb - Vstar, ub + Vstar)
+    lo2 = ca.fmax(F.lbx, _mmax(lo_r))
+    hi2 = ca.fmin(F.ubx, _mmin(hi_r))
+    inverted = lo2 > hi2
+    mid = 0.5 * (lo2 + hi2)
+    lo3 = ca.if_else(inverted, mid, lo2)
+    hi3 = ca.if_else(inverted, mid, hi2)
+    x_inf = ca.fmin(ca.fmax(x_u, lo3), hi3)
+    st_inf = ca.if_else(Vstar > 0, STATUS_INFEASIBLE, STATUS_OPTIMAL)
+    inf_stage = ca.Function(f"{name}_infeasible", list(F.params), [x_inf, st_inf], list(PARAM_NAMES),
+                            ["x", "status"])
+    skip = ca.Function(f"{name}_skip", list(F.params), [ca.SX(1, 1), ca.SX(1, 1)], list(PARAM_NAMES),
+                       ["x", "status"])
+    sw = ca.Function.conditional(f"{name}_switch", [skip, inf_stage], skip)
+
+    # ---- outer MX function
+    mx_in = [ca.MX.sym(nm, p.sparsity()) for nm, p in zip(PARAM_NAMES, F.params)]
+    x0, fl = pre(*mx_in)
+    xi, si = sw(fl, *mx_in)
+    is_inf = fl == STATUS_INFEASIBLE
+    x_out = ca.if_else(is_inf, xi, x0)
+    x_out = ca.fmin(ca.fmax(x_out, 0), 1)
+    st_out = ca.if_else(is_inf, si, fl)
+    return ca.Function(name, mx_in, [x_out, st_out], list(PARAM_NAMES), ["x", "status"])
+
+
+# --------------------------------------------------------------------------- reference solver
+
+
+class ReferenceOpvcSolver:
+    """In-process reference: the same symbolic problem solved by CasADi QP/LP solvers.
+
+    Stage 1 (HiGHS LP): ``min t`` over ``(x, t)`` subject to ``lbg - t <= g(x) <= ubg + t``,
+    ``0 <= x <= 1``, ``t >= 0``.  If ``t* <= tol`` (``tol = 1e-10 * scale``, ``scale = max(1, |a|, |c|,
+    |tau|)``, the simplex optimum is accurate to rounding level), the problem is feasible.
+    Stage 2 (HiGHS QP; an LP when w = 0): maximise J subject to ``lbg - r <= g <= ubg + r``,
+    ``0 <= x <= 1`` with ``r = 0`` when feasible and ``r = t* + 1e-13 * scale`` otherwise (the tiny
+    margin keeps the relaxed set non-empty despite the rounding of t*).
+
+    qpOASES is not used for stage 2: measured with CasADi 3.8.2, its hot start (used by the casadi
+    plugin on every call after the first) returned wrong points flagged "Successful return" with 0
+    iterations on about 1 in 1000 random instances.
+
+    Orders of magnitude slower than the generated C; for tests and benchmarks only."""
+
+    def __init__(self, N: int = DEFAULT_N):
+        self.N = int(N)
+        F = formulation(self.N)
+        self._F = F
+        p = ca.vertcat(*F.params)
+        self._np = p.numel()
+        t = ca.SX.sym("t")
+        r = ca.SX.sym("r")
+        z = ca.vertcat(F.x, t)
+        lp = {"x": z, "p": p, "f": t, "g": ca.vertcat(F.g - F.lbg + t, F.ubg - F.g + t)}
+        hopts = {"error_on_fail": False, "highs": {"output_flag": False}}
+        self._lp = ca.qpsol("opvc_ref_lp", "highs", lp, hopts)
+        pr = ca.vertcat(p, r)
+        qp = {"x": F.x, "p": pr, "f": -F.J, "g": ca.vertcat(F.g - F.lbg + r, F.ubg - F.g + r)}
+        self._qp = ca.qpsol("opvc_ref_qp", "highs", qp, hopts)
+        self._ng = 2 * F.g.numel()
+
+    def solve(self, a, c, w, x_prev, tau_min, tau_max) -> tuple[float, str]:
+        N, nj = self.N, N_JOINTS
+        a = np.asarray(a, dtype=float)
+        c = np.asarray(c, dtype=float)
+        w = np.asarray(w, dtype=float)
+        tau_min = np.asarray(tau_min, dtype=float)
+        tau_max = np.asarray(tau_max, dtype=float)
+        x_prev = float(np.asarray(x_prev, dtype=float).reshape(()))
+        for nm, arr, shp in (("a", a, (N, nj)), ("c", c, (N, nj)), ("w", w, (N,)), ("tau_min", tau_min, (nj,)),
+                             ("tau_max", tau_max, (nj,))):
+            if arr.shape != shp:
+                from .errors import InputShapeError
+                raise InputShapeError(f"{nm} must have shape {shp}, got {arr.shape}")
+        allv = np.concatenate([a.ravel(), c.ravel(), w, [x_prev], tau_min, tau_max])
+        if not np.all(np.isfinite(allv)) or np.any(w < 0):
+            return 0.0, "invalid_input"
+        p = allv  # same order as vertcat(F.params): a, c flat row-major
+        scale = max(1.0, float(np.max(np.abs(np.concatenate([a.ravel(), c.ravel(), tau_min, tau_max])))))
+        ng = self._ng
+        lp = self._lp(x0=[0.5, 0.0], p=p, lbx=[0.0, 0.0], ubx=[1.0, np.inf], lbg=np.zeros(ng),
+                      ubg=np.full(ng, np.inf))
+        tstar = float(lp["x"][1])
+        feasible = tstar <= 1e-10 * scale
+        r = 0.0 if feasible else tstar + 1e-13 * scale
+        pr = np.append(p, r)
+        sol = self._qp(x0=0.5, p=pr, lbx=0.0, ubx=1.0, lbg=np.zeros(ng), ubg=np.full(ng, np.inf))
+        x = float(sol["x"][0])
+        x = min(max(x, 0.0), 1.0)
+        return x, ("optimal" if feasible else "infeasible")
