@@ -48,7 +48,10 @@ class ComputedTorque:
         return self.kd * np.eye(self.n)
 
     def _check(self, name: str, value) -> np.ndarray:
-        arr = np.asarray(value, dtype=float)
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise InputShapeError(f"{name} must be a numeric array of shape ({self.n},)") from None
         if arr.shape != (self.n,):
             raise InputShapeError(f"{name} must have shape ({self.n},), got shape {arr.shape}")
         return arr

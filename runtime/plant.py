@@ -52,12 +52,20 @@ GRAVITY = np.array([0.0, 0.0, -9.81])
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, N_JOINTS + 1))
 
 
-def _vector(name: str, value, n: int = N_JOINTS) -> np.ndarray:
-    """``value`` as a finite float array of shape (n,), else a clear :class:`InputShapeError`."""
+def _as_array(name: str, value, n: int = N_JOINTS) -> np.ndarray:
+    """``value`` as a float array of shape (n,) (not checked for finiteness)."""
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise InputShapeError(f"{name} must be a numeric array of shape ({n},), got {value!r}") from None
+    if arr.shape != (n,):
+        raise InputShapeError(f"{name} must have shape ({n},), got shape {arr.shape}")
+    return arr
+
+
+def _vector(name: str, value, n: int = N_JOINTS) -> np.ndarray:
+    """``value`` as a finite float array of shape (n,), else a clear :class:`InputShapeError`."""
+    arr = _as_array(name, value, n)
     if arr.shape != (n,):
         raise InputShapeError(f"{name} must have shape ({n},), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -199,11 +207,9 @@ class PandaPlant:
     # ------------------------------------------------------------------ state
     def reset(self, q0, dq0=None) -> None:
         """Set the state (q0, dq0 default 0), time 0, and the saturation counter to 0."""
-        q0 = np.asarray(q0, dtype=float)
-        dq0 = np.zeros(N_JOINTS) if dq0 is None else np.asarray(dq0, dtype=float)
+        q0 = _as_array("q0", q0)
+        dq0 = np.zeros(N_JOINTS) if dq0 is None else _as_array("dq0", dq0)
         for name, v in (("q0", q0), ("dq0", dq0)):
-            if v.shape != (N_JOINTS,):
-                raise InputShapeError(f"{name} must have shape ({N_JOINTS},), got shape {v.shape}")
             if not np.all(np.isfinite(v)):
                 raise SimulationError(f"non-finite initial state at t = 0.000 s: {name} = {v}")
         self._world.reset()
@@ -250,7 +256,10 @@ class PandaPlant:
         Raises :class:`InputShapeError` for a wrong shape and :class:`SimulationError` for a
         non-finite command or a non-finite state after the step (naming the time).
         """
-        tau = np.asarray(tau_cmd, dtype=float)
+        try:
+            tau = np.asarray(tau_cmd, dtype=float)
+        except (TypeError, ValueError):
+            raise InputShapeError(f"tau_cmd must be a numeric array of shape ({N_JOINTS},)") from None
         if tau.shape != (N_JOINTS,):
             raise InputShapeError(f"tau_cmd must have shape ({N_JOINTS},), got shape {tau.shape}")
         # Largest |tau_i| / tau_max_i in three ufunc calls; NaN propagates through maximum.
