@@ -1,0 +1,368 @@
+"""Maximum-velocity curve (9), critical/tangency points, uncertainty-sensitive regions, w(s) (33).
+
+MVC as an exact 2-variable LP
+-----------------------------
+At a fixed s every constraint of (3)-(5) is linear in (a, b) = (s̈, ṡ²):
+torque  τmin ≤ Γ1 a + Γ2 b + G ≤ τmax, acceleration q̈min ≤ f' a + f'' b ≤ q̈max, velocity
+b ≤ min_j (q̇max_j/|f'_j|)², and b ≥ 0. Writing them as rows p_r a + q_r b ≤ h_r, the largest
+feasible b (the MVC ṡ_max², eq. 9) is found in closed form by Fourier–Motzkin elimination of a:
+every pair of rows with p_i > 0 > p_j ("a ≤ …" against "a ≥ …") intersects in one bound on b,
+rows with p = 0 bound b directly. The minimum of the upper bounds is the exact LP optimum (the
+vertex where the two binding rows intersect); an empty [lower, upper] range means no (a, b ≥ 0)
+exists. Fully vectorised over the sample points (n, R, R) with R ≤ 29 rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dynamics import path_dynamics
+from .topp import velocity_bound_b
+
+# --------------------------------------------------------------------------------------------
+# rows and the closed-form LP
+# --------------------------------------------------------------------------------------------
+
+
+def _rows(G1, G2, G, tau_min, tau_max, dq=None, ddq=None, ddq_min=None, ddq_max=None, b_vel=None):
+    """Stack the constraints as rows p a + q b ≤ h, shapes (n, R), with their labels."""
+    G1 = np.atleast_2d(np.asarray(G1, float))
+    G2 = np.atleast_2d(np.asarray(G2, float))
+    G = np.atleast_2d(np.asarray(G, float))
+    n, nj = G1.shape
+    tmax = np.broadcast_to(np.asarray(tau_max, float), (n, nj))
+    tmin = np.broadcast_to(np.asarray(tau_min, float), (n, nj))
+    P = [G1, -G1]
+    Q = [G2, -G2]
+    H = [tmax - G, G - tmin]
+    labels = [f"torque joint {j + 1}" for j in range(nj)] * 2
+    if dq is not None:
+        dq = np.atleast_2d(np.asarray(dq, float))
+        ddq = np.atleast_2d(np.asarray(ddq, float))
+        amax = np.broadcast_to(np.asarray(ddq_max, float), (n, nj))
+        amin = np.broadcast_to(np.asarray(-np.asarray(ddq_max) if ddq_min is None else ddq_min,
+                                          float), (n, nj))
+        P += [dq, -dq]
+        Q += [ddq, -ddq]
+        H += [amax, -amin]
+        labels += [f"acceleration joint {j + 1}" for j in range(nj)] * 2
+    if b_vel is not None:
+        bv = np.broadcast_to(np.asarray(b_vel, float), (n,))[:, None]
+        P.append(np.zeros((n, 1)))
+        Q.append(np.ones((n, 1)))
+        H.append(bv)
+        labels.append("velocity")
+    return np.hstack(P), np.hstack(Q), np.hstack(H), labels
+
+
+def _fm_b_range(P, Q, H):
+    """Fourier–Motzkin on rows P a + Q b ≤ H (n, R) plus b ≥ 0.
+
+    Returns (b_lo, b_hi, arg) with b_hi = np.inf if unbounded, NaN in both if infeasible, and
+    ``arg`` (n, 2) the row indices of the binding pair of b_hi (j = -1 for a single row, -1, -1
+    when unbounded).
+    """
+    n, R = P.shape
+    pos = P > 0
+    neg = P < 0
+    zer = ~(pos | neg)
+    # pair (i: p_i > 0, j: p_j < 0): b (p_i q_j − p_j q_i) ≤ p_i h_j − p_j h_i
+    c = P[:, :, None] * Q[:, None, :] - P[:, None, :] * Q[:, :, None]
+    d = P[:, :, None] * H[:, None, :] - P[:, None, :] * H[:, :, None]
+    pair = pos[:, :, None] & neg[:, None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = d / c
+    up = np.where(pair & (c > 0), ratio, np.inf).reshape(n, R * R)
+    lo = np.where(pair & (c < 0), ratio, -np.inf).reshape(n, R * R)
+    bad = np.any(pair & (c == 0) & (d < 0), axis=(1, 2))
+    # single rows with p = 0: q b ≤ h
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r1 = H / Q
+    up1 = np.where(zer & (Q > 0), r1, np.inf)
+    lo1 = np.where(zer & (Q < 0), r1, -np.inf)
+    bad |= np.any(zer & (Q == 0) & (H < 0), axis=1)
+    ip = np.argmin(up, axis=1)
+    i1 = np.argmin(up1, axis=1)
+    up_p = up[np.arange(n), ip]
+    up_1 = up1[np.arange(n), i1]
+    b_hi = np.minimum(up_p, up_1)
+    b_lo = np.maximum(np.maximum(lo.max(axis=1), lo1.max(axis=1)), 0.0)
+    arg = np.where((up_p <= up_1)[:, None], np.stack([ip // R, ip % R], 1),
+                   np.stack([i1, np.full(n, -1)], 1))
+    arg[~np.isfinite(b_hi)] = -1
+    infeasible = bad | (b_lo > b_hi * (1 + 1e-12) + 1e-12)
+    b_hi = np.where(infeasible, np.nan, b_hi)
+    b_lo = np.where(infeasible, np.nan, b_lo)
+    return b_lo, b_hi, arg
+
+
+def mvc_b(G1, G2, G, tau_min, tau_max, dq=None, ddq=None, ddq_min=None, ddq_max=None,
+          b_vel=None, return_binding: bool = False):
+    """Maximum feasible b = ṡ² (the squared MVC) per row; NaN where no (a, b ≥ 0) is feasible.
+
+    Torque only by default (eq. 9); pass ``dq``, ``ddq`` (f', f'') and ``ddq_max`` to add the
+    acceleration rows (8) and ``b_vel`` for the velocity bound (7). With ``return_binding`` also
+    the labels of the two rows that intersect at the optimum.
+    """
+    P, Q, H, labels = _rows(G1, G2, G, tau_min, tau_max, dq, ddq, ddq_min, ddq_max, b_vel)
+    _, b_hi, arg = _fm_b_range(P, Q, H)
+    if not return_binding:
+        return b_hi
+    names = [(labels[i] if i >= 0 else "", labels[j] if j >= 0 else "") for i, j in arg]
+    return b_hi, names
+
+
+def accel_bounds(G1, G2, G, tau_min, tau_max, b, dq=None, ddq=None, ddq_min=None, ddq_max=None):
+    """Admissible s̈ interval [s̈_min, s̈_max] (eq. 6, plus (8) if f', f'' given) at ṡ² = b."""
+    P, Q, H, _ = _rows(G1, G2, G, tau_min, tau_max, dq, ddq, ddq_min, ddq_max)
+    rhs = H - Q * np.asarray(b, float).reshape(-1, 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = rhs / P
+    a_max = np.where(P > 0, r, np.inf).min(axis=1)
+    a_min = np.where(P < 0, r, -np.inf).max(axis=1)
+    return a_min, a_max
+
+
+# --------------------------------------------------------------------------------------------
+# MVC along a joint path
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MVC:
+    """ṡ_max(s) on the samples ``s``: torque-only (9) and combined with (7), (8)."""
+
+    s: np.ndarray
+    s_dot_max_torque: np.ndarray
+    s_dot_max: np.ndarray
+    binding_torque: list
+    binding: list
+
+
+def compute_mvc(robot, joint_path, s) -> MVC:
+    """Torque-only MVC (9) and the combined one (with (7) and (8)) at the samples ``s``."""
+    ss = np.atleast_1d(np.asarray(s, float))
+    d = path_dynamics(robot, joint_path, ss, with_mass_matrix=False)
+    lim = robot.limits
+    bt, nt = mvc_b(d.Gamma1, d.Gamma2, d.G, lim.tau_min, lim.tau_max, return_binding=True)
+    bv = velocity_bound_b(d.dq, lim.dq_max, cap=np.inf)
+    bc, nc = mvc_b(d.Gamma1, d.Gamma2, d.G, lim.tau_min, lim.tau_max, dq=d.dq, ddq=d.ddq,
+                   ddq_max=lim.ddq_max, b_vel=bv, return_binding=True)
+    vel_joint = np.argmin(np.where(d.dq != 0, lim.dq_max / np.abs(np.where(d.dq != 0, d.dq, 1)),
+                                   np.inf), axis=1)
+    nc = [tuple(f"velocity joint {vel_joint[i] + 1}" if x == "velocity" else x for x in pr)
+          for i, pr in enumerate(nc)]
+    with np.errstate(invalid="ignore"):
+        return MVC(s=ss, s_dot_max_torque=np.sqrt(bt), s_dot_max=np.sqrt(bc),
+                   binding_torque=nt, binding=nc)
+
+
+def torque_mvc(robot, joint_path, s) -> np.ndarray:
+    """Torque-only ṡ_max(s) of eq. (9) (NaN where infeasible, inf where unbounded)."""
+    return compute_mvc(robot, joint_path, s).s_dot_max_torque
+
+
+def combined_mvc(robot, joint_path, s) -> np.ndarray:
+    """ṡ_max(s) with torque (3), joint velocity (4)/(7) and joint acceleration (5)/(8) limits."""
+    return compute_mvc(robot, joint_path, s).s_dot_max
+
+
+# --------------------------------------------------------------------------------------------
+# binding constraints and critical / tangency points of a profile
+# --------------------------------------------------------------------------------------------
+
+
+def binding_constraints(profile, robot=None, joint_path=None, rtol: float = 1e-4) -> list[str]:
+    """Per grid interval k, the constraint of the profile that binds there (for reporting).
+
+    ``"velocity joint j"`` if b reaches the joint-velocity bound at a node of the interval, else
+    the tightest of ``"torque joint j"`` / ``"acceleration joint j"`` at the midpoint if its
+    normalised slack is below ``rtol``, else ``"none"``.
+    """
+    robot = profile.robot if robot is None else robot
+    joint_path = profile.joint_path if joint_path is None else joint_path
+    lim = robot.limits
+    sm, tau = profile.torque_on(robot, joint_path)
+    _, dqm, ddqm = joint_path.eval(sm)
+    qdd = dqm * profile.a[:, None] + ddqm * profile.s_dot_sq(sm)[:, None]
+    st = np.minimum(lim.tau_max - tau, tau - lim.tau_min) / lim.tau_max
+    sa = (lim.ddq_max - np.abs(qdd)) / lim.ddq_max
+    _, dqn, _ = joint_path.eval(profile.s)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vel_ratio = np.abs(dqn) * np.sqrt(profile.b)[:, None] / lim.dq_max  # 1 on the bound
+    vj = np.argmax(vel_ratio, axis=1)
+    vmax = vel_ratio.max(axis=1)
+    out = []
+    for k in range(profile.K):
+        node = k if vmax[k] >= vmax[k + 1] else k + 1
+        if vmax[node] >= 1 - rtol:
+            out.append(f"velocity joint {vj[node] + 1}")
+            continue
+        jt, ja = int(np.argmin(st[k])), int(np.argmin(sa[k]))
+        if min(st[k, jt], sa[k, ja]) > rtol:
+            out.append("none")
+        elif st[k, jt] <= sa[k, ja]:
+            out.append(f"torque joint {jt + 1}")
+        else:
+            out.append(f"acceleration joint {ja + 1}")
+    return out
+
+
+def binding_summary(profile, robot=None, joint_path=None, rtol: float = 1e-4) -> list[tuple]:
+    """Runs of equal :func:`binding_constraints` labels as (s0, s1, label)."""
+    labels = binding_constraints(profile, robot, joint_path, rtol)
+    out = []
+    k0 = 0
+    for k in range(1, len(labels) + 1):
+        if k == len(labels) or labels[k] != labels[k0]:
+            out.append((float(profile.s[k0]), float(profile.s[k]), labels[k0]))
+            k0 = k
+    return out
+
+
+def critical_points(profile, robot=None, joint_path=None, rtol: float = 2e-3,
+                    max_point_width: float = 0.01) -> list[dict]:
+    """Critical and tangency points of the profile in the classical (Bobrow/Pfeiffer) sense.
+
+    The profile touches the combined MVC (b ≥ (1 − rtol)·b_mvc at a node) on runs of nodes. A run
+    no wider than ``max_point_width`` is a point where a deceleration arc switches to an
+    acceleration arc on the MVC: ``"tangency"`` if the MVC's binding constraints are the same on
+    both sides (smooth MVC), ``"critical"`` if they change there (a kink/singular point of the
+    MVC, Pfeiffer–Johanni). Longer runs are MVC arcs (e.g. joint-velocity-limit arcs) reported
+    as ``"arc_entry"`` and ``"arc_exit"``. Also ``"switch"``: acceleration → deceleration
+    switching points below the MVC. Each entry: {"s", "type", "constraint"}.
+    """
+    robot = profile.robot if robot is None else robot
+    joint_path = profile.joint_path if joint_path is None else joint_path
+    m = compute_mvc(robot, joint_path, profile.s)
+    bm = m.s_dot_max ** 2
+    b = profile.b
+    with np.errstate(invalid="ignore", divide="ignore"):
+        touch = (b >= (1 - rtol) * bm) & (b > 0)
+    touch[0] = touch[-1] = False
+    pts: list[dict] = []
+    k = 1
+    K = profile.K
+    while k < K:
+        if not touch[k]:
+            k += 1
+            continue
+        k0 = k
+        while k + 1 < K and touch[k + 1]:
+            k += 1
+        k1 = k
+        width = profile.s[k1] - profile.s[k0]
+        if width <= max_point_width:
+            kk = k0 + int(np.argmax(b[k0:k1 + 1] / bm[k0:k1 + 1]))
+            left, right = m.binding[max(k0 - 3, 0)], m.binding[min(k1 + 3, K)]
+            kind = "tangency" if set(left) == set(right) else "critical"
+            pts.append({"s": float(profile.s[kk]), "type": kind,
+                        "constraint": " & ".join(x for x in m.binding[kk] if x)})
+        else:
+            pts.append({"s": float(profile.s[k0]), "type": "arc_entry",
+                        "constraint": " & ".join(x for x in m.binding[k0 + (k1 - k0) // 2] if x)})
+            pts.append({"s": float(profile.s[k1]), "type": "arc_exit",
+                        "constraint": " & ".join(x for x in m.binding[k0 + (k1 - k0) // 2] if x)})
+        k += 1
+    # acceleration → deceleration switches below the MVC (a changes sign from + to −)
+    a = profile.a
+    sw = np.flatnonzero((a[:-1] > 0) & (a[1:] < 0))
+    for i in sw:
+        if not (touch[i + 1] or touch[max(i, 0)] or touch[min(i + 2, K)]):
+            pts.append({"s": float(profile.s[i + 1]), "type": "switch", "constraint": ""})
+    pts.sort(key=lambda p: p["s"])
+    return pts
+
+
+# --------------------------------------------------------------------------------------------
+# uncertainty-sensitive regions and the weighting function
+# --------------------------------------------------------------------------------------------
+
+
+def _runs(s: np.ndarray, flag: np.ndarray, merge_gap: float) -> list[list[float]]:
+    """Contiguous runs of True in ``flag`` over samples ``s`` as [s0, s1], merging small gaps."""
+    out: list[list[float]] = []
+    idx = np.flatnonzero(flag)
+    if idx.size == 0:
+        return out
+    start = prev = idx[0]
+    for i in idx[1:]:
+        if i != prev + 1 and s[i] - s[prev] > merge_gap:
+            out.append([float(s[start]), float(s[prev])])
+            start = i
+        prev = i
+    out.append([float(s[start]), float(s[prev])])
+    return out
+
+
+def _profile_samples(profile) -> np.ndarray:
+    ss = np.empty(2 * profile.s.size - 1)
+    ss[0::2] = profile.s
+    ss[1::2] = 0.5 * (profile.s[:-1] + profile.s[1:])
+    return ss
+
+
+def torque_ratio(profile, robot=None, joint_path=None, s=None) -> tuple[np.ndarray, np.ndarray]:
+    """(s, max_j τ_j/τlim_j) of the profile's torque on ``robot`` (1 = on a torque limit)."""
+    robot = profile.robot if robot is None else robot
+    joint_path = profile.joint_path if joint_path is None else joint_path
+    ss = _profile_samples(profile) if s is None else np.asarray(s, float)
+    _, tau = profile.torque_on(robot, joint_path, ss)
+    lim = robot.limits
+    r = np.maximum(tau / lim.tau_max, tau / lim.tau_min)
+    return ss, r.max(axis=1)
+
+
+def critical_regions(profile, robot=None, joint_path=None, eps: float = 0.1,
+                     merge_gap: float = 0.005) -> list[tuple[float, float]]:
+    """Mass-uncertainty-sensitive path segments of the nominal profile, as (s0, s1).
+
+    Criterion: s is flagged where the nominal profile violates the limits of a model whose masses
+    are ×(1+ε) — equivalently (the dynamics are linear in the inertial parameters, so every term
+    of τ = Γ1 s̈ + Γ2 ṡ² + G scales by 1+ε) where its nominal torque exceeds the limits divided
+    by (1+ε): τ_j(s) > τmax_j/(1+ε) or τ_j(s) < τmin_j/(1+ε) for some joint j. Joint-velocity
+    arcs, where the torque has margin, are thus not flagged: mass errors do not move velocity
+    limits. Evaluated exactly (RNEA) at the grid nodes and midpoints; runs closer than
+    ``merge_gap`` are merged.
+    """
+    ss, r = torque_ratio(profile, robot, joint_path)
+    return [(a, b) for a, b in _runs(ss, r * (1 + eps) > 1, merge_gap)]
+
+
+def infeasible_regions(profile, true_robot, joint_path=None, merge_gap: float = 0.005,
+                       tol: float = 1e-9) -> list[list[float]]:
+    """Where the nominal profile is infeasible on ``true_robot``: its torque on that model leaves
+    the limits, or ṡ_r exceeds that model's torque-only MVC (9). Returns [[s0, s1], ...]."""
+    joint_path = profile.joint_path if joint_path is None else joint_path
+    ss, r = torque_ratio(profile, true_robot, joint_path)
+    m = compute_mvc(true_robot, joint_path, ss)
+    b_r = profile.s_dot_sq(ss)
+    bt = m.s_dot_max_torque ** 2
+    with np.errstate(invalid="ignore"):
+        over_mvc = ~(b_r <= bt * (1 + tol))  # NaN (no feasible point) counts as infeasible
+    return _runs(ss, (r > 1 + tol) | over_mvc, merge_gap)
+
+
+DEFAULT_DILATION = (0.02, 0.01)
+
+
+def weighting(s, regions, w_low: float, w_high: float, dilation=DEFAULT_DILATION) -> np.ndarray:
+    """w(s) ∈ {w_l, w_h} of eq. (33): w_h on the regions dilated by ``dilation``, w_l elsewhere.
+
+    ``dilation`` = (before, after) or a scalar for both. Default (0.02, 0.01): the OPVC horizon
+    is Δs = 0.04 sampled at N = 5 points δs = 0.01 apart and (33) averages w over them; starting
+    w_h 0.02 (half a horizon) before a region makes the horizon-average weight reach 3/5·w_h as
+    soon as the region itself enters the horizon and w_h before the controller reaches it, and
+    every w_h segment is then longer than δs (the paper's remark under Table II). 0.01 after
+    keeps γ from springing back while the last horizon points are still in the region.
+    Vectorised: a scalar or an array of s; cheap (one comparison per region).
+    """
+    before, after = (dilation, dilation) if np.ndim(dilation) == 0 else dilation
+    ss = np.asarray(s, float)
+    hit = np.zeros(ss.shape, bool)
+    for r0, r1 in regions:
+        hit |= (ss >= r0 - before) & (ss <= r1 + after)
+    out = np.where(hit, w_high, w_low)
+    return out if out.ndim else float(out)
