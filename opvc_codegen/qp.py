@@ -188,20 +188,24 @@ def build_explicit_solver(N: int = DEFAULT_N, name: str | None = None) -> ca.Fun
 
     # ---- infeasible stage: V* by Helly pairs, then maximise J over the relaxed rows
     absA = ca.fabs(A)
-    # increasing line of each row: slope |A|; intercept = violation of the bound approached as x grows
-    inc_b = ca.if_else(A > 0, C - ub, ca.if_else(A < 0, lb - C, C - ub))
-    dec_b = ca.if_else(A > 0, lb - C, ca.if_else(A < 0, C - ub, lb - C))
+    # increasing line of each row: slope |A|, intercept = violation of the bound approached as x
+    # grows; decreasing line: slope -|A|.  Zero rows give two constant lines (C - ub, lb - C).
+    inc_b = ca.if_else(A < 0, lb - C, C - ub)
+    dec_b = ca.if_else(A < 0, C - ub, lb - C)
     n = A.numel()
-    vals = []
-    for p in range(n):
-        for q in range(n):
-            ap, bp = absA[p], inc_b[p]
-            aq, bq = -absA[q], dec_b[q]
-            den = ap - aq
-            xc = ca.if_else(den > 0, ca.fmin(ca.fmax((bq - bp) / den, 0), 1), 0)
-            vals.append(ca.fmax(ap * xc + bp, aq * xc + bq))
-    Vstar = ca.fmax(0, _mmax(ca.vertcat(*vals)))
-    lo_r, hi_r, _ = _row_interval(A, C, lb - Vstar, ub + Vstar)
+    lines = ca.Function(f"{name}_lines", list(F.params), [absA, inc_b, dec_b], list(PARAM_NAMES),
+                        ["abs_a", "inc_b", "dec_b"])
+    # max over decreasing lines q of min_{x in [0,1]} max(f_p, f_q) for one increasing line p
+    ap, bp = ca.SX.sym("ap"), ca.SX.sym("bp")
+    aq, bq = ca.SX.sym("aq", n), ca.SX.sym("bq", n)
+    den = ap + aq
+    xc = ca.if_else(den > 0, ca.fmin(ca.fmax((bq - bp) / den, 0), 1), 0)
+    pv = ca.fmax(ap * xc + bp, bq - aq * xc)
+    pairmax = ca.Function(f"{name}_pairmax", [ap, bp, aq, bq], [_mmax(pv)])
+    # serial map over p (a C loop): O(n) code, O(n) work, O(n^2) flops
+    pairmax_map = pairmax.map(f"{name}_pairmax_map", "serial", n, [2, 3], [])
+    relax_v = ca.SX.sym("v")
+    lo_r, hi_r, _ = _row_interval(A, C, lb - relax_v, ub + relax_v)
     lo2 = ca.fmax(F.lbx, _mmax(lo_r))
     hi2 = ca.fmin(F.ubx, _mmin(hi_r))
     inverted = lo2 > hi2
@@ -209,9 +213,15 @@ def build_explicit_solver(N: int = DEFAULT_N, name: str | None = None) -> ca.Fun
     lo3 = ca.if_else(inverted, mid, lo2)
     hi3 = ca.if_else(inverted, mid, hi2)
     x_inf = ca.fmin(ca.fmax(x_u, lo3), hi3)
-    st_inf = ca.if_else(Vstar > 0, STATUS_INFEASIBLE, STATUS_OPTIMAL)
-    inf_stage = ca.Function(f"{name}_infeasible", list(F.params), [x_inf, st_inf], list(PARAM_NAMES),
-                            ["x", "status"])
+    st_inf = ca.if_else(relax_v > 0, STATUS_INFEASIBLE, STATUS_OPTIMAL)
+    relaxed = ca.Function(f"{name}_relaxed", [*F.params, relax_v], [x_inf, st_inf], [*PARAM_NAMES, "v"],
+                          ["x", "status"])
+    mi = [ca.MX.sym(nm, p.sparsity()) for nm, p in zip(PARAM_NAMES, F.params)]
+    l_abs, l_inc, l_dec = lines(*mi)
+    vals = pairmax_map(l_abs.T, l_inc.T, l_abs, l_dec)
+    Vstar = ca.fmax(0, ca.mmax(vals))
+    xi_, si_ = relaxed(*mi, Vstar)
+    inf_stage = ca.Function(f"{name}_infeasible", mi, [xi_, si_], list(PARAM_NAMES), ["x", "status"])
     skip = ca.Function(f"{name}_skip", list(F.params), [ca.SX(1, 1), ca.SX(1, 1)], list(PARAM_NAMES),
                        ["x", "status"])
     sw = ca.Function.conditional(f"{name}_switch", [skip, inf_stage], skip)

@@ -1,0 +1,134 @@
+"""``OpvcSolver``: the generated explicit OPVC QP solver (33)-(36) called through ctypes.
+
+All buffers (inputs, outputs, casadi ``arg``/``res`` pointer arrays and work arrays sized by the
+generated ``opvc_qp_N<N>_work``) are allocated once in the constructor; ``solve`` validates shapes,
+copies the inputs into the buffers and makes one foreign call (ctypes releases the GIL).  One
+instance must not be shared between threads (its buffers are); the C function itself is reentrant,
+so one instance per thread runs truly in parallel.
+
+NaN/inf inputs and negative weights are not Python errors: they reach the C code, which returns
+``(0.0, "invalid_input")``, exactly like :class:`ReferenceOpvcSolver`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import numpy as np
+
+from opvc_codegen.errors import CodegenError, InputShapeError
+from opvc_codegen.qp import N_JOINTS, STATUS_NAMES, ReferenceOpvcSolver
+
+from .build import build_qp_library
+
+__all__ = ["OpvcSolver", "ReferenceOpvcSolver"]
+
+_STATUS = tuple(STATUS_NAMES[i] for i in range(3))
+_OK_KINDS = "fiu"
+
+
+def _symbol(lib, name):
+    try:
+        return getattr(lib, name)
+    except AttributeError:
+        return None
+
+
+class OpvcSolver:
+    """``OpvcSolver(N=5).solve(a, c, w, x_prev, tau_min, tau_max) -> (x, status)``.
+
+    ``a``, ``c``: (N, 7); ``w``: (N,); ``x_prev``: scalar; ``tau_min``, ``tau_max``: (7,); real numeric
+    arrays (or nested sequences).  ``status`` in {"optimal", "infeasible", "invalid_input"}.
+    ``library`` overrides the shared library (default: built from ``opvc_generated`` on first use)."""
+
+    def __init__(self, N: int = 5, library: str | Path | None = None):
+        if isinstance(N, bool) or int(N) != N or N < 1:
+            raise InputShapeError(f"N must be a positive integer, got {N!r}")
+        self.N = N = int(N)
+        path = Path(library) if library is not None else build_qp_library(N)
+        self.library_path = path
+        try:
+            lib = ctypes.CDLL(str(path))
+        except OSError as exc:
+            raise CodegenError(f"cannot load the OPVC QP library {path}: {exc}") from None
+        self._lib = lib
+        name = f"opvc_qp_N{N}"
+        fn = _symbol(lib, name)
+        if fn is None:
+            others = [n for n in range(1, 201) if _symbol(lib, f"opvc_qp_N{n}") is not None]
+            built = f"it was built for N = {', '.join(map(str, others))}" if others else "it has no OPVC QP solver"
+            raise CodegenError(f"library {path} does not contain {name}: {built}, not N = {N}")
+        ll = ctypes.c_longlong
+        sp = _symbol(lib, f"{name}_sparsity_in")
+        sp.restype = ctypes.POINTER(ll)
+        sp.argtypes = [ll]
+        n_in = _symbol(lib, f"{name}_n_in")
+        n_in.restype = ll
+        expect_rows = (N_JOINTS * N, N_JOINTS * N, N, 1, N_JOINTS, N_JOINTS)
+        rows = tuple(int(sp(i)[0]) for i in range(int(n_in())))
+        if rows != expect_rows:
+            raise CodegenError(f"library {path}: {name} has input sizes {rows}, expected {expect_rows} "
+                               "(stale or foreign library): run `opvc codegen`")
+        work = _symbol(lib, f"{name}_work")
+        work.restype = ctypes.c_int
+        sz = [ll() for _ in range(4)]
+        work(*[ctypes.byref(s) for s in sz])
+        sz_arg, sz_res, sz_iw, sz_w = (int(s.value) for s in sz)
+
+        self._shapes = {"a": (N, N_JOINTS), "c": (N, N_JOINTS), "w": (N,), "tau_min": (N_JOINTS,),
+                        "tau_max": (N_JOINTS,)}
+        self._a = np.zeros((N, N_JOINTS))
+        self._c = np.zeros((N, N_JOINTS))
+        self._w = np.zeros(N)
+        self._xp = np.zeros(1)
+        self._tmin = np.zeros(N_JOINTS)
+        self._tmax = np.zeros(N_JOINTS)
+        self._x = np.zeros(1)
+        self._st = np.zeros(1)
+        self._iw = np.zeros(max(sz_iw, 1), dtype=np.int64)
+        self._wk = np.zeros(max(sz_w, 1))
+        bufs_in = (self._a, self._c, self._w, self._xp, self._tmin, self._tmax)
+        self._arg = (ctypes.c_void_p * max(sz_arg, 6))(*[b.ctypes.data for b in bufs_in])
+        self._res = (ctypes.c_void_p * max(sz_res, 2))(self._x.ctypes.data, self._st.ctypes.data)
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        self._fn = fn
+        self._call_args = (ctypes.addressof(self._arg), ctypes.addressof(self._res), self._iw.ctypes.data,
+                           self._wk.ctypes.data, 0)
+
+    def _put(self, dst: np.ndarray, src, name: str) -> None:
+        if type(src) is not np.ndarray:
+            try:
+                src = np.asarray(src)
+            except (TypeError, ValueError) as exc:
+                raise InputShapeError(f"{name} must be a real array of shape {dst.shape}: {exc}") from None
+        if src.shape != dst.shape:
+            raise InputShapeError(f"{name} must have shape {dst.shape}, got {src.shape}")
+        if src.dtype.kind not in _OK_KINDS:
+            raise InputShapeError(f"{name} must be a real numeric array (float or int), got dtype {src.dtype}")
+        dst[...] = src
+
+    def solve(self, a, c, w, x_prev, tau_min, tau_max) -> tuple[float, str]:
+        """Solve (33)-(36); see :mod:`opvc_codegen.qp` for the exact semantics."""
+        put = self._put
+        put(self._a, a, "a")
+        put(self._c, c, "c")
+        put(self._w, w, "w")
+        put(self._tmin, tau_min, "tau_min")
+        put(self._tmax, tau_max, "tau_max")
+        if type(x_prev) is float or type(x_prev) is int:
+            self._xp[0] = x_prev
+        else:
+            xp = np.asarray(x_prev)
+            if xp.shape not in ((), (1,)) or xp.dtype.kind not in _OK_KINDS:
+                raise InputShapeError(f"x_prev must be a real scalar, got shape {xp.shape} dtype {xp.dtype}")
+            self._xp[0] = xp.reshape(())
+        rc = self._fn(*self._call_args)
+        if rc != 0:  # cannot happen for this function; be explicit rather than return garbage
+            raise CodegenError(f"generated OPVC QP solver returned error code {rc}")
+        return float(self._x[0]), _STATUS[int(self._st[0])]
+
+    def solve_raw(self) -> int:
+        """Solve with the inputs already in the buffers ``_a, _c, _w, _xp, _tmin, _tmax`` (benchmarks)."""
+        return self._fn(*self._call_args)
