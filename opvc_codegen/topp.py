@@ -249,7 +249,7 @@ IPOPT_OPTIONS: dict[str, Any] = {
     "ipopt.tol": 1e-10,
     "ipopt.constr_viol_tol": 1e-9,
     "ipopt.max_iter": 500,
-    "ipopt.mu_strategy": "adaptive",
+    "ipopt.mu_strategy": "monotone",  # adaptive costs ~1.5x more here (extra solves per iteration)
     "ipopt.linear_solver": "mumps",
 }
 
