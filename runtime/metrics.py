@@ -1,0 +1,174 @@
+"""Result of one closed-loop run and the paper's Table II metrics.
+
+Definitions (Sec. IV):
+
+* tip error e(t) = ‖p_tip(q(t)) − p(s(t))‖₂: the actual tip of the plant (``PandaPlant.tip_position``)
+  against the Cartesian path at the *current* path coordinate s(t), sampled every 1 ms control step
+  (the sample before each plant step, plus the final state);
+* ``rmse_mm`` = √(mean over samples of e²) and ``emax_mm`` = max e, in millimetres;
+* ``T``: the task time (end criterion in :mod:`opvc_runtime.simulate`), ``None`` if the run did not
+  finish;
+* ``dp_nom`` = (T − T_nom)/T_nom, ``dp_true`` = (T − T_true)/T_true (fractions, not per cent);
+* ``gamma_mean`` = ∫₀¹ γ ds (trapezoid over the s samples; 1 for ``pvc``). For a run that did not
+  reach s = 1 it is the mean over the part covered, ∫₀^{s_end} γ ds / s_end;
+* ``bound_inversions``: number of control steps with s̈_min > s̈_max (eq. 11);
+* ``saturated_steps``: plant steps on which some commanded torque exceeded Table I and was clipped;
+* ``wall_time_s``: wall-clock time of the closed loop (excluding the offline side).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+STATUSES = ("finished", "did_not_finish", "diverged")
+
+
+def _f(x) -> float | None:
+    """JSON-friendly float: None for None/NaN/inf."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, (bool, str)) or v is None:
+        return v
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return _f(v)
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_jsonable(x) for x in v]
+    return str(v)
+
+
+def inversion_clusters(s_values, gap: float = 0.02) -> list[tuple[float, float, int]]:
+    """Group inversion path coordinates into (s_first, s_last, count) clusters split at gaps > gap."""
+    s = np.sort(np.asarray(s_values, float))
+    out: list[tuple[float, float, int]] = []
+    if s.size == 0:
+        return out
+    start = 0
+    for i in range(1, s.size + 1):
+        if i == s.size or s[i] - s[i - 1] > gap:
+            out.append((float(s[start]), float(s[i - 1]), i - start))
+            start = i
+    return out
+
+
+@dataclass
+class SimResult:
+    """Traces of one run (arrays of length ``n`` = number of samples) and its metrics.
+
+    Per-sample traces: ``t``, ``s``, ``sd`` (ṡ), ``sdd`` (s̈ chosen for the step), ``u`` (the
+    unsaturated command of (13)/(14)), ``gamma`` (γ used), ``gamma_hat`` (γ̂_opt = √x* for OPVC,
+    ṡ/ṡ_r for adaptive), ``x_opt`` (QP optimum, OPVC), ``qp_status`` (0 optimal, 1 infeasible,
+    2 invalid_input, -1 none), ``lo``/``hi`` (online s̈_min/s̈_max), ``inverted`` (bool),
+    ``tau_cmd`` and ``tau_applied`` (n, 7), ``saturated`` (bool), ``q`` (n, 7), ``tip`` (n, 3) and
+    ``p_ref`` (n, 3), ``tip_error`` (n,) in metres. The last sample is the final state (its
+    s̈, τ ... are those of the previous step).
+    """
+
+    label: str
+    method: str
+    params: dict[str, Any]
+    status: str
+    message: str
+    T: float | None
+    T_nominal: float
+    T_true: float
+    wall_time_s: float
+    inversions: list[tuple[float, float]]
+    saturated_steps: int
+    t: np.ndarray
+    s: np.ndarray
+    sd: np.ndarray
+    sdd: np.ndarray
+    u: np.ndarray
+    gamma: np.ndarray
+    gamma_hat: np.ndarray
+    x_opt: np.ndarray
+    qp_status: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    inverted: np.ndarray
+    tau_cmd: np.ndarray
+    tau_applied: np.ndarray
+    saturated: np.ndarray
+    q: np.ndarray
+    tip: np.ndarray
+    p_ref: np.ndarray
+    tip_error: np.ndarray
+    tau_max: np.ndarray
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ derived quantities
+    @property
+    def finished(self) -> bool:
+        return self.status == "finished"
+
+    @property
+    def rmse_mm(self) -> float:
+        e = self.tip_error
+        return float(np.sqrt(np.mean(e * e)) * 1e3) if e.size else math.nan
+
+    @property
+    def emax_mm(self) -> float:
+        return float(np.max(self.tip_error) * 1e3) if self.tip_error.size else math.nan
+
+    @property
+    def gamma_mean(self) -> float:
+        if self.method == "pvc":
+            return 1.0
+        s, g = self.s, self.gamma
+        span = float(s[-1] - s[0]) if s.size else 0.0
+        if span <= 0:
+            return float(g[0]) if g.size else math.nan
+        integral = float(np.sum(0.5 * (g[1:] + g[:-1]) * np.diff(s)))
+        return integral / span
+
+    @property
+    def dp_nom(self) -> float | None:
+        return None if self.T is None else (self.T - self.T_nominal) / self.T_nominal
+
+    @property
+    def dp_true(self) -> float | None:
+        return None if self.T is None else (self.T - self.T_true) / self.T_true
+
+    @property
+    def bound_inversions(self) -> int:
+        return len(self.inversions)
+
+    def inversion_clusters(self, gap: float = 0.02) -> list[tuple[float, float, int]]:
+        return inversion_clusters([s for _, s in self.inversions], gap)
+
+    def metrics(self) -> dict[str, Any]:
+        """Table II row as a JSON-serialisable dict."""
+        return {
+            "label": self.label,
+            "method": self.method,
+            "params": _jsonable(self.params),
+            "status": self.status,
+            "message": self.message,
+            "rmse_mm": _f(self.rmse_mm),
+            "emax_mm": _f(self.emax_mm),
+            "T": _f(self.T),
+            "T_nominal": _f(self.T_nominal),
+            "T_true": _f(self.T_true),
+            "dp_nom": _f(self.dp_nom),
+            "dp_true": _f(self.dp_true),
+            "gamma_mean": _f(self.gamma_mean),
+            "bound_inversions": int(self.bound_inversions),
+            "inversion_regions": [[round(a, 4), round(b, 4), n] for a, b, n in self.inversion_clusters()],
+            "saturated_steps": int(self.saturated_steps),
+            "steps": int(max(self.t.size - 1, 0)),
+            "s_end": _f(self.s[-1]) if self.s.size else None,
+            "wall_time_s": _f(self.wall_time_s),
+        }

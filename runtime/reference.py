@@ -1,0 +1,589 @@
+"""Path-velocity reference generators: PVC (12)-(13), PVC+adaptive (14)-(17), OPVC (31)-(36).
+
+All three share one interface (:class:`ReferenceGenerator`). The closed loop (``simulate.py``) holds
+the path state (s, ṡ); every 1 ms it evaluates f(s), f'(s), f''(s) (:meth:`ReferenceGenerator.path`),
+forms q_r = f(s), q̇_r = f' ṡ, measures Δv = K_q Δq + D_q Δq̇ and asks the generator for s̈
+(:meth:`ReferenceGenerator.step`); then q̈_r = f' s̈ + f'' ṡ² goes to the computed-torque controller
+and (s, ṡ) is integrated with s̈ held constant over the step.
+
+Online dynamic bounds (6). The controller is the computed-torque law (18) of the nominal model at the
+measured state,
+
+    τ = B̂(q)(f' s̈ + f'' ṡ² + Δv) + Ĉ(q, q̇) + Ĝ(q) = β1 s̈ + β2,
+    β1 = B̂(q) f',   β2 = rnea(q, q̇, f'' ṡ² + Δv),
+
+so τ_min <= τ <= τ_max is, per joint, an interval of s̈; s̈_min / s̈_max are the largest lower and the
+smallest upper end. (β1 is taken as rnea(q, q̇, f''ṡ² + Δv + f') − β2: RNEA is affine in the
+acceleration, so this is B̂(q) f' to rounding, with no mass-matrix assembly.) The kinematic bound (8) is
+deliberately *not* part of the saturation: including it measurably destabilises PVC on deceleration
+arcs. When s̈_min > s̈_max (bound inversion, eq. 11) the step is recorded as ``(t, s)``.
+
+Inversion policy (what ``sat`` does when the bounds invert):
+
+* ``saturate`` (default): the paper's sat(·) taken literally, ``min(max(u, s̈_min), s̈_max)``; when
+  inverted this returns s̈_max.
+* ``least_violation``: the s̈ minimising V(s̈) = max_j max(0, β1_j s̈ + β2_j − τ_max_j,
+  τ_min_j − β1_j s̈ − β2_j), the largest torque-limit violation (N m). V is convex piecewise linear;
+  its minimum lies at an intersection of a rising and a falling line, which is found exactly by
+  enumerating those (at most 7 × 7) intersections. When the bounds are not inverted the minimisers are
+  exactly [s̈_min, s̈_max] and the result equals ``saturate``; in general u is projected onto the set
+  of minimisers.
+
+Choice of α (eq. 13; the paper does not give it). The ṡ² tracking error e = ṡ² − γ²ṡ_r² obeys
+de/ds = −α e, i.e. it decays like exp(−α s). Measured on this setup (cylinder, masses ×1.1): with
+α <= 50 OPVC still shows bound inversions, because the error left behind by a scaling change does not
+decay within the horizon Δs = 0.04 (α·Δs must be well above 1); α = 100 gives none; a small α (≈ 5)
+lets PVC stall at ṡ = 0 on deceleration arcs. Hence the default α = 100.
+
+Adaptive law (17), discretised. γ̇ = k_γ (ṡ − γ ṡ_r) γ̂ when γ ṡ_r >= ṡ, else 0, with γ̂ = ṡ / ṡ_r.
+Where ṡ_r < ``sdot_r_min`` (default 1e-3 1/s: only at the very start and end of the path, where
+ṡ_r → 0) γ̂ is undefined and there is no adaptation. The law is linear in γ for fixed (ṡ, ṡ_r, γ̂),
+so it is integrated with implicit Euler, γ⁺ = (γ + dt k_γ γ̂ ṡ) / (1 + dt k_γ γ̂ ṡ_r), which is
+unconditionally stable (k_γ = 1900 included) and never undershoots its fixed point γ = ṡ/ṡ_r.
+γ is kept in [``gamma_min``, 1] (default floor 0.01).
+
+OPVC. Every step the QP (33)-(36) over s_k = min(s + k Δs/(N−1), 1), k = 0..N−1 is solved by the
+compiled generated library (``OpvcSolver``, no Python-side QP solver in the loop) with
+a_k = Γ1 s̈_r + Γ2 ṡ_r² at s_k (``ToppProfile.scalable_torque``), c_k = Ĝ(s_k) + B̂(s_k) Δv from the
+nominal tables, w_k = w(s_k) (eq. 33: w_h inside the critical regions, w_l elsewhere) and x_prev the
+previous optimum (1.0 at the start). γ̂_opt = √x*, then the low-pass filter dγ/ds = k_γ(γ̂_opt − γ)
+discretised with ds = ṡ dt, γ += min(k_γ ds, 1)(γ̂_opt − γ) (the step is clamped so it never
+overshoots), and finally (12) with (14). If the solver does not report ``optimal`` the returned x is
+used when it is finite (clamped to [0, 1]), otherwise the previous optimum is kept; the status is
+recorded either way.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from opvc_codegen.errors import ScenarioError
+
+METHODS = ("pvc", "adaptive", "opvc")
+INVERSION_POLICIES = ("saturate", "least_violation")
+
+#: Defaults per method (see the module docstring for their justification).
+DEFAULT_PARAMS: dict[str, dict[str, Any]] = {
+    "pvc": {"alpha": 100.0, "inversion_policy": "saturate"},
+    "adaptive": {
+        "alpha": 100.0,
+        "inversion_policy": "saturate",
+        "k_gamma": 5.0,
+        "sdot_r_min": 1e-3,
+        "gamma_min": 0.01,
+    },
+    "opvc": {
+        "alpha": 100.0,
+        "inversion_policy": "saturate",
+        "k_gamma": 200.0,
+        "w_h": 1.5e3,
+        "w_l": 50.0,
+        "delta_s": 0.04,
+        "N": 5,
+        "gamma_min": 0.01,
+    },
+}
+
+#: The adaptive gain the paper reports (Table II); also to be run.
+PAPER_ADAPTIVE_K_GAMMA = 1900.0
+
+#: Scenario-file spellings accepted as parameter names.
+_ALIASES = {"w_high": "w_h", "w_low": "w_l", "Delta_s": "delta_s", "n": "N"}
+
+_BETA_EPS = 1e-12
+
+
+def _num(name: str, value: Any) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"parameter {name!r} must be a number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise ScenarioError(f"parameter {name!r} must be finite, got {value!r}")
+    return x
+
+
+def validate_params(method: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Defaults of ``method`` overlaid with ``params``, checked; raises :class:`ScenarioError`."""
+    if method not in METHODS:
+        raise ScenarioError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    out = dict(DEFAULT_PARAMS[method])
+    params = dict(params or {})
+    for alias, key in _ALIASES.items():
+        if alias in params and key in out:
+            if key in params:
+                raise ScenarioError(f"give either {alias!r} or {key!r}, not both")
+            params[key] = params.pop(alias)
+    unknown = sorted(set(params) - set(out))
+    if unknown:
+        raise ScenarioError(
+            f"unknown parameter(s) {', '.join(map(repr, unknown))} for method {method!r}; "
+            f"allowed: {', '.join(sorted(out))}"
+        )
+    out.update(params)
+    pol = out["inversion_policy"]
+    if pol not in INVERSION_POLICIES:
+        raise ScenarioError(
+            f"unknown inversion policy {pol!r}; choose one of {', '.join(INVERSION_POLICIES)}"
+        )
+    out["alpha"] = _num("alpha", out["alpha"])
+    if out["alpha"] <= 0:
+        raise ScenarioError(f"alpha must be > 0 (eq. 13), got {out['alpha']!r}")
+    if "k_gamma" in out:
+        out["k_gamma"] = _num("k_gamma", out["k_gamma"])
+        if out["k_gamma"] < 0:
+            raise ScenarioError(f"k_gamma must be >= 0, got {out['k_gamma']!r}")
+    if "gamma_min" in out:
+        out["gamma_min"] = _num("gamma_min", out["gamma_min"])
+        if not 0 < out["gamma_min"] <= 1:
+            raise ScenarioError(f"gamma_min must be in (0, 1], got {out['gamma_min']!r}")
+    if "sdot_r_min" in out:
+        out["sdot_r_min"] = _num("sdot_r_min", out["sdot_r_min"])
+        if out["sdot_r_min"] < 0:
+            raise ScenarioError(f"sdot_r_min must be >= 0, got {out['sdot_r_min']!r}")
+    if method == "opvc":
+        for w in ("w_h", "w_l"):
+            out[w] = _num(w, out[w])
+            if out[w] < 0:
+                raise ScenarioError(f"weight {w} must be >= 0 (eq. 33), got {out[w]!r}")
+        out["delta_s"] = _num("delta_s", out["delta_s"])
+        if not 0 < out["delta_s"] <= 1:
+            raise ScenarioError(f"delta_s must be in (0, 1], got {out['delta_s']!r}")
+        n = out["N"]
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) and not (
+            isinstance(n, float) and n.is_integer()
+        ):
+            raise ScenarioError(f"N must be an integer >= 2, got {n!r}")
+        out["N"] = int(n)
+        if out["N"] < 2:
+            raise ScenarioError(f"N must be >= 2 (horizon points), got {n!r}")
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Bounds (6) and the two inversion policies
+# ----------------------------------------------------------------------------------------------
+
+
+def sddot_bounds(
+    beta1: np.ndarray, beta2: np.ndarray, tau_min: np.ndarray, tau_max: np.ndarray
+) -> tuple[float, float]:
+    """s̈_min, s̈_max of (6) from τ_min <= β1 s̈ + β2 <= τ_max (per joint an interval of s̈).
+
+    Joints with |β1| <= 1e-12 do not constrain s̈ and are skipped (a generator flags such a joint that
+    is already outside its limit as an inversion). Returns (-inf, inf) when nothing constrains s̈.
+    """
+    lo = -math.inf
+    hi = math.inf
+    for j in range(beta1.shape[0]):
+        b1 = float(beta1[j])
+        if b1 > _BETA_EPS:
+            l = (tau_min[j] - beta2[j]) / b1
+            h = (tau_max[j] - beta2[j]) / b1
+        elif b1 < -_BETA_EPS:
+            l = (tau_max[j] - beta2[j]) / b1
+            h = (tau_min[j] - beta2[j]) / b1
+        else:
+            continue
+        if l > lo:
+            lo = l
+        if h < hi:
+            hi = h
+    return float(lo), float(hi)
+
+
+def _bounds_vec(beta1, beta2, tau_min, tau_max):
+    """Vectorised :func:`sddot_bounds` plus a flag for joints violated independently of s̈."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r1 = (tau_min - beta2) / beta1
+        r2 = (tau_max - beta2) / beta1
+    pos = beta1 > _BETA_EPS
+    neg = beta1 < -_BETA_EPS
+    lo_j = np.where(pos, r1, np.where(neg, r2, -np.inf))
+    hi_j = np.where(pos, r2, np.where(neg, r1, np.inf))
+    lo = float(lo_j.max())
+    hi = float(hi_j.min())
+    flat = ~(pos | neg)
+    stuck = bool(np.any(flat & ((beta2 > tau_max) | (beta2 < tau_min))))
+    return lo, hi, stuck
+
+
+def saturate(u: float, lo: float, hi: float) -> float:
+    """The paper's sat(·; lo, hi) taken literally: clamp to the lower, then to the upper bound."""
+    return min(max(u, lo), hi)
+
+
+def max_violation(
+    sdd: np.ndarray | float, beta1, beta2, tau_min, tau_max
+) -> np.ndarray | float:
+    """V(s̈) = largest torque-limit violation (N m, >= 0) of τ = β1 s̈ + β2."""
+    x = np.asarray(sdd, float)[..., None]
+    tau = beta1 * x + beta2
+    v = np.maximum(tau - tau_max, tau_min - tau).max(axis=-1)
+    out = np.maximum(v, 0.0)
+    return float(out) if np.ndim(sdd) == 0 else out
+
+
+def least_violation(u: float, beta1, beta2, tau_min, tau_max) -> float:
+    """Exact 1-D minimax: u projected onto argmin V(s̈) (see the module docstring).
+
+    The 14 lines are l⁺_j = β1_j s̈ + β2_j − τ_max_j and l⁻_j = −β1_j s̈ − β2_j + τ_min_j. V is the
+    upper envelope of them and of 0; its minimum is at an intersection of a rising and a falling line
+    (or V is monotone / constant, handled by the candidates ±inf → the extreme intersections).
+    """
+    beta1 = np.asarray(beta1, float)
+    beta2 = np.asarray(beta2, float)
+    slopes = np.concatenate([beta1, -beta1])
+    offs = np.concatenate([beta2 - tau_max, tau_min - beta2])
+    up = slopes > _BETA_EPS
+    dn = slopes < -_BETA_EPS
+    flat_max = float(offs[~(up | dn)].max()) if np.any(~(up | dn)) else -math.inf
+    if not up.any() or not dn.any():
+        # Monotone envelope: no finite minimiser in general; fall back to the plain bounds.
+        lo, hi = sddot_bounds(beta1, beta2, tau_min, tau_max)
+        return saturate(u, lo, hi) if lo <= hi else (hi if up.any() else lo)
+    su, ou = slopes[up], offs[up]
+    sd, od = slopes[dn], offs[dn]
+    # intersections x = (od - ou) / (su - sd) for every rising/falling pair
+    xs = ((od[None, :] - ou[:, None]) / (su[:, None] - sd[None, :])).ravel()
+    vals = np.maximum((slopes[None, :] * xs[:, None] + offs[None, :]).max(axis=1), flat_max)
+    vals = np.maximum(vals, 0.0)
+    vmin = vals.min()
+    tol = 1e-12 * max(1.0, abs(vmin))
+    if vmin <= 0.0:
+        # Feasible: argmin V is exactly [s̈_min, s̈_max].
+        lo, hi = sddot_bounds(beta1, beta2, tau_min, tau_max)
+        return saturate(u, lo, hi)
+    tied = xs[vals <= vmin + tol]
+    return saturate(u, float(tied.min()), float(tied.max()))
+
+
+# ----------------------------------------------------------------------------------------------
+# Fast scalar evaluation of the joint path and of the TOPP profile
+# ----------------------------------------------------------------------------------------------
+
+# Monomial coefficients (powers 0..5) of the quintic Hermite basis used by JointPath (same order:
+# p0, h m0, h^2 c0, p1, h m1, h^2 c1).
+_HERMITE_MONO = np.array([
+    [1, 0, 0, -10, 15, -6],
+    [0, 1, 0, -6, 8, -3],
+    [0, 0, 0.5, -1.5, 1.5, -0.5],
+    [0, 0, 0, 10, -15, 6],
+    [0, 0, 0, -4, 7, -3],
+    [0, 0, 0, 0.5, -1, 0.5],
+], dtype=float)
+
+
+class FastJointPath:
+    """f, f', f'' of a :class:`~opvc_codegen.joint_path.JointPath` for scalar s, with no per-call
+    array creation beyond three small products (the same quintic Hermite interpolant)."""
+
+    def __init__(self, joint_path) -> None:
+        s = np.asarray(joint_path.s, float)
+        q, dq, ddq = (np.asarray(getattr(joint_path, k), float) for k in ("q", "dq", "ddq"))
+        h = np.diff(s)[:, None]
+        coef = np.stack([q[:-1], h * dq[:-1], h**2 * ddq[:-1], q[1:], h * dq[1:], h**2 * ddq[1:]],
+                        axis=1)  # (M-1, 6 basis, n)
+        self.C = np.einsum("bp,ibn->ipn", _HERMITE_MONO, coef)  # (M-1, 6 powers, n)
+        self.s_list = s.tolist()
+        self.h_list = np.diff(s).tolist()
+        self.s0 = float(s[0])
+        self.s1 = float(s[-1])
+        self.m = s.size - 1
+        self._tp = np.zeros(6)
+        self._dtp = np.zeros(6)
+        self._ddtp = np.zeros(6)
+
+    def eval(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s = min(max(s, self.s0), self.s1)
+        i = bisect.bisect_right(self.s_list, s) - 1
+        if i >= self.m:
+            i = self.m - 1
+        elif i < 0:
+            i = 0
+        h = self.h_list[i]
+        t = (s - self.s_list[i]) / h
+        t2 = t * t
+        t3 = t2 * t
+        t4 = t3 * t
+        tp, dtp, ddtp = self._tp, self._dtp, self._ddtp
+        tp[0] = 1.0; tp[1] = t; tp[2] = t2; tp[3] = t3; tp[4] = t4; tp[5] = t4 * t  # noqa: E702
+        ih = 1.0 / h
+        ih2 = ih * ih
+        dtp[1] = ih; dtp[2] = 2 * t * ih; dtp[3] = 3 * t2 * ih; dtp[4] = 4 * t3 * ih  # noqa: E702
+        dtp[5] = 5 * t4 * ih
+        ddtp[2] = 2 * ih2; ddtp[3] = 6 * t * ih2; ddtp[4] = 12 * t2 * ih2  # noqa: E702
+        ddtp[5] = 20 * t3 * ih2
+        C = self.C[i]
+        return tp @ C, dtp @ C, ddtp @ C
+
+
+class FastProfile:
+    """ṡ_r(s) = √b(s) (b linear per interval) and s̈_r(s) = a_i of a ToppProfile, scalar s."""
+
+    def __init__(self, profile) -> None:
+        s = np.asarray(profile.s, float)
+        b = np.maximum(np.asarray(profile.b, float), 0.0)
+        a = np.asarray(profile.a, float)
+        self.s_list = s.tolist()
+        self.b_list = b.tolist()
+        self.a_list = a.tolist()
+        self.k = a.size
+        self.sdot_max = float(np.sqrt(b.max()))
+
+    def index(self, s: float) -> int:
+        i = bisect.bisect_right(self.s_list, s) - 1
+        if i >= self.k:
+            return self.k - 1
+        return 0 if i < 0 else i
+
+    def eval(self, s: float) -> tuple[float, float]:
+        """(ṡ_r, s̈_r) at s (clamped to the grid)."""
+        i = self.index(s)
+        s0 = self.s_list[i]
+        s1 = self.s_list[i + 1]
+        b0 = self.b_list[i]
+        x = min(max(s, s0), s1)
+        b = b0 + (self.b_list[i + 1] - b0) * (x - s0) / (s1 - s0)
+        return math.sqrt(b) if b > 0 else 0.0, self.a_list[i]
+
+
+# ----------------------------------------------------------------------------------------------
+# Weighting function w(s) of eq. (33)
+# ----------------------------------------------------------------------------------------------
+
+
+def region_weighting(regions: Sequence[tuple[float, float]], w_l: float, w_h: float
+                     ) -> Callable[[np.ndarray], np.ndarray]:
+    """Vectorised w(s) = w_h inside any critical region [lo, hi], w_l elsewhere (eq. 33)."""
+    regs = np.asarray([(float(a), float(b)) for a, b in regions], float).reshape(-1, 2)
+
+    def w(s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s, float)
+        inside = np.zeros(s.shape, bool)
+        for a, b in regs:
+            inside |= (s >= a) & (s <= b)
+        return np.where(inside, w_h, w_l)
+
+    return w
+
+
+# ----------------------------------------------------------------------------------------------
+# Generators
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Inversion:
+    """One bound inversion (11): time (s) and path coordinate."""
+
+    t: float
+    s: float
+
+
+class ReferenceGenerator:
+    """Common interface; use :func:`make_generator` (or the subclasses) to build one.
+
+    Per step the generator sets ``lo``, ``hi`` (online bounds (6)), ``inverted``, ``gamma``,
+    ``gamma_hat``, ``u`` and, for OPVC, ``x_opt`` and ``qp_status``; every inversion is appended to
+    ``inversions`` as ``(t, s)``.
+    """
+
+    method = "base"
+
+    def __init__(self, robot, joint_path, profile, params: dict[str, Any] | None = None,
+                 tau_min: np.ndarray | None = None, tau_max: np.ndarray | None = None) -> None:
+        self.params = validate_params(self.method, params)
+        self.robot = robot
+        self.model = robot.model
+        self.data = robot.model.createData()  # own data: never disturbs the controller's
+        self.tau_max = np.asarray(robot.limits.tau_max if tau_max is None else tau_max, float).copy()
+        self.tau_min = np.asarray(-self.tau_max if tau_min is None else tau_min, float).copy()
+        self.fpath = joint_path if isinstance(joint_path, FastJointPath) else FastJointPath(joint_path)
+        self.profile = profile
+        self.fprof = FastProfile(profile)
+        self.alpha = self.params["alpha"]
+        self.half_alpha = 0.5 * self.alpha
+        self.policy = self.params["inversion_policy"]
+        self.least = self.policy == "least_violation"
+        self.reset()
+
+    # -- state ------------------------------------------------------------------------------
+    def reset(self) -> None:
+        self.gamma = 1.0
+        self.gamma_hat = math.nan
+        self.inversions: list[tuple[float, float]] = []
+        self.lo = -math.inf
+        self.hi = math.inf
+        self.inverted = False
+        self.u = 0.0
+        self.x_opt = math.nan
+        self.qp_status = ""
+        self.beta1 = np.zeros(self.model.nv)
+        self.beta2 = np.zeros(self.model.nv)
+
+    def path(self, s: float):
+        """f(s), f'(s), f''(s)."""
+        return self.fpath.eval(s)
+
+    # -- pieces -----------------------------------------------------------------------------
+    def bounds(self, q, dq, dv, f1, f2, sd):
+        """β1, β2 and s̈_min, s̈_max at the measured state; sets ``lo``, ``hi``, ``inverted``."""
+        a0 = f2 * (sd * sd) + dv
+        beta2 = pin.rnea(self.model, self.data, q, dq, a0).copy()
+        beta1 = pin.rnea(self.model, self.data, q, dq, a0 + f1) - beta2
+        lo, hi, stuck = _bounds_vec(beta1, beta2, self.tau_min, self.tau_max)
+        self.beta1 = beta1
+        self.beta2 = beta2
+        self.lo = lo
+        self.hi = hi
+        self.inverted = lo > hi or stuck
+        return lo, hi
+
+    def sat(self, u: float) -> float:
+        if self.least and self.inverted:
+            return least_violation(u, self.beta1, self.beta2, self.tau_min, self.tau_max)
+        return min(max(u, self.lo), self.hi)
+
+    def update_gamma(self, t, s, sd, sd_r, sdd_r, dv) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def step(self, t: float, s: float, sd: float, q, dq, dv, f1, f2) -> float:
+        """s̈ for the current path state (s, ṡ), measured (q, q̇) and Δv; f', f'' at s."""
+        sd_r, sdd_r = self.fprof.eval(s)
+        self.update_gamma(t, s, sd, sd_r, sdd_r, dv)
+        g2 = self.gamma * self.gamma
+        u = g2 * sdd_r + self.half_alpha * (g2 * sd_r * sd_r - sd * sd)
+        self.u = u
+        self.bounds(q, dq, dv, f1, f2, sd)
+        if self.inverted:
+            self.inversions.append((t, s))
+        return self.sat(u)
+
+
+class PVC(ReferenceGenerator):
+    """Path-velocity control, eqs. (12)-(13) (γ ≡ 1)."""
+
+    method = "pvc"
+
+    def update_gamma(self, t, s, sd, sd_r, sdd_r, dv) -> None:
+        pass
+
+
+class AdaptivePVC(ReferenceGenerator):
+    """PVC with adaptive scaling, eq. (14) and the adaptive law (17) (see module docstring)."""
+
+    method = "adaptive"
+
+    def __init__(self, *args, dt: float = 1e-3, **kw) -> None:
+        self.dt = dt
+        super().__init__(*args, **kw)
+        self.k_gamma = self.params["k_gamma"]
+        self.sdot_r_min = self.params["sdot_r_min"]
+        self.gamma_min = self.params["gamma_min"]
+
+    def update_gamma(self, t, s, sd, sd_r, sdd_r, dv) -> None:
+        # One implicit-Euler step of (17) with the current measurement; the result is the γ used
+        # in (14) at this step (same update-then-use order as the OPVC filter).
+        if sd_r < self.sdot_r_min:
+            self.gamma_hat = math.nan
+            return
+        ghat = sd / sd_r
+        self.gamma_hat = ghat
+        g = self.gamma
+        if g * sd_r >= sd and self.k_gamma > 0.0:
+            kd = self.dt * self.k_gamma * ghat
+            g = (g + kd * sd) / (1.0 + kd * sd_r)
+            self.gamma = min(max(g, self.gamma_min), 1.0)
+
+
+class OPVC(ReferenceGenerator):
+    """Optimization-based PVC, QP (33)-(36) solved by the generated C library every step."""
+
+    method = "opvc"
+
+    def __init__(self, robot, joint_path, profile, params=None, tau_min=None, tau_max=None, *,
+                 solver=None, weighting: Callable[[np.ndarray], np.ndarray] | None = None,
+                 critical_regions: Sequence[tuple[float, float]] | None = None,
+                 dt: float = 1e-3) -> None:
+        self.dt = dt
+        super().__init__(robot, joint_path, profile, params, tau_min, tau_max)
+        p = self.params
+        self.N = p["N"]
+        self.delta_s = p["delta_s"]
+        self.k_gamma = p["k_gamma"]
+        self.gamma_min = p["gamma_min"]
+        if weighting is None:
+            weighting = region_weighting(critical_regions or (), p["w_l"], p["w_h"])
+        self.weighting = weighting
+        if solver is None:
+            from .qp_solver import OpvcSolver
+
+            solver = OpvcSolver(self.N)
+        self.solver = solver
+        self._ks = np.arange(self.N) * (self.delta_s / (self.N - 1))
+        self.x_prev = 1.0
+
+    def reset(self) -> None:
+        super().reset()
+        self.x_prev = 1.0
+        self.gamma_hat = 1.0
+
+    def horizon(self, s: float) -> np.ndarray:
+        """s_k = min(s + k Δs/(N−1), 1)."""
+        return np.minimum(s + self._ks, 1.0)
+
+    def qp_data(self, s: float, dv: np.ndarray):
+        """a (N,7), c (N,7), w (N,) of the QP (33)-(35) at the horizon from s."""
+        sk = self.horizon(s)
+        prof = self.profile
+        a = np.asarray(prof.scalable_torque(sk), float)
+        B = np.asarray(prof.mass_matrix(sk), float)
+        c = np.asarray(prof.gravity(sk), float) + B @ dv
+        w = np.asarray(self.weighting(sk), float)
+        return a, c, w
+
+    def update_gamma(self, t, s, sd, sd_r, sdd_r, dv) -> None:
+        a, c, w = self.qp_data(s, dv)
+        x, status = self.solver.solve(a, c, w, self.x_prev, self.tau_min, self.tau_max)
+        x = float(np.asarray(x).reshape(-1)[0]) if np.ndim(x) else float(x)
+        self.qp_status = status
+        if math.isfinite(x):
+            x = min(max(x, 0.0), 1.0)
+        else:
+            x = self.x_prev
+        self.x_opt = x
+        self.x_prev = x
+        ghat = math.sqrt(x)
+        self.gamma_hat = ghat
+        step = self.k_gamma * sd * self.dt
+        if step > 1.0:
+            step = 1.0
+        g = self.gamma + step * (ghat - self.gamma)
+        self.gamma = min(max(g, self.gamma_min), 1.0)
+
+
+_CLASSES = {"pvc": PVC, "adaptive": AdaptivePVC, "opvc": OPVC}
+
+
+def make_generator(method: str, robot, joint_path, profile, params: dict[str, Any] | None = None,
+                   tau_min=None, tau_max=None, **kw) -> ReferenceGenerator:
+    """Build the generator of ``method`` (``pvc``, ``adaptive`` or ``opvc``); validates ``params``."""
+    validate_params(method, params)
+    cls = _CLASSES[method]
+    if method == "pvc":
+        kw.pop("solver", None)
+        kw.pop("weighting", None)
+        kw.pop("critical_regions", None)
+        kw.pop("dt", None)
+    elif method == "adaptive":
+        kw.pop("solver", None)
+        kw.pop("weighting", None)
+        kw.pop("critical_regions", None)
+    return cls(robot, joint_path, profile, params, tau_min, tau_max, **kw)

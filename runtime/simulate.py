@@ -1,0 +1,339 @@
+"""Closed-loop simulation at 1 ms: reference generator → computed torque (18) → DART plant.
+
+One control step i (t = i·dt, dt = 1 ms), from the path state (s, ṡ) and the measured (q, q̇):
+
+1. f, f', f'' at s; q_r = f(s), q̇_r = f' ṡ; Δv = K_q (q_r − q) + D_q (q̇_r − q̇) (the feedback input
+   of (18), independent of s̈, so it is known before s̈ is chosen);
+2. s̈ from the reference generator (:mod:`opvc_runtime.reference`), which sees (s, ṡ), q, q̇ and Δv;
+3. q̈_r = f' s̈ + f'' ṡ², τ from :class:`~opvc_runtime.controller.ComputedTorque` (nominal model);
+4. the plant clips τ to Table I and integrates one step;
+5. (s, ṡ) advance with s̈ held over the step: s⁺ = s + ṡ dt + ½ s̈ dt², ṡ⁺ = ṡ + s̈ dt.
+
+Start: at rest on the path, plant reset to q = f(0), q̇ = 0, (s, ṡ) = (0, 0).
+
+Forward motion (eq. 7): if ṡ⁺ would be negative the reference stops inside the step, at
+s⁺ = s + ṡ²/(2|s̈|), ṡ⁺ = 0.
+
+End criterion (so that T is well defined and no acceleration jump enters the error metrics): the run
+*finishes* on the step at which
+
+* s⁺ >= 1: T = t + τ_f with τ_f ∈ (0, dt] the exact crossing time of s + ṡ τ + ½ s̈ τ² = 1; or
+* the reference comes to rest (ṡ⁺ = 0, as above) within ``end_tol`` (default 1e-5) of the end,
+  1 − s⁺ <= ``end_tol``: T = t + (stopping time within the step). This is the creeping approach:
+  ṡ_r → 0 as s → 1, and when ṡ² approaches ṡ_r² from below ṡ reaches 0 a hair before s = 1, after
+  which (13) would hold it there (u < 0 at ṡ = 0 within 1/α of the end).
+
+Either way s is then clamped to 1 and ṡ to 0 and the loop stops at once: the final sample is the
+plant state after that last step against p(1); no step is ever taken with the clamped state, so the
+jump of ṡ to 0 never reaches the controller.
+
+A run that does not finish within ``t_max`` (default 3·T_nominal + 5 s) ends with status
+``did_not_finish``; so does a stall, detected early: ṡ = 0 for ``stall_time`` (default 0.5 s) of
+consecutive steps away from the end. A non-finite state, torque or s̈ (or a plant
+:class:`~opvc_codegen.errors.SimulationError`) stops the run with status ``diverged``; the message
+names t and s (``raise_on_divergence=True`` raises :class:`SimulationError` instead).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from opvc_codegen.errors import InputShapeError, SimulationError
+
+from .metrics import SimResult
+from .reference import METHODS, make_generator, region_weighting, validate_params
+
+DT = 1e-3
+
+
+@dataclass
+class OfflineData:
+    """Everything the online side needs, computed once before the 1 kHz loop.
+
+    ``weighting(s, w_l, w_h)`` is the vectorised w(s) of eq. (33) (default: w_h inside
+    ``critical_regions``, w_l elsewhere).
+    """
+
+    robot: Any                      # nominal RobotModel (controller, bounds, TOPP)
+    path: Any                       # CartesianPath p(s)
+    joint_path: Any                 # JointPath f(s)
+    profile: Any                    # nominal ToppProfile (Δv = 0)
+    T_nominal: float
+    T_true: float
+    tau_max: np.ndarray
+    tau_min: np.ndarray | None = None
+    critical_regions: Sequence[tuple[float, float]] = ()
+    weighting: Callable[[np.ndarray, float, float], np.ndarray] | None = None
+    mass_scale: float = 1.1
+    payload_kg: float = 0.0
+    payload_com: Sequence[float] = (0.0, 0.0, 0.0)
+    omega0: float = 40.0 * math.pi
+    name: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.tau_max = np.asarray(self.tau_max, float).copy()
+        self.tau_min = -self.tau_max if self.tau_min is None else np.asarray(self.tau_min, float)
+        if self.weighting is None:
+            regions = list(self.critical_regions)
+
+            def weighting(s, w_l, w_h):
+                return region_weighting(regions, w_l, w_h)(s)
+
+            self.weighting = weighting
+
+    @classmethod
+    def from_offline(cls, off, **overrides) -> "OfflineData":
+        """From :class:`opvc_codegen.pipeline.OfflineResult` (scenario settings included)."""
+        sc = off.scenario
+        kw = dict(
+            robot=off.robot,
+            path=off.path,
+            joint_path=off.joint_path,
+            profile=off.profile,
+            T_nominal=float(off.T_nominal),
+            T_true=float(off.T_true),
+            tau_max=np.asarray(off.robot.limits.tau_max, float),
+            critical_regions=list(off.critical_regions),
+            weighting=off.weighting,
+            mass_scale=float(sc.mass_scale),
+            payload_kg=float(sc.payload_kg),
+            payload_com=tuple(float(x) for x in sc.payload_com),
+            omega0=float(sc.omega0),
+            name=str(sc.name),
+        )
+        kw.update(overrides)
+        return cls(**kw)
+
+
+def scenario_params(scenario, method: str) -> dict[str, Any]:
+    """The parameters of ``method`` that a :class:`~opvc_codegen.scenario.Scenario` sets."""
+    p: dict[str, Any] = {"alpha": scenario.alpha, "inversion_policy": scenario.inversion_policy}
+    if method == "adaptive":
+        p["k_gamma"] = scenario.adaptive_k_gamma
+    elif method == "opvc":
+        o = scenario.opvc
+        p.update(k_gamma=o.k_gamma, w_h=o.w_high, w_l=o.w_low, delta_s=o.delta_s, N=o.N)
+    return p
+
+
+def make_plant(offline: OfflineData, mass_scale: float | None = None):
+    from .plant import PandaPlant
+
+    return PandaPlant(
+        mass_scale=offline.mass_scale if mass_scale is None else mass_scale,
+        payload_kg=offline.payload_kg,
+        payload_com=np.asarray(offline.payload_com, float),
+        tau_max=offline.tau_max,
+    )
+
+
+def _crossing_time(s: float, sd: float, sdd: float, dt: float) -> float:
+    """Smallest τ in (0, dt] with s + sd τ + ½ sdd τ² = 1 (exists when the step passes 1)."""
+    rem = 1.0 - s
+    if rem <= 0.0:
+        return 0.0
+    if abs(sdd) < 1e-12:
+        return min(rem / sd, dt) if sd > 0 else dt
+    disc = sd * sd + 2.0 * sdd * rem
+    if disc < 0.0:
+        return dt
+    # numerically stable root of ½ sdd τ² + sd τ − rem = 0
+    tau = 2.0 * rem / (sd + math.sqrt(disc))
+    return min(max(tau, 0.0), dt)
+
+
+def simulate(
+    offline: OfflineData,
+    method: str,
+    params: dict[str, Any] | None = None,
+    *,
+    label: str | None = None,
+    plant=None,
+    mass_scale: float | None = None,
+    solver=None,
+    t_max: float | None = None,
+    stall_time: float = 0.5,
+    end_tol: float = 1e-5,
+    raise_on_divergence: bool = False,
+    dt: float = DT,
+) -> SimResult:
+    """Run one closed-loop simulation; see the module docstring for the exact semantics.
+
+    ``params`` overrides the method's defaults (:data:`opvc_runtime.reference.DEFAULT_PARAMS`);
+    ``plant`` may be an existing :class:`~opvc_runtime.plant.PandaPlant` to reuse (it is reset);
+    ``mass_scale`` overrides the offline data's plant mass scale when a new plant is built.
+    """
+    from .controller import ComputedTorque
+
+    params = validate_params(method, params)
+    if method not in METHODS:  # pragma: no cover - validate_params raises first
+        raise AssertionError(method)
+    robot = offline.robot
+    tau_min = np.asarray(offline.tau_min, float)
+    tau_max = np.asarray(offline.tau_max, float)
+    kw: dict[str, Any] = {}
+    if method == "opvc":
+        w_l, w_h = params["w_l"], params["w_h"]
+        wfun = offline.weighting
+        kw["weighting"] = lambda s_arr: wfun(s_arr, w_l, w_h)
+        if solver is not None:
+            kw["solver"] = solver
+    if method in ("adaptive", "opvc"):
+        kw["dt"] = dt
+    gen = make_generator(method, robot, offline.joint_path, offline.profile, params,
+                         tau_min=tau_min, tau_max=tau_max, **kw)
+    ctrl = ComputedTorque(robot, offline.omega0)
+    kp = ctrl.kp
+    kd = ctrl.kd
+    if plant is None:
+        plant = make_plant(offline, mass_scale)
+    if t_max is None:
+        t_max = 3.0 * float(offline.T_nominal) + 5.0
+    n_max = int(math.ceil(t_max / dt))
+    n_stall = max(1, int(round(stall_time / dt)))
+    nj = tau_max.shape[0]
+
+    # ---- preallocated traces (n_max steps + final sample)
+    m = n_max + 1
+    T_t = np.zeros(m); T_s = np.zeros(m); T_sd = np.zeros(m); T_sdd = np.zeros(m)  # noqa: E702
+    T_u = np.zeros(m); T_g = np.ones(m); T_gh = np.full(m, np.nan)  # noqa: E702
+    T_x = np.full(m, np.nan); T_qs = np.full(m, -1, np.int8)  # noqa: E702
+    T_lo = np.full(m, np.nan); T_hi = np.full(m, np.nan)  # noqa: E702
+    T_inv = np.zeros(m, bool); T_sat = np.zeros(m, bool)  # noqa: E702
+    T_tau = np.zeros((m, nj)); T_tap = np.zeros((m, nj)); T_q = np.zeros((m, nj))  # noqa: E702
+    T_tip = np.zeros((m, 3))
+    qs_code = {"optimal": 0, "infeasible": 1, "invalid_input": 2}
+
+    s = 0.0
+    sd = 0.0
+    f0, _, _ = gen.path(0.0)
+    plant.reset(np.asarray(f0, float).copy())
+    q = plant.q
+    dq = plant.dq
+    status = "did_not_finish"
+    message = f"did not reach s = 1 within t_max = {t_max:.2f} s"
+    T = None
+    zero_run = 0
+    i = 0
+    n = 0  # samples written
+    wall0 = time.perf_counter()
+    try:
+        for i in range(n_max):
+            t = i * dt
+            f, f1, f2 = gen.path(s)
+            dq_r = f1 * sd
+            dv = kp * (f - q) + kd * (dq_r - dq)
+            sdd = gen.step(t, s, sd, q, dq, dv, f1, f2)
+            if not math.isfinite(sdd):
+                raise SimulationError(f"non-finite path acceleration s̈ = {sdd}")
+            ddq_r = f1 * sdd + f2 * (sd * sd)
+            tau, _ = ctrl.torque(q, dq, f, dq_r, ddq_r)
+            T_t[i] = t; T_s[i] = s; T_sd[i] = sd; T_sdd[i] = sdd; T_u[i] = gen.u  # noqa: E702
+            T_g[i] = gen.gamma; T_gh[i] = gen.gamma_hat; T_x[i] = gen.x_opt  # noqa: E702
+            if gen.qp_status:
+                T_qs[i] = qs_code.get(gen.qp_status, 3)
+            T_lo[i] = gen.lo; T_hi[i] = gen.hi; T_inv[i] = gen.inverted  # noqa: E702
+            T_tau[i] = tau; T_q[i] = q  # noqa: E702
+            T_tip[i] = plant.tip_position()
+            n = i + 1
+            T_sat[i] = plant.step(tau)
+            T_tap[i] = plant.tau_applied
+            q = plant.q
+            dq = plant.dq
+            # ---- integrate the path state
+            sd_new = sd + sdd * dt
+            if sd_new < 0.0:
+                t_stop = sd / -sdd  # in [0, dt)
+                s_new = s + 0.5 * sd * t_stop
+                sd_new = 0.0
+            else:
+                t_stop = dt
+                s_new = s + sd * dt + 0.5 * sdd * dt * dt
+            if s_new >= 1.0:
+                T = t + _crossing_time(s, sd, sdd, dt)
+                status, message = "finished", "reached s = 1"
+                s, sd = 1.0, 0.0
+                break
+            if sd_new == 0.0 and 1.0 - s_new <= end_tol:
+                T = t + t_stop
+                status = "finished"
+                message = f"came to rest {1.0 - s_new:.2e} before s = 1 (within end_tol)"
+                s, sd = 1.0, 0.0
+                break
+            if not (math.isfinite(s_new) and math.isfinite(sd_new)):
+                raise SimulationError(f"non-finite path state s = {s_new}, ṡ = {sd_new}")
+            s, sd = s_new, sd_new
+            if sd == 0.0:
+                zero_run += 1
+                if zero_run >= n_stall:
+                    message = (f"stalled: ṡ = 0 for {stall_time:.2f} s at s = {s:.4f} "
+                               f"(t = {t + dt:.3f} s)")
+                    break
+            else:
+                zero_run = 0
+        # final sample: state after the last step
+        T_t[n] = T if T is not None else n * dt
+        T_s[n] = s; T_sd[n] = sd  # noqa: E702
+        T_sdd[n] = T_sdd[n - 1]; T_u[n] = T_u[n - 1]; T_g[n] = gen.gamma  # noqa: E702
+        T_gh[n] = T_gh[n - 1]; T_x[n] = T_x[n - 1]; T_qs[n] = T_qs[n - 1]  # noqa: E702
+        T_lo[n] = T_lo[n - 1]; T_hi[n] = T_hi[n - 1]; T_inv[n] = T_inv[n - 1]  # noqa: E702
+        T_tau[n] = T_tau[n - 1]; T_tap[n] = T_tap[n - 1]; T_sat[n] = T_sat[n - 1]  # noqa: E702
+        T_q[n] = q
+        T_tip[n] = plant.tip_position()
+        n += 1
+    except (SimulationError, InputShapeError, FloatingPointError) as exc:
+        t_fail = i * dt
+        status = "diverged"
+        message = f"diverged at t = {t_fail:.3f} s, s = {s:.4f}: {exc}"
+        if raise_on_divergence:
+            raise SimulationError(message) from exc
+        T = None  # the n samples written so far are complete and finite
+    wall = time.perf_counter() - wall0
+
+    sl = slice(0, n)
+    s_tr = T_s[sl].copy()
+    tip = T_tip[sl].copy()
+    if n:
+        p_ref = np.asarray(offline.path.p(s_tr), float).reshape(n, 3)
+        err = np.linalg.norm(tip - p_ref, axis=1)
+    else:
+        p_ref = np.zeros((0, 3))
+        err = np.zeros(0)
+    if status == "diverged":
+        ok = np.isfinite(err)
+        err = err[ok] if not ok.all() else err
+    return SimResult(
+        label=label or method,
+        method=method,
+        params=params,
+        status=status,
+        message=message,
+        T=T,
+        T_nominal=float(offline.T_nominal),
+        T_true=float(offline.T_true),
+        wall_time_s=wall,
+        inversions=list(gen.inversions),
+        saturated_steps=int(plant.saturated_steps),
+        t=T_t[sl].copy(), s=s_tr, sd=T_sd[sl].copy(), sdd=T_sdd[sl].copy(), u=T_u[sl].copy(),
+        gamma=T_g[sl].copy(), gamma_hat=T_gh[sl].copy(), x_opt=T_x[sl].copy(),
+        qp_status=T_qs[sl].copy(), lo=T_lo[sl].copy(), hi=T_hi[sl].copy(),
+        inverted=T_inv[sl].copy(), tau_cmd=T_tau[sl].copy(), tau_applied=T_tap[sl].copy(),
+        saturated=T_sat[sl].copy(), q=T_q[sl].copy(), tip=tip, p_ref=p_ref, tip_error=err,
+        tau_max=tau_max.copy(),
+        extra={"steps": int(plant.steps)},
+    )
+
+
+def build_offline(scenario="cylinder", **overrides) -> OfflineData:
+    """Run the offline pipeline of a scenario (name, TOML path or Scenario) → :class:`OfflineData`."""
+    from opvc_codegen.pipeline import run_offline
+    from opvc_codegen.scenario import Scenario, load_scenario
+
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    return OfflineData.from_offline(run_offline(sc), **overrides)

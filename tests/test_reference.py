@@ -1,0 +1,271 @@
+"""Reference generators: parameter validation, online bounds (6), inversion policies, adaptive law,
+fast path evaluation. Uses the real pinocchio model, JointPath, ToppProfile and controller."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from opvc_codegen.errors import OpvcError, ScenarioError
+from opvc_codegen.joint_path import JointPath
+from opvc_codegen.model import load_panda
+from opvc_codegen.topp import ToppProfile
+from opvc_runtime import reference as ref
+from opvc_runtime.controller import ComputedTorque
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_panda("cylindrical")
+
+
+def _joint_path(n_nodes: int = 41) -> JointPath:
+    s = np.linspace(0.0, 1.0, n_nodes)
+    q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8])
+    amp = np.array([0.8, 0.4, 0.5, 0.5, 0.9, 0.6, 1.0])
+    w = 2 * np.pi * np.array([1.0, 1.5, 0.5, 1.0, 2.0, 1.0, 0.7])
+    q = q0 + amp * np.sin(np.outer(s, w))
+    dq = amp * w * np.cos(np.outer(s, w))
+    ddq = -amp * w**2 * np.sin(np.outer(s, w))
+    return JointPath(s=s, q=q, dq=dq, ddq=ddq)
+
+
+def _profile(K: int = 100) -> ToppProfile:
+    s = np.linspace(0.0, 1.0, K + 1)
+    b = 0.04 * np.sin(np.pi * s) ** 2
+    b[0] = b[-1] = 0.0
+    a = 0.5 * np.diff(b) / np.diff(s)
+    return ToppProfile(s=s, b=b, a=a, T=float("nan"), solve_time_s=0.0, status="test")
+
+
+# ---------------------------------------------------------------------------- validation
+@pytest.mark.parametrize(
+    "method,params,match",
+    [
+        ("mpc", {}, "unknown method"),
+        ("pvc", {"inversion_policy": "clip"}, "unknown inversion policy"),
+        ("opvc", {"N": 1}, "N must be >= 2"),
+        ("opvc", {"N": 2.5}, "N must be an integer"),
+        ("opvc", {"delta_s": 0.0}, "delta_s"),
+        ("opvc", {"delta_s": -0.1}, "delta_s"),
+        ("opvc", {"delta_s": 1.5}, "delta_s"),
+        ("opvc", {"k_gamma": -1.0}, "k_gamma"),
+        ("adaptive", {"k_gamma": -0.5}, "k_gamma"),
+        ("opvc", {"w_h": -1.0}, "w_h"),
+        ("opvc", {"w_low": -1.0}, "w_l"),
+        ("pvc", {"alpha": 0.0}, "alpha"),
+        ("adaptive", {"alpha": -3.0}, "alpha"),
+        ("opvc", {"alpha": float("nan")}, "alpha"),
+        ("pvc", {"k_gamma": 3.0}, "unknown parameter"),
+        ("opvc", {"w_high": 1.0, "w_h": 2.0}, "not both"),
+    ],
+)
+def test_parameter_validation(method, params, match):
+    with pytest.raises(ScenarioError, match=match) as exc:
+        ref.validate_params(method, params)
+    assert isinstance(exc.value, (OpvcError, ValueError))
+
+
+def test_defaults_and_aliases():
+    p = ref.validate_params("opvc", {"w_high": 5e3, "w_low": 100, "N": 10.0})
+    assert p["w_h"] == 5e3 and p["w_l"] == 100 and p["N"] == 10 and isinstance(p["N"], int)
+    assert p["alpha"] == 100.0 and p["k_gamma"] == 200.0 and p["delta_s"] == 0.04
+    assert ref.validate_params("adaptive")["k_gamma"] == 5.0
+    assert ref.validate_params("pvc")["inversion_policy"] == "saturate"
+
+
+def test_make_generator_rejects_bad_method(robot):
+    with pytest.raises(ScenarioError):
+        ref.make_generator("nope", robot, _joint_path(), _profile())
+
+
+# ---------------------------------------------------------------------------- fast evaluators
+def test_fast_joint_path_matches_joint_path():
+    jp = _joint_path()
+    fast = ref.FastJointPath(jp)
+    for s in np.concatenate([np.linspace(0, 1, 97), jp.s, [0.0, 1.0, 1e-9, 1 - 1e-9]]):
+        f, f1, f2 = jp.eval(float(s))
+        g, g1, g2 = fast.eval(float(s))
+        assert np.allclose(f, g, atol=1e-12) and np.allclose(f1, g1, atol=1e-10)
+        assert np.allclose(f2, g2, atol=1e-8 * max(1, np.abs(f2).max()))
+
+
+def test_fast_profile_matches_profile():
+    prof = _profile()
+    fast = ref.FastProfile(prof)
+    for s in np.linspace(0, 1, 333):
+        sd, sdd = fast.eval(float(s))
+        assert sd == pytest.approx(float(prof.s_dot(s)), abs=1e-12)
+        assert sdd == pytest.approx(float(prof.s_ddot(s)), abs=1e-12)
+
+
+# ---------------------------------------------------------------------------- bounds (6)
+def _random_state(rng, jp):
+    s = float(rng.uniform(0.05, 0.95))
+    f, f1, f2 = jp.eval(s)
+    q = f + rng.normal(0, 0.01, 7)
+    dq = rng.normal(0, 0.5, 7)
+    dv = rng.normal(0, 20.0, 7)
+    sd = float(rng.uniform(0.0, 0.6))
+    return s, q, dq, dv, f1, f2, sd
+
+
+def test_online_bounds_match_brute_force(robot):
+    """s̈_min/s̈_max equal the extreme s̈ for which the real controller's torque is in the limits."""
+    jp = _joint_path()
+    gen = ref.make_generator("pvc", robot, jp, _profile())
+    ctrl = ComputedTorque(robot)
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(40):
+        s, q, dq, dv, f1, f2, sd = _random_state(rng, jp)
+        lo, hi = gen.bounds(q, dq, dv, f1, f2, sd)
+        # reference q_r, q̇_r reproducing this Δv exactly: q_r = q + dv/kp, q̇_r = q̇
+        q_r = q + dv / ctrl.kp
+        dq_r = dq.copy()
+
+        def tau_at(x):
+            return ctrl.torque(q, dq, q_r, dq_r, f1 * x + f2 * sd * sd)[0]
+
+        # β1 s̈ + β2 is the controller's torque
+        for x in (-3.0, 0.0, 2.0):
+            assert np.allclose(gen.beta1 * x + gen.beta2, tau_at(x), atol=1e-9)
+        grid = np.linspace(-200, 200, 40001)
+        taus = gen.beta1[None, :] * grid[:, None] + gen.beta2[None, :]
+        ok = np.all((taus >= robot.limits.tau_min - 1e-12) & (taus <= robot.limits.tau_max + 1e-12),
+                    axis=1)
+        if lo > hi:
+            assert gen.inverted and not ok.any()
+            continue
+        if not (-190 < lo and hi < 190):
+            continue
+        checked += 1
+        step = grid[1] - grid[0]
+        assert grid[ok].min() == pytest.approx(lo, abs=step)
+        assert grid[ok].max() == pytest.approx(hi, abs=step)
+        # the chosen s̈ (saturate policy) keeps the real controller torque within the limits
+        for u in (lo - 5.0, 0.5 * (lo + hi), hi + 5.0):
+            gen.u = u
+            x = gen.sat(u)
+            assert lo - 1e-12 <= x <= hi + 1e-12
+            tau = tau_at(x)
+            assert np.all(tau <= robot.limits.tau_max + 1e-9)
+            assert np.all(tau >= robot.limits.tau_min - 1e-9)
+    assert checked >= 10
+
+
+def test_saturate_is_literal_clamp_lower_then_upper():
+    assert ref.saturate(5.0, 1.0, 2.0) == 2.0
+    assert ref.saturate(-5.0, 1.0, 2.0) == 1.0
+    assert ref.saturate(1.5, 1.0, 2.0) == 1.5
+    # inverted bounds (lo > hi): min(max(u, lo), hi) = hi whatever u is
+    for u in (-10.0, 2.5, 10.0):
+        assert ref.saturate(u, 3.0, 2.0) == 2.0
+
+
+# ---------------------------------------------------------------------------- least violation
+def _inverted_case(rng):
+    while True:
+        b1 = rng.normal(0, 5.0, 7)
+        b2 = rng.normal(0, 40.0, 7)
+        tmax = np.array([54.0, 54, 54, 54, 12, 12, 12])
+        lo, hi = ref.sddot_bounds(b1, b2, -tmax, tmax)
+        if lo > hi:
+            return b1, b2, -tmax, tmax
+
+
+def test_least_violation_is_exact_minimax():
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        b1, b2, tmin, tmax = _inverted_case(rng)
+        lo, hi = ref.sddot_bounds(b1, b2, tmin, tmax)
+        x = ref.least_violation(0.0, b1, b2, tmin, tmax)
+        v = ref.max_violation(x, b1, b2, tmin, tmax)
+        # dense grid around the bounds
+        span = max(abs(lo), abs(hi), 1.0) * 4
+        grid = np.linspace(-span, span, 400001)
+        vg = ref.max_violation(grid, b1, b2, tmin, tmax)
+        assert v <= vg.min() + 1e-9
+        slope = np.abs(b1).max()
+        assert v >= vg.min() - slope * (grid[1] - grid[0])
+        assert v > 0  # inverted: no s̈ satisfies every limit
+
+
+def test_least_violation_equals_saturate_when_feasible():
+    rng = np.random.default_rng(5)
+    n = 0
+    while n < 20:
+        b1 = rng.normal(0, 5.0, 7)
+        b2 = rng.normal(0, 3.0, 7)
+        tmax = np.full(7, 54.0)
+        lo, hi = ref.sddot_bounds(b1, b2, -tmax, tmax)
+        if lo > hi:
+            continue
+        n += 1
+        for u in (lo - 1, 0.5 * (lo + hi), hi + 1):
+            assert ref.least_violation(u, b1, b2, -tmax, tmax) == pytest.approx(ref.saturate(u, lo, hi))
+
+
+def test_least_violation_policy_used_only_when_inverted(robot):
+    jp = _joint_path()
+    gen = ref.make_generator("pvc", robot, jp, _profile(), {"inversion_policy": "least_violation"})
+    gen.beta1, gen.beta2 = _inverted_case(np.random.default_rng(2))[:2]
+    gen.lo, gen.hi = ref.sddot_bounds(gen.beta1, gen.beta2, gen.tau_min, gen.tau_max)
+    gen.inverted = True
+    x = gen.sat(0.0)
+    assert x == pytest.approx(ref.least_violation(0.0, gen.beta1, gen.beta2, gen.tau_min, gen.tau_max))
+    assert x != ref.saturate(0.0, gen.lo, gen.hi)
+
+
+# ---------------------------------------------------------------------------- adaptive law (17)
+def test_adaptive_law_sign_and_fixed_point(robot):
+    gen = ref.make_generator("adaptive", robot, _joint_path(), _profile(), {"k_gamma": 50.0})
+    # lagging: γ ṡ_r >= ṡ → γ decreases, towards ṡ/ṡ_r, never below it
+    gen.gamma = 1.0
+    gamma_traj = []
+    for _ in range(2000):
+        gen.update_gamma(0.0, 0.5, 0.1, 0.2, 0.0, None)
+        gamma_traj.append(gen.gamma)
+    g = np.array(gamma_traj)
+    assert np.all(np.diff(g) <= 0) and g[0] < 1.0
+    assert g[-1] == pytest.approx(0.5, abs=1e-3) and g.min() >= 0.5 - 1e-12
+    assert gen.gamma_hat == pytest.approx(0.5)
+    # leading: γ ṡ_r < ṡ → no change (17 second case)
+    gen.gamma = 0.6
+    gen.update_gamma(0.0, 0.5, 0.15, 0.2, 0.0, None)
+    assert gen.gamma == 0.6
+    # ṡ_r ≈ 0 → γ̂ undefined, no adaptation
+    gen.update_gamma(0.0, 0.0, 0.0, 1e-6, 0.0, None)
+    assert gen.gamma == 0.6 and math.isnan(gen.gamma_hat)
+
+
+def test_adaptive_gamma_floor_and_zero_gain(robot):
+    gen = ref.make_generator("adaptive", robot, _joint_path(), _profile(),
+                             {"k_gamma": 1e9, "gamma_min": 0.05})
+    gen.gamma = 1.0
+    gen.update_gamma(0.0, 0.5, 0.0, 0.2, 0.0, None)  # ṡ = 0: γ̂ = 0, so γ̇ = 0 in (17)
+    assert gen.gamma == 1.0
+    gen.update_gamma(0.0, 0.5, 0.001, 0.2, 0.0, None)  # fixed point ṡ/ṡ_r = 0.005 → floor
+    assert gen.gamma == 0.05
+    gen0 = ref.make_generator("adaptive", robot, _joint_path(), _profile(), {"k_gamma": 0.0})
+    gen0.update_gamma(0.0, 0.5, 0.01, 0.2, 0.0, None)
+    assert gen0.gamma == 1.0
+
+
+def test_generators_step_interface(robot):
+    """step() returns s̈ = sat(u) with u of (13)/(14) and records inversions with (t, s)."""
+    jp = _joint_path()
+    prof = _profile()
+    for method in ("pvc", "adaptive"):
+        gen = ref.make_generator(method, robot, jp, prof)
+        s, sd = 0.4, 0.15
+        f, f1, f2 = gen.path(s)
+        x = gen.step(0.123, s, sd, f, f1 * sd, np.zeros(7), f1, f2)
+        sd_r, sdd_r = ref.FastProfile(prof).eval(s)
+        g2 = gen.gamma**2  # γ used at this step (updated first, then used)
+        assert gen.u == pytest.approx(g2 * sdd_r + 50.0 * (g2 * sd_r**2 - sd**2))
+        assert x == pytest.approx(ref.saturate(gen.u, gen.lo, gen.hi))
+        if gen.inverted:
+            assert gen.inversions[-1] == (0.123, s)
