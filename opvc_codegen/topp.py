@@ -251,6 +251,9 @@ IPOPT_OPTIONS: dict[str, Any] = {
     "ipopt.max_iter": 500,
     "ipopt.mu_strategy": "monotone",  # adaptive costs ~1.5x more here (extra solves per iteration)
     "ipopt.linear_solver": "mumps",
+    # keep the interior b_k strictly positive (fraction-to-boundary rule): √b_k in the objective
+    # is then always evaluated at b_k > 0; IPOPT's default relaxes bounds by 1e-8.
+    "ipopt.bound_relax_factor": 0.0,
 }
 
 
@@ -429,12 +432,29 @@ class ToppProfile:
 # --------------------------------------------------------------------------------------------
 
 
-def check_feasibility(robot, joint_path, grid: ToppGrid | None = None, K: int = 1000) -> None:
+def _gravity_message(G, s_all, lim, idx) -> str | None:
+    """Message naming the worst static-gravity violation among rows ``idx`` (all if None)."""
+    idx = np.arange(G.shape[0]) if idx is None else idx
+    over = np.maximum(G[idx] - lim.tau_max, lim.tau_min - G[idx])
+    k_local, j = np.unravel_index(np.argmax(over), over.shape)
+    if over[k_local, j] <= 0:
+        return None
+    i = idx[k_local]
+    return (f"TOPP infeasible: gravity torque of joint {j + 1} is {G[i, j]:.1f} N·m, beyond the "
+            f"limit ±{lim.tau_max[j]:.3g} N·m at s={s_all[i]:.3f}; raise the torque limits or "
+            f"move the path")
+
+
+def check_feasibility(robot, joint_path, grid: ToppGrid | None = None,
+                      K: int = 1000) -> str | None:
     """Cheap infeasibility detection before the solve; raises :class:`ToppInfeasibleError`.
 
     At every midpoint (and at both ends) some (s̈, ṡ² ≥ 0) must satisfy the torque limits — an
     exact 2-variable LP (:func:`opvc_codegen.mvc.mvc_b`). The error names the joint and s, with
-    the static gravity torque when that is what fails. |G_j| < τmax_j everywhere is sufficient.
+    the static gravity torque when that is what fails. |G_j| < τmax_j everywhere is sufficient
+    (b ≈ 0 is then feasible everywhere). If every point passes but static gravity exceeds a limit
+    somewhere (the path could only be crossed at speed), the gravity message is returned (not
+    raised) so that :func:`solve_topp` can name it if the solver then fails.
     """
     from .mvc import mvc_b  # local import: mvc imports this module's types
 
@@ -449,17 +469,11 @@ def check_feasibility(robot, joint_path, grid: ToppGrid | None = None, K: int = 
     bmax = mvc_b(G1, G2, G, lim.tau_min, lim.tau_max)
     bad = ~(bmax >= 0)
     if not np.any(bad):
-        return
-    idx = np.flatnonzero(bad)
-    over = np.maximum(G[idx] - lim.tau_max, lim.tau_min - G[idx])  # gravity excess per joint
-    k_local, j = np.unravel_index(np.argmax(over), over.shape)
-    i = idx[k_local]
-    if over[k_local, j] > 0:
-        raise ToppInfeasibleError(
-            f"TOPP infeasible: gravity torque of joint {j + 1} is {G[i, j]:.1f} N·m, beyond the "
-            f"limit ±{lim.tau_max[j]:.3g} N·m at s={s_all[i]:.3f}; raise the torque limits or "
-            f"move the path"
-        )
+        return _gravity_message(G, s_all, lim, None)
+    msg = _gravity_message(G, s_all, lim, np.flatnonzero(bad))
+    if msg is not None:
+        raise ToppInfeasibleError(msg)
+    i = int(np.flatnonzero(bad)[0])
     raise ToppInfeasibleError(
         f"TOPP infeasible: no path acceleration satisfies the torque limits at s={s_all[i]:.3f} "
         f"(joints cannot hold the path at any speed); raise the torque limits or move the path"
@@ -499,8 +513,7 @@ def solve_topp(robot, joint_path, K: int = 1000, check: bool = True,
     K = _check_K(K)
     t0 = time.perf_counter()
     grid = make_grid(robot, joint_path, K)
-    if check:
-        check_feasibility(robot, joint_path, grid)
+    gravity_msg = check_feasibility(robot, joint_path, grid) if check else None
     nlp = topp_nlp(K, grid.n)
     solver = _ipopt_solver(K, grid.n)
     p = pack_parameters(grid)
@@ -516,6 +529,8 @@ def solve_topp(robot, joint_path, K: int = 1000, check: bool = True,
     g = np.asarray(sol["g"]).ravel()
     viol = np.maximum(np.maximum(nlp.lbg - g, g - nlp.ubg), 0.0)
     if status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level") or viol.max() > tol_violation:
+        if gravity_msg is not None:
+            raise ToppInfeasibleError(gravity_msg)
         i = int(np.argmax(viol))
         k = i // nlp.n_g_per_stage
         raise ToppInfeasibleError(

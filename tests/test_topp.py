@@ -1,0 +1,215 @@
+"""Convex TOPP (23)-(27): constraints, boundary conditions, timing law, parametric NLP, toppra."""
+
+import time
+
+import casadi as ca
+import numpy as np
+import pytest
+import toppra
+import toppra.algorithm
+import toppra.constraint
+from toppra.interpolator import AbstractGeometricPath
+
+from opvc_codegen import topp
+from opvc_codegen.errors import ScenarioError, ToppInfeasibleError
+from opvc_codegen.joint_path import JointPath
+from opvc_codegen.model import Limits, RobotModel, load_panda
+
+toppra.setup_logging("WARNING")
+
+Q0 = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8])
+Q1 = np.array([1.0, 0.3, 0.5, -1.2, 0.4, 2.2, 0.0])
+# tight torque limits so that torque (not only kinematics) binds on the synthetic path
+TIGHT = np.array([54.0, 40.0, 20.0, 30.0, 5.0, 5.0, 5.0])
+
+
+def synthetic_path(q0=Q0, q1=Q1, m=401, wiggle=0.2):
+    """q(s) = q0 + (q1 − q0)(3s² − 2s³) + wiggle·sin(πs) with exact f', f''."""
+    s = np.linspace(0.0, 1.0, m)
+    phi, dphi, ddphi = 3 * s**2 - 2 * s**3, 6 * s - 6 * s**2, 6 - 12 * s
+    d = q1 - q0
+    one = np.ones_like(d)
+    q = q0 + np.outer(phi, d) + wiggle * np.outer(np.sin(np.pi * s), one)
+    dq = np.outer(dphi, d) + wiggle * np.pi * np.outer(np.cos(np.pi * s), one)
+    ddq = np.outer(ddphi, d) - wiggle * np.pi**2 * np.outer(np.sin(np.pi * s), one)
+    return JointPath(s, q, dq, ddq)
+
+
+def with_limits(robot, tau_max):
+    return RobotModel(model=robot.model.copy(), limits=Limits(tau_max=np.asarray(tau_max, float)),
+                      mass_scale=robot.mass_scale)
+
+
+class ToppraPath(AbstractGeometricPath):
+    """Our JointPath as a toppra geometric path (same quintic Hermite f, f', f'')."""
+
+    def __init__(self, jp):
+        self.jp = jp
+
+    def __call__(self, ss, order=0):
+        return self.jp.eval(ss)[order]
+
+    @property
+    def dof(self):
+        return self.jp.n_joints
+
+    @property
+    def path_interval(self):
+        return np.array([self.jp.s[0], self.jp.s[-1]])
+
+
+def toppra_T(robot, jp, K, scheme=toppra.constraint.DiscretizationType.Collocation):
+    """Traversal time of toppra (same limits, K intervals) and its wall time."""
+    lim = robot.limits
+    t0 = time.perf_counter()
+    cs = [
+        toppra.constraint.JointVelocityConstraint(lim.dq_max),
+        toppra.constraint.JointAccelerationConstraint(lim.ddq_max, discretization_scheme=scheme),
+        toppra.constraint.JointTorqueConstraint(
+            lambda q, v, a: robot.rnea(q, v, a), np.column_stack([lim.tau_min, lim.tau_max]),
+            np.zeros(7), discretization_scheme=scheme),
+    ]
+    grid = np.linspace(jp.s[0], jp.s[-1], K + 1)
+    inst = toppra.algorithm.TOPPRA(cs, ToppraPath(jp), gridpoints=grid, solver_wrapper="seidel")
+    _, sd, _ = inst.compute_parameterization(0, 0)
+    assert sd is not None, "toppra failed"
+    T = float(np.sum(2 * np.diff(grid) / (sd[:-1] + sd[1:])))
+    return T, time.perf_counter() - t0
+
+
+@pytest.fixture(scope="module")
+def setup():
+    robot = with_limits(load_panda(), TIGHT)
+    jp = synthetic_path()
+    prof = topp.solve_topp(robot, jp, K=1000)
+    return robot, jp, prof
+
+
+def check_profile(prof, robot, jp, tol=1e-6):
+    v = prof.constraint_violation(robot, jp)
+    assert v["torque"] <= tol and v["acceleration"] <= tol and v["velocity"] <= tol, v
+    assert prof.b[0] == 0.0 and prof.b[-1] == 0.0
+    assert np.all(prof.b[1:-1] > 0)
+    # b_{k+1} - b_k = 2 a_k Δs
+    np.testing.assert_allclose(np.diff(prof.b), 2 * prof.a * np.diff(prof.s), atol=1e-12)
+    # T consistent with t(s): t(1) = T, t increasing, and T = ∫ ds/ṡ (fine quadrature)
+    assert prof.t(prof.s[-1]) == pytest.approx(prof.T, rel=1e-12)
+    tn = prof.t(prof.s)
+    assert tn[0] == 0.0 and np.all(np.diff(tn) > 0)
+    sm = np.linspace(prof.s[0], prof.s[-1], 200001)[1:-1]
+    quad = np.trapezoid(1.0 / prof.s_dot(sm[1:-1]), sm[1:-1])
+    assert quad == pytest.approx(prof.T, rel=2e-2)  # endpoint singularities left out
+    # inverse timing law
+    tt = np.linspace(0, prof.T, 57)
+    np.testing.assert_allclose(prof.t(prof.s_of_t(tt)), tt, atol=1e-9)
+
+
+def test_synthetic_profile_feasible_and_consistent(setup):
+    robot, jp, prof = setup
+    assert prof.status == "Solve_Succeeded"
+    check_profile(prof, robot, jp)
+    # torque actually binds somewhere (otherwise the torque rows are not exercised)
+    _, tau = prof.torque_on()
+    ratio = np.max(np.maximum(tau / robot.limits.tau_max, tau / robot.limits.tau_min), axis=1)
+    assert ratio.max() > 1 - 1e-6
+
+
+def test_matches_toppra(setup):
+    robot, jp, prof = setup
+    T_col, _ = toppra_T(robot, jp, 1000)
+    T_int, _ = toppra_T(robot, jp, 1000, toppra.constraint.DiscretizationType.Interpolation)
+    T_fine, _ = toppra_T(robot, jp, 4000)
+    # toppra's first-order schemes bracket our midpoint scheme at equal K, and refined toppra
+    # agrees with ours at K = 1000 within 0.1 %
+    assert T_col <= prof.T <= T_int
+    assert prof.T == pytest.approx(T_fine, rel=1e-3)
+    assert prof.T == pytest.approx(0.5 * (T_col + T_int), rel=1e-3)
+
+
+def test_deterministic(setup):
+    robot, jp, prof = setup
+    again = topp.solve_topp(robot, jp, K=1000)
+    np.testing.assert_array_equal(again.b, prof.b)
+    assert again.T == prof.T
+
+
+def test_queries_tables(setup):
+    robot, jp, prof = setup
+    s = np.linspace(0, 1, 333)
+    _, tau = prof.torque_on(robot, jp, s)
+    np.testing.assert_allclose(prof.scalable_torque(s) + prof.gravity(s), tau, atol=1e-4)
+    np.testing.assert_allclose(prof.tau(s), tau, atol=1e-4)
+    q = jp.eval(0.4137)[0]
+    np.testing.assert_allclose(prof.mass_matrix(0.4137), robot.mass_matrix(q), atol=1e-5)
+    np.testing.assert_allclose(prof.gravity(0.4137), robot.gravity(q), atol=1e-5)
+    assert prof.scalable_torque(np.zeros((2, 3))).shape == (2, 3, 7)
+    assert prof.mass_matrix(np.zeros(5)).shape == (5, 7, 7)
+    assert prof.s_dot(0.5).shape == () and prof.scalable_torque(0.5).shape == (7,)
+    # cheap enough for the 1 kHz loop (N = 5 points per query)
+    s5 = np.linspace(0.3, 0.34, 5)
+    t0 = time.perf_counter()
+    for _ in range(200):
+        prof.scalable_torque(s5), prof.gravity(s5), prof.mass_matrix(s5), prof.s_dot(s5)
+    assert (time.perf_counter() - t0) / 200 < 5e-4
+
+
+def test_parametric_nlp_serves_other_paths(setup):
+    """One symbolic NLP (grid data as parameters) solves any path with the same K."""
+    robot, _, _ = setup
+    K = 60
+    nlp = topp.topp_nlp(K)
+    assert nlp.x.shape == (2 * K - 1, 1) and nlp.g.shape[0] == nlp.lbg.size == nlp.ubg.size
+    assert ca.depends_on(nlp.g, nlp.p) and ca.depends_on(nlp.f, nlp.p)
+    solver = ca.nlpsol("t", "ipopt", nlp.as_dict(), dict(topp.IPOPT_OPTIONS))
+    for q1 in (Q1, Q1 - 0.2):
+        jp = synthetic_path(q1=q1)
+        grid = topp.make_grid(robot, jp, K)
+        b0, a0 = topp._initial_guess(grid, robot)
+        sol = solver(x0=nlp.pack_x(b0, a0), p=topp.pack_parameters(grid), lbx=nlp.lbx,
+                     ubx=nlp.ubx, lbg=nlp.lbg, ubg=nlp.ubg)
+        ref = topp.solve_topp(robot, jp, K=K)
+        b, _ = nlp.unpack_x(sol["x"])
+        np.testing.assert_allclose(b, ref.b, atol=1e-7)
+        assert float(sol["f"]) == pytest.approx(ref.T, rel=1e-9)
+
+
+def test_heavier_model_is_slower(setup):
+    robot, jp, prof = setup
+    heavy = with_limits(load_panda(mass_scale=1.1), TIGHT)
+    p2 = topp.solve_topp(heavy, jp, K=1000)
+    check_profile(p2, heavy, jp)
+    assert p2.T > prof.T
+    # the nominal profile violates the heavy model's torque limits somewhere
+    _, tau = prof.torque_on(heavy, jp)
+    assert np.max(tau / heavy.limits.tau_max) > 1.0 or np.max(tau / heavy.limits.tau_min) > 1.0
+
+
+def test_grid_size_validated():
+    robot = load_panda()
+    jp = synthetic_path()
+    for K in (5, 9, 0, -3, 10.5, "100", True):
+        with pytest.raises(ScenarioError, match="K"):
+            topp.solve_topp(robot, jp, K=K)
+    assert topp.solve_topp(robot, jp, K=10).status == "Solve_Succeeded"
+
+
+def test_gravity_infeasible_names_joint_and_s():
+    robot = with_limits(load_panda(), np.full(7, 5.0))
+    jp = synthetic_path()
+    with pytest.raises(ToppInfeasibleError, match=r"gravity torque of joint 2 .* at s=\d\.\d{3}"):
+        topp.solve_topp(robot, jp, K=100)
+    # slightly beyond the limit on a short stretch only: every grid point admits some (s̈, ṡ²)
+    # at speed, the solver fails and the error still names the gravity violation
+    tight = TIGHT.copy()
+    tight[1] = 41.0
+    with pytest.raises(ToppInfeasibleError, match="gravity torque of joint 2"):
+        topp.solve_topp(with_limits(load_panda(), tight), synthetic_path(q1=Q1 + 0.3), K=200)
+    # the named s and joint are really where gravity is out of the limits
+    try:
+        topp.solve_topp(robot, jp, K=100)
+    except ToppInfeasibleError as e:
+        msg = str(e)
+    s_named = float(msg.split("s=")[1].split(";")[0])
+    g = robot.gravity(jp.eval(s_named)[0])
+    assert abs(g[1]) > 5.0
+    assert "raise the torque limits" in msg
