@@ -1,0 +1,171 @@
+"""MVC (9) closed-form LP, critical points, uncertainty-sensitive regions, weighting w(s) (33)."""
+
+import time
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from opvc_codegen import mvc, topp
+from opvc_codegen.joint_path import JointPath
+from opvc_codegen.model import Limits, RobotModel, load_panda
+
+Q0 = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8])
+Q1 = np.array([1.0, 0.3, 0.5, -1.2, 0.4, 2.2, 0.0])
+TIGHT = np.array([54.0, 40.0, 20.0, 30.0, 5.0, 5.0, 5.0])
+
+
+def synthetic_path(q0=Q0, q1=Q1, m=401, wiggle=0.2):
+    """q(s) = q0 + (q1 − q0)(3s² − 2s³) + wiggle·sin(πs) with exact f', f''."""
+    s = np.linspace(0.0, 1.0, m)
+    phi, dphi, ddphi = 3 * s**2 - 2 * s**3, 6 * s - 6 * s**2, 6 - 12 * s
+    d = q1 - q0
+    one = np.ones_like(d)
+    q = q0 + np.outer(phi, d) + wiggle * np.outer(np.sin(np.pi * s), one)
+    dq = np.outer(dphi, d) + wiggle * np.pi * np.outer(np.cos(np.pi * s), one)
+    ddq = np.outer(ddphi, d) - wiggle * np.pi**2 * np.outer(np.sin(np.pi * s), one)
+    return JointPath(s, q, dq, ddq)
+
+
+def with_limits(robot, tau_max):
+    return RobotModel(model=robot.model.copy(), limits=Limits(tau_max=np.asarray(tau_max, float)),
+                      mass_scale=robot.mass_scale)
+
+
+@pytest.fixture(scope="module")
+def synth():
+    robot = with_limits(load_panda(), TIGHT)
+    heavy = with_limits(load_panda(mass_scale=1.1), TIGHT)
+    jp = synthetic_path()
+    prof = topp.solve_topp(robot, jp, K=1000)
+    return robot, heavy, jp, prof
+
+
+def _linprog_bmax(P, Q, H):
+    """max b s.t. P a + Q b ≤ H, b ≥ 0 with scipy (HiGHS); NaN if infeasible, inf if unbounded."""
+    res = linprog(c=[0.0, -1.0], A_ub=np.column_stack([P, Q]), b_ub=H,
+                  bounds=[(None, None), (0, None)], method="highs")
+    if res.status == 2:
+        return np.nan
+    if res.status == 3:
+        return np.inf
+    assert res.status == 0, res.message
+    return res.x[1]
+
+
+@pytest.mark.parametrize("combined", [False, True])
+def test_closed_form_lp_matches_linprog(combined):
+    rng = np.random.default_rng(1 if combined else 2)
+    n = 400
+    G1 = rng.normal(size=(n, 7)) * rng.choice([0.0, 1.0], p=[0.1, 0.9], size=(n, 7))
+    G2 = rng.normal(size=(n, 7))
+    G = rng.normal(scale=0.6, size=(n, 7))  # some points gravity-infeasible
+    tmax = np.ones(7)
+    kw = {}
+    if combined:
+        kw = dict(dq=rng.normal(size=(n, 7)), ddq=rng.normal(size=(n, 7)), ddq_max=np.full(7, 2.0),
+                  b_vel=rng.uniform(0.5, 5.0, size=n))
+    b = mvc.mvc_b(G1, G2, G, -tmax, tmax, **kw)
+    P, Q, H, _ = mvc._rows(G1, G2, G, -tmax, tmax, kw.get("dq"), kw.get("ddq"), None,
+                            kw.get("ddq_max"), kw.get("b_vel"))
+    n_inf = n_nan = 0
+    for i in range(n):
+        ref = _linprog_bmax(P[i], Q[i], H[i])
+        if np.isnan(ref):
+            n_nan += 1
+            assert np.isnan(b[i]), i
+        elif np.isinf(ref):
+            n_inf += 1
+            assert np.isinf(b[i]), i
+        else:
+            assert b[i] == pytest.approx(ref, rel=1e-7, abs=1e-9), i
+    assert n_nan > 0 and n - n_nan - n_inf > 100  # both cases exercised
+
+
+def test_accel_bounds_close_at_mvc(synth):
+    robot, _, jp, _ = synth
+    from opvc_codegen.dynamics import path_dynamics
+
+    s = np.linspace(0.05, 0.95, 50)
+    d = path_dynamics(robot, jp, s, with_mass_matrix=False)
+    lim = robot.limits
+    b = mvc.mvc_b(d.Gamma1, d.Gamma2, d.G, lim.tau_min, lim.tau_max)
+    lo, hi = mvc.accel_bounds(d.Gamma1, d.Gamma2, d.G, lim.tau_min, lim.tau_max, b)
+    assert np.all(np.abs(hi - lo) <= 1e-6 * (1 + np.abs(hi)))
+    lo2, hi2 = mvc.accel_bounds(d.Gamma1, d.Gamma2, d.G, lim.tau_min, lim.tau_max, 0.5 * b)
+    assert np.all(hi2 > lo2)
+
+
+def test_profile_below_combined_mvc(synth):
+    robot, _, jp, prof = synth
+    sm = 0.5 * (prof.s[:-1] + prof.s[1:])
+    m_mid = mvc.compute_mvc(robot, jp, sm)
+    # torque + acceleration rows are imposed at the midpoints: exact there
+    from opvc_codegen.dynamics import path_dynamics
+
+    d = path_dynamics(robot, jp, sm, with_mass_matrix=False)
+    lim = robot.limits
+    b_ta = mvc.mvc_b(d.Gamma1, d.Gamma2, d.G, lim.tau_min, lim.tau_max, dq=d.dq, ddq=d.ddq,
+                     ddq_max=lim.ddq_max)
+    assert np.all(prof.s_dot_sq(sm) <= b_ta * (1 + 1e-7) + 1e-9)
+    # the combined MVC (with joint velocity) everywhere, up to the O(Δs²) discretisation
+    assert np.all(prof.s_dot(sm) <= m_mid.s_dot_max * (1 + 1e-4))
+    m_n = mvc.compute_mvc(robot, jp, prof.s)
+    assert np.all(prof.s_dot(prof.s) <= m_n.s_dot_max * (1 + 1e-3))
+    assert np.all(m_n.s_dot_max <= m_n.s_dot_max_torque + 1e-12)
+
+
+def test_binding_and_critical_points(synth):
+    robot, _, jp, prof = synth
+    labels = mvc.binding_constraints(prof)
+    assert len(labels) == prof.K
+    kinds = {lab.split(" joint")[0] for lab in labels}
+    assert {"velocity", "torque", "acceleration"} <= kinds
+    summary = mvc.binding_summary(prof)
+    assert summary[0][0] == 0.0 and summary[-1][1] == 1.0
+    pts = mvc.critical_points(prof)
+    assert pts and all(set(p) == {"s", "type", "constraint"} for p in pts)
+    assert {p["type"] for p in pts} <= {"tangency", "critical", "arc_entry", "arc_exit", "switch"}
+    entries = [p for p in pts if p["type"] == "arc_entry"]
+    assert any("velocity" in p["constraint"] for p in entries)
+
+
+def test_critical_regions_follow_the_torque_criterion(synth):
+    robot, heavy, jp, prof = synth
+    regions = mvc.critical_regions(prof, eps=0.1)
+    assert regions
+    ss, ratio = mvc.torque_ratio(prof)
+    inside = np.zeros(ss.size, bool)
+    for a, b in regions:
+        inside |= (ss >= a) & (ss <= b)
+    assert np.all(inside[ratio * 1.1 > 1])  # every flagged sample is covered
+    # no region lies on a joint-velocity arc
+    labels = np.array(mvc.binding_constraints(prof))
+    sm = 0.5 * (prof.s[:-1] + prof.s[1:])
+    vel = np.char.startswith(labels, "velocity")
+    for a, b in regions:
+        on = (sm >= a) & (sm <= b)
+        assert vel[on].mean() < 0.5
+    # ≡ the ×1.1 model: the nominal profile is infeasible on it exactly where it is flagged
+    bad = mvc.infeasible_regions(prof, heavy, jp)
+    assert bad
+    for a, b in bad:
+        assert any(r0 - 0.01 <= a and b <= r1 + 0.01 for r0, r1 in regions), (a, b, regions)
+    assert mvc.critical_regions(prof, eps=0.0) == [] or all(
+        b - a < 0.05 for a, b in mvc.critical_regions(prof, eps=0.0))
+
+
+def test_weighting():
+    regions = [(0.31, 0.33), (0.65, 0.67)]
+    s = np.array([0.0, 0.28, 0.295, 0.32, 0.335, 0.345, 0.5, 0.66, 0.99])
+    w = mvc.weighting(s, regions, 50.0, 1500.0)
+    np.testing.assert_array_equal(w, [50, 50, 1500, 1500, 1500, 50, 50, 1500, 50])
+    assert mvc.weighting(0.32, regions, 50.0, 1500.0) == 1500.0
+    assert mvc.weighting(0.2, [], 50.0, 1500.0) == 50.0
+    np.testing.assert_array_equal(mvc.weighting(s, regions, 1, 2, dilation=0.0),
+                                  [1, 1, 1, 2, 1, 1, 1, 2, 1])
+    s5 = np.linspace(0.3, 0.34, 5)
+    t0 = time.perf_counter()
+    for _ in range(1000):
+        mvc.weighting(s5, regions, 50.0, 1500.0)
+    assert (time.perf_counter() - t0) / 1000 < 1e-4
