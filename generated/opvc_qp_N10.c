@@ -38,8 +38,6 @@ extern "C" {
 #define casadi_f5 CASADI_PREFIX(f5)
 #define casadi_f6 CASADI_PREFIX(f6)
 #define casadi_f7 CASADI_PREFIX(f7)
-#define casadi_f8 CASADI_PREFIX(f8)
-#define casadi_f9 CASADI_PREFIX(f9)
 #define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_fmax CASADI_PREFIX(fmax)
 #define casadi_fmin CASADI_PREFIX(fmin)
@@ -4392,7 +4390,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* opvc_qp_N10_pairmax:(i0,i1,i2[70],i3[70])->(o0) */
-static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9;
   a0=0.;
   a1=arg[0]? arg[0][0] : 0;
@@ -5521,61 +5519,8 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* map70_opvc_qp_N10_pairmax:(i0[1x70],i1[1x70],i2[70x70],i3[70x70])->(o0[1x70]) */
-static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_int i;
-  casadi_real* *res1;
-  const casadi_real* *arg1;
-  arg1 = arg+4;
-  for (i=0; i<4; ++i) arg1[i]=arg[i];
-  res1 = res+1;
-  for (i=0; i<1; ++i) res1[i]=res[i];
-  for (i=0; i<70; ++i) {
-    if (casadi_f8(arg1, res1, iw, w, 0)) return 1;
-    if (arg1[0]) arg1[0]+=1;
-    if (arg1[1]) arg1[1]+=1;
-    if (arg1[2]) arg1[2]+=70;
-    if (arg1[3]) arg1[3]+=70;
-    if (res1[0]) res1[0]+=1;
-  }
-  return 0;
-}
-
-/* opvc_qp_N10_pairmax_map:(i0[1x70],i1[1x70],i2[70],i3[70])->(o0[1x70]) */
-static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_int i;
-  casadi_real **res1=res+1, *w2=w+10, *w3=w+80, *w4=w+4980;
-  const casadi_real **arg1=arg+4, *wr0, *wr1, *wr2;
-  /* #0: @0 = input[0][0] */
-  wr0 = arg[0] ? arg[0] : casadi_zeros;
-  /* #1: @1 = input[1][0] */
-  wr1 = arg[1] ? arg[1] : casadi_zeros;
-  /* #2: @2 = input[2][0] */
-  wr2 = arg[2] ? arg[2] : casadi_zeros;
-  /* #3: @3 = repmat(@2, 70) */
-  for (i=0;i<70;++i) {
-    casadi_copy(wr2, 70, w3+ i*70);
-  }
-  /* #4: @2 = input[3][0] */
-  wr2 = arg[3] ? arg[3] : casadi_zeros;
-  /* #5: @4 = repmat(@2, 70) */
-  for (i=0;i<70;++i) {
-    casadi_copy(wr2, 70, w4+ i*70);
-  }
-  /* #6: @2 = map70_opvc_qp_N10_pairmax(@0, @1, @3, @4) */
-  arg1[0]=wr0;
-  arg1[1]=wr1;
-  arg1[2]=w3;
-  arg1[3]=w4;
-  res1[0]=w2;
-  if (casadi_f7(arg1, res1, iw, w, 0)) return 1;
-  /* #7: output[0][0] = @2 */
-  casadi_copy(w2, 70, res[0]);
-  return 0;
-}
-
 /* opvc_qp_N10_relaxed:(a[70],c[70],w[10],x_prev,tau_min[7],tau_max[7],v)->(x,status) */
-static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -7655,8 +7600,14 @@ static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 
 /* opvc_qp_N10_infeasible:(a[70],c[70],w[10],x_prev,tau_min[7],tau_max[7])->(x,status) */
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_real **res1=res+2, w03, *w04=w+10020, *w05=w+10027, w06, *w07=w+10034, *w08=w+10104, *w09=w+10174, *w10=w+10244, *w11=w+10314, w12, w13;
-  const casadi_real **arg1=arg+6, *wr00, *wr01, *wr02;
+  casadi_real **res1=res+2, *rr, w03, *w04=w+428, *w05=w+435, w06, *w07=w+442, *w08=w+512, *w09=w+582, w10, w11, w12;
+  casadi_real w13, w14, w15, w16, w17, w18, w19, w20, w21, w22, w23, w24;
+  casadi_real w25, w26, w27, w28, w29, w30, w31, w32, w33, w34, w35, w36;
+  casadi_real w37, w38, w39, w40, w41, w42, w43, w44, w45, w46, w47, w48;
+  casadi_real w49, w50, w51, w52, w53, w54, w55, w56, w57, w58, w59, w60;
+  casadi_real w61, w62, w63, w64, w65, w66, w67, w68, w69, w70, w71, w72;
+  casadi_real w73, w74, w75, w76, w77, w78, w79, w80, w81;
+  const casadi_real **arg1=arg+6, *cs, *wr00, *wr01, *wr02;
   /* #0: @0 = input[0][0] */
   wr00 = arg[0] ? arg[0] : casadi_zeros;
   /* #1: @1 = input[1][0] */
@@ -7682,21 +7633,853 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res1[1]=w08;
   res1[2]=w09;
   if (casadi_f5(arg1, res1, iw, w, 0)) return 1;
-  /* #8: @10 = @7' */
-  casadi_copy(w07, 70, w10);
-  /* #9: @8 = @8' */
-  /* #10: @11 = opvc_qp_N10_pairmax_map(@10, @8, @7, @9) */
-  arg1[0]=w10;
-  arg1[1]=w08;
+  /* #8: @10 = @7[0] */
+  for (rr=(&w10), cs=w07+0; cs!=w07+1; cs+=1) *rr++ = *cs;
+  /* #9: @11 = @8[0] */
+  for (rr=(&w11), cs=w08+0; cs!=w08+1; cs+=1) *rr++ = *cs;
+  /* #10: @12 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
   arg1[2]=w07;
   arg1[3]=w09;
-  res1[0]=w11;
+  res1[0]=(&w12);
   if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
-  /* #11: @12 = max(@11) */
-  w12 = casadi_mmax(w11, 70, 1);
-  /* #12: @6 = fmax(@6,@12) */
+  /* #11: @10 = @7[1] */
+  for (rr=(&w10), cs=w07+1; cs!=w07+2; cs+=1) *rr++ = *cs;
+  /* #12: @11 = @8[1] */
+  for (rr=(&w11), cs=w08+1; cs!=w08+2; cs+=1) *rr++ = *cs;
+  /* #13: @13 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w13);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #14: @10 = @7[2] */
+  for (rr=(&w10), cs=w07+2; cs!=w07+3; cs+=1) *rr++ = *cs;
+  /* #15: @11 = @8[2] */
+  for (rr=(&w11), cs=w08+2; cs!=w08+3; cs+=1) *rr++ = *cs;
+  /* #16: @14 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w14);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #17: @10 = @7[3] */
+  for (rr=(&w10), cs=w07+3; cs!=w07+4; cs+=1) *rr++ = *cs;
+  /* #18: @11 = @8[3] */
+  for (rr=(&w11), cs=w08+3; cs!=w08+4; cs+=1) *rr++ = *cs;
+  /* #19: @15 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w15);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #20: @10 = @7[4] */
+  for (rr=(&w10), cs=w07+4; cs!=w07+5; cs+=1) *rr++ = *cs;
+  /* #21: @11 = @8[4] */
+  for (rr=(&w11), cs=w08+4; cs!=w08+5; cs+=1) *rr++ = *cs;
+  /* #22: @16 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w16);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #23: @10 = @7[5] */
+  for (rr=(&w10), cs=w07+5; cs!=w07+6; cs+=1) *rr++ = *cs;
+  /* #24: @11 = @8[5] */
+  for (rr=(&w11), cs=w08+5; cs!=w08+6; cs+=1) *rr++ = *cs;
+  /* #25: @17 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w17);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #26: @10 = @7[6] */
+  for (rr=(&w10), cs=w07+6; cs!=w07+7; cs+=1) *rr++ = *cs;
+  /* #27: @11 = @8[6] */
+  for (rr=(&w11), cs=w08+6; cs!=w08+7; cs+=1) *rr++ = *cs;
+  /* #28: @18 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w18);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #29: @10 = @7[7] */
+  for (rr=(&w10), cs=w07+7; cs!=w07+8; cs+=1) *rr++ = *cs;
+  /* #30: @11 = @8[7] */
+  for (rr=(&w11), cs=w08+7; cs!=w08+8; cs+=1) *rr++ = *cs;
+  /* #31: @19 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w19);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #32: @10 = @7[8] */
+  for (rr=(&w10), cs=w07+8; cs!=w07+9; cs+=1) *rr++ = *cs;
+  /* #33: @11 = @8[8] */
+  for (rr=(&w11), cs=w08+8; cs!=w08+9; cs+=1) *rr++ = *cs;
+  /* #34: @20 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w20);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #35: @10 = @7[9] */
+  for (rr=(&w10), cs=w07+9; cs!=w07+10; cs+=1) *rr++ = *cs;
+  /* #36: @11 = @8[9] */
+  for (rr=(&w11), cs=w08+9; cs!=w08+10; cs+=1) *rr++ = *cs;
+  /* #37: @21 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w21);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #38: @10 = @7[10] */
+  for (rr=(&w10), cs=w07+10; cs!=w07+11; cs+=1) *rr++ = *cs;
+  /* #39: @11 = @8[10] */
+  for (rr=(&w11), cs=w08+10; cs!=w08+11; cs+=1) *rr++ = *cs;
+  /* #40: @22 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w22);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #41: @10 = @7[11] */
+  for (rr=(&w10), cs=w07+11; cs!=w07+12; cs+=1) *rr++ = *cs;
+  /* #42: @11 = @8[11] */
+  for (rr=(&w11), cs=w08+11; cs!=w08+12; cs+=1) *rr++ = *cs;
+  /* #43: @23 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w23);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #44: @10 = @7[12] */
+  for (rr=(&w10), cs=w07+12; cs!=w07+13; cs+=1) *rr++ = *cs;
+  /* #45: @11 = @8[12] */
+  for (rr=(&w11), cs=w08+12; cs!=w08+13; cs+=1) *rr++ = *cs;
+  /* #46: @24 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w24);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #47: @10 = @7[13] */
+  for (rr=(&w10), cs=w07+13; cs!=w07+14; cs+=1) *rr++ = *cs;
+  /* #48: @11 = @8[13] */
+  for (rr=(&w11), cs=w08+13; cs!=w08+14; cs+=1) *rr++ = *cs;
+  /* #49: @25 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w25);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #50: @10 = @7[14] */
+  for (rr=(&w10), cs=w07+14; cs!=w07+15; cs+=1) *rr++ = *cs;
+  /* #51: @11 = @8[14] */
+  for (rr=(&w11), cs=w08+14; cs!=w08+15; cs+=1) *rr++ = *cs;
+  /* #52: @26 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w26);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #53: @10 = @7[15] */
+  for (rr=(&w10), cs=w07+15; cs!=w07+16; cs+=1) *rr++ = *cs;
+  /* #54: @11 = @8[15] */
+  for (rr=(&w11), cs=w08+15; cs!=w08+16; cs+=1) *rr++ = *cs;
+  /* #55: @27 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w27);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #56: @10 = @7[16] */
+  for (rr=(&w10), cs=w07+16; cs!=w07+17; cs+=1) *rr++ = *cs;
+  /* #57: @11 = @8[16] */
+  for (rr=(&w11), cs=w08+16; cs!=w08+17; cs+=1) *rr++ = *cs;
+  /* #58: @28 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w28);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #59: @10 = @7[17] */
+  for (rr=(&w10), cs=w07+17; cs!=w07+18; cs+=1) *rr++ = *cs;
+  /* #60: @11 = @8[17] */
+  for (rr=(&w11), cs=w08+17; cs!=w08+18; cs+=1) *rr++ = *cs;
+  /* #61: @29 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w29);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #62: @10 = @7[18] */
+  for (rr=(&w10), cs=w07+18; cs!=w07+19; cs+=1) *rr++ = *cs;
+  /* #63: @11 = @8[18] */
+  for (rr=(&w11), cs=w08+18; cs!=w08+19; cs+=1) *rr++ = *cs;
+  /* #64: @30 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w30);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #65: @10 = @7[19] */
+  for (rr=(&w10), cs=w07+19; cs!=w07+20; cs+=1) *rr++ = *cs;
+  /* #66: @11 = @8[19] */
+  for (rr=(&w11), cs=w08+19; cs!=w08+20; cs+=1) *rr++ = *cs;
+  /* #67: @31 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w31);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #68: @10 = @7[20] */
+  for (rr=(&w10), cs=w07+20; cs!=w07+21; cs+=1) *rr++ = *cs;
+  /* #69: @11 = @8[20] */
+  for (rr=(&w11), cs=w08+20; cs!=w08+21; cs+=1) *rr++ = *cs;
+  /* #70: @32 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w32);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #71: @10 = @7[21] */
+  for (rr=(&w10), cs=w07+21; cs!=w07+22; cs+=1) *rr++ = *cs;
+  /* #72: @11 = @8[21] */
+  for (rr=(&w11), cs=w08+21; cs!=w08+22; cs+=1) *rr++ = *cs;
+  /* #73: @33 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w33);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #74: @10 = @7[22] */
+  for (rr=(&w10), cs=w07+22; cs!=w07+23; cs+=1) *rr++ = *cs;
+  /* #75: @11 = @8[22] */
+  for (rr=(&w11), cs=w08+22; cs!=w08+23; cs+=1) *rr++ = *cs;
+  /* #76: @34 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w34);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #77: @10 = @7[23] */
+  for (rr=(&w10), cs=w07+23; cs!=w07+24; cs+=1) *rr++ = *cs;
+  /* #78: @11 = @8[23] */
+  for (rr=(&w11), cs=w08+23; cs!=w08+24; cs+=1) *rr++ = *cs;
+  /* #79: @35 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w35);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #80: @10 = @7[24] */
+  for (rr=(&w10), cs=w07+24; cs!=w07+25; cs+=1) *rr++ = *cs;
+  /* #81: @11 = @8[24] */
+  for (rr=(&w11), cs=w08+24; cs!=w08+25; cs+=1) *rr++ = *cs;
+  /* #82: @36 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w36);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #83: @10 = @7[25] */
+  for (rr=(&w10), cs=w07+25; cs!=w07+26; cs+=1) *rr++ = *cs;
+  /* #84: @11 = @8[25] */
+  for (rr=(&w11), cs=w08+25; cs!=w08+26; cs+=1) *rr++ = *cs;
+  /* #85: @37 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w37);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #86: @10 = @7[26] */
+  for (rr=(&w10), cs=w07+26; cs!=w07+27; cs+=1) *rr++ = *cs;
+  /* #87: @11 = @8[26] */
+  for (rr=(&w11), cs=w08+26; cs!=w08+27; cs+=1) *rr++ = *cs;
+  /* #88: @38 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w38);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #89: @10 = @7[27] */
+  for (rr=(&w10), cs=w07+27; cs!=w07+28; cs+=1) *rr++ = *cs;
+  /* #90: @11 = @8[27] */
+  for (rr=(&w11), cs=w08+27; cs!=w08+28; cs+=1) *rr++ = *cs;
+  /* #91: @39 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w39);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #92: @10 = @7[28] */
+  for (rr=(&w10), cs=w07+28; cs!=w07+29; cs+=1) *rr++ = *cs;
+  /* #93: @11 = @8[28] */
+  for (rr=(&w11), cs=w08+28; cs!=w08+29; cs+=1) *rr++ = *cs;
+  /* #94: @40 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w40);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #95: @10 = @7[29] */
+  for (rr=(&w10), cs=w07+29; cs!=w07+30; cs+=1) *rr++ = *cs;
+  /* #96: @11 = @8[29] */
+  for (rr=(&w11), cs=w08+29; cs!=w08+30; cs+=1) *rr++ = *cs;
+  /* #97: @41 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w41);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #98: @10 = @7[30] */
+  for (rr=(&w10), cs=w07+30; cs!=w07+31; cs+=1) *rr++ = *cs;
+  /* #99: @11 = @8[30] */
+  for (rr=(&w11), cs=w08+30; cs!=w08+31; cs+=1) *rr++ = *cs;
+  /* #100: @42 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w42);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #101: @10 = @7[31] */
+  for (rr=(&w10), cs=w07+31; cs!=w07+32; cs+=1) *rr++ = *cs;
+  /* #102: @11 = @8[31] */
+  for (rr=(&w11), cs=w08+31; cs!=w08+32; cs+=1) *rr++ = *cs;
+  /* #103: @43 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w43);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #104: @10 = @7[32] */
+  for (rr=(&w10), cs=w07+32; cs!=w07+33; cs+=1) *rr++ = *cs;
+  /* #105: @11 = @8[32] */
+  for (rr=(&w11), cs=w08+32; cs!=w08+33; cs+=1) *rr++ = *cs;
+  /* #106: @44 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w44);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #107: @10 = @7[33] */
+  for (rr=(&w10), cs=w07+33; cs!=w07+34; cs+=1) *rr++ = *cs;
+  /* #108: @11 = @8[33] */
+  for (rr=(&w11), cs=w08+33; cs!=w08+34; cs+=1) *rr++ = *cs;
+  /* #109: @45 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w45);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #110: @10 = @7[34] */
+  for (rr=(&w10), cs=w07+34; cs!=w07+35; cs+=1) *rr++ = *cs;
+  /* #111: @11 = @8[34] */
+  for (rr=(&w11), cs=w08+34; cs!=w08+35; cs+=1) *rr++ = *cs;
+  /* #112: @46 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w46);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #113: @10 = @7[35] */
+  for (rr=(&w10), cs=w07+35; cs!=w07+36; cs+=1) *rr++ = *cs;
+  /* #114: @11 = @8[35] */
+  for (rr=(&w11), cs=w08+35; cs!=w08+36; cs+=1) *rr++ = *cs;
+  /* #115: @47 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w47);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #116: @10 = @7[36] */
+  for (rr=(&w10), cs=w07+36; cs!=w07+37; cs+=1) *rr++ = *cs;
+  /* #117: @11 = @8[36] */
+  for (rr=(&w11), cs=w08+36; cs!=w08+37; cs+=1) *rr++ = *cs;
+  /* #118: @48 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w48);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #119: @10 = @7[37] */
+  for (rr=(&w10), cs=w07+37; cs!=w07+38; cs+=1) *rr++ = *cs;
+  /* #120: @11 = @8[37] */
+  for (rr=(&w11), cs=w08+37; cs!=w08+38; cs+=1) *rr++ = *cs;
+  /* #121: @49 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w49);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #122: @10 = @7[38] */
+  for (rr=(&w10), cs=w07+38; cs!=w07+39; cs+=1) *rr++ = *cs;
+  /* #123: @11 = @8[38] */
+  for (rr=(&w11), cs=w08+38; cs!=w08+39; cs+=1) *rr++ = *cs;
+  /* #124: @50 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w50);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #125: @10 = @7[39] */
+  for (rr=(&w10), cs=w07+39; cs!=w07+40; cs+=1) *rr++ = *cs;
+  /* #126: @11 = @8[39] */
+  for (rr=(&w11), cs=w08+39; cs!=w08+40; cs+=1) *rr++ = *cs;
+  /* #127: @51 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w51);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #128: @10 = @7[40] */
+  for (rr=(&w10), cs=w07+40; cs!=w07+41; cs+=1) *rr++ = *cs;
+  /* #129: @11 = @8[40] */
+  for (rr=(&w11), cs=w08+40; cs!=w08+41; cs+=1) *rr++ = *cs;
+  /* #130: @52 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w52);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #131: @10 = @7[41] */
+  for (rr=(&w10), cs=w07+41; cs!=w07+42; cs+=1) *rr++ = *cs;
+  /* #132: @11 = @8[41] */
+  for (rr=(&w11), cs=w08+41; cs!=w08+42; cs+=1) *rr++ = *cs;
+  /* #133: @53 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w53);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #134: @10 = @7[42] */
+  for (rr=(&w10), cs=w07+42; cs!=w07+43; cs+=1) *rr++ = *cs;
+  /* #135: @11 = @8[42] */
+  for (rr=(&w11), cs=w08+42; cs!=w08+43; cs+=1) *rr++ = *cs;
+  /* #136: @54 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w54);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #137: @10 = @7[43] */
+  for (rr=(&w10), cs=w07+43; cs!=w07+44; cs+=1) *rr++ = *cs;
+  /* #138: @11 = @8[43] */
+  for (rr=(&w11), cs=w08+43; cs!=w08+44; cs+=1) *rr++ = *cs;
+  /* #139: @55 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w55);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #140: @10 = @7[44] */
+  for (rr=(&w10), cs=w07+44; cs!=w07+45; cs+=1) *rr++ = *cs;
+  /* #141: @11 = @8[44] */
+  for (rr=(&w11), cs=w08+44; cs!=w08+45; cs+=1) *rr++ = *cs;
+  /* #142: @56 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w56);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #143: @10 = @7[45] */
+  for (rr=(&w10), cs=w07+45; cs!=w07+46; cs+=1) *rr++ = *cs;
+  /* #144: @11 = @8[45] */
+  for (rr=(&w11), cs=w08+45; cs!=w08+46; cs+=1) *rr++ = *cs;
+  /* #145: @57 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w57);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #146: @10 = @7[46] */
+  for (rr=(&w10), cs=w07+46; cs!=w07+47; cs+=1) *rr++ = *cs;
+  /* #147: @11 = @8[46] */
+  for (rr=(&w11), cs=w08+46; cs!=w08+47; cs+=1) *rr++ = *cs;
+  /* #148: @58 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w58);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #149: @10 = @7[47] */
+  for (rr=(&w10), cs=w07+47; cs!=w07+48; cs+=1) *rr++ = *cs;
+  /* #150: @11 = @8[47] */
+  for (rr=(&w11), cs=w08+47; cs!=w08+48; cs+=1) *rr++ = *cs;
+  /* #151: @59 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w59);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #152: @10 = @7[48] */
+  for (rr=(&w10), cs=w07+48; cs!=w07+49; cs+=1) *rr++ = *cs;
+  /* #153: @11 = @8[48] */
+  for (rr=(&w11), cs=w08+48; cs!=w08+49; cs+=1) *rr++ = *cs;
+  /* #154: @60 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w60);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #155: @10 = @7[49] */
+  for (rr=(&w10), cs=w07+49; cs!=w07+50; cs+=1) *rr++ = *cs;
+  /* #156: @11 = @8[49] */
+  for (rr=(&w11), cs=w08+49; cs!=w08+50; cs+=1) *rr++ = *cs;
+  /* #157: @61 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w61);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #158: @10 = @7[50] */
+  for (rr=(&w10), cs=w07+50; cs!=w07+51; cs+=1) *rr++ = *cs;
+  /* #159: @11 = @8[50] */
+  for (rr=(&w11), cs=w08+50; cs!=w08+51; cs+=1) *rr++ = *cs;
+  /* #160: @62 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w62);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #161: @10 = @7[51] */
+  for (rr=(&w10), cs=w07+51; cs!=w07+52; cs+=1) *rr++ = *cs;
+  /* #162: @11 = @8[51] */
+  for (rr=(&w11), cs=w08+51; cs!=w08+52; cs+=1) *rr++ = *cs;
+  /* #163: @63 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w63);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #164: @10 = @7[52] */
+  for (rr=(&w10), cs=w07+52; cs!=w07+53; cs+=1) *rr++ = *cs;
+  /* #165: @11 = @8[52] */
+  for (rr=(&w11), cs=w08+52; cs!=w08+53; cs+=1) *rr++ = *cs;
+  /* #166: @64 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w64);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #167: @10 = @7[53] */
+  for (rr=(&w10), cs=w07+53; cs!=w07+54; cs+=1) *rr++ = *cs;
+  /* #168: @11 = @8[53] */
+  for (rr=(&w11), cs=w08+53; cs!=w08+54; cs+=1) *rr++ = *cs;
+  /* #169: @65 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w65);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #170: @10 = @7[54] */
+  for (rr=(&w10), cs=w07+54; cs!=w07+55; cs+=1) *rr++ = *cs;
+  /* #171: @11 = @8[54] */
+  for (rr=(&w11), cs=w08+54; cs!=w08+55; cs+=1) *rr++ = *cs;
+  /* #172: @66 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w66);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #173: @10 = @7[55] */
+  for (rr=(&w10), cs=w07+55; cs!=w07+56; cs+=1) *rr++ = *cs;
+  /* #174: @11 = @8[55] */
+  for (rr=(&w11), cs=w08+55; cs!=w08+56; cs+=1) *rr++ = *cs;
+  /* #175: @67 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w67);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #176: @10 = @7[56] */
+  for (rr=(&w10), cs=w07+56; cs!=w07+57; cs+=1) *rr++ = *cs;
+  /* #177: @11 = @8[56] */
+  for (rr=(&w11), cs=w08+56; cs!=w08+57; cs+=1) *rr++ = *cs;
+  /* #178: @68 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w68);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #179: @10 = @7[57] */
+  for (rr=(&w10), cs=w07+57; cs!=w07+58; cs+=1) *rr++ = *cs;
+  /* #180: @11 = @8[57] */
+  for (rr=(&w11), cs=w08+57; cs!=w08+58; cs+=1) *rr++ = *cs;
+  /* #181: @69 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w69);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #182: @10 = @7[58] */
+  for (rr=(&w10), cs=w07+58; cs!=w07+59; cs+=1) *rr++ = *cs;
+  /* #183: @11 = @8[58] */
+  for (rr=(&w11), cs=w08+58; cs!=w08+59; cs+=1) *rr++ = *cs;
+  /* #184: @70 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w70);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #185: @10 = @7[59] */
+  for (rr=(&w10), cs=w07+59; cs!=w07+60; cs+=1) *rr++ = *cs;
+  /* #186: @11 = @8[59] */
+  for (rr=(&w11), cs=w08+59; cs!=w08+60; cs+=1) *rr++ = *cs;
+  /* #187: @71 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w71);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #188: @10 = @7[60] */
+  for (rr=(&w10), cs=w07+60; cs!=w07+61; cs+=1) *rr++ = *cs;
+  /* #189: @11 = @8[60] */
+  for (rr=(&w11), cs=w08+60; cs!=w08+61; cs+=1) *rr++ = *cs;
+  /* #190: @72 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w72);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #191: @10 = @7[61] */
+  for (rr=(&w10), cs=w07+61; cs!=w07+62; cs+=1) *rr++ = *cs;
+  /* #192: @11 = @8[61] */
+  for (rr=(&w11), cs=w08+61; cs!=w08+62; cs+=1) *rr++ = *cs;
+  /* #193: @73 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w73);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #194: @10 = @7[62] */
+  for (rr=(&w10), cs=w07+62; cs!=w07+63; cs+=1) *rr++ = *cs;
+  /* #195: @11 = @8[62] */
+  for (rr=(&w11), cs=w08+62; cs!=w08+63; cs+=1) *rr++ = *cs;
+  /* #196: @74 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w74);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #197: @10 = @7[63] */
+  for (rr=(&w10), cs=w07+63; cs!=w07+64; cs+=1) *rr++ = *cs;
+  /* #198: @11 = @8[63] */
+  for (rr=(&w11), cs=w08+63; cs!=w08+64; cs+=1) *rr++ = *cs;
+  /* #199: @75 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w75);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #200: @10 = @7[64] */
+  for (rr=(&w10), cs=w07+64; cs!=w07+65; cs+=1) *rr++ = *cs;
+  /* #201: @11 = @8[64] */
+  for (rr=(&w11), cs=w08+64; cs!=w08+65; cs+=1) *rr++ = *cs;
+  /* #202: @76 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w76);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #203: @10 = @7[65] */
+  for (rr=(&w10), cs=w07+65; cs!=w07+66; cs+=1) *rr++ = *cs;
+  /* #204: @11 = @8[65] */
+  for (rr=(&w11), cs=w08+65; cs!=w08+66; cs+=1) *rr++ = *cs;
+  /* #205: @77 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w77);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #206: @10 = @7[66] */
+  for (rr=(&w10), cs=w07+66; cs!=w07+67; cs+=1) *rr++ = *cs;
+  /* #207: @11 = @8[66] */
+  for (rr=(&w11), cs=w08+66; cs!=w08+67; cs+=1) *rr++ = *cs;
+  /* #208: @78 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w78);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #209: @10 = @7[67] */
+  for (rr=(&w10), cs=w07+67; cs!=w07+68; cs+=1) *rr++ = *cs;
+  /* #210: @11 = @8[67] */
+  for (rr=(&w11), cs=w08+67; cs!=w08+68; cs+=1) *rr++ = *cs;
+  /* #211: @79 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w79);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #212: @10 = @7[68] */
+  for (rr=(&w10), cs=w07+68; cs!=w07+69; cs+=1) *rr++ = *cs;
+  /* #213: @11 = @8[68] */
+  for (rr=(&w11), cs=w08+68; cs!=w08+69; cs+=1) *rr++ = *cs;
+  /* #214: @80 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w80);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #215: @10 = @7[69] */
+  for (rr=(&w10), cs=w07+69; cs!=w07+70; cs+=1) *rr++ = *cs;
+  /* #216: @11 = @8[69] */
+  for (rr=(&w11), cs=w08+69; cs!=w08+70; cs+=1) *rr++ = *cs;
+  /* #217: @81 = opvc_qp_N10_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w81);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #218: @7 = vertcat(@12, @13, @14, @15, @16, @17, @18, @19, @20, @21, @22, @23, @24, @25, @26, @27, @28, @29, @30, @31, @32, @33, @34, @35, @36, @37, @38, @39, @40, @41, @42, @43, @44, @45, @46, @47, @48, @49, @50, @51, @52, @53, @54, @55, @56, @57, @58, @59, @60, @61, @62, @63, @64, @65, @66, @67, @68, @69, @70, @71, @72, @73, @74, @75, @76, @77, @78, @79, @80, @81) */
+  rr=w07;
+  *rr++ = w12;
+  *rr++ = w13;
+  *rr++ = w14;
+  *rr++ = w15;
+  *rr++ = w16;
+  *rr++ = w17;
+  *rr++ = w18;
+  *rr++ = w19;
+  *rr++ = w20;
+  *rr++ = w21;
+  *rr++ = w22;
+  *rr++ = w23;
+  *rr++ = w24;
+  *rr++ = w25;
+  *rr++ = w26;
+  *rr++ = w27;
+  *rr++ = w28;
+  *rr++ = w29;
+  *rr++ = w30;
+  *rr++ = w31;
+  *rr++ = w32;
+  *rr++ = w33;
+  *rr++ = w34;
+  *rr++ = w35;
+  *rr++ = w36;
+  *rr++ = w37;
+  *rr++ = w38;
+  *rr++ = w39;
+  *rr++ = w40;
+  *rr++ = w41;
+  *rr++ = w42;
+  *rr++ = w43;
+  *rr++ = w44;
+  *rr++ = w45;
+  *rr++ = w46;
+  *rr++ = w47;
+  *rr++ = w48;
+  *rr++ = w49;
+  *rr++ = w50;
+  *rr++ = w51;
+  *rr++ = w52;
+  *rr++ = w53;
+  *rr++ = w54;
+  *rr++ = w55;
+  *rr++ = w56;
+  *rr++ = w57;
+  *rr++ = w58;
+  *rr++ = w59;
+  *rr++ = w60;
+  *rr++ = w61;
+  *rr++ = w62;
+  *rr++ = w63;
+  *rr++ = w64;
+  *rr++ = w65;
+  *rr++ = w66;
+  *rr++ = w67;
+  *rr++ = w68;
+  *rr++ = w69;
+  *rr++ = w70;
+  *rr++ = w71;
+  *rr++ = w72;
+  *rr++ = w73;
+  *rr++ = w74;
+  *rr++ = w75;
+  *rr++ = w76;
+  *rr++ = w77;
+  *rr++ = w78;
+  *rr++ = w79;
+  *rr++ = w80;
+  *rr++ = w81;
+  /* #219: @12 = max(@7) */
+  w12 = casadi_mmax(w07, 70, 1);
+  /* #220: @6 = fmax(@6,@12) */
   w06  = casadi_fmax(w06,w12);
-  /* #13: {@12, @13} = opvc_qp_N10_relaxed(@0, @1, @2, @3, @4, @5, @6) */
+  /* #221: {@12, @13} = opvc_qp_N10_relaxed(@0, @1, @2, @3, @4, @5, @6) */
   arg1[0]=wr00;
   arg1[1]=wr01;
   arg1[2]=wr02;
@@ -7706,10 +8489,10 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   arg1[6]=(&w06);
   res1[0]=(&w12);
   res1[1]=(&w13);
-  if (casadi_f9(arg1, res1, iw, w, 0)) return 1;
-  /* #14: output[0][0] = @12 */
+  if (casadi_f7(arg1, res1, iw, w, 0)) return 1;
+  /* #222: output[0][0] = @12 */
   if (res[0]) res[0][0] = w12;
-  /* #15: output[1][0] = @13 */
+  /* #223: output[1][0] = @13 */
   if (res[1]) res[1][0] = w13;
   return 0;
 }
@@ -7743,7 +8526,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 
 /* opvc_qp_N10:(a[70],c[70],w[10],x_prev,tau_min[7],tau_max[7])->(x,status) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_real **res1=res+2, w00, w01, w02, w06, *w07=w+10538, *w08=w+10545, w09, w10, w11, w12;
+  casadi_real **res1=res+2, w00, w01, w02, w06, *w07=w+876, *w08=w+883, w09, w10, w11, w12;
   const casadi_real **arg1=arg+6, *wr03, *wr04, *wr05;
   /* #0: @0 = 1 */
   w00 = 1.;
@@ -7881,18 +8664,18 @@ CASADI_SYMBOL_EXPORT const casadi_int* opvc_qp_N10_sparsity_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT int opvc_qp_N10_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 31;
+  if (sz_arg) *sz_arg = 89;
   if (sz_res) *sz_res = 9;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 10552;
+  if (sz_w) *sz_w = 890;
   return 0;
 }
 
 CASADI_SYMBOL_EXPORT int opvc_qp_N10_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 31*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 89*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 9*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 10552*sizeof(casadi_real);
+  if (sz_w) *sz_w = 890*sizeof(casadi_real);
   return 0;
 }
 
@@ -7907,10 +8690,10 @@ CASADI_SYMBOL_EXPORT int opvc_qp_N10_work_bytes(casadi_int *sz_arg, casadi_int* 
  * mutable state, reentrant and thread-safe.
  * ---------------------------------------------------------------------------------------- */
 #ifndef opvc_qp_N10_SZ_ARG
-#define opvc_qp_N10_SZ_ARG 31
+#define opvc_qp_N10_SZ_ARG 89
 #define opvc_qp_N10_SZ_RES 9
 #define opvc_qp_N10_SZ_IW 0
-#define opvc_qp_N10_SZ_W 10552
+#define opvc_qp_N10_SZ_W 890
 #endif
 
 CASADI_SYMBOL_EXPORT int opvc_qp_N10_solve(const casadi_real* a, const casadi_real* c, const casadi_real* w,

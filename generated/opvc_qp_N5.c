@@ -38,8 +38,6 @@ extern "C" {
 #define casadi_f5 CASADI_PREFIX(f5)
 #define casadi_f6 CASADI_PREFIX(f6)
 #define casadi_f7 CASADI_PREFIX(f7)
-#define casadi_f8 CASADI_PREFIX(f8)
-#define casadi_f9 CASADI_PREFIX(f9)
 #define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_fmax CASADI_PREFIX(fmax)
 #define casadi_fmin CASADI_PREFIX(fmin)
@@ -2339,7 +2337,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* opvc_qp_N5_pairmax:(i0,i1,i2[35],i3[35])->(o0) */
-static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9;
   a0=0.;
   a1=arg[0]? arg[0][0] : 0;
@@ -2908,61 +2906,8 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* map35_opvc_qp_N5_pairmax:(i0[1x35],i1[1x35],i2[35x35],i3[35x35])->(o0[1x35]) */
-static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_int i;
-  casadi_real* *res1;
-  const casadi_real* *arg1;
-  arg1 = arg+4;
-  for (i=0; i<4; ++i) arg1[i]=arg[i];
-  res1 = res+1;
-  for (i=0; i<1; ++i) res1[i]=res[i];
-  for (i=0; i<35; ++i) {
-    if (casadi_f8(arg1, res1, iw, w, 0)) return 1;
-    if (arg1[0]) arg1[0]+=1;
-    if (arg1[1]) arg1[1]+=1;
-    if (arg1[2]) arg1[2]+=35;
-    if (arg1[3]) arg1[3]+=35;
-    if (res1[0]) res1[0]+=1;
-  }
-  return 0;
-}
-
-/* opvc_qp_N5_pairmax_map:(i0[1x35],i1[1x35],i2[35],i3[35])->(o0[1x35]) */
-static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_int i;
-  casadi_real **res1=res+1, *w2=w+10, *w3=w+45, *w4=w+1270;
-  const casadi_real **arg1=arg+4, *wr0, *wr1, *wr2;
-  /* #0: @0 = input[0][0] */
-  wr0 = arg[0] ? arg[0] : casadi_zeros;
-  /* #1: @1 = input[1][0] */
-  wr1 = arg[1] ? arg[1] : casadi_zeros;
-  /* #2: @2 = input[2][0] */
-  wr2 = arg[2] ? arg[2] : casadi_zeros;
-  /* #3: @3 = repmat(@2, 35) */
-  for (i=0;i<35;++i) {
-    casadi_copy(wr2, 35, w3+ i*35);
-  }
-  /* #4: @2 = input[3][0] */
-  wr2 = arg[3] ? arg[3] : casadi_zeros;
-  /* #5: @4 = repmat(@2, 35) */
-  for (i=0;i<35;++i) {
-    casadi_copy(wr2, 35, w4+ i*35);
-  }
-  /* #6: @2 = map35_opvc_qp_N5_pairmax(@0, @1, @3, @4) */
-  arg1[0]=wr0;
-  arg1[1]=wr1;
-  arg1[2]=w3;
-  arg1[3]=w4;
-  res1[0]=w2;
-  if (casadi_f7(arg1, res1, iw, w, 0)) return 1;
-  /* #7: output[0][0] = @2 */
-  casadi_copy(w2, 35, res[0]);
-  return 0;
-}
-
 /* opvc_qp_N5_relaxed:(a[35],c[35],w[5],x_prev,tau_min[7],tau_max[7],v)->(x,status) */
-static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
   casadi_real a024, a025, a026, a027, a028, a029, a030, a031, a032, a033, a034, a035;
@@ -4030,9 +3975,11 @@ static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 
 /* opvc_qp_N5_infeasible:(a[35],c[35],w[5],x_prev,tau_min[7],tau_max[7])->(x,status) */
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_real **res1=res+2, *w02=w+2565, w03, *w04=w+2570, *w05=w+2577, w06, *w07=w+2584, *w08=w+2619, *w09=w+2654, *w10=w+2689, *w11=w+2724, w12;
-  casadi_real w13;
-  const casadi_real **arg1=arg+6, *wr00, *wr01;
+  casadi_real **res1=res+2, *rr, *w02=w+218, w03, *w04=w+223, *w05=w+230, w06, *w07=w+237, *w08=w+272, *w09=w+307, w10, w11;
+  casadi_real w12, w13, w14, w15, w16, w17, w18, w19, w20, w21, w22, w23;
+  casadi_real w24, w25, w26, w27, w28, w29, w30, w31, w32, w33, w34, w35;
+  casadi_real w36, w37, w38, w39, w40, w41, w42, w43, w44, w45, w46;
+  const casadi_real **arg1=arg+6, *cs, *wr00, *wr01;
   /* #0: @0 = input[0][0] */
   wr00 = arg[0] ? arg[0] : casadi_zeros;
   /* #1: @1 = input[1][0] */
@@ -4058,21 +4005,433 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res1[1]=w08;
   res1[2]=w09;
   if (casadi_f5(arg1, res1, iw, w, 0)) return 1;
-  /* #8: @10 = @7' */
-  casadi_copy(w07, 35, w10);
-  /* #9: @8 = @8' */
-  /* #10: @11 = opvc_qp_N5_pairmax_map(@10, @8, @7, @9) */
-  arg1[0]=w10;
-  arg1[1]=w08;
+  /* #8: @10 = @7[0] */
+  for (rr=(&w10), cs=w07+0; cs!=w07+1; cs+=1) *rr++ = *cs;
+  /* #9: @11 = @8[0] */
+  for (rr=(&w11), cs=w08+0; cs!=w08+1; cs+=1) *rr++ = *cs;
+  /* #10: @12 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
   arg1[2]=w07;
   arg1[3]=w09;
-  res1[0]=w11;
+  res1[0]=(&w12);
   if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
-  /* #11: @12 = max(@11) */
-  w12 = casadi_mmax(w11, 35, 1);
-  /* #12: @6 = fmax(@6,@12) */
+  /* #11: @10 = @7[1] */
+  for (rr=(&w10), cs=w07+1; cs!=w07+2; cs+=1) *rr++ = *cs;
+  /* #12: @11 = @8[1] */
+  for (rr=(&w11), cs=w08+1; cs!=w08+2; cs+=1) *rr++ = *cs;
+  /* #13: @13 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w13);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #14: @10 = @7[2] */
+  for (rr=(&w10), cs=w07+2; cs!=w07+3; cs+=1) *rr++ = *cs;
+  /* #15: @11 = @8[2] */
+  for (rr=(&w11), cs=w08+2; cs!=w08+3; cs+=1) *rr++ = *cs;
+  /* #16: @14 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w14);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #17: @10 = @7[3] */
+  for (rr=(&w10), cs=w07+3; cs!=w07+4; cs+=1) *rr++ = *cs;
+  /* #18: @11 = @8[3] */
+  for (rr=(&w11), cs=w08+3; cs!=w08+4; cs+=1) *rr++ = *cs;
+  /* #19: @15 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w15);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #20: @10 = @7[4] */
+  for (rr=(&w10), cs=w07+4; cs!=w07+5; cs+=1) *rr++ = *cs;
+  /* #21: @11 = @8[4] */
+  for (rr=(&w11), cs=w08+4; cs!=w08+5; cs+=1) *rr++ = *cs;
+  /* #22: @16 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w16);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #23: @10 = @7[5] */
+  for (rr=(&w10), cs=w07+5; cs!=w07+6; cs+=1) *rr++ = *cs;
+  /* #24: @11 = @8[5] */
+  for (rr=(&w11), cs=w08+5; cs!=w08+6; cs+=1) *rr++ = *cs;
+  /* #25: @17 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w17);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #26: @10 = @7[6] */
+  for (rr=(&w10), cs=w07+6; cs!=w07+7; cs+=1) *rr++ = *cs;
+  /* #27: @11 = @8[6] */
+  for (rr=(&w11), cs=w08+6; cs!=w08+7; cs+=1) *rr++ = *cs;
+  /* #28: @18 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w18);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #29: @10 = @7[7] */
+  for (rr=(&w10), cs=w07+7; cs!=w07+8; cs+=1) *rr++ = *cs;
+  /* #30: @11 = @8[7] */
+  for (rr=(&w11), cs=w08+7; cs!=w08+8; cs+=1) *rr++ = *cs;
+  /* #31: @19 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w19);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #32: @10 = @7[8] */
+  for (rr=(&w10), cs=w07+8; cs!=w07+9; cs+=1) *rr++ = *cs;
+  /* #33: @11 = @8[8] */
+  for (rr=(&w11), cs=w08+8; cs!=w08+9; cs+=1) *rr++ = *cs;
+  /* #34: @20 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w20);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #35: @10 = @7[9] */
+  for (rr=(&w10), cs=w07+9; cs!=w07+10; cs+=1) *rr++ = *cs;
+  /* #36: @11 = @8[9] */
+  for (rr=(&w11), cs=w08+9; cs!=w08+10; cs+=1) *rr++ = *cs;
+  /* #37: @21 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w21);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #38: @10 = @7[10] */
+  for (rr=(&w10), cs=w07+10; cs!=w07+11; cs+=1) *rr++ = *cs;
+  /* #39: @11 = @8[10] */
+  for (rr=(&w11), cs=w08+10; cs!=w08+11; cs+=1) *rr++ = *cs;
+  /* #40: @22 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w22);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #41: @10 = @7[11] */
+  for (rr=(&w10), cs=w07+11; cs!=w07+12; cs+=1) *rr++ = *cs;
+  /* #42: @11 = @8[11] */
+  for (rr=(&w11), cs=w08+11; cs!=w08+12; cs+=1) *rr++ = *cs;
+  /* #43: @23 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w23);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #44: @10 = @7[12] */
+  for (rr=(&w10), cs=w07+12; cs!=w07+13; cs+=1) *rr++ = *cs;
+  /* #45: @11 = @8[12] */
+  for (rr=(&w11), cs=w08+12; cs!=w08+13; cs+=1) *rr++ = *cs;
+  /* #46: @24 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w24);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #47: @10 = @7[13] */
+  for (rr=(&w10), cs=w07+13; cs!=w07+14; cs+=1) *rr++ = *cs;
+  /* #48: @11 = @8[13] */
+  for (rr=(&w11), cs=w08+13; cs!=w08+14; cs+=1) *rr++ = *cs;
+  /* #49: @25 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w25);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #50: @10 = @7[14] */
+  for (rr=(&w10), cs=w07+14; cs!=w07+15; cs+=1) *rr++ = *cs;
+  /* #51: @11 = @8[14] */
+  for (rr=(&w11), cs=w08+14; cs!=w08+15; cs+=1) *rr++ = *cs;
+  /* #52: @26 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w26);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #53: @10 = @7[15] */
+  for (rr=(&w10), cs=w07+15; cs!=w07+16; cs+=1) *rr++ = *cs;
+  /* #54: @11 = @8[15] */
+  for (rr=(&w11), cs=w08+15; cs!=w08+16; cs+=1) *rr++ = *cs;
+  /* #55: @27 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w27);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #56: @10 = @7[16] */
+  for (rr=(&w10), cs=w07+16; cs!=w07+17; cs+=1) *rr++ = *cs;
+  /* #57: @11 = @8[16] */
+  for (rr=(&w11), cs=w08+16; cs!=w08+17; cs+=1) *rr++ = *cs;
+  /* #58: @28 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w28);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #59: @10 = @7[17] */
+  for (rr=(&w10), cs=w07+17; cs!=w07+18; cs+=1) *rr++ = *cs;
+  /* #60: @11 = @8[17] */
+  for (rr=(&w11), cs=w08+17; cs!=w08+18; cs+=1) *rr++ = *cs;
+  /* #61: @29 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w29);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #62: @10 = @7[18] */
+  for (rr=(&w10), cs=w07+18; cs!=w07+19; cs+=1) *rr++ = *cs;
+  /* #63: @11 = @8[18] */
+  for (rr=(&w11), cs=w08+18; cs!=w08+19; cs+=1) *rr++ = *cs;
+  /* #64: @30 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w30);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #65: @10 = @7[19] */
+  for (rr=(&w10), cs=w07+19; cs!=w07+20; cs+=1) *rr++ = *cs;
+  /* #66: @11 = @8[19] */
+  for (rr=(&w11), cs=w08+19; cs!=w08+20; cs+=1) *rr++ = *cs;
+  /* #67: @31 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w31);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #68: @10 = @7[20] */
+  for (rr=(&w10), cs=w07+20; cs!=w07+21; cs+=1) *rr++ = *cs;
+  /* #69: @11 = @8[20] */
+  for (rr=(&w11), cs=w08+20; cs!=w08+21; cs+=1) *rr++ = *cs;
+  /* #70: @32 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w32);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #71: @10 = @7[21] */
+  for (rr=(&w10), cs=w07+21; cs!=w07+22; cs+=1) *rr++ = *cs;
+  /* #72: @11 = @8[21] */
+  for (rr=(&w11), cs=w08+21; cs!=w08+22; cs+=1) *rr++ = *cs;
+  /* #73: @33 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w33);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #74: @10 = @7[22] */
+  for (rr=(&w10), cs=w07+22; cs!=w07+23; cs+=1) *rr++ = *cs;
+  /* #75: @11 = @8[22] */
+  for (rr=(&w11), cs=w08+22; cs!=w08+23; cs+=1) *rr++ = *cs;
+  /* #76: @34 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w34);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #77: @10 = @7[23] */
+  for (rr=(&w10), cs=w07+23; cs!=w07+24; cs+=1) *rr++ = *cs;
+  /* #78: @11 = @8[23] */
+  for (rr=(&w11), cs=w08+23; cs!=w08+24; cs+=1) *rr++ = *cs;
+  /* #79: @35 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w35);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #80: @10 = @7[24] */
+  for (rr=(&w10), cs=w07+24; cs!=w07+25; cs+=1) *rr++ = *cs;
+  /* #81: @11 = @8[24] */
+  for (rr=(&w11), cs=w08+24; cs!=w08+25; cs+=1) *rr++ = *cs;
+  /* #82: @36 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w36);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #83: @10 = @7[25] */
+  for (rr=(&w10), cs=w07+25; cs!=w07+26; cs+=1) *rr++ = *cs;
+  /* #84: @11 = @8[25] */
+  for (rr=(&w11), cs=w08+25; cs!=w08+26; cs+=1) *rr++ = *cs;
+  /* #85: @37 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w37);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #86: @10 = @7[26] */
+  for (rr=(&w10), cs=w07+26; cs!=w07+27; cs+=1) *rr++ = *cs;
+  /* #87: @11 = @8[26] */
+  for (rr=(&w11), cs=w08+26; cs!=w08+27; cs+=1) *rr++ = *cs;
+  /* #88: @38 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w38);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #89: @10 = @7[27] */
+  for (rr=(&w10), cs=w07+27; cs!=w07+28; cs+=1) *rr++ = *cs;
+  /* #90: @11 = @8[27] */
+  for (rr=(&w11), cs=w08+27; cs!=w08+28; cs+=1) *rr++ = *cs;
+  /* #91: @39 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w39);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #92: @10 = @7[28] */
+  for (rr=(&w10), cs=w07+28; cs!=w07+29; cs+=1) *rr++ = *cs;
+  /* #93: @11 = @8[28] */
+  for (rr=(&w11), cs=w08+28; cs!=w08+29; cs+=1) *rr++ = *cs;
+  /* #94: @40 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w40);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #95: @10 = @7[29] */
+  for (rr=(&w10), cs=w07+29; cs!=w07+30; cs+=1) *rr++ = *cs;
+  /* #96: @11 = @8[29] */
+  for (rr=(&w11), cs=w08+29; cs!=w08+30; cs+=1) *rr++ = *cs;
+  /* #97: @41 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w41);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #98: @10 = @7[30] */
+  for (rr=(&w10), cs=w07+30; cs!=w07+31; cs+=1) *rr++ = *cs;
+  /* #99: @11 = @8[30] */
+  for (rr=(&w11), cs=w08+30; cs!=w08+31; cs+=1) *rr++ = *cs;
+  /* #100: @42 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w42);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #101: @10 = @7[31] */
+  for (rr=(&w10), cs=w07+31; cs!=w07+32; cs+=1) *rr++ = *cs;
+  /* #102: @11 = @8[31] */
+  for (rr=(&w11), cs=w08+31; cs!=w08+32; cs+=1) *rr++ = *cs;
+  /* #103: @43 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w43);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #104: @10 = @7[32] */
+  for (rr=(&w10), cs=w07+32; cs!=w07+33; cs+=1) *rr++ = *cs;
+  /* #105: @11 = @8[32] */
+  for (rr=(&w11), cs=w08+32; cs!=w08+33; cs+=1) *rr++ = *cs;
+  /* #106: @44 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w44);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #107: @10 = @7[33] */
+  for (rr=(&w10), cs=w07+33; cs!=w07+34; cs+=1) *rr++ = *cs;
+  /* #108: @11 = @8[33] */
+  for (rr=(&w11), cs=w08+33; cs!=w08+34; cs+=1) *rr++ = *cs;
+  /* #109: @45 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w45);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #110: @10 = @7[34] */
+  for (rr=(&w10), cs=w07+34; cs!=w07+35; cs+=1) *rr++ = *cs;
+  /* #111: @11 = @8[34] */
+  for (rr=(&w11), cs=w08+34; cs!=w08+35; cs+=1) *rr++ = *cs;
+  /* #112: @46 = opvc_qp_N5_pairmax(@10, @11, @7, @9) */
+  arg1[0]=(&w10);
+  arg1[1]=(&w11);
+  arg1[2]=w07;
+  arg1[3]=w09;
+  res1[0]=(&w46);
+  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  /* #113: @7 = vertcat(@12, @13, @14, @15, @16, @17, @18, @19, @20, @21, @22, @23, @24, @25, @26, @27, @28, @29, @30, @31, @32, @33, @34, @35, @36, @37, @38, @39, @40, @41, @42, @43, @44, @45, @46) */
+  rr=w07;
+  *rr++ = w12;
+  *rr++ = w13;
+  *rr++ = w14;
+  *rr++ = w15;
+  *rr++ = w16;
+  *rr++ = w17;
+  *rr++ = w18;
+  *rr++ = w19;
+  *rr++ = w20;
+  *rr++ = w21;
+  *rr++ = w22;
+  *rr++ = w23;
+  *rr++ = w24;
+  *rr++ = w25;
+  *rr++ = w26;
+  *rr++ = w27;
+  *rr++ = w28;
+  *rr++ = w29;
+  *rr++ = w30;
+  *rr++ = w31;
+  *rr++ = w32;
+  *rr++ = w33;
+  *rr++ = w34;
+  *rr++ = w35;
+  *rr++ = w36;
+  *rr++ = w37;
+  *rr++ = w38;
+  *rr++ = w39;
+  *rr++ = w40;
+  *rr++ = w41;
+  *rr++ = w42;
+  *rr++ = w43;
+  *rr++ = w44;
+  *rr++ = w45;
+  *rr++ = w46;
+  /* #114: @12 = max(@7) */
+  w12 = casadi_mmax(w07, 35, 1);
+  /* #115: @6 = fmax(@6,@12) */
   w06  = casadi_fmax(w06,w12);
-  /* #13: {@12, @13} = opvc_qp_N5_relaxed(@0, @1, @2, @3, @4, @5, @6) */
+  /* #116: {@12, @13} = opvc_qp_N5_relaxed(@0, @1, @2, @3, @4, @5, @6) */
   arg1[0]=wr00;
   arg1[1]=wr01;
   arg1[2]=w02;
@@ -4082,10 +4441,10 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   arg1[6]=(&w06);
   res1[0]=(&w12);
   res1[1]=(&w13);
-  if (casadi_f9(arg1, res1, iw, w, 0)) return 1;
-  /* #14: output[0][0] = @12 */
+  if (casadi_f7(arg1, res1, iw, w, 0)) return 1;
+  /* #117: output[0][0] = @12 */
   if (res[0]) res[0][0] = w12;
-  /* #15: output[1][0] = @13 */
+  /* #118: output[1][0] = @13 */
   if (res[1]) res[1][0] = w13;
   return 0;
 }
@@ -4119,7 +4478,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 
 /* opvc_qp_N5:(a[35],c[35],w[5],x_prev,tau_min[7],tau_max[7])->(x,status) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_real **res1=res+2, w00, w01, w02, *w05=w+2833, w06, *w07=w+2838, *w08=w+2845, w09, w10, w11, w12;
+  casadi_real **res1=res+2, w00, w01, w02, *w05=w+451, w06, *w07=w+456, *w08=w+463, w09, w10, w11, w12;
   const casadi_real **arg1=arg+6, *wr03, *wr04;
   /* #0: @0 = 1 */
   w00 = 1.;
@@ -4257,18 +4616,18 @@ CASADI_SYMBOL_EXPORT const casadi_int* opvc_qp_N5_sparsity_out(casadi_int i) {
 }
 
 CASADI_SYMBOL_EXPORT int opvc_qp_N5_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 31;
+  if (sz_arg) *sz_arg = 54;
   if (sz_res) *sz_res = 9;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 2852;
+  if (sz_w) *sz_w = 470;
   return 0;
 }
 
 CASADI_SYMBOL_EXPORT int opvc_qp_N5_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 31*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 54*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 9*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 2852*sizeof(casadi_real);
+  if (sz_w) *sz_w = 470*sizeof(casadi_real);
   return 0;
 }
 
@@ -4283,10 +4642,10 @@ CASADI_SYMBOL_EXPORT int opvc_qp_N5_work_bytes(casadi_int *sz_arg, casadi_int* s
  * mutable state, reentrant and thread-safe.
  * ---------------------------------------------------------------------------------------- */
 #ifndef opvc_qp_N5_SZ_ARG
-#define opvc_qp_N5_SZ_ARG 31
+#define opvc_qp_N5_SZ_ARG 54
 #define opvc_qp_N5_SZ_RES 9
 #define opvc_qp_N5_SZ_IW 0
-#define opvc_qp_N5_SZ_W 2852
+#define opvc_qp_N5_SZ_W 470
 #endif
 
 CASADI_SYMBOL_EXPORT int opvc_qp_N5_solve(const casadi_real* a, const casadi_real* c, const casadi_real* w,

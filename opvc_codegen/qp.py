@@ -202,8 +202,8 @@ def build_explicit_solver(N: int = DEFAULT_N, name: str | None = None) -> ca.Fun
     xc = ca.if_else(den > 0, ca.fmin(ca.fmax((bq - bp) / den, 0), 1), 0)
     pv = ca.fmax(ap * xc + bp, bq - aq * xc)
     pairmax = ca.Function(f"{name}_pairmax", [ap, bp, aq, bq], [_mmax(pv)])
-    # serial map over p (a C loop): O(n) code, O(n) work, O(n^2) flops
-    pairmax_map = pairmax.map(f"{name}_pairmax_map", "serial", n, [2, 3], [])
+    # one call of pairmax per increasing line, all sharing the decreasing-line vectors: O(n) code
+    # and O(n) work (casadi's Map with reduce_in would repmat them: O(n^2) work), O(n^2) flops
     relax_v = ca.SX.sym("v")
     lo_r, hi_r, _ = _row_interval(A, C, lb - relax_v, ub + relax_v)
     lo2 = ca.fmax(F.lbx, _mmax(lo_r))
@@ -218,7 +218,7 @@ def build_explicit_solver(N: int = DEFAULT_N, name: str | None = None) -> ca.Fun
                           ["x", "status"])
     mi = [ca.MX.sym(nm, p.sparsity()) for nm, p in zip(PARAM_NAMES, F.params)]
     l_abs, l_inc, l_dec = lines(*mi)
-    vals = pairmax_map(l_abs.T, l_inc.T, l_abs, l_dec)
+    vals = ca.vertcat(*[pairmax(l_abs[p], l_inc[p], l_abs, l_dec) for p in range(n)])
     Vstar = ca.fmax(0, ca.mmax(vals))
     xi_, si_ = relaxed(*mi, Vstar)
     inf_stage = ca.Function(f"{name}_infeasible", mi, [xi_, si_], list(PARAM_NAMES), ["x", "status"])

@@ -48,18 +48,23 @@ def cache_root() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "opvc"
 
 
-def _generated_file(name: str) -> bytes:
-    res = resources.files("opvc_generated").joinpath(name)
+def _generated_file(name: str, source_dir: str | os.PathLike | None = None) -> bytes:
+    if source_dir is not None:
+        res = Path(source_dir, name)
+    else:
+        res = resources.files("opvc_generated").joinpath(name)
     if not res.is_file():
         raise CodegenError(f"generated source {name} is missing from opvc_generated: run `opvc codegen`")
     return res.read_bytes()
 
 
-def verify_generated(artifact: str, *, check_formulation: bool = True) -> dict[str, bytes]:
+def verify_generated(artifact: str, *, check_formulation: bool = True,
+                     source_dir: str | os.PathLike | None = None) -> dict[str, bytes]:
     """Return ``{filename: bytes}`` of the artifact's generated files after checking them against
-    ``manifest.json`` and (optionally) the manifest's formulation hash against the current one."""
+    ``manifest.json`` and (optionally) the manifest's formulation hash against the current one.
+    ``source_dir`` replaces the installed ``opvc_generated`` package (tests, out-of-tree builds)."""
     try:
-        manifest = json.loads(_generated_file("manifest.json"))
+        manifest = json.loads(_generated_file("manifest.json", source_dir))
     except json.JSONDecodeError as exc:
         raise CodegenError(f"generated/manifest.json is corrupt ({exc}): run `opvc codegen`") from None
     entry = manifest.get("artifacts", {}).get(artifact)
@@ -67,7 +72,7 @@ def verify_generated(artifact: str, *, check_formulation: bool = True) -> dict[s
         raise CodegenError(f"{STALE} (manifest.json has no artifact {artifact!r})")
     files = {}
     for fn, digest in sorted(entry.get("files", {}).items()):
-        data = _generated_file(fn)
+        data = _generated_file(fn, source_dir)
         if hashlib.sha256(data).hexdigest() != digest:
             raise CodegenError(f"{STALE} ({fn} does not match manifest.json)")
         files[fn] = data
@@ -82,10 +87,10 @@ def verify_generated(artifact: str, *, check_formulation: bool = True) -> dict[s
     return files
 
 
-def build_library(artifact: str, c_file: str, *, extra_sources: dict[str, bytes] | None = None,
-                  check_formulation: bool = True) -> Path:
+def build_library(artifact: str, c_file: str, *, check_formulation: bool = True,
+                  source_dir: str | os.PathLike | None = None) -> Path:
     """Compile ``c_file`` of ``artifact`` into a cached shared library and return its path."""
-    files = verify_generated(artifact, check_formulation=check_formulation)
+    files = verify_generated(artifact, check_formulation=check_formulation, source_dir=source_dir)
     if c_file not in files:
         raise CodegenError(f"{STALE} ({c_file} is not listed for {artifact} in manifest.json)")
     cc = find_compiler()
@@ -115,7 +120,7 @@ def build_library(artifact: str, c_file: str, *, extra_sources: dict[str, bytes]
     return lib
 
 
-def build_qp_library(N: int = 5) -> Path:
+def build_qp_library(N: int = 5, source_dir: str | os.PathLike | None = None) -> Path:
     """Shared library of the generated OPVC QP solver for horizon N (built on first use)."""
     from opvc_codegen import codegen
 
@@ -124,4 +129,4 @@ def build_qp_library(N: int = 5) -> Path:
         avail = ", ".join(str(n) for n in codegen.QP_HORIZONS)
         raise CodegenError(f"no generated OPVC QP solver for N={N} (available: N = {avail}); add N to "
                            "QP_HORIZONS in opvc_codegen/codegen.py and run `opvc codegen`")
-    return build_library(name, f"{name}.c")
+    return build_library(name, f"{name}.c", source_dir=source_dir)
