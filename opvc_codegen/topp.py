@@ -179,10 +179,12 @@ class ToppNLP:
 def topp_nlp(K: int, n: int = 7) -> ToppNLP:
     """The symbolic discretised TOPP (23)-(27), Δv = 0, for K intervals and n joints.
 
-    Constraints per stage k (all of the form g ≤ 0 except the first, an equality):
-    [b_{k+1} − b_k − 2Δs_k a_k = 0, τ − τmax (n), τmin − τ (n), q̈ − q̈max (n), q̈min − q̈ (n),
-    b_{k+1} − bmax_{k+1} (omitted for the last stage)] with τ = Γ1 a_k + Γ2 b̄ + G,
-    q̈ = f' a_k + f'' b̄, b̄ = (b_k + b_{k+1})/2 at the midpoint.
+    Constraints per stage k, with constant bounds (all data are in p):
+    [b_{k+1} − b_k − 2Δs_k a_k = 0,
+     −1 ≤ (τ − τc)/τr ≤ 1 (n),  −1 ≤ (q̈ − q̈c)/q̈r ≤ 1 (n),
+     b_{k+1} − bmax_{k+1} ≤ 0 (omitted for the last stage)]
+    with τ = Γ1 a_k + Γ2 b̄ + G, q̈ = f' a_k + f'' b̄, b̄ = (b_k + b_{k+1})/2 at the midpoint and
+    τc, τr (q̈c, q̈r) the centre and half-range of the limits. Simple bounds: b_k ≥ 0.
     """
     K = _check_K(K)
     nsp = _stage_param_count(n)
@@ -211,12 +213,13 @@ def topp_nlp(K: int, n: int = 7) -> ToppNLP:
     tau = G1 * A + G2 * Bm + Gg
     qdd = dq * A + ddq * Bm
     dyn = b_hi - b_lo - 2 * ds * a
+    # two-sided rows normalised to [-1, 1]: one IPOPT slack per row and O(1) scaling
+    tc, tr = 0.5 * (tau_max + tau_min), 0.5 * (tau_max - tau_min)
+    ac, ar = 0.5 * (ddq_max + ddq_min), 0.5 * (ddq_max - ddq_min)
     rows = ca.vertcat(
         dyn,
-        tau - ca.repmat(tau_max, 1, K),
-        ca.repmat(tau_min, 1, K) - tau,
-        qdd - ca.repmat(ddq_max, 1, K),
-        ca.repmat(ddq_min, 1, K) - qdd,
+        (tau - ca.repmat(tc, 1, K)) / ca.repmat(tr, 1, K),
+        (qdd - ca.repmat(ac, 1, K)) / ca.repmat(ar, 1, K),
         b_hi - bmax_next,
     )
     n_rows = rows.shape[0]
@@ -226,16 +229,15 @@ def topp_nlp(K: int, n: int = 7) -> ToppNLP:
     sq = ca.sqrt(b_int)
     denom = ca.horzcat(zero, sq) + ca.horzcat(sq, zero)
     f = ca.sum2(2 * ds / denom)
-    lbg_stage = np.concatenate([[0.0], np.full(n_rows - 1, -np.inf)])
+    lbg_stage = np.concatenate([[0.0], np.full(2 * n, -1.0), [-np.inf]])
+    ubg_stage = np.concatenate([[0.0], np.full(2 * n, 1.0), [0.0]])
     lbg = np.tile(lbg_stage, K)[:-1]
-    ubg = np.zeros(n_rows * K - 1)
+    ubg = np.tile(ubg_stage, K)[:-1]
     lbx = np.tile([-np.inf, 0.0], K)[:-1]
     ubx = np.full(2 * K - 1, np.inf)
     labels_stage = (["dynamics"]
-                    + [f"torque_max joint {j + 1}" for j in range(n)]
-                    + [f"torque_min joint {j + 1}" for j in range(n)]
-                    + [f"acceleration_max joint {j + 1}" for j in range(n)]
-                    + [f"acceleration_min joint {j + 1}" for j in range(n)]
+                    + [f"torque joint {j + 1}" for j in range(n)]
+                    + [f"acceleration joint {j + 1}" for j in range(n)]
                     + ["velocity (next node)"])
     labels = [f"stage {k}: {lab}" for k in range(K) for lab in labels_stage][:-1]
     return ToppNLP(K=K, n=n, x=x, p=p, f=f, g=g, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx,
@@ -527,23 +529,28 @@ def solve_topp(robot, joint_path, K: int = 1000, check: bool = True,
     status = str(stats.get("return_status", "unknown"))
     b, a = nlp.unpack_x(sol["x"])
     g = np.asarray(sol["g"]).ravel()
-    viol = np.maximum(np.maximum(nlp.lbg - g, g - nlp.ubg), 0.0)
-    if status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level") or viol.max() > tol_violation:
+    viol = np.maximum(np.maximum(nlp.lbg - g, g - nlp.ubg), 0.0)  # normalised units
+    ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and np.all(np.isfinite(b))
+    if ok:
+        # the equality b_{k+1} - b_k = 2 a Δs holds to ~1e-10; make it exact for the profile
+        bb = np.maximum(b, 0.0)
+        a = np.diff(bb) / (2 * grid.ds)
+        sq = np.sqrt(bb)
+        T = float(np.sum(2 * grid.ds / (sq[:-1] + sq[1:])))
+        prof = ToppProfile(s=grid.s, b=bb, a=a, T=T, solve_time_s=solve_time, status=status,
+                           robot=robot, joint_path=joint_path, grid=grid,
+                           iterations=int(stats.get("iter_count", 0)), setup_time_s=setup)
+        # physical check (N·m, rad/s, rad/s²) with exact RNEA at the constraint points
+        prof.max_violation = max(prof.constraint_violation().values())
+        ok = prof.max_violation <= tol_violation
+    if not ok:
         if gravity_msg is not None:
             raise ToppInfeasibleError(gravity_msg)
         i = int(np.argmax(viol))
         k = i // nlp.n_g_per_stage
         raise ToppInfeasibleError(
-            f"TOPP solver failed ({status}); worst constraint {nlp.g_labels[i]!r} violated by "
-            f"{viol[i]:.3g} at s={grid.s_mid[min(k, K - 1)]:.3f}; check the limits and the path "
-            f"(try a finer/coarser K)"
+            f"TOPP solver failed ({status}); worst constraint {nlp.g_labels[i]!r} violated "
+            f"(normalised) by {viol[i]:.3g} at s={grid.s_mid[min(k, K - 1)]:.3f}; check the "
+            f"limits and the path"
         )
-    # the equality b_{k+1} - b_k = 2 a Δs holds to ~1e-10; make it exact for the profile
-    a = np.diff(np.maximum(b, 0.0)) / (2 * grid.ds)
-    sq = np.sqrt(np.maximum(b, 0.0))
-    T = float(np.sum(2 * grid.ds / (sq[:-1] + sq[1:])))
-    prof = ToppProfile(s=grid.s, b=b, a=a, T=T, solve_time_s=solve_time, status=status,
-                       robot=robot, joint_path=joint_path, grid=grid,
-                       max_violation=float(viol.max()), iterations=int(stats.get("iter_count", 0)),
-                       setup_time_s=setup)
     return prof
