@@ -187,8 +187,9 @@ def _start_configuration(kin: TipKinematics, path: CartesianPath, lo: np.ndarray
     )
 
 
-def _reach_check(robot, kin: TipKinematics, path: CartesianPath, s_grid: np.ndarray) -> None:
-    """Fail fast if the wrist point (origin of the tip's parent joint) leaves the reach sphere.
+def _reach_check(robot, path: CartesianPath,
+                 s_grid: np.ndarray) -> tuple[int, UnreachablePathError] | None:
+    """First node where the wrist point (origin of the tip's parent joint) leaves the reach sphere.
 
     The wrist point is fixed by p(s) and R0; the sum of the joint-to-joint offsets after the
     shoulder bounds its distance from the shoulder (triangle inequality), a necessary condition.
@@ -203,7 +204,7 @@ def _reach_check(robot, kin: TipKinematics, path: CartesianPath, s_grid: np.ndar
     chain.reverse()
     kinds = [model.joints[j].shortname() for j in chain]
     if len(chain) < 3 or any(k.startswith("JointModelP") for k in kinds):
-        return
+        return None
     shoulder = np.asarray(model.jointPlacements[chain[0]].translation
                           + model.jointPlacements[chain[0]].rotation
                           @ model.jointPlacements[chain[1]].translation)
@@ -214,10 +215,11 @@ def _reach_check(robot, kin: TipKinematics, path: CartesianPath, s_grid: np.ndar
     far = dist > reach
     if far.any():
         i = int(np.argmax(far))
-        raise UnreachablePathError(
+        return i, UnreachablePathError(
             f"tip path unreachable at s={s_grid[i]:.3f}: the wrist point is {dist[i]:.3f} m from "
             f"the shoulder, beyond the arm's reach {reach:.3f} m; move the path closer to the base"
         )
+    return None
 
 
 def solve_ik(robot, path: CartesianPath, n_points: int = 2001, limit_margin: float = 0.05,
@@ -263,7 +265,11 @@ def solve_ik(robot, path: CartesianPath, n_points: int = 2001, limit_margin: flo
             )
 
     kin = robot_tip_kinematics(robot)
-    _reach_check(robot, kin, path, s_grid)
+    # A wrist point out of reach is certain failure: before s = 0 no NLP is tried; later, the
+    # integration runs up to it in case the arm fails (singular, joint limit) even earlier.
+    far = _reach_check(robot, path, s_grid)
+    if far is not None and far[0] == 0:
+        raise far[1]
     lo, hi = q_min + limit_margin, q_max - limit_margin
     q0 = _start_configuration(kin, path, lo, hi, q_min, q_max, settings)
 
@@ -280,14 +286,14 @@ def solve_ik(robot, path: CartesianPath, n_points: int = 2001, limit_margin: flo
         i1 = min(i0 + settings.chunk, n_points - 1)
         if i0 == 0:
             _check_nodes(fns, robot, path, s_grid, Q, 0, 0, lo_run, hi_run, q_min, q_max,
-                         settings)
+                         settings, far)
         n = i1 - i0
         acc = acc_cache.get(n)
         if acc is None:
             acc = acc_cache[n] = fns.step.mapaccum("ik_acc", n)
         Q[i0 + 1:i1 + 1] = np.asarray(acc(Q[i0], s_grid[i0:i1].reshape(1, -1))).T
         _check_nodes(fns, robot, path, s_grid, Q, i0 + 1, i1, lo_run, hi_run, q_min, q_max,
-                     settings)
+                     settings, far)
         i0 = i1
         if i0 >= n_points - 1:
             break
@@ -299,12 +305,15 @@ def solve_ik(robot, path: CartesianPath, n_points: int = 2001, limit_margin: flo
 
 def _check_nodes(fns: _IkFunctions, robot, path: CartesianPath, s_grid: np.ndarray,
                  Q: np.ndarray, i0: int, i1: int, lo: np.ndarray, hi: np.ndarray,
-                 q_min: np.ndarray, q_max: np.ndarray, settings: IkSettings) -> None:
+                 q_min: np.ndarray, q_max: np.ndarray, settings: IkSettings,
+                 far: tuple[int, UnreachablePathError] | None) -> None:
     """Raise the typed error of the first failing node in [i0, i1] (see module docstring)."""
     idx = np.arange(i0, i1 + 1)
     q = Q[idx]
     s = s_grid[idx]
     fails: list[tuple[int, int, Exception]] = []  # (node, priority, error)
+    if far is not None and far[0] <= i1:
+        fails.append((far[0] - i0, -1, far[1]))
 
     nonfinite = ~np.all(np.isfinite(q), axis=1)
     if nonfinite.any():
