@@ -1,4 +1,4 @@
-"""Inverse kinematics: tip path p(s) with constant orientation R0 -> joint path q_r = f(s) (Sec. II).
+"""Inverse kinematics: tip path p(s), constant orientation R0 -> joint path q_r = f(s) (Sec. II).
 
 The joint path and its exact derivatives f', f'' (used in q̇_r = f' ṡ, q̈_r = f' s̈ + f'' ṡ² and
 hence in Γ1, Γ2 of eq. (21)) come from closed-loop differential IK written as an ODE in s.
@@ -95,7 +95,7 @@ def joint_potential(q: ca.SX, q_min: np.ndarray, q_max: np.ndarray,
 class _IkFunctions:
     kin: TipKinematics
     phi: ca.Function        # (q, s) -> φ
-    node: ca.Function       # (q, s) -> (φ, f'', e_p, e_o)
+    node: ca.Function       # (q, s) -> (φ, f'')
     step: ca.Function       # (q, s0) -> q after one node interval
 
 
@@ -111,7 +111,7 @@ def _build(kin: TipKinematics, path: CartesianPath, q_min: np.ndarray, q_max: np
     phi = g + ca.mtimes(J.T, ca.solve(ca.mtimes(J, J.T), v - ca.mtimes(J, g)))
     ddq = ca.mtimes(ca.jacobian(phi, q), phi) + ca.jacobian(phi, s)
     phi_f = ca.Function("ik_phi", [q, s], [phi])
-    node = ca.Function("ik_node", [q, s], [phi, ddq, e_p, e_o])
+    node = ca.Function("ik_node", [q, s], [phi, ddq])
     # One node interval of `substeps` RK4 steps, expanded to SX for a fast VM.
     qm, sm = ca.MX.sym("q", q.shape[0]), ca.MX.sym("s")
     h = ds / settings.substeps
@@ -143,7 +143,8 @@ def _polish(kin: TipKinematics, path: CartesianPath, q: np.ndarray, s: float,
 
 
 def _start_configuration(kin: TipKinematics, path: CartesianPath, lo: np.ndarray,
-                         hi: np.ndarray, q_min: np.ndarray, q_max: np.ndarray, settings) -> np.ndarray:
+                         hi: np.ndarray, q_min: np.ndarray, q_max: np.ndarray,
+                         settings: IkSettings) -> np.ndarray:
     """q(0) by the NLP of step 1 (module docstring)."""
     q = kin.q
     e_p = kin.p - ca.DM(path.p(0.0))
@@ -178,9 +179,8 @@ def _start_configuration(kin: TipKinematics, path: CartesianPath, lo: np.ndarray
             side, lim = ("lower", q_min[i]) if q_free[i] < lo[i] else ("upper", q_max[i])
             raise JointLimitError(
                 f"tip pose at s=0.000 (p={p0} m) needs joint {i + 1} beyond its {side} limit "
-                f"{lim:.4g} rad (with margin {hi[i] - q_max[i] if side == 'upper' else lo[i] - q_min[i]:+.3g}); "
-                "move or rotate the path start"
-            )
+                f"{lim:.4g} rad (less the margin {q_max[i] - hi[i]:.3g} rad); move or rotate the "
+                "path start")
     raise UnreachablePathError(
         f"tip path unreachable at s=0.000: no joint configuration reaches p={p0} m with the tool "
         "orientation R0; move the path closer to the base"
@@ -246,10 +246,13 @@ def solve_ik(robot, path: CartesianPath, n_points: int = 2001, limit_margin: flo
     InputShapeError, UnreachablePathError, JointLimitError
     """
     settings = settings or IkSettings()
+    if int(settings.substeps) != settings.substeps or settings.substeps < 1:
+        raise InputShapeError(f"IkSettings.substeps must be an integer >= 1, got {settings.substeps!r}")
     if isinstance(n_points, bool) or not isinstance(n_points, (int, np.integer)) or n_points < 3:
         raise InputShapeError(f"n_points must be an integer >= 3, got {n_points!r}")
     if not (np.isfinite(limit_margin) and limit_margin >= 0):
-        raise InputShapeError(f"limit_margin must be a finite number >= 0 rad, got {limit_margin!r}")
+        raise InputShapeError(
+            f"limit_margin must be a finite number >= 0 rad, got {limit_margin!r}")
     n_points = int(n_points)
     q_min = np.asarray(robot.limits.q_min, float)
     q_max = np.asarray(robot.limits.q_max, float)
@@ -260,9 +263,8 @@ def solve_ik(robot, path: CartesianPath, n_points: int = 2001, limit_margin: flo
         vals = path._eval(key, s_grid)
         bad = ~np.all(np.isfinite(vals), axis=1)
         if bad.any():
-            raise InputShapeError(
-                f"path {path.name!r}: {what} is not finite (NaN/inf) at s={s_grid[int(np.argmax(bad))]:.3f}"
-            )
+            s_bad = s_grid[int(np.argmax(bad))]
+            raise InputShapeError(f"path {path.name!r}: {what} is not finite (NaN/inf) at s={s_bad:.3f}")
 
     kin = robot_tip_kinematics(robot)
     # A wrist point out of reach is certain failure: before s = 0 no NLP is tried; later, the
@@ -285,25 +287,25 @@ def solve_ik(robot, path: CartesianPath, n_points: int = 2001, limit_margin: flo
         # Check nodes [i0, i1], then integrate the next chunk; the checks on q0 come first.
         i1 = min(i0 + settings.chunk, n_points - 1)
         if i0 == 0:
-            _check_nodes(fns, robot, path, s_grid, Q, 0, 0, lo_run, hi_run, q_min, q_max,
+            _check_nodes(fns, path, s_grid, Q, 0, 0, lo_run, hi_run, q_min, q_max,
                          settings, far)
         n = i1 - i0
         acc = acc_cache.get(n)
         if acc is None:
             acc = acc_cache[n] = fns.step.mapaccum("ik_acc", n)
         Q[i0 + 1:i1 + 1] = np.asarray(acc(Q[i0], s_grid[i0:i1].reshape(1, -1))).T
-        _check_nodes(fns, robot, path, s_grid, Q, i0 + 1, i1, lo_run, hi_run, q_min, q_max,
+        _check_nodes(fns, path, s_grid, Q, i0 + 1, i1, lo_run, hi_run, q_min, q_max,
                      settings, far)
         i0 = i1
         if i0 >= n_points - 1:
             break
 
     node_map = fns.node.map(n_points)
-    dq, ddq, _, _ = node_map(Q.T, s_grid.reshape(1, -1))
+    dq, ddq = node_map(Q.T, s_grid.reshape(1, -1))
     return JointPath(s=s_grid, q=Q, dq=np.asarray(dq).T, ddq=np.asarray(ddq).T)
 
 
-def _check_nodes(fns: _IkFunctions, robot, path: CartesianPath, s_grid: np.ndarray,
+def _check_nodes(fns: _IkFunctions, path: CartesianPath, s_grid: np.ndarray,
                  Q: np.ndarray, i0: int, i1: int, lo: np.ndarray, hi: np.ndarray,
                  q_min: np.ndarray, q_max: np.ndarray, settings: IkSettings,
                  far: tuple[int, UnreachablePathError] | None) -> None:
@@ -360,7 +362,8 @@ def _check_nodes(fns: _IkFunctions, robot, path: CartesianPath, s_grid: np.ndarr
         raise min(fails, key=lambda f: (f[0], f[1]))[2]
 
 
-def tracking_errors(robot, path: CartesianPath, joint_path: JointPath, s) -> tuple[np.ndarray, np.ndarray]:
+def tracking_errors(robot, path: CartesianPath, joint_path: JointPath,
+                    s) -> tuple[np.ndarray, np.ndarray]:
     """Tip position error (m) and orientation error (rad) of ``joint_path`` at ``s`` (array)."""
     kin = robot_tip_kinematics(robot)
     s = np.atleast_1d(np.asarray(s, float))

@@ -73,7 +73,8 @@ class TipKinematics:
 def tip_kinematics(model: pin.Model, frame_id: int) -> TipKinematics:
     """Build the CasADi FK and geometric Jacobian of frame ``frame_id`` of a pinocchio ``model``."""
     if model.nq != model.nv:
-        raise InputShapeError(f"model has nq={model.nq} != nv={model.nv}; only 1-DOF joints are supported")
+        raise InputShapeError(
+            f"model has nq={model.nq} != nv={model.nv}; only 1-DOF joints are supported")
     q = ca.SX.sym("q", model.nq)
     frame = model.frames[frame_id]
     # Chain base -> tip parent joint; joints off the chain do not move the tip.
@@ -90,7 +91,8 @@ def tip_kinematics(model: pin.Model, frame_id: int) -> TipKinematics:
     for j in chain:
         joint = model.joints[j]
         if joint.nq != 1:
-            raise InputShapeError(f"joint {model.names[j]} has nq={joint.nq}; only 1-DOF joints are supported")
+            raise InputShapeError(
+                f"joint {model.names[j]} has nq={joint.nq}; only 1-DOF joints are supported")
         kind, axis = joint_kind_axis(joint)
         placement = model.jointPlacements[j]
         # oMj = oMparent * liMj (placement at q = 0) * jMj(q)

@@ -57,7 +57,7 @@ class CartesianPath:
             raise InputShapeError("CartesianPath.p_expr may depend on s_sym only")
         R0 = R0_DOWN.copy() if R0 is None else np.asarray(R0, float)
         if R0.shape != (3, 3) or not np.all(np.isfinite(R0)):
-            raise InputShapeError(f"R0 must be a finite (3, 3) rotation matrix, got shape {R0.shape}")
+            raise InputShapeError(f"R0 must be a finite (3, 3) rotation matrix, got {R0.shape}")
         if np.abs(R0 @ R0.T - np.eye(3)).max() > 1e-9 or np.linalg.det(R0) < 0:
             raise InputShapeError("R0 must be a proper rotation matrix (orthonormal, det = +1)")
         self.name = name
@@ -103,7 +103,8 @@ def cylinder() -> CartesianPath:
     """The paper's path (Sec. IV): p(s) = [0.484 + 0.2 cos 6πs, 0.2 sin 6πs, 0.25 s] m."""
     s = ca.SX.sym("s")
     th = 6 * ca.pi * s
-    return CartesianPath("cylinder", s, ca.vertcat(0.484 + 0.2 * ca.cos(th), 0.2 * ca.sin(th), 0.25 * s))
+    p = ca.vertcat(0.484 + 0.2 * ca.cos(th), 0.2 * ca.sin(th), 0.25 * s)
+    return CartesianPath("cylinder", s, p)
 
 
 #: Zig-zag parameters (see :func:`zigzag`).
@@ -190,9 +191,8 @@ def parse_expression(src: str, s: ca.SX, label: str = "expression") -> ca.SX:
     text = src.strip()
 
     def bad(node: ast.AST, what: str) -> PathExpressionError:
-        return PathExpressionError(
-            f"path {label} {src!r}: {what} {_token(node, text)!r} is not allowed; allowed: {_ALLOWED}"
-        )
+        return PathExpressionError(f"path {label} {src!r}: {what} {_token(node, text)!r} "
+                                   f"is not allowed; allowed: {_ALLOWED}")
 
     def walk(node: ast.AST):
         if isinstance(node, ast.Expression):
@@ -247,7 +247,7 @@ def parse_expression(src: str, s: ca.SX, label: str = "expression") -> ca.SX:
     try:
         out = walk(tree)
     except (OverflowError, ZeroDivisionError) as exc:
-        raise PathExpressionError(f"path {label} {src!r}: constant arithmetic failed ({exc})") from None
+        raise PathExpressionError(f"path {label} {src!r}: arithmetic failed ({exc})") from None
     return ca.SX(out)
 
 

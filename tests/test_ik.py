@@ -145,7 +145,8 @@ def test_cylinder_keeps_joint_4_off_its_lower_limit(robot, solved):
     assert q4.min() - robot.limits.q_min[3] >= MARGIN / 2
     # ... and that is the null-space term's doing: without it the same ODE violates the limit.
     no_null = ik.IkSettings(k_n=0.0)
-    with pytest.raises(JointLimitError, match=r"joint 4 reaches its lower limit -3\.072 rad at s=0\.4"):
+    msg = r"joint 4 reaches its lower limit -3\.072 rad at s=0\.4"
+    with pytest.raises(JointLimitError, match=msg):
         ik.solve_ik(robot, P.builtin_path("cylinder"), settings=no_null)
 
 
@@ -252,7 +253,8 @@ def test_joint_limit_with_narrowed_limit(robot):
                               q_max=robot.limits.q_max.copy())
     lim.q_min[0], lim.q_max[0] = -0.3, 0.3
     narrow = dataclasses.replace(robot, limits=lim)
-    with pytest.raises(JointLimitError, match=r"joint 1 reaches its lower limit -0\.3 rad at s=0\.\d{3}"):
+    msg = r"joint 1 reaches its lower limit -0\.3 rad at s=0\.\d{3}"
+    with pytest.raises(JointLimitError, match=msg):
         ik.solve_ik(narrow, P.builtin_path("cylinder"))
 
 
@@ -268,7 +270,8 @@ def test_joint_limit_at_the_start(robot):
 def test_joint_limit_on_an_arc_behind_the_robot(robot):
     """Sweeping the tip 230° around the base forces a joint past its limit."""
     arc = P.parametric("0.5*cos(4*s)", "0.5*sin(4*s)", "0.3", name="arc")
-    with pytest.raises(JointLimitError, match=r"joint \d reaches its (lower|upper) limit .* at s=0\.\d{3}"):
+    msg = r"joint \d reaches its (lower|upper) limit .* at s=0\.\d{3}"
+    with pytest.raises(JointLimitError, match=msg):
         ik.solve_ik(robot, arc)
 
 

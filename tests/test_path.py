@@ -187,5 +187,6 @@ def test_waypoints_property(points):
     np.testing.assert_allclose(wp.p(knots), pts, atol=1e-12)
     s = np.linspace(0.0, 1.0, 41)
     h = 1e-6
-    fd = (wp.p(np.clip(s + h, 0, 1)) - wp.p(np.clip(s - h, 0, 1))) / (np.clip(s + h, 0, 1) - np.clip(s - h, 0, 1))[:, None]
+    sp, sm = np.clip(s + h, 0, 1), np.clip(s - h, 0, 1)
+    fd = (wp.p(sp) - wp.p(sm)) / (sp - sm)[:, None]
     assert np.abs(fd - wp.dp(s)).max() <= 1e-4 * max(1.0, np.abs(wp.dp(s)).max())
