@@ -247,8 +247,9 @@ class ReferenceOpvcSolver:
     ``0 <= x <= 1``, ``t >= 0``.  If ``t* <= tol`` (``tol = 1e-10 * scale``, ``scale = max(1, |a|, |c|,
     |tau|)``, the simplex optimum is accurate to rounding level), the problem is feasible.
     Stage 2 (HiGHS QP; an LP when w = 0): maximise J subject to ``lbg - r <= g <= ubg + r``,
-    ``0 <= x <= 1`` with ``r = 0`` when feasible and ``r = t* + 1e-13 * scale`` otherwise (the tiny
-    margin keeps the relaxed set non-empty despite the rounding of t*).
+    ``0 <= x <= 1`` with ``r = 0`` when feasible and ``r = t* + 1e-14 * scale`` otherwise (the tiny
+    margin keeps the relaxed set non-empty despite the rounding of t*; if HiGHS still reports failure
+    the margin is raised to 1e-12, 1e-10, 1e-8 times scale).
 
     qpOASES is not used for stage 2: measured with CasADi 3.8.2, its hot start (used by the casadi
     plugin on every call after the first) returned wrong points flagged "Successful return" with 0
@@ -266,7 +267,9 @@ class ReferenceOpvcSolver:
         r = ca.SX.sym("r")
         z = ca.vertcat(F.x, t)
         lp = {"x": z, "p": p, "f": t, "g": ca.vertcat(F.g - F.lbg + t, F.ubg - F.g + t)}
-        hopts = {"error_on_fail": False, "highs": {"output_flag": False}}
+        hopts = {"error_on_fail": False, "highs": {"output_flag": False, "qp_regularization_value": 0.0,
+                                                   "dual_feasibility_tolerance": 1e-10,
+                                                   "primal_feasibility_tolerance": 1e-10}}
         self._lp = ca.qpsol("opvc_ref_lp", "highs", lp, hopts)
         pr = ca.vertcat(p, r)
         qp = {"x": F.x, "p": pr, "f": -F.J, "g": ca.vertcat(F.g - F.lbg + r, F.ubg - F.g + r)}
@@ -296,9 +299,18 @@ class ReferenceOpvcSolver:
                       ubg=np.full(ng, np.inf))
         tstar = float(lp["x"][1])
         feasible = tstar <= 1e-10 * scale
-        r = 0.0 if feasible else tstar + 1e-13 * scale
-        pr = np.append(p, r)
-        sol = self._qp(x0=0.5, p=pr, lbx=0.0, ubx=1.0, lbg=np.zeros(ng), ubg=np.full(ng, np.inf))
-        x = float(sol["x"][0])
+        # relaxation of the rows for stage 2: none when feasible; otherwise t* plus the smallest of a few
+        # margins for which HiGHS reports success (t* is exact to rounding, so the first one normally works)
+        margins = (0.0, 1e-14, 1e-12, 1e-10) if feasible else (1e-14, 1e-12, 1e-10, 1e-8)
+        x = 0.0
+        for m in margins:
+            r = (0.0 if feasible else tstar) + m * scale
+            sol = self._qp(x0=0.5, p=np.append(p, r), lbx=0.0, ubx=1.0, lbg=np.zeros(ng),
+                           ubg=np.full(ng, np.inf))
+            x = float(sol["x"][0])
+            if self._qp.stats()["success"] and np.isfinite(x):
+                break
+        if not np.isfinite(x):
+            x = 0.0
         x = min(max(x, 0.0), 1.0)
         return x, ("optimal" if feasible else "infeasible")
