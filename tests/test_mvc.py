@@ -169,3 +169,77 @@ def test_weighting():
     for _ in range(1000):
         mvc.weighting(s5, regions, 50.0, 1500.0)
     assert (time.perf_counter() - t0) / 1000 < 1e-4
+
+
+# ------------------------------------------------------------------------------------------
+# the paper's cylinder (Sec. IV) through the real IK
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cylinder():
+    ik = pytest.importorskip("opvc_codegen.ik")
+    from opvc_codegen.path import builtin_path
+
+    robot, heavy = load_panda(), load_panda(mass_scale=1.1)
+    jp = ik.solve_ik(robot, builtin_path("cylinder"), n_points=2001)
+    return robot, heavy, jp, topp.solve_topp(robot, jp, K=1000)
+
+
+def test_cylinder_profile_below_mvc(cylinder):
+    robot, _, jp, prof = cylinder
+    from opvc_codegen.dynamics import path_dynamics
+
+    lim = robot.limits
+    # exact at the discretisation points: torque + acceleration MVC at the midpoints ...
+    sm = 0.5 * (prof.s[:-1] + prof.s[1:])
+    d = path_dynamics(robot, jp, sm, with_mass_matrix=False)
+    b_ta = mvc.mvc_b(d.Gamma1, d.Gamma2, d.G, lim.tau_min, lim.tau_max, dq=d.dq, ddq=d.ddq,
+                     ddq_max=lim.ddq_max)
+    assert np.all(prof.s_dot_sq(sm) <= b_ta * (1 + 1e-7) + 1e-9)
+    # ... joint-velocity bound at the nodes
+    bv = topp.velocity_bound_b(jp.eval(prof.s)[1], lim.dq_max)
+    assert np.all(prof.b <= bv * (1 + 1e-7))
+    # in between, the combined MVC up to the discretisation: ≤ 1 % at the nodes next to the
+    # sharp kinks of the acceleration-limited MVC (|f''| reaches ~400 near s = 0.49 on this path)
+    m = mvc.compute_mvc(robot, jp, prof.s)
+    assert np.all(prof.s_dot(prof.s) <= m.s_dot_max * 1.01)
+    ratio = np.nanmax(prof.s_dot(prof.s[1:-1]) / m.s_dot_max_torque[1:-1])
+    print(f"max ṡ_r / torque-only MVC = {ratio:.3f}")
+    assert ratio < 1.0
+    pts = mvc.critical_points(prof)
+    assert any(p["type"] == "arc_entry" and "velocity" in p["constraint"] for p in pts)
+    print([(round(p["s"], 3), p["type"], p["constraint"]) for p in pts])
+
+
+def test_cylinder_regions(cylinder):
+    robot, heavy, jp, prof = cylinder
+    regions = mvc.critical_regions(prof, eps=0.1)
+    bad = mvc.infeasible_regions(prof, heavy, jp)
+    print("critical regions", regions, "infeasible on x1.1", bad)
+    assert regions and bad
+    # equivalence (dynamics linear in the masses): the nominal profile is infeasible on the x1.1
+    # model where the torque criterion with ε = 0.1 flags it, and only there
+    for a, b in bad:
+        assert any(r0 - 0.002 <= a and b <= r1 + 0.002 for r0, r1 in regions), (a, b)
+    for r0, r1 in regions:
+        assert any(a - 0.002 <= r0 and r1 <= b + 0.002 for a, b in bad), (r0, r1)
+    # nothing on the joint-velocity arcs
+    labels = np.array(mvc.binding_constraints(prof))
+    sm = 0.5 * (prof.s[:-1] + prof.s[1:])
+    vel = np.char.startswith(labels, "velocity")
+    for r0, r1 in regions:
+        assert not np.any(vel[(sm >= r0) & (sm <= r1)]), (r0, r1)
+
+
+@pytest.mark.xfail(strict=False, reason=(
+    "prototype fact measured on another IK joint path; on the current ik.py path the torque of "
+    "joint 2 peaks at 0.90 τmax near s = 0.34 (just below 1/1.1) and 0.75 τmax near 0.66, and "
+    "only the start s < 0.026 is torque-critical"))
+def test_cylinder_regions_prototype(cylinder):
+    robot, heavy, jp, prof = cylinder
+    regions = mvc.critical_regions(prof, eps=0.1)
+    bad = mvc.infeasible_regions(prof, heavy, jp)
+    for s_c in (0.33, 0.66):
+        assert any(r0 - 0.02 <= s_c <= r1 + 0.02 for r0, r1 in regions)
+        assert any(r0 - 0.02 <= s_c <= r1 + 0.02 for r0, r1 in bad)
