@@ -3,7 +3,7 @@
 ``build_qp_library(N)`` compiles ``opvc_qp_N<N>.c`` with the system C compiler
 (``$CC``, else ``cc``, else ``gcc``; flags :data:`CFLAGS`, deliberately *without* ``-ffast-math``:
 the solver relies on IEEE inf/NaN) into ``$OPVC_CACHE_DIR/<key>/`` (default ``~/.cache/opvc``), with
-``key`` the sha256 of the sources, compiler and flags.  The build goes to a temporary file in that
+``key`` the sha256 of the sources and flags (a cached library is used without looking for a compiler).  The build goes to a temporary file in that
 directory and is renamed into place (atomic: concurrent processes either find the finished library
 or build their own copy and rename it over an identical one).
 
@@ -93,16 +93,16 @@ def build_library(artifact: str, c_file: str, *, check_formulation: bool = True,
     files = verify_generated(artifact, check_formulation=check_formulation, source_dir=source_dir)
     if c_file not in files:
         raise CodegenError(f"{STALE} ({c_file} is not listed for {artifact} in manifest.json)")
-    cc = find_compiler()
     h = hashlib.sha256()
     for fn, data in sorted(files.items()):
         h.update(fn.encode() + b"\0" + data + b"\0")
-    h.update(("\0".join((cc, *CFLAGS))).encode())
+    h.update(("\0".join(CFLAGS)).encode())
     key = h.hexdigest()[:24]
     out_dir = cache_root() / key
     lib = out_dir / f"lib{artifact}.so"
-    if lib.is_file():
+    if lib.is_file():  # a finished build (only ever renamed into place complete)
         return lib
+    cc = find_compiler()
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out_dir, prefix=".build-") as td:
         for fn, data in files.items():

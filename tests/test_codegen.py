@@ -1,0 +1,222 @@
+"""Code generation: committed generated/ up to date, reproducible, tamper detection; C example; build
+errors (missing compiler, stale manifest); benchmark smoke test."""
+
+from __future__ import annotations
+
+import json
+import re
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from opvc_codegen import codegen
+from opvc_codegen.errors import CodegenError
+from opvc_runtime import OpvcSolver, ReferenceOpvcSolver
+from opvc_runtime import build as rbuild
+
+GEN = codegen.default_out_dir()
+
+
+def _copy_generated(dst: Path) -> Path:
+    dst.mkdir(parents=True, exist_ok=True)
+    for fn in codegen.expected_files():
+        shutil.copy2(GEN / fn, dst / fn)
+    return dst
+
+
+def test_committed_generated_is_up_to_date():
+    assert codegen.check() == []
+    assert codegen.check(GEN) == []
+
+
+def test_regeneration_is_byte_identical(tmp_path):
+    written = codegen.generate(tmp_path)
+    assert sorted(written) == sorted(codegen.expected_files())
+    for fn in written:
+        assert (tmp_path / fn).read_bytes() == (GEN / fn).read_bytes(), fn
+    assert codegen.generate(tmp_path) == []  # second run: nothing to write
+    # a fresh process produces the same bytes (no hidden state, timestamps, dict order, ...)
+    out2 = tmp_path / "again"
+    subprocess.run([sys.executable, "-c", f"from opvc_codegen.codegen import generate; generate({str(out2)!r})"],
+                   check=True)
+    for fn in written:
+        assert (out2 / fn).read_bytes() == (GEN / fn).read_bytes(), fn
+
+
+def test_manifest_content():
+    m = codegen.read_manifest()
+    assert m["regenerate"] == "opvc codegen"
+    for name, art in codegen.ARTIFACTS.items():
+        entry = m["artifacts"][name]
+        assert entry["formulation_hash"] == art.hash()
+        for fn, digest in entry["files"].items():
+            assert codegen.sha256_text((GEN / fn).read_text()) == digest
+    assert {"opvc_qp_N5", "opvc_qp_N10"} <= set(m["artifacts"])
+
+
+def test_tampered_and_missing_files_are_reported(tmp_path, capsys):
+    d = _copy_generated(tmp_path / "g")
+    assert codegen.check(d) == []
+    c = d / "opvc_qp_N5.c"
+    c.write_text(c.read_text().replace("casadi_fmax", "casadi_fmaX", 1))
+    (d / "opvc_qp_N10.h").unlink()
+    problems = codegen.check(d)
+    assert any(p.startswith("opvc_qp_N5.c: stale") for p in problems), problems
+    assert any(p.startswith("opvc_qp_N10.h: missing") for p in problems), problems
+    assert codegen.main_codegen(check=True, out_dir=d) == 1
+    err = capsys.readouterr().err
+    assert "opvc_qp_N5.c" in err and "opvc codegen" in err
+    assert codegen.main_codegen(check=False, out_dir=d) == 0
+    assert codegen.check(d) == []
+    assert codegen.main_codegen(check=True, out_dir=d) == 0
+
+
+def test_stale_manifest_formulation_hash(tmp_path):
+    d = _copy_generated(tmp_path / "g")
+    m = json.loads((d / "manifest.json").read_text())
+    m["artifacts"]["opvc_qp_N5"]["formulation_hash"] = "0" * 64
+    (d / "manifest.json").write_text(json.dumps(m))
+    assert any(p.startswith("manifest.json: stale") for p in codegen.check(d))
+    with pytest.raises(CodegenError, match=r"generated/ is stale: run `opvc codegen`.*formulation"):
+        rbuild.build_qp_library(5, source_dir=d)
+
+
+def test_tampered_source_refused_by_build(tmp_path):
+    d = _copy_generated(tmp_path / "g")
+    c = d / "opvc_qp_N5.c"
+    c.write_text(c.read_text() + "\n/* edited */\n")
+    with pytest.raises(CodegenError, match=r"generated/ is stale: run `opvc codegen` \(opvc_qp_N5.c"):
+        rbuild.build_qp_library(5, source_dir=d)
+    (d / "manifest.json").unlink()
+    with pytest.raises(CodegenError, match=r"manifest.json is missing.*opvc codegen"):
+        rbuild.build_qp_library(5, source_dir=d)
+
+
+def test_build_from_copied_sources(tmp_path, monkeypatch):
+    monkeypatch.setenv("OPVC_CACHE_DIR", str(tmp_path / "cache"))
+    d = _copy_generated(tmp_path / "g")
+    lib = rbuild.build_qp_library(5, source_dir=d)
+    assert lib.is_file() and str(lib).startswith(str(tmp_path / "cache"))
+    assert rbuild.build_qp_library(5, source_dir=d) == lib  # cached
+    s = OpvcSolver(5, library=lib)
+    a = np.ones((5, 7))
+    assert s.solve(a, np.zeros((5, 7)), np.zeros(5), 0.5, -np.ones(7), np.ones(7)) == (1.0, "optimal")
+
+
+def test_missing_compiler_message(tmp_path):
+    empty = tmp_path / "empty_bin"
+    empty.mkdir()
+    env = {**os.environ, "CC": str(tmp_path / "no-such-cc"), "PATH": str(empty),
+           "OPVC_CACHE_DIR": str(tmp_path / "fresh_cache")}
+    code = ("from opvc_codegen.errors import CodegenError\n"
+            "from opvc_runtime.qp_solver import OpvcSolver\n"
+            "try:\n    OpvcSolver(5)\nexcept CodegenError as e:\n    print('ERR', e)\n")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert ("ERR no C compiler found (looked for $CC, cc, gcc): install one, e.g. apt-get install gcc"
+            in out.stdout), out.stdout + out.stderr
+
+
+def test_concurrent_builds_are_atomic(tmp_path):
+    env = {**os.environ, "OPVC_CACHE_DIR": str(tmp_path / "cache")}
+    code = ("from opvc_runtime.qp_solver import OpvcSolver\nimport numpy as np\n"
+            "s = OpvcSolver(5)\nprint(s.solve(np.ones((5,7)), np.zeros((5,7)), np.zeros(5), 0.5, -np.ones(7), np.ones(7)))")
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=180) for p in procs]
+    for p, (o, e) in zip(procs, outs):
+        assert p.returncode == 0, e
+        assert o.strip() == "(1.0, 'optimal')"
+    libs = list((tmp_path / "cache").rglob("*.so"))
+    assert len(libs) == 1
+    assert not [p for p in (tmp_path / "cache").rglob(".build-*")]
+
+
+def _example_instance(c_shift):
+    N, NJ = 5, 7
+    lim = np.array([54.0, 54, 54, 54, 12, 12, 12])
+    k = np.arange(N)[:, None]
+    j = np.arange(NJ)[None, :]
+    a = 10.0 * np.sin(1.0 + k + 2.0 * j)
+    c = 0.5 * lim * np.cos(0.3 * k + j) + c_shift
+    w = np.where(np.arange(N) < 2, 1500.0, 50.0)
+    return a, c, w, 0.9, -lim, lim
+
+
+def test_c_example_compiles_and_runs(tmp_path):
+    cc = rbuild.find_compiler()
+    exe = tmp_path / "opvc_qp_example"
+    cmd = [cc, "-O2", "-std=c99", "-Wall", "-Werror=implicit-function-declaration", "-I", str(GEN),
+           str(GEN / "example" / "opvc_qp_example.c"), str(GEN / "opvc_qp_N5.c"), "-lm", "-o", str(exe)]
+    subprocess.run(cmd, check=True, capture_output=True)
+    out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout.splitlines()
+    parsed = {}
+    for line in out:
+        case, xs, sts, name = line.split()
+        parsed[case] = (float(xs.split("=")[1]), int(sts.split("=")[1]), name)
+    assert set(parsed) == {"feasible", "infeasible", "invalid", "raw"}
+    gen, ref = OpvcSolver(5), ReferenceOpvcSolver(5)
+    names = {0: "optimal", 1: "infeasible", 2: "invalid_input"}
+    p_feas, p_inf = _example_instance(0.0), _example_instance(20.0)
+    p_nan = list(_example_instance(0.0))
+    p_nan[1] = p_nan[1].copy()
+    p_nan[1][2, 3] = np.nan
+    for case, p in (("feasible", p_feas), ("infeasible", p_inf), ("invalid", p_nan), ("raw", p_feas)):
+        x, st, name = parsed[case]
+        assert names[st] == name
+        xg, sg = gen.solve(*p)
+        xr, sr = ref.solve(*p)
+        assert sg == sr == name, case
+        assert abs(x - xg) <= 1e-12 and abs(x - xr) <= 1e-9, (case, x, xg, xr)
+    assert parsed["feasible"][1] == 0 and parsed["infeasible"][1] == 1 and parsed["invalid"][1] == 2
+
+
+def test_header_compiles_as_cxx_if_available(tmp_path):
+    cxx = shutil.which("c++") or shutil.which("g++")
+    if cxx is None:
+        pytest.skip("no C++ compiler")
+    src = tmp_path / "t.cpp"
+    src.write_text('#include "opvc_qp_N5.h"\n#include "opvc_qp_N10.h"\n'
+                   "int main() { double x; return opvc_qp_N5_N == 5 ? 0 : 1; }\n")
+    subprocess.run([cxx, "-fsyntax-only", "-I", str(GEN), str(src)], check=True, capture_output=True)
+
+
+def test_generated_has_no_malloc_or_mutable_static():
+    for N in codegen.QP_HORIZONS:
+        text = (GEN / f"opvc_qp_N{N}.c").read_text()
+        assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", text)
+        for line in text.splitlines():
+            s = line.strip()
+            if s.startswith("static ") and "(" not in s.split("=")[0]:
+                assert s.startswith("static const"), s
+
+
+def test_register_artifact_is_generic(tmp_path):
+    art = codegen.Artifact("dummy_test", produce=lambda: {"dummy.txt": "hello\n"},
+                           formulation_hash=lambda: codegen.sha256_text("dummy"))
+    codegen.register_artifact(art)
+    try:
+        with pytest.raises(ValueError):
+            codegen.register_artifact(art)
+        codegen.generate(tmp_path)
+        assert (tmp_path / "dummy.txt").read_text() == "hello\n"
+        assert "dummy_test" in codegen.read_manifest(tmp_path)["artifacts"]
+        assert codegen.check(tmp_path) == []
+    finally:
+        del codegen.ARTIFACTS["dummy_test"]
+
+
+def test_bench_smoke():
+    from opvc_runtime.bench import bench_qp
+
+    r = bench_qp(N=5, n=3000, n_reference=30)
+    for k in ("c_median_us", "c_p99_us", "python_call_median_us", "python_call_p99_us", "reference_median_us",
+              "reference_p99_us", "reference_over_c_median", "python_over_c_median"):
+        assert r[k] > 0, k
+    assert r["c_median_us"] < 20.0  # loose: shared CI machines; the acceptance number is measured by `opvc bench`
+    assert r["reference_over_c_median"] > 10
