@@ -200,16 +200,12 @@ def sddot_bounds(
 
 def _bounds_vec(beta1, beta2, tau_min, tau_max):
     """Vectorised :func:`sddot_bounds` plus a flag for joints violated independently of s̈."""
-    with np.errstate(divide="ignore", invalid="ignore"):
+    if np.abs(beta1).min() > _BETA_EPS:  # the usual case: every joint constrains s̈
         r1 = (tau_min - beta2) / beta1
         r2 = (tau_max - beta2) / beta1
-    pos = beta1 > _BETA_EPS
-    neg = beta1 < -_BETA_EPS
-    lo_j = np.where(pos, r1, np.where(neg, r2, -np.inf))
-    hi_j = np.where(pos, r2, np.where(neg, r1, np.inf))
-    lo = float(lo_j.max())
-    hi = float(hi_j.min())
-    flat = ~(pos | neg)
+        return float(np.minimum(r1, r2).max()), float(np.maximum(r1, r2).min()), False
+    lo, hi = sddot_bounds(beta1, beta2, tau_min, tau_max)
+    flat = np.abs(beta1) <= _BETA_EPS
     stuck = bool(np.any(flat & ((beta2 > tau_max) | (beta2 < tau_min))))
     return lo, hi, stuck
 
@@ -325,17 +321,25 @@ class FastJointPath:
 
 
 class FastProfile:
-    """ṡ_r(s) = √b(s) (b linear per interval) and s̈_r(s) = a_i of a ToppProfile, scalar s."""
+    """ṡ_r(s), s̈_r(s) of a ToppProfile for scalar s, the same formulas as ``ToppProfile``:
+    interval k = the one containing s (at a node, the one to its right), s̈_r = a_k,
+    ṡ_r² = max(b_k + 2 a_k (s − s_k), 0). Also vectorised tables of Γ1, Γ2, Ĝ, B̂ for the OPVC
+    horizon (:meth:`horizon_data`), sampled once from the profile's own tables."""
 
     def __init__(self, profile) -> None:
         s = np.asarray(profile.s, float)
         b = np.maximum(np.asarray(profile.b, float), 0.0)
         a = np.asarray(profile.a, float)
+        self.s = s
+        self.b = b
+        self.a = a
         self.s_list = s.tolist()
         self.b_list = b.tolist()
         self.a_list = a.tolist()
         self.k = a.size
         self.sdot_max = float(np.sqrt(b.max()))
+        self.profile = profile
+        self._tables = None
 
     def index(self, s: float) -> int:
         i = bisect.bisect_right(self.s_list, s) - 1
@@ -345,13 +349,75 @@ class FastProfile:
 
     def eval(self, s: float) -> tuple[float, float]:
         """(ṡ_r, s̈_r) at s (clamped to the grid)."""
+        s = min(max(s, self.s_list[0]), self.s_list[-1])
         i = self.index(s)
-        s0 = self.s_list[i]
-        s1 = self.s_list[i + 1]
-        b0 = self.b_list[i]
-        x = min(max(s, s0), s1)
-        b = b0 + (self.b_list[i + 1] - b0) * (x - s0) / (s1 - s0)
-        return math.sqrt(b) if b > 0 else 0.0, self.a_list[i]
+        a = self.a_list[i]
+        b = self.b_list[i] + 2.0 * a * (s - self.s_list[i])
+        return (math.sqrt(b) if b > 0.0 else 0.0), a
+
+    # -- OPVC horizon tables ----------------------------------------------------------------
+    def _build_tables(self) -> None:
+        """Per-cell polynomial tables on the nodes + midpoints of the profile grid.
+
+        Γ1, Γ2, Ĝ, B̂ are linear on every cell [t_j, t_j+1] (the profile tabulates them there and
+        interpolates linearly); every cell lies in one profile interval k, where s̈_r = a_k and
+        ṡ_r² is linear, so the scalable torque Γ1 a_k + Γ2 ṡ_r² is a quadratic A0 + A1 w + A2 w²
+        in the cell coordinate w ∈ [0, 1]. One gather per step then gives all N horizon points.
+        """
+        prof = self.profile
+        s = self.s
+        tab_s = np.empty(2 * s.size - 1)
+        tab_s[0::2] = s
+        tab_s[1::2] = 0.5 * (s[:-1] + s[1:])
+        G1 = np.asarray(prof.gamma1(tab_s), float)
+        G2 = np.asarray(prof.gamma2(tab_s), float)
+        G = np.asarray(prof.gravity(tab_s), float)
+        B = np.asarray(prof.mass_matrix(tab_s), float)
+        h = np.diff(tab_s)
+        k = np.arange(h.size) // 2                       # profile interval of cell j
+        ak = self.a[k][:, None]
+        beta0 = (self.b[k] + 2.0 * self.a[k] * (tab_s[:-1] - s[k]))[:, None]
+        beta1 = (2.0 * self.a[k] * h)[:, None]
+        dG1 = np.diff(G1, axis=0)
+        dG2 = np.diff(G2, axis=0)
+        A0 = ak * G1[:-1] + beta0 * G2[:-1]
+        A1 = ak * dG1 + beta1 * G2[:-1] + beta0 * dG2
+        A2 = beta1 * dG2
+        self._P = np.stack([A0, A1, A2, G[:-1], np.diff(G, axis=0)], axis=1)   # (cells, 5, n)
+        self._Bt = np.stack([B[:-1], np.diff(B, axis=0)], axis=1)              # (cells, 2, n, n)
+        self._tab_s = tab_s
+        self._ncell = h.size
+        uniform = np.allclose(h, h[0], rtol=1e-9, atol=0.0)
+        self._uniform = bool(uniform)
+        self._t0 = float(tab_s[0])
+        self._inv_h = 1.0 / float(h[0])
+        self._tables = True
+
+    def horizon_data(self, sk: np.ndarray, dv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """a_k = Γ1 s̈_r + Γ2 ṡ_r² and c_k = Ĝ + B̂ Δv at the points ``sk`` (N,) in [0, 1],
+        equal to ``profile.scalable_torque(sk)`` and ``profile.gravity(sk) +
+        profile.mass_matrix(sk) @ Δv`` (to rounding)."""
+        if self._tables is None:
+            self._build_tables()
+        ts = self._tab_s
+        if self._uniform:
+            j = ((sk - self._t0) * self._inv_h).astype(np.intp)
+            np.minimum(j, self._ncell - 1, out=j)
+            np.maximum(j, 0, out=j)
+            # rounding at a cell edge: enforce t_j <= s < t_j+1 (the profile's right convention)
+            j -= sk < ts[j]
+            j += (sk >= ts[j + 1]) & (j < self._ncell - 1)
+        else:
+            j = np.searchsorted(ts, sk, side="right") - 1
+            np.minimum(j, self._ncell - 1, out=j)
+            np.maximum(j, 0, out=j)
+        t0 = ts[j]
+        w = ((sk - t0) / (ts[j + 1] - t0))[:, None]
+        P = self._P[j]
+        a = P[:, 0] + w * (P[:, 1] + w * P[:, 2])
+        Bd = self._Bt[j] @ dv                                                     # (N, 2, n)
+        c = P[:, 3] + w * P[:, 4] + Bd[:, 0] + w * Bd[:, 1]
+        return a, c
 
 
 # ----------------------------------------------------------------------------------------------
@@ -542,10 +608,7 @@ class OPVC(ReferenceGenerator):
     def qp_data(self, s: float, dv: np.ndarray):
         """a (N,7), c (N,7), w (N,) of the QP (33)-(35) at the horizon from s."""
         sk = self.horizon(s)
-        prof = self.profile
-        a = np.asarray(prof.scalable_torque(sk), float)
-        B = np.asarray(prof.mass_matrix(sk), float)
-        c = np.asarray(prof.gravity(sk), float) + B @ dv
+        a, c = self.fprof.horizon_data(sk, dv)
         w = np.asarray(self.weighting(sk), float)
         return a, c, w
 

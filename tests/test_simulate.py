@@ -1,0 +1,163 @@
+"""Closed loop on the paper's cylinder (Sec. IV, Table II) with the real pieces: IK, TOPP, DART plant
+with masses ×1.1, computed torque (18) and the generated OPVC solver."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from opvc_codegen.errors import ScenarioError, SimulationError
+from opvc_runtime import reference as ref
+from opvc_runtime.simulate import OfflineData, build_offline, simulate
+
+
+@pytest.fixture(scope="module")
+def offline() -> OfflineData:
+    return build_offline("cylinder")
+
+
+@pytest.fixture(scope="module")
+def plant(offline):
+    from opvc_runtime.simulate import make_plant
+
+    return make_plant(offline)
+
+
+@pytest.fixture(scope="module")
+def runs(offline, plant):
+    out = {}
+    out["opvc"] = simulate(offline, "opvc", plant=plant)
+    out["pvc"] = simulate(offline, "pvc", plant=plant)
+    out["adaptive"] = simulate(offline, "adaptive", {"k_gamma": 5.0}, plant=plant)
+    return out
+
+
+def test_metrics_keys_and_json(runs):
+    keys = {"label", "method", "params", "status", "rmse_mm", "emax_mm", "T", "dp_nom", "dp_true",
+            "gamma_mean", "bound_inversions", "saturated_steps", "wall_time_s"}
+    for r in runs.values():
+        m = r.metrics()
+        assert keys <= set(m)
+        json.loads(json.dumps(m, allow_nan=False))
+
+
+def test_opvc_paper_parameters(runs):
+    r = runs["opvc"]
+    m = r.metrics()
+    assert m["status"] == "finished", m
+    assert m["bound_inversions"] == 0, m
+    assert m["emax_mm"] <= 1.0, m
+    assert m["dp_true"] <= 0.03, m
+    assert m["gamma_mean"] >= 0.9, m
+    assert np.all(r.gamma > 0) and np.all(r.gamma <= 1.0)
+    assert np.all(np.isfinite(r.x_opt[:-1])) and np.all((r.x_opt >= 0) & (r.x_opt <= 1))
+    assert set(np.unique(r.qp_status)) <= {0, 1}
+    # γ dips only somewhere, not everywhere: most of the path at γ ≈ 1
+    assert np.mean(r.gamma > 0.99) > 0.5
+
+
+def test_opvc_uses_generated_solver(offline):
+    from opvc_runtime.qp_solver import OpvcSolver
+
+    gen = ref.make_generator("opvc", offline.robot, offline.joint_path, offline.profile)
+    from opvc_codegen.qp import ReferenceOpvcSolver
+
+    assert type(gen.solver) is OpvcSolver and not isinstance(gen.solver, ReferenceOpvcSolver)
+    assert gen.solver.library_path.exists()  # the compiled shared library of generated C
+
+
+def test_pvc_inverts_near_critical_points(runs):
+    r = runs["pvc"]
+    m = r.metrics()
+    assert m["bound_inversions"] > 0
+    s_inv = np.array([s for _, s in r.inversions])
+    first = s_inv[s_inv < 0.5]
+    assert first.size and abs(first.min() - 0.33) < 0.06, r.inversion_clusters()
+    # PVC never reaches its second critical region in one piece when it diverges; when it gets
+    # there the second cluster must sit near s ≈ 0.66
+    if r.s[-1] > 0.7:
+        second = s_inv[(s_inv > 0.5)]
+        assert second.size and abs(second.min() - 0.66) < 0.06, r.inversion_clusters()
+    assert m["emax_mm"] >= 10 * runs["opvc"].metrics()["emax_mm"], (m, runs["opvc"].metrics())
+
+
+def test_adaptive_small_gain(runs):
+    m = runs["adaptive"].metrics()
+    assert m["status"] == "finished", m
+    assert m["bound_inversions"] == 0, m
+    assert m["emax_mm"] <= 1.0, m
+    # OPVC's time loss is at most a quarter of the inversion-free adaptive law's
+    assert runs["opvc"].metrics()["dp_true"] <= 0.25 * m["dp_true"], (runs["opvc"].metrics(), m)
+
+
+def test_end_criterion_and_real_time(runs):
+    for name in ("opvc", "adaptive"):
+        r = runs[name]
+        assert r.s[-1] == 1.0 and r.sd[-1] == 0.0
+        assert np.all(np.diff(r.s) >= 0)
+        assert r.T == pytest.approx(r.t[-1]) and r.t[-2] < r.T <= r.t[-2] + 1e-3 + 1e-12
+        # faster than real time
+        assert r.wall_time_s < r.T, (name, r.wall_time_s, r.T)
+
+
+def test_deterministic(offline, plant, runs):
+    a = runs["opvc"].metrics()
+    b = simulate(offline, "opvc", plant=plant).metrics()
+    a.pop("wall_time_s")
+    b.pop("wall_time_s")
+    assert a == b
+
+
+def test_stall_is_did_not_finish(offline, plant):
+    r = simulate(offline, "pvc", {"alpha": 1e-3}, plant=plant)
+    assert r.status == "did_not_finish", r.message
+    assert r.T is None and r.metrics()["T"] is None
+    assert r.t[-1] < 3 * offline.T_nominal + 5.0 + 1e-9
+    json.dumps(r.metrics(), allow_nan=False)
+
+
+def test_nominal_plant_opvc_finishes_near_T_nominal(offline):
+    r = simulate(offline, "opvc", mass_scale=1.0)
+    m = r.metrics()
+    assert m["status"] == "finished"
+    assert abs(m["dp_nom"]) < 0.03, m
+    assert m["emax_mm"] < 1.0
+
+
+def test_divergence_reported_with_time_and_s(offline, plant):
+    class Exploding:
+        """Wraps the real plant and fails like a diverged DART state after 200 steps."""
+
+        def __init__(self, inner):
+            self.inner = inner
+            self.n = 0
+
+        def __getattr__(self, k):
+            return getattr(self.inner, k)
+
+        def reset(self, q0, dq0=None):
+            self.n = 0
+            self.inner.reset(q0, dq0)
+
+        def step(self, tau):
+            self.n += 1
+            if self.n > 200:
+                raise SimulationError("simulation diverged (test)")
+            return self.inner.step(tau)
+
+    r = simulate(offline, "pvc", plant=Exploding(plant))
+    assert r.status == "diverged"
+    assert "t = 0.200 s" in r.message and "s = " in r.message
+    assert r.metrics()["T"] is None
+    with pytest.raises(SimulationError, match="t = 0.200 s"):
+        simulate(offline, "pvc", plant=Exploding(plant), raise_on_divergence=True)
+
+
+def test_simulate_rejects_bad_parameters(offline):
+    for method, params in (("foo", {}), ("opvc", {"N": 1}), ("opvc", {"delta_s": 0}),
+                           ("pvc", {"alpha": -1}), ("pvc", {"inversion_policy": "x"})):
+        with pytest.raises(ScenarioError):
+            simulate(offline, method, params)
