@@ -411,6 +411,15 @@ class ToppProfile:
         d = path_dynamics(robot, joint_path, ss, with_mass_matrix=False)
         return ss, d.torque(self.s_ddot(ss), self.s_dot_sq(ss))
 
+    def with_model(self, robot, joint_path=None) -> "ToppProfile":
+        """The same (s, b, a) with the dynamics tables of another model (e.g. the ×1.1 "true"
+        robot), so that ``tau``/``scalable_torque``/``gravity`` are cheap queries on it too."""
+        return ToppProfile(s=self.s, b=self.b, a=self.a, T=self.T, solve_time_s=self.solve_time_s,
+                           status=self.status, robot=robot,
+                           joint_path=self.joint_path if joint_path is None else joint_path,
+                           grid=self.grid, max_violation=self.max_violation,
+                           iterations=self.iterations, setup_time_s=self.setup_time_s)
+
     def constraint_violation(self, robot=None, joint_path=None) -> dict[str, float]:
         """Max violation of torque, joint acceleration (midpoints) and velocity (nodes) limits."""
         robot = self.robot if robot is None else robot
@@ -482,7 +491,7 @@ def check_feasibility(robot, joint_path, grid: ToppGrid | None = None,
     )
 
 
-def _initial_guess(grid: ToppGrid, robot) -> tuple[np.ndarray, np.ndarray]:
+def initial_guess(grid: ToppGrid, robot) -> tuple[np.ndarray, np.ndarray]:
     """Deterministic interior start: a fraction of the combined MVC, ramped at the ends."""
     from .mvc import mvc_b
 
@@ -505,7 +514,7 @@ def _initial_guess(grid: ToppGrid, robot) -> tuple[np.ndarray, np.ndarray]:
 
 
 def solve_topp(robot, joint_path, K: int = 1000, check: bool = True,
-               tol_violation: float = 1e-6) -> ToppProfile:
+               tol_violation: float = 1e-6, ipopt_options: dict | None = None) -> ToppProfile:
     """Solve (23)-(27) with Δv = 0 on a uniform K-interval grid with IPOPT (deterministic).
 
     Raises :class:`ToppInfeasibleError` if the problem is infeasible (named s and joint) or the
@@ -517,9 +526,14 @@ def solve_topp(robot, joint_path, K: int = 1000, check: bool = True,
     grid = make_grid(robot, joint_path, K)
     gravity_msg = check_feasibility(robot, joint_path, grid) if check else None
     nlp = topp_nlp(K, grid.n)
-    solver = _ipopt_solver(K, grid.n)
+    if ipopt_options:
+        opts = dict(IPOPT_OPTIONS)
+        opts.update(ipopt_options)
+        solver = ca.nlpsol(f"topp_K{K}", "ipopt", nlp.as_dict(), opts)
+    else:
+        solver = _ipopt_solver(K, grid.n)
     p = pack_parameters(grid)
-    b0, a0 = _initial_guess(grid, robot)
+    b0, a0 = initial_guess(grid, robot)
     x0 = nlp.pack_x(b0, a0)
     setup = time.perf_counter() - t0
     t1 = time.perf_counter()

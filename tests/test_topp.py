@@ -166,13 +166,24 @@ def test_parametric_nlp_serves_other_paths(setup):
     for q1 in (Q1, Q1 - 0.2):
         jp = synthetic_path(q1=q1)
         grid = topp.make_grid(robot, jp, K)
-        b0, a0 = topp._initial_guess(grid, robot)
+        b0, a0 = topp.initial_guess(grid, robot)
         sol = solver(x0=nlp.pack_x(b0, a0), p=topp.pack_parameters(grid), lbx=nlp.lbx,
                      ubx=nlp.ubx, lbg=nlp.lbg, ubg=nlp.ubg)
         ref = topp.solve_topp(robot, jp, K=K)
         b, _ = nlp.unpack_x(sol["x"])
         np.testing.assert_allclose(b, ref.b, atol=1e-7)
         assert float(sol["f"]) == pytest.approx(ref.T, rel=1e-9)
+
+
+def test_with_model_tables(setup):
+    robot, jp, prof = setup
+    heavy = with_limits(load_panda(mass_scale=1.1), TIGHT)
+    ph = prof.with_model(heavy)
+    s = np.linspace(0, 1, 101)
+    _, tau = prof.torque_on(heavy, jp, s)
+    np.testing.assert_allclose(ph.tau(s), tau, atol=1e-4)
+    np.testing.assert_allclose(ph.tau(s), 1.1 * prof.tau(s), atol=1e-9)
+    assert ph.T == prof.T and np.array_equal(ph.b, prof.b)
 
 
 def test_heavier_model_is_slower(setup):
