@@ -97,6 +97,7 @@ PAPER_ADAPTIVE_K_GAMMA = 1900.0
 _ALIASES = {"w_high": "w_h", "w_low": "w_l", "Delta_s": "delta_s", "n": "N"}
 
 _BETA_EPS = 1e-12
+_TAU_MARGIN = 1e-9
 
 
 def _num(name: str, value: Any) -> float:
@@ -471,6 +472,13 @@ class ReferenceGenerator:
         self.data = robot.model.createData()  # own data: never disturbs the controller's
         self.tau_max = np.asarray(robot.limits.tau_max if tau_max is None else tau_max, float).copy()
         self.tau_min = np.asarray(-self.tau_max if tau_min is None else tau_min, float).copy()
+        # Limits used for the online bounds (6): shrunk by a relative 1e-9 (~5e-8 N m) so that an
+        # s̈ exactly on a bound never produces a torque a rounding error beyond the limit (which
+        # the plant would clip and count as a saturated step).
+        mid = 0.5 * (self.tau_max + self.tau_min)
+        half = 0.5 * (self.tau_max - self.tau_min) * (1.0 - _TAU_MARGIN)
+        self.tau_lo_b = mid - half
+        self.tau_hi_b = mid + half
         self.fpath = joint_path if isinstance(joint_path, FastJointPath) else FastJointPath(joint_path)
         self.profile = profile
         self.fprof = FastProfile(profile)
@@ -504,7 +512,7 @@ class ReferenceGenerator:
         a0 = f2 * (sd * sd) + dv
         beta2 = pin.rnea(self.model, self.data, q, dq, a0).copy()
         beta1 = pin.rnea(self.model, self.data, q, dq, a0 + f1) - beta2
-        lo, hi, stuck = _bounds_vec(beta1, beta2, self.tau_min, self.tau_max)
+        lo, hi, stuck = _bounds_vec(beta1, beta2, self.tau_lo_b, self.tau_hi_b)
         self.beta1 = beta1
         self.beta2 = beta2
         self.lo = lo
@@ -514,7 +522,7 @@ class ReferenceGenerator:
 
     def sat(self, u: float) -> float:
         if self.least and self.inverted:
-            return least_violation(u, self.beta1, self.beta2, self.tau_min, self.tau_max)
+            return least_violation(u, self.beta1, self.beta2, self.tau_lo_b, self.tau_hi_b)
         return min(max(u, self.lo), self.hi)
 
     def update_gamma(self, t, s, sd, sd_r, sdd_r, dv) -> None:  # pragma: no cover - abstract

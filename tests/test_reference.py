@@ -215,7 +215,7 @@ def test_least_violation_policy_used_only_when_inverted(robot):
     gen.lo, gen.hi = ref.sddot_bounds(gen.beta1, gen.beta2, gen.tau_min, gen.tau_max)
     gen.inverted = True
     x = gen.sat(0.0)
-    assert x == pytest.approx(ref.least_violation(0.0, gen.beta1, gen.beta2, gen.tau_min, gen.tau_max))
+    assert x == pytest.approx(ref.least_violation(0.0, gen.beta1, gen.beta2, gen.tau_lo_b, gen.tau_hi_b))
     assert x != ref.saturate(0.0, gen.lo, gen.hi)
 
 
