@@ -36,7 +36,7 @@ int opvc_qp_N10_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *s
 #define opvc_qp_N10_SZ_ARG 89
 #define opvc_qp_N10_SZ_RES 9
 #define opvc_qp_N10_SZ_IW 0
-#define opvc_qp_N10_SZ_W 890
+#define opvc_qp_N10_SZ_W 620
 void opvc_qp_N10_casadi_version(int* major, int* minor, int* patch);
 int opvc_qp_N10_casadi_int_size(void);
 int opvc_qp_N10_casadi_real_size(void);

@@ -36,7 +36,7 @@ int opvc_qp_N5_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz
 #define opvc_qp_N5_SZ_ARG 54
 #define opvc_qp_N5_SZ_RES 9
 #define opvc_qp_N5_SZ_IW 0
-#define opvc_qp_N5_SZ_W 470
+#define opvc_qp_N5_SZ_W 340
 void opvc_qp_N5_casadi_version(int* major, int* minor, int* patch);
 int opvc_qp_N5_casadi_int_size(void);
 int opvc_qp_N5_casadi_real_size(void);

@@ -140,23 +140,33 @@ def _derived(F: OpvcQpFormulation):
 
 
 def _row_interval(A, C, lb, ub):
-    """Per-row interval of x (vectors), and per-row flag 'zero row out of its limits'."""
-    pos = A > 0
-    neg = A < 0
-    zero = A == 0
-    lo_i = ca.if_else(zero, -ca.inf, (ca.if_else(pos, lb, ub) - C) / A)
-    hi_i = ca.if_else(zero, ca.inf, (ca.if_else(pos, ub, lb) - C) / A)
-    del neg
-    return lo_i, hi_i, zero
+    """Per-row bounds on x: a row with ``A != 0`` allows ``[min(r1, r2), max(r1, r2)]`` with
+    ``r = (bound - C) / A`` (correct for either sign of A when ``lb <= ub``, which the caller checks);
+    a row with ``A == 0`` (either sign of zero) yields NaN = 0/0 for both bounds, which the C99 (and
+    casadi) ``fmin``/``fmax`` reductions ignore.  Zero rows are checked separately (:func:`_zero_rows_ok`)."""
+    nz = A != 0
+    r1 = ca.if_else(nz, lb - C, 0) / A
+    r2 = ca.if_else(nz, ub - C, 0) / A
+    return ca.fmin(r1, r2), ca.fmax(r1, r2)
+
+
+def _zero_rows_ok(A, C, lb, ub):
+    """1 iff every row with A == 0 satisfies lb <= C <= ub."""
+    zv = ca.if_else(A == 0, ca.fmax(lb - C, C - ub), 0)
+    return _mmax(zv) <= 0
 
 
 def _valid(F: OpvcQpFormulation):
-    """1 iff every input is finite and every w >= 0 (|v| < inf is false for NaN and +-inf)."""
+    """1 iff every input is finite and every w >= 0.
+
+    ``s = sum(v * 2**-11)`` is NaN or +-inf iff some input is (scaling by 2**-11 rules out overflow
+    of a sum of finite values for fewer than 2047 inputs); ``min(w) >= 0`` (NaN already caught)."""
     allp = ca.vertcat(*F.params)
-    n_ok = ca.sum1(ca.fabs(allp) < ca.inf)
+    if allp.numel() >= 2047:
+        raise ValueError("too many inputs for the overflow-free finiteness test")
+    s = ca.sum1(allp * 2.0 ** -11)
     w = F.params[2]
-    n_wok = ca.sum1(w >= 0)
-    return ca.logic_and(n_ok == allp.numel(), n_wok == w.numel())
+    return ca.logic_and(ca.fabs(s) < ca.inf, _mmin(w) >= 0)
 
 
 def _mmax(v):
@@ -175,12 +185,14 @@ def build_explicit_solver(N: int = DEFAULT_N, name: str | None = None) -> ca.Fun
     name = name or f"opvc_qp_N{N}"
     F = formulation(N)
     x_u, A, C, lb, ub = _derived(F)
-    lo_i, hi_i, zero = _row_interval(A, C, lb, ub)
-    zero_ok = ca.sum1(ca.logic_and(zero, ca.logic_or(C < lb, C > ub))) == 0
+    lo_i, hi_i = _row_interval(A, C, lb, ub)
+    tau_min, tau_max = F.params[4], F.params[5]
+    ordered = _mmin(tau_max - tau_min) >= 0  # every tau_min <= tau_max (exact for finite values)
+    rows_ok = ca.logic_and(ordered, _zero_rows_ok(A, C, lb, ub))
     lo = ca.fmax(F.lbx, _mmax(lo_i))
     hi = ca.fmin(F.ubx, _mmin(hi_i))
     valid = _valid(F)
-    feasible = ca.logic_and(zero_ok, lo <= hi)
+    feasible = ca.logic_and(rows_ok, lo <= hi)
     x_feas = ca.fmin(ca.fmax(x_u, lo), hi)
     flag = ca.if_else(valid, ca.if_else(feasible, STATUS_OPTIMAL, STATUS_INFEASIBLE), STATUS_INVALID)
     x_pre = ca.if_else(ca.logic_and(valid, feasible), x_feas, 0)
@@ -205,7 +217,8 @@ def build_explicit_solver(N: int = DEFAULT_N, name: str | None = None) -> ca.Fun
     # one call of pairmax per increasing line, all sharing the decreasing-line vectors: O(n) code
     # and O(n) work (casadi's Map with reduce_in would repmat them: O(n^2) work), O(n^2) flops
     relax_v = ca.SX.sym("v")
-    lo_r, hi_r, _ = _row_interval(A, C, lb - relax_v, ub + relax_v)
+    # zero rows are implied by V*; lb - V* <= ub + V* holds as V* >= (lb - ub) / 2
+    lo_r, hi_r = _row_interval(A, C, lb - relax_v, ub + relax_v)
     lo2 = ca.fmax(F.lbx, _mmax(lo_r))
     hi2 = ca.fmin(F.ubx, _mmin(hi_r))
     inverted = lo2 > hi2
