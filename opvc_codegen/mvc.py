@@ -316,19 +316,36 @@ def torque_ratio(profile, robot=None, joint_path=None, s=None) -> tuple[np.ndarr
 
 
 def critical_regions(profile, robot=None, joint_path=None, eps: float = 0.1,
-                     merge_gap: float = 0.005) -> list[tuple[float, float]]:
+                     merge_gap: float = 0.005, criterion: str = "torque") -> list[tuple[float, float]]:
     """Mass-uncertainty-sensitive path segments of the nominal profile, as (s0, s1).
 
-    Criterion: s is flagged where the nominal profile violates the limits of a model whose masses
-    are ×(1+ε) — equivalently (the dynamics are linear in the inertial parameters, so every term
-    of τ = Γ1 s̈ + Γ2 ṡ² + G scales by 1+ε) where its nominal torque exceeds the limits divided
-    by (1+ε): τ_j(s) > τmax_j/(1+ε) or τ_j(s) < τmin_j/(1+ε) for some joint j. Joint-velocity
-    arcs, where the torque has margin, are thus not flagged: mass errors do not move velocity
-    limits. Evaluated exactly (RNEA) at the grid nodes and midpoints; runs closer than
-    ``merge_gap`` are merged.
+    Criterion (default ``"torque"``): s is flagged where the nominal profile violates the limits
+    of a model whose masses are ×(1+ε) — equivalently (the dynamics are linear in the inertial
+    parameters, so every term of τ = Γ1 s̈ + Γ2 ṡ² + G scales by 1+ε) where its nominal torque
+    exceeds the limits divided by (1+ε): τ_j(s) > τmax_j/(1+ε) or τ_j(s) < τmin_j/(1+ε) for some
+    joint j. ``"mvc"``: the weaker test ṡ_r(s) > ṡ_max(s) of the torque-only MVC (9) computed with
+    the limits divided by (1+ε) (no s̈ at all would do there; the "torque" test also flags points
+    where only the profile's own s̈ is infeasible). Joint-velocity arcs, where the torque has
+    margin, are not flagged: mass errors do not move velocity limits. Evaluated exactly (RNEA) at
+    the grid nodes and midpoints; runs closer than ``merge_gap`` are merged.
     """
-    ss, r = torque_ratio(profile, robot, joint_path)
-    return [(a, b) for a, b in _runs(ss, r * (1 + eps) > 1, merge_gap)]
+    if not (np.isfinite(eps) and eps >= 0):
+        raise ValueError(f"eps must be a finite number >= 0, got {eps!r}")
+    robot = profile.robot if robot is None else robot
+    joint_path = profile.joint_path if joint_path is None else joint_path
+    if criterion == "torque":
+        ss, r = torque_ratio(profile, robot, joint_path)
+        flag = r * (1 + eps) > 1
+    elif criterion == "mvc":
+        ss = _profile_samples(profile)
+        d = path_dynamics(robot, joint_path, ss, with_mass_matrix=False)
+        lim = robot.limits
+        bt = mvc_b(d.Gamma1, d.Gamma2, d.G, lim.tau_min / (1 + eps), lim.tau_max / (1 + eps))
+        with np.errstate(invalid="ignore"):
+            flag = ~(profile.s_dot_sq(ss) <= bt)
+    else:
+        raise ValueError(f"criterion must be 'torque' or 'mvc', got {criterion!r}")
+    return [(a, b) for a, b in _runs(ss, flag, merge_gap)]
 
 
 def infeasible_regions(profile, true_robot, joint_path=None, merge_gap: float = 0.005,

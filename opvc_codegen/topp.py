@@ -305,6 +305,11 @@ class ToppProfile:
         sq = np.sqrt(self.b)
         dt = 2 * np.diff(self.s) / np.maximum(sq[:-1] + sq[1:], 1e-300)
         self.t_nodes = np.concatenate([[0.0], np.cumsum(dt)])
+        self._s0, self._s1 = float(self.s[0]), float(self.s[-1])
+        h = np.diff(self.s)
+        # uniform grid: locate an s by arithmetic instead of a binary search
+        self._uniform = bool(np.allclose(h, h[0], rtol=1e-12, atol=0))
+        self._inv_h = 1.0 / h[0]
         if self.robot is not None and self.joint_path is not None:
             tab_s = np.empty(2 * self.s.size - 1)
             tab_s[0::2] = self.s
@@ -312,17 +317,40 @@ class ToppProfile:
             d = path_dynamics(self.robot, self.joint_path, tab_s, with_mass_matrix=True)
             self._tab_s = tab_s
             self._tab_G1, self._tab_G2, self._tab_G, self._tab_B = d.Gamma1, d.Gamma2, d.G, d.B
+            # slopes per table interval (value at i + w * slope)
+            self._d_G1 = np.diff(d.Gamma1, axis=0)
+            self._d_G2 = np.diff(d.Gamma2, axis=0)
+            self._d_G = np.diff(d.G, axis=0)
+            self._d_B = np.diff(d.B, axis=0)
 
-    # -- profile queries ------------------------------------------------------------------
+    # -- locating s ----------------------------------------------------------------------
     @property
     def K(self) -> int:
         return self.s.size - 1
 
+    def _locate(self, s):
+        """(clamped s, profile interval k, table interval i, table weight w)."""
+        ss = np.minimum(np.maximum(np.asarray(s, float), self._s0), self._s1)
+        K = self.s.size - 1
+        if self._uniform:
+            x = (ss - self._s0) * self._inv_h
+            k = np.minimum(x.astype(np.intp), K - 1)
+            x2 = 2.0 * x
+            i = np.minimum(x2.astype(np.intp), 2 * K - 1)
+            w = x2 - i
+        else:
+            k = np.clip(np.searchsorted(self.s, ss, side="right") - 1, 0, K - 1)
+            i = np.clip(np.searchsorted(self._tab_s, ss, side="right") - 1, 0, 2 * K - 1) \
+                if hasattr(self, "_tab_s") else k
+            w = (ss - self._tab_s[i]) / (self._tab_s[i + 1] - self._tab_s[i]) \
+                if hasattr(self, "_tab_s") else np.zeros_like(ss)
+        return ss, k, i, w
+
     def _interval(self, s):
-        ss = np.clip(np.asarray(s, float), self.s[0], self.s[-1])
-        k = np.clip(np.searchsorted(self.s, ss, side="right") - 1, 0, self.K - 1)
+        ss, k, _, _ = self._locate(s)
         return ss, k
 
+    # -- profile queries ------------------------------------------------------------------
     def s_dot_sq(self, s) -> np.ndarray:
         """b(s) = ṡ²: linear interpolation of the nodes (exact for the discretised profile)."""
         ss, k = self._interval(s)
@@ -335,6 +363,11 @@ class ToppProfile:
         """s̈ (piecewise constant; at a node, the value of the interval to its right)."""
         _, k = self._interval(s)
         return self.a[k]
+
+    def state(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """(ṡ_r, s̈_r) at s in one call."""
+        ss, k = self._interval(s)
+        return np.sqrt(np.maximum(self.b[k] + 2 * self.a[k] * (ss - self.s[k]), 0.0)), self.a[k]
 
     def t(self, s) -> np.ndarray:
         """Time at which the profile reaches s: t_k + 2(s − s_k)/(√b_k + √b(s)) (exact)."""
@@ -354,50 +387,56 @@ class ToppProfile:
         ds = np.sqrt(self.b[k]) * tau + 0.5 * self.a[k] * tau**2
         return np.clip(self.s[k] + ds, self.s[k], self.s[k + 1])
 
-    # -- tabulated dynamics ---------------------------------------------------------------
-    def _tab(self, s):
-        ss = np.clip(np.asarray(s, float), self._tab_s[0], self._tab_s[-1])
-        i = np.clip(np.searchsorted(self._tab_s, ss, side="right") - 1, 0, self._tab_s.size - 2)
-        w = (ss - self._tab_s[i]) / (self._tab_s[i + 1] - self._tab_s[i])
-        return i, w
-
+    # -- tabulated dynamics (nodes and midpoints, linear interpolation) -------------------
     @staticmethod
-    def _lerp(tab, i, w):
-        ww = np.expand_dims(w, tuple(range(w.ndim, w.ndim + tab.ndim - 1)))
-        return tab[i] + ww * (tab[i + 1] - tab[i])
+    def _lerp(tab, dtab, i, w):
+        ww = np.reshape(w, np.shape(w) + (1,) * (tab.ndim - 1))
+        return tab[i] + ww * dtab[i]
 
     def gamma1(self, s) -> np.ndarray:
-        i, w = self._tab(s)
-        return self._lerp(self._tab_G1, i, w)
+        _, _, i, w = self._locate(s)
+        return self._lerp(self._tab_G1, self._d_G1, i, w)
 
     def gamma2(self, s) -> np.ndarray:
-        i, w = self._tab(s)
-        return self._lerp(self._tab_G2, i, w)
+        _, _, i, w = self._locate(s)
+        return self._lerp(self._tab_G2, self._d_G2, i, w)
 
     def gravity(self, s) -> np.ndarray:
-        i, w = self._tab(s)
-        return self._lerp(self._tab_G, i, w)
+        """Ĝ(s) (…, 7)."""
+        _, _, i, w = self._locate(s)
+        return self._lerp(self._tab_G, self._d_G, i, w)
 
     def mass_matrix(self, s) -> np.ndarray:
-        i, w = self._tab(s)
-        return self._lerp(self._tab_B, i, w)
+        """B̂(s) (…, 7, 7)."""
+        _, _, i, w = self._locate(s)
+        return self._lerp(self._tab_B, self._d_B, i, w)
 
     def scalable_torque(self, s) -> np.ndarray:
         """Γ1 s̈_r + Γ2 ṡ_r² (eq. 28 with γ = 1), shape (..., 7)."""
-        i, w = self._tab(s)
-        a = self.s_ddot(s)
-        b = self.s_dot_sq(s)
-        g1 = self._lerp(self._tab_G1, i, w)
-        g2 = self._lerp(self._tab_G2, i, w)
-        return g1 * np.asarray(a)[..., None] + g2 * np.asarray(b)[..., None]
+        ss, k, i, w = self._locate(s)
+        a = self.a[k]
+        b = np.maximum(self.b[k] + 2 * a * (ss - self.s[k]), 0.0)
+        ww = w[..., None]
+        g1 = self._tab_G1[i] + ww * self._d_G1[i]
+        g2 = self._tab_G2[i] + ww * self._d_G2[i]
+        return g1 * a[..., None] + g2 * b[..., None]
 
     def tau(self, s) -> np.ndarray:
         """Nominal torque along the profile, Γ1 s̈_r + Γ2 ṡ_r² + G (tabulated)."""
-        i, w = self._tab(s)
-        a = np.asarray(self.s_ddot(s))[..., None]
-        b = np.asarray(self.s_dot_sq(s))[..., None]
-        return (self._lerp(self._tab_G1, i, w) * a + self._lerp(self._tab_G2, i, w) * b
-                + self._lerp(self._tab_G, i, w))
+        _, _, i, w = self._locate(s)
+        return self.scalable_torque(s) + self._tab_G[i] + w[..., None] * self._d_G[i]
+
+    def qp_data(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(scalable torque (…,7), Ĝ (…,7), B̂ (…,7,7)) at s in one call — what (34) needs."""
+        ss, k, i, w = self._locate(s)
+        a = self.a[k]
+        b = np.maximum(self.b[k] + 2 * a * (ss - self.s[k]), 0.0)
+        ww = w[..., None]
+        sc = (self._tab_G1[i] + ww * self._d_G1[i]) * a[..., None] \
+            + (self._tab_G2[i] + ww * self._d_G2[i]) * b[..., None]
+        G = self._tab_G[i] + ww * self._d_G[i]
+        B = self._tab_B[i] + ww[..., None] * self._d_B[i]
+        return sc, G, B
 
     def torque_on(self, robot=None, joint_path=None, s=None) -> tuple[np.ndarray, np.ndarray]:
         """Exact torque (RNEA) the profile needs on ``robot`` (default: its own) at ``s``.

@@ -151,6 +151,9 @@ def test_critical_regions_follow_the_torque_criterion(synth):
     assert bad
     for a, b in bad:
         assert any(r0 - 0.01 <= a and b <= r1 + 0.01 for r0, r1 in regions), (a, b, regions)
+    # the MVC variant flags a subset of the torque criterion
+    for a, b in mvc.critical_regions(prof, eps=0.1, criterion="mvc"):
+        assert any(r0 <= a and b <= r1 for r0, r1 in regions), (a, b)
     assert mvc.critical_regions(prof, eps=0.0) == [] or all(
         b - a < 0.05 for a, b in mvc.critical_regions(prof, eps=0.0))
 

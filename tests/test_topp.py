@@ -147,12 +147,21 @@ def test_queries_tables(setup):
     assert prof.scalable_torque(np.zeros((2, 3))).shape == (2, 3, 7)
     assert prof.mass_matrix(np.zeros(5)).shape == (5, 7, 7)
     assert prof.s_dot(0.5).shape == () and prof.scalable_torque(0.5).shape == (7,)
+    sc, G, B = prof.qp_data(s[:5])
+    np.testing.assert_array_equal(sc, prof.scalable_torque(s[:5]))
+    np.testing.assert_array_equal(G, prof.gravity(s[:5]))
+    np.testing.assert_array_equal(B, prof.mass_matrix(s[:5]))
+    sd, sdd = prof.state(s)
+    np.testing.assert_array_equal(sd, prof.s_dot(s))
+    np.testing.assert_array_equal(sdd, prof.s_ddot(s))
+    # out-of-range s is clamped to the path ends
+    np.testing.assert_array_equal(prof.tau(np.array([-0.5, 1.5])), prof.tau(np.array([0.0, 1.0])))
     # cheap enough for the 1 kHz loop (N = 5 points per query)
     s5 = np.linspace(0.3, 0.34, 5)
     t0 = time.perf_counter()
     for _ in range(200):
-        prof.scalable_torque(s5), prof.gravity(s5), prof.mass_matrix(s5), prof.s_dot(s5)
-    assert (time.perf_counter() - t0) / 200 < 5e-4
+        prof.qp_data(s5), prof.state(s5)
+    assert (time.perf_counter() - t0) / 200 < 2.5e-4
 
 
 def test_parametric_nlp_serves_other_paths(setup):
