@@ -27,9 +27,11 @@ Either way s is then clamped to 1 and ṡ to 0 and the loop stops at once: the f
 plant state after that last step against p(1); no step is ever taken with the clamped state, so the
 jump of ṡ to 0 never reaches the controller.
 
-A run that does not finish within ``t_max`` (default 3·T_nominal + 5 s) ends with status
-``did_not_finish``; so does a stall, detected early: ṡ = 0 for ``stall_time`` (default 0.5 s) of
-consecutive steps away from the end. A non-finite state, torque or s̈ (or a plant
+A run that does not finish within ``t_max`` (default 5·T_nominal + 10 s: long enough for the
+paper's adaptive gain k_γ = 1900, which on this setup scales the path down to γ ≈ 0.25 and makes the
+task about four times slower) ends with status ``did_not_finish``; so does a stall, detected early:
+ṡ = 0 for ``stall_time`` (default 0.5 s) of consecutive steps away from the end (with ṡ = 0 the path
+state, and with it u of (13)/(14) and γ, cannot change unless the online bounds force s̈ > 0). A non-finite state, torque or s̈ (or a plant
 :class:`~opvc_codegen.errors.SimulationError`) stops the run with status ``diverged``; the message
 names t and s (``raise_on_divergence=True`` raises :class:`SimulationError` instead).
 """
@@ -194,7 +196,7 @@ def simulate(
     if plant is None:
         plant = make_plant(offline, mass_scale)
     if t_max is None:
-        t_max = 3.0 * float(offline.T_nominal) + 5.0
+        t_max = 5.0 * float(offline.T_nominal) + 10.0
     n_max = int(math.ceil(t_max / dt))
     n_stall = max(1, int(round(stall_time / dt)))
     nj = tau_max.shape[0]
@@ -337,3 +339,30 @@ def build_offline(scenario="cylinder", **overrides) -> OfflineData:
 
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     return OfflineData.from_offline(run_offline(sc), **overrides)
+
+
+def min_inversion_free_k_gamma(
+    offline: OfflineData,
+    candidates: Sequence[float] = (0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0,
+                                   30.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 1900.0),
+    params: dict[str, Any] | None = None,
+    plant=None,
+    progress: Callable[[float, SimResult], None] | None = None,
+) -> tuple[float | None, list[tuple[float, SimResult]]]:
+    """The paper's tuning of the adaptive law: raise k_γ from 0 until no bound inversion occurs.
+
+    Runs ``adaptive`` for each candidate in increasing order and stops at the first finished run
+    without inversions. Returns (that k_γ or None, [(k_γ, result), ...] of every run tried).
+    """
+    plant = plant if plant is not None else make_plant(offline)
+    tried: list[tuple[float, SimResult]] = []
+    for k in sorted(float(c) for c in candidates):
+        p = dict(params or {})
+        p["k_gamma"] = k
+        r = simulate(offline, "adaptive", p, plant=plant, label=f"adaptive_k{k:g}")
+        tried.append((k, r))
+        if progress is not None:
+            progress(k, r)
+        if r.finished and r.bound_inversions == 0:
+            return k, tried
+    return None, tried

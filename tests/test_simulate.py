@@ -115,7 +115,7 @@ def test_stall_is_did_not_finish(offline, plant):
     r = simulate(offline, "pvc", {"alpha": 1e-3}, plant=plant)
     assert r.status == "did_not_finish", r.message
     assert r.T is None and r.metrics()["T"] is None
-    assert r.t[-1] < 3 * offline.T_nominal + 5.0 + 1e-9
+    assert r.t[-1] < 5.0  # the stall detector ends it long before t_max
     json.dumps(r.metrics(), allow_nan=False)
 
 
@@ -161,3 +161,19 @@ def test_simulate_rejects_bad_parameters(offline):
                            ("pvc", {"alpha": -1}), ("pvc", {"inversion_policy": "x"})):
         with pytest.raises(ScenarioError):
             simulate(offline, method, params)
+
+
+def test_opvc_horizon_tables_match_profile(offline):
+    """The per-step QP data equal ToppProfile's scalable torque, Ĝ and B̂ Δv (eq. 34)."""
+    gen = ref.make_generator("opvc", offline.robot, offline.joint_path, offline.profile)
+    prof = offline.profile
+    rng = np.random.default_rng(0)
+    starts = np.concatenate([[0.0, 0.5, 0.97, 1.0], prof.s[::97], rng.uniform(0, 1, 50)])
+    for s0 in starts:
+        sk = gen.horizon(float(s0))
+        assert sk[0] == s0 and sk[-1] == min(s0 + 0.04, 1.0)
+        dv = rng.normal(0, 30.0, 7)
+        a, c, w = gen.qp_data(float(s0), dv)
+        assert np.allclose(a, prof.scalable_torque(sk), rtol=1e-9, atol=1e-9)
+        assert np.allclose(c, prof.gravity(sk) + prof.mass_matrix(sk) @ dv, rtol=1e-9, atol=1e-9)
+        assert np.array_equal(w, np.asarray(offline.weighting(sk, 50.0, 1.5e3)))
