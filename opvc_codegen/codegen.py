@@ -20,6 +20,7 @@ Adding an artifact (e.g. a TOPP solver)::
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import os
 import re
@@ -185,6 +186,29 @@ for _N in QP_HORIZONS:
                                description=f"explicit OPVC QP solver (33)-(36), N = {_N}"))
 
 
+# --------------------------------------------------------------------------- other artifacts
+
+#: modules of this package that define further artifacts through a ``register()`` function (called
+#: lazily by generate/check so that importing this module stays cheap; missing modules are skipped)
+OPTIONAL_ARTIFACT_MODULES = ("topp_codegen",)
+
+
+def load_artifacts() -> dict[str, Artifact]:
+    """Import the optional artifact modules, let them register, and return :data:`ARTIFACTS`."""
+    for mod in OPTIONAL_ARTIFACT_MODULES:
+        full = f"{__package__}.{mod}"
+        try:
+            m = importlib.import_module(full)
+        except ModuleNotFoundError as exc:
+            if exc.name == full:
+                continue
+            raise
+        register = getattr(m, "register", None)
+        if register is not None:
+            register()
+    return ARTIFACTS
+
+
 # --------------------------------------------------------------------------- generate / check
 
 
@@ -204,7 +228,7 @@ def _manifest(artifacts: dict[str, Artifact]) -> str:
 
 def expected_files(artifacts: dict[str, Artifact] | None = None) -> dict[str, str]:
     """All files (relative path -> text) that ``generate`` writes, manifest included."""
-    artifacts = ARTIFACTS if artifacts is None else artifacts
+    artifacts = load_artifacts() if artifacts is None else artifacts
     out: dict[str, str] = {}
     for a in artifacts.values():
         for fn, text in a.files().items():
@@ -243,11 +267,42 @@ def generate(out_dir: str | os.PathLike | None = None) -> list[str]:
     return written
 
 
-def check(out_dir: str | os.PathLike | None = None) -> list[str]:
-    """Problems with the generated files in ``out_dir``: missing, stale or modified files (compared
-    byte for byte with a fresh in-memory generation) and manifest mismatches.  Empty when up to date."""
+def check(out_dir: str | os.PathLike | None = None, deep: bool = True) -> list[str]:
+    """Problems with the generated files in ``out_dir``: missing, stale or modified files and manifest
+    mismatches.  Empty when up to date.
+
+    ``deep=True`` (default) regenerates everything in memory and compares byte for byte.
+    ``deep=False`` only compares the current formulation hashes with the manifest and the files'
+    sha256 with the manifest (no code generation; the hashes include the generator version)."""
     out = Path(out_dir) if out_dir is not None else default_out_dir()
     problems = []
+    if not deep:
+        try:
+            manifest = json.loads((out / MANIFEST).read_text())
+        except FileNotFoundError:
+            return [f"{MANIFEST}: missing"]
+        except json.JSONDecodeError as exc:
+            return [f"{MANIFEST}: corrupt ({exc})"]
+        entries = manifest.get("artifacts", {})
+        if manifest.get("generator") != GENERATOR_VERSION or manifest.get("casadi") != ca.__version__:
+            problems.append(f"{MANIFEST}: stale (written by {manifest.get('generator')} / casadi "
+                            f"{manifest.get('casadi')}, now {GENERATOR_VERSION} / casadi {ca.__version__})")
+        for name, art in load_artifacts().items():
+            entry = entries.get(name)
+            if entry is None:
+                problems.append(f"{MANIFEST}: stale (no entry for artifact {name})")
+                continue
+            if entry.get("formulation_hash") != art.hash():
+                problems.append(f"{name}: stale (its formulation changed since generation)")
+            for fn, digest in sorted(entry.get("files", {}).items()):
+                p = out / fn
+                if not p.exists():
+                    problems.append(f"{fn}: missing")
+                elif hashlib.sha256(p.read_bytes()).hexdigest() != digest:
+                    problems.append(f"{fn}: modified (does not match {MANIFEST})")
+        for name in sorted(set(entries) - set(ARTIFACTS)):
+            problems.append(f"{MANIFEST}: stale (artifact {name} is no longer registered)")
+        return problems
     for fn, text in expected_files().items():
         p = out / fn
         if not p.exists():

@@ -26,11 +26,15 @@ by a fixed, branch-free expression graph; the coefficients are *derived* from th
   ``H < 0`` else ``+inf``.  (A Newton step from ``x_prev``; for a quadratic this equals
   ``-J'(0)/H`` exactly in real arithmetic but is better conditioned in floating point: for huge w
   it tends to ``x_prev`` instead of ``0/0``.)
-* Rows ``g(x) = A x + C`` with ``A = dg/dx``, ``C = g(0)``.  Each row with ``A > 0`` gives
-  ``(lb - C)/A <= x <= (ub - C)/A`` (reversed for ``A < 0``); a row with ``A == 0`` is satisfied
-  iff ``lb <= C <= ub``.  ``[lo, hi]`` = intersection of all rows and of [0, 1].
-* Feasible (``lo <= hi`` and every zero row satisfied, tested exactly in floating point, no
-  tolerance): ``x = clamp(x_u, lo, hi)``  (w = 0 gives ``x_u = inf`` so ``x = hi``).
+* Rows ``g(x) = A x + C`` with ``A = dg/dx``, ``C = g(0)``.  A row with ``A != 0`` allows x between
+  ``r1 = (lb - C)/A`` and ``r2 = (ub - C)/A``, i.e. ``[fmin(r1, r2), fmax(r1, r2)]`` for either sign
+  of A provided ``lb <= ub`` (checked once per joint).  A row with ``A == 0`` (+0 or -0) is
+  satisfied iff ``lb <= C <= ub`` (checked separately) and contributes no bound: its numerators are
+  masked to 0 so both bounds are NaN = 0/0, which C99 ``fmin``/``fmax`` ignore in the reductions.
+  ``[lo, hi]`` = intersection of all rows and of [0, 1].
+* Feasible (every ``tau_min <= tau_max``, every zero row satisfied and ``lo <= hi``, all tested
+  exactly in floating point, no tolerance): ``x = clamp(x_u, lo, hi)`` (w = 0 gives ``x_u = inf`` so
+  ``x = hi``).
 * Otherwise (a separate casadi Function selected by a ``Function.conditional`` switch, so the
   generated C evaluates it only when needed): ``V* = min_{x in [0,1]} V(x)``.  Every row yields an
   increasing violation line and a decreasing one (slopes ``+|A|`` and ``-|A|``; constant for zero
@@ -44,10 +48,10 @@ by a fixed, branch-free expression graph; the coefficients are *derived* from th
   ``x = clamp(x_u, lo', hi')``.  The status is ``infeasible`` iff the computed ``V* > 0``; a
   degenerate instance that is feasible in exact arithmetic but whose interval is inverted by
   rounding (tangent rows) yields ``V* = 0`` or a rounding-level ``V*`` and x at the tangency point.
-* Validation inside the graph: every input is tested with ``|v| < inf`` (false for NaN and inf)
-  and every ``w >= 0``; invalid input gives ``x = 0``, status 2.  Status codes: 0 optimal,
-  1 infeasible, 2 invalid_input.  The output x is finally clamped with fmin/fmax to [0, 1]
-  (C99 fmin/fmax drop NaN), so it is always finite.
+* Validation inside the graph: ``s = sum(v * 2**-11)`` over all inputs is NaN or +-inf iff some
+  input is (the scaling rules out overflow of finite sums), and ``min(w) >= 0``; invalid input gives
+  ``x = 0``, status 2.  Status codes: 0 optimal, 1 infeasible, 2 invalid_input.  The output x is
+  finally clamped with fmin/fmax to [0, 1] (C99 fmin/fmax drop NaN), so it is always finite.
 
 Floating-point notes: the explicit solver needs IEEE inf/NaN semantics (never build with
 ``-ffast-math``).  It uses no tolerance; its results are exact up to a few roundings of the

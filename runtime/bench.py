@@ -188,5 +188,55 @@ def bench_qp(N: int = 5, n: int = 20000, n_reference: int | None = None, seed: i
     return res
 
 
+def bench_all(n: int = 20000, N: int = 5, topp: bool = True) -> dict:
+    """``{"qp": bench_qp(N, n), "topp": bench_topp()}`` (the TOPP part if its solver module is installed;
+    an :class:`~opvc_codegen.errors.OpvcError` there is reported as ``{"error": message}``)."""
+    out = {"qp": bench_qp(N=N, n=n)}
+    if topp:
+        try:
+            from .topp_solver import bench_topp
+        except ImportError:
+            bench_topp = None
+        if bench_topp is not None:
+            from opvc_codegen.errors import OpvcError
+
+            try:
+                out["topp"] = bench_topp()
+            except OpvcError as exc:
+                out["topp"] = {"error": str(exc)}
+    return out
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def format_bench(result: dict) -> str:
+    """Human-readable report of :func:`bench_all` (or of a single :func:`bench_qp` dict)."""
+    qp = result.get("qp", result if "c_median_us" in result else None)
+    lines = []
+    if qp is not None:
+        lines.append(f"OPVC QP (N = {qp['N']}, {qp['n']} solves, {qp['infeasible_fraction']:.1%} infeasible; "
+                     f"reference on {qp['n_reference']})")
+        lines.append(f"  {'':28s} {'median us':>12s} {'p99 us':>12s}")
+        for label, key in (("generated C", "c"), ("Python call (ctypes)", "python_call"),
+                           ("reference (CasADi+HiGHS)", "reference")):
+            lines.append(f"  {label:28s} {qp[key + '_median_us']:12.3f} {qp[key + '_p99_us']:12.3f}")
+        lines.append(f"  C feasible / infeasible median: {qp['c_feasible_median_us']:.3f} / "
+                     f"{qp['c_infeasible_median_us']:.3f} us (timer overhead {qp['c_timer_overhead_us']:.3f} us)")
+        lines.append(f"  reference / C: {qp['reference_over_c_median']:.0f}x (median), "
+                     f"{qp['reference_over_c_p99']:.0f}x (p99); Python call / C: {qp['python_over_c_median']:.1f}x")
+    topp = result.get("topp")
+    if topp is not None:
+        lines.append("TOPP")
+        for k, v in topp.items():
+            lines.append(f"  {k:28s} {_fmt(v)}")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    print(json.dumps(bench_qp(), indent=2))
+    r = bench_qp()
+    print(json.dumps(r, indent=2))
+    print(format_bench(r))

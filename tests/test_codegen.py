@@ -31,7 +31,7 @@ def _copy_generated(dst: Path) -> Path:
 
 def test_committed_generated_is_up_to_date():
     assert codegen.check() == []
-    assert codegen.check(GEN) == []
+    assert codegen.check(GEN, deep=False) == []
 
 
 def test_regeneration_is_byte_identical(tmp_path):
@@ -68,6 +68,9 @@ def test_tampered_and_missing_files_are_reported(tmp_path, capsys):
     problems = codegen.check(d)
     assert any(p.startswith("opvc_qp_N5.c: stale") for p in problems), problems
     assert any(p.startswith("opvc_qp_N10.h: missing") for p in problems), problems
+    shallow = codegen.check(d, deep=False)
+    assert any(p.startswith("opvc_qp_N5.c: modified") for p in shallow), shallow
+    assert any(p.startswith("opvc_qp_N10.h: missing") for p in shallow), shallow
     assert codegen.main_codegen(check=True, out_dir=d) == 1
     err = capsys.readouterr().err
     assert "opvc_qp_N5.c" in err and "opvc codegen" in err
@@ -212,9 +215,11 @@ def test_register_artifact_is_generic(tmp_path):
 
 
 def test_bench_smoke():
-    from opvc_runtime.bench import bench_qp
+    from opvc_runtime.bench import bench_qp, format_bench
 
     r = bench_qp(N=5, n=3000, n_reference=30)
+    text = format_bench({"qp": r})
+    assert "generated C" in text and "reference / C" in text
     for k in ("c_median_us", "c_p99_us", "python_call_median_us", "python_call_p99_us", "reference_median_us",
               "reference_p99_us", "reference_over_c_median", "python_over_c_median"):
         assert r[k] > 0, k
