@@ -594,7 +594,12 @@ class OPVC(ReferenceGenerator):
         self.k_gamma = p["k_gamma"]
         self.gamma_min = p["gamma_min"]
         if weighting is None:
-            weighting = region_weighting(critical_regions or (), p["w_l"], p["w_h"])
+            if critical_regions is None:
+                raise ScenarioError(
+                    "OPVC needs the weighting w(s) of eq. (33): pass weighting=... or "
+                    "critical_regions=[(s0, s1), ...] (an empty list means w = w_l everywhere)"
+                )
+            weighting = region_weighting(critical_regions, p["w_l"], p["w_h"])
         self.weighting = weighting
         if solver is None:
             from .qp_solver import OpvcSolver

@@ -135,6 +135,23 @@ def make_plant(offline: OfflineData, mass_scale: float | None = None):
     )
 
 
+def make_reference(offline: OfflineData, method: str, params: dict[str, Any] | None = None, *,
+                   solver=None, dt: float = DT):
+    """The reference generator of ``method`` wired to ``offline`` (profile, limits, w(s))."""
+    params = validate_params(method, params)
+    kw: dict[str, Any] = {}
+    if method == "opvc":
+        w_l, w_h = params["w_l"], params["w_h"]
+        wfun = offline.weighting
+        kw["weighting"] = lambda s_arr: wfun(s_arr, w_l, w_h)
+        if solver is not None:
+            kw["solver"] = solver
+    if method in ("adaptive", "opvc"):
+        kw["dt"] = dt
+    return make_generator(method, offline.robot, offline.joint_path, offline.profile, params,
+                          tau_min=offline.tau_min, tau_max=offline.tau_max, **kw)
+
+
 def _crossing_time(s: float, sd: float, sdd: float, dt: float) -> float:
     """Smallest τ in (0, dt] with s + sd τ + ½ sdd τ² = 1 (exists when the step passes 1)."""
     rem = 1.0 - s
@@ -179,17 +196,7 @@ def simulate(
     robot = offline.robot
     tau_min = np.asarray(offline.tau_min, float)
     tau_max = np.asarray(offline.tau_max, float)
-    kw: dict[str, Any] = {}
-    if method == "opvc":
-        w_l, w_h = params["w_l"], params["w_h"]
-        wfun = offline.weighting
-        kw["weighting"] = lambda s_arr: wfun(s_arr, w_l, w_h)
-        if solver is not None:
-            kw["solver"] = solver
-    if method in ("adaptive", "opvc"):
-        kw["dt"] = dt
-    gen = make_generator(method, robot, offline.joint_path, offline.profile, params,
-                         tau_min=tau_min, tau_max=tau_max, **kw)
+    gen = make_reference(offline, method, params, solver=solver, dt=dt)
     ctrl = ComputedTorque(robot, offline.omega0)
     kp = ctrl.kp
     kd = ctrl.kd

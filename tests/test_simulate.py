@@ -11,7 +11,7 @@ import pytest
 
 from opvc_codegen.errors import ScenarioError, SimulationError
 from opvc_runtime import reference as ref
-from opvc_runtime.simulate import OfflineData, build_offline, simulate
+from opvc_runtime.simulate import OfflineData, build_offline, make_reference, simulate
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ def test_opvc_paper_parameters(runs):
 def test_opvc_uses_generated_solver(offline):
     from opvc_runtime.qp_solver import OpvcSolver
 
-    gen = ref.make_generator("opvc", offline.robot, offline.joint_path, offline.profile)
+    gen = make_reference(offline, "opvc")
     from opvc_codegen.qp import ReferenceOpvcSolver
 
     assert type(gen.solver) is OpvcSolver and not isinstance(gen.solver, ReferenceOpvcSolver)
@@ -165,7 +165,7 @@ def test_simulate_rejects_bad_parameters(offline):
 
 def test_opvc_horizon_tables_match_profile(offline):
     """The per-step QP data equal ToppProfile's scalable torque, Ĝ and B̂ Δv (eq. 34)."""
-    gen = ref.make_generator("opvc", offline.robot, offline.joint_path, offline.profile)
+    gen = make_reference(offline, "opvc")
     prof = offline.profile
     rng = np.random.default_rng(0)
     starts = np.concatenate([[0.0, 0.5, 0.97, 1.0], prof.s[::97], rng.uniform(0, 1, 50)])
