@@ -54,8 +54,12 @@ by a fixed, branch-free expression graph; the coefficients are *derived* from th
   finally clamped with fmin/fmax to [0, 1] (C99 fmin/fmax drop NaN), so it is always finite.
 
 Floating-point notes: the explicit solver needs IEEE inf/NaN semantics (never build with
-``-ffast-math``).  It uses no tolerance; its results are exact up to a few roundings of the
-input magnitudes (row bounds ``(ub - C)/A`` are correctly rounded quotients).
+``-ffast-math``).  It uses no tolerance: every decision (feasible or not, which bound is active)
+is taken on the floating-point values, which are exact up to two roundings per row bound
+(``ub - C``, then ``/ A``), so a returned optimal x satisfies the rows to about
+``2 eps (|tau| + |c|)`` and agrees with an exact solver to ``~eps * |c| / |a|``.  Only instances that
+are degenerate at rounding level (rows touching within a few ulp) can get a status different from
+exact arithmetic; then x is still the (near-)tangency point, so x is continuous across the boundary.
 """
 
 from __future__ import annotations
