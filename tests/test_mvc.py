@@ -246,3 +246,30 @@ def test_cylinder_regions_prototype(cylinder):
     for s_c in (0.33, 0.66):
         assert any(r0 - 0.02 <= s_c <= r1 + 0.02 for r0, r1 in regions)
         assert any(r0 - 0.02 <= s_c <= r1 + 0.02 for r0, r1 in bad)
+
+
+def test_mvc_property_random_feasible_points():
+    """Any (a, b) that satisfies all rows has b ≤ mvc_b, and at b = mvc_b some a is feasible."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=200, deadline=None)
+    @given(st.integers(0, 2**31 - 1))
+    def check(seed):
+        rng = np.random.default_rng(seed)
+        G1, G2 = rng.normal(size=(1, 7)), rng.normal(size=(1, 7))
+        G = rng.normal(scale=0.3, size=(1, 7))
+        tmax = np.ones(7)
+        b_star = mvc.mvc_b(G1, G2, G, -tmax, tmax)[0]
+        a_try, b_try = rng.normal(size=200) * 3, rng.uniform(0, 5, 200)
+        tau = G1 * a_try[:, None] + G2 * b_try[:, None] + G
+        ok = np.all(np.abs(tau) <= 1, axis=1)
+        if np.isnan(b_star):
+            assert not ok.any()
+            return
+        assert np.all(b_try[ok] <= b_star * (1 + 1e-9) + 1e-12)
+        if np.isfinite(b_star):
+            lo, hi = mvc.accel_bounds(G1, G2, G, -tmax, tmax, np.array([b_star]))
+            assert lo[0] <= hi[0] + 1e-7 * (1 + abs(hi[0]))
+
+    check()
