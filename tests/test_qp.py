@@ -7,7 +7,7 @@ import threading
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -302,8 +302,9 @@ def test_property_heavier_weights_do_not_increase_x(gen, a, c, w, xp, lim, k):
 @_SET
 @given(a=_a, c=_c, w=_w, xp=_xp, lim=_lim, d=st.floats(0, 20))
 def test_property_relaxing_limits_keeps_feasibility_and_objective(gen, a, c, w, xp, lim, d):
+    lim = lim + 60.0  # |c| <= 60: x = 0 is feasible
     x1, s1 = gen.solve(a, c, w, xp, -lim, lim)
-    assume(s1 == "optimal")
+    assert s1 == "optimal"
     x2, s2 = gen.solve(a, c, w, xp, -lim - d, lim + d)
     assert s2 == "optimal"
     assert _J(x2, w, xp) >= _J(x1, w, xp) - 1e-12 * (1 + abs(_J(x1, w, xp)))
