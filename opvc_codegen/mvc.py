@@ -316,7 +316,8 @@ def torque_ratio(profile, robot=None, joint_path=None, s=None) -> tuple[np.ndarr
 
 
 def critical_regions(profile, robot=None, joint_path=None, eps: float = 0.1,
-                     merge_gap: float = 0.005, criterion: str = "torque") -> list[tuple[float, float]]:
+                     merge_gap: float = 0.005, criterion: str = "torque",
+                     margin: float = 0.0) -> list[tuple[float, float]]:
     """Mass-uncertainty-sensitive path segments of the nominal profile, as (s0, s1).
 
     Criterion (default ``"torque"``): s is flagged where the nominal profile violates the limits
@@ -328,19 +329,25 @@ def critical_regions(profile, robot=None, joint_path=None, eps: float = 0.1,
     where only the profile's own s̈ is infeasible). Joint-velocity arcs, where the torque has
     margin, are not flagged: mass errors do not move velocity limits. Evaluated exactly (RNEA) at
     the grid nodes and midpoints; runs closer than ``merge_gap`` are merged.
+
+    ``margin`` (default 0) additionally reserves a fraction of the limits for the feedback term
+    B̂Δv of (22): the limits are multiplied by (1 − margin) before the test.
     """
     if not (np.isfinite(eps) and eps >= 0):
         raise ValueError(f"eps must be a finite number >= 0, got {eps!r}")
+    if not (np.isfinite(margin) and 0 <= margin < 1):
+        raise ValueError(f"margin must be in [0, 1), got {margin!r}")
+    scale = (1 + eps) / (1 - margin)
     robot = profile.robot if robot is None else robot
     joint_path = profile.joint_path if joint_path is None else joint_path
     if criterion == "torque":
         ss, r = torque_ratio(profile, robot, joint_path)
-        flag = r * (1 + eps) > 1
+        flag = r * scale > 1
     elif criterion == "mvc":
         ss = _profile_samples(profile)
         d = path_dynamics(robot, joint_path, ss, with_mass_matrix=False)
         lim = robot.limits
-        bt = mvc_b(d.Gamma1, d.Gamma2, d.G, lim.tau_min / (1 + eps), lim.tau_max / (1 + eps))
+        bt = mvc_b(d.Gamma1, d.Gamma2, d.G, lim.tau_min / scale, lim.tau_max / scale)
         with np.errstate(invalid="ignore"):
             flag = ~(profile.s_dot_sq(ss) <= bt)
     else:

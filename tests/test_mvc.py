@@ -235,11 +235,12 @@ def test_cylinder_regions(cylinder):
         assert not np.any(vel[(sm >= r0) & (sm <= r1)]), (r0, r1)
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "prototype fact measured on another IK joint path; on the current ik.py path the torque of "
-    "joint 2 peaks at 0.90 τmax near s = 0.34 (just below 1/1.1) and 0.75 τmax near 0.66, and "
-    "only the start s < 0.026 is torque-critical"))
-def test_cylinder_regions_prototype(cylinder):
+def test_cylinder_regions_contain_paper_points(cylinder):
+    """Paper Sec. IV: bound inversion at s ≈ 0.33 and 0.66 on the x1.1 robot.
+
+    Depends on the IK joint path: with an earlier ik.py (other redundancy resolution) joint 2
+    peaked at 0.90 τmax near 0.34, just below 1/1.1, and this test failed.
+    """
     robot, heavy, jp, prof = cylinder
     regions = mvc.critical_regions(prof, eps=0.1)
     bad = mvc.infeasible_regions(prof, heavy, jp)

@@ -282,9 +282,9 @@ def test_cylinder_matches_toppra(cylinder, which):
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "prototype values (T 5.38 s / 5.83 s) were measured on another IK joint path; the current "
-    "ik.py path (redundancy resolution, start configuration) gives ~5.76 s / ~6.16 s, matching "
-    "toppra on the same path"))
+    "prototype values (T 5.38 s / 5.83 s) were measured on another IK joint path; ik.py paths "
+    "(redundancy resolution, start configuration) gave 5.76/6.16 s and later 5.54/6.02 s, each "
+    "matching toppra on the same joint path to 0.01 %"))
 def test_cylinder_prototype_times(cylinder):
     _, _, _, prof, prof_true = cylinder
     assert prof.T == pytest.approx(5.38, rel=0.01)
