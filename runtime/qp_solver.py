@@ -25,6 +25,8 @@ from .build import build_qp_library
 __all__ = ["OpvcSolver", "ReferenceOpvcSolver"]
 
 _STATUS = tuple(STATUS_NAMES[i] for i in range(3))
+_ND = np.ndarray
+_F64 = np.dtype(np.float64)
 _OK_KINDS = "fiu"
 
 
@@ -92,10 +94,12 @@ class OpvcSolver:
         self._arg = (ctypes.c_void_p * max(sz_arg, 6))(*[b.ctypes.data for b in bufs_in])
         self._res = (ctypes.c_void_p * max(sz_res, 2))(self._x.ctypes.data, self._st.ctypes.data)
         fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
         self._fn = fn
-        self._call_args = (ctypes.addressof(self._arg), ctypes.addressof(self._res), self._iw.ctypes.data,
-                           self._wk.ctypes.data, 0)
+        # pre-built ctypes argument objects (no per-call argtypes conversion); the buffers they point
+        # to are owned by this object and never reallocated
+        self._call_args = (ctypes.c_void_p(ctypes.addressof(self._arg)), ctypes.c_void_p(ctypes.addressof(self._res)),
+                           ctypes.c_void_p(self._iw.ctypes.data), ctypes.c_void_p(self._wk.ctypes.data),
+                           ctypes.c_int(0))
 
     def _put(self, dst: np.ndarray, src, name: str) -> None:
         if type(src) is not np.ndarray:
@@ -111,12 +115,24 @@ class OpvcSolver:
 
     def solve(self, a, c, w, x_prev, tau_min, tau_max) -> tuple[float, str]:
         """Solve (33)-(36); see :mod:`opvc_codegen.qp` for the exact semantics."""
-        put = self._put
-        put(self._a, a, "a")
-        put(self._c, c, "c")
-        put(self._w, w, "w")
-        put(self._tmin, tau_min, "tau_min")
-        put(self._tmax, tau_max, "tau_max")
+        sa, sw, sj = self._a.shape, self._w.shape, self._tmin.shape
+        if (type(a) is _ND and type(c) is _ND and type(w) is _ND and type(tau_min) is _ND and type(tau_max) is _ND
+                and a.dtype is _F64 and c.dtype is _F64 and w.dtype is _F64 and tau_min.dtype is _F64
+                and tau_max.dtype is _F64 and a.shape == sa and c.shape == sa and w.shape == sw
+                and tau_min.shape == sj and tau_max.shape == sj):
+            # fast path: float64 arrays of the right shapes
+            self._a[...] = a
+            self._c[...] = c
+            self._w[...] = w
+            self._tmin[...] = tau_min
+            self._tmax[...] = tau_max
+        else:
+            put = self._put
+            put(self._a, a, "a")
+            put(self._c, c, "c")
+            put(self._w, w, "w")
+            put(self._tmin, tau_min, "tau_min")
+            put(self._tmax, tau_max, "tau_max")
         if type(x_prev) is float or type(x_prev) is int:
             self._xp[0] = x_prev
         else:
