@@ -3,37 +3,36 @@
 The joint path and its exact derivatives f', f'' (used in q̇_r = f' ṡ, q̈_r = f' s̈ + f'' ṡ² and
 hence in Γ1, Γ2 of eq. (21)) come from closed-loop differential IK written as an ODE in s.
 
-**Redundancy resolution.** The Panda has one redundant DOF (the elbow swivel). It is resolved by
-descending, in the null space of the task, the joint-limit / posture potential
+**Redundancy resolution** (the Panda has one redundant DOF, the elbow swivel). Where it lies
+matters: on the paper's cylinder the tip passes close to the base at s ≈ 1/6, 1/2, 5/6, and the
+minimum-joint-motion solution (plain pseudo-inverse) takes joint 4 about 0.015 rad *past* its
+lower limit -3.0718 near s = 0.5; a posture potential that pulls every joint to the middle of its
+range everywhere keeps the limits but swings the elbow by ~1 rad, which changes the dynamics and
+the time-optimal profile a lot (no torque limit binds any more at s ≈ 0.33, 0.66). So the
+redundancy is resolved *globally and minimally*:
 
-    h(q) = Σ_i w_i [ ½ d_i² - log(1 - d_i²) ],   d_i = (q_i - c_i) / (r_i / 2),
+1. **Start.** q(0) solves a small NLP (CasADi + IPOPT, from q_home): a joint-centring potential
+   subject to the exact tip pose at s = 0 and the joint bounds with ``limit_margin``.
+2. **Minimum-motion pass.** Closed-loop differential IK with the plain pseudo-inverse (no
+   null-space term) over a coarse grid, limits not enforced: the warm start of step 3. Reach and
+   singularity failures are reported here, naming s.
+3. **Posture optimisation over the grid** (CasADi + IPOPT): minimise ∫|q'|² ds + λ ∫|q''|² ds
+   over the coarse grid subject to the exact tip pose at every node and
+   q_min + 0.6 m <= q <= q_max - 0.6 m (m = ``limit_margin``). This is the least joint motion that respects the limits: it
+   departs from step 2 only where, and as much as, a limit forces it. If it is infeasible a
+   joint limit cannot be respected: :class:`JointLimitError` names the joint and the s where
+   step 2 crosses it.
+4. **Exact joint path.** The optimal grid q*(s_j) is interpolated by a quintic spline (C4, so
+   f''' stays continuous), and the ODE
 
-c_i, r_i the centre and width of joint i's range (w_i = 0 for an unbounded joint). Near the
-centre h is quadratic (posture in the middle of the ranges); the log barrier diverges at the
-limits. Joint 4 gets w_4 = 8 (others 1): its lower limit -3.0718 is the one the Panda meets when
-the tip passes close to the base, as the cylinder does at s ≈ 1/6, 1/2, 5/6. With w_4 = 1 the
-null-space motion starts too late and the cylinder still takes joint 4 below -3.0468 near
-s = 0.49; with w_4 = 8 the elbow swivels out of the way (joints 1, 3, 5 move by ~1-2 rad around
-s ≈ 0.15 and 0.45-0.5) and joint 4 keeps >= 0.04 rad from its limit. Larger w_4 also keeps the
-cylinder feasible but turns the zig-zag into an elbow-sideways posture (q1 ≈ -2 rad).
+       q' = φ(q, s) = J⁺ [p'(s) + k_e e_p;  k_e e_o] + (I - J⁺J) (q*'(s) - k_n (q - q*(s)))
 
-1. **Start.** q(0) solves the NLP (CasADi + IPOPT, initial guess q_home)
-   min h(q)  s.t.  p_tip(q) = p(0),  R_tip(q) = R0,  q_min + m <= q <= q_max - m
-   (m = ``limit_margin``), then Newton steps polish the pose to ~1e-15. Minimising h itself
-   (rather than ||q - q_home||²) starts the ODE at a stationary point of its null-space flow,
-   so the joint path has no start-up transient; q_home only selects the elbow-up branch.
-2. **ODE.** With the 6x7 geometric Jacobian J(q) of the CasADi FK (:mod:`.kinematics`) and
-   J⁺ = Jᵀ(JJᵀ)⁻¹,
-
-       q' = φ(q, s) = J⁺ [p'(s) + k_e e_p;  k_e e_o] - k_n (I - J⁺J) ∇h(q),
-
-   e_p = p(s) - p_tip(q), e_o = vee(skew(R0 R_tipᵀ)) (first-order log/vee map of the error
-   rotation, smooth for AD), so the task error obeys e' = -k_e e and stays at rounding level.
-3. **Integration.** Fixed-step RK4 (deterministic), ``substeps`` steps per node interval,
-   evaluated with CasADi ``mapaccum`` in chunks so failures are reported early. At the nodes
-   f = q, f' = φ(q, s) and f'' = (∂φ/∂q) φ + ∂φ/∂s (exact by AD) are stored in a
-   :class:`~opvc_codegen.joint_path.JointPath`, whose quintic Hermite interpolant tracks the
-   path between the nodes as well (errors ~1e-12 m on the built-in paths).
+   follows it in the null space (J⁺ = Jᵀ(JJᵀ)⁻¹; e_p = p(s) - p_tip(q), e_o = vee(skew(R0 R_tipᵀ)),
+   so the task error obeys e' = -k_e e and stays at rounding level). φ is a CasADi expression,
+   so f'' = (∂φ/∂q) φ + ∂φ/∂s is exact by AD. Fixed-step RK4 (deterministic), ``substeps`` per
+   node interval, via CasADi ``mapaccum`` in chunks so failures are reported early. At the nodes
+   f = q, f' = φ, f'' are stored in a :class:`~opvc_codegen.joint_path.JointPath`, whose quintic
+   Hermite interpolant tracks the path between the nodes as well (~1e-12 m on the built-ins).
 
 Failures raise :class:`~opvc_codegen.errors.UnreachablePathError` (wrist point beyond the arm's
 reach, near-singular Jacobian, tracking error above ``tol``, divergence) or
@@ -47,6 +46,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from scipy.interpolate import PPoly, make_interp_spline
 
 from .errors import InputShapeError, JointLimitError, UnreachablePathError
 from .joint_path import JointPath
@@ -62,9 +62,10 @@ class IkSettings:
     """Gains and tolerances of :func:`solve_ik`.
 
     k_e : task-error feedback gain (1/unit s); RK4 needs k_e * Δs_sub well below 2.8.
-    k_n : null-space gain on -∇h (1/unit s).
-    weights : w_i of the joint potential h; joint 4 (the elbow) is weighted most because its
-        lower limit is the one the Panda meets when the tip comes close to the base.
+    k_n : null-space gain pulling q to the optimised posture q*(s) (1/unit s).
+    weights : w_i of the joint-centring potential that picks the start configuration.
+    coarse_intervals : intervals of the posture-optimisation grid (step 3).
+    smooth : λ of the posture objective ∫|q'|² + λ ∫|q''|².
     substeps : RK4 steps per node interval.
     tol : max tip position (m) / orientation (rad) error allowed at the nodes.
     sigma_min : smallest singular value of J below which the path counts as unreachable.
@@ -72,8 +73,10 @@ class IkSettings:
     """
 
     k_e: float = 20.0
-    k_n: float = 3.0
-    weights: tuple[float, ...] = (1.0, 1.0, 1.0, 8.0, 1.0, 1.0, 1.0)
+    k_n: float = 20.0
+    weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    coarse_intervals: int = 200
+    smooth: float = 1e-3
     substeps: int = 4
     tol: float = 1e-6
     sigma_min: float = 0.005
@@ -82,7 +85,8 @@ class IkSettings:
 
 def joint_potential(q: ca.SX, q_min: np.ndarray, q_max: np.ndarray,
                     weights: tuple[float, ...]) -> ca.SX:
-    """Joint-limit / posture potential h(q) = Σ w_i [½ d_i² - log(1 - d_i²)] (module docstring)."""
+    """Joint-centring potential Σ w_i [½ d_i² - log(1 - d_i²)], d_i the offset from the middle
+    of joint i's range in half-ranges (log barrier at the limits); picks q(0)."""
     finite = np.isfinite(q_min) & np.isfinite(q_max)
     c = np.where(finite, 0.5 * (q_min + q_max), 0.0)
     half = np.where(finite, 0.5 * (q_max - q_min), 1.0)
@@ -94,37 +98,134 @@ def joint_potential(q: ca.SX, q_min: np.ndarray, q_max: np.ndarray,
 @dataclass(frozen=True)
 class _IkFunctions:
     kin: TipKinematics
-    phi: ca.Function        # (q, s) -> φ
-    node: ca.Function       # (q, s) -> (φ, f'')
-    step: ca.Function       # (q, s0) -> q after one node interval
+    node: ca.Function       # (q, s, spline piece) -> (φ, f'')
+    step: ca.Function       # (q, s0, spline piece) -> q after one node interval
 
 
-def _build(kin: TipKinematics, path: CartesianPath, q_min: np.ndarray, q_max: np.ndarray,
-           settings: IkSettings, ds: float) -> _IkFunctions:
+# A posture spline piece: the knot s_j and the quintic coefficients, q*(s) = Σ_m c_m (s - s_j)^m.
+_DEG = 5
+
+
+def _build(kin: TipKinematics, path: CartesianPath, settings: IkSettings, ds: float,
+           k_n: float) -> _IkFunctions:
     q, s = kin.q, path.s_sym
+    nq = q.shape[0]
+    piece = ca.SX.sym("piece", 1 + (_DEG + 1) * nq)
+    tau = s - piece[0]
+    C = ca.reshape(piece[1:], nq, _DEG + 1)
+    q_star = sum(C[:, m] * tau**m for m in range(_DEG + 1))
+    dq_star = sum(m * C[:, m] * tau**(m - 1) for m in range(1, _DEG + 1))
     e_p = path.p_expr - kin.p
     e_o = rotation_error_vec(ca.DM(path.R0), kin.R)
     v = ca.vertcat(path.dp_expr + settings.k_e * e_p, settings.k_e * e_o)
-    g = -settings.k_n * ca.gradient(joint_potential(q, q_min, q_max, settings.weights), q)
+    g = dq_star - k_n * (q - q_star)
     J = kin.J
     # φ = J⁺ v + (I - J⁺J) g = g + Jᵀ (JJᵀ)⁻¹ (v - J g): one 6x6 solve.
     phi = g + ca.mtimes(J.T, ca.solve(ca.mtimes(J, J.T), v - ca.mtimes(J, g)))
     ddq = ca.mtimes(ca.jacobian(phi, q), phi) + ca.jacobian(phi, s)
-    phi_f = ca.Function("ik_phi", [q, s], [phi])
-    node = ca.Function("ik_node", [q, s], [phi, ddq])
+    phi_f = ca.Function("ik_phi", [q, s, piece], [phi])
+    node = ca.Function("ik_node", [q, s, piece], [phi, ddq])
     # One node interval of `substeps` RK4 steps, expanded to SX for a fast VM.
-    qm, sm = ca.MX.sym("q", q.shape[0]), ca.MX.sym("s")
+    qm, sm, pm = ca.MX.sym("q", nq), ca.MX.sym("s"), ca.MX.sym("piece", 1 + (_DEG + 1) * nq)
     h = ds / settings.substeps
     x = qm
     for k in range(settings.substeps):
         sk = sm + k * h
-        k1 = phi_f(x, sk)
-        k2 = phi_f(x + 0.5 * h * k1, sk + 0.5 * h)
-        k3 = phi_f(x + 0.5 * h * k2, sk + 0.5 * h)
-        k4 = phi_f(x + h * k3, sk + h)
+        k1 = phi_f(x, sk, pm)
+        k2 = phi_f(x + 0.5 * h * k1, sk + 0.5 * h, pm)
+        k3 = phi_f(x + 0.5 * h * k2, sk + 0.5 * h, pm)
+        k4 = phi_f(x + h * k3, sk + h, pm)
         x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    step = ca.Function("ik_step", [qm, sm], [x]).expand()
-    return _IkFunctions(kin=kin, phi=phi_f, node=node, step=step)
+    step = ca.Function("ik_step", [qm, sm, pm], [x]).expand()
+    return _IkFunctions(kin=kin, node=node, step=step)
+
+
+def _pieces(spline: PPoly | None, s_nodes: np.ndarray, nq: int) -> np.ndarray:
+    """Spline pieces (columns, shape (1 + 6 nq, len)) in force on [s_i, s_i+1) for each s_i."""
+    out = np.zeros((1 + (_DEG + 1) * nq, s_nodes.size))
+    if spline is None:  # no posture reference: g = 0 (plain pseudo-inverse)
+        out[0] = s_nodes
+        return out
+    x = spline.x
+    j = np.clip(np.searchsorted(x, s_nodes + 1e-12, side="right") - 1, 0, x.size - 2)
+    out[0] = x[j]
+    c = spline.c[:, j, :]                      # (6, len, nq), highest power first
+    for m in range(_DEG + 1):
+        out[1 + m * nq:1 + (m + 1) * nq] = c[_DEG - m].T
+    return out
+
+
+def _quintic_spline(s: np.ndarray, Q: np.ndarray) -> PPoly:
+    """C4 quintic interpolating spline of the columns of Q over s, as one piecewise polynomial."""
+    polys = [PPoly.from_spline(make_interp_spline(s, Q[:, j], k=_DEG)) for j in range(Q.shape[1])]
+    x = polys[0].x
+    keep = np.flatnonzero(np.diff(x) > 0)          # drop the repeated end knots
+    c = np.stack([p.c[:, keep] for p in polys], axis=2)
+    return PPoly(c, np.append(x[keep], x[keep[-1] + 1]))
+
+
+def _integrate(fns: _IkFunctions, path: CartesianPath, s_grid: np.ndarray, q0: np.ndarray,
+               spline: PPoly | None, lo: np.ndarray, hi: np.ndarray, q_min: np.ndarray,
+               q_max: np.ndarray, settings: IkSettings, far) -> tuple[np.ndarray, np.ndarray]:
+    """RK4 over ``s_grid`` from q0 with failure checks per chunk; returns (Q, pieces)."""
+    n_points = s_grid.size
+    mids = 0.5 * (s_grid[:-1] + s_grid[1:])
+    P_int = _pieces(spline, mids, q0.size)       # piece of each node interval (by its midpoint)
+    Q = np.empty((n_points, q0.size))
+    Q[0] = q0
+    acc_cache: dict[int, ca.Function] = {}
+    _check_nodes(fns, path, s_grid, Q, 0, 0, lo, hi, q_min, q_max, settings, far)
+    i0 = 0
+    while i0 < n_points - 1:
+        i1 = min(i0 + settings.chunk, n_points - 1)
+        n = i1 - i0
+        acc = acc_cache.get(n)
+        if acc is None:
+            acc = acc_cache[n] = fns.step.mapaccum("ik_acc", n)
+        Q[i0 + 1:i1 + 1] = np.asarray(
+            acc(Q[i0], s_grid[i0:i1].reshape(1, -1), P_int[:, i0:i1])).T
+        _check_nodes(fns, path, s_grid, Q, i0 + 1, i1, lo, hi, q_min, q_max, settings, far)
+        i0 = i1
+    return Q
+
+
+def _optimise_posture(kin: TipKinematics, path: CartesianPath, s_c: np.ndarray, Q0: np.ndarray,
+                      lo: np.ndarray, hi: np.ndarray, q_min: np.ndarray, q_max: np.ndarray,
+                      settings: IkSettings) -> np.ndarray:
+    """Step 3 of the module docstring: least joint motion through the exact poses within limits."""
+    M, nq = Q0.shape
+    q, s = kin.q, path.s_sym
+    res = ca.Function("pose_res", [q, s],
+                      [ca.vertcat(kin.p - path.p_expr, rotation_error_vec(ca.DM(path.R0), kin.R))])
+    Q = ca.MX.sym("Q", nq, M)
+    h = float(s_c[1] - s_c[0])                  # uniform coarse grid
+    d1 = (Q[:, 1:] - Q[:, :-1]) / h
+    d2 = (d1[:, 1:] - d1[:, :-1]) / h
+    f = h * ca.sumsqr(d1) + settings.smooth * h * ca.sumsqr(d2)
+    g = ca.vec(res.map(M)(Q, ca.DM(s_c).T))
+    solver = ca.nlpsol("ik_posture", "ipopt", {"x": ca.vec(Q), "f": f, "g": g},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                        "ipopt.tol": 1e-10, "ipopt.constr_viol_tol": 1e-12,
+                        "ipopt.max_iter": 300})
+    LO = np.tile(lo[:, None], (1, M))
+    HI = np.tile(hi[:, None], (1, M))
+    x0 = np.clip(Q0.T, LO, HI)
+    sol = solver(x0=ca.vec(ca.DM(x0)), lbx=ca.vec(ca.DM(LO)), ubx=ca.vec(ca.DM(HI)),
+                 lbg=0.0, ubg=0.0)
+    Qs = np.asarray(sol["x"]).reshape(nq, M, order="F").T
+    resid = np.abs(np.asarray(sol["g"])).max()
+    if not solver.stats()["success"] or not np.all(np.isfinite(Qs)) or resid > 1e-8:
+        below, above = Q0 < lo, Q0 > hi
+        viol = np.where(below, lo - Q0, 0.0) + np.where(above, Q0 - hi, 0.0)
+        k_worst, j = np.unravel_index(int(np.argmax(viol)), viol.shape)
+        k = int(np.argmax(viol[:, j] > 0))      # where the least-motion path first crosses
+        side, lim = ("lower", q_min[j]) if below[k_worst, j] else ("upper", q_max[j])
+        raise JointLimitError(
+            f"following path {path.name!r}, joint {j + 1} reaches its {side} limit {lim:.4g} rad "
+            f"at s={s_c[k]:.3f}: no redundancy resolution keeps it inside with the margin (the "
+            f"least-motion solution goes to q{j + 1}={Q0[k_worst, j]:.4f} rad at "
+            f"s={s_c[k_worst]:.3f}); move or re-orient the path")
+    return Qs
 
 
 def _polish(kin: TipKinematics, path: CartesianPath, q: np.ndarray, s: float,
@@ -233,8 +334,8 @@ def solve_ik(robot, path: CartesianPath, n_points: int = 2001, limit_margin: flo
     n_points : int
         Number of nodes (>= 3).
     limit_margin : float
-        Joint-limit margin (rad) of the start configuration; along the path every joint must
-        stay ``limit_margin / 2`` inside its limits.
+        Joint-limit margin (rad) of the start configuration and of the posture optimisation;
+        along the final path every joint must stay ``limit_margin / 2`` inside its limits.
     settings : IkSettings, optional
 
     Returns
@@ -275,33 +376,24 @@ def solve_ik(robot, path: CartesianPath, n_points: int = 2001, limit_margin: flo
     lo, hi = q_min + limit_margin, q_max - limit_margin
     q0 = _start_configuration(kin, path, lo, hi, q_min, q_max, settings)
 
-    ds = 1.0 / (n_points - 1)
-    fns = _build(kin, path, q_min, q_max, settings, ds)
+    # Step 2: minimum-motion pass on the coarse grid (limits not enforced yet).
+    n_c = max(2, min(int(settings.coarse_intervals), n_points - 1))
+    s_c = np.linspace(0.0, 1.0, n_c + 1)
+    far_c = _reach_check(robot, path, s_c)
+    free = np.full(q0.size, np.inf)
+    plain = _build(kin, path, settings, 1.0 / n_c, k_n=0.0)
+    Q0 = _integrate(plain, path, s_c, q0, None, -free, free, q_min, q_max, settings, far_c)
+    # Step 3: least-motion posture within the limits; step 4: exact joint path following it.
+    # The posture keeps 0.6 of the margin, leaving 0.1 for step 4's deviation from it.
+    lo_opt, hi_opt = q_min + 0.6 * limit_margin, q_max - 0.6 * limit_margin
+    Q_star = _optimise_posture(kin, path, s_c, Q0, lo_opt, hi_opt, q_min, q_max, settings)
+    spline = _quintic_spline(s_c, Q_star)
+    fns = _build(kin, path, settings, 1.0 / (n_points - 1), k_n=settings.k_n)
     lo_run, hi_run = q_min + 0.5 * limit_margin, q_max - 0.5 * limit_margin
-    nq = q0.size
-    Q = np.empty((n_points, nq))
-    Q[0] = q0
-    acc_cache: dict[int, ca.Function] = {}
-    i0 = 0
-    while True:
-        # Check nodes [i0, i1], then integrate the next chunk; the checks on q0 come first.
-        i1 = min(i0 + settings.chunk, n_points - 1)
-        if i0 == 0:
-            _check_nodes(fns, path, s_grid, Q, 0, 0, lo_run, hi_run, q_min, q_max,
-                         settings, far)
-        n = i1 - i0
-        acc = acc_cache.get(n)
-        if acc is None:
-            acc = acc_cache[n] = fns.step.mapaccum("ik_acc", n)
-        Q[i0 + 1:i1 + 1] = np.asarray(acc(Q[i0], s_grid[i0:i1].reshape(1, -1))).T
-        _check_nodes(fns, path, s_grid, Q, i0 + 1, i1, lo_run, hi_run, q_min, q_max,
-                     settings, far)
-        i0 = i1
-        if i0 >= n_points - 1:
-            break
-
-    node_map = fns.node.map(n_points)
-    dq, ddq = node_map(Q.T, s_grid.reshape(1, -1))
+    Q = _integrate(fns, path, s_grid, Q_star[0], spline, lo_run, hi_run, q_min, q_max,
+                   settings, far)
+    P_nodes = _pieces(spline, s_grid, q0.size)
+    dq, ddq = fns.node.map(n_points)(Q.T, s_grid.reshape(1, -1), P_nodes)
     return JointPath(s=s_grid, q=Q, dq=np.asarray(dq).T, ddq=np.asarray(ddq).T)
 
 

@@ -139,15 +139,27 @@ def test_ik_respects_joint_limits_with_margin(robot, solved, name):
 
 
 def test_cylinder_keeps_joint_4_off_its_lower_limit(robot, solved):
-    """Naive differential IK takes joint 4 below -3.0718 near s = 0.5; the null space must not."""
+    """Minimum-motion IK takes joint 4 below -3.0718 near s = 0.5; the optimised posture must not."""
     _, jp, _ = solved["cylinder"]
     q4 = jp.eval(np.linspace(0, 1, 8001))[0][:, 3]
     assert q4.min() - robot.limits.q_min[3] >= MARGIN / 2
-    # ... and that is the null-space term's doing: without it the same ODE violates the limit.
-    no_null = ik.IkSettings(k_n=0.0)
-    msg = r"joint 4 reaches its lower limit -3\.072 rad at s=0\.4"
-    with pytest.raises(JointLimitError, match=msg):
-        ik.solve_ik(robot, P.builtin_path("cylinder"), settings=no_null)
+    # ... and that is the posture optimisation's doing: the plain pseudo-inverse (step 2 of the
+    # module docstring) from the same start crosses the limit near s = 0.5.
+    path = P.builtin_path("cylinder")
+    settings = ik.IkSettings()
+    kin = ik.robot_tip_kinematics(robot)
+    s_c = np.linspace(0.0, 1.0, 201)
+    free = np.full(7, np.inf)
+    plain = ik._build(kin, path, settings, 1.0 / 200, k_n=0.0)
+    Q0 = ik._integrate(plain, path, s_c, jp.q[0], None, -free, free, robot.limits.q_min,
+                       robot.limits.q_max, settings, None)
+    k = int(np.argmin(Q0[:, 3]))
+    assert Q0[k, 3] < robot.limits.q_min[3]
+    assert 0.45 < s_c[k] < 0.55
+    # The optimised posture departs from the minimum-motion one only where it must: far from
+    # s = 0.5 (before the elbow has to make room) the two agree closely.
+    q_opt = jp.eval(s_c[:10])[0]
+    assert np.abs(q_opt - Q0[:10]).max() < 0.2
 
 
 @pytest.mark.parametrize("name", list(PATHS))
