@@ -38,7 +38,8 @@ def topp_summary(off) -> dict:
     from opvc_codegen import mvc
 
     prof = off.profile
-    binding = mvc.binding_summary(prof)
+    binding = [{"s0": round(a, 4), "s1": round(b, 4), "constraint": c}
+               for a, b, c in mvc.binding_summary(prof) if c != "none"]
     return {
         "scenario": off.scenario.name,
         "T_nominal": float(prof.T),
@@ -82,7 +83,9 @@ def cmd_topp(args: argparse.Namespace) -> int:
         f"[{a:.3f}, {b:.3f}]" for a, b in summary["critical_regions"]) or "none"))
     print("infeasible on true  " + (", ".join(
         f"[{a:.3f}, {b:.3f}]" for a, b in summary["infeasible_regions"]) or "none"))
-    print("binding constraints " + ", ".join(f"{k}: {v:.1%}" for k, v in summary["binding"].items()))
+    torque = [r for r in summary["binding"] if r["constraint"].startswith("torque")]
+    print("torque limit binds  " + (", ".join(
+        f"[{r['s0']:.3f}, {r['s1']:.3f}] {r['constraint']}" for r in torque) or "nowhere"))
     if args.plot:
         print(f"figure              {args.plot}")
     return 0

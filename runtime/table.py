@@ -1,0 +1,98 @@
+"""The paper's Table II (and a simulated Table IV analogue) as Markdown, our values beside the paper's.
+
+Published numbers are quoted from Jia et al., Tables II and IV; absolute times differ from ours
+because their Panda model differs (see README): compare the relations between methods.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable, Mapping
+
+# Table II (simulation, cylindrical). None = "-" in the paper.
+PAPER_TABLE_II: dict[str, dict[str, float | None]] = {
+    "nominal": {"T": 5.88},
+    "true": {"T": 6.09},
+    "pvc": {"rmse_mm": 223, "emax_mm": 731, "T": 5.82, "dp_nom": -0.011, "dp_true": -0.045},
+    "adaptive_paper_k_gamma": {"rmse_mm": 1.22, "emax_mm": 2.04, "T": 7.89, "dp_nom": 0.343,
+                               "dp_true": 0.295, "gamma_mean": 0.74, "k_gamma": 1900},
+    "opvc": {"rmse_mm": 1.22, "emax_mm": 2.09, "T": 6.23, "dp_nom": 0.060, "dp_true": 0.022,
+             "gamma_mean": 0.94, "k_gamma": 200, "w_high": 1.5e3, "w_low": 50, "delta_s": 0.04, "N": 5},
+}
+# Table IV (experiment, zig-zag; the paper has no zig-zag simulation).
+PAPER_TABLE_IV: dict[str, dict[str, float | None]] = {
+    "nominal": {"T": 1.469},
+    "pvc": {"rmse_mm": 5.22, "emax_mm": 11.99, "T": 1.481, "dp_nom": 0.008},
+    "adaptive_paper_k_gamma": {"rmse_mm": 2.18, "emax_mm": 3.43, "T": 1.979, "dp_nom": 0.347,
+                               "gamma_mean": 0.730, "k_gamma": 200},
+    "opvc": {"rmse_mm": 2.18, "emax_mm": 3.47, "T": 1.967, "dp_nom": 0.339, "gamma_mean": 0.751,
+             "k_gamma": 200, "w_high": 5e3, "w_low": 100, "delta_s": 0.06, "N": 5},
+}
+
+COLUMNS = [
+    ("rmse_mm", "RMSE (mm)"), ("emax_mm", "e_max (mm)"), ("T", "T (s)"),
+    ("dp_nom", "Δp_nom"), ("dp_true", "Δp_true"), ("gamma_mean", "γ̄"),
+    ("k_gamma", "k_γ"), ("w_high", "w_h"), ("w_low", "w_l"), ("delta_s", "Δs"), ("N", "N"),
+]
+_PERCENT = {"dp_nom", "dp_true", "delta_s"}
+ROW_NAMES = {
+    "nominal": "Nominal", "true": "True", "pvc": "PVC", "pvc_least_violation": "PVC (least violation)",
+    "adaptive_min_k_gamma": "PVC+adapt. (min k_γ)", "adaptive_paper_k_gamma": "PVC+adapt. (paper k_γ)",
+    "opvc": "OPVC",
+}
+
+
+def _fmt(key: str, value) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if key in _PERCENT:
+        return f"{100 * value:.1f}%"
+    if key == "N":
+        return str(int(value))
+    if key in ("w_high", "w_low", "k_gamma"):
+        return f"{value:g}"
+    if key == "T":
+        return f"{value:.2f}"
+    if key == "gamma_mean":
+        return f"{value:.3f}"
+    return f"{value:.3g}" if abs(value) >= 100 else f"{value:.2f}"
+
+
+def row_values(row: Mapping) -> dict[str, float | None]:
+    """Flatten a results.json row (metrics + params) into the table's columns."""
+    vals: dict[str, float | None] = {k: row.get(k) for k, _ in COLUMNS}
+    params = row.get("params") or {}
+    for k in ("k_gamma", "w_high", "w_low", "delta_s", "N"):
+        if k in params:
+            vals[k] = params[k]
+    if row.get("method") == "pvc":
+        vals["gamma_mean"] = None
+    if row.get("status") not in (None, "finished"):
+        for k in ("rmse_mm", "emax_mm", "T", "dp_nom", "dp_true", "gamma_mean"):
+            if vals.get(k) is None:
+                vals[k] = None
+    return vals
+
+
+def markdown_table(rows: Iterable[Mapping], title: str, paper: Mapping[str, Mapping]) -> str:
+    """Our rows with the paper's value in brackets in every cell that the paper reports."""
+    head = "| " + " | ".join([title, "status", "inversions"] + [c for _, c in COLUMNS]) + " |"
+    sep = "|" + "---|" * (len(COLUMNS) + 3)
+    lines = [head, sep]
+    for row in rows:
+        label = row["label"]
+        ours = row_values(row)
+        ref = paper.get(label, {})
+        cells = [ROW_NAMES.get(label, label), str(row.get("status", "-")),
+                 str(row.get("bound_inversions", "-"))]
+        for key, _ in COLUMNS:
+            cell = _fmt(key, ours.get(key))
+            if ref.get(key) is not None:
+                cell += f" ({_fmt(key, ref[key])})"
+            cells.append(cell)
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("Values in brackets: the paper's published numbers. Times differ in absolute terms "
+                 "(different Panda inertial model); the relations between the methods are what "
+                 "reproduces.")
+    return "\n".join(lines) + "\n"
