@@ -33,10 +33,10 @@ const casadi_int* opvc_qp_N5_sparsity_in(casadi_int i);
 const casadi_int* opvc_qp_N5_sparsity_out(casadi_int i);
 int opvc_qp_N5_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int opvc_qp_N5_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define opvc_qp_N5_SZ_ARG 54
+#define opvc_qp_N5_SZ_ARG 55
 #define opvc_qp_N5_SZ_RES 9
 #define opvc_qp_N5_SZ_IW 0
-#define opvc_qp_N5_SZ_W 340
+#define opvc_qp_N5_SZ_W 516
 void opvc_qp_N5_casadi_version(int* major, int* minor, int* patch);
 int opvc_qp_N5_casadi_int_size(void);
 int opvc_qp_N5_casadi_real_size(void);

@@ -41,11 +41,12 @@ by a fixed, branch-free expression graph; the coefficients are *derived* from th
   rows).  The sublevel sets ``{x in [0,1]: f(x) <= t}`` are intervals, so by Helly's theorem in 1-D
   they all intersect iff every pair does; two intervals of lines with the same monotonicity always
   share an end point of [0, 1]; hence ``V* = max(0, max over (increasing p, decreasing q) of
-  min_{x in [0,1]} max(f_p, f_q))`` and the inner minimum is attained at the crossing point
-  clamped to [0, 1] (evaluating ``max(f_p, f_q)`` there is robust to rounding of the crossing).
-  Then ``[lo', hi']`` = feasible interval of the rows relaxed by ``V*`` (zero rows are implied by
-  ``V*``); if rounding inverts it (unique minimiser: ``lo' ~= hi'``) the midpoint is used; finally
-  ``x = clamp(x_u, lo', hi')``.  The status is ``infeasible`` iff the computed ``V* > 0``; a
+  min_{x in [0,1]} max(f_p, f_q))``.  Then ``[lo', hi']`` = feasible interval of the rows relaxed by ``V*`` (zero rows are implied by
+  ``V*``) and ``x = clamp(x_u, lo', hi')``.  If rounding of ``V*`` inverts the interval (unique
+  minimiser, ``lo' ~= hi'``; far apart only for ill-conditioned rows with tiny ``|A|``), x is the end
+  (clamped to [0, 1]) with the smaller violation ``V``, ties to the larger J.  The pair minimum is
+  computed as ``max(f_p(0), f_q(1), (a_p b_q + a_q b_p) / (a_p + a_q))`` (the crossing value, with
+  the end-point terms pulled out of the double max), one division per pair.  The status is ``infeasible`` iff the computed ``V* > 0``; a
   degenerate instance that is feasible in exact arithmetic but whose interval is inverted by
   rounding (tangent rows) yields ``V* = 0`` or a rounding-level ``V*`` and x at the tangency point.
 * Validation inside the graph: ``s = sum(v * 2**-11)`` over all inputs is NaN or +-inf iff some
@@ -71,6 +72,11 @@ import numpy as np
 
 N_JOINTS = 7
 DEFAULT_N = 5
+
+#: use C99 fmin/fmax (libm calls) rather than compare-and-select in the feasible pre-stage / the
+#: infeasible stage (measured A/B with gcc 12 -O2; see build_explicit_solver)
+PRE_LIBM = True
+INF_LIBM = False
 
 STATUS_OPTIMAL = 0
 STATUS_INFEASIBLE = 1
@@ -147,21 +153,24 @@ def _derived(F: OpvcQpFormulation):
     return x_u, A, C, F.lbg, F.ubg
 
 
-def _row_interval(A, C, lb, ub):
+def _row_interval(A, C, lb, ub, libm=False):
     """Per-row bounds on x: a row with ``A != 0`` allows ``[min(r1, r2), max(r1, r2)]`` with
     ``r = (bound - C) / A`` (correct for either sign of A when ``lb <= ub``, which the caller checks);
-    a row with ``A == 0`` (either sign of zero) yields NaN = 0/0 for both bounds, which the C99 (and
-    casadi) ``fmin``/``fmax`` reductions ignore.  Zero rows are checked separately (:func:`_zero_rows_ok`)."""
+    a row with ``A == 0`` (either sign of zero) yields NaN = 0/0 for both bounds, which the
+    reductions :func:`_redmax`/:func:`_redmin` ignore.  Zero rows are checked separately (:func:`_zero_rows_ok`)."""
     nz = A != 0
     r1 = ca.if_else(nz, lb - C, 0) / A
     r2 = ca.if_else(nz, ub - C, 0) / A
-    return ca.fmin(r1, r2), ca.fmax(r1, r2)
+    if libm:
+        return ca.fmin(r1, r2), ca.fmax(r1, r2)
+    r1_low = r1 <= r2  # false for NaN
+    return ca.if_else(r1_low, r1, r2), ca.if_else(r1_low, r2, r1)
 
 
-def _zero_rows_ok(A, C, lb, ub):
+def _zero_rows_ok(A, C, lb, ub, libm=False):
     """1 iff every row with A == 0 satisfies lb <= C <= ub."""
-    zv = ca.if_else(A == 0, ca.fmax(lb - C, C - ub), 0)
-    return _mmax(zv) <= 0
+    d = ca.fmax(lb - C, C - ub) if libm else ca.if_else(lb - C > C - ub, lb - C, C - ub)
+    return _redmax(ca.if_else(A == 0, d, 0), 0, libm) <= 0
 
 
 def _valid(F: OpvcQpFormulation):
@@ -174,15 +183,39 @@ def _valid(F: OpvcQpFormulation):
         raise ValueError("too many inputs for the overflow-free finiteness test")
     s = ca.sum1(allp * 2.0 ** -11)
     w = F.params[2]
-    return ca.logic_and(ca.fabs(s) < ca.inf, _mmin(w) >= 0)
+    return ca.logic_and(ca.fabs(s) < ca.inf, _redmin(w, 0, PRE_LIBM) >= 0)
 
 
-def _mmax(v):
-    return ca.mmax(v) if v.numel() > 1 else v
+def _max2(acc, v):
+    """max(acc, v) as a comparison and select (inlined by any C compiler, whereas C99 fmax is a libm
+    call without -ffinite-math-only).  NaN in ``v`` is ignored; ``acc`` must not be NaN."""
+    return ca.if_else(acc < v, v, acc)
 
 
-def _mmin(v):
-    return ca.mmin(v) if v.numel() > 1 else v
+def _min2(acc, v):
+    """min(acc, v); NaN in ``v`` is ignored; ``acc`` must not be NaN."""
+    return ca.if_else(v < acc, v, acc)
+
+
+def _redmax(v, init, libm=False):
+    """max(init, v_0, v_1, ...) ignoring NaN entries of v (init must not be NaN).  ``libm``: with C99
+    fmax (NaN-ignoring as well) instead of selects."""
+    if libm:
+        return ca.fmax(init, ca.mmax(v) if v.numel() > 1 else v)
+    acc = init
+    for i in range(v.numel()):
+        acc = _max2(acc, v[i])
+    return acc
+
+
+def _redmin(v, init, libm=False):
+    """min(init, v_0, v_1, ...) ignoring NaN entries of v (init must not be NaN)."""
+    if libm:
+        return ca.fmin(init, ca.mmin(v) if v.numel() > 1 else v)
+    acc = init
+    for i in range(v.numel()):
+        acc = _min2(acc, v[i])
+    return acc
 
 
 def build_explicit_solver(N: int = DEFAULT_N, name: str | None = None) -> ca.Function:
@@ -193,15 +226,16 @@ def build_explicit_solver(N: int = DEFAULT_N, name: str | None = None) -> ca.Fun
     name = name or f"opvc_qp_N{N}"
     F = formulation(N)
     x_u, A, C, lb, ub = _derived(F)
-    lo_i, hi_i = _row_interval(A, C, lb, ub)
+    L = PRE_LIBM
+    lo_i, hi_i = _row_interval(A, C, lb, ub, L)
     tau_min, tau_max = F.params[4], F.params[5]
-    ordered = _mmin(tau_max - tau_min) >= 0  # every tau_min <= tau_max (exact for finite values)
-    rows_ok = ca.logic_and(ordered, _zero_rows_ok(A, C, lb, ub))
-    lo = ca.fmax(F.lbx, _mmax(lo_i))
-    hi = ca.fmin(F.ubx, _mmin(hi_i))
+    ordered = _redmin(tau_max - tau_min, 0, L) >= 0  # every tau_min <= tau_max (exact for finite values)
+    rows_ok = ca.logic_and(ordered, _zero_rows_ok(A, C, lb, ub, L))
+    lo = _redmax(lo_i, F.lbx, L)
+    hi = _redmin(hi_i, F.ubx, L)
     valid = _valid(F)
     feasible = ca.logic_and(rows_ok, lo <= hi)
-    x_feas = ca.fmin(ca.fmax(x_u, lo), hi)
+    x_feas = ca.fmin(ca.fmax(x_u, lo), hi) if L else _min2(_max2(x_u, lo), hi)
     flag = ca.if_else(valid, ca.if_else(feasible, STATUS_OPTIMAL, STATUS_INFEASIBLE), STATUS_INVALID)
     x_pre = ca.if_else(ca.logic_and(valid, feasible), x_feas, 0)
     pre = ca.Function(f"{name}_pre", list(F.params), [x_pre, flag], list(PARAM_NAMES), ["x", "flag"])
@@ -215,31 +249,45 @@ def build_explicit_solver(N: int = DEFAULT_N, name: str | None = None) -> ca.Fun
     n = A.numel()
     lines = ca.Function(f"{name}_lines", list(F.params), [absA, inc_b, dec_b], list(PARAM_NAMES),
                         ["abs_a", "inc_b", "dec_b"])
-    # max over decreasing lines q of min_{x in [0,1]} max(f_p, f_q) for one increasing line p
+    # For increasing f_p = ap x + bp and decreasing f_q = bq - aq x (ap, aq >= 0):
+    #   min_{x in [0,1]} max(f_p, f_q) = max(f_p(0), f_q(1), v_pq),  v_pq = (ap bq + aq bp) / (ap + aq)
+    # (the unconstrained minimum, at the crossing; if the crossing is outside [0, 1] the end-point
+    # term dominates).  Pulling the end-point terms out of the max over pairs:
+    #   V* = max(0, max_p bp, max_q (bq - aq), max_{p,q} v_pq)   (v_pq = NaN = 0/0 if ap = aq = 0: ignored)
     ap, bp = ca.SX.sym("ap"), ca.SX.sym("bp")
     aq, bq = ca.SX.sym("aq", n), ca.SX.sym("bq", n)
-    den = ap + aq
-    xc = ca.if_else(den > 0, ca.fmin(ca.fmax((bq - bp) / den, 0), 1), 0)
-    pv = ca.fmax(ap * xc + bp, bq - aq * xc)
-    pairmax = ca.Function(f"{name}_pairmax", [ap, bp, aq, bq], [_mmax(pv)])
+    vpq = (ap * bq + aq * bp) / (ap + aq)
+    pairmax = ca.Function(f"{name}_pairmax", [ap, bp, aq, bq], [_redmax(vpq, bp, INF_LIBM)])
+    ends = ca.Function(f"{name}_ends", [aq, bq], [_redmax(bq - aq, 0, INF_LIBM)])
     # one call of pairmax per increasing line, all sharing the decreasing-line vectors: O(n) code
     # and O(n) work (casadi's Map with reduce_in would repmat them: O(n^2) work), O(n^2) flops
     relax_v = ca.SX.sym("v")
     # zero rows are implied by V*; lb - V* <= ub + V* holds as V* >= (lb - ub) / 2
-    lo_r, hi_r = _row_interval(A, C, lb - relax_v, ub + relax_v)
-    lo2 = ca.fmax(F.lbx, _mmax(lo_r))
-    hi2 = ca.fmin(F.ubx, _mmin(hi_r))
+    lo_r, hi_r = _row_interval(A, C, lb - relax_v, ub + relax_v, INF_LIBM)
+    lo2 = _redmax(lo_r, F.lbx, INF_LIBM)
+    hi2 = _redmin(hi_r, F.ubx, INF_LIBM)
     inverted = lo2 > hi2
-    mid = 0.5 * (lo2 + hi2)
-    lo3 = ca.if_else(inverted, mid, lo2)
-    hi3 = ca.if_else(inverted, mid, hi2)
-    x_inf = ca.fmin(ca.fmax(x_u, lo3), hi3)
+    # Rounding of V* can invert the relaxed interval when the minimiser is unique (lo' ~ hi'); with
+    # ill-conditioned rows (tiny |A|) the two ends can even be far apart.  Then take the end (clamped
+    # to [0, 1]) with the smaller violation V (evaluated from the symbolic rows), ties to larger J.
+    c1 = _min2(_max2(lo2, F.lbx), F.ubx)
+    c2 = _min2(_max2(hi2, F.lbx), F.ubx)
+
+    def _V(xx):
+        gx = ca.substitute(F.g, F.x, xx)
+        return _redmax(ca.vertcat(lb - gx, gx - ub), 0, INF_LIBM)
+
+    V1, V2 = _V(c1), _V(c2)
+    J1, J2 = ca.substitute(F.J, F.x, c1), ca.substitute(F.J, F.x, c2)
+    pick1 = ca.logic_or(V1 < V2, ca.logic_and(V1 == V2, J1 >= J2))
+    x_inv = ca.if_else(pick1, c1, c2)
+    x_inf = ca.if_else(inverted, x_inv, _min2(_max2(x_u, lo2), hi2))
     st_inf = ca.if_else(relax_v > 0, STATUS_INFEASIBLE, STATUS_OPTIMAL)
     relaxed = ca.Function(f"{name}_relaxed", [*F.params, relax_v], [x_inf, st_inf], [*PARAM_NAMES, "v"],
                           ["x", "status"])
     mi = [ca.MX.sym(nm, p.sparsity()) for nm, p in zip(PARAM_NAMES, F.params)]
     l_abs, l_inc, l_dec = lines(*mi)
-    vals = ca.vertcat(*[pairmax(l_abs[p], l_inc[p], l_abs, l_dec) for p in range(n)])
+    vals = ca.vertcat(*[pairmax(l_abs[p], l_inc[p], l_abs, l_dec) for p in range(n)], ends(l_abs, l_dec))
     Vstar = ca.fmax(0, ca.mmax(vals))
     xi_, si_ = relaxed(*mi, Vstar)
     inf_stage = ca.Function(f"{name}_infeasible", mi, [xi_, si_], list(PARAM_NAMES), ["x", "status"])

@@ -234,6 +234,19 @@ def test_simple_known_answers(gen):
     assert gen.solve(a5, c4, w, 0.3, tmin, tmax) == (1.0, "optimal")
 
 
+def test_ill_conditioned_infeasible_rows(gen, ref):
+    """Found by hypothesis: rows with |A| = 6e-81 make the rounded V* invert the relaxed interval with
+    ends 0 and 1 far apart; the end with the smaller violation (x = 1, V = 8) must be chosen."""
+    a = np.full((N, NJ), 6.44703573e-81)
+    a[0, 0] = -1.0
+    c = np.full((N, NJ), 8.0)
+    c[0, 0] = 9.0
+    z = np.zeros(NJ)
+    x, s = gen.solve(a, c, np.zeros(N), 0.0, z, z)
+    assert (x, s) == (1.0, "infeasible")
+    assert _violation(x, a, c, z, z) == 8.0
+
+
 def test_huge_and_subnormal_weights(gen):
     a = np.ones((N, NJ))
     c = np.zeros((N, NJ))
