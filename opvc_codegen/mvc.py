@@ -223,55 +223,76 @@ def binding_summary(profile, robot=None, joint_path=None, rtol: float = 1e-4) ->
 
 
 def critical_points(profile, robot=None, joint_path=None, rtol: float = 2e-3,
-                    max_point_width: float = 0.01) -> list[dict]:
-    """Critical and tangency points of the profile in the classical (Bobrow/Pfeiffer) sense.
+                    min_arc: float = 0.01, cluster: float = 0.01,
+                    delta: float = 0.002) -> list[dict]:
+    """Critical and tangency points of the profile (classical sense: Bobrow, Pfeiffer–Johanni).
 
-    The profile touches the combined MVC (b ≥ (1 − rtol)·b_mvc at a node) on runs of nodes. A run
-    no wider than ``max_point_width`` is a point where a deceleration arc switches to an
-    acceleration arc on the MVC: ``"tangency"`` if the MVC's binding constraints are the same on
-    both sides (smooth MVC), ``"critical"`` if they change there (a kink/singular point of the
-    MVC, Pfeiffer–Johanni). Longer runs are MVC arcs (e.g. joint-velocity-limit arcs) reported
-    as ``"arc_entry"`` and ``"arc_exit"``. Also ``"switch"``: acceleration → deceleration
-    switching points below the MVC. Each entry: {"s", "type", "constraint"}.
+    A time-optimal profile leaves a maximum-deceleration arc for a maximum-acceleration arc only
+    on the MVC, so its deceleration → acceleration switches (s̈_r changes sign from − to +) are
+    the points where it touches the MVC. Switches inside a joint-velocity arc (the profile rides
+    b = (q̇max/|f'|)² there: not an isolated contact) are not points of this kind; switches closer
+    than ``cluster`` are one point, located at the node nearest the MVC. A point is
+    ``"critical"`` where the combined MVC has a corner there (its slope jumps from falling to
+    rising by more than 2 % of ṡ_max² over ``delta`` — a singular/discontinuity point where the
+    binding constraint changes), ``"tangency"`` where the MVC is smooth and the profile touches
+    it tangentially. Also reported: the ends of the MVC arcs longer than ``min_arc`` that the
+    profile rides (``"arc_entry"``, ``"arc_exit"``, typically joint-velocity arcs), and
+    acceleration → deceleration ``"switch"`` points below the MVC. Each entry is
+    {"s", "type", "constraint"} (the MVC's binding rows there).
     """
     robot = profile.robot if robot is None else robot
     joint_path = profile.joint_path if joint_path is None else joint_path
-    m = compute_mvc(robot, joint_path, profile.s)
+    s, b, a, K = profile.s, profile.b, profile.a, profile.K
+    m = compute_mvc(robot, joint_path, s)
     bm = m.s_dot_max ** 2
-    b = profile.b
     with np.errstate(invalid="ignore", divide="ignore"):
         touch = (b >= (1 - rtol) * bm) & (b > 0)
     touch[0] = touch[-1] = False
+    on_arc = np.zeros(K + 1, bool)
     pts: list[dict] = []
+
+    def binding(k: int) -> str:
+        return " & ".join(x for x in m.binding[k] if x)
+
     k = 1
-    K = profile.K
-    while k < K:
+    while k < K:                      # runs of nodes on the MVC: arcs
         if not touch[k]:
             k += 1
             continue
         k0 = k
         while k + 1 < K and touch[k + 1]:
             k += 1
-        k1 = k
-        width = profile.s[k1] - profile.s[k0]
-        if width <= max_point_width:
-            kk = k0 + int(np.argmax(b[k0:k1 + 1] / bm[k0:k1 + 1]))
-            left, right = m.binding[max(k0 - 3, 0)], m.binding[min(k1 + 3, K)]
-            kind = "tangency" if set(left) == set(right) else "critical"
-            pts.append({"s": float(profile.s[kk]), "type": kind,
-                        "constraint": " & ".join(x for x in m.binding[kk] if x)})
-        else:
-            pts.append({"s": float(profile.s[k0]), "type": "arc_entry",
-                        "constraint": " & ".join(x for x in m.binding[k0 + (k1 - k0) // 2] if x)})
-            pts.append({"s": float(profile.s[k1]), "type": "arc_exit",
-                        "constraint": " & ".join(x for x in m.binding[k0 + (k1 - k0) // 2] if x)})
+        if s[k] - s[k0] > min_arc:
+            on_arc[k0:k + 1] = True
+            mid = binding(k0 + (k - k0) // 2)
+            pts.append({"s": float(s[k0]), "type": "arc_entry", "constraint": mid})
+            pts.append({"s": float(s[k]), "type": "arc_exit", "constraint": mid})
         k += 1
-    # acceleration → deceleration switches below the MVC (a changes sign from + to −)
-    a = profile.a
-    sw = np.flatnonzero((a[:-1] > 0) & (a[1:] < 0))
-    for i in sw:
-        if not (touch[i + 1] or touch[max(i, 0)] or touch[min(i + 2, K)]):
-            pts.append({"s": float(profile.s[i + 1]), "type": "switch", "constraint": ""})
+
+    sw = np.flatnonzero((a[:-1] < 0) & (a[1:] >= 0)) + 1        # decel -> accel at node k
+    sw = [k for k in sw if not on_arc[k]]
+    groups: list[list[int]] = []
+    for k in sw:
+        if groups and s[k] - s[groups[-1][-1]] <= cluster:
+            groups[-1].append(k)
+        else:
+            groups.append([k])
+    for g in groups:
+        ratio = b[g] / np.where(bm[g] > 0, bm[g], np.inf)
+        kk = int(g[int(np.argmax(ratio))])
+        sk = float(s[kk])
+        probe = np.clip(sk + delta * np.array([-2.0, -1.0, 1.0, 2.0]), 0.0, 1.0)
+        bp = compute_mvc(robot, joint_path, probe).s_dot_max ** 2
+        slope_l, slope_r = (bp[1] - bp[0]) / delta, (bp[3] - bp[2]) / delta
+        corner = slope_l < 0 < slope_r and (slope_r - slope_l) * delta > 0.02 * max(bm[kk], b[kk])
+        pts.append({"s": sk, "type": "critical" if corner else "tangency",
+                    "constraint": binding(kk)})
+    up = np.flatnonzero((a[:-1] > 0) & (a[1:] < 0)) + 1          # accel -> decel below the MVC
+    contacts = np.array([p["s"] for p in pts if p["type"] in ("critical", "tangency")])
+    for k in up:
+        near = contacts.size and np.abs(contacts - s[k]).min() <= cluster
+        if not (near or touch[k] or touch[k - 1] or touch[min(k + 1, K)]):
+            pts.append({"s": float(s[k]), "type": "switch", "constraint": ""})
     pts.sort(key=lambda p: p["s"])
     return pts
 
