@@ -258,7 +258,8 @@ def test_huge_and_subnormal_weights(gen):
 
 # --------------------------------------------------------------------------- properties (hypothesis)
 
-_f = st.floats(-60, 60, allow_nan=False, allow_infinity=False, width=64)
+# no subnormals: the grid check evaluates a*x + c in floating point, where a subnormal a underflows
+_f = st.floats(-60, 60, allow_nan=False, allow_infinity=False, allow_subnormal=False, width=64)
 _a = hnp.arrays(np.float64, (N, NJ), elements=st.one_of(_f, st.just(0.0)))
 _c = hnp.arrays(np.float64, (N, NJ), elements=_f)
 _w = hnp.arrays(np.float64, (N,), elements=st.one_of(st.floats(0, 3000), st.just(0.0)))
