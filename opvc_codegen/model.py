@@ -74,8 +74,13 @@ class Limits:
         return -self.tau_max
 
 
-def torque_limits(name: str) -> np.ndarray:
-    """Torque limit set of Table I by name (``cylindrical`` or ``zigzag``)."""
+def torque_limits(name) -> np.ndarray:
+    """Torque limit set of Table I by name (``cylindrical`` or ``zigzag``), or 7 explicit values."""
+    if not isinstance(name, str):
+        arr = np.asarray(name, float).reshape(-1)
+        if arr.shape != (N_JOINTS,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+            raise ScenarioError(f"torque limits must be {N_JOINTS} positive numbers, got {name!r}")
+        return arr.copy()
     try:
         return TORQUE_LIMIT_SETS[name].copy()
     except KeyError:
@@ -166,7 +171,7 @@ def add_tip_payload(
 
 
 def load_panda(
-    torque_set: str = "cylindrical",
+    torque_set: str | np.ndarray = "cylindrical",
     mass_scale: float = 1.0,
     payload_kg: float = 0.0,
     payload_com: np.ndarray | None = None,

@@ -3,7 +3,8 @@
 Sections and keys (every key optional except the path; unknown keys are errors)::
 
     [scenario]   name, description
-    [robot]      model = "panda", tip_frame = "panda_hand_tcp", torque_limits = "cylindrical" | "zigzag"
+    [robot]      model = "panda", tip_frame = "panda_hand_tcp",
+                 torque_limits = "cylindrical" | "zigzag" (Table I) | [7 numbers, N m, symmetric]
     [path]       exactly one of: builtin = "cylinder" | "zigzag"
                                  x, y, z = expressions in s (numbers, s, pi, e, elementary functions)
                                  waypoints = [[x, y, z], ...]   (a smooth C2 path is fitted)
@@ -34,7 +35,7 @@ BUILTIN_SCENARIOS = ("cylinder", "zigzag")
 
 _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
     "scenario": {"name": str, "description": str},
-    "robot": {"model": str, "tip_frame": str, "torque_limits": str},
+    "robot": {"model": str, "tip_frame": str, "torque_limits": (str, list)},
     "path": {"builtin": str, "x": (str, int, float), "y": (str, int, float),
              "z": (str, int, float), "waypoints": list},
     "true_model": {"mass_scale": (int, float), "payload_kg": (int, float), "payload_com": list},
@@ -75,7 +76,7 @@ class Scenario:
     description: str = ""
     robot_model: str = "panda"
     tip_frame: str = "panda_hand_tcp"
-    torque_limits: str = "cylindrical"
+    torque_limits: str | tuple[float, ...] = "cylindrical"
     mass_scale: float = 1.1
     payload_kg: float = 0.0
     payload_com: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -177,6 +178,16 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
     M = grid.get("ik_points", 2001)
     if M < 11:
         raise ScenarioError(f"{origin}: [grid] ik_points must be >= 11, got {M}")
+    torque_limits = rob.get("torque_limits", "cylindrical")
+    if isinstance(torque_limits, list):
+        if len(torque_limits) != 7 or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+            for v in torque_limits
+        ):
+            raise ScenarioError(
+                f"{origin}: [robot] torque_limits must be a set name or 7 positive numbers (N m)"
+            )
+        torque_limits = tuple(float(v) for v in torque_limits)
     policy = pvc.get("inversion_policy", "saturate")
     if policy not in ("saturate", "least_violation"):
         raise ScenarioError(
@@ -201,7 +212,7 @@ def parse_scenario(text: str, origin: str = "<scenario>") -> Scenario:
         path=_path_spec(data["path"], origin),
         robot_model="panda",
         tip_frame=rob.get("tip_frame", "panda_hand_tcp"),
-        torque_limits=rob.get("torque_limits", "cylindrical"),
+        torque_limits=torque_limits,
         mass_scale=_positive(origin, "[true_model] mass_scale", tm.get("mass_scale", 1.1)),
         payload_kg=_positive(origin, "[true_model] payload_kg", tm.get("payload_kg", 0.0), allow_zero=True),
         payload_com=tuple(float(v) for v in com),  # type: ignore[arg-type]

@@ -5,17 +5,14 @@ import time
 import casadi as ca
 import numpy as np
 import pytest
-import toppra
-import toppra.algorithm
 import toppra.constraint
-from toppra.interpolator import AbstractGeometricPath
 
 from opvc_codegen import topp
 from opvc_codegen.errors import ScenarioError, ToppInfeasibleError
 from opvc_codegen.joint_path import JointPath
 from opvc_codegen.model import Limits, RobotModel, load_panda
+from opvc_codegen.toppra_ref import toppra_T
 
-toppra.setup_logging("WARNING")
 
 Q0 = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8])
 Q1 = np.array([1.0, 0.3, 0.5, -1.2, 0.4, 2.2, 0.0])
@@ -38,43 +35,6 @@ def synthetic_path(q0=Q0, q1=Q1, m=401, wiggle=0.2):
 def with_limits(robot, tau_max):
     return RobotModel(model=robot.model.copy(), limits=Limits(tau_max=np.asarray(tau_max, float)),
                       mass_scale=robot.mass_scale)
-
-
-class ToppraPath(AbstractGeometricPath):
-    """Our JointPath as a toppra geometric path (same quintic Hermite f, f', f'')."""
-
-    def __init__(self, jp):
-        self.jp = jp
-
-    def __call__(self, ss, order=0):
-        return self.jp.eval(ss)[order]
-
-    @property
-    def dof(self):
-        return self.jp.n_joints
-
-    @property
-    def path_interval(self):
-        return np.array([self.jp.s[0], self.jp.s[-1]])
-
-
-def toppra_T(robot, jp, K, scheme=toppra.constraint.DiscretizationType.Collocation):
-    """Traversal time of toppra (same limits, K intervals) and its wall time."""
-    lim = robot.limits
-    t0 = time.perf_counter()
-    cs = [
-        toppra.constraint.JointVelocityConstraint(lim.dq_max),
-        toppra.constraint.JointAccelerationConstraint(lim.ddq_max, discretization_scheme=scheme),
-        toppra.constraint.JointTorqueConstraint(
-            lambda q, v, a: robot.rnea(q, v, a), np.column_stack([lim.tau_min, lim.tau_max]),
-            np.zeros(7), discretization_scheme=scheme),
-    ]
-    grid = np.linspace(jp.s[0], jp.s[-1], K + 1)
-    inst = toppra.algorithm.TOPPRA(cs, ToppraPath(jp), gridpoints=grid, solver_wrapper="seidel")
-    _, sd, _ = inst.compute_parameterization(0, 0)
-    assert sd is not None, "toppra failed"
-    T = float(np.sum(2 * np.diff(grid) / (sd[:-1] + sd[1:])))
-    return T, time.perf_counter() - t0
 
 
 @pytest.fixture(scope="module")
@@ -279,13 +239,3 @@ def test_cylinder_matches_toppra(cylinder, which):
     assert p.T == pytest.approx(T_col, rel=2.5e-3)
     assert p.T == pytest.approx(T_fine, rel=1e-3)
     assert abs(p.T - T_fine) < abs(p.T - T_col)
-
-
-@pytest.mark.xfail(strict=False, reason=(
-    "prototype values (T 5.38 s / 5.83 s) were measured on another IK joint path; ik.py paths "
-    "(redundancy resolution, start configuration) gave 5.76/6.16 s and later 5.54/6.02 s, each "
-    "matching toppra on the same joint path to 0.01 %"))
-def test_cylinder_prototype_times(cylinder):
-    _, _, _, prof, prof_true = cylinder
-    assert prof.T == pytest.approx(5.38, rel=0.01)
-    assert prof_true.T == pytest.approx(5.83, rel=0.01)
