@@ -35,6 +35,14 @@ de/ds = −α e, i.e. it decays like exp(−α s). Measured on this setup (cylin
 decay within the horizon Δs = 0.04 (α·Δs must be well above 1); α = 100 gives none; a small α (≈ 5)
 lets PVC stall at ṡ = 0 on deceleration arcs. Hence the default α = 100.
 
+Terminal guard. ṡ_r → 0 as s → 1 and s̈_r < 0 there, so at ṡ = 0 within 1/α of the end
+u = γ²(s̈_r + (α/2) ṡ_r²) < 0: if ṡ² tracks γ²ṡ_r² from below (e.g. while γ is still rising, a
+term (14) does not feed forward) the reference comes to rest a hair before s = 1 and (13) then holds
+it there for ever (the creeping approach). Hence, only for s > 1 − 1/α and ṡ > 0, u is raised to at
+least −ṡ²/(2(1 − s)), the constant deceleration that comes to rest exactly at s = 1. Where ṡ² is on
+or above γ²ṡ_r² this is inactive (it is the braking the law already asks for), so it only removes
+the premature stop; the online bounds (12) still apply after it.
+
 Adaptive law (17), discretised. γ̇ = k_γ (ṡ − γ ṡ_r) γ̂ when γ ṡ_r >= ṡ, else 0, with γ̂ = ṡ / ṡ_r.
 Where ṡ_r < ``sdot_r_min`` (default 1e-3 1/s: only at the very start and end of the path, where
 ṡ_r → 0) γ̂ is undefined and there is no adaptation. The law is linear in γ for fixed (ṡ, ṡ_r, γ̂),
@@ -484,6 +492,7 @@ class ReferenceGenerator:
         self.fprof = FastProfile(profile)
         self.alpha = self.params["alpha"]
         self.half_alpha = 0.5 * self.alpha
+        self.s_guard = 1.0 - 1.0 / self.alpha
         self.policy = self.params["inversion_policy"]
         self.least = self.policy == "least_violation"
         self.reset()
@@ -534,6 +543,12 @@ class ReferenceGenerator:
         self.update_gamma(t, s, sd, sd_r, sdd_r, dv)
         g2 = self.gamma * self.gamma
         u = g2 * sdd_r + self.half_alpha * (g2 * sd_r * sd_r - sd * sd)
+        # Terminal guard (see the module docstring): within 1/α of the end never brake harder
+        # than needed to come to rest exactly at s = 1.
+        if s > self.s_guard and sd > 0.0:
+            u_stop = -sd * sd / (2.0 * (1.0 - s))
+            if u < u_stop:
+                u = u_stop
         self.u = u
         self.bounds(q, dq, dv, f1, f2, sd)
         if self.inverted:
