@@ -67,7 +67,7 @@ class CartesianPath:
         self.dp_expr = ca.jacobian(p_expr, s_sym)
         self.ddp_expr = ca.jacobian(self.dp_expr, s_sym)
         self._funs = {
-            k: ca.Function(f"{name}_{k}", [s_sym], [e])
+            k: ca.Function(f"path_{k}", [s_sym], [e])  # casadi names allow no free text
             for k, e in (("p", p_expr), ("dp", self.dp_expr), ("ddp", self.ddp_expr))
         }
 

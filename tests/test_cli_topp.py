@@ -1,0 +1,114 @@
+"""`opvc topp` end to end: the acceptance checks of the offline pipeline, and its bad inputs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from opvc_codegen import mvc
+from opvc_codegen.pipeline import run_offline
+from opvc_codegen.scenario import load_scenario
+from opvc_codegen.toppra_ref import toppra_T
+from opvc_runtime.cli import main
+
+
+def run_json(capsys, *args) -> dict:
+    assert main(["topp", *args, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+@pytest.fixture(scope="module")
+def cylinder():
+    return run_offline(load_scenario("cylinder"))
+
+
+def test_cylinder_json_acceptance(capsys, cylinder):
+    out = run_json(capsys, "cylinder")
+    for key in ("T_nominal", "T_true", "solve_time_s", "grid_points", "critical_points",
+                "infeasible_regions"):
+        assert key in out
+    assert out["grid_points"] == 1001
+    # toppra on the same joint path and limits, refined grid (first-order scheme): < 0.1 %
+    T_nom, _ = toppra_T(cylinder.robot, cylinder.joint_path, 4000)
+    T_true, _ = toppra_T(cylinder.robot_true, cylinder.joint_path, 4000)
+    assert out["T_nominal"] == pytest.approx(T_nom, rel=1e-3)
+    assert out["T_true"] == pytest.approx(T_true, rel=1e-3)
+    assert out["T_true"] > out["T_nominal"]
+    regions = out["infeasible_regions"]
+    for s_star in (0.33, 0.66):
+        assert any(a - 0.02 <= s_star <= b + 0.02 for a, b in regions), (s_star, regions)
+    # nothing flagged on the joint-velocity arcs (mass errors do not move them)
+    labels = mvc.binding_constraints(cylinder.profile)
+    s_mid = 0.5 * (cylinder.profile.s[:-1] + cylinder.profile.s[1:])
+    for a, b in regions:
+        inside = [lab for lab, sm in zip(labels, s_mid) if a <= sm <= b]
+        assert not any(lab.startswith("velocity") for lab in inside), (a, b)
+    # the classical critical points at the two torque-critical segments
+    crit = [p["s"] for p in out["critical_points"] if p["type"] == "critical"]
+    assert any(abs(c - 0.333) < 0.01 for c in crit) and any(abs(c - 0.667) < 0.01 for c in crit)
+
+
+def test_zigzag_plot_shows_critical_points(capsys, tmp_path):
+    png = tmp_path / "z.png"
+    out = run_json(capsys, "zigzag", "--plot", str(png))
+    assert png.stat().st_size > 20_000 and png.read_bytes()[:4] == b"\x89PNG"
+    pts = [p["s"] for p in out["critical_points"] if p["type"] in ("critical", "tangency")]
+    # the six reversals of the zig-zag, y = 0.2 asin(ρ sin 6πs)/asin ρ, at s = (2k+1)/12
+    for k in range(6):
+        assert any(abs(p - (2 * k + 1) / 12) < 0.005 for p in pts), (k, pts)
+    assert out["torque_limits"] == "zigzag"
+
+
+def test_hand_written_parametric_scenario(capsys, tmp_path):
+    f = tmp_path / "circle.toml"
+    f.write_text(
+        '[scenario]\nname = "vertical circle"\n'
+        '[path]\nx = "0.5 + 0.08*sin(2*pi*s)"\ny = "0.05"\nz = "0.4 + 0.08*cos(2*pi*s) - 0.08"\n'
+        "[grid]\ntopp_intervals = 300\nik_points = 601\n"
+    )
+    out = run_json(capsys, str(f))
+    assert out["scenario"] == "vertical circle"
+    assert out["grid_points"] == 301
+    assert 0.3 < out["T_nominal"] < out["T_true"] < 10
+    assert main(["topp", str(f)]) == 0
+    text = capsys.readouterr().out
+    assert "T nominal" in text and "infeasible on true" in text
+
+
+@pytest.mark.parametrize(
+    "body, fragment",
+    [
+        ('[path]\nx = "__import__(\'os\').getcwd()"\ny = "0"\nz = "0.3"\n', "__import__"),
+        ('[path]\nx = "1.5"\ny = "0.1*s"\nz = "0.4"\n', "unreachable at s="),
+        ('[path]\nx = "0.5*cos(4*s)"\ny = "0.5*sin(4*s)"\nz = "0.3"\n', "limit"),
+        ('[robot]\ntorque_limits = [5, 5, 5, 5, 5, 5, 5]\n[path]\nbuiltin = "cylinder"\n',
+         "TOPP infeasible"),
+        ('[path]\nbuiltin = "cylinder"\n[grid]\ntopp_intervals = 5\n', "topp_intervals must be >= 10"),
+        ('[path]\nbuiltin = "moon"\n', "moon"),
+    ],
+)
+def test_bad_input_one_line_exit_2(capsys, tmp_path, body, fragment):
+    f = tmp_path / "bad.toml"
+    f.write_text(body + "[grid]\nik_points = 401\n" if "[grid]" not in body else body)
+    assert main(["topp", str(f), "--json"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.count("\n") == 1 and fragment in captured.err, captured.err
+
+
+def test_gravity_infeasible_names_s_and_joint(capsys, tmp_path):
+    f = tmp_path / "weak.toml"
+    f.write_text('[robot]\ntorque_limits = [54, 30, 54, 54, 12, 12, 12]\n'
+                 '[path]\nbuiltin = "cylinder"\n[grid]\nik_points = 401\n')
+    assert main(["topp", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "joint 2" in err and "s=" in err
+
+
+def test_offline_is_deterministic(cylinder):
+    again = run_offline(load_scenario("cylinder"))
+    assert again.T_nominal == cylinder.T_nominal
+    np.testing.assert_array_equal(again.profile.b, cylinder.profile.b)
+    np.testing.assert_array_equal(again.joint_path.q, cylinder.joint_path.q)
