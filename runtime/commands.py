@@ -1,0 +1,285 @@
+"""Online ``opvc`` subcommands: ``simulate``, ``reproduce`` and ``tune``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from opvc_codegen.errors import ScenarioError
+
+#: The rows of ``opvc reproduce`` (Table II), in order.
+ROWS = ("pvc", "pvc_least_violation", "adaptive_min_k_gamma", "adaptive_paper_k_gamma", "opvc")
+
+# Grid of `opvc tune` (w_l, w_h): the paper picked the pair with the shortest inversion-free T.
+TUNE_W_LOW = (0.0, 10.0, 50.0, 100.0, 200.0)
+TUNE_W_HIGH = (500.0, 1500.0, 5000.0, 15000.0)
+
+
+class Progress:
+    """A one-line progress bar on stderr (plain lines when stderr is not a terminal)."""
+
+    def __init__(self, total: int, enabled: bool = True) -> None:
+        self.total, self.done, self.enabled = total, 0, enabled
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+
+    def update(self, what: str, advance: bool = False) -> None:
+        if advance:
+            self.done += 1
+        if not self.enabled:
+            return
+        width = 24
+        fill = int(width * self.done / max(self.total, 1))
+        line = (f"[{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} "
+                f"{time.perf_counter() - self.t0:6.1f} s  {what}")
+        if self.tty:
+            sys.stderr.write("\r" + line[:110].ljust(110))
+            if self.done == self.total:
+                sys.stderr.write("\n")
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+
+def _offline(scenario: str):
+    from opvc_codegen.pipeline import run_offline
+    from opvc_codegen.scenario import load_scenario
+
+    from .simulate import OfflineData
+
+    off = run_offline(load_scenario(scenario))
+    return off, OfflineData.from_offline(off)
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    names = {"alpha": "alpha", "k_gamma": "k_gamma", "w_high": "w_h", "w_low": "w_l",
+             "delta_s": "delta_s", "N": "N", "inversion_policy": "inversion_policy"}
+    return {key: getattr(args, a) for a, key in names.items() if getattr(args, a, None) is not None}
+
+
+def method_params(scenario, method: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The scenario's parameters of ``method`` overlaid with command-line overrides."""
+    from .simulate import scenario_params
+
+    p = scenario_params(scenario, method)
+    p.update(overrides or {})
+    if method == "pvc":
+        p = {k: v for k, v in p.items() if k in ("alpha", "inversion_policy")}
+    return p
+
+
+# --------------------------------------------------------------------------------------- simulate
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .figures import plot_run
+    from .simulate import simulate
+
+    off, data = _offline(args.scenario)
+    params = method_params(off.scenario, args.method, _overrides(args))
+    kw = {}
+    if args.mass_scale is not None:
+        kw["mass_scale"] = args.mass_scale
+    r = simulate(data, args.method, params, label=args.label or args.method, **kw)
+    row = r.metrics()
+    if args.plot:
+        plot_run(off, r, args.plot, w_low=r.params.get("w_l"), w_high=r.params.get("w_h"))
+        row["plot"] = str(args.plot)
+    if args.json:
+        json.dump(row, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    _print_rows([row])
+    if r.message:
+        print(r.message)
+    return 0
+
+
+def _print_rows(rows) -> None:
+    def f(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
+    print(f"{'label':24s} {'status':15s} {'RMSE mm':>8s} {'e_max mm':>9s} {'T s':>7s} "
+          f"{'Δp_nom':>7s} {'Δp_true':>8s} {'γ̄':>6s} {'inv':>5s} {'sat':>5s} {'wall s':>7s}")
+    for r in rows:
+        print(f"{r['label']:24s} {r['status']:15s} {f(r['rmse_mm'], '8.3f')} {f(r['emax_mm'], '9.3f')} "
+              f"{f(r['T'], '7.3f')} {f(r['dp_nom'], '7.1%')} {f(r['dp_true'], '8.1%')} "
+              f"{f(r['gamma_mean'], '6.3f')} {r['bound_inversions']:5d} {r['saturated_steps']:5d} "
+              f"{f(r['wall_time_s'], '7.2f')}")
+
+
+# -------------------------------------------------------------------------------------- reproduce
+def reproduce(scenario: str = "cylinder", out_dir: str | Path | None = None,
+              progress: bool = True, figures: bool = True,
+              log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the paper's comparison (Table II rows) on ``scenario``; write results, table, figures.
+
+    Returns {"offline": {...}, "rows": [row dicts], "results": [SimResult]}.
+    """
+    from opvc_codegen.scenario import load_scenario
+
+    from .figures import MvcCurves, plot_run, plot_tip_paths
+    from .simulate import make_plant, min_inversion_free_k_gamma, simulate
+    from .table import PAPER_TABLE_II, PAPER_TABLE_IV, markdown_table
+
+    sc = load_scenario(scenario)
+    bar = Progress(total=len(ROWS) + 1, enabled=progress)
+    bar.update("offline: IK, nominal and true TOPP")
+    off, data = _offline(scenario)
+    bar.update(f"offline done: T_nom {off.T_nominal:.3f} s, T_true {off.T_true:.3f} s", advance=True)
+    plant = make_plant(data)
+    results = []
+
+    def run(label, method, params):
+        bar.update(f"{label} …")
+        r = simulate(data, method, params, label=label, plant=plant)
+        results.append(r)
+        bar.update(f"{label}: {r.status}, T {r.T if r.T is None else round(r.T, 3)}", advance=True)
+        return r
+
+    run("pvc", "pvc", method_params(sc, "pvc", {"inversion_policy": "saturate"}))
+    run("pvc_least_violation", "pvc", method_params(sc, "pvc", {"inversion_policy": "least_violation"}))
+    bar.update("adaptive_min_k_gamma: raising k_γ until no bound inversion")
+    k_min, tried = min_inversion_free_k_gamma(
+        data, params=method_params(sc, "adaptive"), plant=plant,
+        progress=lambda k, r: bar.update(f"adaptive k_γ={k:g}: {r.bound_inversions} inversions"))
+    if k_min is None:
+        best = tried[-1][1]
+        best.message = (best.message + "; " if best.message else "") + \
+            "no candidate k_γ was inversion-free; the largest one tried is shown"
+    else:
+        best = tried[-1][1]
+    best.label = "adaptive_min_k_gamma"
+    best.extra["k_gamma_tried"] = [[k, r.bound_inversions, r.status] for k, r in tried]
+    results.append(best)
+    bar.update(f"adaptive_min_k_gamma: k_γ = {best.params['k_gamma']:g}", advance=True)
+    run("adaptive_paper_k_gamma", "adaptive",
+        method_params(sc, "adaptive", {"k_gamma": sc.adaptive_k_gamma_paper}))
+    run("opvc", "opvc", method_params(sc, "opvc"))
+
+    rows = [r.metrics() for r in results]
+    for row, r in zip(rows, results):
+        if "k_gamma_tried" in r.extra:
+            row["k_gamma_tried"] = r.extra["k_gamma_tried"]
+    offline = {
+        "scenario": sc.name, "T_nominal": off.T_nominal, "T_true": off.T_true,
+        "mass_scale": sc.mass_scale, "critical_regions": [list(x) for x in off.critical_regions],
+        "infeasible_regions": off.infeasible_regions,
+        "critical_points": off.critical_points,
+    }
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "results.json").write_text(json.dumps(rows, indent=2) + "\n")
+        (out / "offline.json").write_text(json.dumps(offline, indent=2) + "\n")
+        paper = PAPER_TABLE_II if sc.torque_limits == "cylindrical" and sc.path.builtin == "cylinder" \
+            else PAPER_TABLE_IV
+        head = [{"label": "nominal", "T": off.T_nominal, "status": "-", "bound_inversions": "-"},
+                {"label": "true", "T": off.T_true, "status": "-", "bound_inversions": "-"}]
+        title = "Table II (simulation)" if paper is PAPER_TABLE_II else "Table IV analogue (simulation)"
+        md = f"# {title}: {sc.name}\n\n" + markdown_table(head + rows, sc.name, paper)
+        (out / "table.md").write_text(md)
+        if figures:
+            bar.update("figures")
+            plot_tip_paths(off, results, out / "fig2_tip_paths.png")
+            curves = MvcCurves(off)
+            for r in results:
+                plot_run(off, r, out / f"fig3_{r.label}.png", curves,
+                         w_low=r.params.get("w_l"), w_high=r.params.get("w_h"))
+    return {"offline": offline, "rows": rows, "results": results}
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    out = Path(args.out) if args.out else Path("out") / Path(args.scenario).stem
+    res = reproduce(args.scenario, out, progress=not args.quiet)
+    off = res["offline"]
+    print(f"scenario {off['scenario']}: T_nominal {off['T_nominal']:.3f} s, T_true {off['T_true']:.3f} s")
+    _print_rows(res["rows"])
+    print(f"wrote {out / 'results.json'}, {out / 'table.md'} and figures in {out}/")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------- tune
+def tune(scenario: str, w_lows=TUNE_W_LOW, w_highs=TUNE_W_HIGH, progress: bool = True):
+    """Grid search of (w_l, w_h) for the shortest OPVC run without bound inversion (Sec. IV)."""
+    from .simulate import make_plant, simulate
+
+    off, data = _offline(scenario)
+    base = method_params(off.scenario, "opvc")
+    plant = make_plant(data)
+    grid = []
+    bar = Progress(total=len(w_lows) * len(w_highs), enabled=progress)
+    for wl in w_lows:
+        for wh in w_highs:
+            if wh < wl:
+                bar.update(f"skip w_l={wl:g} > w_h={wh:g}", advance=True)
+                continue
+            r = simulate(data, "opvc", {**base, "w_l": wl, "w_h": wh}, label=f"opvc_wl{wl:g}_wh{wh:g}",
+                         plant=plant)
+            grid.append({"w_low": wl, "w_high": wh, "status": r.status, "T": r.T,
+                         "bound_inversions": r.bound_inversions, "emax_mm": r.emax_mm,
+                         "gamma_mean": r.gamma_mean})
+            bar.update(f"w_l={wl:g} w_h={wh:g}: T {r.T}, {r.bound_inversions} inv", advance=True)
+    ok = [g for g in grid if g["status"] == "finished" and g["bound_inversions"] == 0]
+    best = min(ok, key=lambda g: g["T"]) if ok else None
+    return {"scenario": off.scenario.name, "grid": grid, "best": best}
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    w_lows = tuple(args.w_low) if args.w_low else TUNE_W_LOW
+    w_highs = tuple(args.w_high) if args.w_high else TUNE_W_HIGH
+    if any(w < 0 for w in (*w_lows, *w_highs)):
+        raise ScenarioError("weights must be >= 0 (eq. 33)")
+    res = tune(args.scenario, w_lows, w_highs, progress=not args.quiet)
+    if args.json:
+        json.dump(res, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    print(f"{'w_l':>8s} {'w_h':>8s} {'status':15s} {'T s':>7s} {'inv':>4s} {'e_max mm':>9s} {'γ̄':>6s}")
+    for g in res["grid"]:
+        T = "-" if g["T"] is None else f"{g['T']:.3f}"
+        print(f"{g['w_low']:8g} {g['w_high']:8g} {g['status']:15s} {T:>7s} "
+              f"{g['bound_inversions']:4d} {g['emax_mm']:9.3f} {g['gamma_mean']:6.3f}")
+    b = res["best"]
+    if b is None:
+        print("no (w_l, w_h) on the grid was inversion-free")
+        return 1
+    print(f"best: w_l = {b['w_low']:g}, w_h = {b['w_high']:g} (T = {b['T']:.3f} s, no bound inversion)")
+    return 0
+
+
+# ------------------------------------------------------------------------------------- registration
+def add_online_commands(sub) -> None:
+    from .reference import INVERSION_POLICIES, METHODS
+
+    sm = sub.add_parser("simulate", help="one closed-loop DART simulation")
+    sm.add_argument("scenario")
+    sm.add_argument("--method", required=True, choices=METHODS)
+    sm.add_argument("--alpha", type=float, help="α of eq. (13)")
+    sm.add_argument("--k-gamma", dest="k_gamma", type=float, help="k_γ of (17) or of OPVC's filter")
+    sm.add_argument("--w-high", dest="w_high", type=float, help="w_h of eq. (33)")
+    sm.add_argument("--w-low", dest="w_low", type=float, help="w_l of eq. (33)")
+    sm.add_argument("--delta-s", dest="delta_s", type=float, help="horizon Δs (fraction of s)")
+    sm.add_argument("--N", type=int, help="horizon points")
+    sm.add_argument("--inversion-policy", dest="inversion_policy", choices=INVERSION_POLICIES)
+    sm.add_argument("--mass-scale", dest="mass_scale", type=float, help="true-model mass factor")
+    sm.add_argument("--label")
+    sm.add_argument("--json", action="store_true")
+    sm.add_argument("--plot", metavar="FILE.png")
+    sm.set_defaults(func=cmd_simulate)
+
+    rp = sub.add_parser("reproduce", help="the paper's Table II rows and Figs. 2-3")
+    rp.add_argument("scenario", nargs="?", default="cylinder")
+    rp.add_argument("--out", help="output directory (default out/SCENARIO)")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    rp.set_defaults(func=cmd_reproduce)
+
+    tn = sub.add_parser("tune", help="search (w_l, w_h) for the shortest inversion-free OPVC run")
+    tn.add_argument("scenario")
+    tn.add_argument("--w-low", dest="w_low", type=float, nargs="+")
+    tn.add_argument("--w-high", dest="w_high", type=float, nargs="+")
+    tn.add_argument("--json", action="store_true")
+    tn.add_argument("--quiet", action="store_true")
+    tn.set_defaults(func=cmd_tune)
