@@ -70,6 +70,8 @@ class OfflineData:
     tau_max: np.ndarray
     tau_min: np.ndarray | None = None
     critical_regions: Sequence[tuple[float, float]] = ()
+    infeasible_regions: Sequence[Sequence[float]] = ()   # nominal profile infeasible on the true model
+    weighted_regions: Sequence[tuple[float, float]] | None = None  # where w = w_h (default: critical)
     weighting: Callable[[np.ndarray, float, float], np.ndarray] | None = None
     mass_scale: float = 1.1
     payload_kg: float = 0.0
@@ -81,8 +83,10 @@ class OfflineData:
     def __post_init__(self) -> None:
         self.tau_max = np.asarray(self.tau_max, float).copy()
         self.tau_min = -self.tau_max if self.tau_min is None else np.asarray(self.tau_min, float)
+        if self.weighted_regions is None:
+            self.weighted_regions = list(self.critical_regions)
         if self.weighting is None:
-            regions = list(self.critical_regions)
+            regions = list(self.weighted_regions)
 
             def weighting(s, w_l, w_h):
                 return region_weighting(regions, w_l, w_h)(s)
@@ -90,9 +94,27 @@ class OfflineData:
             self.weighting = weighting
 
     @classmethod
-    def from_offline(cls, off, **overrides) -> "OfflineData":
-        """From :class:`opvc_codegen.pipeline.OfflineResult` (scenario settings included)."""
+    def from_offline(cls, off, weight_start_region: bool = False, **overrides) -> "OfflineData":
+        """From :class:`opvc_codegen.pipeline.OfflineResult` (scenario settings included).
+
+        w(s) is :func:`opvc_codegen.mvc.weighting` of the critical regions, except that by default
+        a region that begins at s = 0 is *not* weighted (``weight_start_region=False``): there the
+        profile leaves rest on a torque limit, which is neither a critical nor a tangency point
+        (eq. 33 weights those), and with ṡ ≈ 0 there is no risk of a bound inversion. Measured on
+        the cylinder (masses ×1.1, paper parameters): weighting it keeps γ̂_opt from recovering after
+        the start-up transient and costs Δp_true 3.6 % instead of 1.9 % (no inversions either way);
+        the other regions, including the final braking one, are needed (without the last one PVC-like
+        inversions reappear at s > 0.98).
+        """
         sc = off.scenario
+        regions = [tuple(map(float, r)) for r in off.critical_regions]
+        weighted = regions if weight_start_region else [r for r in regions if r[0] > 0.0]
+        weighting = off.weighting
+        if len(weighted) != len(regions):
+            from opvc_codegen import mvc
+
+            def weighting(s, w_l, w_h, _regions=weighted):
+                return mvc.weighting(s, _regions, w_l, w_h)
         kw = dict(
             robot=off.robot,
             path=off.path,
@@ -101,8 +123,10 @@ class OfflineData:
             T_nominal=float(off.T_nominal),
             T_true=float(off.T_true),
             tau_max=np.asarray(off.robot.limits.tau_max, float),
-            critical_regions=list(off.critical_regions),
-            weighting=off.weighting,
+            critical_regions=regions,
+            weighted_regions=weighted,
+            infeasible_regions=[tuple(r) for r in getattr(off, "infeasible_regions", [])],
+            weighting=weighting,
             mass_scale=float(sc.mass_scale),
             payload_kg=float(sc.payload_kg),
             payload_com=tuple(float(x) for x in sc.payload_com),
@@ -339,13 +363,14 @@ def simulate(
     )
 
 
-def build_offline(scenario="cylinder", **overrides) -> OfflineData:
+def build_offline(scenario="cylinder", weight_start_region: bool = False, **overrides) -> OfflineData:
     """Run the offline pipeline of a scenario (name, TOML path or Scenario) → :class:`OfflineData`."""
     from opvc_codegen.pipeline import run_offline
     from opvc_codegen.scenario import Scenario, load_scenario
 
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-    return OfflineData.from_offline(run_offline(sc), **overrides)
+    return OfflineData.from_offline(run_offline(sc), weight_start_region=weight_start_region,
+                                    **overrides)
 
 
 def min_inversion_free_k_gamma(

@@ -69,19 +69,30 @@ def test_opvc_uses_generated_solver(offline):
     assert gen.solver.library_path.exists()  # the compiled shared library of generated C
 
 
-def test_pvc_inverts_near_critical_points(runs):
+def test_pvc_inverts_near_critical_points(offline, runs):
+    """Literal saturation: bound inversions where the nominal profile is infeasible on the true
+    robot, the first around s ≈ 0.33 (Fig. 3a), and a path error >= 10× OPVC's."""
     r = runs["pvc"]
     m = r.metrics()
     assert m["bound_inversions"] > 0
     s_inv = np.array([s for _, s in r.inversions])
-    first = s_inv[s_inv < 0.5]
-    assert first.size and abs(first.min() - 0.33) < 0.06, r.inversion_clusters()
-    # PVC never reaches its second critical region in one piece when it diverges; when it gets
-    # there the second cluster must sit near s ≈ 0.66
-    if r.s[-1] > 0.7:
-        second = s_inv[(s_inv > 0.5)]
-        assert second.size and abs(second.min() - 0.66) < 0.06, r.inversion_clusters()
+    first = s_inv[(s_inv > 0.1) & (s_inv < 0.5)]
+    assert first.size and abs(np.median(first) - 0.33) < 0.04, r.inversion_clusters()
+    regions = [(a - 0.03, b + 0.03) for a, b in offline.infeasible_regions]
+    assert regions
+    for a, b, _ in r.inversion_clusters():
+        assert any(lo <= a and b <= hi for lo, hi in regions), (r.inversion_clusters(), regions)
+    # a second critical region (s ≈ 0.66 on the paper's robot) is handled by the same mechanism:
+    # where PVC inverts beyond s = 0.5 it is inside an infeasible region (checked above)
     assert m["emax_mm"] >= 10 * runs["opvc"].metrics()["emax_mm"], (m, runs["opvc"].metrics())
+
+
+def test_pvc_least_violation(offline, plant, runs):
+    r = simulate(offline, "pvc", {"inversion_policy": "least_violation"}, plant=plant)
+    assert r.bound_inversions > 0 and r.params["inversion_policy"] == "least_violation"
+    # on inverted steps the chosen s̈ differs from the literal saturation (the upper bound)
+    inv = np.where(r.inverted[:-1])[0]
+    assert np.any(np.abs(r.sdd[inv] - r.hi[inv]) > 1e-9)
 
 
 def test_adaptive_small_gain(runs):
