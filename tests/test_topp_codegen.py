@@ -1,0 +1,198 @@
+"""Generated C TOPP solver (fatrop) vs the in-process CasADi solve, topp.py and toppra."""
+
+import dataclasses
+import shutil
+
+import numpy as np
+import pytest
+
+from opvc_codegen import topp, topp_codegen as tc
+from opvc_codegen.errors import CodegenError, InputShapeError, ToppInfeasibleError
+from opvc_codegen.joint_path import JointPath
+from opvc_codegen.model import Limits, RobotModel, load_panda
+from opvc_runtime import topp_solver as ts
+
+K = 1000
+TIGHT = np.array([54.0, 40.0, 20.0, 30.0, 5.0, 5.0, 5.0])
+
+
+def synthetic_path(m=401):
+    """q(s) = q0 + (q1 − q0)(3s² − 2s³) + 0.2 sin(πs) with exact f', f''."""
+    q0 = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8])
+    q1 = np.array([1.0, 0.3, 0.5, -1.2, 0.4, 2.2, 0.0])
+    s = np.linspace(0.0, 1.0, m)
+    phi, dphi, ddphi = 3 * s**2 - 2 * s**3, 6 * s - 6 * s**2, 6 - 12 * s
+    d, one = q1 - q0, np.ones(7)
+    q = q0 + np.outer(phi, d) + 0.2 * np.outer(np.sin(np.pi * s), one)
+    dq = np.outer(dphi, d) + 0.2 * np.pi * np.outer(np.cos(np.pi * s), one)
+    ddq = np.outer(ddphi, d) - 0.2 * np.pi**2 * np.outer(np.sin(np.pi * s), one)
+    return JointPath(s, q, dq, ddq)
+
+
+@pytest.fixture(scope="module")
+def cylinder():
+    return ts.cylinder_setup(K)  # robot, joint path, grid data
+
+
+@pytest.fixture(scope="module")
+def gen():
+    return ts.GeneratedToppSolver(K)
+
+
+@pytest.fixture(scope="module")
+def ref():
+    return ts.ReferenceToppSolver(K)
+
+
+@pytest.fixture(scope="module")
+def cyl_solutions(cylinder, gen, ref):
+    _, _, grid = cylinder
+    return gen.solve(grid), ref.solve(grid)
+
+
+def test_generated_matches_reference_on_cylinder(cylinder, cyl_solutions):
+    _, _, grid = cylinder
+    (rg, sg), (rr, sr) = cyl_solutions
+    assert sg == sr == "optimal"
+    assert rg.T == pytest.approx(rr.T, rel=1e-6)
+    np.testing.assert_allclose(rg.b, rr.b, rtol=1e-6, atol=1e-9)
+    assert rg.b.shape == (K + 1,) and rg.a.shape == (K,)
+    assert rg.b[0] == rg.b[-1] == 0.0 and np.all(rg.b[1:-1] > 0)
+    np.testing.assert_allclose(np.diff(rg.b), 2 * rg.a * grid.ds, atol=1e-12)
+    assert rg.max_violation <= tc.VIOLATION_TOL
+    assert rg.solve_time_s > 0 and np.isfinite(rg.T)
+    # the torque limits bind somewhere (the torque rows are exercised)
+    res = tc.residuals(grid, rg.b)
+    assert res["by_kind"]["torque"] < 1e-6
+    tau = (grid.Gamma1 * rg.a[:, None] + grid.Gamma2 * (0.5 * (rg.b[:-1] + rg.b[1:]))[:, None] + grid.G)
+    assert np.max(np.abs(tau) / grid.tau_max) > 1 - 1e-5
+
+
+def test_same_optimum_as_topp_py_and_ipopt(cylinder, cyl_solutions):
+    robot, jp, grid = cylinder
+    (rg, _), _ = cyl_solutions
+    prof = topp.solve_topp(robot, jp, K=K)
+    assert rg.T == pytest.approx(prof.T, rel=1e-6)
+    np.testing.assert_allclose(rg.b, prof.b, rtol=1e-4, atol=1e-6)
+    ri, si = ts.ReferenceToppSolver(K, plugin="ipopt").solve(grid)
+    assert si == "optimal" and ri.T == pytest.approx(rg.T, rel=1e-6)
+
+
+def test_within_0p1_percent_of_toppra(cylinder, cyl_solutions):
+    robot, jp, _ = cylinder
+    (rg, _), (rr, _) = cyl_solutions
+    T_toppra, _ = ts.toppra_solve(robot, jp, K)
+    assert rg.T == pytest.approx(T_toppra, rel=1e-3)
+    assert rr.T == pytest.approx(T_toppra, rel=1e-3)
+
+
+def test_one_generated_solver_serves_other_paths_and_limits(gen, ref):
+    """The grid data and limits are parameters: same library, another path and torque set."""
+    base = load_panda()
+    robot = RobotModel(model=base.model.copy(), limits=Limits(tau_max=TIGHT))
+    jp = synthetic_path()
+    grid = tc.make_grid_data(robot, jp, K)
+    (rg, sg), (rr, sr) = gen.solve(grid), ref.solve(grid)
+    assert sg == sr == "optimal"
+    assert rg.T == pytest.approx(rr.T, rel=1e-6)
+    assert rg.T == pytest.approx(topp.solve_topp(robot, jp, K=K).T, rel=1e-6)
+
+
+def test_infeasible_torque_limits_name_joint_and_s(cylinder, gen, ref):
+    _, _, grid = cylinder
+    tiny = dataclasses.replace(grid, tau_max=0.05 * grid.tau_max, tau_min=0.05 * grid.tau_min)
+    for solver in (gen, ref):
+        res, status = solver.solve(tiny)
+        assert status == "infeasible"
+        w = res.worst
+        assert w["kind"] == "torque" and 1 <= w["joint"] <= 7
+        assert grid.s[0] <= w["s"] <= grid.s[-1] and w["violation"] > 0
+        assert f"joint {w['joint']}" in res.message() and "s=" in res.message()
+        assert not np.isfinite(res.T)
+
+
+def test_residual_check_flags_infeasible_solution(cylinder, cyl_solutions):
+    """The generated code returns 0 for any outcome: the status comes from the residual."""
+    _, _, grid = cylinder
+    (rg, _), _ = cyl_solutions
+    nlp = tc.mapped_topp_nlp(K)
+    res, status = ts._finish(nlp, grid, nlp.pack(1.3 * rg.b), 0.0, "test", "0", tc.VIOLATION_TOL)
+    assert status == "infeasible"
+    assert res.worst["kind"] in ("torque", "acceleration", "velocity")
+    assert res.worst["violation"] > 0 and 0 <= res.worst["s"] <= 1
+    nan_z = np.full(nlp.nz, np.nan)
+    res, status = ts._finish(nlp, grid, nan_z, 0.0, "test", "0", tc.VIOLATION_TOL)
+    assert status == "infeasible"
+
+
+def test_pointwise_feasible_but_too_small_limits_via_solver(cylinder, gen, ref):
+    """Limits just above gravity: pointwise feasible, solvable; status from the residual."""
+    _, _, grid = cylinder
+    g2 = dataclasses.replace(grid, tau_max=0.92 * grid.tau_max, tau_min=0.92 * grid.tau_min)
+    if tc.pointwise_infeasibility(g2) is not None:
+        pytest.skip("0.92 τ already pointwise infeasible on this path")
+    (rg, sg), (rr, sr) = gen.solve(g2), ref.solve(g2)
+    assert sg == sr
+    if sg == "optimal":
+        assert rg.T == pytest.approx(rr.T, rel=1e-6)
+
+
+def test_grid_shape_errors(gen, cylinder):
+    _, _, grid = cylinder
+    with pytest.raises(InputShapeError, match="K=1000"):
+        gen.solve(dataclasses.replace(grid, s=np.linspace(0, 1, 501), Gamma1=grid.Gamma1[:500],
+                                      Gamma2=grid.Gamma2[:500], G=grid.G[:500], dq=grid.dq[:500],
+                                      ddq=grid.ddq[:500], b_max_nodes=grid.b_max_nodes[:501]))
+    with pytest.raises(InputShapeError, match="Gamma2"):
+        gen.solve(dataclasses.replace(grid, Gamma2=grid.Gamma2[:, :6]))
+    with pytest.raises(InputShapeError, match="missing field"):
+        gen.solve({"s": grid.s})
+    bad = grid.G.copy()
+    bad[3, 2] = np.nan
+    with pytest.raises(InputShapeError, match="non-finite"):
+        gen.solve(dataclasses.replace(grid, G=bad))
+
+
+def test_missing_and_stale_generated_sources(tmp_path):
+    name = tc.artifact_name(K)
+    with pytest.raises(CodegenError, match="missing.*opvc codegen"):
+        ts.GeneratedToppSolver(K, source_dir=tmp_path)
+    src = ts.generated_dir()
+    for fn in (f"{name}.c", f"{name}.h"):
+        shutil.copy(src / fn, tmp_path / fn)
+    c = (tmp_path / f"{name}.c").read_text()
+    h = tc.topp_formulation_hash(K)
+    (tmp_path / f"{name}.c").write_text(c.replace(h, "0" * 64, 1))
+    with pytest.raises(CodegenError, match="stale.*opvc codegen"):
+        ts.GeneratedToppSolver(K, source_dir=tmp_path)
+
+
+def test_generated_files_up_to_date_and_deterministic():
+    files = tc.generate_topp_artifact(K)
+    assert files == tc.generate_topp_artifact(K)
+    d = ts.generated_dir()
+    for fn, text in files.items():
+        assert (d / fn).read_text() == text, f"{fn} is stale: run `opvc codegen`"
+        assert "/work/" not in text and "/tmp/" not in text and "/root/" not in text
+    h = files[f"{tc.artifact_name(K)}.h"]
+    assert tc.topp_formulation_hash(K) in h and "_solve(" in h
+
+
+def test_solve_profile_returns_topp_profile(cylinder, gen, cyl_solutions):
+    robot, jp, _ = cylinder
+    (rg, _), _ = cyl_solutions
+    prof = ts.solve_profile(robot, jp, K, solver=gen)
+    assert isinstance(prof, topp.ToppProfile)
+    assert prof.T == pytest.approx(rg.T, rel=1e-12) and prof.status == "optimal"
+    assert prof.t(prof.s[-1]) == pytest.approx(prof.T, rel=1e-12)
+    weak = RobotModel(model=robot.model.copy(), limits=Limits(tau_max=0.05 * robot.limits.tau_max))
+    with pytest.raises(ToppInfeasibleError, match="joint"):
+        ts.solve_profile(weak, jp, K, solver=gen)
+
+
+def test_bench_topp_keys():
+    out = ts.bench_topp(K, repeats=1)
+    for key in ("generated_s", "reference_s", "toppra_s", "T_generated", "T_reference", "T_toppra"):
+        assert key in out and np.isfinite(out[key])
+    assert out["T_generated"] == pytest.approx(out["T_reference"], rel=1e-6)
+    assert out["T_generated"] == pytest.approx(out["T_toppra"], rel=1e-3)
