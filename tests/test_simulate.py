@@ -188,3 +188,14 @@ def test_opvc_horizon_tables_match_profile(offline):
         assert np.allclose(a, prof.scalable_torque(sk), rtol=1e-9, atol=1e-9)
         assert np.allclose(c, prof.gravity(sk) + prof.mass_matrix(sk) @ dv, rtol=1e-9, atol=1e-9)
         assert np.array_equal(w, np.asarray(offline.weighting(sk, 50.0, 1.5e3)))
+
+
+def test_creeping_end_finishes(offline, plant):
+    """Regression: with a lower w_h, γ still rises in the final braking region and ṡ² approaches
+    γ²ṡ_r² from below; without the terminal guard the reference came to rest 1e-5 before s = 1
+    and stalled there."""
+    r = simulate(offline, "opvc", {"w_h": 500.0}, plant=plant)
+    assert r.status == "finished", r.message
+    assert r.s[-1] == 1.0 and r.bound_inversions == 0
+    # the braking into s = 1 stays smooth: no acceleration jump in the last samples
+    assert np.all(np.abs(np.diff(r.sdd[-50:-1])) < 1.0)
