@@ -169,8 +169,8 @@ def _row_interval(A, C, lb, ub, libm=False):
 
 def _zero_rows_ok(A, C, lb, ub, libm=False):
     """1 iff every row with A == 0 satisfies lb <= C <= ub."""
-    d = ca.fmax(lb - C, C - ub) if libm else ca.if_else(lb - C > C - ub, lb - C, C - ub)
-    return _redmax(ca.if_else(A == 0, d, 0), 0, libm) <= 0
+    bad = ca.if_else(A == 0, (lb - C > 0) + (C - ub > 0), 0)  # 0/1/2 per row: exact count
+    return ca.sum1(bad) == 0
 
 
 def _valid(F: OpvcQpFormulation):
