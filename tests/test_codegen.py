@@ -199,6 +199,15 @@ def test_generated_has_no_malloc_or_mutable_static():
                 assert s.startswith("static const"), s
 
 
+def test_work_sizes_match_readme_claims():
+    """README promises about 5 KB (N = 5) / 9 KB (N = 10) of stack for the convenience entry point, no iw."""
+    for N, limit in ((5, 5e3), (10, 9e3)):
+        h = (GEN / f"opvc_qp_N{N}.h").read_text()
+        sz = {k: int(re.search(rf"#define opvc_qp_N{N}_SZ_{k} (\d+)", h).group(1)) for k in ("ARG", "RES", "IW", "W")}
+        assert sz["IW"] == 0
+        assert 8 * (sz["W"] + sz["ARG"] + sz["RES"]) <= limit, sz
+
+
 def test_register_artifact_is_generic(tmp_path):
     art = codegen.Artifact("dummy_test", produce=lambda: {"dummy.txt": "hello\n"},
                            formulation_hash=lambda: codegen.sha256_text("dummy"))
