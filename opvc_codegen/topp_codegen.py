@@ -1,4 +1,4 @@
-"""Generated C solver for the convex TOPP (23)-(27), Δv = 0: a mapped, stage-wise CasADi NLP.
+"""Generated C solver for the convex TOPP (23)-(27), Δv = 0: a vectorised, stage-wise CasADi NLP.
 
 The problem is the one of :mod:`opvc_codegen.topp` (Verscheure et al.): b_k = ṡ² at the K+1 nodes
 with b_0 = b_K = 0, constant s̈ = a_k = (b_{k+1} − b_k)/(2Δs_k) per interval (eq. 25), torque (26)
@@ -7,14 +7,16 @@ velocity bound b_k ≤ bmax_k at the interior nodes, objective Σ 2Δs_k/(√b_k
 
 For code generation it is written differently (same feasible set, same optimum):
 
-* one CasADi Function per interval (SX, 14 constraint rows + the time of the interval), called
-  through ``Function.map`` on the MX level, so the generated C holds one interval kernel and a
-  loop instead of K unrolled copies (a few MB of C that compiles in seconds);
+* vectorised on the MX level: every operation acts on whole (2n × K) / (1 × K) matrices of grid
+  data and variables (one MX node each), so the generated C holds loops over the grid instead of
+  K unrolled copies (~2 MB of C that compiles in seconds; about 3x faster to evaluate and to
+  differentiate than a ``Function.map`` over a per-interval SX function);
 * stage-wise for fatrop: stage j = 0..K-2 is node k = j+1 with state x_j = b_k and control
   u_j = b_{k+1} (a copy, the gap-closing constraint is x_{j+1} − u_j = 0); the interval between
   node k and k+1 is a function of (x_j, u_j) only, so the Lagrangian Hessian is block diagonal.
   Stage 0 also holds interval 0 (b_0 = 0 substituted), the last stage interval K-1 (b_K = 0
-  substituted), so the only square roots are of variables kept positive by their bound b ≥ 0;
+  substituted), so only square roots of variables appear; below tiny floors √ and 1/· are
+  continued by their tangents (fatrop's iterates may leave b ≥ 0: no NaN, still convex);
 * every limit is a PARAMETER and enters the constraints normalised, (τ − mid)/half ∈ [−1, 1],
   q̈ likewise, b_k/bmax_k ≤ 1: the bounds lbg/ubg are constants, and one generated solver serves
   every path (and every set of limits) with the same K.
@@ -46,7 +48,7 @@ N_JOINTS = 7
 MIN_INTERVALS = 10
 DEFAULT_K = 1000
 B_CAP = 1.0e6  # cap on the velocity bound of b where f' = 0 (as topp.py)
-GENERATOR_VERSION = "topp_codegen/1"
+GENERATOR_VERSION = "topp_codegen/2"
 
 FATROP_OPTIONS: dict[str, Any] = {"print_level": 0, "tol": 1e-10, "max_iter": 200}
 IPOPT_OPTIONS: dict[str, Any] = {
@@ -217,37 +219,8 @@ def _safe_inv(d):
     return ca.if_else(d >= e, 1 / ca.fmax(d, e), (2 * e - d) / (e * e))
 
 
-def interval_functions(n: int = N_JOINTS) -> tuple[ca.Function, ca.Function, ca.Function]:
-    """(interval, first, last): rows of one interval and its time, as SX Functions.
-
-    ``interval(b_lo, b_hi, p_k, p_glob) -> (g (2n,), dt)``; ``first`` has b_lo = 0 substituted,
-    ``last`` b_hi = 0. g = [(τ − mid_τ)/half_τ, (q̈ − mid_q̈)/half_q̈] ∈ [−1, 1]^{2n}.
-    """
-    blo = ca.SX.sym("b_lo")
-    bhi = ca.SX.sym("b_hi")
-    pk = ca.SX.sym("p_k", stage_param_count(n))
-    gp = ca.SX.sym("p_glob", global_param_count(n))
-    ds = pk[0]
-    G1, G2, G, fp, fpp = (pk[1 + i * n:1 + (i + 1) * n] for i in range(5))
-    tmax, tmin, amax, amin = (gp[i * n:(i + 1) * n] for i in range(4))
-    a = (bhi - blo) / (2 * ds)  # (ṡ²)' = 2 s̈, eq. (25)
-    bm = 0.5 * (blo + bhi)
-    tau = G1 * a + G2 * bm + G  # eq. (24) with Δv = 0
-    qdd = fp * a + fpp * bm
-    g = ca.vertcat((tau - 0.5 * (tmax + tmin)) / (0.5 * (tmax - tmin)),
-                   (qdd - 0.5 * (amax + amin)) / (0.5 * (amax - amin)))
-    dt = 2 * ds * _safe_inv(_safe_sqrt(blo) + _safe_sqrt(bhi))  # time of the linear-in-s b
-    full = ca.Function("topp_interval", [blo, bhi, pk, gp], [g, dt])
-    zero = ca.SX(0)
-    first = ca.Function("topp_interval_first", [bhi, pk, gp],
-                        ca.substitute([g, dt], [blo], [zero]))
-    last = ca.Function("topp_interval_last", [blo, pk, gp],
-                       ca.substitute([g, dt], [bhi], [zero]))
-    return full, first, last
-
-
 @dataclass
-class MappedToppNLP:
+class StagewiseToppNLP:
     """The stage-wise NLP  min f(z; p) s.t. lbg <= g(z; p) <= ubg, lbx <= z <= ubx (MX)."""
 
     K: int
@@ -297,28 +270,42 @@ class MappedToppNLP:
 
 
 @lru_cache(maxsize=4)
-def mapped_topp_nlp(K: int = DEFAULT_K, n: int = N_JOINTS) -> MappedToppNLP:
+def stagewise_topp_nlp(K: int = DEFAULT_K, n: int = N_JOINTS) -> StagewiseToppNLP:
     """Build the stage-wise NLP for K intervals and n joints (see the module docstring)."""
     K = check_K(K)
     nsp, ngp, nr = stage_param_count(n), global_param_count(n), 2 * n
-    full, first, last = interval_functions(n)
     nst = K - 1  # stages: nodes 1..K-1
     z = ca.MX.sym("z", 2 * K - 3)
     p = ca.MX.sym("p", nsp * K + ngp)
-    P = ca.reshape(p[: nsp * K], nsp, K)
+    P = ca.reshape(p[: nsp * K], nsp, K)  # column k = interval k
     gp = p[nsp * K:]
     ZU = ca.reshape(z[: 2 * (nst - 1)], 2, nst - 1)
     X = ca.horzcat(ZU[0, :], z[2 * (nst - 1)])  # b_1 .. b_{K-1}
     U = ZU[1, :]  # copies of b_2 .. b_{K-1}
-    g_first, dt_first = first(X[0, 0], P[:, 0], gp)
-    g_mid, dt_mid = full.map(nst - 1, "serial")(X[0, : nst - 1], U, P[:, 1:K - 1], gp)
-    g_last, dt_last = last(X[0, nst - 1], P[:, K - 1], gp)
-    vel = X / P[nsp - 1, 0:nst]  # b_k / bmax_k, node k = j+1 (bmax_{k} sits in stage k-1)
+    ds = P[0, :]
+    G1, G2, G, fp, fpp = (P[1 + i * n:1 + (i + 1) * n, :] for i in range(5))
+    tmax, tmin, amax, amin = (gp[i * n:(i + 1) * n] for i in range(4))
+    mid_t, half_t = ca.repmat(0.5 * (tmax + tmin), 1, K), ca.repmat(0.5 * (tmax - tmin), 1, K)
+    mid_a, half_a = ca.repmat(0.5 * (amax + amin), 1, K), ca.repmat(0.5 * (amax - amin), 1, K)
+    DS2 = ca.repmat(2 * ds, n, 1)
+    # interval k: a = (b_hi − b_lo)/(2Δs) (eq. 25), b̄ = (b_lo + b_hi)/2, τ = Γ1 a + Γ2 b̄ + G
+    # (eq. 24), q̈ = f′ a + f″ b̄; rows normalised: g = C_lo b_lo + C_hi b_hi + C_0 ∈ [−1, 1]
+    C_lo = ca.vertcat((0.5 * G2 - G1 / DS2) / half_t, (0.5 * fpp - fp / DS2) / half_a)
+    C_hi = ca.vertcat((0.5 * G2 + G1 / DS2) / half_t, (0.5 * fpp + fp / DS2) / half_a)
+    C_0 = ca.vertcat((G - mid_t) / half_t, -mid_a / half_a)
+    zero = ca.MX(1, 1)
+    B_lo = ca.horzcat(zero, X)  # b_0 = 0, then x_j      (interval k = j+1 starts at node j+1)
+    B_hi = ca.horzcat(X[0, 0], U, zero)  # b_1, u_j (= b_{j+2}), b_K = 0
+    GI = C_lo * ca.repmat(B_lo, nr, 1) + C_hi * ca.repmat(B_hi, nr, 1) + C_0  # (2n, K)
+    vel = X / P[nsp - 1, 0:nst]  # b_k / bmax_k, node k = j+1 (bmax_k sits in column k-1)
     gap = X[0, 1:] - U  # x_{j+1} − u_j = 0
-    cols = ca.vertcat(gap, g_mid, vel[0, : nst - 1])  # stage j: gap_j, interval j+1, velocity
-    g0 = ca.vertcat(cols[0, 0], g_first, cols[1:, 0])  # stage 0 also holds interval 0
-    g = ca.vertcat(g0, ca.vec(cols[:, 1:]), g_last, vel[0, nst - 1])
-    f = dt_first + ca.sum2(dt_mid) + dt_last
+    cols = ca.vertcat(gap, GI[:, 1:K - 1], vel[0, : nst - 1])  # stage j: gap, interval j+1, vel
+    g0 = ca.vertcat(cols[0, 0], GI[:, 0], cols[1:, 0])  # stage 0 also holds interval 0
+    g = ca.vertcat(g0, ca.vec(cols[:, 1:]), GI[:, K - 1], vel[0, nst - 1])
+    # T = Σ 2Δs/(√b_k + √b_{k+1}); b_0 = b_K = 0 drop out of the first and last terms exactly
+    dt_mid = 2 * ds[0, 1:K - 1] * _safe_inv(_safe_sqrt(X[0, : nst - 1]) + _safe_sqrt(U))
+    f = (2 * ds[0, 0] * _safe_inv(_safe_sqrt(X[0, 0])) + ca.sum2(dt_mid)
+         + 2 * ds[0, K - 1] * _safe_inv(_safe_sqrt(X[0, nst - 1])))
 
     # bounds and labels, in the same row order
     kinds_iv = np.repeat(np.array(INTERVAL_KINDS, dtype=object), n)
@@ -349,7 +336,7 @@ def mapped_topp_nlp(K: int = DEFAULT_K, n: int = N_JOINTS) -> MappedToppNLP:
         "nu": [1] * (nst - 1) + [0],
         "ng": [2 * nr + 1] + [nr + 1] * (nst - 1),
     }
-    return MappedToppNLP(
+    return StagewiseToppNLP(
         K=K, n=n, z=z, p=p, f=f, g=g, lbg=lbg, ubg=ubg,
         lbx=np.zeros(2 * K - 3), ubx=np.full(2 * K - 3, np.inf), structure=structure,
         row_kind=np.concatenate(kind), row_joint=np.concatenate(joint).astype(int),
@@ -358,7 +345,7 @@ def mapped_topp_nlp(K: int = DEFAULT_K, n: int = N_JOINTS) -> MappedToppNLP:
 
 def solver_options(K: int, plugin: str = "fatrop", n: int = N_JOINTS) -> dict[str, Any]:
     if plugin == "fatrop":
-        nlp = mapped_topp_nlp(K, n)
+        nlp = stagewise_topp_nlp(K, n)
         return {"structure_detection": "manual", **nlp.structure,
                 "fatrop": dict(FATROP_OPTIONS), "print_time": False}
     if plugin == "ipopt":
@@ -369,7 +356,7 @@ def solver_options(K: int, plugin: str = "fatrop", n: int = N_JOINTS) -> dict[st
 @lru_cache(maxsize=4)
 def make_nlpsol(K: int = DEFAULT_K, plugin: str = "fatrop", n: int = N_JOINTS) -> ca.Function:
     """The CasADi nlpsol of the mapped NLP (the in-process reference and the code generator)."""
-    nlp = mapped_topp_nlp(K, n)
+    nlp = stagewise_topp_nlp(K, n)
     return ca.nlpsol(f"opvc_topp_solver_K{K}", plugin, nlp.as_dict(),
                      solver_options(K, plugin, n))
 
@@ -501,7 +488,7 @@ def traversal_time(s, b) -> float:
 
 def _formulation_text(K: int, n: int, plugin: str) -> str:
     """A canonical text of the formulation: the NLP's expression graph, bounds, structure, options."""
-    nlp = mapped_topp_nlp(K, n)
+    nlp = stagewise_topp_nlp(K, n)
     fun = ca.Function("nlp", [nlp.z, nlp.p], [nlp.f, nlp.g], ["z", "p"], ["f", "g"])
     h = hashlib.sha256()
     h.update(GENERATOR_VERSION.encode())
@@ -521,7 +508,7 @@ def topp_formulation_hash(K: int = DEFAULT_K, n: int = N_JOINTS, plugin: str = "
 
 _WRAPPER_C = r"""
 /* ---- opvc wrapper (generated by opvc_codegen.topp_codegen) ---------------------------------
- * The NLP of opvc_codegen.topp_codegen.mapped_topp_nlp(K=@K@): bounds are constants of the
+ * The NLP of opvc_codegen.topp_codegen.stagewise_topp_nlp(K=@K@): bounds are constants of the
  * formulation and are filled here; every grid datum and limit is in the parameter vector p.
  */
 #include <stdlib.h>
@@ -629,7 +616,7 @@ def generate_topp_artifact(K: int = DEFAULT_K, n: int = N_JOINTS, plugin: str = 
     """filename → text of the generated TOPP solver (byte-identical on regeneration)."""
     K = check_K(K)
     name = artifact_name(K)
-    nlp = mapped_topp_nlp(K, n)
+    nlp = stagewise_topp_nlp(K, n)
     solver = make_nlpsol(K, plugin, n)
     hsh = topp_formulation_hash(K, n, plugin)
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})

@@ -34,7 +34,7 @@ from opvc_codegen import topp_codegen as tc
 from opvc_codegen.errors import CodegenError, OpvcError, ToppInfeasibleError
 
 REGENERATE = "opvc codegen"
-CFLAGS = ("-O1", "-fPIC", "-shared", "-std=c99")  # -O1: ~2x faster to compile than -O2, same speed
+CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")  # no -ffast-math (IEEE inf in the bounds)
 
 
 @dataclass
@@ -63,7 +63,7 @@ class ToppSolveResult:
         return msg
 
 
-def _finish(nlp: tc.MappedToppNLP, grid: tc.ToppGridData, z: np.ndarray, dt: float, solver: str,
+def _finish(nlp: tc.StagewiseToppNLP, grid: tc.ToppGridData, z: np.ndarray, dt: float, solver: str,
             solver_status: str, tol: float) -> tuple[ToppSolveResult, str]:
     b = nlp.unpack(z)
     res = tc.residuals(grid, b)
@@ -78,7 +78,7 @@ def _finish(nlp: tc.MappedToppNLP, grid: tc.ToppGridData, z: np.ndarray, dt: flo
     return r, status
 
 
-def _precheck(nlp: tc.MappedToppNLP, grid: tc.ToppGridData, solver: str):
+def _precheck(nlp: tc.StagewiseToppNLP, grid: tc.ToppGridData, solver: str):
     """(result, "infeasible") without running the solver when some midpoint is infeasible."""
     t0 = time.perf_counter()
     worst = tc.pointwise_infeasibility(grid)
@@ -110,7 +110,7 @@ class ReferenceToppSolver:
         self.K = tc.check_K(K)
         self.plugin = plugin
         self.tol = tol
-        self.nlp = tc.mapped_topp_nlp(self.K)
+        self.nlp = tc.stagewise_topp_nlp(self.K)
         self._solver = tc.make_nlpsol(self.K, plugin)
 
     def solve(self, grid_data, z0: np.ndarray | None = None) -> tuple[ToppSolveResult, str]:
@@ -250,7 +250,7 @@ class GeneratedToppSolver:
         self.K = tc.check_K(K)
         self.tol = tol
         self.name = tc.artifact_name(self.K)
-        self.nlp = tc.mapped_topp_nlp(self.K)
+        self.nlp = tc.stagewise_topp_nlp(self.K)
         self.library_path, self.compile_time_s = build_topp_library(self.K, source_dir)
         lib = ctypes.CDLL(str(self.library_path))
         fh = getattr(lib, f"{self.name}_formulation_hash")

@@ -115,7 +115,7 @@ def test_residual_check_flags_infeasible_solution(cylinder, cyl_solutions):
     """The generated code returns 0 for any outcome: the status comes from the residual."""
     _, _, grid = cylinder
     (rg, _), _ = cyl_solutions
-    nlp = tc.mapped_topp_nlp(K)
+    nlp = tc.stagewise_topp_nlp(K)
     res, status = ts._finish(nlp, grid, nlp.pack(1.3 * rg.b), 0.0, "test", "0", tc.VIOLATION_TOL)
     assert status == "infeasible"
     assert res.worst["kind"] in ("torque", "acceleration", "velocity")
