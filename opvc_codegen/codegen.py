@@ -315,6 +315,9 @@ def check(out_dir: str | os.PathLike | None = None, deep: bool = True) -> list[s
     return problems
 
 
+check_generated = check  # alias: main_codegen's parameter ``check`` shadows the function
+
+
 def read_manifest(out_dir: str | os.PathLike | None = None) -> dict:
     out = Path(out_dir) if out_dir is not None else default_out_dir()
     return json.loads((out / MANIFEST).read_text())
@@ -324,7 +327,7 @@ def main_codegen(check: bool = False, out_dir: str | os.PathLike | None = None) 
     """Entry point of ``opvc codegen [--check]``: returns the process exit status (0 ok, 1 stale)."""
     out = Path(out_dir) if out_dir is not None else default_out_dir()
     if check:
-        problems = globals()["check"](out)
+        problems = check_generated(out)
         if problems:
             print(f"generated code in {out} is out of date:", file=sys.stderr)
             for p in problems:
