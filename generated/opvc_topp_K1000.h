@@ -8,6 +8,21 @@
  * and libblasfeo). Parameters p: stage k = 0..K-1 holds [Δs_k, Γ1(n), Γ2(n), G(n), f'(n),
  * f''(n) at the midpoint, bmax_{k+1}] (bmax_K unused), then τmax, τmin, q̈max, q̈min (n each).
  * The solver returns 0 even when the problem is infeasible: check the residual yourself.
+ *
+ * Solution: b_0 = b_K = 0, b_k = z[2(k-1)] (k = 1..K-1), a_k = (b_{k+1} - b_k)/(2 Δs_k),
+ * T = f = sum_k 2 Δs_k/(sqrt(b_k) + sqrt(b_{k+1})). Constraint rows g are normalised:
+ * torque and joint acceleration (τ - mid)/half in [-1, 1], velocity b_k/bmax_k <= 1.
+ * Start z0 anywhere with b > 0 (e.g. a quarter of the velocity cap, ramped to the ends).
+ * Memory: each call mallocs and frees its work arrays; offline use (not for a 1 kHz loop).
+ *
+ * Build (the casadi wheel directory D = python -c "import casadi,os;print(os.path.dirname(casadi.__file__))"):
+ *   cc -O2 -fPIC -shared -std=c99 -I$D/include opvc_topp_K1000.c -o libopvc_topp_K1000.so \
+ *      -L$D -lfatrop -lblasfeo -Wl,-rpath,$D -lm
+ * From Python: opvc_runtime.topp_solver.GeneratedToppSolver(K=1000) builds, caches and calls it.
+ *
+ *   double p[OPVC_TOPP_K1000_NP], z0[OPVC_TOPP_K1000_NZ], z[OPVC_TOPP_K1000_NZ], T;
+ *   ... fill p and z0 ...
+ *   opvc_topp_K1000_solve(p, z0, z, &T, NULL);
  */
 #ifndef OPVC_TOPP_K1000_H
 #define OPVC_TOPP_K1000_H

@@ -61,11 +61,19 @@ def test_generated_matches_reference_on_cylinder(cylinder, cyl_solutions):
     np.testing.assert_allclose(np.diff(rg.b), 2 * rg.a * grid.ds, atol=1e-12)
     assert rg.max_violation <= tc.VIOLATION_TOL
     assert rg.solve_time_s > 0 and np.isfinite(rg.T)
-    # the torque limits bind somewhere (the torque rows are exercised)
-    res = tc.residuals(grid, rg.b)
-    assert res["by_kind"]["torque"] < 1e-6
-    tau = (grid.Gamma1 * rg.a[:, None] + grid.Gamma2 * (0.5 * (rg.b[:-1] + rg.b[1:]))[:, None] + grid.G)
-    assert np.max(np.abs(tau) / grid.tau_max) > 1 - 1e-5
+    # time-optimal: some limit binds (the profile is on the boundary of the feasible set)
+    assert max(_load(grid, rg.b).values()) > 1 - 1e-5
+
+
+def _load(grid, b):
+    """Largest |constraint|/limit per kind (1 = on a limit)."""
+    a = np.diff(b) / (2 * grid.ds)
+    bm = 0.5 * (b[:-1] + b[1:])
+    tau = grid.Gamma1 * a[:, None] + grid.Gamma2 * bm[:, None] + grid.G
+    qdd = grid.dq * a[:, None] + grid.ddq * bm[:, None]
+    return {"torque": float(np.max(np.maximum(tau / grid.tau_max, tau / grid.tau_min))),
+            "acceleration": float(np.max(np.maximum(qdd / grid.ddq_max, qdd / grid.ddq_min))),
+            "velocity": float(np.max(b[1:-1] / grid.b_max_nodes[1:-1]))}
 
 
 def test_same_optimum_as_topp_py_and_ipopt(cylinder, cyl_solutions):
@@ -96,6 +104,7 @@ def test_one_generated_solver_serves_other_paths_and_limits(gen, ref):
     assert sg == sr == "optimal"
     assert rg.T == pytest.approx(rr.T, rel=1e-6)
     assert rg.T == pytest.approx(topp.solve_topp(robot, jp, K=K).T, rel=1e-6)
+    assert _load(grid, rg.b)["torque"] > 1 - 1e-5  # the torque rows (26) bind here
 
 
 def test_infeasible_torque_limits_name_joint_and_s(cylinder, gen, ref):
@@ -196,3 +205,40 @@ def test_bench_topp_keys():
         assert key in out and np.isfinite(out[key])
     assert out["T_generated"] == pytest.approx(out["T_reference"], rel=1e-6)
     assert out["T_generated"] == pytest.approx(out["T_toppra"], rel=1e-3)
+
+
+def test_header_matches_library(gen, tmp_path):
+    """A C program that includes the generated header links against the built library."""
+    import subprocess
+
+    name = tc.artifact_name(K)
+    cflags, ldflags = tc.link_flags()
+    prog = tmp_path / "main.c"
+    prog.write_text(f"""#include <stdio.h>
+#include <string.h>
+#include "{name}.h"
+int main(void) {{
+  long long k, n, nz, np_, ng;
+  {name}_sizes(&k, &n, &nz, &np_, &ng);
+  if (k != {name.upper()}_K || nz != {name.upper()}_NZ || np_ != {name.upper()}_NP) return 1;
+  if (strcmp({name}_formulation_hash(), {name.upper()}_HASH) != 0) return 2;
+  printf("%lld %lld %lld\\n", k, nz, ng);
+  return 0;
+}}
+""")
+    lib = gen.library_path
+    exe = tmp_path / "main"
+    cmd = ["cc", "-std=c99", f"-I{ts.generated_dir()}", *cflags, str(prog), "-o", str(exe),
+           f"-L{lib.parent}", f"-l:{lib.name}", f"-Wl,-rpath,{lib.parent}", *ldflags]
+    subprocess.run(cmd, check=True, capture_output=True)
+    out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout.split()
+    nlp = tc.stagewise_topp_nlp(K)
+    assert out == [str(K), str(nlp.nz), str(nlp.ng)]
+
+
+def test_missing_compiler_says_how_to_install(monkeypatch, tmp_path):
+    monkeypatch.setenv("OPVC_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("PATH", str(tmp_path))
+    monkeypatch.delenv("CC", raising=False)
+    with pytest.raises(CodegenError, match="no C compiler.*install"):
+        ts.GeneratedToppSolver(K)
