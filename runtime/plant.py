@@ -32,8 +32,12 @@ Non-finite inputs or states raise :class:`~opvc_codegen.errors.InputShapeError` 
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import re
+import sys
+import tempfile
 
 import dartpy as dart
 import numpy as np
@@ -88,6 +92,28 @@ def _plant_urdf_text() -> str:
     return text
 
 
+@contextlib.contextmanager
+def _dart_load_messages():
+    """Drop DART's warnings about the URDF's two massless frames (panda_link8, panda_hand_tcp),
+    which DART prints to the C stderr on every load; anything else is passed through."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            for line in tmp.read().decode(errors="replace").splitlines(keepends=True):
+                if "negative or zero mass [0]" in line and (
+                        "[panda_link8]" in line or f"[{TIP_FRAME}]" in line):
+                    continue
+                sys.stderr.write(line)
+            sys.stderr.flush()
+
+
 def _load_skeleton() -> dart.dynamics.Skeleton:
     loader = dart.utils.DartLoader()
     # package://example-robot-data/... URIs; no mesh is loaded (geometry is stripped), but keep
@@ -97,7 +123,8 @@ def _load_skeleton() -> dart.dynamics.Skeleton:
     options.mDefaultRootJointType = dart.utils.DartLoader.RootJointType.FIXED
     loader.setOptions(options)
     path = urdf_path()
-    skel = loader.parseSkeletonString(_plant_urdf_text(), dart.common.Uri.createFromPath(str(path)))
+    with _dart_load_messages():
+        skel = loader.parseSkeletonString(_plant_urdf_text(), dart.common.Uri.createFromPath(str(path)))
     if skel is None:
         raise SimulationError(f"DART could not parse the Panda URDF {path}")
     return skel
@@ -162,6 +189,8 @@ class PandaPlant:
             for i in range(skel.getNumBodyNodes()):
                 body = skel.getBodyNode(i)
                 inertia = body.getInertia()
+                if inertia.getMass() == 0.0:  # massless frames (link8, tcp): nothing to scale
+                    continue
                 body.setInertia(
                     dart.dynamics.Inertia(
                         self.mass_scale * inertia.getMass(),
@@ -193,7 +222,8 @@ class PandaPlant:
         self._world = world
 
         # Separate copy for inverse_dynamics(), so queries never disturb the simulated state.
-        self._id_skel = skel.clone()
+        with _dart_load_messages():
+            self._id_skel = skel.clone()
         self._id_skel.setGravity(GRAVITY)
 
         self._tau = np.zeros(N_JOINTS)          # clipped torque of the last step
