@@ -102,7 +102,8 @@ class OfflineData:
         profile leaves rest on a torque limit, which is neither a critical nor a tangency point
         (eq. 33 weights those), and with ṡ ≈ 0 there is no risk of a bound inversion. Measured on
         the cylinder (masses ×1.1, paper parameters): weighting it keeps γ̂_opt from recovering after
-        the start-up transient and costs Δp_true 3.6 % instead of 1.9 % (no inversions either way);
+        the start-up transient (the true robot is gravity-limited there) and costs Δp_true 3.9 %
+        instead of 2.2 % (3.6 % vs 1.9 % with an earlier joint path; no inversions either way);
         the other regions, including the final braking one, are needed (without the last one PVC-like
         inversions reappear at s > 0.98).
         """
