@@ -355,7 +355,7 @@ def solver_options(K: int, plugin: str = "fatrop", n: int = N_JOINTS) -> dict[st
 
 @lru_cache(maxsize=4)
 def make_nlpsol(K: int = DEFAULT_K, plugin: str = "fatrop", n: int = N_JOINTS) -> ca.Function:
-    """The CasADi nlpsol of the mapped NLP (the in-process reference and the code generator)."""
+    """The CasADi nlpsol of the stage-wise NLP (the in-process reference and the code generator)."""
     nlp = stagewise_topp_nlp(K, n)
     return ca.nlpsol(f"opvc_topp_solver_K{K}", plugin, nlp.as_dict(),
                      solver_options(K, plugin, n))
@@ -497,6 +497,7 @@ def _formulation_text(K: int, n: int, plugin: str) -> str:
     h.update(fun.serialize().encode())
     h.update(nlp.lbg.tobytes())
     h.update(nlp.ubg.tobytes())
+    h.update((_WRAPPER_C + _HEADER_H).encode())  # the hand-written parts of the emitted files
     return h.hexdigest()
 
 
