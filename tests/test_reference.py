@@ -269,3 +269,19 @@ def test_generators_step_interface(robot):
         assert x == pytest.approx(ref.saturate(gen.u, gen.lo, gen.hi))
         if gen.inverted:
             assert gen.inversions[-1] == (0.123, s)
+
+
+def test_opvc_needs_weighting_and_uses_generated_solver(robot):
+    from opvc_runtime.qp_solver import OpvcSolver
+
+    jp, prof = _joint_path(), _profile()
+    with pytest.raises(ScenarioError, match="weighting"):
+        ref.make_generator("opvc", robot, jp, prof)
+    gen = ref.make_generator("opvc", robot, jp, prof, critical_regions=[(0.3, 0.4)])
+    assert type(gen.solver) is OpvcSolver and gen.solver.N == 5
+    w = gen.weighting(gen.horizon(0.28))
+    assert list(w) == [50.0, 50.0, 1500.0, 1500.0, 1500.0]
+    assert list(gen.horizon(0.99)) == pytest.approx([0.99, 1.0, 1.0, 1.0, 1.0])
+    # N = 10 uses the N = 10 library
+    gen10 = ref.make_generator("opvc", robot, jp, prof, {"N": 10}, critical_regions=[])
+    assert gen10.solver.N == 10 and gen10.horizon(0.0).size == 10
