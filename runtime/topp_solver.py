@@ -120,6 +120,8 @@ class ReferenceToppSolver:
             return pre
         p = tc.pack_grid(g)
         z0 = self.nlp.pack(tc.initial_guess(g)) if z0 is None else np.asarray(z0, float)
+        if z0.shape != (self.nlp.nz,):
+            raise tc.InputShapeError(f"z0 must have shape ({self.nlp.nz},), got {z0.shape}")
         t0 = time.perf_counter()
         sol = self._solver(x0=z0, p=p, lbx=self.nlp.lbx, ubx=self.nlp.ubx,
                            lbg=self.nlp.lbg, ubg=self.nlp.ubg)
