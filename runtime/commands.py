@@ -77,8 +77,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from .figures import plot_run
     from .simulate import simulate
 
+    from opvc_codegen.scenario import load_scenario
+
+    from .reference import validate_params
+
+    params = method_params(load_scenario(args.scenario), args.method, _overrides(args))
+    validate_params(args.method, params)  # fail fast, before the offline pipeline runs
     off, data = _offline(args.scenario)
-    params = method_params(off.scenario, args.method, _overrides(args))
     kw = {}
     if args.mass_scale is not None:
         kw["mass_scale"] = args.mass_scale

@@ -1,0 +1,122 @@
+"""`opvc reproduce cylinder`: the acceptance relations of the paper's Table II / Fig. 3, and the
+online commands' bad-input handling."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from opvc_runtime.cli import main
+from opvc_runtime.commands import ROWS, reproduce
+
+KEYS = ("label", "method", "params", "status", "rmse_mm", "emax_mm", "T", "dp_nom", "dp_true",
+        "gamma_mean", "bound_inversions", "saturated_steps", "wall_time_s")
+
+
+@pytest.fixture(scope="module")
+def cylinder(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    res = reproduce("cylinder", out, progress=False, figures=True)
+    return out, res
+
+
+def row(res, label):
+    return next(r for r in res["rows"] if r["label"] == label)
+
+
+def test_outputs_written(cylinder):
+    out, res = cylinder
+    rows = json.loads((out / "results.json").read_text())
+    assert [r["label"] for r in rows] == list(ROWS)
+    for r in rows:
+        for k in KEYS:
+            assert k in r, (r["label"], k)
+    table = (out / "table.md").read_text()
+    for name in ("Nominal", "True", "PVC", "OPVC", "(1.22)", "(6.23)"):
+        assert name in table
+    for png in ["fig2_tip_paths.png"] + [f"fig3_{label}.png" for label in ROWS]:
+        assert (out / png).stat().st_size > 10_000, png
+
+
+def test_pvc_inverts_at_both_critical_points(cylinder):
+    _, res = cylinder
+    pvc, opvc = row(res, "pvc"), row(res, "opvc")
+    assert pvc["params"]["inversion_policy"] == "saturate"
+    regions = pvc["inversion_regions"]
+    for s_star in (0.33, 0.66):
+        assert any(a - 0.03 <= s_star <= b + 0.03 for a, b, _ in regions), regions
+    assert pvc["emax_mm"] >= 10 * opvc["emax_mm"]
+
+
+def test_adaptive_min_k_gamma(cylinder):
+    _, res = cylinder
+    ad = row(res, "adaptive_min_k_gamma")
+    assert ad["status"] == "finished"
+    assert ad["bound_inversions"] == 0 and ad["emax_mm"] <= 1.0
+    tried = ad["k_gamma_tried"]
+    assert tried[-1][0] == ad["params"]["k_gamma"] and tried[-1][1] == 0
+    assert all(n > 0 or st != "finished" for _, n, st in tried[:-1])  # smallest inversion-free
+    paper = row(res, "adaptive_paper_k_gamma")
+    assert paper["params"]["k_gamma"] == 1900 and paper["T"] > 2 * ad["T"]
+
+
+def test_opvc_relations(cylinder):
+    _, res = cylinder
+    op, ad = row(res, "opvc"), row(res, "adaptive_min_k_gamma")
+    assert op["status"] == "finished" and op["bound_inversions"] == 0
+    assert op["emax_mm"] <= 1.0
+    assert op["dp_true"] <= 0.03
+    assert op["dp_true"] <= 0.25 * ad["dp_true"]
+    assert op["gamma_mean"] >= 0.9
+    assert op["params"] == {**op["params"], "k_gamma": 200.0, "w_h": 1500.0, "w_l": 50.0,
+                            "delta_s": 0.04, "N": 5}
+
+
+def test_opvc_gamma_dips_only_near_critical_regions(cylinder):
+    _, res = cylinder
+    r = next(x for x in res["results"] if x.label == "opvc")
+    regions = res["offline"]["critical_regions"]
+    near = np.zeros(r.s.shape, bool)
+    for a, b in regions:
+        near |= (r.s >= a - 0.06) & (r.s <= b + 0.03)
+    low = r.gamma < 0.97
+    assert low.any() and not (low & ~near & (r.s > 0.05)).any()
+
+
+def test_faster_than_real_time(cylinder):
+    _, res = cylinder
+    for r in res["rows"]:
+        if r["status"] == "finished":
+            assert r["wall_time_s"] < r["T"], r["label"]
+
+
+def test_simulate_cli_json(capsys):
+    assert main(["simulate", "cylinder", "--method", "opvc", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for k in KEYS:
+        assert k in out
+    assert out["method"] == "opvc" and out["params"]["N"] == 5
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--method", "mpc"], "invalid choice"),
+        (["--method", "pvc", "--inversion-policy", "ignore"], "invalid choice"),
+        (["--method", "opvc", "--N", "1"], "N must be >= 2"),
+        (["--method", "opvc", "--delta-s", "0"], "delta_s must be in (0, 1]"),
+        (["--method", "opvc", "--delta-s", "1.5"], "delta_s must be in (0, 1]"),
+        (["--method", "adaptive", "--k-gamma", "-1"], "k_gamma must be >= 0"),
+        (["--method", "opvc", "--w-high", "-5"], "must be >= 0"),
+        (["--method", "pvc", "--alpha", "0"], "alpha must be > 0"),
+    ],
+)
+def test_simulate_bad_parameters_exit_2(capsys, args, fragment):
+    with pytest.raises(SystemExit) as exc:
+        code = main(["simulate", "cylinder", *args])
+        raise SystemExit(code)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert fragment in err and "Traceback" not in err
