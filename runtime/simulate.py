@@ -21,7 +21,9 @@ End criterion (so that T is well defined and no acceleration jump enters the err
 * the reference comes to rest (ṡ⁺ = 0, as above) within ``end_tol`` (default 1e-5) of the end,
   1 − s⁺ <= ``end_tol``: T = t + (stopping time within the step). This is the creeping approach:
   ṡ_r → 0 as s → 1, and when ṡ² approaches ṡ_r² from below ṡ reaches 0 a hair before s = 1, after
-  which (13) would hold it there (u < 0 at ṡ = 0 within 1/α of the end).
+  which (13) would hold it there (u < 0 at ṡ = 0 within 1/α of the end). The generators' terminal
+  guard (:mod:`opvc_runtime.reference`: within 1/α of the end never brake harder than
+  −ṡ²/(2(1 − s))) makes this case rare; the tolerance catches what the online bounds still cause.
 
 Either way s is then clamped to 1 and ṡ to 0 and the loop stops at once: the final sample is the
 plant state after that last step against p(1); no step is ever taken with the clamped state, so the
