@@ -199,3 +199,14 @@ def test_creeping_end_finishes(offline, plant):
     assert r.s[-1] == 1.0 and r.bound_inversions == 0
     # the braking into s = 1 stays smooth: no acceleration jump in the last samples
     assert np.all(np.abs(np.diff(r.sdd[-50:-1])) < 1.0)
+
+
+def test_adaptive_paper_gain_is_much_slower(offline, plant, runs):
+    """k_γ = 1900 (Table II) reacts to the start-up lag and scales the whole path down."""
+    r = simulate(offline, "adaptive", {"k_gamma": ref.PAPER_ADAPTIVE_K_GAMMA}, plant=plant)
+    m = r.metrics()
+    assert m["status"] == "finished", r.message
+    assert m["bound_inversions"] == 0
+    assert m["T"] > 2 * offline.T_true and m["gamma_mean"] < runs["adaptive"].metrics()["gamma_mean"]
+    assert np.all(np.diff(r.gamma) <= 1e-15)  # (17) never increases γ
+    assert r.wall_time_s < m["T"]
