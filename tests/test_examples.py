@@ -1,0 +1,48 @@
+"""The runnable examples in examples/ run and print what they promise."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def run(name: str, *args: str) -> str:
+    out = subprocess.run([sys.executable, str(EXAMPLES / name), *args], capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+def test_qp_solver_example_generated_equals_reference():
+    lines = run("qp_solver.py").splitlines()
+    assert len(lines) == 4
+    vals = [re.search(r"x = γ² = ([0-9.]+)\s+status = (\w+)", ln).groups() for ln in lines]
+    assert vals[0] == vals[1] and vals[0][1] == "optimal"
+    assert vals[2] == vals[3] and vals[2][1] == "infeasible"
+
+
+def test_user_path_example_runs_opvc_without_inversion():
+    out = run("user_path_opvc.py")
+    assert "OPVC: finished" in out and "bound inversions = 0" in out
+    T = float(re.search(r"T_nominal = ([0-9.]+)", out).group(1))
+    assert 1.0 < T < 3.0
+
+
+@pytest.mark.parametrize("scenario", ["vertical_circle.toml"])
+def test_example_scenario_works_with_the_cli(scenario):
+    out = subprocess.run([sys.executable, "-m", "opvc_runtime.cli", "topp", str(EXAMPLES / scenario)],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "critical regions" in out.stdout
+
+
+def test_simulate_api_example():
+    out = run("simulate_api.py")
+    assert re.search(r"OPVC \(Table II\)\s+finished", out)
+    assert re.search(r"adaptive \(k_γ = 5\)\s+finished", out)
