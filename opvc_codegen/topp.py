@@ -38,15 +38,15 @@ B_CAP = 1.0e6  # cap on the velocity bound of b where f' = 0 (no velocity limit)
 MIN_INTERVALS = 10
 
 
-def _stage_param_count(n: int) -> int:
+def stage_param_count(n: int) -> int:
     return 1 + N_STAGE_PARAMS_PER_JOINT * n + 1  # Δs_k, data, bmax at node k+1
 
 
-def _global_param_count(n: int) -> int:
+def global_param_count(n: int) -> int:
     return 4 * n  # tau_max, tau_min, ddq_max, ddq_min
 
 
-def _check_K(K) -> int:
+def check_K(K) -> int:
     if isinstance(K, bool) or not isinstance(K, (int, np.integer)):
         raise ScenarioError(f"TOPP grid size K must be an integer >= {MIN_INTERVALS}, got {K!r}")
     if K < MIN_INTERVALS:
@@ -106,7 +106,7 @@ def velocity_bound_b(dq: np.ndarray, dq_max: np.ndarray, dq_min: np.ndarray | No
 
 def make_grid(robot, joint_path, K: int = 1000) -> ToppGrid:
     """Uniform grid of K intervals on the joint path's s range with the data of (23)-(27)."""
-    K = _check_K(K)
+    K = check_K(K)
     s0, s1 = float(joint_path.s[0]), float(joint_path.s[-1])
     s = np.linspace(s0, s1, K + 1)
     s_mid = 0.5 * (s[:-1] + s[1:])
@@ -131,7 +131,7 @@ def pack_parameters(grid: ToppGrid) -> np.ndarray:
     K, n = grid.K, grid.n
     bnext = np.append(grid.b_max_nodes[1:K], 0.0)
     stage = np.column_stack([grid.ds, grid.Gamma1, grid.Gamma2, grid.G, grid.dq, grid.ddq, bnext])
-    assert stage.shape == (K, _stage_param_count(n))
+    assert stage.shape == (K, stage_param_count(n))
     glob = np.concatenate([grid.tau_max, grid.tau_min, grid.ddq_max, grid.ddq_min])
     p = np.concatenate([stage.ravel(), glob])
     if not np.all(np.isfinite(p)):
@@ -186,10 +186,10 @@ def topp_nlp(K: int, n: int = 7) -> ToppNLP:
     with τ = Γ1 a_k + Γ2 b̄ + G, q̈ = f' a_k + f'' b̄, b̄ = (b_k + b_{k+1})/2 at the midpoint and
     τc, τr (q̈c, q̈r) the centre and half-range of the limits. Simple bounds: b_k ≥ 0.
     """
-    K = _check_K(K)
-    nsp = _stage_param_count(n)
+    K = check_K(K)
+    nsp = stage_param_count(n)
     x = ca.SX.sym("x", 2 * K - 1)
-    p = ca.SX.sym("p", nsp * K + _global_param_count(n))
+    p = ca.SX.sym("p", nsp * K + global_param_count(n))
     a = x[0::2].T  # 1 x K
     b_int = x[1::2].T  # 1 x (K-1)
     zero = ca.SX.zeros(1, 1)
@@ -560,7 +560,7 @@ def solve_topp(robot, joint_path, K: int = 1000, check: bool = True,
     solver does not reach an optimal point satisfying the constraints to ``tol_violation``
     (absolute, N·m, rad/s, rad/s²).
     """
-    K = _check_K(K)
+    K = check_K(K)
     t0 = time.perf_counter()
     grid = make_grid(robot, joint_path, K)
     gravity_msg = check_feasibility(robot, joint_path, grid) if check else None

@@ -43,11 +43,18 @@ import casadi as ca
 import numpy as np
 
 from .errors import InputShapeError, ScenarioError
+from .topp import (
+    B_CAP,
+    MIN_INTERVALS,
+    check_K,
+    global_param_count,
+    make_grid,
+    pack_parameters,
+    stage_param_count,
+)
 
 N_JOINTS = 7
-MIN_INTERVALS = 10
 DEFAULT_K = 1000
-B_CAP = 1.0e6  # cap on the velocity bound of b where f' = 0 (as topp.py)
 GENERATOR_VERSION = "topp_codegen/2"
 
 FATROP_OPTIONS: dict[str, Any] = {"print_level": 0, "tol": 1e-10, "max_iter": 200}
@@ -58,22 +65,6 @@ IPOPT_OPTIONS: dict[str, Any] = {
 
 #: kinds of the constraint rows of one interval, in order (n rows each)
 INTERVAL_KINDS = ("torque", "acceleration")
-
-
-def stage_param_count(n: int = N_JOINTS) -> int:
-    return 1 + 5 * n + 1
-
-
-def global_param_count(n: int = N_JOINTS) -> int:
-    return 4 * n
-
-
-def check_K(K) -> int:
-    if isinstance(K, bool) or not isinstance(K, (int, np.integer)):
-        raise ScenarioError(f"TOPP grid size K must be an integer >= {MIN_INTERVALS}, got {K!r}")
-    if K < MIN_INTERVALS:
-        raise ScenarioError(f"TOPP grid size K={K} is too small; use K >= {MIN_INTERVALS} (e.g. 1000)")
-    return int(K)
 
 
 def artifact_name(K: int) -> str:
@@ -157,43 +148,14 @@ def as_grid_data(grid) -> ToppGridData:
     return ToppGridData(**vals)
 
 
-def _velocity_bound_b(dq: np.ndarray, dq_max: np.ndarray, cap: float = B_CAP) -> np.ndarray:
-    dq = np.atleast_2d(dq)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(dq != 0, dq_max / np.abs(dq), np.inf)
-    return np.minimum(np.min(r, axis=1) ** 2, cap)
-
-
 def make_grid_data(robot, joint_path, K: int = DEFAULT_K) -> ToppGridData:
-    """Uniform K-interval grid data of (23)-(27) (``topp.make_grid`` when available)."""
-    K = check_K(K)
-    try:
-        from .topp import make_grid  # the offline TOPP's own grid, so both use identical data
-    except ImportError:
-        make_grid = None
-    if make_grid is not None:
-        return as_grid_data(make_grid(robot, joint_path, K))
-    from .dynamics import path_dynamics
-
-    s = np.linspace(float(joint_path.s[0]), float(joint_path.s[-1]), K + 1)
-    s_mid = 0.5 * (s[:-1] + s[1:])
-    dyn = path_dynamics(robot, joint_path, s_mid, with_mass_matrix=False)
-    _, dq_nodes, _ = joint_path.eval(s)
-    lim = robot.limits
-    return as_grid_data(ToppGridData(
-        s=s, Gamma1=dyn.Gamma1, Gamma2=dyn.Gamma2, G=dyn.G, dq=dyn.dq, ddq=dyn.ddq,
-        b_max_nodes=_velocity_bound_b(dq_nodes, lim.dq_max),
-        tau_max=np.asarray(lim.tau_max, float), tau_min=np.asarray(lim.tau_min, float),
-        ddq_max=np.asarray(lim.ddq_max, float), ddq_min=-np.asarray(lim.ddq_max, float)))
+    """Uniform K-interval grid data of (23)-(27): the offline TOPP's own grid (identical data)."""
+    return as_grid_data(make_grid(robot, joint_path, check_K(K)))
 
 
 def pack_grid(grid) -> np.ndarray:
-    """Grid data → parameter vector (layout of ``topp.pack_parameters``)."""
-    g = as_grid_data(grid)
-    K = g.K
-    bnext = np.append(g.b_max_nodes[1:K], 0.0)
-    stage = np.column_stack([g.ds, g.Gamma1, g.Gamma2, g.G, g.dq, g.ddq, bnext])
-    return np.concatenate([stage.ravel(), g.tau_max, g.tau_min, g.ddq_max, g.ddq_min])
+    """Grid data → parameter vector (the layout of ``topp.pack_parameters``)."""
+    return pack_parameters(as_grid_data(grid))
 
 
 # --------------------------------------------------------------------------------------------

@@ -8,25 +8,11 @@ import pytest
 
 from opvc_codegen import topp, topp_codegen as tc
 from opvc_codegen.errors import CodegenError, InputShapeError, ToppInfeasibleError
-from opvc_codegen.joint_path import JointPath
 from opvc_codegen.model import Limits, RobotModel, load_panda
 from opvc_runtime import topp_solver as ts
+from synthetic import TIGHT, synthetic_path
 
 K = 1000
-TIGHT = np.array([54.0, 40.0, 20.0, 30.0, 5.0, 5.0, 5.0])
-
-
-def synthetic_path(m=401):
-    """q(s) = q0 + (q1 − q0)(3s² − 2s³) + 0.2 sin(πs) with exact f', f''."""
-    q0 = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8])
-    q1 = np.array([1.0, 0.3, 0.5, -1.2, 0.4, 2.2, 0.0])
-    s = np.linspace(0.0, 1.0, m)
-    phi, dphi, ddphi = 3 * s**2 - 2 * s**3, 6 * s - 6 * s**2, 6 - 12 * s
-    d, one = q1 - q0, np.ones(7)
-    q = q0 + np.outer(phi, d) + 0.2 * np.outer(np.sin(np.pi * s), one)
-    dq = np.outer(dphi, d) + 0.2 * np.pi * np.outer(np.cos(np.pi * s), one)
-    ddq = np.outer(ddphi, d) - 0.2 * np.pi**2 * np.outer(np.sin(np.pi * s), one)
-    return JointPath(s, q, dq, ddq)
 
 
 @pytest.fixture(scope="module")
