@@ -62,9 +62,10 @@ def row_values(row: Mapping) -> dict[str, float | None]:
     """Flatten a results.json row (metrics + params) into the table's columns."""
     vals: dict[str, float | None] = {k: row.get(k) for k, _ in COLUMNS}
     params = row.get("params") or {}
-    for k in ("k_gamma", "w_high", "w_low", "delta_s", "N"):
-        if k in params:
-            vals[k] = params[k]
+    for col, key in (("k_gamma", "k_gamma"), ("w_high", "w_h"), ("w_low", "w_l"),
+                     ("delta_s", "delta_s"), ("N", "N")):
+        if key in params:
+            vals[col] = params[key]
     if row.get("method") == "pvc":
         vals["gamma_mean"] = None
     if row.get("status") not in (None, "finished"):

@@ -34,7 +34,7 @@ def test_outputs_written(cylinder):
         for k in KEYS:
             assert k in r, (r["label"], k)
     table = (out / "table.md").read_text()
-    for name in ("Nominal", "True", "PVC", "OPVC", "(1.22)", "(6.23)"):
+    for name in ("Nominal", "True", "PVC", "OPVC", "(1.22)", "(6.23)", "1500 (1500)", "50 (50)"):
         assert name in table
     for png in ["fig2_tip_paths.png"] + [f"fig3_{label}.png" for label in ROWS]:
         assert (out / png).stat().st_size > 10_000, png
