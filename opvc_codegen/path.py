@@ -107,31 +107,60 @@ def cylinder() -> CartesianPath:
     return CartesianPath("cylinder", s, p)
 
 
-#: Zig-zag parameters (see :func:`zigzag`).
-ZIGZAG_X0, ZIGZAG_DX, ZIGZAG_AY, ZIGZAG_Z = 0.40, 0.20, 0.20, 0.35
-ZIGZAG_PERIODS, ZIGZAG_RHO = 3, 0.95
+#: Zig-zag parameters (see :func:`zigzag`): centre x (m), half-stroke along x (m), advance along
+#: y over s in [0, 1] (m), height z (m), number of periods of the triangle wave, rounding ρ.
+ZIGZAG_X0, ZIGZAG_AX, ZIGZAG_DY, ZIGZAG_Z = 0.64, 0.04, 0.20, 0.20
+ZIGZAG_PERIODS, ZIGZAG_RHO = 3.5, 0.95
 
 
 def zigzag() -> CartesianPath:
     """Planar zig-zag in front of the robot with six sharp-but-smooth reversals (after Fig. 4).
 
-    With θ = 2π·3·s and ρ = 0.95::
+    With θ = 2π·3.5·s = 7πs and ρ = 0.95::
 
-        x(s) = 0.40 + 0.20 s                                   (advances across, m)
-        y(s) = 0.20 · asin(ρ sin θ) / asin(ρ)                  (smoothed triangle wave, m)
-        z(s) = 0.35                                            (constant height, m)
+        x(s) = 0.64 + 0.04 · asin(ρ cos θ) / asin(ρ)   (strokes to and from the base, m)
+        y(s) = 0.20 (s − 0.5)                          (advance sideways, m)
+        z(s) = 0.20                                    (constant height, m)
 
-    y sweeps back and forth between ±0.20 m three times (starting at y = 0 towards +y), so the
-    tip reverses its y direction six times, at s = (2k + 1)/12, k = 0..5. ``asin(ρ sin θ)``
-    is a triangle wave for ρ -> 1; ρ = 0.95 rounds each reversal over |Δθ| ≈ √(1-ρ²) ≈ 0.3
-    rad (Δs ≈ 0.008) while the straight legs stay almost linear in s. The path is analytic (C∞),
-    lies in x ∈ [0.40, 0.60], |y| <= 0.2, z = 0.35 m, well inside the Panda's workspace with
-    the tool pointing down.
+    Seven straight strokes of 8 cm along the base x axis, between x = 0.68 (far) and x = 0.60
+    (near), advancing 0.2 m in y (y from −0.10 to +0.10) in a horizontal plane at z = 0.20 m,
+    tool pointing down. The path starts at rest at a far corner (s = 0, x = 0.68) and ends at a
+    near corner (s = 1, x = 0.60); the tip reverses its x direction six times in between, at
+    s = k/7, k = 1..6 (far reversals at k = 2, 4, 6, near ones at k = 1, 3, 5), where x' = 0 and
+    |x − 0.64| = 0.04. ``asin(ρ cos θ)`` is a triangle wave for ρ -> 1; ρ = 0.95 rounds each
+    reversal over |Δθ| ≈ √(1−ρ²) ≈ 0.3 rad (Δs ≈ 0.014) while the strokes stay almost linear in
+    s. Analytic (C∞) in s.
+
+    What binds where (``zigzag`` torque set, i.e. ±10 N·m on joint 3; masses ×1.1 on the true
+    robot; ``opvc topp zigzag``): T_nominal ≈ 2.43 s, T_true ≈ 2.49 s. Along the strokes the
+    time-optimal profile is bang-bang on joint 2's acceleration limit (7.5 rad/s²; joint 4's
+    12.5 rad/s² for ~0.015 in s after each mid-stroke switch), with torque margin on every joint.
+    At each of the six reversals the maximum-velocity curve has a corner (joint 2's acceleration
+    row meets joint 3's torque row), and the profile touches it there: six critical points, at
+    s ≈ 0.144, 0.286, 0.428, 0.571, 0.715, 0.857 (plus one at the final stop, s ≈ 0.997). At the
+    three far reversals (s = 2/7, 4/7, 6/7) joint 2 also carries ≈ 45 N·m of gravity and brakes
+    the stroke, reaching ≈ 92 % of its 54 N·m, above τmax/(1+ε), ε = 0.1: the critical regions
+    (w = w_h in eq. 33) are ≈ [0.265, 0.307], [0.553, 0.591], [0.834, 0.884], plus the start
+    from rest [0, 0.031] and the final stop [0.999, 1] (≈ 16 % of s in all), and those are where
+    PVC's bounds invert on the heavier robot ("all bound-inversion problems occur near these
+    points", Sec. V.B). Elsewhere the mass error does not move the binding (kinematic) limits.
+    Measured (Table IV OPVC parameters, ``opvc reproduce zigzag``): OPVC inversion-free, T ≈ 2.54
+    s (Δp_true ≈ 2 %); adaptive at its smallest inversion-free k_γ = 50, T ≈ 2.68 s; e_max ≈ 0.07
+    mm for both. ``opvc tune zigzag`` finds every (w_l, w_h) of its grid inversion-free (best
+    w_l = 50, w_h = 500: T ≈ 2.51 s).
+
+    Why not the earlier design (0.4 m strokes along y at x ≈ 0.5, z = 0.35): joint 3 then sits on
+    its torque limit along whole strokes (T_nominal ≈ 4 s, critical regions over ~85 % of the
+    path), w(s) cannot single out the reversals and OPVC's nominal-model prediction runs into
+    bound inversions. Strokes along x closer in (x ≈ 0.5, z = 0.35) leave torque margin
+    everywhere (no critical region at all); farther out or lower (x ≈ 0.66, z <= 0.2) the heavier
+    robot becomes gravity-limited (T_true ≈ 1.5 T_nominal).
     """
     s = ca.SX.sym("s")
     th = 2 * ca.pi * ZIGZAG_PERIODS * s
-    y = ZIGZAG_AY * ca.asin(ZIGZAG_RHO * ca.sin(th)) / math.asin(ZIGZAG_RHO)
-    return CartesianPath("zigzag", s, ca.vertcat(ZIGZAG_X0 + ZIGZAG_DX * s, y, ZIGZAG_Z + 0 * s))
+    x = ZIGZAG_X0 + ZIGZAG_AX * ca.asin(ZIGZAG_RHO * ca.cos(th)) / math.asin(ZIGZAG_RHO)
+    y = ZIGZAG_DY * (s - 0.5)
+    return CartesianPath("zigzag", s, ca.vertcat(x, y, ZIGZAG_Z + 0 * s))
 
 
 BUILTIN_PATHS: dict[str, Callable[[], CartesianPath]] = {"cylinder": cylinder, "zigzag": zigzag}

@@ -55,9 +55,9 @@ def test_zigzag_plot_shows_critical_points(capsys, tmp_path):
     out = run_json(capsys, "zigzag", "--plot", str(png))
     assert png.stat().st_size > 20_000 and png.read_bytes()[:4] == b"\x89PNG"
     pts = [p["s"] for p in out["critical_points"] if p["type"] in ("critical", "tangency")]
-    # the six reversals of the zig-zag, y = 0.2 asin(ρ sin 6πs)/asin ρ, at s = (2k+1)/12
-    for k in range(6):
-        assert any(abs(p - (2 * k + 1) / 12) < 0.005 for p in pts), (k, pts)
+    # the six reversals of the zig-zag, x = 0.64 + 0.04 asin(ρ cos 7πs)/asin ρ, at s = k/7
+    for k in range(1, 7):
+        assert any(abs(p - k / 7) < 0.005 for p in pts), (k, pts)
     assert out["torque_limits"] == "zigzag"
 
 

@@ -46,18 +46,21 @@ def test_zigzag_definition():
     s = np.linspace(0, 1, 4001)
     p = zz.p(s)
     rho = P.ZIGZAG_RHO
-    y = 0.2 * np.arcsin(rho * np.sin(6 * np.pi * s)) / math.asin(rho)
-    np.testing.assert_allclose(p[:, 0], 0.40 + 0.20 * s, atol=1e-15)
-    np.testing.assert_allclose(p[:, 1], y, atol=1e-15)
-    np.testing.assert_allclose(p[:, 2], 0.35, atol=1e-15)
-    # Six reversals of y, at s = (2k + 1) / 12, where y' = 0 and |y| = 0.2.
-    dy = zz.dp(s)[:, 1]
-    assert np.count_nonzero(np.diff(np.sign(dy)) != 0) == 6
-    rev = (2 * np.arange(6) + 1) / 12
-    np.testing.assert_allclose(zz.dp(rev)[:, 1], 0.0, atol=1e-12)
-    np.testing.assert_allclose(np.abs(zz.p(rev)[:, 1]), 0.2, atol=1e-12)
-    # Sharp but smooth: the straight legs are fast, the reversals curve hard but finitely.
-    assert np.abs(zz.ddp(rev)[:, 1]).min() > 50 and np.all(np.isfinite(zz.ddp(s)))
+    x = 0.64 + 0.04 * np.arcsin(rho * np.cos(7 * np.pi * s)) / math.asin(rho)
+    np.testing.assert_allclose(p[:, 0], x, atol=1e-15)
+    np.testing.assert_allclose(p[:, 1], 0.20 * (s - 0.5), atol=1e-15)
+    np.testing.assert_allclose(p[:, 2], 0.20, atol=1e-15)
+    # Starts at the far corner (x = 0.68), ends at a near one (x = 0.60).
+    np.testing.assert_allclose(zz.p(0.0), [0.68, -0.10, 0.20], atol=1e-15)
+    np.testing.assert_allclose(zz.p(1.0), [0.60, 0.10, 0.20], atol=1e-15)
+    # Six reversals of x in between, at s = k / 7, where x' = 0 and |x - 0.64| = 0.04.
+    dx = zz.dp(s[1:-1])[:, 0]
+    assert np.count_nonzero(np.diff(np.sign(dx)) != 0) == 6
+    rev = np.arange(1, 7) / 7
+    np.testing.assert_allclose(zz.dp(rev)[:, 0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.abs(zz.p(rev)[:, 0] - 0.64), 0.04, atol=1e-12)
+    # Sharp but smooth: the straight strokes are fast, the reversals curve hard but finitely.
+    assert np.abs(zz.ddp(rev)[:, 0]).min() > 40 and np.all(np.isfinite(zz.ddp(s)))
 
 
 def test_builtin_unknown_name():
