@@ -120,3 +120,17 @@ def test_simulate_bad_parameters_exit_2(capsys, args, fragment):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert fragment in err and "Traceback" not in err
+
+
+def test_zigzag_opvc_faster_than_adaptive_at_comparable_error():
+    res = reproduce("zigzag", None, progress=False, figures=False)
+    op, ad = row(res, "opvc"), row(res, "adaptive_min_k_gamma")
+    assert op["status"] == ad["status"] == "finished"
+    assert op["bound_inversions"] == ad["bound_inversions"] == 0
+    assert op["T"] < ad["T"]
+    assert op["emax_mm"] <= 1.5 * ad["emax_mm"] + 0.05
+    assert row(res, "adaptive_paper_k_gamma")["params"]["k_gamma"] == 200  # Table IV
+    pvc = row(res, "pvc_least_violation")
+    assert pvc["bound_inversions"] > 0  # the nominal profile is infeasible on the true robot
+    crit = [p["s"] for p in res["offline"]["critical_points"] if p["type"] == "critical"]
+    assert sum(any(abs(c - k / 7) < 0.01 for c in crit) for k in range(1, 7)) == 6
