@@ -19,7 +19,7 @@ scenario = load_scenario(scenario_file)
 # Offline: IK -> joint path, convex TOPP (23)-(27) on the nominal and the true model, regions.
 off = run_offline(scenario)
 print(f"{scenario.name}: T_nominal = {off.T_nominal:.3f} s, T_true = {off.T_true:.3f} s")
-print("critical regions (w = w_h):", [(round(a, 3), round(b, 3)) for a, b in off.critical_regions])
+print("weighted regions (w = w_h):", [(round(a, 3), round(b, 3)) for a, b in off.weighted_regions])
 
 # Online: OPVC (31)-(36) through the generated C solver, computed torque (18), DART plant.
 result = simulate(OfflineData.from_offline(off), "opvc", method_params(scenario, "opvc"))

@@ -42,9 +42,14 @@ class OfflineResult:
     def T_true(self) -> float:
         return float(self.profile_true.T)
 
+    @property
+    def weighted_regions(self) -> list[tuple[float, float]]:
+        """The critical regions w(s) weights (:func:`opvc_codegen.mvc.weighting_regions`)."""
+        return mvc.weighting_regions(self.critical_regions)
+
     def weighting(self, s, w_low: float, w_high: float) -> np.ndarray:
-        """w(s) of eq. (33) built from the critical regions."""
-        return mvc.weighting(s, self.critical_regions, w_low, w_high)
+        """w(s) of eq. (33): w_high on the weighted critical regions (dilated), w_low elsewhere."""
+        return mvc.weighting(s, self.weighted_regions, w_low, w_high)
 
 
 def build_path(scenario: Scenario) -> CartesianPath:

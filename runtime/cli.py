@@ -50,6 +50,7 @@ def topp_summary(off) -> dict:
         "grid_points": int(len(prof.s)),
         "critical_points": off.critical_points,
         "critical_regions": _regions(off.critical_regions),
+        "weighted_regions": _regions(off.weighted_regions),
         "infeasible_regions": _regions(off.infeasible_regions),
         "binding": binding,
         "mass_scale": off.scenario.mass_scale,

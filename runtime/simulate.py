@@ -96,28 +96,13 @@ class OfflineData:
             self.weighting = weighting
 
     @classmethod
-    def from_offline(cls, off, weight_start_region: bool = False, **overrides) -> "OfflineData":
-        """From :class:`opvc_codegen.pipeline.OfflineResult` (scenario settings included).
-
-        w(s) is :func:`opvc_codegen.mvc.weighting` of the critical regions, except that by default
-        a region that begins at s = 0 is *not* weighted (``weight_start_region=False``): there the
-        profile leaves rest on a torque limit, which is neither a critical nor a tangency point
-        (eq. 33 weights those), and with ṡ ≈ 0 there is no risk of a bound inversion. Measured on
-        the cylinder (masses ×1.1, paper parameters): weighting it keeps γ̂_opt from recovering after
-        the start-up transient (the true robot is gravity-limited there) and costs Δp_true 3.9 %
-        instead of 2.2 % (3.6 % vs 1.9 % with an earlier joint path; no inversions either way);
-        the other regions, including the final braking one, are needed (without the last one PVC-like
-        inversions reappear at s > 0.98).
-        """
+    def from_offline(cls, off, **overrides) -> "OfflineData":
+        """From :class:`opvc_codegen.pipeline.OfflineResult` (scenario settings included); w(s)
+        is the offline side's (:meth:`~opvc_codegen.pipeline.OfflineResult.weighting`)."""
         sc = off.scenario
         regions = [tuple(map(float, r)) for r in off.critical_regions]
-        weighted = regions if weight_start_region else [r for r in regions if r[0] > 0.0]
+        weighted = list(off.weighted_regions)
         weighting = off.weighting
-        if len(weighted) != len(regions):
-            from opvc_codegen import mvc
-
-            def weighting(s, w_l, w_h, _regions=weighted):
-                return mvc.weighting(s, _regions, w_l, w_h)
         kw = dict(
             robot=off.robot,
             path=off.path,
@@ -366,14 +351,13 @@ def simulate(
     )
 
 
-def build_offline(scenario="cylinder", weight_start_region: bool = False, **overrides) -> OfflineData:
+def build_offline(scenario="cylinder", **overrides) -> OfflineData:
     """Run the offline pipeline of a scenario (name, TOML path or Scenario) → :class:`OfflineData`."""
     from opvc_codegen.pipeline import run_offline
     from opvc_codegen.scenario import Scenario, load_scenario
 
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-    return OfflineData.from_offline(run_offline(sc), weight_start_region=weight_start_region,
-                                    **overrides)
+    return OfflineData.from_offline(run_offline(sc), **overrides)
 
 
 def min_inversion_free_k_gamma(
