@@ -206,7 +206,6 @@ def simulate(
     if method not in METHODS:  # pragma: no cover - validate_params raises first
         raise AssertionError(method)
     robot = offline.robot
-    tau_min = np.asarray(offline.tau_min, float)
     tau_max = np.asarray(offline.tau_max, float)
     gen = make_reference(offline, method, params, solver=solver, dt=dt)
     ctrl = ComputedTorque(robot, offline.omega0)

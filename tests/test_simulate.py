@@ -4,7 +4,6 @@ with masses ×1.1, computed torque (18) and the generated OPVC solver."""
 from __future__ import annotations
 
 import json
-import math
 
 import numpy as np
 import pytest
