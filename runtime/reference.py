@@ -30,13 +30,13 @@ Inversion policy (what ``sat`` does when the bounds invert):
   of minimisers.
 
 Choice of α (eq. 13; the paper does not give it). The ṡ² tracking error e = ṡ² − γ²ṡ_r² obeys
-de/ds = −α e, i.e. it decays like exp(−α s). Measured on this setup (cylinder, masses ×1.1, paper
-OPVC parameters): with α <= 50 OPVC still shows bound inversions (α = 50: 30 steps in the final
-braking region, e_max 3.6 mm; α = 20: it diverges there), because the error left behind by a change
-of γ does not decay within the horizon Δs = 0.04 (α·Δs must be well above 1); α = 100 gives none
-(α = 200 neither, 1 % faster); a small α (≈ 5) lets the reference stall at ṡ = 0 on a deceleration
-arc, where u = γ²(s̈_r + (α/2)ṡ_r²) < 0 at ṡ = 0 (OPVC stops for good at s ≈ 0.06). Hence the
-default α = 100.
+de/ds = −α e, i.e. it decays like exp(−α s): α·Δs must be well above 1 for the error left behind by
+a change of γ to decay within the horizon Δs = 0.04. Measured on the cylinder (masses ×1.1, Table II
+OPVC parameters, final joint path; `opvc simulate cylinder --method opvc --alpha A`): α = 5 stalls
+at ṡ = 0 on a deceleration arc near s ≈ 0.06, where u = γ²(s̈_r + (α/2)ṡ_r²) < 0 at ṡ = 0; α = 20
+diverges in the final braking (517 inversions at s > 0.99); α = 50, 100, 200 have no inversion and
+T = 6.218, 6.191, 6.185 s. (On an earlier joint path α = 50 still left 30 inverted steps.) Hence
+the default α = 100, a factor two above the smallest value that worked.
 
 Terminal guard. ṡ_r → 0 as s → 1 and s̈_r < 0 there, so at ṡ = 0 within 1/α of the end
 u = γ²(s̈_r + (α/2) ṡ_r²) < 0: if ṡ² tracks γ²ṡ_r² from below (e.g. while γ is still rising, a
