@@ -94,9 +94,20 @@ def cmd_topp(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------------------- codegen
 def cmd_codegen(args: argparse.Namespace) -> int:
-    from opvc_codegen.codegen import main_codegen
+    """Regenerate generated/ (or --check it), then rebuild the shared libraries from it."""
+    from opvc_codegen.codegen import QP_HORIZONS, main_codegen
 
-    return main_codegen(check=args.check)
+    code = main_codegen(check=args.check)
+    if code != 0 or args.check:
+        return code
+    from opvc_runtime.build import build_qp_library
+    from opvc_runtime.topp_solver import build_topp_library
+
+    for N in QP_HORIZONS:
+        print(f"built {build_qp_library(N)}")
+    lib, seconds = build_topp_library()
+    print(f"built {lib}" + (f" ({seconds:.1f} s)" if seconds else " (cached)"))
+    return 0
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from opvc_runtime.build import cache_root, find_compiler
 from opvc_codegen import topp_codegen as tc
 from opvc_codegen.errors import CodegenError, OpvcError, ToppInfeasibleError
 
@@ -150,29 +151,6 @@ def _embedded_hash(c_text: bytes, name: str) -> str | None:
     return head[len(marker):].split(" ", 1)[0]
 
 
-def _find_compiler() -> str:
-    try:
-        from opvc_runtime.build import find_compiler
-    except ImportError:  # pragma: no cover - build.py is part of the package
-        import shutil
-
-        for cand in (os.environ.get("CC"), "cc", "gcc"):
-            if cand and shutil.which(cand):
-                return shutil.which(cand)
-        raise CodegenError("no C compiler found (looked for $CC, cc, gcc): install one, "
-                           "e.g. apt-get install gcc") from None
-    return find_compiler()
-
-
-def _cache_root() -> Path:
-    try:
-        from opvc_runtime.build import cache_root
-    except ImportError:  # pragma: no cover
-        env = os.environ.get("OPVC_CACHE_DIR")
-        return Path(env) if env else Path.home() / ".cache" / "opvc"
-    return cache_root()
-
-
 def load_sources(K: int, source_dir: str | os.PathLike | None = None) -> dict[str, bytes]:
     """The generated files of the K-grid TOPP, checked against the current formulation."""
     name = tc.artifact_name(K)
@@ -211,14 +189,14 @@ def build_topp_library(K: int = tc.DEFAULT_K, source_dir: str | os.PathLike | No
     0 when it was cached). The cache key is the sha256 of sources, compiler, flags and link line."""
     name = tc.artifact_name(K)
     files = load_sources(K, source_dir)
-    cc = _find_compiler()
+    cc = find_compiler()
     cflags, ldflags = tc.link_flags()
     h = hashlib.sha256()
     for fn, data in sorted(files.items()):
         h.update(fn.encode() + b"\0" + data + b"\0")
     h.update("\0".join((cc, *CFLAGS, *cflags, *ldflags)).encode())
     key = h.hexdigest()[:24]
-    out_dir = _cache_root() / key
+    out_dir = cache_root() / key
     lib = out_dir / f"lib{name}.so"
     if lib.is_file():
         return lib, 0.0
