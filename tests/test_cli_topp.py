@@ -112,3 +112,22 @@ def test_offline_is_deterministic(cylinder):
     assert again.T_nominal == cylinder.T_nominal
     np.testing.assert_array_equal(again.profile.b, cylinder.profile.b)
     np.testing.assert_array_equal(again.joint_path.q, cylinder.joint_path.q)
+
+
+def test_waypoint_scenario_end_to_end(capsys, tmp_path):
+    f = tmp_path / "wp.toml"
+    f.write_text("[path]\nwaypoints = [[0.45, -0.15, 0.35], [0.55, -0.05, 0.30], "
+                 "[0.50, 0.05, 0.40], [0.45, 0.15, 0.35]]\n"
+                 "[grid]\ntopp_intervals = 200\nik_points = 401\n")
+    out = run_json(capsys, str(f))
+    assert out["grid_points"] == 201 and 0.1 < out["T_nominal"] <= out["T_true"] * (1 + 1e-9)
+
+
+def test_zigzag_critical_regions_sit_at_reversals(capsys):
+    out = run_json(capsys, "zigzag")
+    crit = [p["s"] for p in out["critical_points"] if p["type"] == "critical"]
+    inner = [r for r in out["critical_regions"] if 0.05 < r[0] and r[1] < 0.95]
+    assert len(inner) >= 2
+    for a, b in inner:  # each torque-critical region surrounds a reversal (a critical point)
+        assert any(a - 0.02 <= c <= b + 0.02 for c in crit), (a, b, crit)
+    assert out["weighted_regions"] == [r for r in out["critical_regions"] if r[0] > 0]
