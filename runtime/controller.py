@@ -77,7 +77,7 @@ class ComputedTorque:
         np.add(ddq_r, dv, out=a)
         tau = pin.rnea(self._model, self._data, q, dq, a)
         # One finiteness test for every input: NaN/inf in q, q̇ or the reference reaches τ or Δv.
-        if not math.isfinite(float(np.dot(tau, dv))):
+        if not (np.isfinite(tau).all() and np.isfinite(dv).all()):
             for name, v in (("q", q), ("dq", dq), ("q_r", q_r), ("dq_r", dq_r), ("ddq_r", ddq_r)):
                 if not np.all(np.isfinite(v)):
                     raise InputShapeError(f"{name} must be finite, got {v}")

@@ -313,8 +313,7 @@ class PandaPlant:
         q = skel.getPositions()
         dq = skel.getVelocities()
         self.steps += 1
-        # q . dq is non-finite whenever any entry of q or dq is (inf * 0 = nan, inf + x = inf).
-        if not math.isfinite(float(np.dot(q, dq))):
+        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             raise SimulationError(
                 f"simulation diverged at t = {self.time:.3f} s: q = {q}, dq = {dq}"
             )

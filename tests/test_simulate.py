@@ -209,3 +209,12 @@ def test_adaptive_paper_gain_is_much_slower(offline, plant, runs):
     assert m["T"] > 2 * offline.T_true and m["gamma_mean"] < runs["adaptive"].metrics()["gamma_mean"]
     assert np.all(np.diff(r.gamma) <= 1e-15)  # (17) never increases γ
     assert r.wall_time_s < m["T"]
+
+
+def test_real_divergence_stops_with_time_and_s(offline):
+    """A plant a million times lighter than the controller's model blows up within ms: the run
+    stops as `diverged`, naming t and s, instead of flooding DART warnings."""
+    r = simulate(offline, "pvc", {}, mass_scale=1e-6)
+    assert r.status == "diverged"
+    assert "t = " in r.message and "s = " in r.message
+    assert r.t.size < 100
