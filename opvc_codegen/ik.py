@@ -56,7 +56,13 @@ from scipy.interpolate import PPoly, make_interp_spline
 
 from .errors import InputShapeError, JointLimitError, UnreachablePathError
 from .joint_path import JointPath
-from .kinematics import TipKinematics, robot_tip_kinematics, rotation_angle, rotation_error_vec
+from .kinematics import (
+    TipKinematics,
+    joint_chain,
+    robot_tip_kinematics,
+    rotation_angle,
+    rotation_error_vec,
+)
 from .path import CartesianPath
 
 #: Home configuration of the Panda (tool pointing down in front of the robot).
@@ -306,12 +312,7 @@ def _reach_check(robot, path: CartesianPath,
     """
     model = robot.model
     frame = model.frames[robot.tip_id]
-    chain = []
-    j = frame.parentJoint
-    while j > 0:
-        chain.append(j)
-        j = model.parents[j]
-    chain.reverse()
+    chain = joint_chain(model, robot.tip_id)
     kinds = [model.joints[j].shortname() for j in chain]
     if len(chain) < 3 or any(k.startswith("JointModelP") for k in kinds):
         return None

@@ -70,6 +70,16 @@ class TipKinematics:
     jac: ca.Function
 
 
+def joint_chain(model: pin.Model, frame_id: int) -> list[int]:
+    """Joint ids from the base to the parent joint of frame ``frame_id`` (joints that move it)."""
+    chain = []
+    j = model.frames[frame_id].parentJoint
+    while j > 0:
+        chain.append(j)
+        j = model.parents[j]
+    return chain[::-1]
+
+
 def tip_kinematics(model: pin.Model, frame_id: int) -> TipKinematics:
     """Build the CasADi FK and geometric Jacobian of frame ``frame_id`` of a pinocchio ``model``."""
     if model.nq != model.nv:
@@ -77,13 +87,7 @@ def tip_kinematics(model: pin.Model, frame_id: int) -> TipKinematics:
             f"model has nq={model.nq} != nv={model.nv}; only 1-DOF joints are supported")
     q = ca.SX.sym("q", model.nq)
     frame = model.frames[frame_id]
-    # Chain base -> tip parent joint; joints off the chain do not move the tip.
-    chain = []
-    j = frame.parentJoint
-    while j > 0:
-        chain.append(j)
-        j = model.parents[j]
-    chain.reverse()
+    chain = joint_chain(model, frame_id)  # joints off the chain do not move the tip
 
     R = ca.SX.eye(3)
     t = ca.SX.zeros(3, 1)
