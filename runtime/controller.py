@@ -83,3 +83,16 @@ class ComputedTorque:
                     raise InputShapeError(f"{name} must be finite, got {v}")
             raise InputShapeError(f"computed torque is not finite: tau = {tau}, dv = {dv}")
         return tau.copy(), dv.copy()
+
+    def delta_v(self, q: np.ndarray, dq: np.ndarray, q_r: np.ndarray, dq_r: np.ndarray) -> np.ndarray:
+        """Δv = K_q (q_r − q) + D_q (q̇_r − q̇), the feedback input of (18) (no input checks: the
+        1 kHz loop's own arrays)."""
+        return self.kp * (q_r - q) + self.kd * (dq_r - dq)
+
+    def torque_from_dv(self, q: np.ndarray, dq: np.ndarray, ddq_r: np.ndarray,
+                       dv: np.ndarray) -> np.ndarray:
+        """τ of (18) for an already computed Δv (the closed loop needs Δv before it picks s̈)."""
+        tau = pin.rnea(self._model, self._data, q, dq, ddq_r + dv)
+        if not np.isfinite(tau).all():
+            raise InputShapeError(f"computed torque is not finite: tau = {tau}, dv = {dv}")
+        return tau.copy()

@@ -209,8 +209,6 @@ def simulate(
     tau_max = np.asarray(offline.tau_max, float)
     gen = make_reference(offline, method, params, solver=solver, dt=dt)
     ctrl = ComputedTorque(robot, offline.omega0)
-    kp = ctrl.kp
-    kd = ctrl.kd
     if plant is None:
         plant = make_plant(offline, mass_scale)
     if t_max is None:
@@ -248,12 +246,12 @@ def simulate(
             t = i * dt
             f, f1, f2 = gen.path(s)
             dq_r = f1 * sd
-            dv = kp * (f - q) + kd * (dq_r - dq)
+            dv = ctrl.delta_v(q, dq, f, dq_r)
             sdd = gen.step(t, s, sd, q, dq, dv, f1, f2)
             if not math.isfinite(sdd):
                 raise SimulationError(f"non-finite path acceleration s̈ = {sdd}")
             ddq_r = f1 * sdd + f2 * (sd * sd)
-            tau, _ = ctrl.torque(q, dq, f, dq_r, ddq_r)
+            tau = ctrl.torque_from_dv(q, dq, ddq_r, dv)
             T_t[i] = t; T_s[i] = s; T_sd[i] = sd; T_sdd[i] = sdd; T_u[i] = gen.u  # noqa: E702
             T_g[i] = gen.gamma; T_gh[i] = gen.gamma_hat; T_x[i] = gen.x_opt  # noqa: E702
             if gen.qp_status:

@@ -129,3 +129,15 @@ def test_non_numeric_input(controller):
 def test_bad_omega(robot, omega0):
     with pytest.raises(ScenarioError, match="omega0"):
         ComputedTorque(robot, omega0=omega0)
+
+
+def test_split_form_equals_torque():
+    """delta_v + torque_from_dv (the 1 kHz loop's form) equals torque() bit for bit."""
+    ctrl = ComputedTorque(load_panda())
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q, dq, q_r, dq_r, ddq_r = (rng.uniform(-1, 1, 7) for _ in range(5))
+        tau, dv = ctrl.torque(q, dq, q_r, dq_r, ddq_r)
+        dv2 = ctrl.delta_v(q, dq, q_r, dq_r)
+        np.testing.assert_array_equal(dv, dv2)
+        np.testing.assert_array_equal(tau, ctrl.torque_from_dv(q, dq, ddq_r, dv2))
