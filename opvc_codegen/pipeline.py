@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -75,16 +76,25 @@ def build_robots(scenario: Scenario) -> tuple[RobotModel, RobotModel]:
     return nominal, true
 
 
-def run_offline(scenario: Scenario) -> OfflineResult:
-    """Solve the offline side of ``scenario``: IK, nominal and true TOPP, regions."""
+ToppSolve = Callable[[RobotModel, JointPath, int], ToppProfile]
+
+
+def run_offline(scenario: Scenario, solve: ToppSolve | None = None) -> OfflineResult:
+    """Solve the offline side of ``scenario``: IK, nominal and true TOPP, regions.
+
+    ``solve(robot, joint_path, K) -> ToppProfile`` solves (23)-(27); default the in-process
+    IPOPT solve :func:`opvc_codegen.topp.solve_topp` (the online side offers the generated C
+    solver, ``opvc_runtime.topp_solver.solve_profile``, with the same signature).
+    """
+    solve = topp.solve_topp if solve is None else solve
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     robot, robot_true = build_robots(scenario)
     cart = build_path(scenario)
     jp = ik.solve_ik(robot, cart, n_points=scenario.ik_points)
     timings["ik_s"] = time.perf_counter() - t0
-    profile = topp.solve_topp(robot, jp, K=scenario.topp_intervals)
-    profile_true = topp.solve_topp(robot_true, jp, K=scenario.topp_intervals)
+    profile = solve(robot, jp, scenario.topp_intervals)
+    profile_true = solve(robot_true, jp, scenario.topp_intervals)
     regions = mvc.critical_regions(profile, eps=scenario.eps)
     points = mvc.critical_points(profile)
     infeasible = mvc.infeasible_regions(profile, robot_true, jp)

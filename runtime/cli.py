@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from typing import Sequence
@@ -63,8 +64,24 @@ def cmd_topp(args: argparse.Namespace) -> int:
     from opvc_codegen.pipeline import run_offline
     from opvc_codegen.scenario import load_scenario
 
-    off = run_offline(load_scenario(args.scenario))
+    solve = None
+    if args.solver == "generated":
+        from opvc_codegen.errors import ScenarioError
+        from opvc_runtime.topp_solver import solve_profile
+
+        sc = load_scenario(args.scenario)
+        if sc.topp_intervals != 1000:
+            raise ScenarioError(
+                f"the generated TOPP solver is built for K = 1000 intervals, the scenario has "
+                f"topp_intervals = {sc.topp_intervals}: use --solver ipopt or set [grid] "
+                "topp_intervals = 1000")
+
+        def solve(robot, joint_path, K):
+            return solve_profile(robot, joint_path, K)
+
+    off = run_offline(load_scenario(args.scenario), solve)
     summary = topp_summary(off)
+    summary["solver"] = args.solver
     if args.plot:
         from opvc_codegen.report import plot_topp
 
@@ -76,7 +93,8 @@ def cmd_topp(args: argparse.Namespace) -> int:
     print(f"scenario            {summary['scenario']}  (torque limits {summary['torque_limits']},"
           f" true masses x{summary['mass_scale']})")
     print(f"grid points         {summary['grid_points']}")
-    print(f"T nominal           {summary['T_nominal']:.4f} s  (solved in {summary['solve_time_s']:.2f} s)")
+    print(f"T nominal           {summary['T_nominal']:.4f} s  (solved in {summary['solve_time_s']:.2f} s"
+          f" by {summary['solver']})")
     print(f"T true model        {summary['T_true']:.4f} s  (solved in {summary['solve_time_true_s']:.2f} s)")
     print("critical points     " + (", ".join(
         f"s={p['s']:.3f} ({p['type']})" for p in summary["critical_points"]) or "none"))
@@ -139,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("scenario", help="built-in name (cylinder, zigzag) or path to a .toml file")
     tp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     tp.add_argument("--plot", metavar="FILE.png", help="save a figure like the paper's Fig. 1")
+    tp.add_argument("--solver", choices=("ipopt", "generated"), default="ipopt",
+                    help="in-process IPOPT (default) or the generated C solver (K = 1000)")
     tp.set_defaults(func=cmd_topp)
 
     cg = sub.add_parser("codegen", help="regenerate the C sources in generated/ (or --check them)")
@@ -171,6 +191,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `opvc topp cylinder | head`: the reader left, not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     if getattr(args, "verbose", False):
         print(f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
     return code

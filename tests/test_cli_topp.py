@@ -131,3 +131,16 @@ def test_zigzag_critical_regions_sit_at_reversals(capsys):
     for a, b in inner:  # each torque-critical region surrounds a reversal (a critical point)
         assert any(a - 0.02 <= c <= b + 0.02 for c in crit), (a, b, crit)
     assert out["weighted_regions"] == [r for r in out["critical_regions"] if r[0] > 0]
+
+
+def test_generated_topp_solver_in_the_pipeline(capsys, tmp_path):
+    ipopt = run_json(capsys, "cylinder")
+    gen = run_json(capsys, "cylinder", "--solver", "generated")
+    assert gen["solver"] == "generated" and ipopt["solver"] == "ipopt"
+    assert gen["T_nominal"] == pytest.approx(ipopt["T_nominal"], rel=1e-6)
+    assert gen["T_true"] == pytest.approx(ipopt["T_true"], rel=1e-6)
+    assert gen["infeasible_regions"] == ipopt["infeasible_regions"]
+    f = tmp_path / "k200.toml"
+    f.write_text('[path]\nbuiltin = "cylinder"\n[grid]\ntopp_intervals = 200\n')
+    assert main(["topp", str(f), "--solver", "generated"]) == 2
+    assert "built for K = 1000" in capsys.readouterr().err

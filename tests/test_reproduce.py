@@ -143,3 +143,15 @@ def test_tune_prints_grid_and_best(capsys):
     assert [r[1] for r in rows] == ["1500", "5000"]
     assert out[-1].startswith("best: w_l = 50, w_h = ")
     assert main(["tune", "cylinder", "--w-low", "-1"]) == 2
+
+
+def test_payload_scenario_end_to_end(tmp_path):
+    """A true robot with nominal link masses and an unmodelled 0.5 kg tool payload."""
+    from opvc_runtime.simulate import build_offline, simulate
+
+    f = tmp_path / "payload.toml"
+    f.write_text('[path]\nbuiltin = "cylinder"\n[true_model]\nmass_scale = 1.0\npayload_kg = 0.5\n')
+    off = build_offline(str(f))
+    assert off.T_true > off.T_nominal
+    r = simulate(off, "opvc", {})
+    assert r.status == "finished" and r.bound_inversions == 0 and r.emax_mm < 1.0
