@@ -15,3 +15,18 @@ def test_codegen_rebuilds_libraries_into_the_cache(capsys, monkeypatch, tmp_path
     for name in ("libopvc_qp_N5.so", "libopvc_qp_N10.so", "libopvc_topp_K1000.so"):
         assert any(name in ln for ln in built)
         assert len(list(tmp_path.glob(f"*/{name}"))) == 1
+
+
+def test_bench_json_has_the_issue_keys(capsys):
+    import json
+
+    assert main(["bench", "--json", "-n", "2000"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for k in ("c_median_us", "c_p99_us", "python_call_median_us", "reference_median_us",
+              "reference_over_c_median"):
+        assert out["qp"][k] > 0, k
+    for k in ("generated_s", "reference_s", "toppra_s"):
+        assert out["topp"][k] > 0, k
+    T = [out["topp"][k] for k in ("T_generated", "T_reference", "T_toppra")]
+    assert abs(T[0] - T[1]) <= 1e-6 * T[1]          # generated vs in-process
+    assert abs(T[0] - T[2]) <= 1e-3 * T[2]          # both within 0.1 % of toppra
