@@ -61,8 +61,27 @@ def check_K(K) -> int:
 # --------------------------------------------------------------------------------------------
 
 
+class GridShape:
+    """K, n and Δs of a grid with nodes ``s`` (K+1,) and midpoint data ``Gamma1`` (K, n)."""
+
+    s: np.ndarray
+    Gamma1: np.ndarray
+
+    @property
+    def K(self) -> int:
+        return self.s.size - 1
+
+    @property
+    def n(self) -> int:
+        return self.Gamma1.shape[1]
+
+    @property
+    def ds(self) -> np.ndarray:
+        return np.diff(self.s)
+
+
 @dataclass(frozen=True)
-class ToppGrid:
+class ToppGrid(GridShape):
     """Numeric data of the discretised problem (all that enters the parameter vector)."""
 
     s: np.ndarray  # (K+1,) nodes
@@ -79,18 +98,6 @@ class ToppGrid:
     ddq_min: np.ndarray
     dyn_mid: PathDynamics | None = None
     dq_nodes: np.ndarray | None = None
-
-    @property
-    def K(self) -> int:
-        return self.s.size - 1
-
-    @property
-    def n(self) -> int:
-        return self.Gamma1.shape[1]
-
-    @property
-    def ds(self) -> np.ndarray:
-        return np.diff(self.s)
 
 
 def velocity_bound_b(dq: np.ndarray, dq_max: np.ndarray, dq_min: np.ndarray | None = None,

@@ -45,6 +45,7 @@ import numpy as np
 from .errors import InputShapeError, ScenarioError
 from .topp import (
     B_CAP,
+    GridShape,
     MIN_INTERVALS,
     check_K,
     global_param_count,
@@ -80,7 +81,7 @@ GRID_FIELDS = ("s", "Gamma1", "Gamma2", "G", "dq", "ddq", "b_max_nodes",
 
 
 @dataclass(frozen=True)
-class ToppGridData:
+class ToppGridData(GridShape):
     """The numeric data of the discretised problem (same fields as ``topp.ToppGrid``)."""
 
     s: np.ndarray  # (K+1,) nodes
@@ -94,18 +95,6 @@ class ToppGridData:
     tau_min: np.ndarray
     ddq_max: np.ndarray
     ddq_min: np.ndarray
-
-    @property
-    def K(self) -> int:
-        return self.s.size - 1
-
-    @property
-    def n(self) -> int:
-        return self.Gamma1.shape[1]
-
-    @property
-    def ds(self) -> np.ndarray:
-        return np.diff(self.s)
 
     @property
     def s_mid(self) -> np.ndarray:
