@@ -1,4 +1,4 @@
-/* opvc_step_panda: opvc formulation hash 6b02c68a08125febe0b95f7c094188731b761489129858d3bff322e29aa27325 (regenerate with `opvc codegen`) */
+/* opvc_step_panda: opvc formulation hash 8d5d495a5b19d5831df36cddbb6b362c0f0c1fd619973f587ac8d91fd9ea0709 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -189,11 +189,11 @@ CASADI_SYMBOL_EXPORT void opvc_step_panda_casadi_version(int* major, int* minor,
 CASADI_SYMBOL_EXPORT int opvc_step_panda_casadi_int_size(void) { return (int) sizeof(casadi_int); }
 CASADI_SYMBOL_EXPORT int opvc_step_panda_casadi_real_size(void) { return (int) sizeof(casadi_real); }
 
-static const casadi_int casadi_s0[3] = {45, 1, 1};
+static const casadi_int casadi_s0[3] = {61, 1, 1};
 static const casadi_int casadi_s1[3] = {28, 1, 1};
 static const casadi_int casadi_s2[3] = {23, 1, 1};
-static const casadi_int casadi_s3[3] = {108, 1, 1};
-static const casadi_int casadi_s4[3] = {59, 1, 1};
+static const casadi_int casadi_s3[3] = {124, 1, 1};
+static const casadi_int casadi_s4[3] = {60, 1, 1};
 static const casadi_int casadi_s5[4] = {1, 1, 0, 0};
 static const casadi_int casadi_s6[5] = {1, 1, 0, 1, 0};
 static const casadi_int casadi_s7[3] = {10, 1, 1};
@@ -203,10 +203,10 @@ static const casadi_int casadi_s10[3] = {20, 1, 1};
 static const casadi_int casadi_s11[3] = {7, 1, 1};
 static const casadi_int casadi_s12[3] = {3, 1, 1};
 
-static const casadi_real casadi_zeros[108] = 
+static const casadi_real casadi_zeros[124] = 
   {0.};
 
-/* opvc_step_panda_pvc_ct_kernel_core:(state[45],meas[28],local[23],par[108])->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[21]) */
+/* opvc_step_panda_pvc_ct_kernel_core:(state[61],meas[28],local[23],par[124])->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[37]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -2518,10 +2518,90 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a022=(a022+a024);
   if (res[10]!=0) res[10][19]=a022;
   a022=arg[0]? arg[0][44] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][20]=a024;
+  a024=arg[0]? arg[0][45] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][21]=a022;
+  a022=arg[0]? arg[0][46] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][22]=a024;
+  a024=arg[0]? arg[0][47] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][23]=a022;
+  a022=arg[0]? arg[0][48] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][24]=a024;
+  a024=arg[0]? arg[0][49] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][25]=a022;
+  a022=arg[0]? arg[0][50] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][26]=a024;
+  a024=arg[0]? arg[0][51] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][27]=a022;
+  a022=arg[0]? arg[0][52] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][28]=a024;
+  a024=arg[0]? arg[0][53] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][29]=a022;
+  a022=arg[0]? arg[0][54] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][30]=a024;
+  a024=arg[0]? arg[0][55] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][31]=a022;
+  a022=arg[0]? arg[0][56] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][32]=a024;
+  a024=arg[0]? arg[0][57] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][33]=a022;
+  a022=arg[0]? arg[0][58] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][34]=a024;
+  a024=arg[0]? arg[0][59] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][35]=a022;
+  a022=arg[0]? arg[0][60] : 0;
   a007=(a007?a022:0);
   a023=(a023?a022:0);
   a007=(a007+a023);
-  if (res[10]!=0) res[10][20]=a007;
+  if (res[10]!=0) res[10][36]=a007;
   return 0;
 }
 
@@ -5578,7 +5658,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* opvc_step_panda_pvc_ct_kernel_post:(state[45],meas[28],local[23],par[108],sdd,q[7],dq[7],fb[7],gam[21],misc[6])->(state_next[45],out[59]) */
+/* opvc_step_panda_pvc_ct_kernel_post:(state[61],meas[28],local[23],par[124],sdd,q[7],dq[7],fb[7],gam[37],misc[6])->(state_next[61],out[60]) */
 static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -5718,6 +5798,38 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[0]!=0) res[0][43]=a038;
   a038=arg[8]? arg[8][20] : 0;
   if (res[0]!=0) res[0][44]=a038;
+  a038=arg[8]? arg[8][21] : 0;
+  if (res[0]!=0) res[0][45]=a038;
+  a038=arg[8]? arg[8][22] : 0;
+  if (res[0]!=0) res[0][46]=a038;
+  a038=arg[8]? arg[8][23] : 0;
+  if (res[0]!=0) res[0][47]=a038;
+  a038=arg[8]? arg[8][24] : 0;
+  if (res[0]!=0) res[0][48]=a038;
+  a038=arg[8]? arg[8][25] : 0;
+  if (res[0]!=0) res[0][49]=a038;
+  a038=arg[8]? arg[8][26] : 0;
+  if (res[0]!=0) res[0][50]=a038;
+  a038=arg[8]? arg[8][27] : 0;
+  if (res[0]!=0) res[0][51]=a038;
+  a038=arg[8]? arg[8][28] : 0;
+  if (res[0]!=0) res[0][52]=a038;
+  a038=arg[8]? arg[8][29] : 0;
+  if (res[0]!=0) res[0][53]=a038;
+  a038=arg[8]? arg[8][30] : 0;
+  if (res[0]!=0) res[0][54]=a038;
+  a038=arg[8]? arg[8][31] : 0;
+  if (res[0]!=0) res[0][55]=a038;
+  a038=arg[8]? arg[8][32] : 0;
+  if (res[0]!=0) res[0][56]=a038;
+  a038=arg[8]? arg[8][33] : 0;
+  if (res[0]!=0) res[0][57]=a038;
+  a038=arg[8]? arg[8][34] : 0;
+  if (res[0]!=0) res[0][58]=a038;
+  a038=arg[8]? arg[8][35] : 0;
+  if (res[0]!=0) res[0][59]=a038;
+  a038=arg[8]? arg[8][36] : 0;
+  if (res[0]!=0) res[0][60]=a038;
   a038=9.2131637772112241e-03;
   a039=arg[2]? arg[2][7] : 0;
   a039=(a039*a001);
@@ -6946,16 +7058,18 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[1]!=0) res[1][30]=a037;
   a037=arg[9]? arg[9][3] : 0;
   if (res[1]!=0) res[1][31]=a037;
-  a037=arg[9]? arg[9][4] : 0;
+  a037=arg[9]? arg[9][5] : 0;
   if (res[1]!=0) res[1][32]=a037;
-  if (res[1]!=0) res[1][33]=a162;
-  if (res[1]!=0) res[1][34]=a008;
-  if (res[1]!=0) res[1][35]=a011;
+  a037=arg[9]? arg[9][4] : 0;
+  if (res[1]!=0) res[1][33]=a037;
+  if (res[1]!=0) res[1][34]=a162;
+  if (res[1]!=0) res[1][35]=a008;
+  if (res[1]!=0) res[1][36]=a011;
   a009=(-a009);
   a005=(a005?a009:0);
   a002=(a010?a002:0);
   a005=(a005+a002);
-  if (res[1]!=0) res[1][36]=a005;
+  if (res[1]!=0) res[1][37]=a005;
   a005=arg[3]? arg[3][91] : 0;
   a004=(a004<a005);
   a005=4.8828125000000000e-04;
@@ -7015,42 +7129,42 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a160=(a160+a001);
   a004=(a004?a160:0);
   a127=(a127+a004);
-  if (res[1]!=0) res[1][37]=a127;
-  a127=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][38]=a127;
-  a127=arg[2]? arg[2][1] : 0;
+  a127=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][39]=a127;
-  a127=arg[2]? arg[2][2] : 0;
+  a127=arg[2]? arg[2][1] : 0;
   if (res[1]!=0) res[1][40]=a127;
-  a127=arg[2]? arg[2][3] : 0;
+  a127=arg[2]? arg[2][2] : 0;
   if (res[1]!=0) res[1][41]=a127;
-  a127=arg[2]? arg[2][4] : 0;
+  a127=arg[2]? arg[2][3] : 0;
   if (res[1]!=0) res[1][42]=a127;
-  a127=arg[2]? arg[2][5] : 0;
+  a127=arg[2]? arg[2][4] : 0;
   if (res[1]!=0) res[1][43]=a127;
-  a127=arg[2]? arg[2][6] : 0;
+  a127=arg[2]? arg[2][5] : 0;
   if (res[1]!=0) res[1][44]=a127;
-  if (res[1]!=0) res[1][45]=a039;
-  if (res[1]!=0) res[1][46]=a050;
-  if (res[1]!=0) res[1][47]=a067;
-  if (res[1]!=0) res[1][48]=a098;
-  if (res[1]!=0) res[1][49]=a128;
-  if (res[1]!=0) res[1][50]=a161;
-  if (res[1]!=0) res[1][51]=a186;
-  if (res[1]!=0) res[1][52]=a028;
-  if (res[1]!=0) res[1][53]=a029;
-  if (res[1]!=0) res[1][54]=a030;
-  if (res[1]!=0) res[1][55]=a031;
-  if (res[1]!=0) res[1][56]=a032;
-  if (res[1]!=0) res[1][57]=a033;
-  if (res[1]!=0) res[1][58]=a034;
+  a127=arg[2]? arg[2][6] : 0;
+  if (res[1]!=0) res[1][45]=a127;
+  if (res[1]!=0) res[1][46]=a039;
+  if (res[1]!=0) res[1][47]=a050;
+  if (res[1]!=0) res[1][48]=a067;
+  if (res[1]!=0) res[1][49]=a098;
+  if (res[1]!=0) res[1][50]=a128;
+  if (res[1]!=0) res[1][51]=a161;
+  if (res[1]!=0) res[1][52]=a186;
+  if (res[1]!=0) res[1][53]=a028;
+  if (res[1]!=0) res[1][54]=a029;
+  if (res[1]!=0) res[1][55]=a030;
+  if (res[1]!=0) res[1][56]=a031;
+  if (res[1]!=0) res[1][57]=a032;
+  if (res[1]!=0) res[1][58]=a033;
+  if (res[1]!=0) res[1][59]=a034;
   return 0;
 }
 
-/* opvc_step_panda_pvc_ct_kernel:(state[45],meas[28],local[23],par[108])->(state_next[45],out[59]) */
+/* opvc_step_panda_pvc_ct_kernel:(state[61],meas[28],local[23],par[124])->(state_next[61],out[60]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+2, *rr, w04, w05, w06, w07, w08, *w09=w+211, *w10=w+218, w11, *w12=w+225, *w13=w+232;
-  casadi_real *w14=w+239, w15, *w16=w+246, w19, *w20=w+267, *w21=w+273, *w22=w+318;
+  casadi_real *w14=w+239, w15, *w16=w+246, w19, *w20=w+283, *w21=w+289, *w22=w+350;
   const casadi_real **arg1=arg+4, *wr00, *wr01, *wr02, *wr03, *wr17, *wr18;
   /* #0: @0 = input[0][0] */
   wr00 = arg[0] ? arg[0] : casadi_zeros;
@@ -7110,17 +7224,15 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
   /* #16: @4 = (@4?@19:0) */
   w04  = (w04?w19:0);
-  /* #17: @19 = 0 */
-  w19 = 0.;
-  /* #18: @20 = vertcat(@6, @7, @8, @11, @15, @19) */
+  /* #17: @20 = vertcat(@6, @7, @8, @11, @15, @11) */
   rr=w20;
   *rr++ = w06;
   *rr++ = w07;
   *rr++ = w08;
   *rr++ = w11;
   *rr++ = w15;
-  *rr++ = w19;
-  /* #19: {@21, @22} = opvc_step_panda_pvc_ct_kernel_post(@0, @1, @2, @3, @4, @12, @13, @14, @16, @20) */
+  *rr++ = w11;
+  /* #18: {@21, @22} = opvc_step_panda_pvc_ct_kernel_post(@0, @1, @2, @3, @4, @12, @13, @14, @16, @20) */
   arg1[0]=wr00;
   arg1[1]=wr01;
   arg1[2]=wr02;
@@ -7134,10 +7246,10 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res1[0]=w21;
   res1[1]=w22;
   if (casadi_f5(arg1, res1, iw, w, 0)) return 1;
-  /* #20: output[0][0] = @21 */
-  casadi_copy(w21, 45, res[0]);
-  /* #21: output[1][0] = @22 */
-  casadi_copy(w22, 59, res[1]);
+  /* #19: output[0][0] = @21 */
+  casadi_copy(w21, 61, res[0]);
+  /* #20: output[1][0] = @22 */
+  casadi_copy(w22, 60, res[1]);
   return 0;
 }
 
@@ -7208,7 +7320,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_pvc_ct_kernel_work(casadi_int *sz_arg, 
   if (sz_arg) *sz_arg = 19;
   if (sz_res) *sz_res = 13;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 377;
+  if (sz_w) *sz_w = 410;
   return 0;
 }
 
@@ -7216,11 +7328,11 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_pvc_ct_kernel_work_bytes(casadi_int *sz
   if (sz_arg) *sz_arg = 19*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 13*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 377*sizeof(casadi_real);
+  if (sz_w) *sz_w = 410*sizeof(casadi_real);
   return 0;
 }
 
-/* opvc_step_panda_pvc_exp_kernel_core:(state[45],meas[28],local[23],par[108])->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[21]) */
+/* opvc_step_panda_pvc_exp_kernel_core:(state[61],meas[28],local[23],par[124])->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[37]) */
 static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -9110,14 +9222,94 @@ static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a022=(a022+a024);
   if (res[10]!=0) res[10][19]=a022;
   a022=arg[0]? arg[0][44] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][20]=a024;
+  a024=arg[0]? arg[0][45] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][21]=a022;
+  a022=arg[0]? arg[0][46] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][22]=a024;
+  a024=arg[0]? arg[0][47] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][23]=a022;
+  a022=arg[0]? arg[0][48] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][24]=a024;
+  a024=arg[0]? arg[0][49] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][25]=a022;
+  a022=arg[0]? arg[0][50] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][26]=a024;
+  a024=arg[0]? arg[0][51] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][27]=a022;
+  a022=arg[0]? arg[0][52] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][28]=a024;
+  a024=arg[0]? arg[0][53] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][29]=a022;
+  a022=arg[0]? arg[0][54] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][30]=a024;
+  a024=arg[0]? arg[0][55] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][31]=a022;
+  a022=arg[0]? arg[0][56] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][32]=a024;
+  a024=arg[0]? arg[0][57] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][33]=a022;
+  a022=arg[0]? arg[0][58] : 0;
+  a024=(a007?a022:0);
+  a022=(a023?a022:0);
+  a024=(a024+a022);
+  if (res[10]!=0) res[10][34]=a024;
+  a024=arg[0]? arg[0][59] : 0;
+  a022=(a007?a024:0);
+  a024=(a023?a024:0);
+  a022=(a022+a024);
+  if (res[10]!=0) res[10][35]=a022;
+  a022=arg[0]? arg[0][60] : 0;
   a007=(a007?a022:0);
   a023=(a023?a022:0);
   a007=(a007+a023);
-  if (res[10]!=0) res[10][20]=a007;
+  if (res[10]!=0) res[10][36]=a007;
   return 0;
 }
 
-/* opvc_step_panda_pvc_exp_kernel_post:(state[45],meas[28],local[23],par[108],sdd,q[7],dq[7],fb[7],gam[21],misc[6])->(state_next[45],out[59]) */
+/* opvc_step_panda_pvc_exp_kernel_post:(state[61],meas[28],local[23],par[124],sdd,q[7],dq[7],fb[7],gam[37],misc[6])->(state_next[61],out[60]) */
 static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -9250,6 +9442,38 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[0]!=0) res[0][43]=a038;
   a038=arg[8]? arg[8][20] : 0;
   if (res[0]!=0) res[0][44]=a038;
+  a038=arg[8]? arg[8][21] : 0;
+  if (res[0]!=0) res[0][45]=a038;
+  a038=arg[8]? arg[8][22] : 0;
+  if (res[0]!=0) res[0][46]=a038;
+  a038=arg[8]? arg[8][23] : 0;
+  if (res[0]!=0) res[0][47]=a038;
+  a038=arg[8]? arg[8][24] : 0;
+  if (res[0]!=0) res[0][48]=a038;
+  a038=arg[8]? arg[8][25] : 0;
+  if (res[0]!=0) res[0][49]=a038;
+  a038=arg[8]? arg[8][26] : 0;
+  if (res[0]!=0) res[0][50]=a038;
+  a038=arg[8]? arg[8][27] : 0;
+  if (res[0]!=0) res[0][51]=a038;
+  a038=arg[8]? arg[8][28] : 0;
+  if (res[0]!=0) res[0][52]=a038;
+  a038=arg[8]? arg[8][29] : 0;
+  if (res[0]!=0) res[0][53]=a038;
+  a038=arg[8]? arg[8][30] : 0;
+  if (res[0]!=0) res[0][54]=a038;
+  a038=arg[8]? arg[8][31] : 0;
+  if (res[0]!=0) res[0][55]=a038;
+  a038=arg[8]? arg[8][32] : 0;
+  if (res[0]!=0) res[0][56]=a038;
+  a038=arg[8]? arg[8][33] : 0;
+  if (res[0]!=0) res[0][57]=a038;
+  a038=arg[8]? arg[8][34] : 0;
+  if (res[0]!=0) res[0][58]=a038;
+  a038=arg[8]? arg[8][35] : 0;
+  if (res[0]!=0) res[0][59]=a038;
+  a038=arg[8]? arg[8][36] : 0;
+  if (res[0]!=0) res[0][60]=a038;
   a038=9.2131637772112241e-03;
   a039=arg[2]? arg[2][7] : 0;
   a039=(a039*a001);
@@ -10090,16 +10314,18 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[1]!=0) res[1][30]=a037;
   a037=arg[9]? arg[9][3] : 0;
   if (res[1]!=0) res[1][31]=a037;
-  a037=arg[9]? arg[9][4] : 0;
+  a037=arg[9]? arg[9][5] : 0;
   if (res[1]!=0) res[1][32]=a037;
-  if (res[1]!=0) res[1][33]=a050;
-  if (res[1]!=0) res[1][34]=a008;
-  if (res[1]!=0) res[1][35]=a011;
+  a037=arg[9]? arg[9][4] : 0;
+  if (res[1]!=0) res[1][33]=a037;
+  if (res[1]!=0) res[1][34]=a050;
+  if (res[1]!=0) res[1][35]=a008;
+  if (res[1]!=0) res[1][36]=a011;
   a009=(-a009);
   a005=(a005?a009:0);
   a002=(a010?a002:0);
   a005=(a005+a002);
-  if (res[1]!=0) res[1][36]=a005;
+  if (res[1]!=0) res[1][37]=a005;
   a005=arg[3]? arg[3][91] : 0;
   a004=(a004<a005);
   a005=4.8828125000000000e-04;
@@ -10159,42 +10385,42 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a093=(a093+a001);
   a004=(a004?a093:0);
   a076=(a076+a004);
-  if (res[1]!=0) res[1][37]=a076;
-  a076=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][38]=a076;
-  a076=arg[2]? arg[2][1] : 0;
+  a076=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][39]=a076;
-  a076=arg[2]? arg[2][2] : 0;
+  a076=arg[2]? arg[2][1] : 0;
   if (res[1]!=0) res[1][40]=a076;
-  a076=arg[2]? arg[2][3] : 0;
+  a076=arg[2]? arg[2][2] : 0;
   if (res[1]!=0) res[1][41]=a076;
-  a076=arg[2]? arg[2][4] : 0;
+  a076=arg[2]? arg[2][3] : 0;
   if (res[1]!=0) res[1][42]=a076;
-  a076=arg[2]? arg[2][5] : 0;
+  a076=arg[2]? arg[2][4] : 0;
   if (res[1]!=0) res[1][43]=a076;
-  a076=arg[2]? arg[2][6] : 0;
+  a076=arg[2]? arg[2][5] : 0;
   if (res[1]!=0) res[1][44]=a076;
-  if (res[1]!=0) res[1][45]=a039;
-  if (res[1]!=0) res[1][46]=a043;
-  if (res[1]!=0) res[1][47]=a055;
-  if (res[1]!=0) res[1][48]=a068;
-  if (res[1]!=0) res[1][49]=a078;
-  if (res[1]!=0) res[1][50]=a094;
-  if (res[1]!=0) res[1][51]=a104;
-  if (res[1]!=0) res[1][52]=a028;
-  if (res[1]!=0) res[1][53]=a029;
-  if (res[1]!=0) res[1][54]=a030;
-  if (res[1]!=0) res[1][55]=a031;
-  if (res[1]!=0) res[1][56]=a032;
-  if (res[1]!=0) res[1][57]=a033;
-  if (res[1]!=0) res[1][58]=a034;
+  a076=arg[2]? arg[2][6] : 0;
+  if (res[1]!=0) res[1][45]=a076;
+  if (res[1]!=0) res[1][46]=a039;
+  if (res[1]!=0) res[1][47]=a043;
+  if (res[1]!=0) res[1][48]=a055;
+  if (res[1]!=0) res[1][49]=a068;
+  if (res[1]!=0) res[1][50]=a078;
+  if (res[1]!=0) res[1][51]=a094;
+  if (res[1]!=0) res[1][52]=a104;
+  if (res[1]!=0) res[1][53]=a028;
+  if (res[1]!=0) res[1][54]=a029;
+  if (res[1]!=0) res[1][55]=a030;
+  if (res[1]!=0) res[1][56]=a031;
+  if (res[1]!=0) res[1][57]=a032;
+  if (res[1]!=0) res[1][58]=a033;
+  if (res[1]!=0) res[1][59]=a034;
   return 0;
 }
 
-/* opvc_step_panda_pvc_exp_kernel:(state[45],meas[28],local[23],par[108])->(state_next[45],out[59]) */
+/* opvc_step_panda_pvc_exp_kernel:(state[61],meas[28],local[23],par[124])->(state_next[61],out[60]) */
 static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+2, *rr, w04, w05, w06, w07, w08, *w09=w+179, *w10=w+186, w11, *w12=w+193, *w13=w+200;
-  casadi_real *w14=w+207, w15, *w16=w+214, w19, *w20=w+235, *w21=w+241, *w22=w+286;
+  casadi_real *w14=w+207, w15, *w16=w+214, w19, *w20=w+251, *w21=w+257, *w22=w+318;
   const casadi_real **arg1=arg+4, *wr00, *wr01, *wr02, *wr03, *wr17, *wr18;
   /* #0: @0 = input[0][0] */
   wr00 = arg[0] ? arg[0] : casadi_zeros;
@@ -10254,17 +10480,15 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
   /* #16: @4 = (@4?@19:0) */
   w04  = (w04?w19:0);
-  /* #17: @19 = 0 */
-  w19 = 0.;
-  /* #18: @20 = vertcat(@6, @7, @8, @11, @15, @19) */
+  /* #17: @20 = vertcat(@6, @7, @8, @11, @15, @11) */
   rr=w20;
   *rr++ = w06;
   *rr++ = w07;
   *rr++ = w08;
   *rr++ = w11;
   *rr++ = w15;
-  *rr++ = w19;
-  /* #19: {@21, @22} = opvc_step_panda_pvc_exp_kernel_post(@0, @1, @2, @3, @4, @12, @13, @14, @16, @20) */
+  *rr++ = w11;
+  /* #18: {@21, @22} = opvc_step_panda_pvc_exp_kernel_post(@0, @1, @2, @3, @4, @12, @13, @14, @16, @20) */
   arg1[0]=wr00;
   arg1[1]=wr01;
   arg1[2]=wr02;
@@ -10278,10 +10502,10 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res1[0]=w21;
   res1[1]=w22;
   if (casadi_f8(arg1, res1, iw, w, 0)) return 1;
-  /* #20: output[0][0] = @21 */
-  casadi_copy(w21, 45, res[0]);
-  /* #21: output[1][0] = @22 */
-  casadi_copy(w22, 59, res[1]);
+  /* #19: output[0][0] = @21 */
+  casadi_copy(w21, 61, res[0]);
+  /* #20: output[1][0] = @22 */
+  casadi_copy(w22, 60, res[1]);
   return 0;
 }
 
@@ -10352,7 +10576,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_pvc_exp_kernel_work(casadi_int *sz_arg,
   if (sz_arg) *sz_arg = 19;
   if (sz_res) *sz_res = 13;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 345;
+  if (sz_w) *sz_w = 378;
   return 0;
 }
 
@@ -10360,11 +10584,11 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_pvc_exp_kernel_work_bytes(casadi_int *s
   if (sz_arg) *sz_arg = 19*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 13*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 345*sizeof(casadi_real);
+  if (sz_w) *sz_w = 378*sizeof(casadi_real);
   return 0;
 }
 
-/* opvc_step_panda_adaptive_ct_kernel_core:(state[45],meas[28],local[23],par[108])->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[21]) */
+/* opvc_step_panda_adaptive_ct_kernel_core:(state[61],meas[28],local[23],par[124])->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[37]) */
 static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -12716,14 +12940,94 @@ static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a025=(a025+a021);
   if (res[10]!=0) res[10][19]=a025;
   a025=arg[0]? arg[0][44] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][20]=a021;
+  a021=arg[0]? arg[0][45] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][21]=a025;
+  a025=arg[0]? arg[0][46] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][22]=a021;
+  a021=arg[0]? arg[0][47] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][23]=a025;
+  a025=arg[0]? arg[0][48] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][24]=a021;
+  a021=arg[0]? arg[0][49] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][25]=a025;
+  a025=arg[0]? arg[0][50] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][26]=a021;
+  a021=arg[0]? arg[0][51] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][27]=a025;
+  a025=arg[0]? arg[0][52] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][28]=a021;
+  a021=arg[0]? arg[0][53] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][29]=a025;
+  a025=arg[0]? arg[0][54] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][30]=a021;
+  a021=arg[0]? arg[0][55] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][31]=a025;
+  a025=arg[0]? arg[0][56] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][32]=a021;
+  a021=arg[0]? arg[0][57] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][33]=a025;
+  a025=arg[0]? arg[0][58] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][34]=a021;
+  a021=arg[0]? arg[0][59] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][35]=a025;
+  a025=arg[0]? arg[0][60] : 0;
   a007=(a007?a025:0);
   a024=(a024?a025:0);
   a007=(a007+a024);
-  if (res[10]!=0) res[10][20]=a007;
+  if (res[10]!=0) res[10][36]=a007;
   return 0;
 }
 
-/* opvc_step_panda_adaptive_ct_kernel_post:(state[45],meas[28],local[23],par[108],sdd,q[7],dq[7],fb[7],gam[21],misc[6])->(state_next[45],out[59]) */
+/* opvc_step_panda_adaptive_ct_kernel_post:(state[61],meas[28],local[23],par[124],sdd,q[7],dq[7],fb[7],gam[37],misc[6])->(state_next[61],out[60]) */
 static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -12863,6 +13167,38 @@ static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (res[0]!=0) res[0][43]=a038;
   a038=arg[8]? arg[8][20] : 0;
   if (res[0]!=0) res[0][44]=a038;
+  a038=arg[8]? arg[8][21] : 0;
+  if (res[0]!=0) res[0][45]=a038;
+  a038=arg[8]? arg[8][22] : 0;
+  if (res[0]!=0) res[0][46]=a038;
+  a038=arg[8]? arg[8][23] : 0;
+  if (res[0]!=0) res[0][47]=a038;
+  a038=arg[8]? arg[8][24] : 0;
+  if (res[0]!=0) res[0][48]=a038;
+  a038=arg[8]? arg[8][25] : 0;
+  if (res[0]!=0) res[0][49]=a038;
+  a038=arg[8]? arg[8][26] : 0;
+  if (res[0]!=0) res[0][50]=a038;
+  a038=arg[8]? arg[8][27] : 0;
+  if (res[0]!=0) res[0][51]=a038;
+  a038=arg[8]? arg[8][28] : 0;
+  if (res[0]!=0) res[0][52]=a038;
+  a038=arg[8]? arg[8][29] : 0;
+  if (res[0]!=0) res[0][53]=a038;
+  a038=arg[8]? arg[8][30] : 0;
+  if (res[0]!=0) res[0][54]=a038;
+  a038=arg[8]? arg[8][31] : 0;
+  if (res[0]!=0) res[0][55]=a038;
+  a038=arg[8]? arg[8][32] : 0;
+  if (res[0]!=0) res[0][56]=a038;
+  a038=arg[8]? arg[8][33] : 0;
+  if (res[0]!=0) res[0][57]=a038;
+  a038=arg[8]? arg[8][34] : 0;
+  if (res[0]!=0) res[0][58]=a038;
+  a038=arg[8]? arg[8][35] : 0;
+  if (res[0]!=0) res[0][59]=a038;
+  a038=arg[8]? arg[8][36] : 0;
+  if (res[0]!=0) res[0][60]=a038;
   a038=9.2131637772112241e-03;
   a039=arg[2]? arg[2][7] : 0;
   a039=(a039*a001);
@@ -14091,16 +14427,18 @@ static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (res[1]!=0) res[1][30]=a037;
   a037=arg[9]? arg[9][3] : 0;
   if (res[1]!=0) res[1][31]=a037;
-  a037=arg[9]? arg[9][4] : 0;
+  a037=arg[9]? arg[9][5] : 0;
   if (res[1]!=0) res[1][32]=a037;
-  if (res[1]!=0) res[1][33]=a162;
-  if (res[1]!=0) res[1][34]=a008;
-  if (res[1]!=0) res[1][35]=a011;
+  a037=arg[9]? arg[9][4] : 0;
+  if (res[1]!=0) res[1][33]=a037;
+  if (res[1]!=0) res[1][34]=a162;
+  if (res[1]!=0) res[1][35]=a008;
+  if (res[1]!=0) res[1][36]=a011;
   a009=(-a009);
   a005=(a005?a009:0);
   a002=(a010?a002:0);
   a005=(a005+a002);
-  if (res[1]!=0) res[1][36]=a005;
+  if (res[1]!=0) res[1][37]=a005;
   a005=arg[3]? arg[3][91] : 0;
   a004=(a004<a005);
   a005=4.8828125000000000e-04;
@@ -14160,42 +14498,42 @@ static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a160=(a160+a001);
   a004=(a004?a160:0);
   a127=(a127+a004);
-  if (res[1]!=0) res[1][37]=a127;
-  a127=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][38]=a127;
-  a127=arg[2]? arg[2][1] : 0;
+  a127=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][39]=a127;
-  a127=arg[2]? arg[2][2] : 0;
+  a127=arg[2]? arg[2][1] : 0;
   if (res[1]!=0) res[1][40]=a127;
-  a127=arg[2]? arg[2][3] : 0;
+  a127=arg[2]? arg[2][2] : 0;
   if (res[1]!=0) res[1][41]=a127;
-  a127=arg[2]? arg[2][4] : 0;
+  a127=arg[2]? arg[2][3] : 0;
   if (res[1]!=0) res[1][42]=a127;
-  a127=arg[2]? arg[2][5] : 0;
+  a127=arg[2]? arg[2][4] : 0;
   if (res[1]!=0) res[1][43]=a127;
-  a127=arg[2]? arg[2][6] : 0;
+  a127=arg[2]? arg[2][5] : 0;
   if (res[1]!=0) res[1][44]=a127;
-  if (res[1]!=0) res[1][45]=a039;
-  if (res[1]!=0) res[1][46]=a050;
-  if (res[1]!=0) res[1][47]=a067;
-  if (res[1]!=0) res[1][48]=a098;
-  if (res[1]!=0) res[1][49]=a128;
-  if (res[1]!=0) res[1][50]=a161;
-  if (res[1]!=0) res[1][51]=a186;
-  if (res[1]!=0) res[1][52]=a028;
-  if (res[1]!=0) res[1][53]=a029;
-  if (res[1]!=0) res[1][54]=a030;
-  if (res[1]!=0) res[1][55]=a031;
-  if (res[1]!=0) res[1][56]=a032;
-  if (res[1]!=0) res[1][57]=a033;
-  if (res[1]!=0) res[1][58]=a034;
+  a127=arg[2]? arg[2][6] : 0;
+  if (res[1]!=0) res[1][45]=a127;
+  if (res[1]!=0) res[1][46]=a039;
+  if (res[1]!=0) res[1][47]=a050;
+  if (res[1]!=0) res[1][48]=a067;
+  if (res[1]!=0) res[1][49]=a098;
+  if (res[1]!=0) res[1][50]=a128;
+  if (res[1]!=0) res[1][51]=a161;
+  if (res[1]!=0) res[1][52]=a186;
+  if (res[1]!=0) res[1][53]=a028;
+  if (res[1]!=0) res[1][54]=a029;
+  if (res[1]!=0) res[1][55]=a030;
+  if (res[1]!=0) res[1][56]=a031;
+  if (res[1]!=0) res[1][57]=a032;
+  if (res[1]!=0) res[1][58]=a033;
+  if (res[1]!=0) res[1][59]=a034;
   return 0;
 }
 
-/* opvc_step_panda_adaptive_ct_kernel:(state[45],meas[28],local[23],par[108])->(state_next[45],out[59]) */
+/* opvc_step_panda_adaptive_ct_kernel:(state[61],meas[28],local[23],par[124])->(state_next[61],out[60]) */
 static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+2, *rr, w04, w05, w06, w07, w08, *w09=w+211, *w10=w+218, w11, *w12=w+225, *w13=w+232;
-  casadi_real *w14=w+239, w15, *w16=w+246, w19, *w20=w+267, *w21=w+273, *w22=w+318;
+  casadi_real *w14=w+239, w15, *w16=w+246, w19, *w20=w+283, *w21=w+289, *w22=w+350;
   const casadi_real **arg1=arg+4, *wr00, *wr01, *wr02, *wr03, *wr17, *wr18;
   /* #0: @0 = input[0][0] */
   wr00 = arg[0] ? arg[0] : casadi_zeros;
@@ -14255,17 +14593,15 @@ static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
   /* #16: @4 = (@4?@19:0) */
   w04  = (w04?w19:0);
-  /* #17: @19 = 0 */
-  w19 = 0.;
-  /* #18: @20 = vertcat(@6, @7, @8, @11, @15, @19) */
+  /* #17: @20 = vertcat(@6, @7, @8, @11, @15, @11) */
   rr=w20;
   *rr++ = w06;
   *rr++ = w07;
   *rr++ = w08;
   *rr++ = w11;
   *rr++ = w15;
-  *rr++ = w19;
-  /* #19: {@21, @22} = opvc_step_panda_adaptive_ct_kernel_post(@0, @1, @2, @3, @4, @12, @13, @14, @16, @20) */
+  *rr++ = w11;
+  /* #18: {@21, @22} = opvc_step_panda_adaptive_ct_kernel_post(@0, @1, @2, @3, @4, @12, @13, @14, @16, @20) */
   arg1[0]=wr00;
   arg1[1]=wr01;
   arg1[2]=wr02;
@@ -14279,10 +14615,10 @@ static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res1[0]=w21;
   res1[1]=w22;
   if (casadi_f11(arg1, res1, iw, w, 0)) return 1;
-  /* #20: output[0][0] = @21 */
-  casadi_copy(w21, 45, res[0]);
-  /* #21: output[1][0] = @22 */
-  casadi_copy(w22, 59, res[1]);
+  /* #19: output[0][0] = @21 */
+  casadi_copy(w21, 61, res[0]);
+  /* #20: output[1][0] = @22 */
+  casadi_copy(w22, 60, res[1]);
   return 0;
 }
 
@@ -14353,7 +14689,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_adaptive_ct_kernel_work(casadi_int *sz_
   if (sz_arg) *sz_arg = 19;
   if (sz_res) *sz_res = 13;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 377;
+  if (sz_w) *sz_w = 410;
   return 0;
 }
 
@@ -14361,11 +14697,11 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_adaptive_ct_kernel_work_bytes(casadi_in
   if (sz_arg) *sz_arg = 19*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 13*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 377*sizeof(casadi_real);
+  if (sz_w) *sz_w = 410*sizeof(casadi_real);
   return 0;
 }
 
-/* opvc_step_panda_adaptive_exp_kernel_core:(state[45],meas[28],local[23],par[108])->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[21]) */
+/* opvc_step_panda_adaptive_exp_kernel_core:(state[61],meas[28],local[23],par[124])->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[37]) */
 static int casadi_f13(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -16296,14 +16632,94 @@ static int casadi_f13(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a025=(a025+a021);
   if (res[10]!=0) res[10][19]=a025;
   a025=arg[0]? arg[0][44] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][20]=a021;
+  a021=arg[0]? arg[0][45] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][21]=a025;
+  a025=arg[0]? arg[0][46] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][22]=a021;
+  a021=arg[0]? arg[0][47] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][23]=a025;
+  a025=arg[0]? arg[0][48] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][24]=a021;
+  a021=arg[0]? arg[0][49] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][25]=a025;
+  a025=arg[0]? arg[0][50] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][26]=a021;
+  a021=arg[0]? arg[0][51] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][27]=a025;
+  a025=arg[0]? arg[0][52] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][28]=a021;
+  a021=arg[0]? arg[0][53] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][29]=a025;
+  a025=arg[0]? arg[0][54] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][30]=a021;
+  a021=arg[0]? arg[0][55] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][31]=a025;
+  a025=arg[0]? arg[0][56] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][32]=a021;
+  a021=arg[0]? arg[0][57] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][33]=a025;
+  a025=arg[0]? arg[0][58] : 0;
+  a021=(a007?a025:0);
+  a025=(a024?a025:0);
+  a021=(a021+a025);
+  if (res[10]!=0) res[10][34]=a021;
+  a021=arg[0]? arg[0][59] : 0;
+  a025=(a007?a021:0);
+  a021=(a024?a021:0);
+  a025=(a025+a021);
+  if (res[10]!=0) res[10][35]=a025;
+  a025=arg[0]? arg[0][60] : 0;
   a007=(a007?a025:0);
   a024=(a024?a025:0);
   a007=(a007+a024);
-  if (res[10]!=0) res[10][20]=a007;
+  if (res[10]!=0) res[10][36]=a007;
   return 0;
 }
 
-/* opvc_step_panda_adaptive_exp_kernel_post:(state[45],meas[28],local[23],par[108],sdd,q[7],dq[7],fb[7],gam[21],misc[6])->(state_next[45],out[59]) */
+/* opvc_step_panda_adaptive_exp_kernel_post:(state[61],meas[28],local[23],par[124],sdd,q[7],dq[7],fb[7],gam[37],misc[6])->(state_next[61],out[60]) */
 static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -16436,6 +16852,38 @@ static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (res[0]!=0) res[0][43]=a038;
   a038=arg[8]? arg[8][20] : 0;
   if (res[0]!=0) res[0][44]=a038;
+  a038=arg[8]? arg[8][21] : 0;
+  if (res[0]!=0) res[0][45]=a038;
+  a038=arg[8]? arg[8][22] : 0;
+  if (res[0]!=0) res[0][46]=a038;
+  a038=arg[8]? arg[8][23] : 0;
+  if (res[0]!=0) res[0][47]=a038;
+  a038=arg[8]? arg[8][24] : 0;
+  if (res[0]!=0) res[0][48]=a038;
+  a038=arg[8]? arg[8][25] : 0;
+  if (res[0]!=0) res[0][49]=a038;
+  a038=arg[8]? arg[8][26] : 0;
+  if (res[0]!=0) res[0][50]=a038;
+  a038=arg[8]? arg[8][27] : 0;
+  if (res[0]!=0) res[0][51]=a038;
+  a038=arg[8]? arg[8][28] : 0;
+  if (res[0]!=0) res[0][52]=a038;
+  a038=arg[8]? arg[8][29] : 0;
+  if (res[0]!=0) res[0][53]=a038;
+  a038=arg[8]? arg[8][30] : 0;
+  if (res[0]!=0) res[0][54]=a038;
+  a038=arg[8]? arg[8][31] : 0;
+  if (res[0]!=0) res[0][55]=a038;
+  a038=arg[8]? arg[8][32] : 0;
+  if (res[0]!=0) res[0][56]=a038;
+  a038=arg[8]? arg[8][33] : 0;
+  if (res[0]!=0) res[0][57]=a038;
+  a038=arg[8]? arg[8][34] : 0;
+  if (res[0]!=0) res[0][58]=a038;
+  a038=arg[8]? arg[8][35] : 0;
+  if (res[0]!=0) res[0][59]=a038;
+  a038=arg[8]? arg[8][36] : 0;
+  if (res[0]!=0) res[0][60]=a038;
   a038=9.2131637772112241e-03;
   a039=arg[2]? arg[2][7] : 0;
   a039=(a039*a001);
@@ -17276,16 +17724,18 @@ static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (res[1]!=0) res[1][30]=a037;
   a037=arg[9]? arg[9][3] : 0;
   if (res[1]!=0) res[1][31]=a037;
-  a037=arg[9]? arg[9][4] : 0;
+  a037=arg[9]? arg[9][5] : 0;
   if (res[1]!=0) res[1][32]=a037;
-  if (res[1]!=0) res[1][33]=a050;
-  if (res[1]!=0) res[1][34]=a008;
-  if (res[1]!=0) res[1][35]=a011;
+  a037=arg[9]? arg[9][4] : 0;
+  if (res[1]!=0) res[1][33]=a037;
+  if (res[1]!=0) res[1][34]=a050;
+  if (res[1]!=0) res[1][35]=a008;
+  if (res[1]!=0) res[1][36]=a011;
   a009=(-a009);
   a005=(a005?a009:0);
   a002=(a010?a002:0);
   a005=(a005+a002);
-  if (res[1]!=0) res[1][36]=a005;
+  if (res[1]!=0) res[1][37]=a005;
   a005=arg[3]? arg[3][91] : 0;
   a004=(a004<a005);
   a005=4.8828125000000000e-04;
@@ -17345,42 +17795,42 @@ static int casadi_f14(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a093=(a093+a001);
   a004=(a004?a093:0);
   a076=(a076+a004);
-  if (res[1]!=0) res[1][37]=a076;
-  a076=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][38]=a076;
-  a076=arg[2]? arg[2][1] : 0;
+  a076=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][39]=a076;
-  a076=arg[2]? arg[2][2] : 0;
+  a076=arg[2]? arg[2][1] : 0;
   if (res[1]!=0) res[1][40]=a076;
-  a076=arg[2]? arg[2][3] : 0;
+  a076=arg[2]? arg[2][2] : 0;
   if (res[1]!=0) res[1][41]=a076;
-  a076=arg[2]? arg[2][4] : 0;
+  a076=arg[2]? arg[2][3] : 0;
   if (res[1]!=0) res[1][42]=a076;
-  a076=arg[2]? arg[2][5] : 0;
+  a076=arg[2]? arg[2][4] : 0;
   if (res[1]!=0) res[1][43]=a076;
-  a076=arg[2]? arg[2][6] : 0;
+  a076=arg[2]? arg[2][5] : 0;
   if (res[1]!=0) res[1][44]=a076;
-  if (res[1]!=0) res[1][45]=a039;
-  if (res[1]!=0) res[1][46]=a043;
-  if (res[1]!=0) res[1][47]=a055;
-  if (res[1]!=0) res[1][48]=a068;
-  if (res[1]!=0) res[1][49]=a078;
-  if (res[1]!=0) res[1][50]=a094;
-  if (res[1]!=0) res[1][51]=a104;
-  if (res[1]!=0) res[1][52]=a028;
-  if (res[1]!=0) res[1][53]=a029;
-  if (res[1]!=0) res[1][54]=a030;
-  if (res[1]!=0) res[1][55]=a031;
-  if (res[1]!=0) res[1][56]=a032;
-  if (res[1]!=0) res[1][57]=a033;
-  if (res[1]!=0) res[1][58]=a034;
+  a076=arg[2]? arg[2][6] : 0;
+  if (res[1]!=0) res[1][45]=a076;
+  if (res[1]!=0) res[1][46]=a039;
+  if (res[1]!=0) res[1][47]=a043;
+  if (res[1]!=0) res[1][48]=a055;
+  if (res[1]!=0) res[1][49]=a068;
+  if (res[1]!=0) res[1][50]=a078;
+  if (res[1]!=0) res[1][51]=a094;
+  if (res[1]!=0) res[1][52]=a104;
+  if (res[1]!=0) res[1][53]=a028;
+  if (res[1]!=0) res[1][54]=a029;
+  if (res[1]!=0) res[1][55]=a030;
+  if (res[1]!=0) res[1][56]=a031;
+  if (res[1]!=0) res[1][57]=a032;
+  if (res[1]!=0) res[1][58]=a033;
+  if (res[1]!=0) res[1][59]=a034;
   return 0;
 }
 
-/* opvc_step_panda_adaptive_exp_kernel:(state[45],meas[28],local[23],par[108])->(state_next[45],out[59]) */
+/* opvc_step_panda_adaptive_exp_kernel:(state[61],meas[28],local[23],par[124])->(state_next[61],out[60]) */
 static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+2, *rr, w04, w05, w06, w07, w08, *w09=w+179, *w10=w+186, w11, *w12=w+193, *w13=w+200;
-  casadi_real *w14=w+207, w15, *w16=w+214, w19, *w20=w+235, *w21=w+241, *w22=w+286;
+  casadi_real *w14=w+207, w15, *w16=w+214, w19, *w20=w+251, *w21=w+257, *w22=w+318;
   const casadi_real **arg1=arg+4, *wr00, *wr01, *wr02, *wr03, *wr17, *wr18;
   /* #0: @0 = input[0][0] */
   wr00 = arg[0] ? arg[0] : casadi_zeros;
@@ -17440,17 +17890,15 @@ static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
   /* #16: @4 = (@4?@19:0) */
   w04  = (w04?w19:0);
-  /* #17: @19 = 0 */
-  w19 = 0.;
-  /* #18: @20 = vertcat(@6, @7, @8, @11, @15, @19) */
+  /* #17: @20 = vertcat(@6, @7, @8, @11, @15, @11) */
   rr=w20;
   *rr++ = w06;
   *rr++ = w07;
   *rr++ = w08;
   *rr++ = w11;
   *rr++ = w15;
-  *rr++ = w19;
-  /* #19: {@21, @22} = opvc_step_panda_adaptive_exp_kernel_post(@0, @1, @2, @3, @4, @12, @13, @14, @16, @20) */
+  *rr++ = w11;
+  /* #18: {@21, @22} = opvc_step_panda_adaptive_exp_kernel_post(@0, @1, @2, @3, @4, @12, @13, @14, @16, @20) */
   arg1[0]=wr00;
   arg1[1]=wr01;
   arg1[2]=wr02;
@@ -17464,10 +17912,10 @@ static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw
   res1[0]=w21;
   res1[1]=w22;
   if (casadi_f14(arg1, res1, iw, w, 0)) return 1;
-  /* #20: output[0][0] = @21 */
-  casadi_copy(w21, 45, res[0]);
-  /* #21: output[1][0] = @22 */
-  casadi_copy(w22, 59, res[1]);
+  /* #19: output[0][0] = @21 */
+  casadi_copy(w21, 61, res[0]);
+  /* #20: output[1][0] = @22 */
+  casadi_copy(w22, 60, res[1]);
   return 0;
 }
 
@@ -17538,7 +17986,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_adaptive_exp_kernel_work(casadi_int *sz
   if (sz_arg) *sz_arg = 19;
   if (sz_res) *sz_res = 13;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 345;
+  if (sz_w) *sz_w = 378;
   return 0;
 }
 
@@ -17546,11 +17994,11 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_adaptive_exp_kernel_work_bytes(casadi_i
   if (sz_arg) *sz_arg = 19*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 13*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 345*sizeof(casadi_real);
+  if (sz_w) *sz_w = 378*sizeof(casadi_real);
   return 0;
 }
 
-/* opvc_step_panda_opvc5_ct_kernel_pre:(state[45],meas[28],local[23],par[108],w[10],P0[35],P1[35],P2[35],P3[35],P4[35],B0[98],B1[98],B2[98],B3[98],B4[98])->(a[35],c[35]) */
+/* opvc_step_panda_opvc5_ct_kernel_pre:(state[61],meas[28],local[23],par[124],w[10],P0[35],P1[35],P2[35],P3[35],P4[35],B0[98],B1[98],B2[98],B3[98],B4[98])->(a[35],c[35]) */
 static int casadi_f16(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -26298,7 +26746,7 @@ static int casadi_f17(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_panda_opvc5_ct_kernel_core:(state[45],meas[28],local[23],par[108],x_qp,st_qp)->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[21]) */
+/* opvc_step_panda_opvc5_ct_kernel_core:(state[61],meas[28],local[23],par[124],x_qp,st_qp)->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[37]) */
 static int casadi_f30(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -28648,14 +29096,94 @@ static int casadi_f30(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a024=(a024+a027);
   if (res[10]!=0) res[10][19]=a024;
   a024=arg[0]? arg[0][44] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][20]=a027;
+  a027=arg[0]? arg[0][45] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][21]=a024;
+  a024=arg[0]? arg[0][46] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][22]=a027;
+  a027=arg[0]? arg[0][47] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][23]=a024;
+  a024=arg[0]? arg[0][48] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][24]=a027;
+  a027=arg[0]? arg[0][49] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][25]=a024;
+  a024=arg[0]? arg[0][50] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][26]=a027;
+  a027=arg[0]? arg[0][51] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][27]=a024;
+  a024=arg[0]? arg[0][52] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][28]=a027;
+  a027=arg[0]? arg[0][53] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][29]=a024;
+  a024=arg[0]? arg[0][54] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][30]=a027;
+  a027=arg[0]? arg[0][55] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][31]=a024;
+  a024=arg[0]? arg[0][56] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][32]=a027;
+  a027=arg[0]? arg[0][57] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][33]=a024;
+  a024=arg[0]? arg[0][58] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][34]=a027;
+  a027=arg[0]? arg[0][59] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][35]=a024;
+  a024=arg[0]? arg[0][60] : 0;
   a007=(a007?a024:0);
   a028=(a028?a024:0);
   a007=(a007+a028);
-  if (res[10]!=0) res[10][20]=a007;
+  if (res[10]!=0) res[10][36]=a007;
   return 0;
 }
 
-/* opvc_step_panda_opvc5_ct_kernel_post:(state[45],meas[28],local[23],par[108],sdd,q[7],dq[7],fb[7],gam[21],misc[6])->(state_next[45],out[59]) */
+/* opvc_step_panda_opvc5_ct_kernel_post:(state[61],meas[28],local[23],par[124],sdd,q[7],dq[7],fb[7],gam[37],misc[6])->(state_next[61],out[60]) */
 static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -28795,6 +29323,38 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (res[0]!=0) res[0][43]=a038;
   a038=arg[8]? arg[8][20] : 0;
   if (res[0]!=0) res[0][44]=a038;
+  a038=arg[8]? arg[8][21] : 0;
+  if (res[0]!=0) res[0][45]=a038;
+  a038=arg[8]? arg[8][22] : 0;
+  if (res[0]!=0) res[0][46]=a038;
+  a038=arg[8]? arg[8][23] : 0;
+  if (res[0]!=0) res[0][47]=a038;
+  a038=arg[8]? arg[8][24] : 0;
+  if (res[0]!=0) res[0][48]=a038;
+  a038=arg[8]? arg[8][25] : 0;
+  if (res[0]!=0) res[0][49]=a038;
+  a038=arg[8]? arg[8][26] : 0;
+  if (res[0]!=0) res[0][50]=a038;
+  a038=arg[8]? arg[8][27] : 0;
+  if (res[0]!=0) res[0][51]=a038;
+  a038=arg[8]? arg[8][28] : 0;
+  if (res[0]!=0) res[0][52]=a038;
+  a038=arg[8]? arg[8][29] : 0;
+  if (res[0]!=0) res[0][53]=a038;
+  a038=arg[8]? arg[8][30] : 0;
+  if (res[0]!=0) res[0][54]=a038;
+  a038=arg[8]? arg[8][31] : 0;
+  if (res[0]!=0) res[0][55]=a038;
+  a038=arg[8]? arg[8][32] : 0;
+  if (res[0]!=0) res[0][56]=a038;
+  a038=arg[8]? arg[8][33] : 0;
+  if (res[0]!=0) res[0][57]=a038;
+  a038=arg[8]? arg[8][34] : 0;
+  if (res[0]!=0) res[0][58]=a038;
+  a038=arg[8]? arg[8][35] : 0;
+  if (res[0]!=0) res[0][59]=a038;
+  a038=arg[8]? arg[8][36] : 0;
+  if (res[0]!=0) res[0][60]=a038;
   a038=9.2131637772112241e-03;
   a039=arg[2]? arg[2][7] : 0;
   a039=(a039*a001);
@@ -30023,16 +30583,18 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (res[1]!=0) res[1][30]=a037;
   a037=arg[9]? arg[9][3] : 0;
   if (res[1]!=0) res[1][31]=a037;
-  a037=arg[9]? arg[9][4] : 0;
+  a037=arg[9]? arg[9][5] : 0;
   if (res[1]!=0) res[1][32]=a037;
-  if (res[1]!=0) res[1][33]=a162;
-  if (res[1]!=0) res[1][34]=a008;
-  if (res[1]!=0) res[1][35]=a011;
+  a037=arg[9]? arg[9][4] : 0;
+  if (res[1]!=0) res[1][33]=a037;
+  if (res[1]!=0) res[1][34]=a162;
+  if (res[1]!=0) res[1][35]=a008;
+  if (res[1]!=0) res[1][36]=a011;
   a009=(-a009);
   a005=(a005?a009:0);
   a002=(a010?a002:0);
   a005=(a005+a002);
-  if (res[1]!=0) res[1][36]=a005;
+  if (res[1]!=0) res[1][37]=a005;
   a005=arg[3]? arg[3][91] : 0;
   a004=(a004<a005);
   a005=4.8828125000000000e-04;
@@ -30092,42 +30654,42 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a160=(a160+a001);
   a004=(a004?a160:0);
   a127=(a127+a004);
-  if (res[1]!=0) res[1][37]=a127;
-  a127=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][38]=a127;
-  a127=arg[2]? arg[2][1] : 0;
+  a127=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][39]=a127;
-  a127=arg[2]? arg[2][2] : 0;
+  a127=arg[2]? arg[2][1] : 0;
   if (res[1]!=0) res[1][40]=a127;
-  a127=arg[2]? arg[2][3] : 0;
+  a127=arg[2]? arg[2][2] : 0;
   if (res[1]!=0) res[1][41]=a127;
-  a127=arg[2]? arg[2][4] : 0;
+  a127=arg[2]? arg[2][3] : 0;
   if (res[1]!=0) res[1][42]=a127;
-  a127=arg[2]? arg[2][5] : 0;
+  a127=arg[2]? arg[2][4] : 0;
   if (res[1]!=0) res[1][43]=a127;
-  a127=arg[2]? arg[2][6] : 0;
+  a127=arg[2]? arg[2][5] : 0;
   if (res[1]!=0) res[1][44]=a127;
-  if (res[1]!=0) res[1][45]=a039;
-  if (res[1]!=0) res[1][46]=a050;
-  if (res[1]!=0) res[1][47]=a067;
-  if (res[1]!=0) res[1][48]=a098;
-  if (res[1]!=0) res[1][49]=a128;
-  if (res[1]!=0) res[1][50]=a161;
-  if (res[1]!=0) res[1][51]=a186;
-  if (res[1]!=0) res[1][52]=a028;
-  if (res[1]!=0) res[1][53]=a029;
-  if (res[1]!=0) res[1][54]=a030;
-  if (res[1]!=0) res[1][55]=a031;
-  if (res[1]!=0) res[1][56]=a032;
-  if (res[1]!=0) res[1][57]=a033;
-  if (res[1]!=0) res[1][58]=a034;
+  a127=arg[2]? arg[2][6] : 0;
+  if (res[1]!=0) res[1][45]=a127;
+  if (res[1]!=0) res[1][46]=a039;
+  if (res[1]!=0) res[1][47]=a050;
+  if (res[1]!=0) res[1][48]=a067;
+  if (res[1]!=0) res[1][49]=a098;
+  if (res[1]!=0) res[1][50]=a128;
+  if (res[1]!=0) res[1][51]=a161;
+  if (res[1]!=0) res[1][52]=a186;
+  if (res[1]!=0) res[1][53]=a028;
+  if (res[1]!=0) res[1][54]=a029;
+  if (res[1]!=0) res[1][55]=a030;
+  if (res[1]!=0) res[1][56]=a031;
+  if (res[1]!=0) res[1][57]=a032;
+  if (res[1]!=0) res[1][58]=a033;
+  if (res[1]!=0) res[1][59]=a034;
   return 0;
 }
 
-/* opvc_step_panda_opvc5_ct_kernel:(state[45],meas[28],local[23],par[108],w[10],P0[35],P1[35],P2[35],P3[35],P4[35],B0[98],B1[98],B2[98],B3[98],B4[98])->(state_next[45],out[59]) */
+/* opvc_step_panda_opvc5_ct_kernel:(state[61],meas[28],local[23],par[124],w[10],P0[35],P1[35],P2[35],P3[35],P4[35],B0[98],B1[98],B2[98],B3[98],B4[98])->(state_next[61],out[60]) */
 static int casadi_f15(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+2, *rr, w04, w05, w06, *w18=w+619, *w19=w+654, *w21=w+689, *w22=w+696, w23, w24, w25;
-  casadi_real w26, w27, *w28=w+703, *w29=w+710, *w30=w+717, w31, *w32=w+724, *w35=w+745, *w36=w+751, *w37=w+796;
+  casadi_real w26, w27, *w28=w+703, *w29=w+710, *w30=w+717, w31, *w32=w+724, *w35=w+761, *w36=w+767, *w37=w+828;
   const casadi_real **arg1=arg+15, *wr00, *wr01, *wr02, *wr03, *wr07, *wr08, *wr09, *wr10, *wr11, *wr12, *wr13;
   const casadi_real *wr14, *wr15, *wr16, *wr17, *wr20, *wr21, *wr22, *wr33, *wr34;
   /* #0: @0 = input[0][0] */
@@ -30249,17 +30811,15 @@ static int casadi_f15(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
   /* #33: @4 = (@4?@23:0) */
   w04  = (w04?w23:0);
-  /* #34: @23 = 0 */
-  w23 = 0.;
-  /* #35: @35 = vertcat(@6, @25, @26, @27, @31, @23) */
+  /* #34: @35 = vertcat(@6, @25, @26, @27, @31, @27) */
   rr=w35;
   *rr++ = w06;
   *rr++ = w25;
   *rr++ = w26;
   *rr++ = w27;
   *rr++ = w31;
-  *rr++ = w23;
-  /* #36: {@36, @37} = opvc_step_panda_opvc5_ct_kernel_post(@0, @1, @2, @3, @4, @28, @29, @30, @32, @35) */
+  *rr++ = w27;
+  /* #35: {@36, @37} = opvc_step_panda_opvc5_ct_kernel_post(@0, @1, @2, @3, @4, @28, @29, @30, @32, @35) */
   arg1[0]=wr00;
   arg1[1]=wr01;
   arg1[2]=wr02;
@@ -30273,10 +30833,10 @@ static int casadi_f15(const casadi_real** arg, casadi_real** res, casadi_int* iw
   res1[0]=w36;
   res1[1]=w37;
   if (casadi_f31(arg1, res1, iw, w, 0)) return 1;
-  /* #37: output[0][0] = @36 */
-  casadi_copy(w36, 45, res[0]);
-  /* #38: output[1][0] = @37 */
-  casadi_copy(w37, 59, res[1]);
+  /* #36: output[0][0] = @36 */
+  casadi_copy(w36, 61, res[0]);
+  /* #37: output[1][0] = @37 */
+  casadi_copy(w37, 60, res[1]);
   return 0;
 }
 
@@ -30369,7 +30929,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc5_ct_kernel_work(casadi_int *sz_arg
   if (sz_arg) *sz_arg = 56;
   if (sz_res) *sz_res = 15;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 855;
+  if (sz_w) *sz_w = 888;
   return 0;
 }
 
@@ -30377,11 +30937,11 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc5_ct_kernel_work_bytes(casadi_int *
   if (sz_arg) *sz_arg = 56*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 15*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 855*sizeof(casadi_real);
+  if (sz_w) *sz_w = 888*sizeof(casadi_real);
   return 0;
 }
 
-/* opvc_step_panda_opvc10_ct_kernel_pre:(state[45],meas[28],local[23],par[108],w[20],P0[35],P1[35],P2[35],P3[35],P4[35],P5[35],P6[35],P7[35],P8[35],P9[35],B0[98],B1[98],B2[98],B3[98],B4[98],B5[98],B6[98],B7[98],B8[98],B9[98])->(a[70],c[70]) */
+/* opvc_step_panda_opvc10_ct_kernel_pre:(state[61],meas[28],local[23],par[124],w[20],P0[35],P1[35],P2[35],P3[35],P4[35],P5[35],P6[35],P7[35],P8[35],P9[35],B0[98],B1[98],B2[98],B3[98],B4[98],B5[98],B6[98],B7[98],B8[98],B9[98])->(a[70],c[70]) */
 static int casadi_f33(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -47106,7 +47666,7 @@ static int casadi_f34(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_panda_opvc10_ct_kernel_core:(state[45],meas[28],local[23],par[108],x_qp,st_qp)->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[21]) */
+/* opvc_step_panda_opvc10_ct_kernel_core:(state[61],meas[28],local[23],par[124],x_qp,st_qp)->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[37]) */
 static int casadi_f47(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -49456,14 +50016,94 @@ static int casadi_f47(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a024=(a024+a027);
   if (res[10]!=0) res[10][19]=a024;
   a024=arg[0]? arg[0][44] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][20]=a027;
+  a027=arg[0]? arg[0][45] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][21]=a024;
+  a024=arg[0]? arg[0][46] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][22]=a027;
+  a027=arg[0]? arg[0][47] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][23]=a024;
+  a024=arg[0]? arg[0][48] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][24]=a027;
+  a027=arg[0]? arg[0][49] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][25]=a024;
+  a024=arg[0]? arg[0][50] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][26]=a027;
+  a027=arg[0]? arg[0][51] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][27]=a024;
+  a024=arg[0]? arg[0][52] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][28]=a027;
+  a027=arg[0]? arg[0][53] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][29]=a024;
+  a024=arg[0]? arg[0][54] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][30]=a027;
+  a027=arg[0]? arg[0][55] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][31]=a024;
+  a024=arg[0]? arg[0][56] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][32]=a027;
+  a027=arg[0]? arg[0][57] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][33]=a024;
+  a024=arg[0]? arg[0][58] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][34]=a027;
+  a027=arg[0]? arg[0][59] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][35]=a024;
+  a024=arg[0]? arg[0][60] : 0;
   a007=(a007?a024:0);
   a028=(a028?a024:0);
   a007=(a007+a028);
-  if (res[10]!=0) res[10][20]=a007;
+  if (res[10]!=0) res[10][36]=a007;
   return 0;
 }
 
-/* opvc_step_panda_opvc10_ct_kernel_post:(state[45],meas[28],local[23],par[108],sdd,q[7],dq[7],fb[7],gam[21],misc[6])->(state_next[45],out[59]) */
+/* opvc_step_panda_opvc10_ct_kernel_post:(state[61],meas[28],local[23],par[124],sdd,q[7],dq[7],fb[7],gam[37],misc[6])->(state_next[61],out[60]) */
 static int casadi_f48(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -49603,6 +50243,38 @@ static int casadi_f48(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (res[0]!=0) res[0][43]=a038;
   a038=arg[8]? arg[8][20] : 0;
   if (res[0]!=0) res[0][44]=a038;
+  a038=arg[8]? arg[8][21] : 0;
+  if (res[0]!=0) res[0][45]=a038;
+  a038=arg[8]? arg[8][22] : 0;
+  if (res[0]!=0) res[0][46]=a038;
+  a038=arg[8]? arg[8][23] : 0;
+  if (res[0]!=0) res[0][47]=a038;
+  a038=arg[8]? arg[8][24] : 0;
+  if (res[0]!=0) res[0][48]=a038;
+  a038=arg[8]? arg[8][25] : 0;
+  if (res[0]!=0) res[0][49]=a038;
+  a038=arg[8]? arg[8][26] : 0;
+  if (res[0]!=0) res[0][50]=a038;
+  a038=arg[8]? arg[8][27] : 0;
+  if (res[0]!=0) res[0][51]=a038;
+  a038=arg[8]? arg[8][28] : 0;
+  if (res[0]!=0) res[0][52]=a038;
+  a038=arg[8]? arg[8][29] : 0;
+  if (res[0]!=0) res[0][53]=a038;
+  a038=arg[8]? arg[8][30] : 0;
+  if (res[0]!=0) res[0][54]=a038;
+  a038=arg[8]? arg[8][31] : 0;
+  if (res[0]!=0) res[0][55]=a038;
+  a038=arg[8]? arg[8][32] : 0;
+  if (res[0]!=0) res[0][56]=a038;
+  a038=arg[8]? arg[8][33] : 0;
+  if (res[0]!=0) res[0][57]=a038;
+  a038=arg[8]? arg[8][34] : 0;
+  if (res[0]!=0) res[0][58]=a038;
+  a038=arg[8]? arg[8][35] : 0;
+  if (res[0]!=0) res[0][59]=a038;
+  a038=arg[8]? arg[8][36] : 0;
+  if (res[0]!=0) res[0][60]=a038;
   a038=9.2131637772112241e-03;
   a039=arg[2]? arg[2][7] : 0;
   a039=(a039*a001);
@@ -50831,16 +51503,18 @@ static int casadi_f48(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (res[1]!=0) res[1][30]=a037;
   a037=arg[9]? arg[9][3] : 0;
   if (res[1]!=0) res[1][31]=a037;
-  a037=arg[9]? arg[9][4] : 0;
+  a037=arg[9]? arg[9][5] : 0;
   if (res[1]!=0) res[1][32]=a037;
-  if (res[1]!=0) res[1][33]=a162;
-  if (res[1]!=0) res[1][34]=a008;
-  if (res[1]!=0) res[1][35]=a011;
+  a037=arg[9]? arg[9][4] : 0;
+  if (res[1]!=0) res[1][33]=a037;
+  if (res[1]!=0) res[1][34]=a162;
+  if (res[1]!=0) res[1][35]=a008;
+  if (res[1]!=0) res[1][36]=a011;
   a009=(-a009);
   a005=(a005?a009:0);
   a002=(a010?a002:0);
   a005=(a005+a002);
-  if (res[1]!=0) res[1][36]=a005;
+  if (res[1]!=0) res[1][37]=a005;
   a005=arg[3]? arg[3][91] : 0;
   a004=(a004<a005);
   a005=4.8828125000000000e-04;
@@ -50900,42 +51574,42 @@ static int casadi_f48(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a160=(a160+a001);
   a004=(a004?a160:0);
   a127=(a127+a004);
-  if (res[1]!=0) res[1][37]=a127;
-  a127=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][38]=a127;
-  a127=arg[2]? arg[2][1] : 0;
+  a127=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][39]=a127;
-  a127=arg[2]? arg[2][2] : 0;
+  a127=arg[2]? arg[2][1] : 0;
   if (res[1]!=0) res[1][40]=a127;
-  a127=arg[2]? arg[2][3] : 0;
+  a127=arg[2]? arg[2][2] : 0;
   if (res[1]!=0) res[1][41]=a127;
-  a127=arg[2]? arg[2][4] : 0;
+  a127=arg[2]? arg[2][3] : 0;
   if (res[1]!=0) res[1][42]=a127;
-  a127=arg[2]? arg[2][5] : 0;
+  a127=arg[2]? arg[2][4] : 0;
   if (res[1]!=0) res[1][43]=a127;
-  a127=arg[2]? arg[2][6] : 0;
+  a127=arg[2]? arg[2][5] : 0;
   if (res[1]!=0) res[1][44]=a127;
-  if (res[1]!=0) res[1][45]=a039;
-  if (res[1]!=0) res[1][46]=a050;
-  if (res[1]!=0) res[1][47]=a067;
-  if (res[1]!=0) res[1][48]=a098;
-  if (res[1]!=0) res[1][49]=a128;
-  if (res[1]!=0) res[1][50]=a161;
-  if (res[1]!=0) res[1][51]=a186;
-  if (res[1]!=0) res[1][52]=a028;
-  if (res[1]!=0) res[1][53]=a029;
-  if (res[1]!=0) res[1][54]=a030;
-  if (res[1]!=0) res[1][55]=a031;
-  if (res[1]!=0) res[1][56]=a032;
-  if (res[1]!=0) res[1][57]=a033;
-  if (res[1]!=0) res[1][58]=a034;
+  a127=arg[2]? arg[2][6] : 0;
+  if (res[1]!=0) res[1][45]=a127;
+  if (res[1]!=0) res[1][46]=a039;
+  if (res[1]!=0) res[1][47]=a050;
+  if (res[1]!=0) res[1][48]=a067;
+  if (res[1]!=0) res[1][49]=a098;
+  if (res[1]!=0) res[1][50]=a128;
+  if (res[1]!=0) res[1][51]=a161;
+  if (res[1]!=0) res[1][52]=a186;
+  if (res[1]!=0) res[1][53]=a028;
+  if (res[1]!=0) res[1][54]=a029;
+  if (res[1]!=0) res[1][55]=a030;
+  if (res[1]!=0) res[1][56]=a031;
+  if (res[1]!=0) res[1][57]=a032;
+  if (res[1]!=0) res[1][58]=a033;
+  if (res[1]!=0) res[1][59]=a034;
   return 0;
 }
 
-/* opvc_step_panda_opvc10_ct_kernel:(state[45],meas[28],local[23],par[108],w[20],P0[35],P1[35],P2[35],P3[35],P4[35],P5[35],P6[35],P7[35],P8[35],P9[35],B0[98],B1[98],B2[98],B3[98],B4[98],B5[98],B6[98],B7[98],B8[98],B9[98])->(state_next[45],out[59]) */
+/* opvc_step_panda_opvc10_ct_kernel:(state[61],meas[28],local[23],par[124],w[20],P0[35],P1[35],P2[35],P3[35],P4[35],P5[35],P6[35],P7[35],P8[35],P9[35],B0[98],B1[98],B2[98],B3[98],B4[98],B5[98],B6[98],B7[98],B8[98],B9[98])->(state_next[61],out[60]) */
 static int casadi_f32(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+2, *rr, w04, w05, w06, *w28=w+1159, *w29=w+1229, *w31=w+1299, *w32=w+1306, w33, w34, w35;
-  casadi_real w36, w37, *w38=w+1313, *w39=w+1320, *w40=w+1327, w41, *w42=w+1334, *w45=w+1355, *w46=w+1361, *w47=w+1406;
+  casadi_real w36, w37, *w38=w+1313, *w39=w+1320, *w40=w+1327, w41, *w42=w+1334, *w45=w+1371, *w46=w+1377, *w47=w+1438;
   const casadi_real **arg1=arg+25, *wr00, *wr01, *wr02, *wr03, *wr07, *wr08, *wr09, *wr10, *wr11, *wr12, *wr13;
   const casadi_real *wr14, *wr15, *wr16, *wr17, *wr18, *wr19, *wr20, *wr21, *wr22, *wr23, *wr24, *wr25;
   const casadi_real *wr26, *wr27, *wr30, *wr31, *wr32, *wr43, *wr44;
@@ -51088,17 +51762,15 @@ static int casadi_f32(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
   /* #43: @4 = (@4?@33:0) */
   w04  = (w04?w33:0);
-  /* #44: @33 = 0 */
-  w33 = 0.;
-  /* #45: @45 = vertcat(@6, @35, @36, @37, @41, @33) */
+  /* #44: @45 = vertcat(@6, @35, @36, @37, @41, @37) */
   rr=w45;
   *rr++ = w06;
   *rr++ = w35;
   *rr++ = w36;
   *rr++ = w37;
   *rr++ = w41;
-  *rr++ = w33;
-  /* #46: {@46, @47} = opvc_step_panda_opvc10_ct_kernel_post(@0, @1, @2, @3, @4, @38, @39, @40, @42, @45) */
+  *rr++ = w37;
+  /* #45: {@46, @47} = opvc_step_panda_opvc10_ct_kernel_post(@0, @1, @2, @3, @4, @38, @39, @40, @42, @45) */
   arg1[0]=wr00;
   arg1[1]=wr01;
   arg1[2]=wr02;
@@ -51112,10 +51784,10 @@ static int casadi_f32(const casadi_real** arg, casadi_real** res, casadi_int* iw
   res1[0]=w46;
   res1[1]=w47;
   if (casadi_f48(arg1, res1, iw, w, 0)) return 1;
-  /* #47: output[0][0] = @46 */
-  casadi_copy(w46, 45, res[0]);
-  /* #48: output[1][0] = @47 */
-  casadi_copy(w47, 59, res[1]);
+  /* #46: output[0][0] = @46 */
+  casadi_copy(w46, 61, res[0]);
+  /* #47: output[1][0] = @47 */
+  casadi_copy(w47, 60, res[1]);
   return 0;
 }
 
@@ -51228,7 +51900,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc10_ct_kernel_work(casadi_int *sz_ar
   if (sz_arg) *sz_arg = 66;
   if (sz_res) *sz_res = 15;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 1465;
+  if (sz_w) *sz_w = 1498;
   return 0;
 }
 
@@ -51236,11 +51908,11 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc10_ct_kernel_work_bytes(casadi_int 
   if (sz_arg) *sz_arg = 66*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 15*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 1465*sizeof(casadi_real);
+  if (sz_w) *sz_w = 1498*sizeof(casadi_real);
   return 0;
 }
 
-/* opvc_step_panda_opvc5_exp_kernel_pre:(state[45],meas[28],local[23],par[108],w[10],P0[35],P1[35],P2[35],P3[35],P4[35],B0[98],B1[98],B2[98],B3[98],B4[98])->(a[35],c[35]) */
+/* opvc_step_panda_opvc5_exp_kernel_pre:(state[61],meas[28],local[23],par[124],w[10],P0[35],P1[35],P2[35],P3[35],P4[35],B0[98],B1[98],B2[98],B3[98],B4[98])->(a[35],c[35]) */
 static int casadi_f50(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -53410,7 +54082,7 @@ static int casadi_f50(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_panda_opvc5_exp_kernel_core:(state[45],meas[28],local[23],par[108],x_qp,st_qp)->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[21]) */
+/* opvc_step_panda_opvc5_exp_kernel_core:(state[61],meas[28],local[23],par[124],x_qp,st_qp)->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[37]) */
 static int casadi_f51(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -55339,14 +56011,94 @@ static int casadi_f51(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a024=(a024+a027);
   if (res[10]!=0) res[10][19]=a024;
   a024=arg[0]? arg[0][44] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][20]=a027;
+  a027=arg[0]? arg[0][45] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][21]=a024;
+  a024=arg[0]? arg[0][46] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][22]=a027;
+  a027=arg[0]? arg[0][47] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][23]=a024;
+  a024=arg[0]? arg[0][48] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][24]=a027;
+  a027=arg[0]? arg[0][49] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][25]=a024;
+  a024=arg[0]? arg[0][50] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][26]=a027;
+  a027=arg[0]? arg[0][51] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][27]=a024;
+  a024=arg[0]? arg[0][52] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][28]=a027;
+  a027=arg[0]? arg[0][53] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][29]=a024;
+  a024=arg[0]? arg[0][54] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][30]=a027;
+  a027=arg[0]? arg[0][55] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][31]=a024;
+  a024=arg[0]? arg[0][56] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][32]=a027;
+  a027=arg[0]? arg[0][57] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][33]=a024;
+  a024=arg[0]? arg[0][58] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][34]=a027;
+  a027=arg[0]? arg[0][59] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][35]=a024;
+  a024=arg[0]? arg[0][60] : 0;
   a007=(a007?a024:0);
   a028=(a028?a024:0);
   a007=(a007+a028);
-  if (res[10]!=0) res[10][20]=a007;
+  if (res[10]!=0) res[10][36]=a007;
   return 0;
 }
 
-/* opvc_step_panda_opvc5_exp_kernel_post:(state[45],meas[28],local[23],par[108],sdd,q[7],dq[7],fb[7],gam[21],misc[6])->(state_next[45],out[59]) */
+/* opvc_step_panda_opvc5_exp_kernel_post:(state[61],meas[28],local[23],par[124],sdd,q[7],dq[7],fb[7],gam[37],misc[6])->(state_next[61],out[60]) */
 static int casadi_f52(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -55479,6 +56231,38 @@ static int casadi_f52(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (res[0]!=0) res[0][43]=a038;
   a038=arg[8]? arg[8][20] : 0;
   if (res[0]!=0) res[0][44]=a038;
+  a038=arg[8]? arg[8][21] : 0;
+  if (res[0]!=0) res[0][45]=a038;
+  a038=arg[8]? arg[8][22] : 0;
+  if (res[0]!=0) res[0][46]=a038;
+  a038=arg[8]? arg[8][23] : 0;
+  if (res[0]!=0) res[0][47]=a038;
+  a038=arg[8]? arg[8][24] : 0;
+  if (res[0]!=0) res[0][48]=a038;
+  a038=arg[8]? arg[8][25] : 0;
+  if (res[0]!=0) res[0][49]=a038;
+  a038=arg[8]? arg[8][26] : 0;
+  if (res[0]!=0) res[0][50]=a038;
+  a038=arg[8]? arg[8][27] : 0;
+  if (res[0]!=0) res[0][51]=a038;
+  a038=arg[8]? arg[8][28] : 0;
+  if (res[0]!=0) res[0][52]=a038;
+  a038=arg[8]? arg[8][29] : 0;
+  if (res[0]!=0) res[0][53]=a038;
+  a038=arg[8]? arg[8][30] : 0;
+  if (res[0]!=0) res[0][54]=a038;
+  a038=arg[8]? arg[8][31] : 0;
+  if (res[0]!=0) res[0][55]=a038;
+  a038=arg[8]? arg[8][32] : 0;
+  if (res[0]!=0) res[0][56]=a038;
+  a038=arg[8]? arg[8][33] : 0;
+  if (res[0]!=0) res[0][57]=a038;
+  a038=arg[8]? arg[8][34] : 0;
+  if (res[0]!=0) res[0][58]=a038;
+  a038=arg[8]? arg[8][35] : 0;
+  if (res[0]!=0) res[0][59]=a038;
+  a038=arg[8]? arg[8][36] : 0;
+  if (res[0]!=0) res[0][60]=a038;
   a038=9.2131637772112241e-03;
   a039=arg[2]? arg[2][7] : 0;
   a039=(a039*a001);
@@ -56319,16 +57103,18 @@ static int casadi_f52(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (res[1]!=0) res[1][30]=a037;
   a037=arg[9]? arg[9][3] : 0;
   if (res[1]!=0) res[1][31]=a037;
-  a037=arg[9]? arg[9][4] : 0;
+  a037=arg[9]? arg[9][5] : 0;
   if (res[1]!=0) res[1][32]=a037;
-  if (res[1]!=0) res[1][33]=a050;
-  if (res[1]!=0) res[1][34]=a008;
-  if (res[1]!=0) res[1][35]=a011;
+  a037=arg[9]? arg[9][4] : 0;
+  if (res[1]!=0) res[1][33]=a037;
+  if (res[1]!=0) res[1][34]=a050;
+  if (res[1]!=0) res[1][35]=a008;
+  if (res[1]!=0) res[1][36]=a011;
   a009=(-a009);
   a005=(a005?a009:0);
   a002=(a010?a002:0);
   a005=(a005+a002);
-  if (res[1]!=0) res[1][36]=a005;
+  if (res[1]!=0) res[1][37]=a005;
   a005=arg[3]? arg[3][91] : 0;
   a004=(a004<a005);
   a005=4.8828125000000000e-04;
@@ -56388,42 +57174,42 @@ static int casadi_f52(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a093=(a093+a001);
   a004=(a004?a093:0);
   a076=(a076+a004);
-  if (res[1]!=0) res[1][37]=a076;
-  a076=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][38]=a076;
-  a076=arg[2]? arg[2][1] : 0;
+  a076=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][39]=a076;
-  a076=arg[2]? arg[2][2] : 0;
+  a076=arg[2]? arg[2][1] : 0;
   if (res[1]!=0) res[1][40]=a076;
-  a076=arg[2]? arg[2][3] : 0;
+  a076=arg[2]? arg[2][2] : 0;
   if (res[1]!=0) res[1][41]=a076;
-  a076=arg[2]? arg[2][4] : 0;
+  a076=arg[2]? arg[2][3] : 0;
   if (res[1]!=0) res[1][42]=a076;
-  a076=arg[2]? arg[2][5] : 0;
+  a076=arg[2]? arg[2][4] : 0;
   if (res[1]!=0) res[1][43]=a076;
-  a076=arg[2]? arg[2][6] : 0;
+  a076=arg[2]? arg[2][5] : 0;
   if (res[1]!=0) res[1][44]=a076;
-  if (res[1]!=0) res[1][45]=a039;
-  if (res[1]!=0) res[1][46]=a043;
-  if (res[1]!=0) res[1][47]=a055;
-  if (res[1]!=0) res[1][48]=a068;
-  if (res[1]!=0) res[1][49]=a078;
-  if (res[1]!=0) res[1][50]=a094;
-  if (res[1]!=0) res[1][51]=a104;
-  if (res[1]!=0) res[1][52]=a028;
-  if (res[1]!=0) res[1][53]=a029;
-  if (res[1]!=0) res[1][54]=a030;
-  if (res[1]!=0) res[1][55]=a031;
-  if (res[1]!=0) res[1][56]=a032;
-  if (res[1]!=0) res[1][57]=a033;
-  if (res[1]!=0) res[1][58]=a034;
+  a076=arg[2]? arg[2][6] : 0;
+  if (res[1]!=0) res[1][45]=a076;
+  if (res[1]!=0) res[1][46]=a039;
+  if (res[1]!=0) res[1][47]=a043;
+  if (res[1]!=0) res[1][48]=a055;
+  if (res[1]!=0) res[1][49]=a068;
+  if (res[1]!=0) res[1][50]=a078;
+  if (res[1]!=0) res[1][51]=a094;
+  if (res[1]!=0) res[1][52]=a104;
+  if (res[1]!=0) res[1][53]=a028;
+  if (res[1]!=0) res[1][54]=a029;
+  if (res[1]!=0) res[1][55]=a030;
+  if (res[1]!=0) res[1][56]=a031;
+  if (res[1]!=0) res[1][57]=a032;
+  if (res[1]!=0) res[1][58]=a033;
+  if (res[1]!=0) res[1][59]=a034;
   return 0;
 }
 
-/* opvc_step_panda_opvc5_exp_kernel:(state[45],meas[28],local[23],par[108],w[10],P0[35],P1[35],P2[35],P3[35],P4[35],B0[98],B1[98],B2[98],B3[98],B4[98])->(state_next[45],out[59]) */
+/* opvc_step_panda_opvc5_exp_kernel:(state[61],meas[28],local[23],par[124],w[10],P0[35],P1[35],P2[35],P3[35],P4[35],B0[98],B1[98],B2[98],B3[98],B4[98])->(state_next[61],out[60]) */
 static int casadi_f49(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+2, *rr, w04, w05, w06, *w18=w+619, *w19=w+654, *w21=w+689, *w22=w+696, w23, w24, w25;
-  casadi_real w26, w27, *w28=w+703, *w29=w+710, *w30=w+717, w31, *w32=w+724, *w35=w+745, *w36=w+751, *w37=w+796;
+  casadi_real w26, w27, *w28=w+703, *w29=w+710, *w30=w+717, w31, *w32=w+724, *w35=w+761, *w36=w+767, *w37=w+828;
   const casadi_real **arg1=arg+15, *wr00, *wr01, *wr02, *wr03, *wr07, *wr08, *wr09, *wr10, *wr11, *wr12, *wr13;
   const casadi_real *wr14, *wr15, *wr16, *wr17, *wr20, *wr21, *wr22, *wr33, *wr34;
   /* #0: @0 = input[0][0] */
@@ -56545,17 +57331,15 @@ static int casadi_f49(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
   /* #33: @4 = (@4?@23:0) */
   w04  = (w04?w23:0);
-  /* #34: @23 = 0 */
-  w23 = 0.;
-  /* #35: @35 = vertcat(@6, @25, @26, @27, @31, @23) */
+  /* #34: @35 = vertcat(@6, @25, @26, @27, @31, @27) */
   rr=w35;
   *rr++ = w06;
   *rr++ = w25;
   *rr++ = w26;
   *rr++ = w27;
   *rr++ = w31;
-  *rr++ = w23;
-  /* #36: {@36, @37} = opvc_step_panda_opvc5_exp_kernel_post(@0, @1, @2, @3, @4, @28, @29, @30, @32, @35) */
+  *rr++ = w27;
+  /* #35: {@36, @37} = opvc_step_panda_opvc5_exp_kernel_post(@0, @1, @2, @3, @4, @28, @29, @30, @32, @35) */
   arg1[0]=wr00;
   arg1[1]=wr01;
   arg1[2]=wr02;
@@ -56569,10 +57353,10 @@ static int casadi_f49(const casadi_real** arg, casadi_real** res, casadi_int* iw
   res1[0]=w36;
   res1[1]=w37;
   if (casadi_f52(arg1, res1, iw, w, 0)) return 1;
-  /* #37: output[0][0] = @36 */
-  casadi_copy(w36, 45, res[0]);
-  /* #38: output[1][0] = @37 */
-  casadi_copy(w37, 59, res[1]);
+  /* #36: output[0][0] = @36 */
+  casadi_copy(w36, 61, res[0]);
+  /* #37: output[1][0] = @37 */
+  casadi_copy(w37, 60, res[1]);
   return 0;
 }
 
@@ -56665,7 +57449,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc5_exp_kernel_work(casadi_int *sz_ar
   if (sz_arg) *sz_arg = 56;
   if (sz_res) *sz_res = 15;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 855;
+  if (sz_w) *sz_w = 888;
   return 0;
 }
 
@@ -56673,11 +57457,11 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc5_exp_kernel_work_bytes(casadi_int 
   if (sz_arg) *sz_arg = 56*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 15*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 855*sizeof(casadi_real);
+  if (sz_w) *sz_w = 888*sizeof(casadi_real);
   return 0;
 }
 
-/* opvc_step_panda_opvc10_exp_kernel_pre:(state[45],meas[28],local[23],par[108],w[20],P0[35],P1[35],P2[35],P3[35],P4[35],P5[35],P6[35],P7[35],P8[35],P9[35],B0[98],B1[98],B2[98],B3[98],B4[98],B5[98],B6[98],B7[98],B8[98],B9[98])->(a[70],c[70]) */
+/* opvc_step_panda_opvc10_exp_kernel_pre:(state[61],meas[28],local[23],par[124],w[20],P0[35],P1[35],P2[35],P3[35],P4[35],P5[35],P6[35],P7[35],P8[35],P9[35],B0[98],B1[98],B2[98],B3[98],B4[98],B5[98],B6[98],B7[98],B8[98],B9[98])->(a[70],c[70]) */
 static int casadi_f54(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -59343,7 +60127,7 @@ static int casadi_f54(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_panda_opvc10_exp_kernel_core:(state[45],meas[28],local[23],par[108],x_qp,st_qp)->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[21]) */
+/* opvc_step_panda_opvc10_exp_kernel_core:(state[61],meas[28],local[23],par[124],x_qp,st_qp)->(u,lo,hi,beta1[7],beta2[7],inverted,q[7],dq[7],fb[7],fault,gam[37]) */
 static int casadi_f55(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -61272,14 +62056,94 @@ static int casadi_f55(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a024=(a024+a027);
   if (res[10]!=0) res[10][19]=a024;
   a024=arg[0]? arg[0][44] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][20]=a027;
+  a027=arg[0]? arg[0][45] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][21]=a024;
+  a024=arg[0]? arg[0][46] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][22]=a027;
+  a027=arg[0]? arg[0][47] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][23]=a024;
+  a024=arg[0]? arg[0][48] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][24]=a027;
+  a027=arg[0]? arg[0][49] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][25]=a024;
+  a024=arg[0]? arg[0][50] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][26]=a027;
+  a027=arg[0]? arg[0][51] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][27]=a024;
+  a024=arg[0]? arg[0][52] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][28]=a027;
+  a027=arg[0]? arg[0][53] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][29]=a024;
+  a024=arg[0]? arg[0][54] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][30]=a027;
+  a027=arg[0]? arg[0][55] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][31]=a024;
+  a024=arg[0]? arg[0][56] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][32]=a027;
+  a027=arg[0]? arg[0][57] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][33]=a024;
+  a024=arg[0]? arg[0][58] : 0;
+  a027=(a007?a024:0);
+  a024=(a028?a024:0);
+  a027=(a027+a024);
+  if (res[10]!=0) res[10][34]=a027;
+  a027=arg[0]? arg[0][59] : 0;
+  a024=(a007?a027:0);
+  a027=(a028?a027:0);
+  a024=(a024+a027);
+  if (res[10]!=0) res[10][35]=a024;
+  a024=arg[0]? arg[0][60] : 0;
   a007=(a007?a024:0);
   a028=(a028?a024:0);
   a007=(a007+a028);
-  if (res[10]!=0) res[10][20]=a007;
+  if (res[10]!=0) res[10][36]=a007;
   return 0;
 }
 
-/* opvc_step_panda_opvc10_exp_kernel_post:(state[45],meas[28],local[23],par[108],sdd,q[7],dq[7],fb[7],gam[21],misc[6])->(state_next[45],out[59]) */
+/* opvc_step_panda_opvc10_exp_kernel_post:(state[61],meas[28],local[23],par[124],sdd,q[7],dq[7],fb[7],gam[37],misc[6])->(state_next[61],out[60]) */
 static int casadi_f56(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -61412,6 +62276,38 @@ static int casadi_f56(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (res[0]!=0) res[0][43]=a038;
   a038=arg[8]? arg[8][20] : 0;
   if (res[0]!=0) res[0][44]=a038;
+  a038=arg[8]? arg[8][21] : 0;
+  if (res[0]!=0) res[0][45]=a038;
+  a038=arg[8]? arg[8][22] : 0;
+  if (res[0]!=0) res[0][46]=a038;
+  a038=arg[8]? arg[8][23] : 0;
+  if (res[0]!=0) res[0][47]=a038;
+  a038=arg[8]? arg[8][24] : 0;
+  if (res[0]!=0) res[0][48]=a038;
+  a038=arg[8]? arg[8][25] : 0;
+  if (res[0]!=0) res[0][49]=a038;
+  a038=arg[8]? arg[8][26] : 0;
+  if (res[0]!=0) res[0][50]=a038;
+  a038=arg[8]? arg[8][27] : 0;
+  if (res[0]!=0) res[0][51]=a038;
+  a038=arg[8]? arg[8][28] : 0;
+  if (res[0]!=0) res[0][52]=a038;
+  a038=arg[8]? arg[8][29] : 0;
+  if (res[0]!=0) res[0][53]=a038;
+  a038=arg[8]? arg[8][30] : 0;
+  if (res[0]!=0) res[0][54]=a038;
+  a038=arg[8]? arg[8][31] : 0;
+  if (res[0]!=0) res[0][55]=a038;
+  a038=arg[8]? arg[8][32] : 0;
+  if (res[0]!=0) res[0][56]=a038;
+  a038=arg[8]? arg[8][33] : 0;
+  if (res[0]!=0) res[0][57]=a038;
+  a038=arg[8]? arg[8][34] : 0;
+  if (res[0]!=0) res[0][58]=a038;
+  a038=arg[8]? arg[8][35] : 0;
+  if (res[0]!=0) res[0][59]=a038;
+  a038=arg[8]? arg[8][36] : 0;
+  if (res[0]!=0) res[0][60]=a038;
   a038=9.2131637772112241e-03;
   a039=arg[2]? arg[2][7] : 0;
   a039=(a039*a001);
@@ -62252,16 +63148,18 @@ static int casadi_f56(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (res[1]!=0) res[1][30]=a037;
   a037=arg[9]? arg[9][3] : 0;
   if (res[1]!=0) res[1][31]=a037;
-  a037=arg[9]? arg[9][4] : 0;
+  a037=arg[9]? arg[9][5] : 0;
   if (res[1]!=0) res[1][32]=a037;
-  if (res[1]!=0) res[1][33]=a050;
-  if (res[1]!=0) res[1][34]=a008;
-  if (res[1]!=0) res[1][35]=a011;
+  a037=arg[9]? arg[9][4] : 0;
+  if (res[1]!=0) res[1][33]=a037;
+  if (res[1]!=0) res[1][34]=a050;
+  if (res[1]!=0) res[1][35]=a008;
+  if (res[1]!=0) res[1][36]=a011;
   a009=(-a009);
   a005=(a005?a009:0);
   a002=(a010?a002:0);
   a005=(a005+a002);
-  if (res[1]!=0) res[1][36]=a005;
+  if (res[1]!=0) res[1][37]=a005;
   a005=arg[3]? arg[3][91] : 0;
   a004=(a004<a005);
   a005=4.8828125000000000e-04;
@@ -62321,42 +63219,42 @@ static int casadi_f56(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a093=(a093+a001);
   a004=(a004?a093:0);
   a076=(a076+a004);
-  if (res[1]!=0) res[1][37]=a076;
-  a076=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][38]=a076;
-  a076=arg[2]? arg[2][1] : 0;
+  a076=arg[2]? arg[2][0] : 0;
   if (res[1]!=0) res[1][39]=a076;
-  a076=arg[2]? arg[2][2] : 0;
+  a076=arg[2]? arg[2][1] : 0;
   if (res[1]!=0) res[1][40]=a076;
-  a076=arg[2]? arg[2][3] : 0;
+  a076=arg[2]? arg[2][2] : 0;
   if (res[1]!=0) res[1][41]=a076;
-  a076=arg[2]? arg[2][4] : 0;
+  a076=arg[2]? arg[2][3] : 0;
   if (res[1]!=0) res[1][42]=a076;
-  a076=arg[2]? arg[2][5] : 0;
+  a076=arg[2]? arg[2][4] : 0;
   if (res[1]!=0) res[1][43]=a076;
-  a076=arg[2]? arg[2][6] : 0;
+  a076=arg[2]? arg[2][5] : 0;
   if (res[1]!=0) res[1][44]=a076;
-  if (res[1]!=0) res[1][45]=a039;
-  if (res[1]!=0) res[1][46]=a043;
-  if (res[1]!=0) res[1][47]=a055;
-  if (res[1]!=0) res[1][48]=a068;
-  if (res[1]!=0) res[1][49]=a078;
-  if (res[1]!=0) res[1][50]=a094;
-  if (res[1]!=0) res[1][51]=a104;
-  if (res[1]!=0) res[1][52]=a028;
-  if (res[1]!=0) res[1][53]=a029;
-  if (res[1]!=0) res[1][54]=a030;
-  if (res[1]!=0) res[1][55]=a031;
-  if (res[1]!=0) res[1][56]=a032;
-  if (res[1]!=0) res[1][57]=a033;
-  if (res[1]!=0) res[1][58]=a034;
+  a076=arg[2]? arg[2][6] : 0;
+  if (res[1]!=0) res[1][45]=a076;
+  if (res[1]!=0) res[1][46]=a039;
+  if (res[1]!=0) res[1][47]=a043;
+  if (res[1]!=0) res[1][48]=a055;
+  if (res[1]!=0) res[1][49]=a068;
+  if (res[1]!=0) res[1][50]=a078;
+  if (res[1]!=0) res[1][51]=a094;
+  if (res[1]!=0) res[1][52]=a104;
+  if (res[1]!=0) res[1][53]=a028;
+  if (res[1]!=0) res[1][54]=a029;
+  if (res[1]!=0) res[1][55]=a030;
+  if (res[1]!=0) res[1][56]=a031;
+  if (res[1]!=0) res[1][57]=a032;
+  if (res[1]!=0) res[1][58]=a033;
+  if (res[1]!=0) res[1][59]=a034;
   return 0;
 }
 
-/* opvc_step_panda_opvc10_exp_kernel:(state[45],meas[28],local[23],par[108],w[20],P0[35],P1[35],P2[35],P3[35],P4[35],P5[35],P6[35],P7[35],P8[35],P9[35],B0[98],B1[98],B2[98],B3[98],B4[98],B5[98],B6[98],B7[98],B8[98],B9[98])->(state_next[45],out[59]) */
+/* opvc_step_panda_opvc10_exp_kernel:(state[61],meas[28],local[23],par[124],w[20],P0[35],P1[35],P2[35],P3[35],P4[35],P5[35],P6[35],P7[35],P8[35],P9[35],B0[98],B1[98],B2[98],B3[98],B4[98],B5[98],B6[98],B7[98],B8[98],B9[98])->(state_next[61],out[60]) */
 static int casadi_f53(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+2, *rr, w04, w05, w06, *w28=w+1159, *w29=w+1229, *w31=w+1299, *w32=w+1306, w33, w34, w35;
-  casadi_real w36, w37, *w38=w+1313, *w39=w+1320, *w40=w+1327, w41, *w42=w+1334, *w45=w+1355, *w46=w+1361, *w47=w+1406;
+  casadi_real w36, w37, *w38=w+1313, *w39=w+1320, *w40=w+1327, w41, *w42=w+1334, *w45=w+1371, *w46=w+1377, *w47=w+1438;
   const casadi_real **arg1=arg+25, *wr00, *wr01, *wr02, *wr03, *wr07, *wr08, *wr09, *wr10, *wr11, *wr12, *wr13;
   const casadi_real *wr14, *wr15, *wr16, *wr17, *wr18, *wr19, *wr20, *wr21, *wr22, *wr23, *wr24, *wr25;
   const casadi_real *wr26, *wr27, *wr30, *wr31, *wr32, *wr43, *wr44;
@@ -62509,17 +63407,15 @@ static int casadi_f53(const casadi_real** arg, casadi_real** res, casadi_int* iw
   if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
   /* #43: @4 = (@4?@33:0) */
   w04  = (w04?w33:0);
-  /* #44: @33 = 0 */
-  w33 = 0.;
-  /* #45: @45 = vertcat(@6, @35, @36, @37, @41, @33) */
+  /* #44: @45 = vertcat(@6, @35, @36, @37, @41, @37) */
   rr=w45;
   *rr++ = w06;
   *rr++ = w35;
   *rr++ = w36;
   *rr++ = w37;
   *rr++ = w41;
-  *rr++ = w33;
-  /* #46: {@46, @47} = opvc_step_panda_opvc10_exp_kernel_post(@0, @1, @2, @3, @4, @38, @39, @40, @42, @45) */
+  *rr++ = w37;
+  /* #45: {@46, @47} = opvc_step_panda_opvc10_exp_kernel_post(@0, @1, @2, @3, @4, @38, @39, @40, @42, @45) */
   arg1[0]=wr00;
   arg1[1]=wr01;
   arg1[2]=wr02;
@@ -62533,10 +63429,10 @@ static int casadi_f53(const casadi_real** arg, casadi_real** res, casadi_int* iw
   res1[0]=w46;
   res1[1]=w47;
   if (casadi_f56(arg1, res1, iw, w, 0)) return 1;
-  /* #47: output[0][0] = @46 */
-  casadi_copy(w46, 45, res[0]);
-  /* #48: output[1][0] = @47 */
-  casadi_copy(w47, 59, res[1]);
+  /* #46: output[0][0] = @46 */
+  casadi_copy(w46, 61, res[0]);
+  /* #47: output[1][0] = @47 */
+  casadi_copy(w47, 60, res[1]);
   return 0;
 }
 
@@ -62649,7 +63545,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc10_exp_kernel_work(casadi_int *sz_a
   if (sz_arg) *sz_arg = 66;
   if (sz_res) *sz_res = 15;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 1465;
+  if (sz_w) *sz_w = 1498;
   return 0;
 }
 
@@ -62657,7 +63553,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc10_exp_kernel_work_bytes(casadi_int
   if (sz_arg) *sz_arg = 66*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 15*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 1465*sizeof(casadi_real);
+  if (sz_w) *sz_w = 1498*sizeof(casadi_real);
   return 0;
 }
 
@@ -62873,7 +63769,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_tip_kernel_work_bytes(casadi_int *sz_ar
 #include <math.h>
 #include "opvc_step_panda.h"
 
-CASADI_SYMBOL_EXPORT const char* opvc_step_panda_formulation_hash(void) { return "6b02c68a08125febe0b95f7c094188731b761489129858d3bff322e29aa27325"; }
+CASADI_SYMBOL_EXPORT const char* opvc_step_panda_formulation_hash(void) { return "8d5d495a5b19d5831df36cddbb6b362c0f0c1fd619973f587ac8d91fd9ea0709"; }
 CASADI_SYMBOL_EXPORT const char* opvc_step_panda_model_fingerprint(void) { return "50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57"; }
 CASADI_SYMBOL_EXPORT void opvc_step_panda_layout(long long* sizes) {
   sizes[0] = OPVC_STEP_NSTATE; sizes[1] = OPVC_STEP_NMEAS; sizes[2] = OPVC_STEP_NPAR;
@@ -62967,13 +63863,18 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_pvc_ct(const opvc_step_data* d, double*
   const casadi_real* arg[19 + 1];
   casadi_real* res[13 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[603 + 1];
+  casadi_real work[668 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 0
   double hw[2 * 0];
   const double* P[0];
   const double* B[0];
+#endif
+#if 0
+  /* opvc_robust's braking look-ahead on M + 1 grid points (opvc_step_lookahead) */
+  double sk[45 + 1], b[45 + 1], A[(45 + 1) * OPVC_STEP_NJ], G[(45 + 1) * OPVC_STEP_NJ];
+  double G1[(45 + 1) * OPVC_STEP_NJ], G2[(45 + 1) * OPVC_STEP_NJ];
 #endif
   if (!opvc_step_plant_ok(meas)) {
     out[OPVC_STEP_OUT_EVENT] = OPVC_STEP_EVENT_PLANT;
@@ -62984,7 +63885,15 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_pvc_ct(const opvc_step_data* d, double*
 #if 0
   opvc_step_horizon(d, state[OPVC_STEP_STATE_S], 0, hw, P, B);
   arg[4] = hw;
-  for (i = 0; i < 0; ++i) { arg[5 + i] = P[i]; arg[5 + 0 + i] = B[i]; }
+  for (i = 0; i < 0; ++i) arg[5 + i] = P[i];
+#endif
+#if 0 && !0
+  for (i = 0; i < 0; ++i) arg[5 + 0 + i] = B[i];
+#endif
+#if 0
+  opvc_step_lookahead(d, state[OPVC_STEP_STATE_S], 45, sk, b, A, G, G1, G2);
+  arg[5 + 0] = sk; arg[6 + 0] = b; arg[7 + 0] = A; arg[8 + 0] = G; arg[9 + 0] = G1;
+  arg[10 + 0] = G2; arg[11 + 0] = d->mask;
 #endif
   res[0] = next; res[1] = out;
   if (opvc_step_panda_pvc_ct_kernel(arg, res, iw, work, 0) != 0) return -1;
@@ -63006,13 +63915,18 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_pvc_exp(const opvc_step_data* d, double
   const casadi_real* arg[19 + 1];
   casadi_real* res[13 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[571 + 1];
+  casadi_real work[636 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 0
   double hw[2 * 0];
   const double* P[0];
   const double* B[0];
+#endif
+#if 0
+  /* opvc_robust's braking look-ahead on M + 1 grid points (opvc_step_lookahead) */
+  double sk[45 + 1], b[45 + 1], A[(45 + 1) * OPVC_STEP_NJ], G[(45 + 1) * OPVC_STEP_NJ];
+  double G1[(45 + 1) * OPVC_STEP_NJ], G2[(45 + 1) * OPVC_STEP_NJ];
 #endif
   if (!opvc_step_plant_ok(meas)) {
     out[OPVC_STEP_OUT_EVENT] = OPVC_STEP_EVENT_PLANT;
@@ -63023,7 +63937,15 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_pvc_exp(const opvc_step_data* d, double
 #if 0
   opvc_step_horizon(d, state[OPVC_STEP_STATE_S], 0, hw, P, B);
   arg[4] = hw;
-  for (i = 0; i < 0; ++i) { arg[5 + i] = P[i]; arg[5 + 0 + i] = B[i]; }
+  for (i = 0; i < 0; ++i) arg[5 + i] = P[i];
+#endif
+#if 0 && !0
+  for (i = 0; i < 0; ++i) arg[5 + 0 + i] = B[i];
+#endif
+#if 0
+  opvc_step_lookahead(d, state[OPVC_STEP_STATE_S], 45, sk, b, A, G, G1, G2);
+  arg[5 + 0] = sk; arg[6 + 0] = b; arg[7 + 0] = A; arg[8 + 0] = G; arg[9 + 0] = G1;
+  arg[10 + 0] = G2; arg[11 + 0] = d->mask;
 #endif
   res[0] = next; res[1] = out;
   if (opvc_step_panda_pvc_exp_kernel(arg, res, iw, work, 0) != 0) return -1;
@@ -63045,13 +63967,18 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_adaptive_ct(const opvc_step_data* d, do
   const casadi_real* arg[19 + 1];
   casadi_real* res[13 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[603 + 1];
+  casadi_real work[668 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 0
   double hw[2 * 0];
   const double* P[0];
   const double* B[0];
+#endif
+#if 0
+  /* opvc_robust's braking look-ahead on M + 1 grid points (opvc_step_lookahead) */
+  double sk[45 + 1], b[45 + 1], A[(45 + 1) * OPVC_STEP_NJ], G[(45 + 1) * OPVC_STEP_NJ];
+  double G1[(45 + 1) * OPVC_STEP_NJ], G2[(45 + 1) * OPVC_STEP_NJ];
 #endif
   if (!opvc_step_plant_ok(meas)) {
     out[OPVC_STEP_OUT_EVENT] = OPVC_STEP_EVENT_PLANT;
@@ -63062,7 +63989,15 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_adaptive_ct(const opvc_step_data* d, do
 #if 0
   opvc_step_horizon(d, state[OPVC_STEP_STATE_S], 0, hw, P, B);
   arg[4] = hw;
-  for (i = 0; i < 0; ++i) { arg[5 + i] = P[i]; arg[5 + 0 + i] = B[i]; }
+  for (i = 0; i < 0; ++i) arg[5 + i] = P[i];
+#endif
+#if 0 && !0
+  for (i = 0; i < 0; ++i) arg[5 + 0 + i] = B[i];
+#endif
+#if 0
+  opvc_step_lookahead(d, state[OPVC_STEP_STATE_S], 45, sk, b, A, G, G1, G2);
+  arg[5 + 0] = sk; arg[6 + 0] = b; arg[7 + 0] = A; arg[8 + 0] = G; arg[9 + 0] = G1;
+  arg[10 + 0] = G2; arg[11 + 0] = d->mask;
 #endif
   res[0] = next; res[1] = out;
   if (opvc_step_panda_adaptive_ct_kernel(arg, res, iw, work, 0) != 0) return -1;
@@ -63084,13 +64019,18 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_adaptive_exp(const opvc_step_data* d, d
   const casadi_real* arg[19 + 1];
   casadi_real* res[13 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[571 + 1];
+  casadi_real work[636 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 0
   double hw[2 * 0];
   const double* P[0];
   const double* B[0];
+#endif
+#if 0
+  /* opvc_robust's braking look-ahead on M + 1 grid points (opvc_step_lookahead) */
+  double sk[45 + 1], b[45 + 1], A[(45 + 1) * OPVC_STEP_NJ], G[(45 + 1) * OPVC_STEP_NJ];
+  double G1[(45 + 1) * OPVC_STEP_NJ], G2[(45 + 1) * OPVC_STEP_NJ];
 #endif
   if (!opvc_step_plant_ok(meas)) {
     out[OPVC_STEP_OUT_EVENT] = OPVC_STEP_EVENT_PLANT;
@@ -63101,7 +64041,15 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_adaptive_exp(const opvc_step_data* d, d
 #if 0
   opvc_step_horizon(d, state[OPVC_STEP_STATE_S], 0, hw, P, B);
   arg[4] = hw;
-  for (i = 0; i < 0; ++i) { arg[5 + i] = P[i]; arg[5 + 0 + i] = B[i]; }
+  for (i = 0; i < 0; ++i) arg[5 + i] = P[i];
+#endif
+#if 0 && !0
+  for (i = 0; i < 0; ++i) arg[5 + 0 + i] = B[i];
+#endif
+#if 0
+  opvc_step_lookahead(d, state[OPVC_STEP_STATE_S], 45, sk, b, A, G, G1, G2);
+  arg[5 + 0] = sk; arg[6 + 0] = b; arg[7 + 0] = A; arg[8 + 0] = G; arg[9 + 0] = G1;
+  arg[10 + 0] = G2; arg[11 + 0] = d->mask;
 #endif
   res[0] = next; res[1] = out;
   if (opvc_step_panda_adaptive_exp_kernel(arg, res, iw, work, 0) != 0) return -1;
@@ -63123,13 +64071,18 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc5_ct(const opvc_step_data* d, doubl
   const casadi_real* arg[56 + 1];
   casadi_real* res[15 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[1762 + 1];
+  casadi_real work[1827 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 1
   double hw[2 * 5];
   const double* P[5];
   const double* B[5];
+#endif
+#if 0
+  /* opvc_robust's braking look-ahead on M + 1 grid points (opvc_step_lookahead) */
+  double sk[45 + 1], b[45 + 1], A[(45 + 1) * OPVC_STEP_NJ], G[(45 + 1) * OPVC_STEP_NJ];
+  double G1[(45 + 1) * OPVC_STEP_NJ], G2[(45 + 1) * OPVC_STEP_NJ];
 #endif
   if (!opvc_step_plant_ok(meas)) {
     out[OPVC_STEP_OUT_EVENT] = OPVC_STEP_EVENT_PLANT;
@@ -63140,7 +64093,15 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc5_ct(const opvc_step_data* d, doubl
 #if 1
   opvc_step_horizon(d, state[OPVC_STEP_STATE_S], 5, hw, P, B);
   arg[4] = hw;
-  for (i = 0; i < 5; ++i) { arg[5 + i] = P[i]; arg[5 + 5 + i] = B[i]; }
+  for (i = 0; i < 5; ++i) arg[5 + i] = P[i];
+#endif
+#if 1 && !0
+  for (i = 0; i < 5; ++i) arg[5 + 5 + i] = B[i];
+#endif
+#if 0
+  opvc_step_lookahead(d, state[OPVC_STEP_STATE_S], 45, sk, b, A, G, G1, G2);
+  arg[5 + 5] = sk; arg[6 + 5] = b; arg[7 + 5] = A; arg[8 + 5] = G; arg[9 + 5] = G1;
+  arg[10 + 5] = G2; arg[11 + 5] = d->mask;
 #endif
   res[0] = next; res[1] = out;
   if (opvc_step_panda_opvc5_ct_kernel(arg, res, iw, work, 0) != 0) return -1;
@@ -63162,13 +64123,18 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc10_ct(const opvc_step_data* d, doub
   const casadi_real* arg[66 + 1];
   casadi_real* res[15 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[3052 + 1];
+  casadi_real work[3117 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 1
   double hw[2 * 10];
   const double* P[10];
   const double* B[10];
+#endif
+#if 0
+  /* opvc_robust's braking look-ahead on M + 1 grid points (opvc_step_lookahead) */
+  double sk[45 + 1], b[45 + 1], A[(45 + 1) * OPVC_STEP_NJ], G[(45 + 1) * OPVC_STEP_NJ];
+  double G1[(45 + 1) * OPVC_STEP_NJ], G2[(45 + 1) * OPVC_STEP_NJ];
 #endif
   if (!opvc_step_plant_ok(meas)) {
     out[OPVC_STEP_OUT_EVENT] = OPVC_STEP_EVENT_PLANT;
@@ -63179,7 +64145,15 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc10_ct(const opvc_step_data* d, doub
 #if 1
   opvc_step_horizon(d, state[OPVC_STEP_STATE_S], 10, hw, P, B);
   arg[4] = hw;
-  for (i = 0; i < 10; ++i) { arg[5 + i] = P[i]; arg[5 + 10 + i] = B[i]; }
+  for (i = 0; i < 10; ++i) arg[5 + i] = P[i];
+#endif
+#if 1 && !0
+  for (i = 0; i < 10; ++i) arg[5 + 10 + i] = B[i];
+#endif
+#if 0
+  opvc_step_lookahead(d, state[OPVC_STEP_STATE_S], 45, sk, b, A, G, G1, G2);
+  arg[5 + 10] = sk; arg[6 + 10] = b; arg[7 + 10] = A; arg[8 + 10] = G; arg[9 + 10] = G1;
+  arg[10 + 10] = G2; arg[11 + 10] = d->mask;
 #endif
   res[0] = next; res[1] = out;
   if (opvc_step_panda_opvc10_ct_kernel(arg, res, iw, work, 0) != 0) return -1;
@@ -63201,13 +64175,18 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc5_exp(const opvc_step_data* d, doub
   const casadi_real* arg[56 + 1];
   casadi_real* res[15 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[1762 + 1];
+  casadi_real work[1827 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 1
   double hw[2 * 5];
   const double* P[5];
   const double* B[5];
+#endif
+#if 0
+  /* opvc_robust's braking look-ahead on M + 1 grid points (opvc_step_lookahead) */
+  double sk[45 + 1], b[45 + 1], A[(45 + 1) * OPVC_STEP_NJ], G[(45 + 1) * OPVC_STEP_NJ];
+  double G1[(45 + 1) * OPVC_STEP_NJ], G2[(45 + 1) * OPVC_STEP_NJ];
 #endif
   if (!opvc_step_plant_ok(meas)) {
     out[OPVC_STEP_OUT_EVENT] = OPVC_STEP_EVENT_PLANT;
@@ -63218,7 +64197,15 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc5_exp(const opvc_step_data* d, doub
 #if 1
   opvc_step_horizon(d, state[OPVC_STEP_STATE_S], 5, hw, P, B);
   arg[4] = hw;
-  for (i = 0; i < 5; ++i) { arg[5 + i] = P[i]; arg[5 + 5 + i] = B[i]; }
+  for (i = 0; i < 5; ++i) arg[5 + i] = P[i];
+#endif
+#if 1 && !0
+  for (i = 0; i < 5; ++i) arg[5 + 5 + i] = B[i];
+#endif
+#if 0
+  opvc_step_lookahead(d, state[OPVC_STEP_STATE_S], 45, sk, b, A, G, G1, G2);
+  arg[5 + 5] = sk; arg[6 + 5] = b; arg[7 + 5] = A; arg[8 + 5] = G; arg[9 + 5] = G1;
+  arg[10 + 5] = G2; arg[11 + 5] = d->mask;
 #endif
   res[0] = next; res[1] = out;
   if (opvc_step_panda_opvc5_exp_kernel(arg, res, iw, work, 0) != 0) return -1;
@@ -63240,13 +64227,18 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc10_exp(const opvc_step_data* d, dou
   const casadi_real* arg[66 + 1];
   casadi_real* res[15 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[3052 + 1];
+  casadi_real work[3117 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 1
   double hw[2 * 10];
   const double* P[10];
   const double* B[10];
+#endif
+#if 0
+  /* opvc_robust's braking look-ahead on M + 1 grid points (opvc_step_lookahead) */
+  double sk[45 + 1], b[45 + 1], A[(45 + 1) * OPVC_STEP_NJ], G[(45 + 1) * OPVC_STEP_NJ];
+  double G1[(45 + 1) * OPVC_STEP_NJ], G2[(45 + 1) * OPVC_STEP_NJ];
 #endif
   if (!opvc_step_plant_ok(meas)) {
     out[OPVC_STEP_OUT_EVENT] = OPVC_STEP_EVENT_PLANT;
@@ -63257,7 +64249,15 @@ CASADI_SYMBOL_EXPORT int opvc_step_panda_opvc10_exp(const opvc_step_data* d, dou
 #if 1
   opvc_step_horizon(d, state[OPVC_STEP_STATE_S], 10, hw, P, B);
   arg[4] = hw;
-  for (i = 0; i < 10; ++i) { arg[5 + i] = P[i]; arg[5 + 10 + i] = B[i]; }
+  for (i = 0; i < 10; ++i) arg[5 + i] = P[i];
+#endif
+#if 1 && !0
+  for (i = 0; i < 10; ++i) arg[5 + 10 + i] = B[i];
+#endif
+#if 0
+  opvc_step_lookahead(d, state[OPVC_STEP_STATE_S], 45, sk, b, A, G, G1, G2);
+  arg[5 + 10] = sk; arg[6 + 10] = b; arg[7 + 10] = A; arg[8 + 10] = G; arg[9 + 10] = G1;
+  arg[10 + 10] = G2; arg[11 + 10] = d->mask;
 #endif
   res[0] = next; res[1] = out;
   if (opvc_step_panda_opvc10_exp_kernel(arg, res, iw, work, 0) != 0) return -1;

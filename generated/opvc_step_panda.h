@@ -1,8 +1,9 @@
 /* opvc_step_panda: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash 6b02c68a08125febe0b95f7c094188731b761489129858d3bff322e29aa27325
+ * Formulation hash 8d5d495a5b19d5831df36cddbb6b362c0f0c1fd619973f587ac8d91fd9ea0709
  * Nominal model fingerprint 50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57 (the rigid-body parameters compiled into the kernels:
- * the nominal Panda of opvc_codegen.model.load_panda, 7 joints, fingers locked).
+ * the nominal Panda of opvc_codegen.model.load_panda, fingers locked, 7 joints).
+ * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
  *
  * One function per (method, law) below. Every call:
  *   state  double[OPVC_STEP_NSTATE], read and overwritten with the next state (path state s, s_dot,
@@ -19,8 +20,8 @@
  * No malloc, no I/O, no static mutable state: reentrant and thread-safe; the work arrays
  * (sizes in generated/README.md) live on the caller's stack. Never build with -ffast-math.
  */
-#ifndef OPVC_STEP_PANDA_H
-#define OPVC_STEP_PANDA_H
+#ifndef OPVC_OPVC_STEP_PANDA_H
+#define OPVC_OPVC_STEP_PANDA_H
 #ifdef __cplusplus
 extern "C" {
 #endif
@@ -29,10 +30,12 @@ extern "C" {
 #define OPVC_STEP_NLOCAL 23
 #define OPVC_STEP_NP_CELL 35  /* per horizon cell: A0, A1, A2, G, dG, each double[NJ] */
 #define OPVC_STEP_NB_CELL 98  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
-#define OPVC_STEP_HASH "6b02c68a08125febe0b95f7c094188731b761489129858d3bff322e29aa27325"
+#define OPVC_STEP_NL_CELL 28  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
+#define OPVC_STEP_FORMULATION_HASH opvc_step_panda_formulation_hash
+#define OPVC_STEP_HASH "8d5d495a5b19d5831df36cddbb6b362c0f0c1fd619973f587ac8d91fd9ea0709"
 #define OPVC_STEP_MODEL_FINGERPRINT "50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57"
-/* state (in/out): double[45] */
-#define OPVC_STEP_NSTATE 45
+/* state (in/out): double[61] */
+#define OPVC_STEP_NSTATE 61
 #define OPVC_STEP_STATE_S 0
 #define OPVC_STEP_STATE_SD 1
 #define OPVC_STEP_STATE_GAMMA 2
@@ -44,15 +47,15 @@ extern "C" {
 #define OPVC_STEP_STATE_GAMMA_HAT 26
 #define OPVC_STEP_STATE_X_OPT 27
 #define OPVC_STEP_STATE_QP_STATUS 28
-#define OPVC_STEP_STATE_MSTATE 29  /* [16] */
+#define OPVC_STEP_STATE_MSTATE 29  /* [32] */
 /* measurement block: double[28] */
 #define OPVC_STEP_NMEAS 28
 #define OPVC_STEP_MEAS_Q 0  /* [7] */
 #define OPVC_STEP_MEAS_DQ 7  /* [7] */
 #define OPVC_STEP_MEAS_Q_M 14  /* [7] */
 #define OPVC_STEP_MEAS_DQ_M 21  /* [7] */
-/* run-time parameters: double[108] */
-#define OPVC_STEP_NPAR 108
+/* run-time parameters: double[124] */
+#define OPVC_STEP_NPAR 124
 #define OPVC_STEP_PAR_KQ 0  /* [7] */
 #define OPVC_STEP_PAR_KD 7  /* [7] */
 #define OPVC_STEP_PAR_ARMATURE 14  /* [7] */
@@ -79,9 +82,9 @@ extern "C" {
 #define OPVC_STEP_PAR_MEAS_IS_TRUE 89
 #define OPVC_STEP_PAR_HOLD_GAMMA_ON_FAULT 90
 #define OPVC_STEP_PAR_SETTLE 91
-#define OPVC_STEP_PAR_MPAR 92  /* [16] */
-/* output row: double[59] */
-#define OPVC_STEP_NOUT 59
+#define OPVC_STEP_PAR_MPAR 92  /* [32] */
+/* output row: double[60] */
+#define OPVC_STEP_NOUT 60
 #define OPVC_STEP_OUT_TAU 0  /* [7] */
 #define OPVC_STEP_OUT_TAU_APPLIED 7  /* [7] */
 #define OPVC_STEP_OUT_Q 14  /* [7] */
@@ -96,15 +99,16 @@ extern "C" {
 #define OPVC_STEP_OUT_LO 29
 #define OPVC_STEP_OUT_HI 30
 #define OPVC_STEP_OUT_INVERTED 31
-#define OPVC_STEP_OUT_FAULT 32
-#define OPVC_STEP_OUT_SATURATED 33
-#define OPVC_STEP_OUT_S_NEXT 34
-#define OPVC_STEP_OUT_SD_NEXT 35
-#define OPVC_STEP_OUT_T_STOP 36
-#define OPVC_STEP_OUT_EVENT 37
-#define OPVC_STEP_OUT_Q_R 38  /* [7] */
-#define OPVC_STEP_OUT_DDQ_R 45  /* [7] */
-#define OPVC_STEP_OUT_FB 52  /* [7] */
+#define OPVC_STEP_OUT_INVERTED_RAW 32
+#define OPVC_STEP_OUT_FAULT 33
+#define OPVC_STEP_OUT_SATURATED 34
+#define OPVC_STEP_OUT_S_NEXT 35
+#define OPVC_STEP_OUT_SD_NEXT 36
+#define OPVC_STEP_OUT_T_STOP 37
+#define OPVC_STEP_OUT_EVENT 38
+#define OPVC_STEP_OUT_Q_R 39  /* [7] */
+#define OPVC_STEP_OUT_DDQ_R 46  /* [7] */
+#define OPVC_STEP_OUT_FB 53  /* [7] */
 #define OPVC_STEP_EVENT_NONE 0
 #define OPVC_STEP_EVENT_END 1
 #define OPVC_STEP_EVENT_REST 2
@@ -134,6 +138,12 @@ typedef struct opvc_step_data {
   double w_low, w_high;
   double delta_step;          /* horizon spacing delta_s / (N - 1) */
   const double* par;          /* double[OPVC_STEP_NPAR] */
+  /* opvc_robust only (NULL / 0 otherwise): the look-ahead grid s_j = min(s + j look_step, 1) */
+  const double* cell_L;       /* double[C][OPVC_STEP_NL_CELL]: Gamma1, its slope, Gamma2, its slope */
+  long long prof_uniform;     /* 1: prof_s is uniform (ToppProfile._uniform), cells located by arithmetic */
+  double prof_inv_h;          /* 1 / (prof_s[1] - prof_s[0]) */
+  double look_step;           /* brake_horizon / brake_N */
+  const double* mask;         /* double[N][M+1]: the online-w window of each horizon point */
 } opvc_step_data;
 
 /* the loop entries <kernel>_row(L, i) write output row i of L->trace (double[rows][NOUT]) and
@@ -154,28 +164,28 @@ int opvc_step_panda_tip_positions(const double* q, long long n, double* p);
 /* sizes[0..5] = NSTATE, NMEAS, NPAR, NOUT, NLOCAL, NJ (a loader checks them) */
 void opvc_step_panda_layout(long long* sizes);
 
-/* PVC (12)-(13), γ ≡ 1, law computed_torque; work: 603 doubles, 0 ints, 19/13 pointers on the stack */
+/* PVC (12)-(13), γ ≡ 1, law computed_torque; work: 668 doubles, 0 ints, 19/13 pointers on the stack */
 int opvc_step_panda_pvc_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_pvc_ct_row(const opvc_step_loop* L, long long i);
-/* PVC (12)-(13), γ ≡ 1, law experiment; work: 571 doubles, 0 ints, 19/13 pointers on the stack */
+/* PVC (12)-(13), γ ≡ 1, law experiment; work: 636 doubles, 0 ints, 19/13 pointers on the stack */
 int opvc_step_panda_pvc_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_pvc_exp_row(const opvc_step_loop* L, long long i);
-/* PVC + adaptive scaling (14)-(17), law computed_torque; work: 603 doubles, 0 ints, 19/13 pointers on the stack */
+/* PVC + adaptive scaling (14)-(17), law computed_torque; work: 668 doubles, 0 ints, 19/13 pointers on the stack */
 int opvc_step_panda_adaptive_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_adaptive_ct_row(const opvc_step_loop* L, long long i);
-/* PVC + adaptive scaling (14)-(17), law experiment; work: 571 doubles, 0 ints, 19/13 pointers on the stack */
+/* PVC + adaptive scaling (14)-(17), law experiment; work: 636 doubles, 0 ints, 19/13 pointers on the stack */
 int opvc_step_panda_adaptive_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_adaptive_exp_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law computed_torque, N = 5; work: 1762 doubles, 0 ints, 56/15 pointers on the stack */
+/* OPVC (31)-(36), law computed_torque, N = 5; work: 1827 doubles, 0 ints, 56/15 pointers on the stack */
 int opvc_step_panda_opvc5_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_opvc5_ct_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law computed_torque, N = 10; work: 3052 doubles, 0 ints, 66/15 pointers on the stack */
+/* OPVC (31)-(36), law computed_torque, N = 10; work: 3117 doubles, 0 ints, 66/15 pointers on the stack */
 int opvc_step_panda_opvc10_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_opvc10_ct_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law experiment, N = 5; work: 1762 doubles, 0 ints, 56/15 pointers on the stack */
+/* OPVC (31)-(36), law experiment, N = 5; work: 1827 doubles, 0 ints, 56/15 pointers on the stack */
 int opvc_step_panda_opvc5_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_opvc5_exp_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law experiment, N = 10; work: 3052 doubles, 0 ints, 66/15 pointers on the stack */
+/* OPVC (31)-(36), law experiment, N = 10; work: 3117 doubles, 0 ints, 66/15 pointers on the stack */
 int opvc_step_panda_opvc10_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_opvc10_exp_row(const opvc_step_loop* L, long long i);
 
@@ -195,4 +205,4 @@ typedef int (*opvc_step_fn)(const opvc_step_data* d, double* state, const double
 #ifdef __cplusplus
 } /* extern "C" */
 #endif
-#endif /* OPVC_STEP_PANDA_H */
+#endif /* OPVC_OPVC_STEP_PANDA_H */

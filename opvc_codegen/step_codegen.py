@@ -55,11 +55,21 @@ from .artifacts import Artifact, fill, sha256_text, template
 from .casadi_dynamics import SymbolicDynamics
 
 ARTIFACT = "opvc_step_panda"
-#: free internal state and parameters of a method (StepMethod.update's ``mstate``, ``mpar``)
-NMSTATE = 16
-NMPAR = 16
-GENERATOR_VERSION = "step_codegen/1"
+#: the opvc_robust kernels' own library (its look-ahead core is ≈ 0.4 MB of C: the paper methods'
+#: library does not carry it)
+ROBUST_ARTIFACT = "opvc_step_robust_panda"
+ROBUST_METHOD = "opvc_robust"
+#: the compiled opvc_robust horizon N and look-ahead grid M (brake_N): the defaults of
+#: OpvcRobustParams; another N or brake_N runs on the Python engine (compiled_support says so)
+ROBUST_N = 5
+ROBUST_M = 45
+#: free internal state and parameters of a method (StepMethod.update's ``mstate``, ``mpar``):
+#: 32 = opvc_robust's S_dτ, S_ττ, r̂, σ̂² (4·7), s̈_{i−1}, n, start_end, start_set
+NMSTATE = 32
+NMPAR = 32
+GENERATOR_VERSION = "step_codegen/2"
 TEMPLATES = ("step_common.c", "step_wrapper.c", "step_tip.c", "step.h")
+ROBUST_TEMPLATES = ("step_common.c", "step_robust.c", "step_wrapper.c", "step.h")
 NJ = 7
 LAWS = {"computed_torque": "ct", "experiment": "exp"}
 
@@ -104,7 +114,7 @@ PAR_FIELDS = (("kq", NJ), ("kd", NJ), ("armature", NJ), ("tau_lo_b", NJ), ("tau_
 #: one output row (the trace row of the Python loop)
 OUT_FIELDS = (("tau", NJ), ("tau_applied", NJ), ("q", NJ), ("s", 1), ("sd", 1), ("sdd", 1),
               ("u", 1), ("gamma", 1), ("gamma_hat", 1), ("x_opt", 1), ("qp_status", 1), ("lo", 1),
-              ("hi", 1), ("inverted", 1), ("fault", 1), ("saturated", 1), ("s_next", 1),
+              ("hi", 1), ("inverted", 1), ("inverted_raw", 1), ("fault", 1), ("saturated", 1), ("s_next", 1),
               ("sd_next", 1), ("t_stop", 1), ("event", 1), ("q_r", NJ), ("ddq_r", NJ), ("fb", NJ))
 STATE, NSTATE = _layout(STATE_FIELDS)
 MEAS, NMEAS = _layout(MEAS_FIELDS)
@@ -114,6 +124,8 @@ OUT, NOUT = _layout(OUT_FIELDS)
 #: horizon cell tables of ToppProfile (per cell: P (5, n) = A0, A1, A2, G, dG; B (2, n, n))
 NP_CELL = 5 * NJ
 NB_CELL = 2 * NJ * NJ
+#: opvc_robust's look-ahead cell table (per cell: Γ1, dΓ1, Γ2, dΓ2 (4, n), ToppProfile's tables)
+NL_CELL = 4 * NJ
 
 
 def _split(v, layout):
@@ -286,16 +298,16 @@ STEP_METHODS: dict[str, StepMethod] = {
 }
 
 
-def kernel_names() -> list[tuple[str, str, str, int]]:
-    """[(kernel name, method, law, N)]: every generated kernel (N = 0 for methods without QP)."""
+def kernel_names(artifact: str = ARTIFACT) -> list[tuple[str, str, str, int]]:
+    """[(kernel name, method, law, N)]: every kernel of ``artifact`` (N = 0 for methods without
+    QP): the paper methods' library or (:data:`ROBUST_ARTIFACT`) opvc_robust's."""
+    if artifact == ROBUST_ARTIFACT:
+        return [(kernel_name(ROBUST_METHOD, law, ROBUST_N), ROBUST_METHOD, law, ROBUST_N) for law in LAWS]
     out = []
     for m in STEP_METHODS.values():
-        for law, tag in LAWS.items():
-            if m.horizon:
-                for N in _qp_horizons():
-                    out.append((f"{ARTIFACT}_{m.name}{N}_{tag}", m.name, law, N))
-            else:
-                out.append((f"{ARTIFACT}_{m.name}_{tag}", m.name, law, 0))
+        for law in LAWS:
+            for N in (_qp_horizons() if m.horizon else (0,)):
+                out.append((kernel_name(m.name, law, N), m.name, law, N))
     return out
 
 
@@ -306,9 +318,16 @@ def _qp_horizons():
 
 
 def kernel_name(method: str, law: str, N: int = 0) -> str:
-    m = STEP_METHODS[method]
     tag = LAWS[law]
+    if method == ROBUST_METHOD:
+        return f"{ROBUST_ARTIFACT}_{method}{N or ROBUST_N}_{tag}"
+    m = STEP_METHODS[method]
     return f"{ARTIFACT}_{method}{N}_{tag}" if m.horizon else f"{ARTIFACT}_{method}_{tag}"
+
+
+def artifact_of(method: str) -> str:
+    """The step library that holds ``method``'s kernels."""
+    return ROBUST_ARTIFACT if method == ROBUST_METHOD else ARTIFACT
 
 
 def _bounds6(beta1, beta2, tlo, thi):
@@ -558,6 +577,8 @@ ROBUST_PAR = ("lam", "reg2", "lam_r", "has_r", "theta_min", "theta_max", "huber"
 ROBUST_STATE = (("S_dt", NJ), ("S_tt", NJ), ("r_hat", NJ), ("var_r", NJ), ("sdd_prev", 1), ("n", 1),
                 ("start_end", 1), ("start_set", 1), ("gamma", 1), ("x_prev", 1))
 RSTATE, NRSTATE = _layout(ROBUST_STATE)
+#: the opvc_robust kernel's ``mpar``: the entries of :data:`ROBUST_PAR` that :data:`PAR` lacks
+ROBUST_MPAR = tuple(k for k in ROBUST_PAR if k not in dict(PAR_FIELDS))
 
 
 @lru_cache(maxsize=None)
@@ -735,26 +756,20 @@ def model_fingerprint(model) -> str:
     return h.hexdigest()
 
 
-def build_kernel(method: str, law: str, N: int = 0, name: str | None = None) -> ca.Function:
-    """The step kernel of ``method`` under ``law`` as a CasADi Function.
-
-    Inputs: ``state`` (NSTATE), ``meas`` (NMEAS), ``local`` (NLOCAL), ``par`` (NPAR), and for a
-    horizon method ``w`` (2N: the cell coordinates of the N horizon points, then w(s_k) of (33)),
-    ``P0..P{N-1}`` (5·7 each: the horizon cell polynomials A0, A1, A2, Ĝ, dĜ of ToppProfile),
-    ``B0..B{N-1}`` (2·7·7 each: B̂ and dB̂ of the cell, row-major). Outputs ``state_next``
-    (NSTATE) and ``out`` (NOUT): see the module docstring and the generated header.
-    """
-    m = STEP_METHODS[method]
-    name = name or kernel_name(method, law, N) + "_kernel"
-    d = _dynamics()
-    lawm = _Law(d, law)
+def _kernel_inputs():
+    """The SX inputs state, meas, local, par of a kernel's stages, their splits and MX twins."""
     xs = ca.SX.sym("state", NSTATE)
     xm = ca.SX.sym("meas", NMEAS)
     xl = ca.SX.sym("local", NLOCAL)
     xp = ca.SX.sym("par", NPAR)
     S, M, L, P = _split(xs, STATE), _split(xm, MEAS), _split(xl, LOCAL), _split(xp, PAR)
-    s, sd = S["s"], S["sd"]
+    mx_in = [ca.MX.sym("state", NSTATE), ca.MX.sym("meas", NMEAS), ca.MX.sym("local", NLOCAL),
+             ca.MX.sym("par", NPAR)]
+    return [xs, xm, xl, xp], (S, M, L, P), mx_in, ["state", "meas", "local", "par"]
 
+
+def _measured(lawm: "_Law", S, M, L, P):
+    """Steps 1-2 of the module docstring: (q, q̇, fb, fault flag, valid flag)."""
     # 1. hold last valid (sensors.HoldLastValid); meas_is_true: the measurement is the plant state
     qm = ca.if_else(P["meas_is_true"] > 0, M["q"], M["q_m"])
     dqm = ca.if_else(P["meas_is_true"] > 0, M["dq"], M["dq_m"])
@@ -764,15 +779,77 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None) -> 
     fault = ca.if_else(valid, 0, 1)
     # 2. reference and feedback; on a lost measurement the last valid step's fb is held (a stale
     #    q against the advanced q_r is a one-step spike, simulate.py)
-    f, f1, f2 = L["f"], L["f1"], L["f2"]
-    dq_r = f1 * sd
-    fb = ca.if_else(valid, lawm.feedback(P, q, dq, f, dq_r), S["fb_held"])
+    dq_r = L["f1"] * S["sd"]
+    fb = ca.if_else(valid, lawm.feedback(P, q, dq, L["f"], dq_r), S["fb_held"])
+    return q, dq, fb, fault, valid
+
+
+def _post_function(name: str, lawm: "_Law", sx_in, S, M, L, P) -> ca.Function:
+    """Stage "post" (SX): τ of the law, clipping, the path-state integration (eq. 7) and the end
+    events, from s̈, the (held) q, q̇, fb, ``gam`` = (γ, γ̂, x*, QP status, x_prev, mstate) and
+    ``misc`` = (u, lo, hi, inverted, fault, inverted_raw)."""
+    s, sd = S["s"], S["sd"]
+    f1, f2 = L["f1"], L["f2"]
+    ps = ca.SX.sym("sdd")
+    pq, pdq, pfb = ca.SX.sym("q", NJ), ca.SX.sym("dq", NJ), ca.SX.sym("fb", NJ)
+    pgam = ca.SX.sym("gam", 5 + NMSTATE)
+    pmisc = ca.SX.sym("misc", 6)
+    ddq_r = f1 * ps + f2 * (sd * sd)
+    tau = lawm.torque(P, pq, pdq, ddq_r, pfb)
+    tp = P["tau_plant"]
+    ratio_ok = ca.SX(1)
+    for j in range(NJ):
+        ratio_ok = ca.logic_and(ratio_ok, ca.fabs(tau[j]) * (1.0 / tp[j]) <= 1.0)
+    saturated = ca.logic_not(ratio_ok)
+    tau_app = ca.if_else(saturated, ca.fmax(ca.fmin(tau, tp), -tp), tau)
+    dt = P["dt"]
+    sd_try = sd + ps * dt
+    back = sd_try < 0.0
+    t_stop_b = sd / -ca.if_else(back, ps, -1.0)
+    s_new = ca.if_else(back, s + 0.5 * sd * t_stop_b, s + sd * dt + 0.5 * ps * dt * dt)
+    sd_new = ca.if_else(back, 0.0, sd_try)
+    t_stop = ca.if_else(back, t_stop_b, dt)
+    pre_bad = ca.logic_not(_all_finite(ca.vertcat(ps, tau)))
+    zero_run = ca.if_else(sd_new == 0.0, S["zero_run"] + 1, 0)
+    ev = ca.if_else(pre_bad, EVENT_DIVERGED,
+         ca.if_else(s_new >= 1.0, EVENT_END,
+         ca.if_else(ca.logic_and(sd_new == 0.0, 1.0 - s_new <= P["end_tol"]), EVENT_REST,
+         ca.if_else(ca.logic_not(_all_finite(ca.vertcat(s_new, sd_new))), EVENT_STATE,
+         ca.if_else(zero_run >= P["n_stall"], EVENT_STALL, EVENT_NONE)))))
+    ev = ca.if_else(P["settle"] > 0, ca.if_else(pre_bad, EVENT_DIVERGED, EVENT_NONE), ev)
+    st_next = ca.vertcat(s_new, sd_new, pgam[0], pgam[4], zero_run, pq, pdq, pfb, pgam[1], pgam[2],
+                         pgam[3], pgam[5:])
+    out = ca.vertcat(tau, tau_app, M["q"], s, sd, ps, pmisc[0], pgam[0], pgam[1], pgam[2], pgam[3],
+                     pmisc[1], pmisc[2], pmisc[3], pmisc[5], pmisc[4], saturated, s_new, sd_new, t_stop,
+                     ev, L["f"], ddq_r, pfb)
+    return ca.Function(f"{name}_post", [*sx_in, ps, pq, pdq, pfb, pgam, pmisc], [st_next, out],
+                       ["state", "meas", "local", "par", "sdd", "q", "dq", "fb", "gam", "misc"],
+                       ["state_next", "out"], {"cse": True})
+
+
+def build_kernel(method: str, law: str, N: int = 0, name: str | None = None) -> ca.Function:
+    """The step kernel of ``method`` under ``law`` as a CasADi Function.
+
+    Inputs: ``state`` (NSTATE), ``meas`` (NMEAS), ``local`` (NLOCAL), ``par`` (NPAR), and for a
+    horizon method ``w`` (2N: the cell coordinates of the N horizon points, then w(s_k) of (33)),
+    ``P0..P{N-1}`` (5·7 each: the horizon cell polynomials A0, A1, A2, Ĝ, dĜ of ToppProfile),
+    ``B0..B{N-1}`` (2·7·7 each: B̂ and dB̂ of the cell, row-major). Outputs ``state_next``
+    (NSTATE) and ``out`` (NOUT): see the module docstring and the generated header.
+    ``opvc_robust`` has its own assembly (:func:`build_robust_kernel`).
+    """
+    if method == ROBUST_METHOD:
+        return build_robust_kernel(law, N or ROBUST_N, ROBUST_M, name)
+    m = STEP_METHODS[method]
+    name = name or kernel_name(method, law, N) + "_kernel"
+    d = _dynamics()
+    lawm = _Law(d, law)
+    sx_in, (S, M, L, P), mx_in, in_names = _kernel_inputs()
+    xs, xm, xl, xp = sx_in
+    s, sd = S["s"], S["sd"]
+    q, dq, fb, fault, valid = _measured(lawm, S, M, L, P)
+    f1, f2 = L["f1"], L["f2"]
 
     # ---- stage "pre" (SX): for a horizon method, the QP data (34) at the horizon points
-    mx_in = [ca.MX.sym("state", NSTATE), ca.MX.sym("meas", NMEAS), ca.MX.sym("local", NLOCAL),
-             ca.MX.sym("par", NPAR)]
-    sx_in = [xs, xm, xl, xp]
-    in_names = ["state", "meas", "local", "par"]
     x_qp = st_qp = None
     if m.horizon:
         xw = ca.SX.sym("w", 2 * N)
@@ -837,53 +914,93 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None) -> 
     core_args = mx_in[:4] + ([x_mx, st_mx] if m.horizon else [])
     (u_m, lo_m, hi_m, b1_m, b2_m, inv_m, q_m, dq_m, fb_m, fault_m, gam_m) = core(*core_args)
     mp = mx_in[3]
-    sl = lambda key: mp[PAR[key][0]:PAR[key][0] + PAR[key][1]]  # noqa: E731
     policy = _policy_function()
     which = ca.logic_and(mp[PAR["least_violation"][0]] > 0, inv_m)
-    sdd_m = policy(which, u_m, lo_m, hi_m, b1_m, b2_m, sl("tau_lo_b"), sl("tau_hi_b"))
+    sdd_m = policy(which, u_m, lo_m, hi_m, b1_m, b2_m, _par_mx(mp, "tau_lo_b"), _par_mx(mp, "tau_hi_b"))
     # settle window after the end (simulate._settle): q_r = f(1), q̇_r = q̈_r = 0, i.e. s̈ = 0 at
     # (s, ṡ) = (1, 0); only a non-finite torque is an event there
-    settle = mp[PAR["settle"][0]] > 0
-    sdd_m = ca.if_else(settle, 0.0, sdd_m)
+    sdd_m = ca.if_else(mp[PAR["settle"][0]] > 0, 0.0, sdd_m)
 
     # ---- stage "post" (SX): τ, clipping, path-state integration, events
-    ps = ca.SX.sym("sdd")
-    pq, pdq, pfb = ca.SX.sym("q", NJ), ca.SX.sym("dq", NJ), ca.SX.sym("fb", NJ)
-    pgam = ca.SX.sym("gam", 5 + NMSTATE)
-    pmisc = ca.SX.sym("misc", 6)  # u, lo, hi, inverted, fault, (unused)
-    ddq_r = f1 * ps + f2 * (sd * sd)
-    tau = lawm.torque(P, pq, pdq, ddq_r, pfb)
-    tp = P["tau_plant"]
-    ratio_ok = ca.SX(1)
-    for j in range(NJ):
-        ratio_ok = ca.logic_and(ratio_ok, ca.fabs(tau[j]) * (1.0 / tp[j]) <= 1.0)
-    saturated = ca.logic_not(ratio_ok)
-    tau_app = ca.if_else(saturated, ca.fmax(ca.fmin(tau, tp), -tp), tau)
-    dt = P["dt"]
-    sd_try = sd + ps * dt
-    back = sd_try < 0.0
-    t_stop_b = sd / -ca.if_else(back, ps, -1.0)
-    s_new = ca.if_else(back, s + 0.5 * sd * t_stop_b, s + sd * dt + 0.5 * ps * dt * dt)
-    sd_new = ca.if_else(back, 0.0, sd_try)
-    t_stop = ca.if_else(back, t_stop_b, dt)
-    pre_bad = ca.logic_not(_all_finite(ca.vertcat(ps, tau)))
-    zero_run = ca.if_else(sd_new == 0.0, S["zero_run"] + 1, 0)
-    ev = ca.if_else(pre_bad, EVENT_DIVERGED,
-         ca.if_else(s_new >= 1.0, EVENT_END,
-         ca.if_else(ca.logic_and(sd_new == 0.0, 1.0 - s_new <= P["end_tol"]), EVENT_REST,
-         ca.if_else(ca.logic_not(_all_finite(ca.vertcat(s_new, sd_new))), EVENT_STATE,
-         ca.if_else(zero_run >= P["n_stall"], EVENT_STALL, EVENT_NONE)))))
-    ev = ca.if_else(P["settle"] > 0, ca.if_else(pre_bad, EVENT_DIVERGED, EVENT_NONE), ev)
-    st_next = ca.vertcat(s_new, sd_new, pgam[0], pgam[4], zero_run, pq, pdq, pfb, pgam[1], pgam[2],
-                         pgam[3], pgam[5:])
-    out = ca.vertcat(tau, tau_app, M["q"], s, sd, ps, pmisc[0], pgam[0], pgam[1], pgam[2], pgam[3],
-                     pmisc[1], pmisc[2], pmisc[3], pmisc[4], saturated, s_new, sd_new, t_stop, ev,
-                     f, ddq_r, pfb)
-    post = ca.Function(f"{name}_post", [*sx_in, ps, pq, pdq, pfb, pgam, pmisc], [st_next, out],
-                       [*in_names[:4], "sdd", "q", "dq", "fb", "gam", "misc"], ["state_next", "out"],
-                       {"cse": True})
-    misc = ca.vertcat(u_m, lo_m, hi_m, inv_m, fault_m, 0)
+    post = _post_function(name, lawm, sx_in, S, M, L, P)
+    misc = ca.vertcat(u_m, lo_m, hi_m, inv_m, fault_m, inv_m)
     st_o, out_o = post(*mx_in[:4], sdd_m, q_m, dq_m, fb_m, gam_m, misc)
+    return ca.Function(name, mx_in, [st_o, out_o], in_names, ["state_next", "out"])
+
+
+def _par_mx(mp, key: str):
+    """The slice ``key`` of the MX parameter vector (:data:`PAR`)."""
+    o, n = PAR[key]
+    return mp[o:o + n]
+
+
+def build_robust_kernel(law: str, N: int = None, M: int = None, name: str | None = None) -> ca.Function:
+    """The ``opvc_robust`` step kernel under ``law`` (OPVCRobust.step, runtime/reference.py): the
+    stages of :func:`build_kernel` (hold last valid, the law's feedback; τ, clipping, integration,
+    events) around :func:`robust_core_function` (estimate, raw and de-noised bounds (6),
+    look-ahead, online w, the rows QP, the filter, exact stop, brake now, the inversion policy).
+
+    Inputs: ``state``, ``meas``, ``local``, ``par`` as every kernel (the robust state is
+    ``mstate[0:NRSTATE-2]``, :data:`ROBUST_STATE` without γ and x_prev, which are the step's own;
+    its parameters ``mpar`` in the order of :data:`ROBUST_MPAR`), ``w`` and ``P0..P{N-1}`` of the
+    horizon (the nominal rows with Δv = 0: only the cell coordinates, the first N entries of w,
+    are read), then the look-ahead grid gathered by the C lookup (``sk``, ``b`` (M+1), ``A``,
+    ``G``, ``G1``, ``G2`` ((M+1)·7): ṡ_r², Γ1 s̈_r + Γ2 ṡ_r², Ĝ, Γ1, Γ2 at s_j = min(s + j L/M, 1))
+    and the online-w window ``mask`` (N·(M+1)). The output row's ``inverted_raw`` is the paper's
+    inversion (raw bounds), ``inverted`` the bounds sat(·) used (de-noised after the warm-up).
+    """
+    N = ROBUST_N if N is None else N
+    M = ROBUST_M if M is None else M
+    n1 = M + 1
+    name = name or kernel_name(ROBUST_METHOD, law, N) + "_kernel"
+    lawm = _Law(_dynamics(), law)
+    sx_in, (S, Mm, L, P), mx_in, in_names = _kernel_inputs()
+    sd = S["sd"]
+    q, dq, fb, fault, _ = _measured(lawm, S, Mm, L, P)
+    f2 = L["f2"]
+    # ---- stage "pre" (SX): the law's β's, β2⁰ = rnea(q, q̇, f''ṡ²) and the nominal horizon rows
+    xw = ca.SX.sym("w", 2 * N)
+    Ps = [ca.SX.sym(f"P{k}", NP_CELL) for k in range(N)]
+    beta1, beta2 = lawm.beta(P, q, dq, L["f1"], f2, sd, fb)
+    beta20 = lawm._rnea(q, dq, f2 * (sd * sd), P["armature"])
+    a_rows, c_rows = [], []
+    for k in range(N):
+        w = xw[k]
+        Pk = ca.reshape(Ps[k], NJ, 5)
+        A0, A1, A2, G0, dG = (Pk[:, i] for i in range(5))
+        a_rows.append(A0 + w * (A1 + w * A2))
+        c_rows.append(G0 + w * dG)  # ToppProfile.horizon_data with Δv = 0
+    pnames = [f"P{k}" for k in range(N)]
+    pre = ca.Function(f"{name}_pre", [*sx_in, xw, *Ps],
+                      [q, dq, fb, fault, beta1, beta2, beta20, ca.vertcat(*a_rows), ca.vertcat(*c_rows)],
+                      [*in_names, "w", *pnames],
+                      ["q", "dq", "fb", "fault", "beta1", "beta2", "beta2_0", "a", "c"], {"cse": True})
+    mw = ca.MX.sym("w", 2 * N)
+    mP = [ca.MX.sym(k, NP_CELL) for k in pnames]
+    look_names = ("sk", "b", "A", "G", "G1", "G2")
+    mlook = [ca.MX.sym(k, n1 if k in ("sk", "b") else n1 * NJ) for k in look_names]
+    mmask = ca.MX.sym("mask", N * n1)
+    mx_in += [mw, *mP, *mlook, mmask]
+    in_names += ["w", *pnames, *look_names, "mask"]
+    q_m, dq_m, fb_m, fault_m, b1_m, b2_m, b20_m, a_m, c_m = pre(*mx_in[:5 + N])
+    ms, mp = mx_in[0], mx_in[3]
+    st = lambda key: ms[STATE[key][0]:STATE[key][0] + STATE[key][1]]  # noqa: E731
+    mst = st("mstate")
+    nr = NRSTATE - 2
+    rstate = ca.vertcat(mst[:nr], st("gamma"), st("x_prev"))
+    mpar = _par_mx(mp, "mpar")
+    rpar = ca.vertcat(*[mpar[ROBUST_MPAR.index(k)] if k in ROBUST_MPAR else mp[PAR[k][0]] for k in ROBUST_PAR])
+    core = robust_core_function(N, M)
+    (sdd, u, lo, hi, inv_raw, inv, gamma, ghat, x, qst, _, _, rs_next) = core(
+        rstate, st("s"), st("sd"), mx_in[2][LOCAL["sd_r"][0]], mx_in[2][LOCAL["sdd_r"][0]], b1_m, b2_m, b20_m,
+        a_m, c_m, *mlook, mmask, _par_mx(mp, "tau_lo_b"), _par_mx(mp, "tau_hi_b"), _par_mx(mp, "tau_min"),
+        _par_mx(mp, "tau_max"), rpar)
+    sdd = ca.if_else(mp[PAR["settle"][0]] > 0, 0.0, sdd)  # the settle window, as build_kernel
+    mstate_next = ca.vertcat(rs_next[:nr], mst[nr:])
+    gam = ca.vertcat(gamma, ghat, x, qst, rs_next[NRSTATE - 1], mstate_next)
+    post = _post_function(name, lawm, sx_in, S, Mm, L, P)
+    misc = ca.vertcat(u, lo, hi, inv, fault_m, inv_raw)
+    st_o, out_o = post(*mx_in[:4], sdd, q_m, dq_m, fb_m, gam, misc)
     return ca.Function(name, mx_in, [st_o, out_o], in_names, ["state_next", "out"])
 
 
@@ -922,8 +1039,8 @@ def _header_layout() -> str:
     return "\n".join(lines)
 
 
-def _functions():
-    return [(kn, build_kernel(meth, law, N), meth, law, N) for kn, meth, law, N in kernel_names()]
+def _functions(artifact: str = ARTIFACT):
+    return [(kn, build_kernel(meth, law, N), meth, law, N) for kn, meth, law, N in kernel_names(artifact)]
 
 
 @lru_cache(maxsize=1)
@@ -936,6 +1053,7 @@ def tip_frame() -> str:
 
 tip_frame_name = tip_frame
 
+
 @lru_cache(maxsize=None)
 def _tip_function() -> ca.Function:
     """q -> p: the tip position (forward kinematics, :func:`casadi_dynamics.frame_placement_function`)."""
@@ -945,90 +1063,116 @@ def _tip_function() -> ca.Function:
     return ca.Function(f"{ARTIFACT}_tip_kernel", [q], [p], ["q"], ["p"], {"cse": True})
 
 
-@lru_cache(maxsize=1)
-def _generated() -> tuple[str, str, str]:
-    """(C text, header text, formulation hash)."""
+_TIP_PROTO = """/* tip positions (forward kinematics of the nominal model's tip frame {frame}) of n joint
+ * configurations: q double[n][NJ] -> p double[n][3]; returns 0 */
+int {name}_tip_positions(const double* q, long long n, double* p);
+"""
+
+
+@lru_cache(maxsize=None)
+def _generated(artifact: str = ARTIFACT) -> tuple[str, str, str, str]:
+    """(C text, header text, formulation hash, README work-size rows) of a step library."""
     from .model import load_panda
 
-    funs = _functions()
+    robust = artifact == ROBUST_ARTIFACT
+    funs = _functions(artifact)
     fp = model_fingerprint(load_panda().model)
+    templates = ROBUST_TEMPLATES if robust else TEMPLATES
     parts = [GENERATOR_VERSION, f"nj={NJ}", fp, repr(STATE_FIELDS), repr(MEAS_FIELDS), repr(LOCAL_FIELDS),
-             repr(PAR_FIELDS), repr(OUT_FIELDS), *(f.serialize() for _, f, *_ in funs),
-             tip_frame(), _tip_function().serialize(),
-             *(template(t) for t in TEMPLATES)]
+             repr(PAR_FIELDS), repr(OUT_FIELDS), *(f.serialize() for _, f, *_ in funs)]
+    if robust:
+        parts += [f"M={ROBUST_M}", repr(ROBUST_STATE), repr(ROBUST_PAR), repr(ROBUST_MPAR)]
+    else:
+        parts += [tip_frame(), _tip_function().serialize()]
+    parts += [template(t) for t in templates]
     hsh = sha256_text("\n".join(parts))
-    cg = ca.CodeGenerator(ARTIFACT, {"with_header": False, "casadi_int": "long long int",
+    cg = ca.CodeGenerator(artifact, {"with_header": False, "casadi_int": "long long int",
                                      "casadi_real": "double"})
     for _, f, *_ in funs:
         cg.add(f)
-    tipf = _tip_function()
-    cg.add(tipf)
+    if not robust:
+        cg.add(_tip_function())
     c_kernels = cg.dump()
-    sizes = {}
     wrappers, protos, table = [], [], []
     for kn, f, meth, law, N in funs:
-        sizes[kn] = (f.sz_arg(), f.sz_res(), f.sz_iw(), f.sz_w())
-        wrappers.append(fill("step_wrapper.c", KERNEL=kn, N=N, HORIZON=int(N > 0),
-                             SZ_ARG=f.sz_arg(), SZ_RES=f.sz_res(), SZ_IW=f.sz_iw(), SZ_W=f.sz_w()))
-        protos.append(f"/* {STEP_METHODS[meth].description}, law {law}{f', N = {N}' if N else ''}; "
+        wrappers.append(fill("step_wrapper.c", KERNEL=kn, N=N, HORIZON=int(N > 0), LOOKAHEAD=int(robust),
+                             M=ROBUST_M, SZ_ARG=f.sz_arg(), SZ_RES=f.sz_res(), SZ_IW=f.sz_iw(), SZ_W=f.sz_w()))
+        desc = ROBUST_DESCRIPTION if robust else STEP_METHODS[meth].description
+        protos.append(f"/* {desc}, law {law}{f', N = {N}' if N else ''}; "
                       f"work: {f.sz_w()} doubles, {f.sz_iw()} ints, {f.sz_arg()}/{f.sz_res()} pointers "
                       f"on the stack */\n"
                       f"int {kn}(const opvc_step_data* d, double* state, const double* meas, double* out);\n"
                       f"int {kn}_row(const opvc_step_loop* L, long long i);")
         table.append(f"| `{kn}` | {meth} | {law} | {N or '-'} | {f.sz_w()} | {f.sz_iw()} | {f.sz_arg()} | {f.sz_res()} |")
-    c_text = (f"/* {ARTIFACT}: opvc formulation hash {hsh} (regenerate with `opvc codegen`) */\n"
+    c_text = (f"/* {artifact}: opvc formulation hash {hsh} (regenerate with `opvc codegen`) */\n"
               + c_kernels.rstrip("\n") + "\n\n"
-              + fill("step_common.c", NAME=ARTIFACT, HASH=hsh, FINGERPRINT=fp, NJ=NJ)
-              + "\n".join(wrappers)
-              + fill("step_tip.c", NAME=ARTIFACT, TIP_FRAME=tip_frame(), SZ_ARG=tipf.sz_arg(),
-                     SZ_RES=tipf.sz_res(), SZ_IW=tipf.sz_iw(), SZ_W=tipf.sz_w()))
-    h_text = fill("step.h", NAME=ARTIFACT, HASH=hsh, TIP_FRAME=tip_frame(), FINGERPRINT=fp, NJ=NJ, LAYOUT=_header_layout(),
-                  NLOCAL=NLOCAL, NP_CELL=NP_CELL, NB_CELL=NB_CELL, PROTOS="\n".join(protos),
+              + fill("step_common.c", NAME=artifact, HASH=hsh, FINGERPRINT=fp, NJ=NJ)
+              + (template("step_robust.c") if robust else "")
+              + "\n".join(wrappers))
+    if not robust:
+        tipf = _tip_function()
+        c_text += fill("step_tip.c", NAME=artifact, TIP_FRAME=tip_frame(), SZ_ARG=tipf.sz_arg(),
+                       SZ_RES=tipf.sz_res(), SZ_IW=tipf.sz_iw(), SZ_W=tipf.sz_w())
+    extra = "" if robust else _TIP_PROTO.format(frame=tip_frame(), name=artifact)
+    h_text = fill("step.h", NAME=artifact, GUARD=f"OPVC_{artifact.upper()}_H", HASH=hsh,
+                  MODEL="the nominal Panda of opvc_codegen.model.load_panda, fingers locked",
+                  FINGERPRINT=fp, NJ=NJ, LAYOUT=_header_layout(), NLOCAL=NLOCAL, NP_CELL=NP_CELL,
+                  NB_CELL=NB_CELL, NL_CELL=NL_CELL, EXTRA_PROTOS=extra, PROTOS="\n".join(protos),
                   KERNEL_LIST=" \\\n".join(f"  X({kn}, {meth}, {law}, {N})" for kn, _, meth, law, N in funs)
                   + "\n")
-    global _WORK_TABLE
-    _WORK_TABLE = "\n".join(table)
-    return c_text, h_text, hsh
+    return c_text, h_text, hsh, "\n".join(table)
 
 
-_WORK_TABLE = ""
+ROBUST_DESCRIPTION = "robust OPVC (opvc_robust, beyond the paper; M = %d look-ahead)" % ROBUST_M
+STEP_ARTIFACTS = (ARTIFACT, ROBUST_ARTIFACT)
 
 
-def work_table() -> str:
-    """Markdown rows of the kernels' work sizes (for generated/README.md)."""
-    _generated()
-    return _WORK_TABLE
+def work_table(artifact: str | None = None) -> str:
+    """Markdown rows of the kernels' work sizes (for generated/README.md): one library's, or
+    (default) every step library's."""
+    return "\n".join(_generated(a)[3] for a in ((artifact,) if artifact else STEP_ARTIFACTS))
 
 
-def step_files() -> dict[str, str]:
-    c_text, h_text, _ = _generated()
-    return {f"{ARTIFACT}.c": c_text, f"{ARTIFACT}.h": h_text}
+def step_files(artifact: str = ARTIFACT) -> dict[str, str]:
+    c_text, h_text, _, _ = _generated(artifact)
+    return {f"{artifact}.c": c_text, f"{artifact}.h": h_text}
 
 
-def step_hash() -> str:
-    return _generated()[2]
+def step_hash(artifact: str = ARTIFACT) -> str:
+    return _generated(artifact)[2]
 
 
-def exports() -> tuple[str, ...]:
-    return (f"{ARTIFACT}_formulation_hash", f"{ARTIFACT}_model_fingerprint", f"{ARTIFACT}_layout",
-            f"{ARTIFACT}_tip_positions",
-            *(kn for kn, *_ in kernel_names()), *(kn + "_row" for kn, *_ in kernel_names()))
+def exports(artifact: str = ARTIFACT) -> tuple[str, ...]:
+    names = [kn for kn, *_ in kernel_names(artifact)]
+    tip = () if artifact == ROBUST_ARTIFACT else (f"{artifact}_tip_positions",)
+    return (f"{artifact}_formulation_hash", f"{artifact}_model_fingerprint", f"{artifact}_layout", *tip,
+            *names, *(kn + "_row" for kn in names))
+
+
+_DESCRIPTIONS = {ARTIFACT: "the 1 kHz control step (PVC, adaptive, OPVC N = 5/10; laws (18), (37)), "
+                           "nominal Panda dynamics",
+                 ROBUST_ARTIFACT: f"the 1 kHz control step of opvc_robust (N = {ROBUST_N}, look-ahead "
+                                  f"M = {ROBUST_M}; laws (18), (37)), nominal Panda dynamics"}
+
+
+def step_artifact(artifact: str = ARTIFACT) -> Artifact:
+    """The :class:`Artifact` of a step library (not registered)."""
+    return Artifact(artifact, c_file=f"{artifact}.c", links="libm", exports=exports(artifact),
+                    produce=lambda: step_files(artifact), formulation=lambda: step_hash(artifact),
+                    description=_DESCRIPTIONS[artifact])
 
 
 def register() -> None:
-    """Register the step artifact in :data:`opvc_codegen.codegen.ARTIFACTS` (idempotent)."""
+    """Register the step artifacts in :data:`opvc_codegen.codegen.ARTIFACTS` (idempotent)."""
     from . import codegen
 
-    if ARTIFACT not in codegen.ARTIFACTS:
-        codegen.register_artifact(Artifact(
-            ARTIFACT, c_file=f"{ARTIFACT}.c", links="libm", exports=exports(),
-            produce=step_files, formulation=step_hash,
-            description="the 1 kHz control step (PVC, adaptive, OPVC N = 5/10; laws (18), (37)), "
-                        "nominal Panda dynamics"))
+    for a in STEP_ARTIFACTS:
+        if a not in codegen.ARTIFACTS:
+            codegen.register_artifact(step_artifact(a))
 
 
-def write(out_dir=None) -> list[str]:
-    """Write only this artifact's files and its manifest entry into ``out_dir`` (default
+def write(out_dir=None, artifacts=STEP_ARTIFACTS) -> list[str]:
+    """Write only the step artifacts' files and manifest entries into ``out_dir`` (default
     ``generated/``), leaving every other artifact's files and entries as they are (``opvc codegen``
     regenerates everything; this is for working on the step alone)."""
     import json
@@ -1039,14 +1183,15 @@ def write(out_dir=None) -> list[str]:
     register()
     out = Path(out_dir) if out_dir is not None else codegen.default_out_dir()
     written = []
-    for fn, text in step_files().items():
-        p = out / fn
-        if not (p.exists() and p.read_bytes() == text.encode("utf-8")):
-            codegen._write_atomic(p, text)
-            written.append(fn)
     man_p = out / codegen.MANIFEST
     man = json.loads(man_p.read_text())
-    man.setdefault("artifacts", {})[ARTIFACT] = codegen.ARTIFACTS[ARTIFACT].manifest_entry(ca.__version__)
+    for art in artifacts:
+        for fn, text in step_files(art).items():
+            p = out / fn
+            if not (p.exists() and p.read_bytes() == text.encode("utf-8")):
+                codegen._write_atomic(p, text)
+                written.append(fn)
+        man.setdefault("artifacts", {})[art] = codegen.ARTIFACTS[art].manifest_entry(ca.__version__)
     text = json.dumps(man, indent=2, sort_keys=True) + "\n"
     if man_p.read_text() != text:
         codegen._write_atomic(man_p, text)

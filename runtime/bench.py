@@ -250,11 +250,11 @@ int main(int argc, char** argv) {
 #: the bench's methods: label -> (method, parameter overrides); the adaptive law at the scenario's
 #: k_γ, PVC with the inversion policy that reaches the end
 STEP_BENCH_METHODS = {"pvc": ("pvc", {"inversion_policy": "least_violation"}),
-                      "adaptive": ("adaptive", {}), "opvc": ("opvc", {})}
+                      "adaptive": ("adaptive", {}), "opvc": ("opvc", {}), "opvc_robust": ("opvc_robust", {})}
 #: methods the bench reports although simulate(engine="c") runs them on the Python reference
 #: (no compiled kernel yet, step_engine.compiled_support says why): their step entry has the
 #: Python timing only, their sim entry the realtime factor of the engine that actually ran
-PYTHON_ONLY_BENCH_METHODS = {"opvc_robust": ("opvc_robust", {})}
+PYTHON_ONLY_BENCH_METHODS: dict = {}
 
 
 def _record_states(offline, method, params, cap: int = 8000):
@@ -283,14 +283,15 @@ def _c_bench_step(cs, S: np.ndarray, M: np.ndarray, n: int) -> dict:
 
     from . import step_engine as se
 
-    lib = se.load_library().path
+    lib = cs.lib.path
     gen_dir = generated_dir()
     cc = find_compiler()
     with tempfile.TemporaryDirectory(prefix="opvc-bench-step-") as td:
         Path(td, "bench_step.c").write_text(_BENCH_STEP_C)
         exe = Path(td, "bench_step")
         flags = [f for f in CFLAGS if f not in ("-shared", "-fPIC")]
-        cmd = [cc, *flags, f"-I{gen_dir}", f"-I{gen_dir / 'example'}", "-o", str(exe),
+        cmd = [cc, *flags, f"-I{gen_dir}", f"-I{gen_dir / 'example'}", f'-DOPVC_STEP_HEADER="{cs.lib.header}"',
+               "-o", str(exe),
                str(Path(td, "bench_step.c")), str(lib), f"-Wl,-rpath,{os.path.dirname(lib)}", "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
@@ -364,7 +365,8 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
         params = method_params(method, off.scenario.params(method), **over)
         S, M, cs, gen, law = _record_states(off, method, params)
         c = _c_bench_step(cs, S, M, n)
-        tp = _python_bench_step(gen, law, S, M, n_python)
+        tp = (_python_run_step_times(off, method, params, n_python)[0] if method == "opvc_robust"
+              else _python_bench_step(gen, law, S, M, n_python))  # OPVCRobust's state is its own
         step[label] = {"kernel": cs.name, "states": int(len(S)), "n": int(c["n"]),
                        "c_median_us": c["median_ns"] * us, "c_p99_us": c["p99_ns"] * us,
                        "c_max_us": c["max_ns"] * us, "c_timer_overhead_us": c["timer_overhead_ns"] * us,

@@ -46,7 +46,9 @@ class StepData(ctypes.Structure):
                 ("prof_a", _dbl_p), ("cell_n", ctypes.c_longlong), ("cell_s", _dbl_p),
                 ("cell_P", _dbl_p), ("cell_B", _dbl_p), ("n_regions", ctypes.c_longlong),
                 ("regions", _dbl_p), ("w_low", ctypes.c_double), ("w_high", ctypes.c_double),
-                ("delta_step", ctypes.c_double), ("par", _dbl_p)]
+                ("delta_step", ctypes.c_double), ("par", _dbl_p), ("cell_L", _dbl_p),
+                ("prof_uniform", ctypes.c_longlong), ("prof_inv_h", ctypes.c_double),
+                ("look_step", ctypes.c_double), ("mask", _dbl_p)]
 
 
 @dataclass
@@ -56,6 +58,12 @@ class StepLibrary:
     lib: ctypes.CDLL
     path: object
     fingerprint: str
+    artifact: str = sc.ARTIFACT
+
+    @property
+    def header(self) -> str:
+        """Its generated header (in ``generated/``), e.g. for ``-DOPVC_STEP_HEADER=...``."""
+        return f"{self.artifact}.h"
 
     def kernel(self, name: str):
         fn = self.lib[name]
@@ -77,26 +85,28 @@ class StepLoop(ctypes.Structure):
                 ("trace", ctypes.c_void_p), ("cmd", ctypes.c_void_p)]
 
 
-@lru_cache(maxsize=2)
-def load_library(source_dir: str | None = None) -> StepLibrary:
-    """Build (or find in the cache) and load ``opvc_step_panda``; checks the layout sizes."""
-    loaded = artifacts.load(sc.ARTIFACT, source_dir)
+@lru_cache(maxsize=4)
+def load_library(artifact: str = sc.ARTIFACT, source_dir: str | None = None) -> StepLibrary:
+    """Build (or find in the cache) and load a step library (default ``opvc_step_panda``, the
+    paper methods'; :data:`~opvc_codegen.step_codegen.ROBUST_ARTIFACT` opvc_robust's); checks
+    the layout sizes."""
+    loaded = artifacts.load(artifact, source_dir)
     lib = loaded.lib
     sizes = (ctypes.c_longlong * 6)()
-    lay = lib[f"{sc.ARTIFACT}_layout"]
+    lay = lib[f"{artifact}_layout"]
     lay.restype = None
     lay(sizes)
     want = (sc.NSTATE, sc.NMEAS, sc.NPAR, sc.NOUT, sc.NLOCAL, NJ)
     if tuple(sizes) != want:
         raise CodegenError(f"{loaded.path}: step layout {tuple(sizes)} != {want}: {artifacts.STALE}")
-    fp = lib[f"{sc.ARTIFACT}_model_fingerprint"]
+    fp = lib[f"{artifact}_model_fingerprint"]
     fp.restype = ctypes.c_char_p
-    return StepLibrary(lib, loaded.path, fp().decode())
+    return StepLibrary(lib, loaded.path, fp().decode(), artifact)
 
 
-def supports(offline) -> tuple[bool, str]:
+def supports(offline, artifact: str = sc.ARTIFACT) -> tuple[bool, str]:
     """(True, "") if the compiled step can run ``offline``'s controller model, else (False, why)."""
-    lib = load_library()
+    lib = load_library(artifact)
     have = sc.model_fingerprint(offline.robot.model)
     if have != lib.fingerprint:
         return False, ("the compiled step holds the nominal Panda's dynamics; this scenario's "
@@ -133,14 +143,36 @@ def _weighting_matches(offline, w_low: float, w_high: float) -> bool:
     return bool(np.array_equal(mine, np.asarray(offline.weighting(s, w_low, w_high), float)))
 
 
+def _robust_support(params) -> str | None:
+    """Why the compiled opvc_robust kernel cannot run these parameters (None: it can)."""
+    if params is None:
+        return None
+    if params.prediction != "theta":
+        return f'the compiled opvc_robust step has prediction = "theta" only (given {params.prediction!r})'
+    if params.weighting not in ("online", "uniform"):
+        return (f'the compiled opvc_robust step has weighting = "online" or "uniform" only (given '
+                f'{params.weighting!r})')
+    if int(params.N) != sc.ROBUST_N or int(params.brake_N) != sc.ROBUST_M:
+        return (f"no compiled opvc_robust step for N = {params.N}, brake_N = {params.brake_N} "
+                f"(generated: N = {sc.ROBUST_N}, brake_N = {sc.ROBUST_M})")
+    return None
+
+
 def compiled_support(offline, method: str, params=None, solver=None) -> str | None:
     """Why the compiled step cannot run this simulation (None: it can). Reasons: a method without
-    compiled kernel, an OPVC horizon N that is not generated, a custom QP ``solver`` object, or a
-    controller model other than the compiled nominal Panda."""
-    if method not in sc.STEP_METHODS:
-        return f"no compiled step for method {method!r}"
+    compiled kernel, an OPVC horizon N that is not generated (opvc_robust: N, brake_N, prediction
+    or weighting other than the generated ones), a custom QP ``solver`` object, or a controller
+    model other than the compiled nominal Panda."""
     if solver is not None:
         return "a QP solver object was given (the compiled step calls the generated QP itself)"
+    if method == sc.ROBUST_METHOD:
+        why = _robust_support(params)
+        if why is not None:
+            return why
+        ok, why = supports(offline, sc.ROBUST_ARTIFACT)
+        return None if ok else why
+    if method not in sc.STEP_METHODS:
+        return f"no compiled step for method {method!r}"
     if sc.STEP_METHODS[method].horizon:
         N = int(getattr(params, "N", 5))
         if N not in sc._qp_horizons():
@@ -184,14 +216,19 @@ class CompiledStep:
     def __init__(self, offline, method: str, gen, law, *, tau_plant=None, end_tol: float = 1e-5,
                  n_stall: int = 500, meas_is_true: bool = True, include_friction: bool = False,
                  library: StepLibrary | None = None) -> None:
-        self.lib = library or load_library()
-        ok, why = supports(offline)
+        robust = method == sc.ROBUST_METHOD
+        self.lib = library or load_library(sc.artifact_of(method))
+        ok, why = supports(offline, self.lib.artifact)
         if not ok:
             raise CodegenError(f"{why}: use engine='python' (--engine python)")
-        if method not in sc.STEP_METHODS:
+        if robust:
+            why = _robust_support(gen.params)
+            if why is not None:
+                raise CodegenError(f"{why}; use engine='python'")
+        elif method not in sc.STEP_METHODS:
             raise CodegenError(f"no compiled step for method {method!r}; use engine='python'")
-        N = int(getattr(gen, "N", 0)) if sc.STEP_METHODS[method].horizon else 0
-        if N and N not in sc._qp_horizons():
+        N = int(getattr(gen, "N", 0)) if robust or sc.STEP_METHODS[method].horizon else 0
+        if N and not robust and N not in sc._qp_horizons():
             raise CodegenError(f"no compiled OPVC step for N = {N} (generated: "
                                f"{', '.join(map(str, sc._qp_horizons()))}); use engine='python'")
         self.method, self.N, self.law = method, N, law
@@ -212,6 +249,10 @@ class CompiledStep:
         keep["cell_P"] = np.ascontiguousarray(P_all, float)
         keep["cell_B"] = np.ascontiguousarray(Bt, float)
         keep["regions"] = np.ascontiguousarray(weight_intervals(offline))
+        if robust:  # the look-ahead's cell table (Γ1, dΓ1, Γ2, dΓ2) and the online-w window
+            keep["cell_L"] = np.ascontiguousarray(np.stack(
+                [prof._tab_G1[:-1], prof._d_G1, prof._tab_G2[:-1], prof._d_G2], axis=1), float)
+            keep["mask"] = np.ascontiguousarray(sc.robust_window_mask(gen._wlo, gen._whi, sc.ROBUST_M).ravel())
         par = np.zeros(sc.NPAR)
         vals = {
             "armature": np.asarray(offline.robot.model.armature, float),
@@ -227,7 +268,11 @@ class CompiledStep:
             "n_stall": float(n_stall), "meas_is_true": float(bool(meas_is_true)),
             **_law_par(law),
         }
-        mpar = [float(getattr(gen, a)) for a in sc.STEP_METHODS[method].par]
+        if robust:
+            rp = robust_rpar(gen)
+            mpar = [rp[k] for k in sc.ROBUST_MPAR]
+        else:
+            mpar = [float(getattr(gen, a)) for a in sc.STEP_METHODS[method].par]
         if len(mpar) > sc.NMPAR:
             raise CodegenError(f"method {method!r} has {len(mpar)} parameters, the step holds {sc.NMPAR}")
         vals["mpar"] = np.array(mpar + [0.0] * (sc.NMPAR - len(mpar)))
@@ -250,6 +295,10 @@ class CompiledStep:
             d.w_low, d.w_high = float(gen.params.w_low), float(gen.params.w_high)
             d.delta_step = float(gen._ks[1])
         d.par = _ptr(par)
+        if robust:
+            d.cell_L, d.mask = _ptr(keep["cell_L"]), _ptr(keep["mask"])
+            d.prof_uniform, d.prof_inv_h = int(bool(prof._uniform)), float(prof._inv_h)
+            d.look_step = float(gen._step)
         self.data = d
         self.state = np.zeros(sc.NSTATE)
         self.meas = np.zeros(sc.NMEAS)
@@ -273,7 +322,8 @@ class CompiledStep:
                         "qp_status": qs.get(str(gen.qp_status), -1.0),
                         "x_prev": float(getattr(gen, "x_prev", 1.0)), "q_hold": q0, "dq_hold": dq0,
                         "fb_held": law.feedback(q0, dq0, f0, np.zeros(NJ)),
-                        "mstate": _padded(sc.STEP_METHODS[self.method].mstate0, sc.NMSTATE)})
+                        "mstate": _padded(getattr(sc.STEP_METHODS.get(self.method), "mstate0", ()),
+                                          sc.NMSTATE)})
 
     def set_state(self, values: dict) -> None:
         for k, v in values.items():
@@ -293,6 +343,35 @@ class CompiledStep:
         if ev < 0:
             raise CodegenError(f"{self.name}: internal error {ev}")
         return unpack(self.out)
+
+
+def robust_rpar(gen) -> dict:
+    """The run-time parameters of the opvc_robust kernel (:data:`~opvc_codegen.step_codegen.
+    ROBUST_PAR`) from an :class:`~opvc_runtime.reference.OPVCRobust` generator."""
+    p = gen.params
+    v = {"lam": gen.lam, "reg2": gen.reg2, "lam_r": gen.lam_r or 0.0, "has_r": gen.lam_r is not None,
+         "theta_min": p.theta_min, "theta_max": p.theta_max, "huber": p.huber, "margin_sigma": p.margin_sigma,
+         "margin_headroom": p.margin_headroom, "brake_kappa": p.brake_kappa, "warmup_steps": gen.warmup_steps,
+         "step": gen._step, "w_low": p.w_low, "w_high": p.w_high, "braking": p.braking,
+         "brake_state": p.brake_state, "exact_stop": p.exact_stop, "denoised_bounds": p.denoised_bounds,
+         "online": p.weighting == "online", "half_alpha": gen.half_alpha, "s_guard": gen.s_guard,
+         "k_gamma": gen.k_gamma, "dt": gen.dt, "gamma_min": gen.gamma_min, "least_violation": gen.least}
+    return {k: float(v[k]) for k in sc.ROBUST_PAR}
+
+
+def robust_extra(cstep: "CompiledStep", gen, trace: np.ndarray, n: int) -> dict:
+    """OPVCRobust.result_extra of a compiled run: the own (de-noised) inversions over the first
+    ``n`` trace rows and θ of the state after the path (the estimator's formula, eq. in
+    OPVCRobust's docstring)."""
+    o, m = sc.STATE["mstate"]
+    rs = cstep.state[o:o + m]
+    S_dt = rs[sc.RSTATE["S_dt"][0]:sc.RSTATE["S_dt"][0] + NJ]
+    S_tt = rs[sc.RSTATE["S_tt"][0]:sc.RSTATE["S_tt"][0] + NJ]
+    lam, p = gen.lam, gen.params
+    th = S_dt / (S_tt + (1.0 - lam) * gen.reg2 + 1e-300)
+    theta = np.minimum(np.maximum(th, p.theta_min), p.theta_max)
+    own = int((trace[:n, sc.OUT["inverted"][0]] > 0).sum())
+    return {"own_inversions": own, "theta": theta.tolist()}
 
 
 def start_run(offline, method: str, params=None, plant=None, *, meas_is_true: bool = True,
@@ -508,6 +587,9 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
         t_tr[n - 1] = T if T is not None else (n - 1) * dt
     sensor_faults = int(col["fault"][:r["n"]].sum())
     saturated_steps, steps = int(plant.saturated_steps), int(plant.steps)
+    # the method's extras from the state after the path (the settle window below advances it)
+    extra = (robust_extra(cstep, gen, tr, r["n"]) if method == sc.ROBUST_METHOD
+             else gen.result_extra() if hasattr(gen, "result_extra") else {})
     settle_emax_mm = None
     if end_speed is not None:  # the reference reached s = 1: hold q_r = f(1) and watch the tip
         settle_emax_mm, faults = settle(cstep, plant, offline, settle_time, dt, sensor)
@@ -524,9 +606,8 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
     if status == RunStatus.DIVERGED:
         ok = np.isfinite(err)
         err = err[ok] if not ok.all() else err
-    inv = col["inverted"] > 0
-    ninv = r["n"]
-    inversions = [(float(k * dt), float(s_tr[k])) for k in np.flatnonzero(inv[:ninv])]
+    inv = col["inverted"] > 0  # the bounds sat(·) used; the inversions are the raw bounds' (eq. 11)
+    inversions = [(float(k * dt), float(s_tr[k])) for k in np.flatnonzero(col["inverted_raw"][:r["n"]] > 0)]
     return SimResult(
         label=label or method, method=method, params=params, status=status, message=message, T=T,
         T_nominal=float(offline.T_nominal), T_true=float(offline.T_true), wall_time_s=wall,
@@ -538,8 +619,7 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
         saturated=col["saturated"] > 0, q=q_tr, tip=tip, p_ref=p_ref, tip_error=err,
         tau_max=tau_max.copy(), end_speed=end_speed, settle_emax_mm=settle_emax_mm,
         sensor_faults=sensor_faults,
-        extra={"steps": steps, **(gen.result_extra() if hasattr(gen, "result_extra") else {}),
-               "engine": "c"})
+        extra={"steps": steps, **extra, "engine": "c"})
 
 
 def settle(cstep: CompiledStep, plant, offline, settle_time: float, dt: float, sensor=None
@@ -609,26 +689,28 @@ def reference_step(gen, law, guard, s: float, sd: float, q_m, dq_m, fb_held, t: 
 
 
 #: magic of the table file written by :func:`export_tables` (read by generated/example/)
-TABLES_MAGIC = b"OPVCSTP1"
+TABLES_MAGIC = b"OPVCSTP2"
 
 
 def export_tables(cstep: CompiledStep, path) -> None:
     """Write everything a C program needs to run ``cstep``'s kernel into one binary file
     (little-endian; layout in generated/example/opvc_step_tables.h): the kernel name, the sizes,
-    the joint path, profile, horizon-cell and weighting tables, ``par`` and the start state."""
+    the joint path, profile, horizon-cell and weighting tables, ``par``, opvc_robust's look-ahead
+    table and window (M > 0 only) and the start state."""
     k = cstep._keep
     d = cstep.data
     name = cstep.name.encode()
     if len(name) >= 64:
         raise CodegenError(f"kernel name {cstep.name!r} is too long for the table file")
-    head = np.array([d.path_n, d.prof_n, d.cell_n, d.n_regions, cstep.N, sc.NSTATE, sc.NPAR, sc.NOUT],
-                    dtype="<i8")
+    M = sc.ROBUST_M if "cell_L" in k else 0
+    head = np.array([d.path_n, d.prof_n, d.cell_n, d.n_regions, cstep.N, sc.NSTATE, sc.NPAR, sc.NOUT, M,
+                     d.prof_uniform], dtype="<i8")
     with open(path, "wb") as fh:
         fh.write(TABLES_MAGIC)
         fh.write(head.tobytes())
         fh.write(name.ljust(64, b"\0"))
-        fh.write(np.array([d.w_low, d.w_high, d.delta_step], "<f8").tobytes())
+        fh.write(np.array([d.w_low, d.w_high, d.delta_step, d.prof_inv_h, d.look_step], "<f8").tobytes())
         for key in ("path_s", "path_coef", "prof_s", "prof_b", "prof_a", "cell_s", "cell_P", "cell_B",
-                    "regions", "par"):
+                    "regions", "par") + (("cell_L", "mask") if M else ()):
             fh.write(np.ascontiguousarray(k[key], "<f8").tobytes())
         fh.write(np.ascontiguousarray(cstep.state, "<f8").tobytes())

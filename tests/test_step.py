@@ -303,15 +303,8 @@ def test_bench_step_keys(cylinder_offline):
 
 
 def _robust_rpar(gen) -> list[float]:
-    p = gen.params
-    v = {"lam": gen.lam, "reg2": gen.reg2, "lam_r": gen.lam_r or 0.0, "has_r": gen.lam_r is not None,
-         "theta_min": p.theta_min, "theta_max": p.theta_max, "huber": p.huber, "margin_sigma": p.margin_sigma,
-         "margin_headroom": p.margin_headroom, "brake_kappa": p.brake_kappa, "warmup_steps": gen.warmup_steps,
-         "step": gen._step, "w_low": p.w_low, "w_high": p.w_high, "braking": p.braking,
-         "brake_state": p.brake_state, "exact_stop": p.exact_stop, "denoised_bounds": p.denoised_bounds,
-         "online": p.weighting == "online", "half_alpha": gen.half_alpha, "s_guard": gen.s_guard,
-         "k_gamma": gen.k_gamma, "dt": gen.dt, "gamma_min": gen.gamma_min, "least_violation": gen.least}
-    return [float(v[k]) for k in sc.ROBUST_PAR]
+    rp = se.robust_rpar(gen)
+    return [rp[k] for k in sc.ROBUST_PAR]
 
 
 @pytest.mark.parametrize("law_name,noise", [("computed_torque", 0.0), ("computed_torque", 1.0),
@@ -321,8 +314,11 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
     law (18) clean and with measurement noise σ_q 1e-5, σ_q̇ 1e-3; law (37) with friction and
     armature, clean), every output to 1e-10: the
     pieces (estimator, braking look-ahead, online w, QP rows, de-noised bounds) against the
-    reference's own attributes and solver inputs, and sc.robust_core_function (the whole step
-    after the law's β's) against OPVCRobust.step."""
+    reference's own attributes and solver inputs, sc.robust_core_function (the whole step
+    after the law's β's) against OPVCRobust.step, and the compiled kernel (generated C, the
+    library opvc_step_robust_panda) at the same state and measurement against the Python loop
+    body (hold last valid, feedback, OPVCRobust.step, the law's torque); with noise also on lost
+    measurements (NaN, held)."""
     off = _offline(cylinder_offline, law_name)
     params = _params(off, "opvc_robust", {})
     plant = make_plant(off)
@@ -349,19 +345,53 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
     guard = HoldLastValid(plant.q, plant.dq, n=7)
     fb = law.feedback(plant.q, plant.dq, f0, np.zeros(7))
     rng = np.random.default_rng(3)
+    cs = se.CompiledStep(off, "opvc_robust", gen, law, tau_plant=plant.tau_max, meas_is_true=False)
+    assert cs.name == sc.kernel_name("opvc_robust", law_name) and cs.lib.artifact == sc.ROBUST_ARTIFACT
+    cs.reset(gen, law, plant.q, plant.dq)
     s = sd = 0.0
-    checked = n_high = n_denoised = 0
+    checked = n_high = n_denoised = n_c = n_fault = 0
     # (18) clean: the whole run (the end: exact stop, brake now); the others: past the warm-up
     for i in range(7000 if (noise == 0.0 and law_name == "computed_torque") else 1500):
         qm = plant.q + noise * 1e-5 * rng.standard_normal(7)
         dqm = plant.dq + noise * 1e-3 * rng.standard_normal(7)
+        lost = noise > 0 and i % 97 == 40
+        if lost:
+            qm = np.full(7, np.nan)
         keep = i % 53 == 0 or (i > 5200 and i % 7 == 0)
+        c_keep = keep or lost or i % 11 == 0
+        if c_keep:  # the compiled step's state before the step: the Python loop's
+            cs.set_state({"s": s, "sd": sd, "gamma": gen.gamma, "x_prev": gen.x_prev, "q_hold": guard.last_q,
+                          "dq_hold": guard.last_dq, "fb_held": fb, "zero_run": 0.0,
+                          "mstate": np.concatenate([gen.S_dt, gen.S_tt, gen.r_hat, gen.var_r,
+                                                    [gen.sdd_prev, gen.n, gen.start_end or 0.0,
+                                                     gen.start_end is not None]])})
+            n_inv_c = len(gen.inversions)
+            q_true, dq_true = plant.q.copy(), plant.dq.copy()
+        keep = keep and not lost
         if keep:  # the state before the step
             st = [np.array(v, float).copy() for v in (gen.S_dt, gen.S_tt, gen.r_hat, gen.var_r)]
             sdd_prev, start_end, n_inv = gen.sdd_prev, gen.start_end, len(gen.inversions)
             rs = np.concatenate([*st, [sdd_prev, gen.n, 0.0 if start_end is None else start_end,
                                        start_end is not None, gen.gamma, gen.x_prev]])
         sdd, tau, fb = se.reference_step(gen, law, guard, s, sd, qm, dqm, fb, t=i * 1e-3)
+        if c_keep:
+            row = cs.step(q_true, dq_true, qm, dqm)
+            ctx = (law_name, noise, i)
+            assert row["fault"] == float(lost), ctx
+            assert row["inverted_raw"] == float(len(gen.inversions) > n_inv_c), ctx
+            assert row["inverted"] == float(gen.inverted), ctx
+            for nm, want in (("sdd", sdd), ("u", gen.u), ("lo", gen.lo), ("hi", gen.hi), ("gamma", gen.gamma),
+                             ("gamma_hat", gen.gamma_hat), ("x_opt", gen.x_opt),
+                             ("qp_status", qs[gen.qp_status])):
+                assert _close(row[nm], want), (ctx, nm, row[nm], want)
+            assert all(_close(a, b) for a, b in zip(row["tau"], tau)), (ctx, row["tau"], tau)
+            o, m = sc.STATE["mstate"]
+            want = np.concatenate([gen.S_dt, gen.S_tt, gen.r_hat, gen.var_r, [gen.sdd_prev, gen.n, gen.start_end,
+                                                                              1.0]])
+            assert all(_close(a, b) for a, b in zip(cs.state[o:o + want.size], want)), ctx
+            assert _close(cs.state[sc.STATE["x_prev"][0]], gen.x_prev), ctx
+            n_c += 1
+            n_fault += int(lost)
         if keep:
             _, f1, f2 = gen.path(s)
             b1, b2 = law.beta(qm, dqm, f1, f2, sd, fb)  # the raw β's of this step (finite: no guard)
@@ -414,3 +444,38 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
         if s >= 1.0:
             break
     assert checked >= 25 and n_denoised >= 10 and (n_high > 0 or i < 6000)  # full run: w_high reached
+    assert n_c >= 100 and (n_fault > 0) == (noise > 0)
+
+
+def _robust_runs_agree(c, py):
+    assert c.extra["engine"] == "c" and py.extra["engine"] == "python"
+    assert c.status == py.status, (c.message, py.message)
+    assert c.bound_inversions == py.bound_inversions
+    assert c.extra["own_inversions"] == py.extra["own_inversions"]
+    assert np.allclose(c.extra["theta"], py.extra["theta"], rtol=1e-8, atol=1e-10)
+    if py.reached_end:
+        assert c.T == pytest.approx(py.T, rel=1e-6)
+        assert c.metrics()["emax_mm"] == pytest.approx(py.metrics()["emax_mm"], rel=1e-6)
+        assert c.metrics()["settle_emax_mm"] == pytest.approx(py.metrics()["settle_emax_mm"], rel=1e-6)
+
+
+def test_robust_whole_run_cylinder(cylinder_offline, cylinder_run):
+    """opvc_robust on the cylinder: the compiled run (reproduce cylinder's row) equals the Python
+    engine's (status, raw and own inversions, T, e_max)."""
+    p = _params(cylinder_offline, "opvc_robust", {})
+    c = cylinder_run("opvc_robust", p)
+    py = simulate(cylinder_offline, "opvc_robust", p, engine="python")
+    _robust_runs_agree(c, py)
+    assert c.status == "finished"
+
+
+def test_robust_whole_run_braking_path():
+    """opvc_robust on the braking-critical vertical circle (tests/data/brake1.toml): both engines
+    end alike."""
+    from pathlib import Path
+
+    from opvc_runtime.simulate import build_offline
+
+    off = build_offline(str(Path(__file__).parent / "data" / "brake1.toml"))
+    p = _params(off, "opvc_robust", {})
+    _robust_runs_agree(simulate(off, "opvc_robust", p), simulate(off, "opvc_robust", p, engine="python"))

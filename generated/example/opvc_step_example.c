@@ -77,8 +77,8 @@ int main(int argc, char** argv) {
          ev_name, inversions, saturated, max_err);
   printf("s_final=%.17g q_final=", state[OPVC_STEP_STATE_S]);
   for (j = 0; j < NJ; ++j) printf("%.17g%s", q[j], j + 1 < NJ ? " " : "\n");
-  if (strcmp(opvc_step_panda_formulation_hash(), OPVC_STEP_HASH) != 0) return 3;
-  printf("formulation %s\n", opvc_step_panda_formulation_hash());
+  if (strcmp(OPVC_STEP_FORMULATION_HASH(), OPVC_STEP_HASH) != 0) return 3;
+  printf("formulation %s\n", OPVC_STEP_FORMULATION_HASH());
   opvc_step_tables_free(&T);
   return 0;
 }

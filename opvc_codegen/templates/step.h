@@ -2,7 +2,8 @@
  *
  * Formulation hash @HASH@
  * Nominal model fingerprint @FINGERPRINT@ (the rigid-body parameters compiled into the kernels:
- * the nominal Panda of opvc_codegen.model.load_panda, @NJ@ joints, fingers locked).
+ * @MODEL@, @NJ@ joints).
+ * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
  *
  * One function per (method, law) below. Every call:
  *   state  double[OPVC_STEP_NSTATE], read and overwritten with the next state (path state s, s_dot,
@@ -19,8 +20,8 @@
  * No malloc, no I/O, no static mutable state: reentrant and thread-safe; the work arrays
  * (sizes in generated/README.md) live on the caller's stack. Never build with -ffast-math.
  */
-#ifndef OPVC_STEP_PANDA_H
-#define OPVC_STEP_PANDA_H
+#ifndef @GUARD@
+#define @GUARD@
 #ifdef __cplusplus
 extern "C" {
 #endif
@@ -29,6 +30,8 @@ extern "C" {
 #define OPVC_STEP_NLOCAL @NLOCAL@
 #define OPVC_STEP_NP_CELL @NP_CELL@  /* per horizon cell: A0, A1, A2, G, dG, each double[NJ] */
 #define OPVC_STEP_NB_CELL @NB_CELL@  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
+#define OPVC_STEP_NL_CELL @NL_CELL@  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
+#define OPVC_STEP_FORMULATION_HASH @NAME@_formulation_hash
 #define OPVC_STEP_HASH "@HASH@"
 #define OPVC_STEP_MODEL_FINGERPRINT "@FINGERPRINT@"
 @LAYOUT@
@@ -54,6 +57,12 @@ typedef struct opvc_step_data {
   double w_low, w_high;
   double delta_step;          /* horizon spacing delta_s / (N - 1) */
   const double* par;          /* double[OPVC_STEP_NPAR] */
+  /* opvc_robust only (NULL / 0 otherwise): the look-ahead grid s_j = min(s + j look_step, 1) */
+  const double* cell_L;       /* double[C][OPVC_STEP_NL_CELL]: Gamma1, its slope, Gamma2, its slope */
+  long long prof_uniform;     /* 1: prof_s is uniform (ToppProfile._uniform), cells located by arithmetic */
+  double prof_inv_h;          /* 1 / (prof_s[1] - prof_s[0]) */
+  double look_step;           /* brake_horizon / brake_N */
+  const double* mask;         /* double[N][M+1]: the online-w window of each horizon point */
 } opvc_step_data;
 
 /* the loop entries <kernel>_row(L, i) write output row i of L->trace (double[rows][NOUT]) and
@@ -68,10 +77,7 @@ typedef struct opvc_step_loop {
 
 const char* @NAME@_formulation_hash(void);
 const char* @NAME@_model_fingerprint(void);
-/* tip positions (forward kinematics of the nominal model's tip frame @TIP_FRAME@) of n joint
- * configurations: q double[n][NJ] -> p double[n][3]; returns 0 */
-int @NAME@_tip_positions(const double* q, long long n, double* p);
-/* sizes[0..5] = NSTATE, NMEAS, NPAR, NOUT, NLOCAL, NJ (a loader checks them) */
+@EXTRA_PROTOS@/* sizes[0..5] = NSTATE, NMEAS, NPAR, NOUT, NLOCAL, NJ (a loader checks them) */
 void @NAME@_layout(long long* sizes);
 
 @PROTOS@
@@ -84,4 +90,4 @@ typedef int (*opvc_step_fn)(const opvc_step_data* d, double* state, const double
 #ifdef __cplusplus
 } /* extern "C" */
 #endif
-#endif /* OPVC_STEP_PANDA_H */
+#endif /* @GUARD@ */

@@ -12,6 +12,11 @@ CASADI_SYMBOL_EXPORT int @KERNEL@(const opvc_step_data* d, double* state, const 
   const double* P[@N@];
   const double* B[@N@];
 #endif
+#if @LOOKAHEAD@
+  /* opvc_robust's braking look-ahead on M + 1 grid points (opvc_step_lookahead) */
+  double sk[@M@ + 1], b[@M@ + 1], A[(@M@ + 1) * OPVC_STEP_NJ], G[(@M@ + 1) * OPVC_STEP_NJ];
+  double G1[(@M@ + 1) * OPVC_STEP_NJ], G2[(@M@ + 1) * OPVC_STEP_NJ];
+#endif
   if (!opvc_step_plant_ok(meas)) {
     out[OPVC_STEP_OUT_EVENT] = OPVC_STEP_EVENT_PLANT;
     return OPVC_STEP_EVENT_PLANT;
@@ -21,7 +26,15 @@ CASADI_SYMBOL_EXPORT int @KERNEL@(const opvc_step_data* d, double* state, const 
 #if @HORIZON@
   opvc_step_horizon(d, state[OPVC_STEP_STATE_S], @N@, hw, P, B);
   arg[4] = hw;
-  for (i = 0; i < @N@; ++i) { arg[5 + i] = P[i]; arg[5 + @N@ + i] = B[i]; }
+  for (i = 0; i < @N@; ++i) arg[5 + i] = P[i];
+#endif
+#if @HORIZON@ && !@LOOKAHEAD@
+  for (i = 0; i < @N@; ++i) arg[5 + @N@ + i] = B[i];
+#endif
+#if @LOOKAHEAD@
+  opvc_step_lookahead(d, state[OPVC_STEP_STATE_S], @M@, sk, b, A, G, G1, G2);
+  arg[5 + @N@] = sk; arg[6 + @N@] = b; arg[7 + @N@] = A; arg[8 + @N@] = G; arg[9 + @N@] = G1;
+  arg[10 + @N@] = G2; arg[11 + @N@] = d->mask;
 #endif
   res[0] = next; res[1] = out;
   if (@KERNEL@_kernel(arg, res, iw, work, 0) != 0) return -1;
