@@ -96,6 +96,8 @@ from opvc_codegen.model import (
     validate_friction,
 )
 
+from .dart_direct import DirectSkeleton, direct_skeleton
+
 GRAVITY = np.array([0.0, 0.0, -9.81])
 #: The Panda's actuated joints (DOF order of its plant).
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, N_JOINTS + 1))
@@ -329,6 +331,9 @@ class RobotPlant:
         world.setTimeStep(self.dt)
         world.addSkeleton(skel)
         self._world = world
+        # DART stepped from C (dart_direct: the same member functions without the binding's
+        # per-call conversions); None where that is not possible, then the dartpy calls
+        self._direct = direct_skeleton(skel, self.dt)
 
         # Separate copy for inverse_dynamics(), so queries never disturb the simulated state.
         with _dart_load_messages(desc.massless):
@@ -342,6 +347,9 @@ class RobotPlant:
         self._fifo_primed = False
         self._tau_hold = None
         self._abs = np.zeros(n)                 # scratch
+        self._force = np.zeros(n)               # motor + friction torque (scratch)
+        self._q_next = np.zeros(n)              # the direct step's output buffers (swapped
+        self._dq_next = np.zeros(n)             # with _q/_dq after a finite step)
         self._neg_tau_max = -self.tau_max
         self._inv_tau_max = 1.0 / self.tau_max
         self.saturated_steps = 0
@@ -411,6 +419,12 @@ class RobotPlant:
     def skeleton(self) -> dart.dynamics.Skeleton:
         return self._skel
 
+    @property
+    def direct(self) -> DirectSkeleton | None:
+        """The skeleton stepped from C (:mod:`opvc_runtime.dart_direct`), or None where the
+        dartpy calls are used (:func:`~opvc_runtime.dart_direct.unavailable_reason`)."""
+        return self._direct
+
     # ------------------------------------------------------------------ dynamics
     def step(self, tau_cmd) -> bool:
         """Clip ``tau_cmd`` to ±tau_max, apply it for one ``dt`` step; True if any joint saturated.
@@ -449,7 +463,7 @@ class RobotPlant:
             # explicit friction at q̇_k (see the module docstring for why not DART's own)
             self._tau_f[:] = self.friction.torque(self._dq)
             np.negative(self._tau_f, out=self._tau_f)
-            force = self._tau + self._tau_f
+            force = np.add(self._tau, self._tau_f, out=self._force)
         else:
             force = self._tau
         if self._armature:
@@ -458,15 +472,27 @@ class RobotPlant:
             B[np.diag_indices_from(B)] += self.armature
             ddq = np.linalg.solve(B, force - skel.getCoriolisAndGravityForces())
             force = force - self.armature * ddq
-        skel.setForces(force)
-        self._world.step()
-        q = skel.getPositions()
-        dq = skel.getVelocities()
+        direct = self._direct
+        if direct is not None:
+            # World.step of this world (one skeleton, no contacts, no enforced limits: its
+            # constraint solver has nothing to do): forward dynamics, velocity then position
+            # integration, the clock; bit for bit (tests/test_dart_direct.py)
+            q, dq = self._q_next, self._dq_next
+            direct.step(force, q, dq)
+            world = self._world
+            world.setTime(world.getTime() + self.dt)
+        else:
+            skel.setForces(force)
+            self._world.step()
+            q = skel.getPositions()
+            dq = skel.getVelocities()
         self.steps += 1
         if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             raise SimulationError(
                 f"simulation diverged at t = {self.time:.3f} s: q = {q}, dq = {dq}"
             )
+        if direct is not None:
+            self._q_next, self._dq_next = self._q, self._dq
         self._q = q
         self._dq = dq
         return saturated
