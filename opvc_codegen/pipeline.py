@@ -200,14 +200,33 @@ def run_offline(scenario: Scenario, solve: ToppSolve | None = None) -> OfflineRe
     )
 
 
-#: Scenario fields :func:`run_offline` never reads (method parameters, law, sensors, friction on
-#: the plant, the w(s) rule read by OfflineResult.weighting): scenarios that differ only in these
-#: share one cached computation. A field not listed here is part of the cache key (safe default).
-ONLINE_FIELDS = ("description", "omega0", "critical_criterion", "critical_halfwidth", "pvc",
-                 "adaptive", "opvc", "opvc_robust", "k_gamma_paper", "viscous_friction",
-                 "coulomb_friction", "coulomb_velocity", "q_noise_std", "dq_noise_std",
-                 "sensor_seed", "dropout", "law", "kq", "kd", "friction_compensation",
-                 "delay_steps", "source")
+#: The one definition of what :func:`run_offline` never reads (method parameters, law, sensors,
+#: friction on the plant, the w(s) rule read by OfflineResult.weighting), by scenario TOML section:
+#: the sections none of whose keys it reads -> the Scenario fields they fill (``[scenario] name``
+#: is a label, no field here) ...
+ONLINE_SECTIONS: dict[str, tuple[str, ...]] = {
+    "scenario": ("description",),
+    "sensors": ("q_noise_std", "dq_noise_std", "sensor_seed", "dropout"),
+    "controller": ("omega0", "law", "kq", "kd", "friction_compensation", "delay_steps"),
+    "pvc": ("pvc",),
+    "adaptive": ("adaptive", "k_gamma_paper"),
+    "opvc": ("opvc",),
+    "opvc_robust": ("opvc_robust",),
+}
+#: ... and the single keys of the other sections (``section.key`` -> field): friction acts only on
+#: the DART plant; the w(s) rule is read from the run's scenario (OfflineResult.weighted_regions),
+#: the critical points it uses are computed offline whatever the rule.
+ONLINE_KEYS: dict[str, str] = {
+    "true_model.viscous_friction": "viscous_friction",
+    "true_model.coulomb_friction": "coulomb_friction",
+    "true_model.coulomb_velocity": "coulomb_velocity",
+    "critical.criterion": "critical_criterion",
+    "critical.halfwidth": "critical_halfwidth",
+}
+#: Scenario fields :func:`run_offline` never reads (the two tables above and the TOML text):
+#: scenarios that differ only in these share one cached computation. A field not listed is part
+#: of the cache key (safe default); ``opvc sweep`` groups its offline cases by the same tables.
+ONLINE_FIELDS = (*(f for fs in ONLINE_SECTIONS.values() for f in fs), *ONLINE_KEYS.values(), "source")
 
 
 def cached_offline(scenario: Scenario, backend: str = "ipopt") -> OfflineResult:

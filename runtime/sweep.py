@@ -10,9 +10,9 @@ scenario's unless varied). The method labels are the rows of ``opvc reproduce``
 (17) is held fixed for the other seeds.
 
 Offline cases. The offline pipeline (IK, nominal and true TOPP (23)-(27), critical regions) depends
-only on the keys that are not in :data:`ONLINE_SECTIONS` / :data:`ONLINE_KEYS`; it runs once per
-distinct offline case, in the parent, before any run (varying noise, friction or controller keys
-reuses it). The :class:`~opvc_codegen.pipeline.OfflineResult` holds CasADi SX expressions (p(s)),
+only on the keys that are not in :data:`~opvc_codegen.pipeline.ONLINE_SECTIONS` /
+:data:`~opvc_codegen.pipeline.ONLINE_KEYS`; it runs once per distinct offline case, in the parent,
+before any run (varying noise, friction or controller keys reuses it). The :class:`~opvc_codegen.pipeline.OfflineResult` holds CasADi SX expressions (p(s)),
 which pickle only inside ``casadi.global_pickle_context``: the parent pickles each case once and
 ships the bytes once per worker process (process-pool initializer; Dask: ``scatter(broadcast=True)``),
 where they are unpickled once and cached. Measured on the built-in cylinder (K = 1000, 2001 IK
@@ -47,16 +47,10 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from opvc_codegen.errors import OpvcError, ScenarioError
+from opvc_codegen.pipeline import ONLINE_KEYS, ONLINE_SECTIONS  # what run_offline never reads
 
 from .commands import ROWS, Progress, require_simulation, writable_dir
 
-#: Scenario sections whose keys never enter the offline pipeline (``run_offline``).
-ONLINE_SECTIONS = ("scenario", "sensors", "controller", "pvc", "adaptive", "opvc", "opvc_robust")
-#: Keys of offline sections that do not enter the offline pipeline: friction acts only on the
-#: DART plant; the w(s) rule is read from the run's scenario (OfflineResult.weighted_regions),
-#: the critical points it uses are computed offline whatever the rule.
-ONLINE_KEYS = ("true_model.viscous_friction", "true_model.coulomb_friction",
-               "true_model.coulomb_velocity", "critical.criterion", "critical.halfwidth")
 #: The label whose k_γ is searched once per cell (seed 0) and then held fixed.
 SEARCH_LABEL = "adaptive_min_k_gamma"
 #: Seconds to wait for a Dask scheduler before giving up.
