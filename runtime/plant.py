@@ -348,6 +348,7 @@ class RobotPlant:
         self._tau_hold = None
         self._abs = np.zeros(n)                 # scratch
         self._force = np.zeros(n)               # motor + friction torque (scratch)
+        self._diag = np.diag_indices(n)         # B + J: J on the diagonal
         self._q_next = np.zeros(n)              # the direct step's output buffers (swapped
         self._dq_next = np.zeros(n)             # with _q/_dq after a finite step)
         self._neg_tau_max = -self.tau_max
@@ -469,7 +470,7 @@ class RobotPlant:
         if self._armature:
             # (B + J) q̈ = τ − C − G, then DART gets τ − J q̈ (module docstring)
             B = skel.getMassMatrix()
-            B[np.diag_indices_from(B)] += self.armature
+            B[self._diag] += self.armature
             ddq = np.linalg.solve(B, force - skel.getCoriolisAndGravityForces())
             force = force - self.armature * ddq
         direct = self._direct
@@ -539,7 +540,7 @@ class RobotPlant:
         s.setPositions(_vector("q", q, self.n))
         B = s.getMassMatrix()
         if self._armature:
-            B[np.diag_indices_from(B)] += self.armature
+            B[self._diag] += self.armature
         return B
 
 
