@@ -14,6 +14,7 @@ from hypothesis.extra import numpy as hnp
 from opvc_codegen.errors import CodegenError, InputShapeError
 from opvc_codegen.qp import N_JOINTS, STATUS_NAMES, ReferenceOpvcSolver, build_explicit_solver
 from opvc_runtime import OpvcSolver
+from qp_reference import BatchReference
 
 N = 5
 NJ = N_JOINTS
@@ -141,28 +142,45 @@ def _J(x, w, xp):
     return x - np.mean(w) * (xp - np.asarray(x)) ** 2
 
 
-def test_generated_matches_reference_10k(gen, ref):
+def test_generated_matches_reference_10k(gen):
+    """>= 10^4 instances (every kind above: infeasible, zero rows, NaN/inf, ...) against HiGHS
+    (tests/qp_reference.py: the reference's two stages on block-diagonal problems, exact by
+    separability)."""
     rng = np.random.default_rng(12345)
-    n_total = 0
+    cases = [(kind, i, make_case(rng, kind)) for kind, count in KINDS.items() for i in range(count)]
+    refs = BatchReference(N, NJ).solve([p for _, _, p in cases])
     failures = []
     seen = {s: 0 for s in STATUS_NAMES.values()}
-    for kind, count in KINDS.items():
-        for i in range(count):
-            p = make_case(rng, kind)
-            xg, sg = gen.solve(*p)
-            xr, sr = ref.solve(*p)
-            n_total += 1
-            seen[sg] += 1
-            assert np.isfinite(xg) and 0.0 <= xg <= 1.0
-            if sg != sr or abs(xg - xr) > 1e-9:
-                failures.append((kind, i, xg, sg, xr, sr))
-            if kind in ("invalid", "w_negative"):
-                assert (xg, sg) == (0.0, "invalid_input")
-            if kind == "tau_inverted":
-                assert sg == "infeasible"
-    assert n_total >= 10000
+    for (kind, i, p), (xr, sr) in zip(cases, refs):
+        xg, sg = gen.solve(*p)
+        seen[sg] += 1
+        assert np.isfinite(xg) and 0.0 <= xg <= 1.0
+        if sg != sr or abs(xg - xr) > 1e-9:
+            failures.append((kind, i, xg, sg, xr, sr))
+        if kind in ("invalid", "w_negative"):
+            assert (xg, sg) == (0.0, "invalid_input")
+        if kind == "tau_inverted":
+            assert sg == "infeasible"
+    assert len(cases) >= 10000
     assert not failures, f"{len(failures)} mismatches, first: {failures[:5]}"
     assert min(seen.values()) >= 500, seen  # every status is well represented
+
+
+def test_batch_reference_equals_the_one_instance_reference():
+    """The block-diagonal batch (tests/qp_reference.py) gives ReferenceOpvcSolver's status and x
+    on every kind of instance, for both QPs; so does its one-at-a-time path (taken when HiGHS
+    fails on a chunk)."""
+    rng = np.random.default_rng(777)
+    for rows, make in ((False, make_case), (True, make_rows_case)):
+        cases = [make(rng, kind) for kind in KINDS for _ in range(8)]
+        batch = BatchReference(N, NJ, rows=rows, chunk=16)
+        got = batch.solve(cases)
+        for p, (xb, sb) in zip(cases, got):
+            xr, sr = batch.single.solve(*p)  # ReferenceOpvcSolver(N, rows, rows)
+            assert sb == sr and abs(xb - xr) <= 1e-9, (p, xb, sb, xr, sr)
+        valid = [p for p, (_, st) in zip(cases, got) if st != "invalid_input"][:16]
+        one, block = batch._one_by_one(valid), batch._solve_chunk(valid)
+        assert all(sa == sb and abs(xa - xb) <= 1e-9 for (xa, sa), (xb, sb) in zip(one, block))
 
 
 def test_generated_bitwise_equals_casadi_function(gen):
@@ -490,27 +508,25 @@ def make_rows_case(rng, kind):
 
 
 def test_rows_generated_matches_reference_10k(gen_rows):
-    """>= 10^4 instances (infeasible, zero rows, NaN/inf, x_b NaN/inf/negative) against HiGHS."""
-    ref = ReferenceOpvcSolver(N, row_bounds=True, x_bound=True)
+    """>= 10^4 instances (infeasible, zero rows, NaN/inf, x_b NaN/inf/negative) against HiGHS
+    (the batch reference, as above)."""
     rng = np.random.default_rng(2468)
-    n_total, failures = 0, []
+    cases = [(kind, i, make_rows_case(rng, kind)) for kind, count in KINDS.items() for i in range(count)]
+    refs = BatchReference(N, NJ, rows=True).solve([p for _, _, p in cases])
+    failures = []
     seen = {s: 0 for s in STATUS_NAMES.values()}
     n_xb_active = 0
-    for kind, count in KINDS.items():
-        for i in range(count):
-            p = make_rows_case(rng, kind)
-            xg, sg = gen_rows.solve(*p)
-            xr, sr = ref.solve(*p)
-            n_total += 1
-            seen[sg] += 1
-            ubx = max(0.0, min(1.0, p[6])) if not np.isnan(p[6]) else 1.0
-            assert np.isfinite(xg) and 0.0 <= xg <= ubx
-            n_xb_active += sg == "optimal" and p[6] < 1 and xg == ubx
-            if sg != sr or abs(xg - xr) > 1e-9:
-                failures.append((kind, i, xg, sg, xr, sr))
-            if kind in ("invalid", "w_negative") or np.isnan(p[6]):
-                assert (xg, sg) == (0.0, "invalid_input")
-    assert n_total >= 10000
+    for (kind, i, p), (xr, sr) in zip(cases, refs):
+        xg, sg = gen_rows.solve(*p)
+        seen[sg] += 1
+        ubx = max(0.0, min(1.0, p[6])) if not np.isnan(p[6]) else 1.0
+        assert np.isfinite(xg) and 0.0 <= xg <= ubx
+        n_xb_active += sg == "optimal" and p[6] < 1 and xg == ubx
+        if sg != sr or abs(xg - xr) > 1e-9:
+            failures.append((kind, i, xg, sg, xr, sr))
+        if kind in ("invalid", "w_negative") or np.isnan(p[6]):
+            assert (xg, sg) == (0.0, "invalid_input")
+    assert len(cases) >= 10000
     assert not failures, f"{len(failures)} mismatches, first: {failures[:5]}"
     assert min(seen.values()) >= 500, seen
     assert n_xb_active >= 500  # the extra bound x <= x_b is exercised
