@@ -1,4 +1,4 @@
-/* opvc_step_robust_panda: opvc formulation hash 450445eb9e04e0b3b0a0a2153a309f302fb4aa68cb7656ea6692c2f801d82c85 (regenerate with `opvc codegen`) */
+/* opvc_step_robust_panda: opvc formulation hash 9890ede9b9b61bd5865520361fbc0273d6b4b0d9d3fedbaa9d3e3f2a4667b55e (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -46,6 +46,7 @@
 #define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_f30 CASADI_PREFIX(f30)
 #define casadi_f31 CASADI_PREFIX(f31)
+#define casadi_f32 CASADI_PREFIX(f32)
 #define casadi_f4 CASADI_PREFIX(f4)
 #define casadi_f5 CASADI_PREFIX(f5)
 #define casadi_f6 CASADI_PREFIX(f6)
@@ -61,6 +62,8 @@
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s10 CASADI_PREFIX(s10)
 #define casadi_s11 CASADI_PREFIX(s11)
+#define casadi_s12 CASADI_PREFIX(s12)
+#define casadi_s13 CASADI_PREFIX(s13)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
@@ -178,6 +181,8 @@ static const casadi_int casadi_s8[3] = {46, 1, 1};
 static const casadi_int casadi_s9[3] = {322, 1, 1};
 static const casadi_int casadi_s10[3] = {230, 1, 1};
 static const casadi_int casadi_s11[3] = {60, 1, 1};
+static const casadi_int casadi_s12[3] = {7, 1, 1};
+static const casadi_int casadi_s13[3] = {3, 1, 1};
 
 static const casadi_real casadi_zeros[322] = 
   {0.};
@@ -26682,6 +26687,209 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_panda_opvc_robust5_exp_kernel_work_byt
   return 0;
 }
 
+/* opvc_step_robust_panda_tip_kernel:(q[7])->(p[3]) */
+static int casadi_f32(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22;
+  a00=8.2500000000000004e-02;
+  a01=arg[0]? arg[0][0] : 0;
+  a02=cos(a01);
+  a03=arg[0]? arg[0][1] : 0;
+  a04=cos(a03);
+  a05=(a02*a04);
+  a06=arg[0]? arg[0][2] : 0;
+  a07=cos(a06);
+  a08=(a05*a07);
+  a01=sin(a01);
+  a06=sin(a06);
+  a09=(a01*a06);
+  a08=(a08-a09);
+  a09=(a00*a08);
+  a10=-3.1600000000000000e-01;
+  a03=sin(a03);
+  a11=(a02*a03);
+  a12=(a10*a11);
+  a09=(a09-a12);
+  a12=-8.2500000000000004e-02;
+  a13=arg[0]? arg[0][3] : 0;
+  a14=cos(a13);
+  a15=(a08*a14);
+  a13=sin(a13);
+  a16=(a11*a13);
+  a15=(a15+a16);
+  a16=(a12*a15);
+  a17=3.8400000000000001e-01;
+  a11=(a11*a14);
+  a08=(a08*a13);
+  a11=(a11-a08);
+  a08=(a17*a11);
+  a16=(a16+a08);
+  a09=(a09+a16);
+  a16=8.7999999999999995e-02;
+  a08=arg[0]? arg[0][4] : 0;
+  a18=cos(a08);
+  a15=(a15*a18);
+  a05=(a05*a06);
+  a19=(a01*a07);
+  a05=(a05+a19);
+  a08=sin(a08);
+  a05=(a05*a08);
+  a15=(a15-a05);
+  a05=arg[0]? arg[0][5] : 0;
+  a19=cos(a05);
+  a20=(a15*a19);
+  a05=sin(a05);
+  a21=(a11*a05);
+  a20=(a20+a21);
+  a20=(a16*a20);
+  a09=(a09+a20);
+  a20=2.1040000000000000e-01;
+  a11=(a11*a19);
+  a15=(a15*a05);
+  a11=(a11-a15);
+  a11=(a20*a11);
+  a09=(a09-a11);
+  if (res[0]!=0) res[0][0]=a09;
+  a09=(a01*a04);
+  a11=(a09*a07);
+  a15=(a02*a06);
+  a11=(a11+a15);
+  a15=(a00*a11);
+  a01=(a01*a03);
+  a21=(a10*a01);
+  a15=(a15-a21);
+  a21=(a11*a14);
+  a22=(a01*a13);
+  a21=(a21+a22);
+  a22=(a12*a21);
+  a01=(a01*a14);
+  a11=(a11*a13);
+  a01=(a01-a11);
+  a11=(a17*a01);
+  a22=(a22+a11);
+  a15=(a15+a22);
+  a21=(a21*a18);
+  a02=(a02*a07);
+  a09=(a09*a06);
+  a02=(a02-a09);
+  a02=(a02*a08);
+  a21=(a21+a02);
+  a02=(a21*a19);
+  a09=(a01*a05);
+  a02=(a02+a09);
+  a02=(a16*a02);
+  a15=(a15+a02);
+  a01=(a01*a19);
+  a21=(a21*a05);
+  a01=(a01-a21);
+  a01=(a20*a01);
+  a15=(a15-a01);
+  if (res[0]!=0) res[0][1]=a15;
+  a15=3.3300000000000002e-01;
+  a10=(a10*a04);
+  a15=(a15-a10);
+  a07=(a03*a07);
+  a00=(a00*a07);
+  a15=(a15-a00);
+  a00=(a04*a13);
+  a10=(a07*a14);
+  a00=(a00-a10);
+  a12=(a12*a00);
+  a07=(a07*a13);
+  a04=(a04*a14);
+  a07=(a07+a04);
+  a17=(a17*a07);
+  a12=(a12+a17);
+  a15=(a15+a12);
+  a00=(a00*a18);
+  a03=(a03*a06);
+  a03=(a03*a08);
+  a00=(a00+a03);
+  a03=(a00*a19);
+  a08=(a07*a05);
+  a03=(a03+a08);
+  a16=(a16*a03);
+  a15=(a15+a16);
+  a07=(a07*a19);
+  a00=(a00*a05);
+  a07=(a07-a00);
+  a20=(a20*a07);
+  a15=(a15-a20);
+  if (res[0]!=0) res[0][2]=a15;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int opvc_step_robust_panda_tip_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f32(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int opvc_step_robust_panda_tip_kernel_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void opvc_step_robust_panda_tip_kernel_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void opvc_step_robust_panda_tip_kernel_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void opvc_step_robust_panda_tip_kernel_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int opvc_step_robust_panda_tip_kernel_n_in(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_int opvc_step_robust_panda_tip_kernel_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real opvc_step_robust_panda_tip_kernel_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* opvc_step_robust_panda_tip_kernel_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "q";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* opvc_step_robust_panda_tip_kernel_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "p";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* opvc_step_robust_panda_tip_kernel_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s12;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* opvc_step_robust_panda_tip_kernel_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s13;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int opvc_step_robust_panda_tip_kernel_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 1;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int opvc_step_robust_panda_tip_kernel_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
 
 /* ------------------------------------------------------------------------------------------
  * opvc step: table lookups and entry points (template opvc_codegen/templates/step_common.c).
@@ -26691,7 +26899,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_panda_opvc_robust5_exp_kernel_work_byt
 #include <math.h>
 #include "opvc_step_robust_panda.h"
 
-CASADI_SYMBOL_EXPORT const char* opvc_step_robust_panda_formulation_hash(void) { return "450445eb9e04e0b3b0a0a2153a309f302fb4aa68cb7656ea6692c2f801d82c85"; }
+CASADI_SYMBOL_EXPORT const char* opvc_step_robust_panda_formulation_hash(void) { return "9890ede9b9b61bd5865520361fbc0273d6b4b0d9d3fedbaa9d3e3f2a4667b55e"; }
 CASADI_SYMBOL_EXPORT const char* opvc_step_robust_panda_model_fingerprint(void) { return "50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57"; }
 CASADI_SYMBOL_EXPORT void opvc_step_robust_panda_layout(long long* sizes) {
   sizes[0] = OPVC_STEP_NSTATE; sizes[1] = OPVC_STEP_NMEAS; sizes[2] = OPVC_STEP_NPAR;
@@ -26929,4 +27137,20 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_panda_opvc_robust5_exp_row(const opvc_
   int ev = opvc_step_robust_panda_opvc_robust5_exp(L->d, L->state, L->meas, row), j;
   for (j = 0; j < OPVC_STEP_NJ; ++j) L->cmd[j] = row[OPVC_STEP_OUT_TAU_APPLIED + j];
   return ev;
+}
+
+/* tip positions of n joint configurations (template opvc_codegen/templates/step_tip.c): forward
+ * kinematics of the nominal model's tip frame "panda_hand_tcp"; q double[n][NJ], p double[n][3] */
+CASADI_SYMBOL_EXPORT int opvc_step_robust_panda_tip_positions(const double* q, long long n, double* p) {
+  const casadi_real* arg[1 + 1];
+  casadi_real* res[1 + 1];
+  casadi_int iw[0 + 1];
+  casadi_real work[23 + 1];
+  long long k;
+  for (k = 0; k < n; ++k) {
+    arg[0] = q + k * OPVC_STEP_NJ;
+    res[0] = p + 3 * k;
+    if (opvc_step_robust_panda_tip_kernel(arg, res, iw, work, 0) != 0) return -1;
+  }
+  return 0;
 }

@@ -1,8 +1,8 @@
 /* opvc_step_robust_panda: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash 450445eb9e04e0b3b0a0a2153a309f302fb4aa68cb7656ea6692c2f801d82c85
+ * Formulation hash 9890ede9b9b61bd5865520361fbc0273d6b4b0d9d3fedbaa9d3e3f2a4667b55e
  * Nominal model fingerprint 50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57 (the rigid-body parameters compiled into the kernels:
- * the nominal Panda of opvc_codegen.model.load_panda, fingers locked, 7 joints).
+ * the nominal panda of example-robot-data (panda.urdf; other joints locked), 7 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
  *
  * One function per (method, law) below. Every call:
@@ -32,7 +32,7 @@ extern "C" {
 #define OPVC_STEP_NB_CELL 98  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 28  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
 #define OPVC_STEP_FORMULATION_HASH opvc_step_robust_panda_formulation_hash
-#define OPVC_STEP_HASH "450445eb9e04e0b3b0a0a2153a309f302fb4aa68cb7656ea6692c2f801d82c85"
+#define OPVC_STEP_HASH "9890ede9b9b61bd5865520361fbc0273d6b4b0d9d3fedbaa9d3e3f2a4667b55e"
 #define OPVC_STEP_MODEL_FINGERPRINT "50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57"
 /* state (in/out): double[61] */
 #define OPVC_STEP_NSTATE 61
@@ -158,6 +158,9 @@ typedef struct opvc_step_loop {
 
 const char* opvc_step_robust_panda_formulation_hash(void);
 const char* opvc_step_robust_panda_model_fingerprint(void);
+/* tip positions (forward kinematics of the nominal model's tip frame panda_hand_tcp) of n joint
+ * configurations: q double[n][NJ] -> p double[n][3]; returns 0 */
+int opvc_step_robust_panda_tip_positions(const double* q, long long n, double* p);
 /* sizes[0..5] = NSTATE, NMEAS, NPAR, NOUT, NLOCAL, NJ (a loader checks them) */
 void opvc_step_robust_panda_layout(long long* sizes);
 

@@ -54,17 +54,23 @@ from . import qp as _qp
 from .artifacts import Artifact, fill, sha256_text, template
 from .casadi_dynamics import SymbolicDynamics
 
-ARTIFACT = "opvc_step_panda"
-#: the opvc_robust kernels' own library (its look-ahead core is ≈ 0.4 MB of C: the paper methods'
-#: library does not carry it)
+#: the step libraries of a robot ``r`` (:func:`artifact_name`): ``opvc_step_<r>_ct`` and
+#: ``opvc_step_<r>_exp`` (the paper methods under law (18) / (37): a control loop runs one law, and
+#: a test or a scenario compiles only the library it runs) and ``opvc_step_robust_<r>`` (opvc_robust,
+#: both laws: they share its look-ahead core, ≈ 0.4 MB of C). Each also exports the tip FK.
+LIBRARY_KINDS = ("ct", "exp", "robust")
+#: the robots whose step libraries are committed in generated/ (a user's URDF: generated on first
+#: use into the build cache, :func:`opvc_codegen.step_codegen.source_dir`)
+BUILTIN_STEP_ROBOTS = ("panda", "ur5", "xarm7")
+ARTIFACT = "opvc_step_panda_ct"
 ROBUST_ARTIFACT = "opvc_step_robust_panda"
 ROBUST_METHOD = "opvc_robust"
 #: the compiled opvc_robust horizon N and look-ahead grid M (brake_N): the defaults of
 #: OpvcRobustParams; another N or brake_N runs on the Python engine (compiled_support says so)
 ROBUST_N = 5
 ROBUST_M = 45
-#: free internal state and parameters of a method (StepMethod.update's ``mstate``, ``mpar``):
-#: 32 = opvc_robust's S_dτ, S_ττ, r̂, σ̂² (4·7), s̈_{i−1}, n, start_end, start_set
+#: free internal parameters of a method (``mpar``; opvc_robust uses 19) and, for 7 joints, its
+#: internal state (``mstate``, :func:`nmstate`)
 NMSTATE = 32
 NMPAR = 32
 GENERATOR_VERSION = "step_codegen/2"
@@ -95,37 +101,88 @@ def _layout(fields):
     return out, off
 
 
-#: state (in/out): path state, method state, stall counter, held measurement
-STATE_FIELDS = (("s", 1), ("sd", 1), ("gamma", 1), ("x_prev", 1), ("zero_run", 1),
-                ("q_hold", NJ), ("dq_hold", NJ), ("fb_held", NJ), ("gamma_hat", 1), ("x_opt", 1),
-                ("qp_status", 1), ("mstate", NMSTATE))
-#: measurement block: the plant state (for the trace; also the measurement when meas_is_true)
-#: and the measurement proper
-MEAS_FIELDS = (("q", NJ), ("dq", NJ), ("q_m", NJ), ("dq_m", NJ))
-#: local path data gathered by the C lookup at s
-LOCAL_FIELDS = (("f", NJ), ("f1", NJ), ("f2", NJ), ("sd_r", 1), ("sdd_r", 1))
-#: run-time parameters
-PAR_FIELDS = (("kq", NJ), ("kd", NJ), ("armature", NJ), ("tau_lo_b", NJ), ("tau_hi_b", NJ),
-              ("tau_min", NJ), ("tau_max", NJ), ("tau_plant", NJ), ("fric_v", NJ), ("fric_c", NJ),
-              ("fric_vs", NJ), ("fric_comp", 1), ("fric_on", 1), ("fric_in_bounds", 1),
-              ("half_alpha", 1), ("s_guard", 1), ("dt", 1), ("least_violation", 1),
-              ("k_gamma", 1), ("sdot_r_min", 1), ("gamma_min", 1), ("end_tol", 1), ("n_stall", 1),
-              ("meas_is_true", 1), ("hold_gamma_on_fault", 1), ("settle", 1), ("mpar", NMPAR))
-#: one output row (the trace row of the Python loop)
-OUT_FIELDS = (("tau", NJ), ("tau_applied", NJ), ("q", NJ), ("s", 1), ("sd", 1), ("sdd", 1),
-              ("u", 1), ("gamma", 1), ("gamma_hat", 1), ("x_opt", 1), ("qp_status", 1), ("lo", 1),
-              ("hi", 1), ("inverted", 1), ("inverted_raw", 1), ("fault", 1), ("saturated", 1), ("s_next", 1),
-              ("sd_next", 1), ("t_stop", 1), ("event", 1), ("q_r", NJ), ("ddq_r", NJ), ("fb", NJ))
-STATE, NSTATE = _layout(STATE_FIELDS)
-MEAS, NMEAS = _layout(MEAS_FIELDS)
-LOCAL, NLOCAL = _layout(LOCAL_FIELDS)
-PAR, NPAR = _layout(PAR_FIELDS)
-OUT, NOUT = _layout(OUT_FIELDS)
-#: horizon cell tables of ToppProfile (per cell: P (5, n) = A0, A1, A2, G, dG; B (2, n, n))
-NP_CELL = 5 * NJ
-NB_CELL = 2 * NJ * NJ
-#: opvc_robust's look-ahead cell table (per cell: Γ1, dΓ1, Γ2, dΓ2 (4, n), ToppProfile's tables)
-NL_CELL = 4 * NJ
+def _fields(nj: int) -> dict[str, tuple]:
+    """The layouts' fields for a robot of ``nj`` joints (name -> ((field, size), ...))."""
+    nm = nmstate(nj)
+    return {
+        #: state (in/out): path state, method state, stall counter, held measurement
+        "STATE": (("s", 1), ("sd", 1), ("gamma", 1), ("x_prev", 1), ("zero_run", 1),
+                  ("q_hold", nj), ("dq_hold", nj), ("fb_held", nj), ("gamma_hat", 1), ("x_opt", 1),
+                  ("qp_status", 1), ("mstate", nm)),
+        #: measurement block: the plant state (for the trace; also the measurement when
+        #: meas_is_true) and the measurement proper
+        "MEAS": (("q", nj), ("dq", nj), ("q_m", nj), ("dq_m", nj)),
+        #: local path data gathered by the C lookup at s
+        "LOCAL": (("f", nj), ("f1", nj), ("f2", nj), ("sd_r", 1), ("sdd_r", 1)),
+        #: run-time parameters
+        "PAR": (("kq", nj), ("kd", nj), ("armature", nj), ("tau_lo_b", nj), ("tau_hi_b", nj),
+                ("tau_min", nj), ("tau_max", nj), ("tau_plant", nj), ("fric_v", nj), ("fric_c", nj),
+                ("fric_vs", nj), ("fric_comp", 1), ("fric_on", 1), ("fric_in_bounds", 1),
+                ("half_alpha", 1), ("s_guard", 1), ("dt", 1), ("least_violation", 1),
+                ("k_gamma", 1), ("sdot_r_min", 1), ("gamma_min", 1), ("end_tol", 1), ("n_stall", 1),
+                ("meas_is_true", 1), ("hold_gamma_on_fault", 1), ("settle", 1), ("mpar", NMPAR)),
+        #: one output row (the trace row of the Python loop)
+        "OUT": (("tau", nj), ("tau_applied", nj), ("q", nj), ("s", 1), ("sd", 1), ("sdd", 1),
+                ("u", 1), ("gamma", 1), ("gamma_hat", 1), ("x_opt", 1), ("qp_status", 1), ("lo", 1),
+                ("hi", 1), ("inverted", 1), ("inverted_raw", 1), ("fault", 1), ("saturated", 1),
+                ("s_next", 1), ("sd_next", 1), ("t_stop", 1), ("event", 1), ("q_r", nj), ("ddq_r", nj),
+                ("fb", nj)),
+        #: opvc_robust's state of :func:`robust_core_function` (``rstate``); all but γ and x_prev
+        #: (the step's own) are ``mstate``
+        "RSTATE": (("S_dt", nj), ("S_tt", nj), ("r_hat", nj), ("var_r", nj), ("sdd_prev", 1), ("n", 1),
+                   ("start_end", 1), ("start_set", 1), ("gamma", 1), ("x_prev", 1)),
+    }
+
+
+def nmstate(nj: int) -> int:
+    """Length of ``mstate`` for ``nj`` joints: opvc_robust's S_dτ, S_ττ, r̂, σ̂² (4·nj), s̈_{i−1}, n,
+    start_end, start_set (32 for 7 joints)."""
+    return 4 * nj + 4
+
+
+@dataclass(frozen=True)
+class StepLayout:
+    """Every layout of a step library for ``nj`` joints: ``X`` (field -> (offset, size)) and
+    ``NX`` (length) for X in STATE, MEAS, LOCAL, PAR, OUT, RSTATE; the cell-table widths."""
+
+    nj: int
+    fields: dict
+    STATE: dict
+    NSTATE: int
+    MEAS: dict
+    NMEAS: int
+    LOCAL: dict
+    NLOCAL: int
+    PAR: dict
+    NPAR: int
+    OUT: dict
+    NOUT: int
+    RSTATE: dict
+    NRSTATE: int
+    NMSTATE: int
+    NP_CELL: int   # per horizon cell: P (5, n) = A0, A1, A2, G, dG (ToppProfile)
+    NB_CELL: int   # per horizon cell: B (2, n, n)
+    NL_CELL: int   # per cell, opvc_robust's look-ahead: Γ1, dΓ1, Γ2, dΓ2 (4, n)
+
+
+@lru_cache(maxsize=None)
+def layout(nj: int = 7) -> StepLayout:
+    """The :class:`StepLayout` of a robot with ``nj`` joints."""
+    f = _fields(nj)
+    kw = {}
+    for k, v in f.items():
+        kw[k], kw["N" + k] = _layout(v)
+    return StepLayout(nj=nj, fields=f, NMSTATE=nmstate(nj), NP_CELL=5 * nj, NB_CELL=2 * nj * nj,
+                      NL_CELL=4 * nj, **kw)
+
+
+#: the layouts of the Panda's (7-joint) libraries, the module's defaults
+_L7 = layout(NJ)
+STATE_FIELDS, MEAS_FIELDS, LOCAL_FIELDS, PAR_FIELDS, OUT_FIELDS = (
+    _L7.fields[k] for k in ("STATE", "MEAS", "LOCAL", "PAR", "OUT"))
+STATE, NSTATE, MEAS, NMEAS, LOCAL, NLOCAL = _L7.STATE, _L7.NSTATE, _L7.MEAS, _L7.NMEAS, _L7.LOCAL, _L7.NLOCAL
+PAR, NPAR, OUT, NOUT = _L7.PAR, _L7.NPAR, _L7.OUT, _L7.NOUT
+NP_CELL, NB_CELL, NL_CELL = _L7.NP_CELL, _L7.NB_CELL, _L7.NL_CELL
 
 
 def _split(v, layout):
@@ -200,7 +257,7 @@ class _Law:
 
     def opvc_terms(self, P, q, dq, fb):
         """(dv_k, τ_c) of the OPVC rows (34): (Δv, 0) for (18), (0, fb − Ĉ [+ F̂]) for (37)."""
-        zero = ca.SX.zeros(NJ)
+        zero = ca.SX.zeros(self.d.nv)
         if self.law == "computed_torque":
             return fb, None
         J = P["armature"]
@@ -298,16 +355,39 @@ STEP_METHODS: dict[str, StepMethod] = {
 }
 
 
+def artifact_name(robot: str = "panda", kind: str = "ct") -> str:
+    """The step library of ``robot`` (a key of :func:`step_robot`) and ``kind`` (:data:`LIBRARY_KINDS`)."""
+    if kind not in LIBRARY_KINDS:
+        raise ValueError(f"step library kind {kind!r}; one of {LIBRARY_KINDS}")
+    return f"opvc_step_robust_{robot}" if kind == "robust" else f"opvc_step_{robot}_{kind}"
+
+
+def library_kind(method: str, law: str) -> str:
+    """Which library (:data:`LIBRARY_KINDS`) holds ``method`` under ``law``."""
+    return "robust" if method == ROBUST_METHOD else LAWS[law]
+
+
+def parse_artifact(artifact: str) -> tuple[str, str]:
+    """(robot key, kind) of a step library name (inverse of :func:`artifact_name`)."""
+    if artifact.startswith("opvc_step_robust_"):
+        return artifact[len("opvc_step_robust_"):], "robust"
+    robot, _, kind = artifact[len("opvc_step_"):].rpartition("_")
+    if not artifact.startswith("opvc_step_") or kind not in ("ct", "exp") or not robot:
+        raise ValueError(f"not a step library name: {artifact!r}")
+    return robot, kind
+
+
 def kernel_names(artifact: str = ARTIFACT) -> list[tuple[str, str, str, int]]:
-    """[(kernel name, method, law, N)]: every kernel of ``artifact`` (N = 0 for methods without
-    QP): the paper methods' library or (:data:`ROBUST_ARTIFACT`) opvc_robust's."""
-    if artifact == ROBUST_ARTIFACT:
-        return [(kernel_name(ROBUST_METHOD, law, ROBUST_N), ROBUST_METHOD, law, ROBUST_N) for law in LAWS]
+    """[(kernel name, method, law, N)]: every kernel of the step library ``artifact`` (N = 0 for
+    methods without QP)."""
+    robot, kind = parse_artifact(artifact)
+    if kind == "robust":
+        return [(kernel_name(ROBUST_METHOD, law, ROBUST_N, robot), ROBUST_METHOD, law, ROBUST_N) for law in LAWS]
+    law = next(k for k, v in LAWS.items() if v == kind)
     out = []
     for m in STEP_METHODS.values():
-        for law in LAWS:
-            for N in (_qp_horizons() if m.horizon else (0,)):
-                out.append((kernel_name(m.name, law, N), m.name, law, N))
+        for N in (_qp_horizons() if m.horizon else (0,)):
+            out.append((kernel_name(m.name, law, N, robot), m.name, law, N))
     return out
 
 
@@ -317,17 +397,18 @@ def _qp_horizons():
     return QP_HORIZONS
 
 
-def kernel_name(method: str, law: str, N: int = 0) -> str:
+def kernel_name(method: str, law: str, N: int = 0, robot: str = "panda") -> str:
+    """``opvc_step_<robot>_<method>[N]_<law tag>`` (``opvc_step_robust_<robot>_opvc_robust5_<tag>``)."""
     tag = LAWS[law]
     if method == ROBUST_METHOD:
-        return f"{ROBUST_ARTIFACT}_{method}{N or ROBUST_N}_{tag}"
+        return f"opvc_step_robust_{robot}_{method}{N or ROBUST_N}_{tag}"
     m = STEP_METHODS[method]
-    return f"{ARTIFACT}_{method}{N}_{tag}" if m.horizon else f"{ARTIFACT}_{method}_{tag}"
+    return f"opvc_step_{robot}_{method}{N}_{tag}" if m.horizon else f"opvc_step_{robot}_{method}_{tag}"
 
 
-def artifact_of(method: str) -> str:
-    """The step library that holds ``method``'s kernels."""
-    return ROBUST_ARTIFACT if method == ROBUST_METHOD else ARTIFACT
+def artifact_of(method: str, law: str = "computed_torque", robot: str = "panda") -> str:
+    """The step library that holds ``method``'s kernel under ``law`` for ``robot``."""
+    return artifact_name(robot, library_kind(method, law))
 
 
 def _bounds6(beta1, beta2, tlo, thi):
@@ -335,7 +416,7 @@ def _bounds6(beta1, beta2, tlo, thi):
     reference._bounds_vec operation for operation."""
     lo, hi = ca.SX(-np.inf), ca.SX(np.inf)
     stuck = ca.SX(0)
-    for j in range(NJ):
+    for j in range(beta1.numel()):
         b1 = beta1[j]
         flat = ca.logic_not(ca.logic_or(b1 > _BETA_EPS, b1 < -_BETA_EPS))
         bsafe = ca.if_else(flat, 1.0, b1)
@@ -350,11 +431,12 @@ def _bounds6(beta1, beta2, tlo, thi):
 
 
 @lru_cache(maxsize=None)
-def robust_qp_data_function(N: int, name: str | None = None) -> ca.Function:
+def robust_qp_data_function(N: int, name: str | None = None, n: int = NJ) -> ca.Function:
     """OPVCRobust.qp_data's rows on SX (``prediction = "theta"``): from the nominal horizon data
     a_k, c_k (N·7, ToppProfile.horizon_data with Δv = 0), θ, r̂, m, τ_min, τ_max and β
     (margin_headroom): a' = (1+θ)⊙a, c' = (1+θ)⊙c + r̂ and the per-row lb, ub (N·7 each)."""
     name = name or f"opvc_step_robust_qp_data{N}"
+    NJ = n
     a, c = ca.SX.sym("a", N * NJ), ca.SX.sym("c", N * NJ)
     theta, r_hat, m, tmin, tmax = (ca.SX.sym(k, NJ) for k in ("theta", "r_hat", "margin", "tau_min",
                                                                "tau_max"))
@@ -373,9 +455,9 @@ def robust_qp_data_function(N: int, name: str | None = None) -> ca.Function:
 
 
 @lru_cache(maxsize=None)
-def robust_denoised_bounds_function(name: str = "opvc_step_robust_bounds") -> ca.Function:
+def robust_denoised_bounds_function(name: str = "opvc_step_robust_bounds", n: int = NJ) -> ca.Function:
     """OPVCRobust.step's de-noised bounds (step 3): eq. (6) for τ(s̈) = (1+θ)⊙(β1 s̈ + β2⁰) + r̂."""
-    b1, b20, theta, r_hat, tlo, thi = (ca.SX.sym(k, NJ) for k in ("beta1", "beta2_0", "theta", "r_hat",
+    b1, b20, theta, r_hat, tlo, thi = (ca.SX.sym(k, n) for k in ("beta1", "beta2_0", "theta", "r_hat",
                                                                    "tau_lo_b", "tau_hi_b"))
     g1 = 1.0 + theta
     lo, hi, inv = _bounds6(g1 * b1, g1 * b20 + r_hat, tlo, thi)
@@ -392,14 +474,14 @@ def robust_denoised_bounds_function(name: str = "opvc_step_robust_bounds") -> ca
 
 
 @lru_cache(maxsize=None)
-def robust_estimate_function(name: str = "opvc_step_robust_estimate") -> ca.Function:
+def robust_estimate_function(name: str = "opvc_step_robust_estimate", n: int = NJ) -> ca.Function:
     """OPVCRobust.estimate on SX (model-error estimate θ, residual r̂, σ̂², margin m).
 
     Inputs: β1, β2 (the law's, eq. 6), β2⁰ = rnea(q, q̇, f''ṡ²), s̈_{i−1}, the state S_dτ, S_ττ,
     r̂, σ̂² (7 each), n (steps since reset, already counting this one) and the parameters λ, ρ²,
     λ_r, has_r (1: r̂ is updated), θ_min, θ_max, huber, κ_σ. Outputs the next S_dτ, S_ττ, θ, r̂,
     σ̂², m and d, τ̂_ff."""
-    v = lambda nm: ca.SX.sym(nm, NJ)  # noqa: E731
+    v = lambda nm: ca.SX.sym(nm, n)  # noqa: E731
     b1, b2, b20, S_dt, S_tt, r_hat, var_r = (v(k) for k in ("beta1", "beta2", "beta2_0", "S_dt", "S_tt",
                                                              "r_hat", "var_r"))
     sc_names = ("sdd_prev", "n", "lam", "reg2", "lam_r", "has_r", "theta_min", "theta_max", "huber",
@@ -433,8 +515,9 @@ def _robust_row_bounds(c, m, tau_min, tau_max, beta):
 
 
 @lru_cache(maxsize=None)
-def _robust_grid_point_function() -> ca.Function:
+def _robust_grid_point_function(n: int = NJ) -> ca.Function:
     """One grid point of the braking look-ahead: the corrected rows at s_j (SX)."""
+    NJ = n
     A_, G_, G1_, G2_, theta, r_hat, m, tmin, tmax = (ca.SX.sym(k, NJ) for k in (
         "A", "G", "G1", "G2", "theta", "r_hat", "margin", "tau_min", "tau_max"))
     b, beta = ca.SX.sym("b"), ca.SX.sym("beta")
@@ -462,8 +545,9 @@ def _robust_grid_point_function() -> ca.Function:
 
 
 @lru_cache(maxsize=None)
-def _robust_brake_step_function() -> ca.Function:
+def _robust_brake_step_function(n: int = NJ) -> ca.Function:
     """One backward step j of the braking recursion with its corrector (SX)."""
+    NJ = n
     B, ds2, blim = ca.SX.sym("B"), ca.SX.sym("ds2"), ca.SX.sym("blim")
     rows = ca.SX.sym("rows", 3 * NJ)
     l1, l2, cq = rows[:NJ], rows[NJ:2 * NJ], rows[2 * NJ:]
@@ -486,7 +570,7 @@ def _robust_brake_step_function() -> ca.Function:
 
 
 @lru_cache(maxsize=None)
-def robust_braking_function(M: int, name: str | None = None) -> ca.Function:
+def robust_braking_function(M: int, name: str | None = None, n: int = NJ) -> ca.Function:
     """OPVCRobust.braking_bound for a grid of M + 1 points (brake_N = M), as an MX function that
     calls one grid-point function M + 1 times and one backward-step function M times (one copy
     of each in the generated C: the unrolled SX recursion is ≈ 22 000 instructions, 0.6 MB of C).
@@ -496,12 +580,13 @@ def robust_braking_function(M: int, name: str | None = None) -> ca.Function:
     gamma1, gamma2) — θ, r̂, m, τ_min, τ_max (7) and β (margin_headroom), κ_b (brake_kappa).
     Outputs x_b, B_0 and X_j (M+1) (the reference's return value, ``B0`` and ``X_grid``)."""
     name = name or f"opvc_step_robust_braking{M}"
+    NJ = n
     n1 = M + 1
     sk, b = ca.MX.sym("sk", n1), ca.MX.sym("b", n1)
     tabs = [ca.MX.sym(k, n1 * NJ) for k in ("A", "G", "G1", "G2")]
     vec = [ca.MX.sym(k, NJ) for k in ("theta", "r_hat", "margin", "tau_min", "tau_max")]
     beta, kappa = ca.MX.sym("beta"), ca.MX.sym("kappa")
-    point, bstep = _robust_grid_point_function(), _robust_brake_step_function()
+    point, bstep = _robust_grid_point_function(n), _robust_brake_step_function(n)
     X, blim, rows = [], [], []
     for j in range(n1):
         Xj, bj, rj = point(*(tb[j * NJ:(j + 1) * NJ] for tb in tabs), b[j], *vec, beta)
@@ -574,15 +659,14 @@ ROBUST_PAR = ("lam", "reg2", "lam_r", "has_r", "theta_min", "theta_max", "huber"
               "brake_state", "exact_stop", "denoised_bounds", "online", "half_alpha", "s_guard", "k_gamma",
               "dt", "gamma_min", "least_violation")
 #: opvc_robust state of :func:`robust_core_function` (``rstate``): name -> size
-ROBUST_STATE = (("S_dt", NJ), ("S_tt", NJ), ("r_hat", NJ), ("var_r", NJ), ("sdd_prev", 1), ("n", 1),
-                ("start_end", 1), ("start_set", 1), ("gamma", 1), ("x_prev", 1))
-RSTATE, NRSTATE = _layout(ROBUST_STATE)
+ROBUST_STATE = _L7.fields["RSTATE"]
+RSTATE, NRSTATE = _L7.RSTATE, _L7.NRSTATE
 #: the opvc_robust kernel's ``mpar``: the entries of :data:`ROBUST_PAR` that :data:`PAR` lacks
 ROBUST_MPAR = tuple(k for k in ROBUST_PAR if k not in dict(PAR_FIELDS))
 
 
 @lru_cache(maxsize=None)
-def robust_core_function(N: int, M: int, name: str | None = None) -> ca.Function:
+def robust_core_function(N: int, M: int, name: str | None = None, n: int = NJ) -> ca.Function:
     """OPVCRobust.step after the law's β's (steps 1-6 of its docstring) as one MX function: the
     core of an opvc_robust kernel (``prediction = "theta"``, ``weighting`` online or uniform).
 
@@ -592,9 +676,11 @@ def robust_core_function(N: int, M: int, name: str | None = None) -> ca.Function
     τ_min, τ_max and ``rpar`` (:data:`ROBUST_PAR`). Outputs s̈, u, the bounds sat(·) used (lo, hi),
     the raw and own inverted flags, γ, γ̂, x*, the QP status, x_b, B_0 and the next ``rstate``."""
     name = name or f"opvc_step_robust_core{N}_{M}"
+    NJ = n
+    lay = layout(n)
     n1 = M + 1
-    rs = ca.MX.sym("rstate", NRSTATE)
-    R = {k: rs[o:o + n] for k, (o, n) in RSTATE.items()}
+    rs = ca.MX.sym("rstate", lay.NRSTATE)
+    R = {k: rs[o:o + m] for k, (o, m) in lay.RSTATE.items()}
     s, sd, sd_r, sdd_r = (ca.MX.sym(k) for k in ("s", "sd", "sd_r", "sdd_r"))
     b1, b2, b20 = (ca.MX.sym(k, NJ) for k in ("beta1", "beta2", "beta2_0"))
     a0, c0 = ca.MX.sym("a", N * NJ), ca.MX.sym("c", N * NJ)
@@ -611,12 +697,12 @@ def robust_core_function(N: int, M: int, name: str | None = None) -> ca.Function
     lo_r, hi_r, inv_r = bfun(b1, b2, tlo, thi)
     # 2. estimate (n already counts this step)
     n_new = R["n"] + 1
-    S_dt, S_tt, theta, r_hat, var_r, margin, _, _ = robust_estimate_function()(
+    S_dt, S_tt, theta, r_hat, var_r, margin, _, _ = robust_estimate_function(n=n)(
         b1, b2, b20, R["S_dt"], R["S_tt"], R["r_hat"], R["var_r"], R["sdd_prev"], n_new, Q["lam"], Q["reg2"],
         Q["lam_r"], Q["has_r"], Q["theta_min"], Q["theta_max"], Q["huber"], Q["margin_sigma"])
     # 3. de-noised bounds
     g1 = 1.0 + theta
-    lo_d, hi_d, inv_d = robust_denoised_bounds_function()(b1, b20, theta, r_hat, tlo, thi)
+    lo_d, hi_d, inv_d = robust_denoised_bounds_function(n=n)(b1, b20, theta, r_hat, tlo, thi)
     den = ca.logic_and(Q["denoised_bounds"] > 0, n_new > Q["warmup_steps"])
     lo = ca.if_else(den, lo_d, lo_r)
     hi = ca.if_else(den, hi_d, hi_r)
@@ -624,9 +710,9 @@ def robust_core_function(N: int, M: int, name: str | None = None) -> ca.Function
     b1u = ca.if_else(den, g1 * b1, b1)
     b2u = ca.if_else(den, g1 * b20 + r_hat, b2)
     # 4. QP data, look-ahead, w, the rows QP, the paper's filter on γ
-    a_r, c_r, lb, ub = robust_qp_data_function(N)(a0, c0, theta, r_hat, margin, tmin, tmax,
+    a_r, c_r, lb, ub = robust_qp_data_function(N, n=n)(a0, c0, theta, r_hat, margin, tmin, tmax,
                                                   Q["margin_headroom"])
-    x_b, B0, X = robust_braking_function(M)(sk, gb, *gt, theta, r_hat, margin, tmin, tmax,
+    x_b, B0, X = robust_braking_function(M, n=n)(sk, gb, *gt, theta, r_hat, margin, tmin, tmax,
                                             Q["margin_headroom"], Q["brake_kappa"])
     x_b = ca.if_else(Q["braking"] > 0, x_b, np.inf)
     kf = ca.vertcat(*[float(j) * Q["step"] for j in range(n1)])
@@ -636,7 +722,7 @@ def robust_core_function(N: int, M: int, name: str | None = None) -> ca.Function
     w = ca.if_else(online, w_on, ca.repmat(Q["w_low"], N, 1))
     se_next = ca.if_else(online, se_next, R["start_end"])
     set_next = ca.if_else(online, 1.0, R["start_set"])
-    x, st = _qp.build_explicit_solver(N, row_bounds=True, x_bound=True)(a_r, c_r, w, R["x_prev"], lb, ub, x_b)
+    x, st = _rows_qp_function(N, n)(a_r, c_r, w, R["x_prev"], lb, ub, x_b)
     x = ca.if_else(ca.fabs(x) < np.inf, _pmin(_pmax(x, 0.0), 1.0), R["x_prev"])
     ghat = ca.sqrt(x)
     stp = Q["k_gamma"] * sd * Q["dt"]
@@ -655,7 +741,7 @@ def robust_core_function(N: int, M: int, name: str | None = None) -> ca.Function
                        ca.logic_and(sd * sd > B0, ca.fabs(lo) < np.inf))
     u = ca.if_else(ca.logic_and(now, lo < u), lo, u)
     which = ca.logic_and(Q["least_violation"] > 0, inv)
-    sdd = _policy_function()(which, u, lo, hi, b1u, b2u, tlo, thi)
+    sdd = _policy_function(n)(which, u, lo, hi, b1u, b2u, tlo, thi)
     rs_next = ca.vertcat(S_dt, S_tt, r_hat, var_r, sdd, n_new, se_next, set_next, gamma, x)
     ins = [rs, s, sd, sd_r, sdd_r, b1, b2, b20, a0, c0, sk, gb, *gt, mask, tlo, thi, tmin, tmax, rp]
     names = ["rstate", "s", "sd", "sd_r", "sdd_r", "beta1", "beta2", "beta2_0", "a", "c", "sk", "b", "A", "G",
@@ -669,7 +755,7 @@ def robust_core_function(N: int, M: int, name: str | None = None) -> ca.Function
 
 
 @lru_cache(maxsize=None)
-def _least_violation_function(name: str = "opvc_step_least_violation") -> ca.Function:
+def _least_violation_function(name: str = "opvc_step_least_violation", n: int = NJ) -> ca.Function:
     """reference.least_violation (exact 1-D minimax over the 14 violation lines), on SX.
 
     Inputs (u, lo, hi, β1, β2, τ_lo, τ_hi) -> s̈; lo, hi are the bounds (6) of the same data.
@@ -678,6 +764,7 @@ def _least_violation_function(name: str = "opvc_step_least_violation") -> ca.Fun
     reference's rising × falling intersections are exactly the 7 × 7 joint pairs below (a flat
     joint, |β1_j| <= eps, has neither and enters only through the envelope and ``flat_max``).
     """
+    NJ = n
     u, lo, hi = ca.SX.sym("u"), ca.SX.sym("lo"), ca.SX.sym("hi")
     b1, b2 = ca.SX.sym("beta1", NJ), ca.SX.sym("beta2", NJ)
     tlo, thi = ca.SX.sym("tau_lo", NJ), ca.SX.sym("tau_hi", NJ)
@@ -722,10 +809,10 @@ def _least_violation_function(name: str = "opvc_step_least_violation") -> ca.Fun
 
 
 @lru_cache(maxsize=None)
-def _saturate_function(name: str = "opvc_step_saturate") -> ca.Function:
+def _saturate_function(name: str = "opvc_step_saturate", n: int = NJ) -> ca.Function:
     u, lo, hi = ca.SX.sym("u"), ca.SX.sym("lo"), ca.SX.sym("hi")
-    b1, b2 = ca.SX.sym("beta1", NJ), ca.SX.sym("beta2", NJ)
-    tlo, thi = ca.SX.sym("tau_lo", NJ), ca.SX.sym("tau_hi", NJ)
+    b1, b2 = ca.SX.sym("beta1", n), ca.SX.sym("beta2", n)
+    tlo, thi = ca.SX.sym("tau_lo", n), ca.SX.sym("tau_hi", n)
     return ca.Function(name, [u, lo, hi, b1, b2, tlo, thi], [_sat(u, lo, hi)],
                        ["u", "lo", "hi", "beta1", "beta2", "tau_lo", "tau_hi"], ["sdd"])
 
@@ -733,11 +820,67 @@ def _saturate_function(name: str = "opvc_step_saturate") -> ca.Function:
 # --------------------------------------------------------------------------- the kernel
 
 
-@lru_cache(maxsize=None)
-def _dynamics() -> SymbolicDynamics:
-    from .model import load_panda
+@dataclass(frozen=True, eq=False)
+class StepRobot:
+    """What a step library is compiled for: the nominal rigid-body model (``model``, pinocchio)
+    and its tip frame. ``key`` names the libraries: a built-in robot's name, or ``u<12 hex>`` of
+    the model fingerprint for a user's URDF (:func:`robot_key`)."""
 
-    return SymbolicDynamics(load_panda().model, ca.SX)
+    key: str
+    model: object
+    tip_frame: str
+    label: str
+    fingerprint: str
+
+    @property
+    def nj(self) -> int:
+        return int(self.model.nv)
+
+
+_ROBOTS: dict[str, StepRobot] = {}
+
+
+def step_robot(key: str = "panda") -> StepRobot:
+    """The :class:`StepRobot` of ``key``: a built-in (:data:`BUILTIN_STEP_ROBOTS`, its nominal
+    model from example-robot-data) or a user model registered by :func:`robot_key`."""
+    if key not in _ROBOTS:
+        if key not in BUILTIN_STEP_ROBOTS:
+            raise KeyError(f"no step robot {key!r} (built in: {', '.join(BUILTIN_STEP_ROBOTS)}; a user "
+                           "model is registered by robot_key)")
+        from .model import BUILTIN_ROBOTS, RobotSpec, describe_robot, load_robot
+
+        # limits do not enter the compiled dynamics; a robot without default accelerations gets ones
+        spec = RobotSpec(key) if BUILTIN_ROBOTS[key].acceleration_limits else RobotSpec(
+            key, acceleration_limits=(1.0,) * len(BUILTIN_ROBOTS[key].joints))
+        desc = describe_robot(spec)
+        model = load_robot(desc).model
+        label = (f"the nominal {key} of example-robot-data ({desc.urdf_path.name}; "
+                 f"{'other joints locked' if desc.locked else 'no locked joints'})")
+        _ROBOTS[key] = StepRobot(key, model, desc.tip_frame, label, model_fingerprint(model))
+    return _ROBOTS[key]
+
+
+def robot_key(robot) -> str:
+    """The step-library key of a controller model (a :class:`~opvc_codegen.model.RobotModel`):
+    the built-in robot whose nominal model has the same fingerprint, else ``u<fingerprint[:12]>``
+    (registered here, so :func:`step_robot` finds it; its libraries are generated on first use)."""
+    fp = model_fingerprint(robot.model)
+    desc = getattr(robot, "description", None)
+    first = (desc.name,) if desc is not None and desc.name in BUILTIN_STEP_ROBOTS else ()
+    for key in (*first, *(k for k in BUILTIN_STEP_ROBOTS if k not in first)):
+        if step_robot(key).fingerprint == fp:
+            return key
+    key = "u" + fp[:12]
+    if key not in _ROBOTS:
+        name = getattr(desc, "urdf_path", None)
+        _ROBOTS[key] = StepRobot(key, robot.model.copy(), robot.tip_frame,
+                                 f"a user model ({getattr(name, 'name', 'URDF')}, {robot.model.nv} joints)", fp)
+    return key
+
+
+@lru_cache(maxsize=None)
+def _dynamics(robot: str = "panda") -> SymbolicDynamics:
+    return SymbolicDynamics(step_robot(robot).model, ca.SX)
 
 
 def model_fingerprint(model) -> str:
@@ -756,15 +899,15 @@ def model_fingerprint(model) -> str:
     return h.hexdigest()
 
 
-def _kernel_inputs():
+def _kernel_inputs(lay: StepLayout):
     """The SX inputs state, meas, local, par of a kernel's stages, their splits and MX twins."""
-    xs = ca.SX.sym("state", NSTATE)
-    xm = ca.SX.sym("meas", NMEAS)
-    xl = ca.SX.sym("local", NLOCAL)
-    xp = ca.SX.sym("par", NPAR)
-    S, M, L, P = _split(xs, STATE), _split(xm, MEAS), _split(xl, LOCAL), _split(xp, PAR)
-    mx_in = [ca.MX.sym("state", NSTATE), ca.MX.sym("meas", NMEAS), ca.MX.sym("local", NLOCAL),
-             ca.MX.sym("par", NPAR)]
+    xs = ca.SX.sym("state", lay.NSTATE)
+    xm = ca.SX.sym("meas", lay.NMEAS)
+    xl = ca.SX.sym("local", lay.NLOCAL)
+    xp = ca.SX.sym("par", lay.NPAR)
+    S, M, L, P = _split(xs, lay.STATE), _split(xm, lay.MEAS), _split(xl, lay.LOCAL), _split(xp, lay.PAR)
+    mx_in = [ca.MX.sym("state", lay.NSTATE), ca.MX.sym("meas", lay.NMEAS), ca.MX.sym("local", lay.NLOCAL),
+             ca.MX.sym("par", lay.NPAR)]
     return [xs, xm, xl, xp], (S, M, L, P), mx_in, ["state", "meas", "local", "par"]
 
 
@@ -784,15 +927,16 @@ def _measured(lawm: "_Law", S, M, L, P):
     return q, dq, fb, fault, valid
 
 
-def _post_function(name: str, lawm: "_Law", sx_in, S, M, L, P) -> ca.Function:
+def _post_function(name: str, lawm: "_Law", lay: StepLayout, sx_in, S, M, L, P) -> ca.Function:
     """Stage "post" (SX): τ of the law, clipping, the path-state integration (eq. 7) and the end
     events, from s̈, the (held) q, q̇, fb, ``gam`` = (γ, γ̂, x*, QP status, x_prev, mstate) and
     ``misc`` = (u, lo, hi, inverted, fault, inverted_raw)."""
     s, sd = S["s"], S["sd"]
     f1, f2 = L["f1"], L["f2"]
+    NJ = lay.nj
     ps = ca.SX.sym("sdd")
     pq, pdq, pfb = ca.SX.sym("q", NJ), ca.SX.sym("dq", NJ), ca.SX.sym("fb", NJ)
-    pgam = ca.SX.sym("gam", 5 + NMSTATE)
+    pgam = ca.SX.sym("gam", 5 + lay.NMSTATE)
     pmisc = ca.SX.sym("misc", 6)
     ddq_r = f1 * ps + f2 * (sd * sd)
     tau = lawm.torque(P, pq, pdq, ddq_r, pfb)
@@ -827,7 +971,7 @@ def _post_function(name: str, lawm: "_Law", sx_in, S, M, L, P) -> ca.Function:
                        ["state_next", "out"], {"cse": True})
 
 
-def build_kernel(method: str, law: str, N: int = 0, name: str | None = None) -> ca.Function:
+def build_kernel(method: str, law: str, N: int = 0, name: str | None = None, robot: str = "panda") -> ca.Function:
     """The step kernel of ``method`` under ``law`` as a CasADi Function.
 
     Inputs: ``state`` (NSTATE), ``meas`` (NMEAS), ``local`` (NLOCAL), ``par`` (NPAR), and for a
@@ -835,15 +979,18 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None) -> 
     ``P0..P{N-1}`` (5·7 each: the horizon cell polynomials A0, A1, A2, Ĝ, dĜ of ToppProfile),
     ``B0..B{N-1}`` (2·7·7 each: B̂ and dB̂ of the cell, row-major). Outputs ``state_next``
     (NSTATE) and ``out`` (NOUT): see the module docstring and the generated header.
-    ``opvc_robust`` has its own assembly (:func:`build_robust_kernel`).
+    ``opvc_robust`` has its own assembly (:func:`build_robust_kernel`). ``robot``: the key of
+    :func:`step_robot` whose nominal dynamics are compiled in (sizes: its joint count).
     """
     if method == ROBUST_METHOD:
-        return build_robust_kernel(law, N or ROBUST_N, ROBUST_M, name)
+        return build_robust_kernel(law, N or ROBUST_N, ROBUST_M, name, robot)
     m = STEP_METHODS[method]
-    name = name or kernel_name(method, law, N) + "_kernel"
-    d = _dynamics()
+    name = name or kernel_name(method, law, N, robot) + "_kernel"
+    d = _dynamics(robot)
     lawm = _Law(d, law)
-    sx_in, (S, M, L, P), mx_in, in_names = _kernel_inputs()
+    lay = layout(d.nv)
+    NJ, STATE, PAR, NP_CELL, NB_CELL = lay.nj, lay.STATE, lay.PAR, lay.NP_CELL, lay.NB_CELL
+    sx_in, (S, M, L, P), mx_in, in_names = _kernel_inputs(lay)
     xs, xm, xl, xp = sx_in
     s, sd = S["s"], S["sd"]
     q, dq, fb, fault, valid = _measured(lawm, S, M, L, P)
@@ -878,7 +1025,7 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None) -> 
         mx_in += [mw, *mP, *mB]
         in_names += ["w", *[f"P{k}" for k in range(N)], *[f"B{k}" for k in range(N)]]
         a_mx, c_mx = pre(*mx_in)
-        qpf = _qp_function(N)
+        qpf = _qp_function(N, NJ)
         mp = mx_in[3]
         po, _ = PAR["tau_min"]
         x_mx, st_mx = qpf(a_mx, c_mx, mw[N:], mx_in[0][STATE["x_prev"][0]],
@@ -914,27 +1061,28 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None) -> 
     core_args = mx_in[:4] + ([x_mx, st_mx] if m.horizon else [])
     (u_m, lo_m, hi_m, b1_m, b2_m, inv_m, q_m, dq_m, fb_m, fault_m, gam_m) = core(*core_args)
     mp = mx_in[3]
-    policy = _policy_function()
+    policy = _policy_function(NJ)
     which = ca.logic_and(mp[PAR["least_violation"][0]] > 0, inv_m)
-    sdd_m = policy(which, u_m, lo_m, hi_m, b1_m, b2_m, _par_mx(mp, "tau_lo_b"), _par_mx(mp, "tau_hi_b"))
+    sdd_m = policy(which, u_m, lo_m, hi_m, b1_m, b2_m, _par_mx(mp, "tau_lo_b", lay), _par_mx(mp, "tau_hi_b", lay))
     # settle window after the end (simulate._settle): q_r = f(1), q̇_r = q̈_r = 0, i.e. s̈ = 0 at
     # (s, ṡ) = (1, 0); only a non-finite torque is an event there
     sdd_m = ca.if_else(mp[PAR["settle"][0]] > 0, 0.0, sdd_m)
 
     # ---- stage "post" (SX): τ, clipping, path-state integration, events
-    post = _post_function(name, lawm, sx_in, S, M, L, P)
+    post = _post_function(name, lawm, lay, sx_in, S, M, L, P)
     misc = ca.vertcat(u_m, lo_m, hi_m, inv_m, fault_m, inv_m)
     st_o, out_o = post(*mx_in[:4], sdd_m, q_m, dq_m, fb_m, gam_m, misc)
     return ca.Function(name, mx_in, [st_o, out_o], in_names, ["state_next", "out"])
 
 
-def _par_mx(mp, key: str):
-    """The slice ``key`` of the MX parameter vector (:data:`PAR`)."""
-    o, n = PAR[key]
+def _par_mx(mp, key: str, lay: StepLayout):
+    """The slice ``key`` of the MX parameter vector (``lay.PAR``)."""
+    o, n = lay.PAR[key]
     return mp[o:o + n]
 
 
-def build_robust_kernel(law: str, N: int = None, M: int = None, name: str | None = None) -> ca.Function:
+def build_robust_kernel(law: str, N: int | None = None, M: int | None = None, name: str | None = None,
+                        robot: str = "panda") -> ca.Function:
     """The ``opvc_robust`` step kernel under ``law`` (OPVCRobust.step, runtime/reference.py): the
     stages of :func:`build_kernel` (hold last valid, the law's feedback; τ, clipping, integration,
     events) around :func:`robust_core_function` (estimate, raw and de-noised bounds (6),
@@ -952,9 +1100,11 @@ def build_robust_kernel(law: str, N: int = None, M: int = None, name: str | None
     N = ROBUST_N if N is None else N
     M = ROBUST_M if M is None else M
     n1 = M + 1
-    name = name or kernel_name(ROBUST_METHOD, law, N) + "_kernel"
-    lawm = _Law(_dynamics(), law)
-    sx_in, (S, Mm, L, P), mx_in, in_names = _kernel_inputs()
+    name = name or kernel_name(ROBUST_METHOD, law, N, robot) + "_kernel"
+    lawm = _Law(_dynamics(robot), law)
+    lay = layout(lawm.d.nv)
+    NJ, STATE, PAR, LOCAL, NP_CELL = lay.nj, lay.STATE, lay.PAR, lay.LOCAL, lay.NP_CELL
+    sx_in, (S, Mm, L, P), mx_in, in_names = _kernel_inputs(lay)
     sd = S["sd"]
     q, dq, fb, fault, _ = _measured(lawm, S, Mm, L, P)
     f2 = L["f2"]
@@ -986,35 +1136,41 @@ def build_robust_kernel(law: str, N: int = None, M: int = None, name: str | None
     ms, mp = mx_in[0], mx_in[3]
     st = lambda key: ms[STATE[key][0]:STATE[key][0] + STATE[key][1]]  # noqa: E731
     mst = st("mstate")
-    nr = NRSTATE - 2
+    nr = lay.NRSTATE - 2
     rstate = ca.vertcat(mst[:nr], st("gamma"), st("x_prev"))
-    mpar = _par_mx(mp, "mpar")
+    mpar = _par_mx(mp, "mpar", lay)
     rpar = ca.vertcat(*[mpar[ROBUST_MPAR.index(k)] if k in ROBUST_MPAR else mp[PAR[k][0]] for k in ROBUST_PAR])
-    core = robust_core_function(N, M)
+    core = robust_core_function(N, M, n=NJ)
     (sdd, u, lo, hi, inv_raw, inv, gamma, ghat, x, qst, _, _, rs_next) = core(
         rstate, st("s"), st("sd"), mx_in[2][LOCAL["sd_r"][0]], mx_in[2][LOCAL["sdd_r"][0]], b1_m, b2_m, b20_m,
-        a_m, c_m, *mlook, mmask, _par_mx(mp, "tau_lo_b"), _par_mx(mp, "tau_hi_b"), _par_mx(mp, "tau_min"),
-        _par_mx(mp, "tau_max"), rpar)
+        a_m, c_m, *mlook, mmask, *(_par_mx(mp, k, lay) for k in ("tau_lo_b", "tau_hi_b", "tau_min", "tau_max")),
+        rpar)
     sdd = ca.if_else(mp[PAR["settle"][0]] > 0, 0.0, sdd)  # the settle window, as build_kernel
     mstate_next = ca.vertcat(rs_next[:nr], mst[nr:])
-    gam = ca.vertcat(gamma, ghat, x, qst, rs_next[NRSTATE - 1], mstate_next)
-    post = _post_function(name, lawm, sx_in, S, Mm, L, P)
+    gam = ca.vertcat(gamma, ghat, x, qst, rs_next[lay.NRSTATE - 1], mstate_next)
+    post = _post_function(name, lawm, lay, sx_in, S, Mm, L, P)
     misc = ca.vertcat(u, lo, hi, inv, fault_m, inv_raw)
     st_o, out_o = post(*mx_in[:4], sdd, q_m, dq_m, fb_m, gam, misc)
     return ca.Function(name, mx_in, [st_o, out_o], in_names, ["state_next", "out"])
 
 
 @lru_cache(maxsize=None)
-def _policy_function() -> ca.Function:
+def _policy_function(n: int = NJ) -> ca.Function:
     """sat (index 0) or least violation (index 1): a switch, so the latter runs only when chosen."""
-    return ca.Function.conditional("opvc_step_policy", [_saturate_function(), _least_violation_function()],
-                                   _saturate_function())
+    return ca.Function.conditional("opvc_step_policy", [_saturate_function(n=n), _least_violation_function(n=n)],
+                                   _saturate_function(n=n))
 
 
 @lru_cache(maxsize=None)
-def _qp_function(N: int) -> ca.Function:
-    """The generated QP (33)-(36) as a sub-function, one object per N (shared by the kernels)."""
-    return _qp.build_explicit_solver(N)
+def _qp_function(N: int, n: int = NJ) -> ca.Function:
+    """The generated QP (33)-(36) as a sub-function, one object per (N, n) (shared by the kernels)."""
+    return _qp.build_explicit_solver(N, n=n)
+
+
+@lru_cache(maxsize=None)
+def _rows_qp_function(N: int, n: int = NJ) -> ca.Function:
+    """opvc_robust's QP (per-row bounds, x <= x_b) as a sub-function, one object per (N, n)."""
+    return _qp.build_explicit_solver(N, row_bounds=True, x_bound=True, n=n)
 
 
 def sx_in_names(horizon: bool) -> list[str]:
@@ -1024,15 +1180,15 @@ def sx_in_names(horizon: bool) -> list[str]:
 # --------------------------------------------------------------------------- artifact
 
 
-def _header_layout() -> str:
+def _header_layout(lay: StepLayout) -> str:
     lines = []
-    for title, prefix, layout, total in (("state (in/out)", "STATE", STATE, NSTATE),
-                                         ("measurement block", "MEAS", MEAS, NMEAS),
-                                         ("run-time parameters", "PAR", PAR, NPAR),
-                                         ("output row", "OUT", OUT, NOUT)):
+    for title, prefix, lt, total in (("state (in/out)", "STATE", lay.STATE, lay.NSTATE),
+                                     ("measurement block", "MEAS", lay.MEAS, lay.NMEAS),
+                                     ("run-time parameters", "PAR", lay.PAR, lay.NPAR),
+                                     ("output row", "OUT", lay.OUT, lay.NOUT)):
         lines.append(f"/* {title}: double[{total}] */")
         lines.append(f"#define OPVC_STEP_N{prefix} {total}")
-        for k, (o, n) in layout.items():
+        for k, (o, n) in lt.items():
             lines.append(f"#define OPVC_STEP_{prefix}_{k.upper()} {o}" + (f"  /* [{n}] */" if n > 1 else ""))
     for code, nm in EVENT_NAMES.items():
         lines.append(f"#define OPVC_STEP_EVENT_{nm.upper()} {code}")
@@ -1040,27 +1196,26 @@ def _header_layout() -> str:
 
 
 def _functions(artifact: str = ARTIFACT):
-    return [(kn, build_kernel(meth, law, N), meth, law, N) for kn, meth, law, N in kernel_names(artifact)]
+    robot, _ = parse_artifact(artifact)
+    return [(kn, build_kernel(meth, law, N, robot=robot), meth, law, N)
+            for kn, meth, law, N in kernel_names(artifact)]
 
 
-@lru_cache(maxsize=1)
-def tip_frame() -> str:
-    """The nominal model's tip frame whose forward kinematics the library exports."""
-    from .model import load_panda
-
-    return load_panda().tip_frame
+def tip_frame(robot: str = "panda") -> str:
+    """The nominal model's tip frame whose forward kinematics the robot's libraries export."""
+    return step_robot(robot).tip_frame
 
 
 tip_frame_name = tip_frame
 
 
 @lru_cache(maxsize=None)
-def _tip_function() -> ca.Function:
+def _tip_function(robot: str = "panda", name: str = ARTIFACT) -> ca.Function:
     """q -> p: the tip position (forward kinematics, :func:`casadi_dynamics.frame_placement_function`)."""
-    d = _dynamics()
-    q = ca.SX.sym("q", NJ)
-    p, _ = d.frame_placement(q, d.model.getFrameId(tip_frame()))
-    return ca.Function(f"{ARTIFACT}_tip_kernel", [q], [p], ["q"], ["p"], {"cse": True})
+    d = _dynamics(robot)
+    q = ca.SX.sym("q", d.nv)
+    p, _ = d.frame_placement(q, d.model.getFrameId(tip_frame(robot)))
+    return ca.Function(f"{name}_tip_kernel", [q], [p], ["q"], ["p"], {"cse": True})
 
 
 _TIP_PROTO = """/* tip positions (forward kinematics of the nominal model's tip frame {frame}) of n joint
@@ -1072,26 +1227,25 @@ int {name}_tip_positions(const double* q, long long n, double* p);
 @lru_cache(maxsize=None)
 def _generated(artifact: str = ARTIFACT) -> tuple[str, str, str, str]:
     """(C text, header text, formulation hash, README work-size rows) of a step library."""
-    from .model import load_panda
-
-    robust = artifact == ROBUST_ARTIFACT
+    robot, kind = parse_artifact(artifact)
+    rob = step_robot(robot)
+    lay = layout(rob.nj)
+    robust = kind == "robust"
     funs = _functions(artifact)
-    fp = model_fingerprint(load_panda().model)
+    fp = rob.fingerprint
     templates = ROBUST_TEMPLATES if robust else TEMPLATES
-    parts = [GENERATOR_VERSION, f"nj={NJ}", fp, repr(STATE_FIELDS), repr(MEAS_FIELDS), repr(LOCAL_FIELDS),
-             repr(PAR_FIELDS), repr(OUT_FIELDS), *(f.serialize() for _, f, *_ in funs)]
+    tipf = _tip_function(robot, artifact)
+    parts = [GENERATOR_VERSION, f"nj={rob.nj}", fp, repr(lay.fields), *(f.serialize() for _, f, *_ in funs),
+             rob.tip_frame, tipf.serialize()]
     if robust:
-        parts += [f"M={ROBUST_M}", repr(ROBUST_STATE), repr(ROBUST_PAR), repr(ROBUST_MPAR)]
-    else:
-        parts += [tip_frame(), _tip_function().serialize()]
+        parts += [f"M={ROBUST_M}", repr(ROBUST_PAR), repr(ROBUST_MPAR)]
     parts += [template(t) for t in templates]
     hsh = sha256_text("\n".join(parts))
     cg = ca.CodeGenerator(artifact, {"with_header": False, "casadi_int": "long long int",
                                      "casadi_real": "double"})
     for _, f, *_ in funs:
         cg.add(f)
-    if not robust:
-        cg.add(_tip_function())
+    cg.add(tipf)
     c_kernels = cg.dump()
     wrappers, protos, table = [], [], []
     for kn, f, meth, law, N in funs:
@@ -1106,30 +1260,29 @@ def _generated(artifact: str = ARTIFACT) -> tuple[str, str, str, str]:
         table.append(f"| `{kn}` | {meth} | {law} | {N or '-'} | {f.sz_w()} | {f.sz_iw()} | {f.sz_arg()} | {f.sz_res()} |")
     c_text = (f"/* {artifact}: opvc formulation hash {hsh} (regenerate with `opvc codegen`) */\n"
               + c_kernels.rstrip("\n") + "\n\n"
-              + fill("step_common.c", NAME=artifact, HASH=hsh, FINGERPRINT=fp, NJ=NJ)
+              + fill("step_common.c", NAME=artifact, HASH=hsh, FINGERPRINT=fp, NJ=rob.nj)
               + (template("step_robust.c") if robust else "")
-              + "\n".join(wrappers))
-    if not robust:
-        tipf = _tip_function()
-        c_text += fill("step_tip.c", NAME=artifact, TIP_FRAME=tip_frame(), SZ_ARG=tipf.sz_arg(),
-                       SZ_RES=tipf.sz_res(), SZ_IW=tipf.sz_iw(), SZ_W=tipf.sz_w())
-    extra = "" if robust else _TIP_PROTO.format(frame=tip_frame(), name=artifact)
-    h_text = fill("step.h", NAME=artifact, GUARD=f"OPVC_{artifact.upper()}_H", HASH=hsh,
-                  MODEL="the nominal Panda of opvc_codegen.model.load_panda, fingers locked",
-                  FINGERPRINT=fp, NJ=NJ, LAYOUT=_header_layout(), NLOCAL=NLOCAL, NP_CELL=NP_CELL,
-                  NB_CELL=NB_CELL, NL_CELL=NL_CELL, EXTRA_PROTOS=extra, PROTOS="\n".join(protos),
+              + "\n".join(wrappers)
+              + fill("step_tip.c", NAME=artifact, TIP_FRAME=rob.tip_frame, SZ_ARG=tipf.sz_arg(),
+                     SZ_RES=tipf.sz_res(), SZ_IW=tipf.sz_iw(), SZ_W=tipf.sz_w()))
+    h_text = fill("step.h", NAME=artifact, GUARD=f"OPVC_{artifact.upper()}_H", HASH=hsh, MODEL=rob.label,
+                  FINGERPRINT=fp, NJ=rob.nj, LAYOUT=_header_layout(lay), NLOCAL=lay.NLOCAL,
+                  NP_CELL=lay.NP_CELL, NB_CELL=lay.NB_CELL, NL_CELL=lay.NL_CELL,
+                  EXTRA_PROTOS=_TIP_PROTO.format(frame=rob.tip_frame, name=artifact),
+                  PROTOS="\n".join(protos),
                   KERNEL_LIST=" \\\n".join(f"  X({kn}, {meth}, {law}, {N})" for kn, _, meth, law, N in funs)
                   + "\n")
     return c_text, h_text, hsh, "\n".join(table)
 
 
 ROBUST_DESCRIPTION = "robust OPVC (opvc_robust, beyond the paper; M = %d look-ahead)" % ROBUST_M
-STEP_ARTIFACTS = (ARTIFACT, ROBUST_ARTIFACT)
+#: the committed step libraries (generated/)
+STEP_ARTIFACTS = tuple(artifact_name(r, k) for r in BUILTIN_STEP_ROBOTS for k in LIBRARY_KINDS)
 
 
 def work_table(artifact: str | None = None) -> str:
     """Markdown rows of the kernels' work sizes (for generated/README.md): one library's, or
-    (default) every step library's."""
+    (default) every committed step library's."""
     return "\n".join(_generated(a)[3] for a in ((artifact,) if artifact else STEP_ARTIFACTS))
 
 
@@ -1144,31 +1297,85 @@ def step_hash(artifact: str = ARTIFACT) -> str:
 
 def exports(artifact: str = ARTIFACT) -> tuple[str, ...]:
     names = [kn for kn, *_ in kernel_names(artifact)]
-    tip = () if artifact == ROBUST_ARTIFACT else (f"{artifact}_tip_positions",)
-    return (f"{artifact}_formulation_hash", f"{artifact}_model_fingerprint", f"{artifact}_layout", *tip,
-            *names, *(kn + "_row" for kn in names))
+    return (f"{artifact}_formulation_hash", f"{artifact}_model_fingerprint", f"{artifact}_layout",
+            f"{artifact}_tip_positions", *names, *(kn + "_row" for kn in names))
 
 
-_DESCRIPTIONS = {ARTIFACT: "the 1 kHz control step (PVC, adaptive, OPVC N = 5/10; laws (18), (37)), "
-                           "nominal Panda dynamics",
-                 ROBUST_ARTIFACT: f"the 1 kHz control step of opvc_robust (N = {ROBUST_N}, look-ahead "
-                                  f"M = {ROBUST_M}; laws (18), (37)), nominal Panda dynamics"}
+def _description(artifact: str) -> str:
+    robot, kind = parse_artifact(artifact)
+    what = {"ct": "PVC, adaptive, OPVC N = 5/10; law (18)", "exp": "PVC, adaptive, OPVC N = 5/10; law (37)",
+            "robust": f"opvc_robust, N = {ROBUST_N}, look-ahead M = {ROBUST_M}; laws (18), (37)"}[kind]
+    return f"the 1 kHz control step ({what}), nominal {robot} dynamics"
 
 
 def step_artifact(artifact: str = ARTIFACT) -> Artifact:
     """The :class:`Artifact` of a step library (not registered)."""
     return Artifact(artifact, c_file=f"{artifact}.c", links="libm", exports=exports(artifact),
                     produce=lambda: step_files(artifact), formulation=lambda: step_hash(artifact),
-                    description=_DESCRIPTIONS[artifact])
+                    description=_description(artifact))
 
 
 def register() -> None:
-    """Register the step artifacts in :data:`opvc_codegen.codegen.ARTIFACTS` (idempotent)."""
+    """Register the committed step artifacts in :data:`opvc_codegen.codegen.ARTIFACTS` (idempotent)."""
     from . import codegen
 
     for a in STEP_ARTIFACTS:
         if a not in codegen.ARTIFACTS:
             codegen.register_artifact(step_artifact(a))
+
+
+def _source_key(artifact: str) -> str:
+    """What a generated-on-first-use library depends on, without symbolic work: the generator (this
+    module, the dynamics, the QP, the templates), the casadi version and the model fingerprint."""
+    import casadi
+    from pathlib import Path
+
+    robot, kind = parse_artifact(artifact)
+    here = Path(__file__).resolve().parent
+    parts = [GENERATOR_VERSION, artifact, step_robot(robot).fingerprint, step_robot(robot).tip_frame,
+             casadi.__version__, *((here / f).read_text() for f in ("step_codegen.py", "casadi_dynamics.py", "qp.py")),
+             *(template(t) for t in sorted(set(TEMPLATES + ROBUST_TEMPLATES)))]
+    return sha256_text("\n".join(parts))[:16]
+
+
+def source_dir(artifact: str):
+    """Where the step library ``artifact`` is: ``None`` (the committed ``generated/``) for a
+    built-in robot, else a folder of the build cache with its generated sources and manifest,
+    written on first use (a progress line on stderr; code generation takes a few seconds, the
+    compile that follows 10-30 s) and keyed by :func:`_source_key`."""
+    robot, _ = parse_artifact(artifact)
+    if robot in BUILTIN_STEP_ROBOTS:
+        return None
+    import json
+    import os
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from . import codegen
+    from .artifacts import MANIFEST, cache_root
+
+    out = Path(cache_root()) / "generated" / f"{artifact}-{_source_key(artifact)}"
+    if (out / MANIFEST).is_file():
+        return out
+    print(f"opvc: generating the compiled step {artifact} ({step_robot(robot).label}) on first use into "
+          f"{out} …", file=sys.stderr, flush=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    art = step_artifact(artifact)
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{artifact}-") as td:
+        for fn, text in art.files().items():
+            codegen._write_atomic(Path(td, fn), text)
+        man = {"generator": codegen.GENERATOR_VERSION, "casadi": ca.__version__,
+               "regenerate": "generated on first use (opvc_codegen.step_codegen.source_dir)",
+               "artifacts": {artifact: art.manifest_entry(ca.__version__)}}
+        codegen._write_atomic(Path(td, MANIFEST), json.dumps(man, indent=2, sort_keys=True) + "\n")
+        try:
+            os.replace(td, out)
+        except OSError:  # another process finished first: its files are the same
+            if not (out / MANIFEST).is_file():
+                raise
+        os.makedirs(td, exist_ok=True)  # TemporaryDirectory cleans up its (now moved) folder
+    return out
 
 
 def write(out_dir=None, artifacts=STEP_ARTIFACTS) -> list[str]:
@@ -1185,6 +1392,8 @@ def write(out_dir=None, artifacts=STEP_ARTIFACTS) -> list[str]:
     written = []
     man_p = out / codegen.MANIFEST
     man = json.loads(man_p.read_text())
+    for old in [a for a in man.get("artifacts", {}) if a.startswith("opvc_step_") and a not in codegen.ARTIFACTS]:
+        del man["artifacts"][old]
     for art in artifacts:
         for fn, text in step_files(art).items():
             p = out / fn

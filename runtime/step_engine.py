@@ -34,7 +34,7 @@ from opvc_codegen import artifacts
 from opvc_codegen import step_codegen as sc
 from opvc_codegen.errors import CodegenError
 
-NJ = sc.NJ
+NJ = sc.NJ  # the Panda's; a library's own joint count is StepLibrary.lay.nj
 _dbl_p = ctypes.POINTER(ctypes.c_double)
 
 
@@ -59,6 +59,7 @@ class StepLibrary:
     path: object
     fingerprint: str
     artifact: str = sc.ARTIFACT
+    lay: sc.StepLayout = sc.layout(sc.NJ)
 
     @property
     def header(self) -> str:
@@ -85,34 +86,55 @@ class StepLoop(ctypes.Structure):
                 ("trace", ctypes.c_void_p), ("cmd", ctypes.c_void_p)]
 
 
-@lru_cache(maxsize=4)
+@lru_cache(maxsize=16)
 def load_library(artifact: str = sc.ARTIFACT, source_dir: str | None = None) -> StepLibrary:
-    """Build (or find in the cache) and load a step library (default ``opvc_step_panda``, the
-    paper methods'; :data:`~opvc_codegen.step_codegen.ROBUST_ARTIFACT` opvc_robust's); checks
-    the layout sizes."""
-    loaded = artifacts.load(artifact, source_dir)
+    """Build (or find in the cache) and load a step library (:func:`opvc_codegen.step_codegen.
+    artifact_name`: default the Panda's law-(18) library); a user robot's (registered by
+    :func:`robot_of`) is generated on first use (:func:`opvc_codegen.step_codegen.source_dir`).
+    Checks the layout sizes."""
+    robot, _ = sc.parse_artifact(artifact)
+    lay_ = sc.layout(sc.step_robot(robot).nj)
+    loaded = artifacts.load(artifact, sc.source_dir(artifact) if source_dir is None else source_dir)
     lib = loaded.lib
     sizes = (ctypes.c_longlong * 6)()
     lay = lib[f"{artifact}_layout"]
     lay.restype = None
     lay(sizes)
-    want = (sc.NSTATE, sc.NMEAS, sc.NPAR, sc.NOUT, sc.NLOCAL, NJ)
+    want = (lay_.NSTATE, lay_.NMEAS, lay_.NPAR, lay_.NOUT, lay_.NLOCAL, lay_.nj)
     if tuple(sizes) != want:
         raise CodegenError(f"{loaded.path}: step layout {tuple(sizes)} != {want}: {artifacts.STALE}")
     fp = lib[f"{artifact}_model_fingerprint"]
     fp.restype = ctypes.c_char_p
-    return StepLibrary(lib, loaded.path, fp().decode(), artifact)
+    return StepLibrary(lib, loaded.path, fp().decode(), artifact, lay_)
+
+
+def robot_of(offline) -> tuple[str | None, str]:
+    """(step-library robot key, "") of ``offline``'s controller model, or (None, why not): a
+    built-in robot runs its committed libraries when the controller model is its nominal one
+    (else the Python engine: another model than the compiled one); a user's URDF gets its own
+    libraries (:func:`opvc_codegen.step_codegen.robot_key`: those of a built-in with the same
+    dynamics, else generated on first use)."""
+    from opvc_codegen.model import urdf_path
+
+    desc = getattr(offline.robot, "description", None)
+    name = "panda" if desc is None else desc.name
+    builtin = desc is None or (name in sc.BUILTIN_STEP_ROBOTS and desc.urdf_path == urdf_path(name))
+    if not builtin:
+        return sc.robot_key(offline.robot), ""
+    if sc.model_fingerprint(offline.robot.model) != sc.step_robot(name).fingerprint:
+        return None, (f"the compiled step holds the nominal {name}'s dynamics; this scenario's "
+                      "controller model differs")
+    return name, ""
 
 
 def supports(offline, artifact: str = sc.ARTIFACT) -> tuple[bool, str]:
-    """(True, "") if the compiled step can run ``offline``'s controller model, else (False, why)."""
+    """(True, "") if the compiled step ``artifact`` can run ``offline``'s controller model, else
+    (False, why)."""
     lib = load_library(artifact)
-    have = sc.model_fingerprint(offline.robot.model)
-    if have != lib.fingerprint:
-        return False, ("the compiled step holds the nominal Panda's dynamics; this scenario's "
-                       "controller model differs")
-    if offline.robot.model.nv != NJ:
-        return False, f"the compiled step has {NJ} joints"
+    if sc.model_fingerprint(offline.robot.model) != lib.fingerprint:
+        robot, _ = sc.parse_artifact(artifact)
+        return False, (f"the compiled step {artifact} holds the nominal {robot}'s dynamics; this "
+                       "scenario's controller model differs")
     return True, ""
 
 
@@ -165,11 +187,15 @@ def compiled_support(offline, method: str, params=None, solver=None) -> str | No
     model other than the compiled nominal Panda."""
     if solver is not None:
         return "a QP solver object was given (the compiled step calls the generated QP itself)"
+    robot, why = robot_of(offline)
+    if robot is None:
+        return why
+    law = offline.scenario.law if getattr(offline, "scenario", None) is not None else "computed_torque"
     if method == sc.ROBUST_METHOD:
         why = _robust_support(params)
         if why is not None:
             return why
-        ok, why = supports(offline, sc.ROBUST_ARTIFACT)
+        ok, why = supports(offline, sc.artifact_of(method, law, robot))
         return None if ok else why
     if method not in sc.STEP_METHODS:
         return f"no compiled step for method {method!r}"
@@ -179,7 +205,7 @@ def compiled_support(offline, method: str, params=None, solver=None) -> str | No
             return f"no compiled OPVC step for N = {N} (generated: {', '.join(map(str, sc._qp_horizons()))})"
         if not _weighting_matches(offline, float(params.w_low), float(params.w_high)):
             return "the offline weighting w(s) is not the dilated-regions rule the compiled step tabulates"
-    ok, why = supports(offline)
+    ok, why = supports(offline, sc.artifact_of(method, law, robot))
     return None if ok else why
 
 
@@ -193,10 +219,10 @@ def _ptr(a: np.ndarray):
     return a.ctypes.data_as(_dbl_p)
 
 
-def _law_par(law) -> dict:
+def _law_par(law, nj: int) -> dict:
     """Gains and friction compensation of a ControlLaw as run-time parameters."""
     if law.law == "computed_torque":
-        return {"kq": np.full(NJ, law.kp), "kd": np.full(NJ, law.kd), "fric_on": 0.0}
+        return {"kq": np.full(nj, law.kp), "kd": np.full(nj, law.kd), "fric_on": 0.0}
     fr = law.friction
     return {"kq": np.asarray(law.kq, float), "kd": np.asarray(law.kd, float),
             "fric_v": np.asarray(fr.viscous, float), "fric_c": np.asarray(fr.coulomb, float),
@@ -217,7 +243,12 @@ class CompiledStep:
                  n_stall: int = 500, meas_is_true: bool = True, include_friction: bool = False,
                  library: StepLibrary | None = None) -> None:
         robust = method == sc.ROBUST_METHOD
-        self.lib = library or load_library(sc.artifact_of(method))
+        robot, why = robot_of(offline)
+        if robot is None:
+            raise CodegenError(f"{why}: use engine='python' (--engine python)")
+        self.lib = library or load_library(sc.artifact_of(method, law.law, robot))
+        self.lay = lay = self.lib.lay
+        self.nj = lay.nj
         ok, why = supports(offline, self.lib.artifact)
         if not ok:
             raise CodegenError(f"{why}: use engine='python' (--engine python)")
@@ -232,7 +263,7 @@ class CompiledStep:
             raise CodegenError(f"no compiled OPVC step for N = {N} (generated: "
                                f"{', '.join(map(str, sc._qp_horizons()))}); use engine='python'")
         self.method, self.N, self.law = method, N, law
-        self.name = sc.kernel_name(method, law.law, N)
+        self.name = sc.kernel_name(method, law.law, N, robot)
         self.fn = self.lib.kernel(self.name)
         self.fn_row = self.lib.row_kernel(self.name)
         jp, prof = offline.joint_path, offline.profile
@@ -253,7 +284,7 @@ class CompiledStep:
             keep["cell_L"] = np.ascontiguousarray(np.stack(
                 [prof._tab_G1[:-1], prof._d_G1, prof._tab_G2[:-1], prof._d_G2], axis=1), float)
             keep["mask"] = np.ascontiguousarray(sc.robust_window_mask(gen._wlo, gen._whi, sc.ROBUST_M).ravel())
-        par = np.zeros(sc.NPAR)
+        par = np.zeros(lay.NPAR)
         vals = {
             "armature": np.asarray(offline.robot.model.armature, float),
             "tau_lo_b": gen.tau_lo_b, "tau_hi_b": gen.tau_hi_b, "tau_min": gen.tau_min,
@@ -266,7 +297,7 @@ class CompiledStep:
             "sdot_r_min": float(getattr(gen, "sdot_r_min", 0.0)),
             "gamma_min": float(getattr(gen, "gamma_min", 0.01)), "end_tol": float(end_tol),
             "n_stall": float(n_stall), "meas_is_true": float(bool(meas_is_true)),
-            **_law_par(law),
+            **_law_par(law, self.nj),
         }
         if robust:
             rp = robust_rpar(gen)
@@ -277,7 +308,7 @@ class CompiledStep:
             raise CodegenError(f"method {method!r} has {len(mpar)} parameters, the step holds {sc.NMPAR}")
         vals["mpar"] = np.array(mpar + [0.0] * (sc.NMPAR - len(mpar)))
         for k, v in vals.items():
-            o, n = sc.PAR[k]
+            o, n = lay.PAR[k]
             par[o:o + n] = v
         keep["par"] = par
         self.par = par  # the kernel reads it through the data structure's pointer
@@ -300,9 +331,9 @@ class CompiledStep:
             d.prof_uniform, d.prof_inv_h = int(bool(prof._uniform)), float(prof._inv_h)
             d.look_step = float(gen._step)
         self.data = d
-        self.state = np.zeros(sc.NSTATE)
-        self.meas = np.zeros(sc.NMEAS)
-        self.out = np.zeros(sc.NOUT)
+        self.state = np.zeros(lay.NSTATE)
+        self.meas = np.zeros(lay.NMEAS)
+        self.out = np.zeros(lay.NOUT)
         self.dptr = ctypes.addressof(d)
         self.sptr = self.state.ctypes.data
         self.mptr = self.meas.ctypes.data
@@ -314,27 +345,27 @@ class CompiledStep:
         generator's initial γ, γ̂, x*, x_prev, and the held measurement (q0, q̇0) with its
         feedback at s = 0 (what ``simulate`` starts from)."""
         q0 = np.asarray(q0, float)
-        dq0 = np.zeros(NJ) if dq0 is None else np.asarray(dq0, float)
+        dq0 = np.zeros(self.nj) if dq0 is None else np.asarray(dq0, float)
         f0 = np.asarray(gen.path(0.0)[0], float)
         qs = {"optimal": 0.0, "infeasible": 1.0, "invalid_input": 2.0}
         self.state[:] = 0.0
         self.set_state({"gamma": gen.gamma, "gamma_hat": gen.gamma_hat, "x_opt": gen.x_opt,
                         "qp_status": qs.get(str(gen.qp_status), -1.0),
                         "x_prev": float(getattr(gen, "x_prev", 1.0)), "q_hold": q0, "dq_hold": dq0,
-                        "fb_held": law.feedback(q0, dq0, f0, np.zeros(NJ)),
+                        "fb_held": law.feedback(q0, dq0, f0, np.zeros(self.nj)),
                         "mstate": _padded(getattr(sc.STEP_METHODS.get(self.method), "mstate0", ()),
-                                          sc.NMSTATE)})
+                                          self.lay.NMSTATE)})
 
     def set_state(self, values: dict) -> None:
         for k, v in values.items():
-            o, n = sc.STATE[k]
+            o, n = self.lay.STATE[k]
             self.state[o:o + n] = v
 
     def step(self, q, dq, q_m=None, dq_m=None) -> dict:
         """One step from the plant state (q, q̇) and the measurement (default: exact); returns the
         output row as a dict (fresh arrays) and advances the state. For tests and examples; the
         loop of :func:`run` calls the kernel directly."""
-        m = self.meas
+        m, NJ = self.meas, self.nj
         m[0:NJ] = q
         m[NJ:2 * NJ] = dq
         m[2 * NJ:3 * NJ] = q if q_m is None else q_m
@@ -342,7 +373,7 @@ class CompiledStep:
         ev = self.fn(self.dptr, self.sptr, self.mptr, self.optr)
         if ev < 0:
             raise CodegenError(f"{self.name}: internal error {ev}")
-        return unpack(self.out)
+        return unpack(self.out, self.lay)
 
 
 def robust_rpar(gen) -> dict:
@@ -363,14 +394,15 @@ def robust_extra(cstep: "CompiledStep", gen, trace: np.ndarray, n: int) -> dict:
     """OPVCRobust.result_extra of a compiled run: the own (de-noised) inversions over the first
     ``n`` trace rows and θ of the state after the path (the estimator's formula, eq. in
     OPVCRobust's docstring)."""
-    o, m = sc.STATE["mstate"]
+    lay, nj = cstep.lay, cstep.nj
+    o, m = lay.STATE["mstate"]
     rs = cstep.state[o:o + m]
-    S_dt = rs[sc.RSTATE["S_dt"][0]:sc.RSTATE["S_dt"][0] + NJ]
-    S_tt = rs[sc.RSTATE["S_tt"][0]:sc.RSTATE["S_tt"][0] + NJ]
+    S_dt = rs[lay.RSTATE["S_dt"][0]:lay.RSTATE["S_dt"][0] + nj]
+    S_tt = rs[lay.RSTATE["S_tt"][0]:lay.RSTATE["S_tt"][0] + nj]
     lam, p = gen.lam, gen.params
     th = S_dt / (S_tt + (1.0 - lam) * gen.reg2 + 1e-300)
     theta = np.minimum(np.maximum(th, p.theta_min), p.theta_max)
-    own = int((trace[:n, sc.OUT["inverted"][0]] > 0).sum())
+    own = int((trace[:n, lay.OUT["inverted"][0]] > 0).sum())
     return {"own_inversions": own, "theta": theta.tolist()}
 
 
@@ -391,10 +423,10 @@ def start_run(offline, method: str, params=None, plant=None, *, meas_is_true: bo
     return plant, law, gen, cs
 
 
-def unpack(row: np.ndarray) -> dict:
-    """An output row as {field: float or array}."""
+def unpack(row: np.ndarray, lay: sc.StepLayout = sc.layout(sc.NJ)) -> dict:
+    """An output row as {field: float or array} (``lay``: the library's layout)."""
     out = {}
-    for k, (o, n) in sc.OUT.items():
+    for k, (o, n) in lay.OUT.items():
         out[k] = row[o:o + n].copy() if n > 1 else float(row[o])
     return out
 
@@ -437,8 +469,8 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
     """
     from opvc_codegen.errors import SimulationError
 
-    nj = NJ
-    trace = np.zeros((n_max + 1, sc.NOUT))
+    lay, nj = cstep.lay, cstep.nj
+    trace = np.zeros((n_max + 1, lay.NOUT))
     cmd = np.zeros(nj)
     meas = cstep.meas
     loop = StepLoop(cstep.dptr, cstep.sptr, cstep.mptr, trace.ctypes.data, cmd.ctypes.data)
@@ -447,9 +479,9 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
     qv, dqv = meas[0:nj], meas[nj:2 * nj]
     qv[:] = plant.q
     dqv[:] = plant.dq
-    o_tau = sc.OUT["tau"][0]
-    o_app = sc.OUT["tau_applied"][0]
-    o_sat = sc.OUT["saturated"][0]
+    o_tau = lay.OUT["tau"][0]
+    o_app = lay.OUT["tau_applied"][0]
+    o_sat = lay.OUT["saturated"][0]
     tau_cmd = trace[:, o_tau:o_tau + nj]
     stop_now = (sc.EVENT_DIVERGED, sc.EVENT_PLANT)  # before the plant step, like simulate
     ev = 0
@@ -512,8 +544,8 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
                     else "non-finite plant state")
     elif diverged is None and ev == sc.EVENT_STATE:
         row = trace[i]
-        diverged = (f"non-finite path state s = {row[sc.OUT['s_next'][0]]}, "
-                    f"ṡ = {row[sc.OUT['sd_next'][0]]}")
+        diverged = (f"non-finite path state s = {row[lay.OUT['s_next'][0]]}, "
+                    f"ṡ = {row[lay.OUT['sd_next'][0]]}")
     return {"trace": trace, "n": n, "i": i, "event": ev, "diverged": diverged,
             "q_final": qv.copy(), "dq_final": dqv.copy()}
 
@@ -548,7 +580,8 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
     r = run(cstep, plant, n_max, sensor=sensor)
     wall = time.perf_counter() - wall0
     tr, n, i, ev = r["trace"], r["n"], r["i"], r["event"]
-    col = trace_columns(tr, max(n, i + 1, 1))
+    lay = cstep.lay
+    col = trace_columns(tr, max(n, i + 1, 1), lay)
     T = end_speed = None
     status = RunStatus.DID_NOT_FINISH
     message = f"did not reach s = 1 within t_max = {t_max:.2f} s"
@@ -577,11 +610,11 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
                        f"(t = {t + dt:.3f} s)")
         # final sample: the state after the last step (the trace row n repeats row n - 1)
         tr[n] = tr[n - 1]
-        tr[n, sc.OUT["s"][0]] = s_f
-        tr[n, sc.OUT["sd"][0]] = sd_f
-        tr[n, sc.OUT["q"][0]:sc.OUT["q"][0] + NJ] = r["q_final"]
+        tr[n, lay.OUT["s"][0]] = s_f
+        tr[n, lay.OUT["sd"][0]] = sd_f
+        tr[n, lay.OUT["q"][0]:lay.OUT["q"][0] + cstep.nj] = r["q_final"]
         n += 1
-    col = trace_columns(tr, n)
+    col = trace_columns(tr, n, lay)
     t_tr = np.arange(n) * dt
     if n and status != RunStatus.DIVERGED:
         t_tr[n - 1] = T if T is not None else (n - 1) * dt
@@ -595,7 +628,7 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
         settle_emax_mm, faults = settle(cstep, plant, offline, settle_time, dt, sensor)
         sensor_faults += faults
     q_tr = col["q"].copy()
-    tip = tip_positions(offline.robot, q_tr) if n else np.zeros((0, 3))
+    tip = tip_positions(offline.robot, q_tr, cstep.lib) if n else np.zeros((0, 3))
     s_tr = col["s"].copy()
     if n:
         p_ref = np.asarray(offline.path.p(s_tr), float).reshape(n, 3)
@@ -630,7 +663,8 @@ def settle(cstep: CompiledStep, plant, offline, settle_time: float, dt: float, s
     from opvc_codegen.errors import SimulationError
 
     cstep.set_state({"s": 1.0, "sd": 0.0})
-    o = sc.PAR["settle"][0]
+    lay = cstep.lay
+    o = lay.PAR["settle"][0]
     cstep.par[o] = 1.0
     try:
         r = run(cstep, plant, int(round(settle_time / dt)), sensor=sensor)
@@ -639,26 +673,29 @@ def settle(cstep: CompiledStep, plant, offline, settle_time: float, dt: float, s
     if r["diverged"] is not None:
         raise SimulationError(f"settle window after the end: {r['diverged']}")
     n = r["n"]
-    oq = sc.OUT["q"][0]
-    qs = np.vstack([r["trace"][:n, oq:oq + NJ], r["q_final"][None, :]])
+    oq = lay.OUT["q"][0]
+    qs = np.vstack([r["trace"][:n, oq:oq + cstep.nj], r["q_final"][None, :]])
     p_end = np.asarray(offline.path.p(np.array([1.0])), float).reshape(3)
-    err = np.linalg.norm(tip_positions(offline.robot, qs) - p_end, axis=1)
-    return float(err.max()) * 1e3, int(r["trace"][:n, sc.OUT["fault"][0]].sum())
+    err = np.linalg.norm(tip_positions(offline.robot, qs, cstep.lib) - p_end, axis=1)
+    return float(err.max()) * 1e3, int(r["trace"][:n, lay.OUT["fault"][0]].sum())
 
 
-def tip_positions(robot, q: np.ndarray) -> np.ndarray:
-    """Tip positions (m) of joint configurations q (n, 7): forward kinematics of the nominal model
+def tip_positions(robot, q: np.ndarray, library: StepLibrary | None = None) -> np.ndarray:
+    """Tip positions (m) of joint configurations q (n, nj): forward kinematics of the nominal model
     (the plant's geometry is the same URDF's; mass and payload errors move no frame), in C (the
-    library's ``opvc_step_panda_tip_positions``) when the tip frame is the compiled one, else
-    pinocchio."""
+    step library's ``<artifact>_tip_positions``; default the Panda's) when its tip frame and joint
+    count are the robot's, else pinocchio."""
     q = np.ascontiguousarray(q, float)
     out = np.empty((q.shape[0], 3))
-    if robot.tip_frame == sc.tip_frame_name() and q.shape[1] == NJ:
-        fn = load_library().lib[f"{sc.ARTIFACT}_tip_positions"]
-        fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.c_void_p, ctypes.c_longlong, ctypes.c_void_p]
-        if fn(q.ctypes.data, q.shape[0], out.ctypes.data) == 0:
-            return out
+    lib = library if library is not None else (load_library() if robot.tip_frame == sc.tip_frame() else None)
+    if lib is not None:
+        rk, _ = sc.parse_artifact(lib.artifact)
+        if robot.tip_frame == sc.tip_frame(rk) and q.shape[1] == lib.lay.nj:
+            fn = lib.lib[f"{lib.artifact}_tip_positions"]
+            fn.restype = ctypes.c_int
+            fn.argtypes = [ctypes.c_void_p, ctypes.c_longlong, ctypes.c_void_p]
+            if fn(q.ctypes.data, q.shape[0], out.ctypes.data) == 0:
+                return out
     import pinocchio as pin
 
     model, data, fid = robot.model, robot.model.createData(), robot.tip_id
@@ -668,9 +705,9 @@ def tip_positions(robot, q: np.ndarray) -> np.ndarray:
     return out
 
 
-def trace_columns(trace: np.ndarray, n: int) -> dict:
-    """Columns of the first ``n`` rows of a trace (views)."""
-    return {k: (trace[:n, o:o + m] if m > 1 else trace[:n, o]) for k, (o, m) in sc.OUT.items()}
+def trace_columns(trace: np.ndarray, n: int, lay: sc.StepLayout = sc.layout(sc.NJ)) -> dict:
+    """Columns of the first ``n`` rows of a trace (views; ``lay``: the library's layout)."""
+    return {k: (trace[:n, o:o + m] if m > 1 else trace[:n, o]) for k, (o, m) in lay.OUT.items()}
 
 
 
@@ -703,7 +740,8 @@ def export_tables(cstep: CompiledStep, path) -> None:
     if len(name) >= 64:
         raise CodegenError(f"kernel name {cstep.name!r} is too long for the table file")
     M = sc.ROBUST_M if "cell_L" in k else 0
-    head = np.array([d.path_n, d.prof_n, d.cell_n, d.n_regions, cstep.N, sc.NSTATE, sc.NPAR, sc.NOUT, M,
+    lay = cstep.lay
+    head = np.array([d.path_n, d.prof_n, d.cell_n, d.n_regions, cstep.N, lay.NSTATE, lay.NPAR, lay.NOUT, M,
                      d.prof_uniform], dtype="<i8")
     with open(path, "wb") as fh:
         fh.write(TABLES_MAGIC)

@@ -21,7 +21,7 @@ def test_codegen_rebuilds_libraries_into_the_cache(capsys):
     assert "already up to date" in out            # regeneration changes nothing
     built = [ln for ln in out.splitlines() if ln.startswith("built ")]
     assert len(built) == 4
-    for name in ("libopvc_qp_N5.so", "libopvc_qp_N10.so", "libopvc_topp_K1000.so", "libopvc_step_panda.so"):
+    for name in ("libopvc_qp_N5.so", "libopvc_qp_N10.so", "libopvc_topp_K1000.so", "libopvc_step_panda_ct.so"):
         lib = Path(next(ln for ln in built if name in ln).split()[1])
         assert lib.is_file() and lib.parent.parent == artifacts.cache_root()
         assert artifacts.build(name[3:-3])[0] == lib  # the one cache key of that artifact

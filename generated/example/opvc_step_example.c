@@ -7,7 +7,7 @@
  * (README.md: where libfranka's torque callback calls the step).
  *
  * Build (from generated/):
- *   cc -O2 -std=c99 -I. example/opvc_step_example.c opvc_step_panda.c -lm -o opvc_step_example
+ *   cc -O2 -std=c99 -I. example/opvc_step_example.c opvc_step_panda_ct.c -lm -o opvc_step_example
  * (or link the shared library the Python side built). Never add -ffast-math.
  *
  * Prints "steps=<n> t=<steps*dt> event=<name> inversions=<k> saturated=<k> max_track_err=<rad>",

@@ -1,7 +1,7 @@
 /* Reader of the step table file written by opvc_runtime.step_engine.export_tables (hand-written,
  * not generated). Setup time only: it allocates the tables once; the 1 kHz step never allocates.
  *
- * The step header: OPVC_STEP_HEADER (default "opvc_step_panda.h", the paper methods' library;
+ * The step header: OPVC_STEP_HEADER (default "opvc_step_panda_ct.h", the Panda's paper methods under law (18);
  * -DOPVC_STEP_HEADER='"opvc_step_robust_panda.h"' for opvc_robust's).
  *
  * File layout (little-endian):
@@ -22,7 +22,7 @@
 #include <string.h>
 
 #ifndef OPVC_STEP_HEADER
-#define OPVC_STEP_HEADER "opvc_step_panda.h"
+#define OPVC_STEP_HEADER "opvc_step_panda_ct.h"
 #endif
 #include OPVC_STEP_HEADER
 

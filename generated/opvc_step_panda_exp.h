@@ -1,8 +1,8 @@
-/* opvc_step_panda: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
+/* opvc_step_panda_exp: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash 8d5d495a5b19d5831df36cddbb6b362c0f0c1fd619973f587ac8d91fd9ea0709
+ * Formulation hash 8e6fe591909d0f71834d0624118e79ab8624fdd29cf98fde79041ac55cd01965
  * Nominal model fingerprint 50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57 (the rigid-body parameters compiled into the kernels:
- * the nominal Panda of opvc_codegen.model.load_panda, fingers locked, 7 joints).
+ * the nominal panda of example-robot-data (panda.urdf; other joints locked), 7 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
  *
  * One function per (method, law) below. Every call:
@@ -20,8 +20,8 @@
  * No malloc, no I/O, no static mutable state: reentrant and thread-safe; the work arrays
  * (sizes in generated/README.md) live on the caller's stack. Never build with -ffast-math.
  */
-#ifndef OPVC_OPVC_STEP_PANDA_H
-#define OPVC_OPVC_STEP_PANDA_H
+#ifndef OPVC_OPVC_STEP_PANDA_EXP_H
+#define OPVC_OPVC_STEP_PANDA_EXP_H
 #ifdef __cplusplus
 extern "C" {
 #endif
@@ -31,8 +31,8 @@ extern "C" {
 #define OPVC_STEP_NP_CELL 35  /* per horizon cell: A0, A1, A2, G, dG, each double[NJ] */
 #define OPVC_STEP_NB_CELL 98  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 28  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
-#define OPVC_STEP_FORMULATION_HASH opvc_step_panda_formulation_hash
-#define OPVC_STEP_HASH "8d5d495a5b19d5831df36cddbb6b362c0f0c1fd619973f587ac8d91fd9ea0709"
+#define OPVC_STEP_FORMULATION_HASH opvc_step_panda_exp_formulation_hash
+#define OPVC_STEP_HASH "8e6fe591909d0f71834d0624118e79ab8624fdd29cf98fde79041ac55cd01965"
 #define OPVC_STEP_MODEL_FINGERPRINT "50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57"
 /* state (in/out): double[61] */
 #define OPVC_STEP_NSTATE 61
@@ -156,32 +156,20 @@ typedef struct opvc_step_loop {
   double* cmd;
 } opvc_step_loop;
 
-const char* opvc_step_panda_formulation_hash(void);
-const char* opvc_step_panda_model_fingerprint(void);
+const char* opvc_step_panda_exp_formulation_hash(void);
+const char* opvc_step_panda_exp_model_fingerprint(void);
 /* tip positions (forward kinematics of the nominal model's tip frame panda_hand_tcp) of n joint
  * configurations: q double[n][NJ] -> p double[n][3]; returns 0 */
-int opvc_step_panda_tip_positions(const double* q, long long n, double* p);
+int opvc_step_panda_exp_tip_positions(const double* q, long long n, double* p);
 /* sizes[0..5] = NSTATE, NMEAS, NPAR, NOUT, NLOCAL, NJ (a loader checks them) */
-void opvc_step_panda_layout(long long* sizes);
+void opvc_step_panda_exp_layout(long long* sizes);
 
-/* PVC (12)-(13), γ ≡ 1, law computed_torque; work: 668 doubles, 0 ints, 19/13 pointers on the stack */
-int opvc_step_panda_pvc_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
-int opvc_step_panda_pvc_ct_row(const opvc_step_loop* L, long long i);
 /* PVC (12)-(13), γ ≡ 1, law experiment; work: 636 doubles, 0 ints, 19/13 pointers on the stack */
 int opvc_step_panda_pvc_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_pvc_exp_row(const opvc_step_loop* L, long long i);
-/* PVC + adaptive scaling (14)-(17), law computed_torque; work: 668 doubles, 0 ints, 19/13 pointers on the stack */
-int opvc_step_panda_adaptive_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
-int opvc_step_panda_adaptive_ct_row(const opvc_step_loop* L, long long i);
 /* PVC + adaptive scaling (14)-(17), law experiment; work: 636 doubles, 0 ints, 19/13 pointers on the stack */
 int opvc_step_panda_adaptive_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_adaptive_exp_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law computed_torque, N = 5; work: 1827 doubles, 0 ints, 56/15 pointers on the stack */
-int opvc_step_panda_opvc5_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
-int opvc_step_panda_opvc5_ct_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law computed_torque, N = 10; work: 3117 doubles, 0 ints, 66/15 pointers on the stack */
-int opvc_step_panda_opvc10_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
-int opvc_step_panda_opvc10_ct_row(const opvc_step_loop* L, long long i);
 /* OPVC (31)-(36), law experiment, N = 5; work: 1827 doubles, 0 ints, 56/15 pointers on the stack */
 int opvc_step_panda_opvc5_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_opvc5_exp_row(const opvc_step_loop* L, long long i);
@@ -191,12 +179,8 @@ int opvc_step_panda_opvc10_exp_row(const opvc_step_loop* L, long long i);
 
 /* every kernel, for tables of function pointers: X(name, method, law, N) */
 #define OPVC_STEP_KERNELS(X) \
-  X(opvc_step_panda_pvc_ct, pvc, computed_torque, 0) \
   X(opvc_step_panda_pvc_exp, pvc, experiment, 0) \
-  X(opvc_step_panda_adaptive_ct, adaptive, computed_torque, 0) \
   X(opvc_step_panda_adaptive_exp, adaptive, experiment, 0) \
-  X(opvc_step_panda_opvc5_ct, opvc, computed_torque, 5) \
-  X(opvc_step_panda_opvc10_ct, opvc, computed_torque, 10) \
   X(opvc_step_panda_opvc5_exp, opvc, experiment, 5) \
   X(opvc_step_panda_opvc10_exp, opvc, experiment, 10)
 
@@ -205,4 +189,4 @@ typedef int (*opvc_step_fn)(const opvc_step_data* d, double* state, const double
 #ifdef __cplusplus
 } /* extern "C" */
 #endif
-#endif /* OPVC_OPVC_STEP_PANDA_H */
+#endif /* OPVC_OPVC_STEP_PANDA_EXP_H */
