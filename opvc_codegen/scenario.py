@@ -224,7 +224,9 @@ class OpvcRobustParams(OpvcParams):
     0: off). Noise margin: margin_sigma κ_σ (rows shrunk by κ_σ σ̂; 0: off), margin_headroom β
     (the margin is at most β × the row's headroom at x = 0). Braking look-ahead: brake_horizon L
     (fraction of s), brake_N M (grid intervals, >= 1), brake_kappa κ_b (fraction of the
-    deceleration capability used). Ablation switches: braking (1: the QP row x <= x_b of the
+    deceleration capability used; 0.85 because 0.95 overruns the end of tests/data/brake3.toml
+    and 1.0 inverts on brake1.toml, which cylinder_experiment's 2.1 % would need: README, Robust
+    OPVC, the κ_b × κ_σ trade-off). Ablation switches: braking (1: the QP row x <= x_b of the
     look-ahead; 0: off, the grid still serves the online w), prediction ("theta" | "paper"), weighting
     ("online" | "regions" = the offline critical regions | "uniform" = w_low), brake_state (1: if
     ṡ² is above what can still be braked, command s̈_min), exact_stop (1: s̈ = −ṡ²/(2(1 − s)) within

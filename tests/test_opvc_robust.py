@@ -98,6 +98,24 @@ def test_braking_critical_paths(scenario):
     _acceptance(_run(off), 0.10)
 
 
+@pytest.mark.parametrize("scenario, kappa, fails", [
+    ("brake1.toml", 1.0, "inverts"),       # measured: 29 inversions, Δp_true 28 %
+    ("brake3.toml", 0.95, "overran_end"),  # measured: ṡ(1) = 0.003 > 1e-3
+], ids=["brake1-kappa1.0", "brake3-kappa0.95"])
+def test_brake_kappa_default_below_where_braking_paths_fail(scenario, kappa, fails):
+    """Why brake_kappa is 0.85 and not the 1.0 that `cylinder_experiment`'s half-of-adaptive
+    line would need (README, Robust OPVC: the κ_b × κ_σ trade-off): a look-ahead that trusts all
+    of its deceleration capability brakes too late on these paths."""
+    from opvc_runtime.simulate import build_offline
+
+    assert OpvcRobustParams().brake_kappa < kappa
+    m = _run(build_offline(str(DATA / scenario)), {"opvc_robust.brake_kappa": kappa}).metrics()
+    if fails == "inverts":
+        assert m["bound_inversions"] > 0, m
+    else:
+        assert m["status"] == "overran_end" and m["end_speed"] > 1e-3, m
+
+
 # --------------------------------------------------------------------------------- parameters
 
 
@@ -159,3 +177,49 @@ def test_table_and_tradeoff_figure(tmp_path):
               "emax_mm": 0.4, "params": {}}]
     out = plot_tradeoff(runs, "margin_sigma", tmp_path / "t.png")
     assert out.stat().st_size > 10000
+
+
+def _example_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("robust_tradeoff", ROOT / "examples" / "robust_tradeoff.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_kappa_tradeoff_script(tmp_path, capsys):
+    """examples/robust_tradeoff.py kappa: a (κ_b, κ_σ) cell meets all only if cylinder_experiment
+    is within half of adaptive's median Δp_true, 5 %, 1.5× its e_max, and both braking paths pass."""
+    import json
+
+    mod = _example_module()
+
+    def run(label, k, m, dp, status="finished", inv=0, emax=9.6):
+        return {"label": label, "status": status, "bound_inversions": inv, "dp_true": dp, "emax_mm": emax,
+                "params": {"brake_kappa": k, "margin_sigma": m}}
+
+    cells = {(0.85, 0.75): 0.030, (1.0, 0.0): 0.021, (0.9, 0.25): 0.020}
+    grid = [run("opvc_robust", k, m, dp + 1e-4 * seed) for (k, m), dp in cells.items() for seed in range(2)]
+    others = [run("adaptive_min_k_gamma", 0, 0, 0.043, "overran_end", emax=10.5) for _ in range(3)]
+    others += [run("opvc", 0, 0, None, "did_not_finish", inv=130, emax=50.0)]
+    brake1 = [run("opvc_robust", k, m, 0.005, inv=29 if k == 1.0 else 0) for (k, m) in cells]
+    brake3 = [run("opvc_robust", k, m, 0.03, "overran_end" if k == 1.0 else "finished") for (k, m) in cells]
+    paths = []
+    for name, runs in (("g", grid), ("a", others), ("b1", brake1), ("b3", brake3)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "sweep.json").write_text(json.dumps({"runs": runs}))
+        paths.append(str(tmp_path / name))
+    out = tmp_path / "k.png"
+    assert mod.main(["kappa", *paths, "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "half 2.15 %" in table
+    rows = {line.split("|")[1].strip() + "/" + line.split("|")[2].strip(): line.rstrip().split("|")[-2].strip()
+            for line in table.splitlines() if line.startswith("| 0.") or line.startswith("| 1 ")}
+    assert rows == {"0.85/0.75": "no", "0.9/0.25": "yes", "1/0": "no"}, rows
+    assert "29 inv." in table and "overran_end" in table
+    assert out.stat().st_size > 20000
+    # a missing sweep: one line on stderr, exit 2
+    assert mod.main(["kappa", str(tmp_path / "nope"), *paths[1:], "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no sweep.json" in err
