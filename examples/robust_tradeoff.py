@@ -20,6 +20,10 @@ outcome on the two braking-critical paths (one run each)::
 
 (M: the noise sweep below; its inversions label the κ_σ axis of the cell map.)
 
+``losses`` — where the time goes on one seed (runs the simulation, two runs)::
+
+    python examples/robust_tradeoff.py losses cylinder_experiment --seed 1 --kappa 0.85,1.0
+
 ``noise`` — the noise line (inversions of (6) under σ_q = 1e-5, σ_q̇ = 1e-3, law (18)): Δp_true
 against inversions and e_max over ``margin_sigma``, with adaptive and the paper's OPVC::
 
@@ -198,6 +202,28 @@ def plot_noise(margin_path, others_path, filename) -> Path:
         title="cylinder, σ_q = 1e-5, σ_q̇ = 1e-3, law (18), seeds 0-4")
 
 
+def time_lost(scenario: str, kappas, seed: int, edges=(0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9,
+                                                       0.95, 1.0)) -> list[str]:
+    """Where opvc_robust loses its time: per stretch of s, the time of the run minus that of the
+    true-model TOPP, in % of T_true, for each brake_kappa (defaults otherwise, sensors.seed =
+    ``seed``). Two closed-loop runs per κ_b value on the engine ``simulate`` picks."""
+    from opvc_runtime.simulate import build_offline, simulate
+
+    edges = np.asarray(edges, dtype=float)
+    lines = []
+    for k in kappas:
+        off = build_offline(scenario, {"sensors.seed": seed, "opvc_robust.brake_kappa": k})
+        pt = off.profile_true
+        t_true = np.interp(edges, pt.s, pt.t_nodes)
+        r = simulate(off, "opvc_robust", off.scenario.opvc_robust)
+        m = r.metrics()
+        t_run = np.interp(edges, np.asarray(r.s), np.asarray(r.t))
+        lost = 100 * (np.diff(t_run) - np.diff(t_true)) / pt.T
+        lines.append(f"κ_b = {k:g}: {m['status']}, Δp_true {100 * m['dp_true']:.2f} %; lost per stretch of s: "
+                     + ", ".join(f"[{a:g}, {b:g}] {x:+.2f} %" for a, b, x in zip(edges[:-1], edges[1:], lost)))
+    return lines
+
+
 def print_kappa_table(grid_path, others_path, brake_paths: dict[str, str]) -> None:
     """The cell table behind the figure ``kappa`` (for the README)."""
     summ = kappa_summary(load_runs(grid_path), load_runs(others_path),
@@ -222,7 +248,19 @@ def main(argv=None) -> int:
     k.add_argument("--out", required=True)
     n = sub.add_parser("noise", help="cylinder under noise over margin_sigma")
     n.add_argument("grid"), n.add_argument("others"), n.add_argument("--out", required=True)
+    t = sub.add_parser("losses", help="where the time goes: time lost per stretch of s (runs the simulation)")
+    t.add_argument("scenario"), t.add_argument("--seed", type=int, default=1)
+    t.add_argument("--kappa", default="0.85,1.0", help="brake_kappa values, comma-separated")
     a = ap.parse_args(argv)
+    if a.figure == "losses":
+        try:
+            kappas = [float(v) for v in a.kappa.split(",")]
+        except ValueError:
+            print(f"robust_tradeoff.py: --kappa {a.kappa!r} is not a comma-separated list of numbers "
+                  "(e.g. 0.85,1.0)", file=sys.stderr)
+            return 2
+        print("\n".join(time_lost(a.scenario, kappas, a.seed)))
+        return 0
     for name in ("grid", "others", "brake1", "brake3", "noise"):
         path = getattr(a, name, None)
         if path is not None and not (Path(path) / "sweep.json" if Path(path).is_dir() else Path(path)).is_file():
