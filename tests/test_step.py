@@ -56,13 +56,14 @@ def _sampled_states(offline, method, params, every=173, n_faults=12):
     plant, law, gen, cs = se.start_run(offline, method, params, meas_is_true=False)
     out, inverted, faults = [], 0, 0
     rng = np.random.default_rng(7)
+    nj = cs.nj
     for i in range(20000):
         q, dq = plant.q, plant.dq
         qm, dqm = q, dq
         lose = i % 211 == 100 and faults < n_faults
         if lose:
-            qm = np.full(7, np.nan) if rng.random() < 0.5 else q
-            dqm = np.full(7, np.nan) if qm is q else dq
+            qm = np.full(nj, np.nan) if rng.random() < 0.5 else q
+            dqm = np.full(nj, np.nan) if qm is q else dq
             faults += 1
         keep = lose or i % every == 0
         prev = cs.state.copy()
@@ -91,13 +92,21 @@ def _close(a, b, tol=1e-10):
 @pytest.mark.parametrize("label,method,over", ROWS, ids=[r[0] for r in ROWS])
 def test_step_agrees_with_python_per_step(cylinder_offline, law, label, method, over):
     off = _offline(cylinder_offline, law)
-    params = _params(off, method, over)
-    samples, cs, gen, lw = _sampled_states(off, method, params)
+    kinds = _per_step_agreement(off, method, _params(off, method, over), f"{label}/{law}")
+    if label.startswith("pvc") and law == "computed_torque":
+        assert kinds["inverted"] > 0  # the inversion policy was exercised
+
+
+def _per_step_agreement(off, method, params, label, every=173):
+    """The compiled kernel and the Python loop body at the same sampled states agree to 1e-10;
+    returns how many sampled steps were held (lost measurement) and inverted."""
+    samples, cs, gen, lw = _sampled_states(off, method, params, every)
     assert len(samples) > 30
     kinds = {"fault": 0, "inverted": 0}
     dt = 1e-3
+    lay = cs.lay
     for state, q, dq, qm, dqm, i in samples:
-        S = {k: state[o:o + n] if n > 1 else float(state[o]) for k, (o, n) in sc.STATE.items()}
+        S = {k: state[o:o + n] if n > 1 else float(state[o]) for k, (o, n) in lay.STATE.items()}
         # Python reference at the same state
         gen.gamma, gen.gamma_hat, gen.x_opt = S["gamma"], S["gamma_hat"], S["x_opt"]
         gen.qp_status = QS[int(S["qp_status"])]
@@ -109,16 +118,16 @@ def test_step_agrees_with_python_per_step(cylinder_offline, law, label, method, 
         # C at the same state
         cs.state[:] = state
         row = cs.step(q, dq, qm, dqm)
-        ctx = f"{label}/{law} step {i}"
+        ctx = f"{label} step {i}"
         assert row["fault"] == float(guard.fault), ctx
-        assert row["inverted"] == float(gen.inverted), ctx
+        assert row["inverted"] == float(gen.inverted) == row["inverted_raw"], ctx
         for name, a, b in (("sdd", row["sdd"], sdd), ("u", row["u"], gen.u), ("lo", row["lo"], gen.lo),
                            ("hi", row["hi"], gen.hi), ("gamma", row["gamma"], gen.gamma),
                            ("gamma_hat", row["gamma_hat"], gen.gamma_hat),
                            ("x_opt", row["x_opt"], gen.x_opt)):
             assert _close(a, b), (ctx, name, a, b)
         assert QS[int(row["qp_status"])] == str(gen.qp_status), ctx
-        for j in range(7):
+        for j in range(cs.nj):
             assert _close(row["tau"][j], tau[j]), (ctx, "tau", j, row["tau"], tau)
         # path state after the step (simulate's integration, eq. 7)
         sd_new = sd + sdd * dt
@@ -130,8 +139,7 @@ def test_step_agrees_with_python_per_step(cylinder_offline, law, label, method, 
         kinds["fault"] += int(guard.fault)
         kinds["inverted"] += int(gen.inverted)
     assert kinds["fault"] > 0
-    if label.startswith("pvc") and law == "computed_torque":
-        assert kinds["inverted"] > 0  # the inversion policy was exercised
+    return kinds
 
 
 @pytest.fixture(scope="module")
@@ -151,6 +159,10 @@ def both_engines(cylinder_offline):
 @pytest.mark.parametrize("label", [r[0] for r in ROWS])
 def test_whole_runs_agree(both_engines, label, law):
     py, c = both_engines[label, law]
+    _whole_runs_agree(py, c)
+
+
+def _whole_runs_agree(py, c):
     assert c.extra["engine"] == "c"
     assert c.status == py.status, (c.message, py.message)
     if not py.reached_end:
@@ -479,3 +491,88 @@ def test_robust_whole_run_braking_path():
     off = build_offline(str(Path(__file__).parent / "data" / "brake1.toml"))
     p = _params(off, "opvc_robust", {})
     _robust_runs_agree(simulate(off, "opvc_robust", p), simulate(off, "opvc_robust", p, engine="python"))
+
+
+# --------------------------------------------------------------------------- other robots (issue 11)
+
+
+@pytest.fixture(scope="module", params=["ur5_circle", "xarm7_circle"])
+def arm_offline(request):
+    from opvc_runtime.simulate import build_offline
+
+    return build_offline(request.param)
+
+
+@pytest.mark.dart
+def test_other_arms_run_their_own_libraries(arm_offline):
+    """The UR5 (6 joints) and the xArm7: their committed step libraries (their nominal dynamics,
+    layouts sized by the joint count); OPVC per step to 1e-10 (lost measurements included) and
+    PVC and OPVC whole runs equal to the Python engine's."""
+    off = arm_offline
+    robot = off.scenario.name.removesuffix("_circle")
+    p = _params(off, "opvc", {})
+    _per_step_agreement(off, "opvc", p, off.scenario.name, every=61)
+    plant = make_plant(off)
+    for method in ("pvc", "opvc"):
+        pm = _params(off, method, {})
+        c, py = simulate(off, method, pm, plant=plant), simulate(off, method, pm, plant=plant, engine="python")
+        _whole_runs_agree(py, c)
+    cs = se.CompiledStep(off, "opvc", make_reference(off, "opvc"), make_law(off))
+    assert cs.lib.artifact == sc.artifact_name(robot, "ct") and cs.nj == off.robot.model.nv
+    assert cs.name == f"opvc_step_{robot}_opvc5_ct" and sc.artifact_name(robot, "ct") in sc.STEP_ARTIFACTS
+
+
+def _user_arm(folder, extra_mass: float):
+    """A scenario on a copy of the UR5's URDF by path, its upper arm ``extra_mass`` kg heavier
+    (0: the UR5's dynamics)."""
+    import re
+
+    from test_any_arm import _user_scenario
+
+    folder.mkdir(parents=True, exist_ok=True)
+    text = _user_scenario(folder, "acceleration_limits = [4, 4, 4, 4, 4, 4]\n")
+    f = folder / "robots" / "my_arm.urdf"
+    urdf = f.read_text()
+    if extra_mass:
+        urdf, n = re.subn(r'<mass value="8.393"/>', f'<mass value="{8.393 + extra_mass!r}"/>', urdf)
+        assert n == 1
+    f.write_text(urdf)
+    (folder / "mine.toml").write_text(text)
+    return folder / "mine.toml"
+
+
+def test_user_urdf_step_source_generated_on_first_use(tmp_path, monkeypatch, capfd):
+    """A user's URDF whose dynamics are no built-in's: its step library's sources are generated
+    on first use into the build cache (a progress line; the second use finds them, silently),
+    with a manifest the artifact pipeline builds from; a copy of a built-in uses the built-in's."""
+    from opvc_codegen import artifacts
+    from opvc_codegen.model import load_robot
+    from opvc_codegen.scenario import load_scenario
+
+    monkeypatch.setenv("OPVC_CACHE_DIR", str(tmp_path / "cache"))
+    same = load_robot(load_scenario(str(_user_arm(tmp_path / "a", 0.0))).robot_spec)
+    assert sc.robot_key(same) == "ur5"
+    other = load_robot(load_scenario(str(_user_arm(tmp_path / "b", 0.1))).robot_spec)
+    key = sc.robot_key(other)
+    assert key.startswith("u") and key not in sc.BUILTIN_STEP_ROBOTS and sc.step_robot(key).nj == 6
+    name = sc.artifact_name(key, "ct")
+    where = sc.source_dir(name)
+    assert f"generating the compiled step {name}" in capfd.readouterr().err
+    assert str(where).startswith(str(tmp_path / "cache")) and name not in sc.STEP_ARTIFACTS
+    art = artifacts.describe(name, where)
+    assert set(art.digests) == {f"{name}.c", f"{name}.h"} and f"{key}_opvc5_ct" in " ".join(art.exports)
+    assert sc.source_dir(name) == where and "generating" not in capfd.readouterr().err
+
+
+@pytest.mark.dart
+def test_user_urdf_runs_on_its_generated_library(tmp_path):
+    """simulate on that user URDF runs the compiled step (its library generated and compiled on
+    first use into the session's build cache) and equals the Python engine."""
+    from opvc_runtime.simulate import build_offline
+
+    off = build_offline(str(_user_arm(tmp_path, 0.1)))
+    p = _params(off, "opvc", {})
+    c, py = simulate(off, "opvc", p), simulate(off, "opvc", p, engine="python")
+    assert c.extra["engine"] == "c", c.extra.get("engine_note")
+    _whole_runs_agree(py, c)
+    assert c.reached_end
