@@ -260,6 +260,18 @@ def build(name: str, source_dir: str | os.PathLike | None = None) -> tuple[Path,
     if lib.is_file():  # a finished build (only ever renamed into place complete)
         return lib, 0.0
     out_dir.mkdir(parents=True, exist_ok=True)
+    with open(out_dir / ".lock", "w") as lock:  # another process building it: wait, then reuse
+        import fcntl
+
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if lib.is_file():
+            return lib, 0.0
+        return lib, _compile(art, files, cc, cflags, ldflags, lib)
+
+
+def _compile(art: Artifact, files: dict[str, bytes], cc: str, cflags, ldflags, lib: Path) -> float:
+    """Compile ``art`` into ``lib`` (temporary directory, then renamed into place); seconds."""
+    out_dir = lib.parent
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=out_dir, prefix=".build-") as td:
         for fn, data in files.items():
@@ -275,7 +287,7 @@ def build(name: str, source_dir: str | os.PathLike | None = None) -> tuple[Path,
             tail = "\n".join((proc.stderr or proc.stdout).strip().splitlines()[-15:])
             raise CodegenError(f"compiling {art.c_file} failed ({' '.join(cmd)}):\n{tail}")
         os.replace(tmp_lib, lib)
-    return lib, time.perf_counter() - t0
+    return time.perf_counter() - t0
 
 
 # ------------------------------------------------------------------------------- load
