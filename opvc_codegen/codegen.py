@@ -167,11 +167,17 @@ def _cached_qp_source_dir(N: int, rows: bool, n: int, root: str) -> Path:
     out = Path(root) / "generated" / f"{name}-{art.hash()[:16]}"
     if (out / MANIFEST).is_file():
         return out
-    print(f"opvc: generating the OPVC QP solver {name} (n = {n} joints, N = {N}) on first use into "
-          f"{out} …", file=sys.stderr, flush=True)
+    return generate_on_first_use(art, out, f"the OPVC QP solver {name} (n = {n} joints, N = {N})")
+
+
+def generate_on_first_use(art: Artifact, out: Path, what: str) -> Path:
+    """Write ``art``'s files and a manifest of it alone into the folder ``out`` of the build cache
+    (a progress line on stderr naming ``what``), atomically: written in a temporary folder and
+    renamed into place, so concurrent processes are safe. Returns ``out``."""
+    print(f"opvc: generating {what} on first use into {out} …", file=sys.stderr, flush=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{name}-") as td:
-        files = expected_files({name: art})
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{art.name}-") as td:
+        files = expected_files({art.name: art})
         for fn, text in files.items():
             _write_atomic(Path(td, fn), text)
         try:

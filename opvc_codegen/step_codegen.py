@@ -1346,36 +1346,16 @@ def source_dir(artifact: str):
     robot, _ = parse_artifact(artifact)
     if robot in BUILTIN_STEP_ROBOTS:
         return None
-    import json
-    import os
-    import sys
-    import tempfile
     from pathlib import Path
 
-    from . import codegen
     from .artifacts import MANIFEST, cache_root
+    from .codegen import generate_on_first_use
 
     out = Path(cache_root()) / "generated" / f"{artifact}-{_source_key(artifact)}"
     if (out / MANIFEST).is_file():
         return out
-    print(f"opvc: generating the compiled step {artifact} ({step_robot(robot).label}) on first use into "
-          f"{out} …", file=sys.stderr, flush=True)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    art = step_artifact(artifact)
-    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{artifact}-") as td:
-        for fn, text in art.files().items():
-            codegen._write_atomic(Path(td, fn), text)
-        man = {"generator": codegen.GENERATOR_VERSION, "casadi": ca.__version__,
-               "regenerate": "generated on first use (opvc_codegen.step_codegen.source_dir)",
-               "artifacts": {artifact: art.manifest_entry(ca.__version__)}}
-        codegen._write_atomic(Path(td, MANIFEST), json.dumps(man, indent=2, sort_keys=True) + "\n")
-        try:
-            os.replace(td, out)
-        except OSError:  # another process finished first: its files are the same
-            if not (out / MANIFEST).is_file():
-                raise
-        os.makedirs(td, exist_ok=True)  # TemporaryDirectory cleans up its (now moved) folder
-    return out
+    return generate_on_first_use(step_artifact(artifact), out,
+                                 f"the compiled step {artifact} ({step_robot(robot).label})")
 
 
 def write(out_dir=None, artifacts=STEP_ARTIFACTS) -> list[str]:

@@ -192,6 +192,19 @@ def end_of_path(t: float, s: float, sd: float, sdd: float, dt: float):
             f"reached s = 1 still moving: ṡ = {end_speed:.4g} 1/s > {END_SPEED_TOL:g}")
 
 
+def path_errors(offline: OfflineResult, s_tr: np.ndarray, tip: np.ndarray, diverged: bool):
+    """(p_ref, tip error) of a trace: p(s) at its samples (n, 3) and |tip − p(s)| (m); for a
+    diverged run the non-finite errors are dropped (the engines share this)."""
+    n = s_tr.shape[0]
+    if not n:
+        return np.zeros((0, 3)), np.zeros(0)
+    p_ref = np.asarray(offline.path.p(s_tr), float).reshape(n, 3)
+    err = np.linalg.norm(tip - p_ref, axis=1)
+    if diverged and not np.isfinite(err).all():
+        err = err[np.isfinite(err)]
+    return p_ref, err
+
+
 def simulate(
     offline: OfflineResult,
     method: str,
@@ -362,15 +375,7 @@ def simulate(
     sl = slice(0, n)
     s_tr = T_s[sl].copy()
     tip = T_tip[sl].copy()
-    if n:
-        p_ref = np.asarray(offline.path.p(s_tr), float).reshape(n, 3)
-        err = np.linalg.norm(tip - p_ref, axis=1)
-    else:
-        p_ref = np.zeros((0, 3))
-        err = np.zeros(0)
-    if status == RunStatus.DIVERGED:
-        ok = np.isfinite(err)
-        err = err[ok] if not ok.all() else err
+    p_ref, err = path_errors(offline, s_tr, tip, status == RunStatus.DIVERGED)
     return SimResult(
         label=label or method,
         method=method,

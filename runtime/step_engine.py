@@ -630,15 +630,7 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
     q_tr = col["q"].copy()
     tip = tip_positions(offline.robot, q_tr, cstep.lib) if n else np.zeros((0, 3))
     s_tr = col["s"].copy()
-    if n:
-        p_ref = np.asarray(offline.path.p(s_tr), float).reshape(n, 3)
-        err = np.linalg.norm(tip - p_ref, axis=1)
-    else:
-        p_ref = np.zeros((0, 3))
-        err = np.zeros(0)
-    if status == RunStatus.DIVERGED:
-        ok = np.isfinite(err)
-        err = err[ok] if not ok.all() else err
+    p_ref, err = sim.path_errors(offline, s_tr, tip, status == RunStatus.DIVERGED)
     inv = col["inverted"] > 0  # the bounds sat(·) used; the inversions are the raw bounds' (eq. 11)
     inversions = [(float(k * dt), float(s_tr[k])) for k in np.flatnonzero(col["inverted_raw"][:r["n"]] > 0)]
     return SimResult(
