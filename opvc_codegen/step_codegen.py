@@ -1,12 +1,15 @@
 """The whole 1 kHz control step as CasADi functions, generated into C (issue 10).
 
-One kernel per (method, control law): ``pvc``, ``adaptive``, ``opvc`` (N = 5 and N = 10, the
-generated QP horizons) × computed torque (18) / the experiment's law (37). The inversion policy
-(``saturate`` / ``least_violation``) and every gain, limit and method parameter are run-time data
-(``par``), so one library serves every scenario of the nominal Panda (7 joints). The rigid-body
-dynamics of the *nominal* model are compiled in (:mod:`opvc_codegen.casadi_dynamics`, from the
-pinocchio model's own parameters); :func:`model_fingerprint` identifies them and the loader refuses
-another model. The path and profile tables are data too: a small hand-written C lookup
+One kernel per (method, control law, robot): ``pvc``, ``adaptive``, ``opvc`` (N = 5 and N = 10,
+the generated QP horizons) and ``opvc_robust`` (:func:`build_robust_kernel`) × computed torque
+(18) / the experiment's law (37), in three libraries per robot (:func:`artifact_name`: ``_ct``,
+``_exp``, ``robust``; committed for :data:`BUILTIN_STEP_ROBOTS`, a user's URDF on first use,
+:func:`source_dir`). The inversion policy (``saturate`` / ``least_violation``) and every gain,
+limit and method parameter are run-time data (``par``), so one library serves every scenario of
+its robot's nominal model; every layout is sized by the joint count (:func:`layout`). The
+rigid-body dynamics of the *nominal* model are compiled in (:mod:`opvc_codegen.casadi_dynamics`,
+from the pinocchio model's own parameters); :func:`model_fingerprint` identifies them and the
+loader refuses another model. The path and profile tables are data too: a small hand-written C lookup
 (``templates/step_wrapper.c``) locates s on the joint path, the TOPP profile and the horizon cells
 and hands the kernel pointers into the caller's tables (no copy), which is why the tables are not
 embedded — one compiled library serves every path, and a path change needs no code generation.

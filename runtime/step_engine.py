@@ -1,7 +1,8 @@
-"""The compiled 1 kHz step (generated C, ``opvc_generated/opvc_step_panda.c``) in the closed loop.
+"""The compiled 1 kHz step (generated C, ``opvc_generated/opvc_step_<robot>_<kind>.c``) in the closed loop.
 
-:mod:`opvc_codegen.step_codegen` generates one C function per (method, law); this module loads the
-library through the one artifact pipeline (:func:`opvc_codegen.artifacts.load`), binds it to an
+:mod:`opvc_codegen.step_codegen` generates one C function per (method, law, robot); this module
+picks the library of the run's controller model (:func:`robot_of`), loads it through the one
+artifact pipeline (:func:`opvc_codegen.artifacts.load`), binds it to an
 offline result (tables by pointer, no copy) and runs the simulation of
 :func:`opvc_runtime.simulate.simulate` with it (``engine="c"``): same semantics, the Python
 implementation (:mod:`opvc_runtime.reference`, :mod:`opvc_runtime.controller`) stays the reference.
@@ -39,7 +40,7 @@ _dbl_p = ctypes.POINTER(ctypes.c_double)
 
 
 class StepData(ctypes.Structure):
-    """ctypes mirror of ``opvc_step_data`` (generated header ``opvc_step_panda.h``)."""
+    """ctypes mirror of ``opvc_step_data`` (generated headers ``opvc_step_*.h``)."""
 
     _fields_ = [("path_n", ctypes.c_longlong), ("path_s", _dbl_p), ("path_coef", _dbl_p),
                 ("prof_n", ctypes.c_longlong), ("prof_s", _dbl_p), ("prof_b", _dbl_p),
