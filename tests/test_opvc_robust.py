@@ -223,3 +223,19 @@ def test_kappa_tradeoff_script(tmp_path, capsys):
     assert mod.main(["kappa", str(tmp_path / "nope"), *paths[1:], "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no sweep.json" in err
+
+
+def test_time_lost_per_stretch_adds_up_to_dp_true(capsys):
+    """examples/robust_tradeoff.py losses: the time lost against the true TOPP per stretch of s
+    adds up to the run's Δp_true (README: where cylinder_experiment's time goes)."""
+    import re
+
+    mod = _example_module()
+    assert mod.main(["losses", str(DATA / "brake3.toml"), "--seed", "0", "--kappa", "0.85"]) == 0
+    line = capsys.readouterr().out.strip()
+    dp = float(re.search(r"Δp_true (-?[0-9.]+) %", line).group(1))
+    parts = [float(x) for x in re.findall(r"\] ([+-][0-9.]+) %", line)]
+    assert len(parts) == 11 and abs(sum(parts) - dp) < 0.1, (dp, parts)
+    assert mod.main(["losses", "cylinder", "--kappa", "0.85,x"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--kappa" in err
