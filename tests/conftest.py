@@ -16,7 +16,56 @@ settings.register_profile("opvc", derandomize=True, deadline=None, print_blob=Tr
 settings.load_profile("opvc")
 
 
+import contextlib  # noqa: E402
+import fcntl  # noqa: E402
+import io  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+
 import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def shared(tmp_path_factory):
+    """``shared(name, make)``: ``make()`` (a JSON value) computed once per test session across
+    all pytest-xdist workers - the first worker that asks computes it under a file lock in the
+    session's common base directory, the others read the file (the xdist recipe). Without xdist
+    it is simply computed once."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # .../pytest-N/popen-gwK -> .../pytest-N, common to the workers
+    memo = {}
+
+    def get(name, make):
+        if name not in memo:
+            path = root / f"shared-{name}.json"
+            with open(root / f"shared-{name}.lock", "w") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+                if not path.is_file():
+                    tmp = path.with_suffix(".tmp")
+                    tmp.write_text(json.dumps(make()))
+                    os.replace(tmp, path)
+            memo[name] = json.loads(path.read_text())
+        return memo[name]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def bench_cli(shared):
+    """``opvc bench --json -n 2000`` (QP, compiled step and whole runs, TOPP) run once per test
+    session: ``{"rc": exit status, "stdout": its output}``. The bench tests (CLI keys, step/sim
+    sections, QP and TOPP sections) all read this one run."""
+
+    def run():
+        from opvc_runtime.cli import main
+
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            rc = main(["bench", "--json", "-n", "2000"])
+        return {"rc": rc, "stdout": buf.getvalue()}
+
+    return shared("bench_cli", run)
 
 
 @pytest.fixture(scope="session")

@@ -29,11 +29,12 @@ def test_codegen_rebuilds_libraries_into_the_cache(capsys):
 
 @pytest.mark.slow
 @pytest.mark.dart
-def test_bench_json_has_the_issue_keys(capsys):
+@pytest.mark.xdist_group("bench")
+def test_bench_json_has_the_issue_keys(bench_cli):
     import json
 
-    assert main(["bench", "--json", "-n", "2000"]) == 0
-    out = json.loads(capsys.readouterr().out)
+    assert bench_cli["rc"] == 0  # `opvc bench --json -n 2000`, once per session (conftest.bench_cli)
+    out = json.loads(bench_cli["stdout"])
     for k in ("c_median_us", "c_p99_us", "python_call_median_us", "reference_median_us",
               "reference_over_c_median"):
         assert out["qp"][k] > 0, k

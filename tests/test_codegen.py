@@ -263,10 +263,16 @@ def test_register_artifact_is_generic(tmp_path):
         del codegen.ARTIFACTS["dummy_test"]
 
 
-def test_bench_smoke():
-    from opvc_runtime.bench import bench_qp, format_bench
+@pytest.mark.dart
+@pytest.mark.slow
+@pytest.mark.xdist_group("bench")
+def test_bench_smoke(bench_cli):
+    """The QP section of the session's `opvc bench --json -n 2000` (conftest.bench_cli)."""
+    import json
 
-    r = bench_qp(N=5, n=3000, n_reference=30)
+    from opvc_runtime.bench import format_bench
+
+    r = json.loads(bench_cli["stdout"])["qp"]
     text = format_bench({"qp": r})
     assert "generated C" in text and "reference / C" in text
     for k in ("c_median_us", "c_p99_us", "python_call_median_us", "python_call_p99_us", "reference_median_us",

@@ -290,11 +290,15 @@ def test_engine_switch_and_fallback(cylinder_offline):
         simulate(off, "pvc", engine="fortran")
 
 
-def test_bench_step_keys(cylinder_offline):
-    """opvc bench's step/sim sections: every method, every key, both engines on the same run."""
-    from opvc_runtime.bench import STEP_BENCH_METHODS, bench_step
+@pytest.mark.xdist_group("bench")
+def test_bench_step_keys(bench_cli):
+    """opvc bench's step/sim sections: every method, every key, both engines on the same run
+    (the session's `opvc bench --json -n 2000`, conftest.bench_cli)."""
+    import json
 
-    out = bench_step(cylinder_offline, n=2000, n_python=200, sim_repeats=1)
+    from opvc_runtime.bench import STEP_BENCH_METHODS
+
+    out = json.loads(bench_cli["stdout"])
     for label in STEP_BENCH_METHODS:
         st, sim = out["step"][label], out["sim"][label]
         for k in ("c_median_us", "c_p99_us", "python_median_us"):
@@ -307,7 +311,7 @@ def test_bench_step_keys(cylinder_offline):
     for label in PYTHON_ONLY_BENCH_METHODS:
         st, sim = out["step"][label], out["sim"][label]
         assert st["c_median_us"] is None and st["compiled"] and st["python_median_us"] > 0, label
-        assert st["n"] == 200, label
+        assert st["n"] == 2000, label
         assert sim["engine"] == "python" and sim["engine_note"] == st["compiled"], label
         assert sim["realtime_factor"] > 0 and sim["status"] == "finished", label
     text = format_bench(out)

@@ -188,8 +188,15 @@ def test_solve_profile_returns_topp_profile(cylinder, gen, cyl_solutions):
         ts.solve_profile(weak, jp, K, solver=gen)
 
 
-def test_bench_topp_keys():
-    out = ts.bench_topp(K, repeats=1)
+@pytest.mark.dart
+@pytest.mark.slow
+@pytest.mark.xdist_group("bench")
+def test_bench_topp_keys(bench_cli):
+    """The TOPP section of the session's `opvc bench --json -n 2000` (conftest.bench_cli)."""
+    import json
+
+    out = json.loads(bench_cli["stdout"])["topp"]
+    assert out["K"] == K
     for key in ("generated_s", "reference_s", "toppra_s", "T_generated", "T_reference", "T_toppra"):
         assert key in out and np.isfinite(out[key])
     assert out["T_generated"] == pytest.approx(out["T_reference"], rel=1e-6)
