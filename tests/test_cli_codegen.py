@@ -7,6 +7,7 @@ from opvc_runtime.cli import main
 pytestmark = pytest.mark.codegen
 
 
+@pytest.mark.xdist_group("codegen")  # beside tests/test_codegen.py: one regeneration per worker
 def test_codegen_rebuilds_libraries_into_the_cache(capsys):
     """Into the session's build cache (the one every other test loads from): the TOPP library is
     compiled cold once per cache, not once more here; each library lands where load() finds it."""

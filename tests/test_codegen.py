@@ -19,14 +19,19 @@ from opvc_codegen.errors import CodegenError
 from opvc_runtime import OpvcSolver, ReferenceOpvcSolver
 from opvc_runtime import build as rbuild
 
-pytestmark = pytest.mark.codegen
+# one worker: most tests here regenerate every artifact's text (codegen.expected_files, about 6 s
+# once per process), which the worker then keeps
+pytestmark = [pytest.mark.codegen, pytest.mark.xdist_group("codegen")]
 
 GEN = codegen.default_out_dir()
 
 
 def _copy_generated(dst: Path) -> Path:
+    """A copy of the committed generated/ (the files its manifest lists, which test_regeneration_
+    is_byte_identical shows are the ones codegen writes)."""
     dst.mkdir(parents=True, exist_ok=True)
-    for fn in codegen.expected_files():
+    listed = {fn for art in codegen.read_manifest()["artifacts"].values() for fn in art["files"]}
+    for fn in sorted(listed | {codegen.MANIFEST}):
         shutil.copy2(GEN / fn, dst / fn)
     return dst
 
