@@ -173,9 +173,16 @@ def test_experiment_scenarios_use_the_table_iii_iv_layout():
         "delta_s", "N"]
 
 
-def test_reproduce_zigzag_experiment_prints_table_iv(capsys, tmp_path):
+def test_reproduce_zigzag_experiment_prints_table_iv(capsys, tmp_path, monkeypatch):
     """The experiment's law (37) with noise, friction, per-link error, armature and delay: every
-    row runs, the printed table is Table IV's layout with the paper's values in brackets."""
+    row runs, the printed table is Table IV's layout with the paper's values in brackets. (The
+    CLI's reproduce without its figures, half of this command's time: the same plotting code is
+    checked on the session's cylinder reproduce.)"""
+    import functools
+
+    from opvc_runtime import commands
+
+    monkeypatch.setattr(commands, "reproduce", functools.partial(commands.reproduce, figures=False))
     assert main(["reproduce", "zigzag_experiment", "--out", str(tmp_path), "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "Table IV (experiment, in simulation): zigzag_experiment" in out
