@@ -51,6 +51,51 @@ def shared(tmp_path_factory):
     return get
 
 
+@pytest.fixture(scope="session", autouse=True)
+def offline_shared_across_workers(tmp_path_factory):
+    """Every offline case (:func:`opvc_codegen.pipeline.cached_offline`, once per process) also
+    once per session: the first xdist worker that needs a case computes it and pickles it under a
+    file lock per case in the session's common base directory; another worker unpickles it
+    (bit for bit the same result: CasADi expressions by CasADi's own serialisation, pinocchio
+    models by theirs, arrays exactly). The key is the case's Scenario (online fields reset, as
+    cached_offline keys it), the TOPP backend and the bytes of a URDF file it names."""
+    import hashlib
+    import pickle
+
+    import casadi as ca
+
+    from opvc_codegen import pipeline
+
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        yield
+        return
+    root = tmp_path_factory.getbasetemp().parent / "offline"
+    root.mkdir(exist_ok=True)
+    compute = pipeline._offline_with
+
+    def offline_with(scenario, backend):
+        h = hashlib.sha256(f"{scenario!r}\0{backend}".encode())
+        if scenario.urdf and os.path.isfile(scenario.urdf):  # (a missing one: the pipeline's error)
+            with open(scenario.urdf, "rb") as fh:
+                h.update(fh.read())
+        path = root / f"{h.hexdigest()[:32]}.pickle"
+        with open(path.with_suffix(".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if path.is_file():
+                with ca.global_unpickle_context():
+                    return pickle.loads(path.read_bytes())
+            off = compute(scenario, backend)
+            with ca.global_pickle_context():
+                data = pickle.dumps(off, protocol=pickle.HIGHEST_PROTOCOL)
+            path.with_suffix(".tmp").write_bytes(data)
+            os.replace(path.with_suffix(".tmp"), path)
+            return off
+
+    pipeline._offline_with = offline_with
+    yield
+    pipeline._offline_with = compute
+
+
 @pytest.fixture(scope="session")
 def bench_cli(shared):
     """``opvc bench --json -n 2000`` (QP, compiled step and whole runs, TOPP) run once per test
