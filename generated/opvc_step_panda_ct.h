@@ -1,6 +1,6 @@
 /* opvc_step_panda_ct: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash 699fedbda920c596e94fb2a317e7b1117d5cdf65442f65b218975ed3744c379c
+ * Formulation hash c62d6183a20b28c49b45d05433bf9e8e2115857efe4febf01ef68d020969b53c
  * Nominal model fingerprint 50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57 (the rigid-body parameters compiled into the kernels:
  * the nominal panda of example-robot-data (panda.urdf; other joints locked), 7 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
@@ -32,7 +32,7 @@ extern "C" {
 #define OPVC_STEP_NB_CELL 98  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 28  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
 #define OPVC_STEP_FORMULATION_HASH opvc_step_panda_ct_formulation_hash
-#define OPVC_STEP_HASH "699fedbda920c596e94fb2a317e7b1117d5cdf65442f65b218975ed3744c379c"
+#define OPVC_STEP_HASH "c62d6183a20b28c49b45d05433bf9e8e2115857efe4febf01ef68d020969b53c"
 #define OPVC_STEP_MODEL_FINGERPRINT "50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57"
 /* state (in/out): double[61] */
 #define OPVC_STEP_NSTATE 61
@@ -173,16 +173,12 @@ int opvc_step_panda_adaptive_ct_row(const opvc_step_loop* L, long long i);
 /* OPVC (31)-(36), law computed_torque, N = 5; work: 1827 doubles, 0 ints, 56/15 pointers on the stack */
 int opvc_step_panda_opvc5_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_opvc5_ct_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law computed_torque, N = 10; work: 3117 doubles, 0 ints, 66/15 pointers on the stack */
-int opvc_step_panda_opvc10_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
-int opvc_step_panda_opvc10_ct_row(const opvc_step_loop* L, long long i);
 
 /* every kernel, for tables of function pointers: X(name, method, law, N) */
 #define OPVC_STEP_KERNELS(X) \
   X(opvc_step_panda_pvc_ct, pvc, computed_torque, 0) \
   X(opvc_step_panda_adaptive_ct, adaptive, computed_torque, 0) \
-  X(opvc_step_panda_opvc5_ct, opvc, computed_torque, 5) \
-  X(opvc_step_panda_opvc10_ct, opvc, computed_torque, 10)
+  X(opvc_step_panda_opvc5_ct, opvc, computed_torque, 5)
 
 typedef int (*opvc_step_fn)(const opvc_step_data* d, double* state, const double* meas, double* out);
 

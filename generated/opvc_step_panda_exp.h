@@ -1,6 +1,6 @@
 /* opvc_step_panda_exp: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash 8e6fe591909d0f71834d0624118e79ab8624fdd29cf98fde79041ac55cd01965
+ * Formulation hash 0e5663391d99c0f9c2cad784840eff97e254bdc144e32cd24728d8dbc7e9d034
  * Nominal model fingerprint 50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57 (the rigid-body parameters compiled into the kernels:
  * the nominal panda of example-robot-data (panda.urdf; other joints locked), 7 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
@@ -32,7 +32,7 @@ extern "C" {
 #define OPVC_STEP_NB_CELL 98  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 28  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
 #define OPVC_STEP_FORMULATION_HASH opvc_step_panda_exp_formulation_hash
-#define OPVC_STEP_HASH "8e6fe591909d0f71834d0624118e79ab8624fdd29cf98fde79041ac55cd01965"
+#define OPVC_STEP_HASH "0e5663391d99c0f9c2cad784840eff97e254bdc144e32cd24728d8dbc7e9d034"
 #define OPVC_STEP_MODEL_FINGERPRINT "50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57"
 /* state (in/out): double[61] */
 #define OPVC_STEP_NSTATE 61
@@ -173,16 +173,12 @@ int opvc_step_panda_adaptive_exp_row(const opvc_step_loop* L, long long i);
 /* OPVC (31)-(36), law experiment, N = 5; work: 1827 doubles, 0 ints, 56/15 pointers on the stack */
 int opvc_step_panda_opvc5_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_opvc5_exp_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law experiment, N = 10; work: 3117 doubles, 0 ints, 66/15 pointers on the stack */
-int opvc_step_panda_opvc10_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
-int opvc_step_panda_opvc10_exp_row(const opvc_step_loop* L, long long i);
 
 /* every kernel, for tables of function pointers: X(name, method, law, N) */
 #define OPVC_STEP_KERNELS(X) \
   X(opvc_step_panda_pvc_exp, pvc, experiment, 0) \
   X(opvc_step_panda_adaptive_exp, adaptive, experiment, 0) \
-  X(opvc_step_panda_opvc5_exp, opvc, experiment, 5) \
-  X(opvc_step_panda_opvc10_exp, opvc, experiment, 10)
+  X(opvc_step_panda_opvc5_exp, opvc, experiment, 5)
 
 typedef int (*opvc_step_fn)(const opvc_step_data* d, double* state, const double* meas, double* out);
 

@@ -1,6 +1,6 @@
 /* opvc_step_ur5_ct: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash f2747b6717aec62dff7fa9494e3af927a9fff5585f14b3ebbcd82c77d299f749
+ * Formulation hash f942b8fa66ddd09fd30dc79e407db6ead2fe6f2d0024f3522a50277447b3f7e5
  * Nominal model fingerprint 43896fe1b431a116b0a6047250bf6689022ed2702f2e75d9ab19edc18e9eb785 (the rigid-body parameters compiled into the kernels:
  * the nominal ur5 of example-robot-data (ur5_robot.urdf; no locked joints), 6 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
@@ -32,7 +32,7 @@ extern "C" {
 #define OPVC_STEP_NB_CELL 72  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 24  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
 #define OPVC_STEP_FORMULATION_HASH opvc_step_ur5_ct_formulation_hash
-#define OPVC_STEP_HASH "f2747b6717aec62dff7fa9494e3af927a9fff5585f14b3ebbcd82c77d299f749"
+#define OPVC_STEP_HASH "f942b8fa66ddd09fd30dc79e407db6ead2fe6f2d0024f3522a50277447b3f7e5"
 #define OPVC_STEP_MODEL_FINGERPRINT "43896fe1b431a116b0a6047250bf6689022ed2702f2e75d9ab19edc18e9eb785"
 /* state (in/out): double[54] */
 #define OPVC_STEP_NSTATE 54
@@ -173,16 +173,12 @@ int opvc_step_ur5_adaptive_ct_row(const opvc_step_loop* L, long long i);
 /* OPVC (31)-(36), law computed_torque, N = 5; work: 1524 doubles, 0 ints, 56/15 pointers on the stack */
 int opvc_step_ur5_opvc5_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_ur5_opvc5_ct_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law computed_torque, N = 10; work: 2574 doubles, 0 ints, 66/15 pointers on the stack */
-int opvc_step_ur5_opvc10_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
-int opvc_step_ur5_opvc10_ct_row(const opvc_step_loop* L, long long i);
 
 /* every kernel, for tables of function pointers: X(name, method, law, N) */
 #define OPVC_STEP_KERNELS(X) \
   X(opvc_step_ur5_pvc_ct, pvc, computed_torque, 0) \
   X(opvc_step_ur5_adaptive_ct, adaptive, computed_torque, 0) \
-  X(opvc_step_ur5_opvc5_ct, opvc, computed_torque, 5) \
-  X(opvc_step_ur5_opvc10_ct, opvc, computed_torque, 10)
+  X(opvc_step_ur5_opvc5_ct, opvc, computed_torque, 5)
 
 typedef int (*opvc_step_fn)(const opvc_step_data* d, double* state, const double* meas, double* out);
 

@@ -1,6 +1,6 @@
 /* opvc_step_ur5_exp: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash 4bd45a0e94d4f043b725dbdc6b9f9f821523ef5a96ec16cb0f584218b1e2b2c9
+ * Formulation hash 1f8fa364b83f689c7bf9377b938a052edab39b7eafb21c9eb069722377635ada
  * Nominal model fingerprint 43896fe1b431a116b0a6047250bf6689022ed2702f2e75d9ab19edc18e9eb785 (the rigid-body parameters compiled into the kernels:
  * the nominal ur5 of example-robot-data (ur5_robot.urdf; no locked joints), 6 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
@@ -32,7 +32,7 @@ extern "C" {
 #define OPVC_STEP_NB_CELL 72  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 24  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
 #define OPVC_STEP_FORMULATION_HASH opvc_step_ur5_exp_formulation_hash
-#define OPVC_STEP_HASH "4bd45a0e94d4f043b725dbdc6b9f9f821523ef5a96ec16cb0f584218b1e2b2c9"
+#define OPVC_STEP_HASH "1f8fa364b83f689c7bf9377b938a052edab39b7eafb21c9eb069722377635ada"
 #define OPVC_STEP_MODEL_FINGERPRINT "43896fe1b431a116b0a6047250bf6689022ed2702f2e75d9ab19edc18e9eb785"
 /* state (in/out): double[54] */
 #define OPVC_STEP_NSTATE 54
@@ -173,16 +173,12 @@ int opvc_step_ur5_adaptive_exp_row(const opvc_step_loop* L, long long i);
 /* OPVC (31)-(36), law experiment, N = 5; work: 1524 doubles, 0 ints, 56/15 pointers on the stack */
 int opvc_step_ur5_opvc5_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_ur5_opvc5_exp_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law experiment, N = 10; work: 2574 doubles, 0 ints, 66/15 pointers on the stack */
-int opvc_step_ur5_opvc10_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
-int opvc_step_ur5_opvc10_exp_row(const opvc_step_loop* L, long long i);
 
 /* every kernel, for tables of function pointers: X(name, method, law, N) */
 #define OPVC_STEP_KERNELS(X) \
   X(opvc_step_ur5_pvc_exp, pvc, experiment, 0) \
   X(opvc_step_ur5_adaptive_exp, adaptive, experiment, 0) \
-  X(opvc_step_ur5_opvc5_exp, opvc, experiment, 5) \
-  X(opvc_step_ur5_opvc10_exp, opvc, experiment, 10)
+  X(opvc_step_ur5_opvc5_exp, opvc, experiment, 5)
 
 typedef int (*opvc_step_fn)(const opvc_step_data* d, double* state, const double* meas, double* out);
 

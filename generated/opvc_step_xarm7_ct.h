@@ -1,6 +1,6 @@
 /* opvc_step_xarm7_ct: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash 84f5bdc3f9fa1bad15f983060c6db2751fc482fa8c9cf2651e541b776da451a6
+ * Formulation hash 0ad5641e4ae67f2416a4e03c063a3448fa64a698a1b1f6d52f3bb8d3c2fc16c6
  * Nominal model fingerprint 80e6c02ba9bf6682f87c864c6aff753ca0a953fc20cd71fccf4bf4d88f2d237e (the rigid-body parameters compiled into the kernels:
  * the nominal xarm7 of example-robot-data (xarm7.urdf; no locked joints), 7 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
@@ -32,7 +32,7 @@ extern "C" {
 #define OPVC_STEP_NB_CELL 98  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 28  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
 #define OPVC_STEP_FORMULATION_HASH opvc_step_xarm7_ct_formulation_hash
-#define OPVC_STEP_HASH "84f5bdc3f9fa1bad15f983060c6db2751fc482fa8c9cf2651e541b776da451a6"
+#define OPVC_STEP_HASH "0ad5641e4ae67f2416a4e03c063a3448fa64a698a1b1f6d52f3bb8d3c2fc16c6"
 #define OPVC_STEP_MODEL_FINGERPRINT "80e6c02ba9bf6682f87c864c6aff753ca0a953fc20cd71fccf4bf4d88f2d237e"
 /* state (in/out): double[61] */
 #define OPVC_STEP_NSTATE 61
@@ -173,16 +173,12 @@ int opvc_step_xarm7_adaptive_ct_row(const opvc_step_loop* L, long long i);
 /* OPVC (31)-(36), law computed_torque, N = 5; work: 1827 doubles, 0 ints, 56/15 pointers on the stack */
 int opvc_step_xarm7_opvc5_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_xarm7_opvc5_ct_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law computed_torque, N = 10; work: 3117 doubles, 0 ints, 66/15 pointers on the stack */
-int opvc_step_xarm7_opvc10_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
-int opvc_step_xarm7_opvc10_ct_row(const opvc_step_loop* L, long long i);
 
 /* every kernel, for tables of function pointers: X(name, method, law, N) */
 #define OPVC_STEP_KERNELS(X) \
   X(opvc_step_xarm7_pvc_ct, pvc, computed_torque, 0) \
   X(opvc_step_xarm7_adaptive_ct, adaptive, computed_torque, 0) \
-  X(opvc_step_xarm7_opvc5_ct, opvc, computed_torque, 5) \
-  X(opvc_step_xarm7_opvc10_ct, opvc, computed_torque, 10)
+  X(opvc_step_xarm7_opvc5_ct, opvc, computed_torque, 5)
 
 typedef int (*opvc_step_fn)(const opvc_step_data* d, double* state, const double* meas, double* out);
 

@@ -1,6 +1,6 @@
 /* opvc_step_xarm7_exp: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash c5ed25a296b57774c10db63dbe3f662c5029dff78d9c6b967f4657fa8bee5d24
+ * Formulation hash be7ebebeb1d33cdc83bc0628d992427c5a751047deb426ce2ae8da744e599911
  * Nominal model fingerprint 80e6c02ba9bf6682f87c864c6aff753ca0a953fc20cd71fccf4bf4d88f2d237e (the rigid-body parameters compiled into the kernels:
  * the nominal xarm7 of example-robot-data (xarm7.urdf; no locked joints), 7 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
@@ -32,7 +32,7 @@ extern "C" {
 #define OPVC_STEP_NB_CELL 98  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 28  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
 #define OPVC_STEP_FORMULATION_HASH opvc_step_xarm7_exp_formulation_hash
-#define OPVC_STEP_HASH "c5ed25a296b57774c10db63dbe3f662c5029dff78d9c6b967f4657fa8bee5d24"
+#define OPVC_STEP_HASH "be7ebebeb1d33cdc83bc0628d992427c5a751047deb426ce2ae8da744e599911"
 #define OPVC_STEP_MODEL_FINGERPRINT "80e6c02ba9bf6682f87c864c6aff753ca0a953fc20cd71fccf4bf4d88f2d237e"
 /* state (in/out): double[61] */
 #define OPVC_STEP_NSTATE 61
@@ -173,16 +173,12 @@ int opvc_step_xarm7_adaptive_exp_row(const opvc_step_loop* L, long long i);
 /* OPVC (31)-(36), law experiment, N = 5; work: 1827 doubles, 0 ints, 56/15 pointers on the stack */
 int opvc_step_xarm7_opvc5_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_xarm7_opvc5_exp_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law experiment, N = 10; work: 3117 doubles, 0 ints, 66/15 pointers on the stack */
-int opvc_step_xarm7_opvc10_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
-int opvc_step_xarm7_opvc10_exp_row(const opvc_step_loop* L, long long i);
 
 /* every kernel, for tables of function pointers: X(name, method, law, N) */
 #define OPVC_STEP_KERNELS(X) \
   X(opvc_step_xarm7_pvc_exp, pvc, experiment, 0) \
   X(opvc_step_xarm7_adaptive_exp, adaptive, experiment, 0) \
-  X(opvc_step_xarm7_opvc5_exp, opvc, experiment, 5) \
-  X(opvc_step_xarm7_opvc10_exp, opvc, experiment, 10)
+  X(opvc_step_xarm7_opvc5_exp, opvc, experiment, 5)
 
 typedef int (*opvc_step_fn)(const opvc_step_data* d, double* state, const double* meas, double* out);
 

@@ -58,10 +58,14 @@ from .artifacts import Artifact, fill, sha256_text, template
 from .casadi_dynamics import SymbolicDynamics
 
 #: the step libraries of a robot ``r`` (:func:`artifact_name`): ``opvc_step_<r>_ct`` and
-#: ``opvc_step_<r>_exp`` (the paper methods under law (18) / (37): a control loop runs one law, and
-#: a test or a scenario compiles only the library it runs) and ``opvc_step_robust_<r>`` (opvc_robust,
-#: both laws: they share its look-ahead core, ≈ 0.4 MB of C). Each also exports the tip FK.
-LIBRARY_KINDS = ("ct", "exp", "robust")
+#: ``opvc_step_<r>_exp`` (PVC, adaptive and OPVC N = 5 under law (18) / (37): a control loop runs
+#: one law, and a run compiles only the library it uses), ``..._ct_n10`` / ``..._exp_n10`` (OPVC
+#: N = 10: half the paper methods' compile time, rarely run) and ``opvc_step_robust_<r>``
+#: (opvc_robust, both laws: they share its look-ahead core, ≈ 0.4 MB of C). Each also exports the
+#: tip FK.
+LIBRARY_KINDS = ("ct", "exp", "ct_n10", "exp_n10", "robust")
+#: the OPVC horizon of the main libraries (the paper's); every other generated N has its own
+STEP_HORIZON = 5
 #: the robots whose step libraries are committed in generated/ (a user's URDF: generated on first
 #: use into the build cache, :func:`opvc_codegen.step_codegen.source_dir`)
 BUILTIN_STEP_ROBOTS = ("panda", "ur5", "xarm7")
@@ -365,19 +369,23 @@ def artifact_name(robot: str = "panda", kind: str = "ct") -> str:
     return f"opvc_step_robust_{robot}" if kind == "robust" else f"opvc_step_{robot}_{kind}"
 
 
-def library_kind(method: str, law: str) -> str:
-    """Which library (:data:`LIBRARY_KINDS`) holds ``method`` under ``law``."""
-    return "robust" if method == ROBUST_METHOD else LAWS[law]
+def library_kind(method: str, law: str, N: int = 0) -> str:
+    """Which library (:data:`LIBRARY_KINDS`) holds ``method`` under ``law`` (horizon N)."""
+    if method == ROBUST_METHOD:
+        return "robust"
+    return LAWS[law] if N in (0, STEP_HORIZON) else f"{LAWS[law]}_n{N}"
 
 
 def parse_artifact(artifact: str) -> tuple[str, str]:
     """(robot key, kind) of a step library name (inverse of :func:`artifact_name`)."""
     if artifact.startswith("opvc_step_robust_"):
         return artifact[len("opvc_step_robust_"):], "robust"
-    robot, _, kind = artifact[len("opvc_step_"):].rpartition("_")
-    if not artifact.startswith("opvc_step_") or kind not in ("ct", "exp") or not robot:
-        raise ValueError(f"not a step library name: {artifact!r}")
-    return robot, kind
+    rest = artifact[len("opvc_step_"):]
+    for kind in sorted(LIBRARY_KINDS, key=len, reverse=True):
+        if kind != "robust" and rest.endswith("_" + kind) and len(rest) > len(kind) + 1:
+            if artifact.startswith("opvc_step_"):
+                return rest[:-len(kind) - 1], kind
+    raise ValueError(f"not a step library name: {artifact!r}")
 
 
 def kernel_names(artifact: str = ARTIFACT) -> list[tuple[str, str, str, int]]:
@@ -386,11 +394,13 @@ def kernel_names(artifact: str = ARTIFACT) -> list[tuple[str, str, str, int]]:
     robot, kind = parse_artifact(artifact)
     if kind == "robust":
         return [(kernel_name(ROBUST_METHOD, law, ROBUST_N, robot), ROBUST_METHOD, law, ROBUST_N) for law in LAWS]
-    law = next(k for k, v in LAWS.items() if v == kind)
+    tag, _, n = kind.partition("_n")
+    law = next(k for k, v in LAWS.items() if v == tag)
     out = []
     for m in STEP_METHODS.values():
         for N in (_qp_horizons() if m.horizon else (0,)):
-            out.append((kernel_name(m.name, law, N, robot), m.name, law, N))
+            if library_kind(m.name, law, N) == kind:
+                out.append((kernel_name(m.name, law, N, robot), m.name, law, N))
     return out
 
 
@@ -409,9 +419,9 @@ def kernel_name(method: str, law: str, N: int = 0, robot: str = "panda") -> str:
     return f"opvc_step_{robot}_{method}{N}_{tag}" if m.horizon else f"opvc_step_{robot}_{method}_{tag}"
 
 
-def artifact_of(method: str, law: str = "computed_torque", robot: str = "panda") -> str:
-    """The step library that holds ``method``'s kernel under ``law`` for ``robot``."""
-    return artifact_name(robot, library_kind(method, law))
+def artifact_of(method: str, law: str = "computed_torque", robot: str = "panda", N: int = 0) -> str:
+    """The step library that holds ``method``'s kernel under ``law`` (horizon N) for ``robot``."""
+    return artifact_name(robot, library_kind(method, law, N))
 
 
 def _bounds6(beta1, beta2, tlo, thi):
@@ -1306,7 +1316,8 @@ def exports(artifact: str = ARTIFACT) -> tuple[str, ...]:
 
 def _description(artifact: str) -> str:
     robot, kind = parse_artifact(artifact)
-    what = {"ct": "PVC, adaptive, OPVC N = 5/10; law (18)", "exp": "PVC, adaptive, OPVC N = 5/10; law (37)",
+    what = {"ct": "PVC, adaptive, OPVC N = 5; law (18)", "exp": "PVC, adaptive, OPVC N = 5; law (37)",
+            "ct_n10": "OPVC N = 10; law (18)", "exp_n10": "OPVC N = 10; law (37)",
             "robust": f"opvc_robust, N = {ROBUST_N}, look-ahead M = {ROBUST_M}; laws (18), (37)"}[kind]
     return f"the 1 kHz control step ({what}), nominal {robot} dynamics"
 

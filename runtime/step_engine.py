@@ -200,13 +200,14 @@ def compiled_support(offline, method: str, params=None, solver=None) -> str | No
         return None if ok else why
     if method not in sc.STEP_METHODS:
         return f"no compiled step for method {method!r}"
+    N = 0
     if sc.STEP_METHODS[method].horizon:
         N = int(getattr(params, "N", 5))
         if N not in sc._qp_horizons():
             return f"no compiled OPVC step for N = {N} (generated: {', '.join(map(str, sc._qp_horizons()))})"
         if not _weighting_matches(offline, float(params.w_low), float(params.w_high)):
             return "the offline weighting w(s) is not the dilated-regions rule the compiled step tabulates"
-    ok, why = supports(offline, sc.artifact_of(method, law, robot))
+    ok, why = supports(offline, sc.artifact_of(method, law, robot, N))
     return None if ok else why
 
 
@@ -247,12 +248,6 @@ class CompiledStep:
         robot, why = robot_of(offline)
         if robot is None:
             raise CodegenError(f"{why}: use engine='python' (--engine python)")
-        self.lib = library or load_library(sc.artifact_of(method, law.law, robot))
-        self.lay = lay = self.lib.lay
-        self.nj = lay.nj
-        ok, why = supports(offline, self.lib.artifact)
-        if not ok:
-            raise CodegenError(f"{why}: use engine='python' (--engine python)")
         if robust:
             why = _robust_support(gen.params)
             if why is not None:
@@ -263,6 +258,12 @@ class CompiledStep:
         if N and not robust and N not in sc._qp_horizons():
             raise CodegenError(f"no compiled OPVC step for N = {N} (generated: "
                                f"{', '.join(map(str, sc._qp_horizons()))}); use engine='python'")
+        self.lib = library or load_library(sc.artifact_of(method, law.law, robot, N))
+        self.lay = lay = self.lib.lay
+        self.nj = lay.nj
+        ok, why = supports(offline, self.lib.artifact)
+        if not ok:
+            raise CodegenError(f"{why}: use engine='python' (--engine python)")
         self.method, self.N, self.law = method, N, law
         self.name = sc.kernel_name(method, law.law, N, robot)
         self.fn = self.lib.kernel(self.name)

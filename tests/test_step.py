@@ -580,3 +580,15 @@ def test_user_urdf_runs_on_its_generated_library(tmp_path):
     assert c.extra["engine"] == "c", c.extra.get("engine_note")
     _whole_runs_agree(py, c)
     assert c.reached_end
+
+
+def test_opvc_n10_runs_its_own_library(cylinder_offline):
+    """OPVC with N = 10 runs the compiled step from its own library (opvc_step_panda_ct_n10: the
+    main libraries hold N = 5 only) and equals the Python engine on a prefix of the run."""
+    off = cylinder_offline
+    p = _params(off, "opvc", {"N": 10})
+    cs = se.CompiledStep(off, "opvc", make_reference(off, "opvc", p), make_law(off))
+    assert cs.lib.artifact == sc.artifact_of("opvc", "computed_torque", "panda", 10) == "opvc_step_panda_ct_n10"
+    c, py = simulate(off, "opvc", p, t_max=0.8), simulate(off, "opvc", p, t_max=0.8, engine="python")
+    assert c.extra["engine"] == "c" and py.extra["engine"] == "python"
+    assert np.allclose(c.tau_cmd, py.tau_cmd, rtol=1e-9, atol=1e-9) and np.allclose(c.x_opt, py.x_opt, atol=1e-10)
