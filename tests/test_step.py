@@ -487,7 +487,7 @@ def test_robust_whole_run_cylinder(cylinder_offline, cylinder_run):
 
 def test_robust_whole_run_braking_path():
     """opvc_robust on the braking-critical vertical circle (tests/data/brake1.toml): both engines
-    end alike."""
+    end alike, with the defaults and with inverted bounds under the least-violation policy."""
     from pathlib import Path
 
     from opvc_runtime.simulate import build_offline
@@ -495,6 +495,11 @@ def test_robust_whole_run_braking_path():
     off = build_offline(str(Path(__file__).parent / "data" / "brake1.toml"))
     p = _params(off, "opvc_robust", {})
     _robust_runs_agree(simulate(off, "opvc_robust", p), simulate(off, "opvc_robust", p, engine="python"))
+    # without the braking row and margins the bounds invert: the least-violation policy runs
+    p = _params(off, "opvc_robust", {"inversion_policy": "least_violation", "braking": 0, "margin_sigma": 0.0})
+    c, py = simulate(off, "opvc_robust", p), simulate(off, "opvc_robust", p, engine="python")
+    _robust_runs_agree(c, py)
+    assert c.bound_inversions > 0 and c.extra["own_inversions"] > 0
 
 
 # --------------------------------------------------------------------------- other robots (issue 11)
