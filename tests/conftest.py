@@ -25,27 +25,59 @@ import os  # noqa: E402
 import pytest  # noqa: E402
 
 
+def _session_root(tmp_path_factory):
+    """The directory common to every xdist worker of this session (.../pytest-N; a worker's own
+    basetemp is .../pytest-N/popen-gwK), or the basetemp without xdist."""
+    root = tmp_path_factory.getbasetemp()
+    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+
+
+def _dumps(value) -> bytes:
+    import pickle
+
+    import casadi as ca
+
+    with ca.global_pickle_context():  # CasADi expressions by CasADi's own serialisation
+        return pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _loads(data: bytes):
+    import pickle
+
+    import casadi as ca
+
+    with ca.global_unpickle_context():
+        return pickle.loads(data)
+
+
+def _once(path, make, dumps, loads):
+    """``make()`` stored at ``path`` by the first process that gets the file lock beside it; every
+    process returns ``loads`` of the stored bytes, or the value it made itself."""
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.is_file():
+            return loads(path.read_bytes())
+        value = make()
+        tmp = path.with_suffix(".tmp")
+        tmp.write_bytes(dumps(value))
+        os.replace(tmp, path)
+        return value
+
+
 @pytest.fixture(scope="session")
 def shared(tmp_path_factory):
-    """``shared(name, make)``: ``make()`` (a JSON value) computed once per test session across
-    all pytest-xdist workers - the first worker that asks computes it under a file lock in the
-    session's common base directory, the others read the file (the xdist recipe). Without xdist
-    it is simply computed once."""
-    root = tmp_path_factory.getbasetemp()
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        root = root.parent  # .../pytest-N/popen-gwK -> .../pytest-N, common to the workers
+    """``shared(name, make, pickled=False)``: ``make()`` computed once per test session across all
+    pytest-xdist workers - the first worker that asks computes it under a file lock in the
+    session's common base directory, the others read the file (the xdist recipe); a JSON value,
+    or with ``pickled`` any picklable one (CasADi and pinocchio objects included, bit for bit).
+    Without xdist it is simply computed once."""
+    root = _session_root(tmp_path_factory)
     memo = {}
 
-    def get(name, make):
+    def get(name, make, pickled=False):
         if name not in memo:
-            path = root / f"shared-{name}.json"
-            with open(root / f"shared-{name}.lock", "w") as lock:
-                fcntl.flock(lock, fcntl.LOCK_EX)
-                if not path.is_file():
-                    tmp = path.with_suffix(".tmp")
-                    tmp.write_text(json.dumps(make()))
-                    os.replace(tmp, path)
-            memo[name] = json.loads(path.read_text())
+            codec = (_dumps, _loads) if pickled else (lambda v: json.dumps(v).encode(), json.loads)
+            memo[name] = _once(root / f"shared-{name}.{'pickle' if pickled else 'json'}", make, *codec)
         return memo[name]
 
     return get
@@ -60,16 +92,13 @@ def offline_shared_across_workers(tmp_path_factory):
     models by theirs, arrays exactly). The key is the case's Scenario (online fields reset, as
     cached_offline keys it), the TOPP backend and the bytes of a URDF file it names."""
     import hashlib
-    import pickle
-
-    import casadi as ca
 
     from opvc_codegen import pipeline
 
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         yield
         return
-    root = tmp_path_factory.getbasetemp().parent / "offline"
+    root = _session_root(tmp_path_factory) / "offline"
     root.mkdir(exist_ok=True)
     compute = pipeline._offline_with
 
@@ -78,18 +107,8 @@ def offline_shared_across_workers(tmp_path_factory):
         if scenario.urdf and os.path.isfile(scenario.urdf):  # (a missing one: the pipeline's error)
             with open(scenario.urdf, "rb") as fh:
                 h.update(fh.read())
-        path = root / f"{h.hexdigest()[:32]}.pickle"
-        with open(path.with_suffix(".lock"), "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            if path.is_file():
-                with ca.global_unpickle_context():
-                    return pickle.loads(path.read_bytes())
-            off = compute(scenario, backend)
-            with ca.global_pickle_context():
-                data = pickle.dumps(off, protocol=pickle.HIGHEST_PROTOCOL)
-            path.with_suffix(".tmp").write_bytes(data)
-            os.replace(path.with_suffix(".tmp"), path)
-            return off
+        return _once(root / f"{h.hexdigest()[:32]}.pickle", lambda: compute(scenario, backend),
+                     _dumps, _loads)
 
     pipeline._offline_with = offline_with
     yield
@@ -132,23 +151,25 @@ def zigzag_offline():
 
 
 @pytest.fixture(scope="session")
-def cylinder_reproduce(tmp_path_factory, cylinder_offline):
+def cylinder_reproduce(tmp_path_factory, shared):
     """``opvc reproduce cylinder`` (every Table II row, results.json, table.md, figures) run once
-    per session: (output directory, the dict :func:`opvc_runtime.commands.reproduce` returns).
-    Tests read its rows and its SimResults (``res["results"]``, labelled by row)."""
+    per session (across xdist workers: ``shared``): (output directory, the dict
+    :func:`opvc_runtime.commands.reproduce` returns). Tests read its rows and its SimResults
+    (``res["results"]``, labelled by row) and never write into the directory."""
     from opvc_runtime.commands import reproduce
 
-    out = tmp_path_factory.mktemp("reproduce_cylinder")
-    return out, reproduce("cylinder", out, progress=False, figures=True)
+    out = _session_root(tmp_path_factory) / "reproduce_cylinder"
+    return out, shared("reproduce_cylinder", lambda: reproduce("cylinder", out, progress=False,
+                                                                figures=True), pickled=True)
 
 
 @pytest.fixture(scope="session")
-def zigzag_reproduce(zigzag_offline):
-    """``opvc reproduce zigzag`` without output files, once per session."""
+def zigzag_reproduce(shared):
+    """``opvc reproduce zigzag`` without output files, once per session (as above)."""
     from opvc_runtime.commands import reproduce
 
-    return reproduce("zigzag", None, progress=False, figures=False)
-
+    return shared("reproduce_zigzag", lambda: reproduce("zigzag", None, progress=False, figures=False),
+                  pickled=True)
 
 
 @pytest.fixture(scope="session")
