@@ -1299,6 +1299,29 @@ def work_table(artifact: str | None = None) -> str:
     return "\n".join(_generated(a)[3] for a in ((artifact,) if artifact else STEP_ARTIFACTS))
 
 
+def work_table_of_headers(folder) -> str:
+    """:func:`work_table` read back from the step headers in ``folder`` (their prototypes' work
+    comments), without symbolic work: equal to it whenever the headers are current (``opvc
+    codegen --check``)."""
+    import re
+    from pathlib import Path
+
+    rows = []
+    for art in STEP_ARTIFACTS:
+        text = Path(folder, f"{art}.h").read_text()
+        for kn, meth, law, N in kernel_names(art):
+            m = re.search(r"work: (\d+) doubles, (\d+) ints, (\d+)/(\d+) pointers on the stack \*/\n"
+                          rf"int {kn}\(", text)
+            if m is None:
+                raise ValueError(f"{art}.h has no prototype of {kn}: {REGENERATE_HINT}")
+            w, iw, arg, res = m.groups()
+            rows.append(f"| `{kn}` | {meth} | {law} | {N or '-'} | {w} | {iw} | {arg} | {res} |")
+    return "\n".join(rows)
+
+
+REGENERATE_HINT = "regenerate with `opvc codegen`"
+
+
 def step_files(artifact: str = ARTIFACT) -> dict[str, str]:
     c_text, h_text, _, _ = _generated(artifact)
     return {f"{artifact}.c": c_text, f"{artifact}.h": h_text}

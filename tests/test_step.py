@@ -155,6 +155,7 @@ def both_engines(cylinder_offline):
     return out
 
 
+@pytest.mark.xdist_group("both_engines")  # one worker builds both_engines
 @pytest.mark.parametrize("law", list(LAWS))
 @pytest.mark.parametrize("label", [r[0] for r in ROWS])
 def test_whole_runs_agree(both_engines, label, law):
@@ -260,10 +261,14 @@ def _hash():
 
 
 def test_readme_work_sizes_are_current():
-    """generated/README.md quotes the kernels' work sizes; they must be those generated."""
+    """generated/README.md quotes the kernels' work sizes; they must be those of the committed
+    headers (which tests/test_codegen.py holds equal to what the formulations generate), read
+    back without regenerating fifteen libraries; one library's regenerated table agrees."""
     from opvc_codegen.artifacts import generated_dir
 
-    assert sc.work_table() in (generated_dir() / "README.md").read_text()
+    table = sc.work_table_of_headers(generated_dir())
+    assert table in (generated_dir() / "README.md").read_text()
+    assert sc.work_table(sc.ROBUST_ARTIFACT) in table
 
 
 def test_engine_switch_and_fallback(cylinder_offline):
