@@ -50,6 +50,7 @@ def clean_and_faulty(offline, cylinder_run):
     return out
 
 
+@pytest.mark.xdist_group("dropout")  # one worker builds clean_and_faulty
 @pytest.mark.parametrize("label", ROWS)
 def test_dropout_is_survived_like_the_clean_run(clean_and_faulty, label):
     """dropout = 0.01: every method whose clean run reaches s = 1 (finished or overran_end — with

@@ -42,6 +42,7 @@ def local(scen, tmp_path_factory):
     return sweep(str(scen), VARY, 2, ["opvc"], out, workers=2, progress=False), out
 
 
+@pytest.mark.xdist_group("sweep_local")  # one worker runs the local sweep
 def test_local_pool_writes_rows_csv_and_figures(local):
     res, out = local
     runs = json.loads((out / "sweep.json").read_text())["runs"]
@@ -68,6 +69,7 @@ def test_local_pool_writes_rows_csv_and_figures(local):
     assert [e["label"] for e in res["summary"]] == ["opvc"] * 4
 
 
+@pytest.mark.xdist_group("sweep_local")  # one worker runs the local sweep
 def test_offline_pipeline_once_per_offline_case(local, scen):
     res, _ = local
     cases = res["offline_cases"]
@@ -85,6 +87,7 @@ def test_offline_pipeline_once_per_offline_case(local, scen):
     assert offline_key(apply_overrides(sc, {"grid.ik_points": 601})) != offline_key(sc)
 
 
+@pytest.mark.xdist_group("sweep_local")  # one worker runs the local sweep
 def test_row_equals_a_direct_run(local, scen):
     """A sweep row is the run `opvc reproduce` would make with sensors.seed = the row's seed
     (the offline result shipped by pickle, bit for bit)."""
@@ -102,6 +105,7 @@ def test_row_equals_a_direct_run(local, scen):
     assert {k: row[k] for k in direct if k != "wall_time_s"} == _numbers(direct)
 
 
+@pytest.mark.xdist_group("sweep_local")  # one worker runs the local sweep
 def test_dask_cluster_gives_the_local_pool_numbers(local, scen, tmp_path):
     """Same numbers on a Dask cluster; the k_γ search held fixed; a failing cell is rows, not a crash."""
     distributed = pytest.importorskip("distributed")
