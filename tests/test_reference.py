@@ -192,13 +192,18 @@ def test_least_violation_is_exact_minimax():
         lo, hi = ref.sddot_bounds(b1, b2, tmin, tmax)
         x = ref.least_violation(0.0, b1, b2, tmin, tmax)
         v = ref.max_violation(x, b1, b2, tmin, tmax)
-        # dense grid around the bounds
+        # brute force around the bounds: the violation is a max of affine functions (convex), so
+        # its minimum lies between the neighbours of a coarse grid's best point; a fine grid
+        # there is 20x finer than the 400001-point grid over the whole span this replaced
         span = max(abs(lo), abs(hi), 1.0) * 4
-        grid = np.linspace(-span, span, 400001)
-        vg = ref.max_violation(grid, b1, b2, tmin, tmax)
-        assert v <= vg.min() + 1e-9
+        coarse = np.linspace(-span, span, 4001)
+        k = int(np.argmin(ref.max_violation(coarse, b1, b2, tmin, tmax)))
+        grid = np.linspace(coarse[max(k - 1, 0)], coarse[min(k + 1, coarse.size - 1)], 4001)
+        vg = np.minimum(ref.max_violation(grid, b1, b2, tmin, tmax).min(),
+                        ref.max_violation(coarse, b1, b2, tmin, tmax).min())
+        assert v <= vg + 1e-9
         slope = np.abs(b1).max()
-        assert v >= vg.min() - slope * (grid[1] - grid[0])
+        assert v >= vg - slope * (grid[1] - grid[0])
         assert v > 0  # inverted: no s̈ satisfies every limit
 
 
