@@ -11,8 +11,10 @@ Speed (the loop is Python around DART): every buffer (state, measurement block, 
 steps, the ctypes data structure) is allocated once; one foreign call per step writes its output
 row straight into the preallocated trace (pointer = base + i·row); the plant is stepped through
 DART directly (``setForces``, ``World.step``, ``getPositions``/``getVelocities``; clipping and the
-saturation flag are computed in the C step exactly as :meth:`RobotPlant.step` does) whenever the
-plant has no friction, armature or delay and the measurement is exact; otherwise the general path
+saturation flag are computed in the C step exactly as :meth:`RobotPlant.step` does; where
+:attr:`RobotPlant.direct <opvc_runtime.plant.RobotPlant.direct>` is available, the kernel and those
+DART calls run in one C loop, :meth:`opvc_runtime.dart_direct.DirectSkeleton.run`, bit for bit the
+same) whenever the plant has no friction, armature or delay and the measurement is exact; otherwise the general path
 calls :meth:`RobotPlant.step` and the sensor model per step. The tip error is computed after the run
 from the joint trace by forward kinematics (the plant's geometry is the nominal model's: mass
 errors and payload change no frame), not per step.
@@ -494,22 +496,27 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
         if _fast_plant(plant, sensor) and direct is not False:
             skel, world = plant.skeleton, plant._world
             h = float(world.getTimeStep())
-            set_forces, fwd = skel.setForces, skel.computeForwardDynamics
-            int_v, int_q = skel.integrateVelocities, skel.integratePositions
-            get_q, get_dq = skel.getPositions, skel.getVelocities
-            for i in range(n_max):
-                ev = fn(lptr, i)
-                if ev and ev in stop_now:
-                    break
-                set_forces(cmd)
-                fwd()
-                int_v(h)
-                int_q(h)
-                qv[:] = get_q()
-                dqv[:] = get_dq()
-                n = i + 1
-                if ev:
-                    break
+            native = getattr(plant, "direct", None)
+            if native is not None and native.h == h:
+                # the whole loop in C: the kernel and DART's same member functions (dart_direct)
+                n, i, ev = native.run(fn, lptr, n_max, cmd, qv, dqv, stop_now)
+            else:
+                set_forces, fwd = skel.setForces, skel.computeForwardDynamics
+                int_v, int_q = skel.integrateVelocities, skel.integratePositions
+                get_q, get_dq = skel.getPositions, skel.getVelocities
+                for i in range(n_max):
+                    ev = fn(lptr, i)
+                    if ev and ev in stop_now:
+                        break
+                    set_forces(cmd)
+                    fwd()
+                    int_v(h)
+                    int_q(h)
+                    qv[:] = get_q()
+                    dqv[:] = get_dq()
+                    n = i + 1
+                    if ev:
+                        break
             if n:
                 t_world = world.getTime()
                 for _ in range(n):  # World.step's own clock (mTime += dt)
