@@ -151,13 +151,18 @@ class Artifact:
 
     def flags(self) -> tuple[list[str], list[str]]:
         """(compile flags, link flags) beyond :data:`CFLAGS`."""
-        if self.links == "libm":
-            return [], ["-lm"]
-        import casadi
+        return _link_flags(self.links)
 
-        d = os.path.dirname(casadi.__file__)
-        return ([f"-I{os.path.join(d, 'include')}"],
-                [f"-L{d}", "-lfatrop", "-lblasfeo", f"-Wl,-rpath,{d}", "-lm"])
+
+def _link_flags(links: str) -> tuple[list[str], list[str]]:
+    """(compile flags, link flags) beyond :data:`CFLAGS` of a link kind of :data:`LINKS`."""
+    if links == "libm":
+        return [], ["-lm"]
+    import casadi
+
+    d = os.path.dirname(casadi.__file__)
+    return ([f"-I{os.path.join(d, 'include')}"],
+            [f"-L{d}", "-lfatrop", "-lblasfeo", f"-Wl,-rpath,{d}", "-lm"])
 
 
 # ------------------------------------------------------------------------------- manifest side
@@ -245,15 +250,47 @@ def cache_key(files: dict[str, bytes], flags: list[str], compiler: str) -> str:
     return h.hexdigest()[:24]
 
 
+def check_cache_writable() -> Path:
+    """The build cache root, created if needed; a one-line :class:`CodegenError` naming
+    ``$OPVC_CACHE_DIR`` when it cannot be written (checked before any compiling)."""
+    root = cache_root()
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=root, prefix=".probe-"):
+            pass
+    except OSError as exc:
+        raise CodegenError(f"the build cache {root} cannot be written ({exc.strerror or exc}): set "
+                           "OPVC_CACHE_DIR to a writable folder") from None
+    return root
+
+
 def build(name: str, source_dir: str | os.PathLike | None = None) -> tuple[Path, float]:
     """Compile artifact ``name`` into the cache; returns (library path, compile seconds, 0 when
     cached). Raises :class:`CodegenError` (stale sources, no compiler, compile error) and
     :class:`CasadiVersionError`."""
     art = describe(name, source_dir)
     art.check_dependencies()
-    files = sources(art, source_dir)
+    return build_sources(name, sources(art, source_dir), art.c_file, art.links)
+
+
+def build_template(name: str, template_name: str) -> tuple[Path, float]:
+    """A hand-written C helper (``opvc_codegen/templates/<template_name>``, self-contained, no
+    manifest entry: it is not generated) through the same compile and cache-key rule as every
+    artifact: the library ``lib<name>.so`` from the file ``<name>.c``."""
+    data = (TEMPLATE_DIR / template_name).read_bytes()
+    return build_sources(name, {f"{name}.c": data}, f"{name}.c")
+
+
+def build_sources(name: str, files: dict[str, bytes], c_file: str,
+                  links: str = "libm") -> tuple[Path, float]:
+    """The one compile function: ``files`` (``{filename: bytes}``, ``c_file`` among them) into
+    ``$OPVC_CACHE_DIR/<cache_key>/lib<name>.so`` with :data:`CFLAGS` and the link flags of
+    ``links``; (library path, compile seconds, 0 when cached). A file lock per cache folder: a
+    second process wanting the same library waits and reuses it."""
+    if links not in LINKS:
+        raise ValueError(f"links must be one of {LINKS}, got {links!r}")
     cc = find_compiler()
-    cflags, ldflags = art.flags()
+    cflags, ldflags = _link_flags(links)
     flags = [*CFLAGS, *cflags, *ldflags]
     out_dir = cache_root() / cache_key(files, flags, compiler_identity(cc))
     lib = out_dir / f"lib{name}.so"
@@ -266,18 +303,19 @@ def build(name: str, source_dir: str | os.PathLike | None = None) -> tuple[Path,
         fcntl.flock(lock, fcntl.LOCK_EX)
         if lib.is_file():
             return lib, 0.0
-        return lib, _compile(art, files, cc, cflags, ldflags, lib)
+        return lib, _compile(files, c_file, cc, cflags, ldflags, lib)
 
 
-def _compile(art: Artifact, files: dict[str, bytes], cc: str, cflags, ldflags, lib: Path) -> float:
-    """Compile ``art`` into ``lib`` (temporary directory, then renamed into place); seconds."""
+def _compile(files: dict[str, bytes], c_file: str, cc: str, cflags, ldflags, lib: Path) -> float:
+    """Compile ``c_file`` of ``files`` into ``lib`` (temporary directory, then renamed into
+    place); seconds."""
     out_dir = lib.parent
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=out_dir, prefix=".build-") as td:
         for fn, data in files.items():
             Path(td, fn).write_bytes(data)
         tmp_lib = Path(td, lib.name)
-        cmd = [cc, *CFLAGS, *cflags, "-o", str(tmp_lib), str(Path(td, art.c_file)), *ldflags]
+        cmd = [cc, *CFLAGS, *cflags, "-o", str(tmp_lib), str(Path(td, c_file)), *ldflags]
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True)
         except OSError as exc:
@@ -285,7 +323,7 @@ def _compile(art: Artifact, files: dict[str, bytes], cc: str, cflags, ldflags, l
                                "apt-get install gcc") from None
         if proc.returncode != 0:
             tail = "\n".join((proc.stderr or proc.stdout).strip().splitlines()[-15:])
-            raise CodegenError(f"compiling {art.c_file} failed ({' '.join(cmd)}):\n{tail}")
+            raise CodegenError(f"compiling {c_file} failed ({' '.join(cmd)}):\n{tail}")
         os.replace(tmp_lib, lib)
     return time.perf_counter() - t0
 

@@ -1,13 +1,18 @@
 """Build the generated C solvers (package ``opvc_generated``): the runtime's names for the one
 pipeline of :mod:`opvc_codegen.artifacts` (cache key, staleness rule, compiler and casadi checks
-are defined there)."""
+are defined there), and :func:`build_all`, the visible build step ``opvc build``: every committed
+library compiled into the cache at once, so that no first use (a test, a run) pays for it."""
 
 from __future__ import annotations
 
 import os
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
-from opvc_codegen.artifacts import CFLAGS, STALE, build, cache_root, describe, find_compiler, sources  # noqa: F401
+from opvc_codegen.artifacts import (CFLAGS, STALE, build, cache_root, check_cache_writable, describe,  # noqa: F401
+                                    find_compiler, read_manifest, sources)
 from opvc_codegen.errors import CodegenError
 
 
@@ -26,3 +31,66 @@ def qp_artifact_name(N: int) -> str:
 def build_qp_library(N: int = 5, source_dir: str | os.PathLike | None = None) -> Path:
     """Shared library of the generated OPVC QP solver for horizon N (built on first use)."""
     return build(qp_artifact_name(N), source_dir)[0]
+
+
+# ------------------------------------------------------------------------------ `opvc build`
+
+
+@dataclass(frozen=True)
+class Built:
+    """One library of :func:`build_all`: its name, path and compile seconds (0: it was cached)."""
+
+    name: str
+    path: Path
+    compile_s: float
+
+    @property
+    def cached(self) -> bool:
+        return self.compile_s == 0.0
+
+
+def committed_libraries(only: str | None = None) -> list[str]:
+    """Names of every committed library: the artifacts of ``generated/manifest.json`` and the
+    DART helper (:mod:`opvc_runtime.dart_direct`); ``only`` keeps the names matching that shell
+    pattern (``fnmatch``: ``opvc_qp_*``), a one-line error when none does."""
+    from fnmatch import fnmatchcase
+
+    from . import dart_direct
+
+    names = sorted(read_manifest().get("artifacts", {})) + [dart_direct.LIBRARY]
+    if only is None:
+        return names
+    kept = [n for n in names if fnmatchcase(n, only)]
+    if not kept:
+        raise CodegenError(f"--only {only!r} matches no library (names: opvc_qp_N5, opvc_step_panda_ct, "
+                           f"..., {dart_direct.LIBRARY}; a shell pattern such as 'opvc_qp_*')")
+    return kept
+
+
+def build_all(only: str | None = None, workers: int | None = None,
+              report: Callable[[Built], None] | None = None) -> list[Built]:
+    """Compile every committed library (:func:`committed_libraries`) into the build cache, the
+    compiles in parallel over ``workers`` threads (default ``os.cpu_count()``; each waits on its
+    compiler subprocess, and ``artifacts.build`` holds a file lock per cache folder), skipping
+    what is cached. The compiler and a writable cache are checked first (one-line
+    :class:`CodegenError`). ``report`` is called with each :class:`Built` as it finishes; the
+    result is in the order of the names."""
+    from . import dart_direct
+
+    names = committed_libraries(only)
+    find_compiler()
+    check_cache_writable()
+
+    def one(name: str) -> Built:
+        lib, seconds = dart_direct.build_library() if name == dart_direct.LIBRARY else build(name)
+        return Built(name, lib, seconds)
+
+    done: dict[str, Built] = {}
+    with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+        futures = [pool.submit(one, n) for n in names]
+        for fut in as_completed(futures):
+            b = fut.result()  # the first error (stale source, compile error) propagates
+            done[b.name] = b
+            if report is not None:
+                report(b)
+    return [done[n] for n in names]

@@ -130,6 +130,31 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_build(args: argparse.Namespace) -> int:
+    """Compile every committed library into the build cache (parallel, cached ones skipped): the
+    visible build step, so that the first test or run that loads a library does not compile it."""
+    import resource
+    import time
+
+    from opvc_codegen.artifacts import cache_root
+    from opvc_runtime.build import build_all
+
+    def cpu() -> float:  # the compilers' CPU seconds (children of this process)
+        ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return ru.ru_utime + ru.ru_stime
+
+    def line(b) -> None:
+        print(f"{b.name:<26} " + ("cached" if b.cached else f"{b.compile_s:5.1f} s"), flush=True)
+
+    t0, c0 = time.perf_counter(), cpu()
+    built = build_all(only=args.only, workers=args.jobs, report=line)
+    compiled = [b for b in built if not b.cached]
+    print(f"{len(built)} libraries in {cache_root()}: {len(compiled)} compiled, "
+          f"{len(built) - len(compiled)} cached; {time.perf_counter() - t0:.1f} s wall, "
+          f"{cpu() - c0:.1f} s compiler CPU")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from opvc_runtime.bench import bench_all, format_bench
 
@@ -175,6 +200,14 @@ def build_parser() -> argparse.ArgumentParser:
     cg = sub.add_parser("codegen", help="regenerate the C sources in generated/ (or --check them)")
     cg.add_argument("--check", action="store_true", help="exit 1 if generated/ is stale")
     cg.set_defaults(func=cmd_codegen)
+
+    bd = sub.add_parser("build", help="compile every committed library into the build cache (parallel; "
+                        "skips cached ones)")
+    bd.add_argument("--only", metavar="PATTERN", help="only the libraries matching this shell pattern "
+                    "(e.g. 'opvc_qp_*')")
+    bd.add_argument("-j", "--jobs", type=int, default=None, metavar="K",
+                    help="parallel compiles (default: the number of CPUs)")
+    bd.set_defaults(func=cmd_build)
 
     bn = sub.add_parser("bench", help="generated C vs Python call vs reference solvers, side by side")
     bn.add_argument("--json", action="store_true")

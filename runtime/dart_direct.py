@@ -3,9 +3,9 @@
 One 1 kHz plant step through dartpy is six binding calls (``setForces``, ``computeForwardDynamics``,
 ``integrateVelocities``, ``integratePositions``, ``getPositions``, ``getVelocities``): about 6 µs
 of argument conversion and array allocation around DART's own ≈ 8 µs of forward dynamics. The
-dartpy module exports DART's C++ symbols, so a small C helper (:data:`C_SOURCE`, compiled with the
-system compiler into the build cache on first use) calls the very same member functions
-directly: ``DegreeOfFreedom::setForce`` per DOF (what ``MetaSkeleton::setForces`` loops over),
+dartpy module exports DART's C++ symbols, so a small C helper (the template
+``opvc_codegen/templates/dart_direct.c``, compiled into the build cache by ``opvc build`` or on
+first use, through the artifact pipeline) calls the very same member functions directly: ``DegreeOfFreedom::setForce`` per DOF (what ``MetaSkeleton::setForces`` loops over),
 ``Skeleton::computeForwardDynamics``, ``Skeleton::integrateVelocities``,
 ``Skeleton::integratePositions``, ``DegreeOfFreedom::getPosition`` / ``getVelocity`` (what
 ``getPositions`` / ``getVelocities`` loop over). Same code, same order, same numbers, bit for bit
@@ -23,96 +23,15 @@ symbol not exported, no C compiler) makes :func:`direct_skeleton` return None wi
 from __future__ import annotations
 
 import ctypes
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-#: The C helper. Member functions are called through plain C function pointers with ``this`` as
-#: the first argument (Itanium C++ ABI, x86-64 and aarch64 Linux).
-C_SOURCE = r"""
-/* opvc_dart_direct: DART's skeleton stepped from C (runtime/dart_direct.py). */
-typedef void (*opvc_fv)(void *);
-typedef void (*opvc_fvd)(void *, double);
-typedef double (*opvc_gd)(const void *);
-typedef void *(*opvc_getdof)(void *, unsigned long);
-typedef unsigned long (*opvc_ndofs)(const void *);
-typedef int (*opvc_row)(void *, long long);
-#define OPVC_DART_MAXDOF 64
-
-typedef struct {
-    void *skel;
-    void *dof[OPVC_DART_MAXDOF];
-    long long n;
-    double h;
-    opvc_fv fwd;
-    opvc_fvd int_v, int_q, set_force;
-    opvc_gd get_q, get_dq;
-} opvc_dart;
-
-long long opvc_dart_size(void) { return (long long)sizeof(opvc_dart); }
-
-/* fns: computeForwardDynamics, integrateVelocities, integratePositions, DegreeOfFreedom::setForce,
-   ::getPosition, ::getVelocity, Skeleton::getDof(size_t), Skeleton::getNumDofs. 0 or < 0. */
-int opvc_dart_bind(opvc_dart *d, void *skel, void *const *fns, long long n, double h) {
-    long long k;
-    if (n < 1 || n > OPVC_DART_MAXDOF) return -1;
-    if ((long long)((opvc_ndofs)fns[7])(skel) != n) return -2;
-    d->skel = skel;
-    d->n = n;
-    d->h = h;
-    d->fwd = (opvc_fv)fns[0];
-    d->int_v = (opvc_fvd)fns[1];
-    d->int_q = (opvc_fvd)fns[2];
-    d->set_force = (opvc_fvd)fns[3];
-    d->get_q = (opvc_gd)fns[4];
-    d->get_dq = (opvc_gd)fns[5];
-    for (k = 0; k < n; ++k) {
-        d->dof[k] = ((opvc_getdof)fns[6])(skel, (unsigned long)k);
-        if (!d->dof[k]) return -3;
-    }
-    return 0;
-}
-
-void opvc_dart_get(const opvc_dart *d, double *q, double *dq) {
-    long long k;
-    for (k = 0; k < d->n; ++k) {
-        q[k] = d->get_q(d->dof[k]);
-        dq[k] = d->get_dq(d->dof[k]);
-    }
-}
-
-/* one step of length h under the joint forces tau, then the new state into q, dq */
-void opvc_dart_step(const opvc_dart *d, const double *tau, double *q, double *dq) {
-    long long k;
-    for (k = 0; k < d->n; ++k) d->set_force(d->dof[k], tau[k]);
-    d->fwd(d->skel);
-    d->int_v(d->skel, d->h);
-    d->int_q(d->skel, d->h);
-    opvc_dart_get(d, q, dq);
-}
-
-/* The closed loop of step_engine.run's direct path: for i < n_max, ev = kernel(loop, i); stop
-   before the plant on stop1/stop2; the plant steps under cmd and writes q, dq (the kernel's
-   measurement block); stop after it on any other nonzero event. out = [steps, i, ev]. */
-void opvc_dart_run(const opvc_dart *d, opvc_row kernel, void *loop, long long n_max, const double *cmd,
-                   double *q, double *dq, int stop1, int stop2, long long *out) {
-    long long i, n = 0;
-    int ev = 0;
-    for (i = 0; i < n_max; ++i) {
-        ev = kernel(loop, i);
-        if (ev && (ev == stop1 || ev == stop2)) break;
-        opvc_dart_step(d, cmd, q, dq);
-        n = i + 1;
-        if (ev) break;
-    }
-    if (i == n_max) i = n_max - 1; /* Python's for-loop index after a full loop (-1 if none) */
-    out[0] = n;
-    out[1] = i;
-    out[2] = ev;
-}
-"""
+#: The C helper (a template file, built by the artifact pipeline: one compile function and cache-key
+#: rule for every library). Member functions are called through plain C function pointers with
+#: ``this`` as the first argument (Itanium C++ ABI, x86-64 and aarch64 Linux).
+TEMPLATE = "dart_direct.c"
+LIBRARY = "opvc_dart_direct"
 
 #: DART symbols, in the order of ``opvc_dart_bind``'s ``fns``.
 SYMBOLS = (
@@ -140,28 +59,13 @@ class _Dart(ctypes.Structure):
 _state: dict = {}  # "lib", "fns" once loaded, or "error": why not
 
 
-def _build() -> Path:
-    """The helper's shared library in the build cache (the artifacts' cache-key rule)."""
-    import subprocess
+def build_library() -> tuple[Path, float]:
+    """(the helper's shared library in the build cache, compile seconds or 0 when cached):
+    :func:`opvc_codegen.artifacts.build_template` of :data:`TEMPLATE` (needs no dartpy).
+    Raises :class:`~opvc_codegen.errors.CodegenError` (no compiler, compile error)."""
+    from opvc_codegen.artifacts import build_template
 
-    from opvc_codegen.artifacts import CFLAGS, cache_key, cache_root, compiler_identity, find_compiler
-
-    cc = find_compiler()
-    files = {"opvc_dart_direct.c": C_SOURCE.encode()}
-    out_dir = cache_root() / cache_key(files, list(CFLAGS), compiler_identity(cc))
-    lib = out_dir / "libopvc_dart_direct.so"
-    if lib.is_file():
-        return lib
-    out_dir.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out_dir, prefix=".build-") as td:
-        src = Path(td, "opvc_dart_direct.c")
-        src.write_text(C_SOURCE)
-        tmp = Path(td, lib.name)
-        proc = subprocess.run([cc, *CFLAGS, "-o", str(tmp), str(src)], capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise OSError(f"compiling the DART helper failed: {proc.stderr.strip()[-500:]}")
-        os.replace(tmp, lib)  # complete or absent, also with parallel builders
-    return lib
+    return build_template(LIBRARY, TEMPLATE)
 
 
 def _load() -> tuple[ctypes.CDLL, tuple[int, ...]] | None:
@@ -181,8 +85,8 @@ def _load() -> tuple[ctypes.CDLL, tuple[int, ...]] | None:
             raise OSError(f"dartpy does not export {missing[0]}")
         fns = tuple(ctypes.cast(dl[s], _vp).value for s in SYMBOLS)
         try:
-            lib = ctypes.CDLL(str(_build()))
-        except CodegenError as exc:  # no compiler
+            lib = ctypes.CDLL(str(build_library()[0]))
+        except CodegenError as exc:  # no compiler, or it failed: the dartpy calls instead
             raise OSError(str(exc)) from None
         lib.opvc_dart_size.restype = ctypes.c_longlong
         if lib.opvc_dart_size() != ctypes.sizeof(_Dart):
