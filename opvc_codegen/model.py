@@ -126,6 +126,7 @@ BUILTIN_ROBOTS: dict[str, BuiltinRobot] = {
 
 
 # --------------------------------------------------------------------------- finding the URDFs
+@lru_cache(maxsize=1)  # the install does not move within a process; a lookup reads ~1000 RECORD lines
 def robots_dir() -> Path:
     """The ``robots`` directory of the installed example-robot-data (a cmeel data-only wheel).
 
