@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Callable
 
 from opvc_codegen.artifacts import (CFLAGS, STALE, build, cache_root, check_cache_writable, describe,  # noqa: F401
-                                    find_compiler, read_manifest, sources)
+                                    find_compiler, generated_dir, read_manifest, sources)
 from opvc_codegen.errors import CodegenError
 
 
@@ -51,8 +51,9 @@ class Built:
 
 def committed_libraries(only: str | None = None) -> list[str]:
     """Names of every committed library: the artifacts of ``generated/manifest.json`` and the
-    DART helper (:mod:`opvc_runtime.dart_direct`); ``only`` keeps the names matching that shell
-    pattern (``fnmatch``: ``opvc_qp_*``), a one-line error when none does."""
+    DART helper (:mod:`opvc_runtime.dart_direct`); ``only`` keeps the names matching one of its
+    comma-separated shell patterns (``fnmatch``: ``opvc_qp_*,opvc_dart_direct``), a one-line error
+    when a pattern matches none."""
     from fnmatch import fnmatchcase
 
     from . import dart_direct
@@ -60,11 +61,12 @@ def committed_libraries(only: str | None = None) -> list[str]:
     names = sorted(read_manifest().get("artifacts", {})) + [dart_direct.LIBRARY]
     if only is None:
         return names
-    kept = [n for n in names if fnmatchcase(n, only)]
-    if not kept:
-        raise CodegenError(f"--only {only!r} matches no library (names: opvc_qp_N5, opvc_step_panda_ct, "
-                           f"..., {dart_direct.LIBRARY}; a shell pattern such as 'opvc_qp_*')")
-    return kept
+    patterns = [p.strip() for p in only.split(",") if p.strip()]
+    for p in patterns or [only]:
+        if not any(fnmatchcase(n, p) for n in names):
+            raise CodegenError(f"--only {p!r} matches no library (names: opvc_qp_N5, opvc_step_panda_ct, "
+                               f"..., {dart_direct.LIBRARY}; shell patterns such as 'opvc_qp_*', comma-separated)")
+    return [n for n in names if any(fnmatchcase(n, p) for p in patterns)]
 
 
 def build_all(only: str | None = None, workers: int | None = None,
@@ -85,9 +87,12 @@ def build_all(only: str | None = None, workers: int | None = None,
         lib, seconds = dart_direct.build_library() if name == dart_direct.LIBRARY else build(name)
         return Built(name, lib, seconds)
 
+    def size(name: str) -> int:  # the largest C first: the last compile to start is a short one
+        return 0 if name == dart_direct.LIBRARY else (generated_dir() / describe(name).c_file).stat().st_size
+
     done: dict[str, Built] = {}
     with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
-        futures = [pool.submit(one, n) for n in names]
+        futures = [pool.submit(one, n) for n in sorted(names, key=size, reverse=True)]
         for fut in as_completed(futures):
             b = fut.result()  # the first error (stale source, compile error) propagates
             done[b.name] = b

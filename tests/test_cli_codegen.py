@@ -44,3 +44,57 @@ def test_bench_json_has_the_issue_keys(bench_cli):
     T = [out["topp"][k] for k in ("T_generated", "T_reference", "T_toppra")]
     assert abs(T[0] - T[1]) <= 1e-6 * T[1]          # generated vs in-process
     assert abs(T[0] - T[2]) <= 1e-3 * T[2]          # both within 0.1 % of toppra
+
+
+def test_build_compiles_into_a_fresh_cache_then_reports_cached(tmp_path, monkeypatch, capsys):
+    """`opvc build` compiles the committed libraries it is asked for (here the smallest QP and
+    the DART helper, both through artifacts.build_sources) into the build cache, one line each,
+    then a total; the second call finds both cached."""
+    from opvc_codegen import artifacts
+    from opvc_runtime import dart_direct
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("OPVC_CACHE_DIR", str(cache))
+    only = "opvc_qp_n6_N5,opvc_dart_*"
+    assert main(["build", "--only", only]) == 0
+    out = capsys.readouterr().out.splitlines()
+    lines = {ln.split()[0]: ln.split()[1:] for ln in out[:-1]}
+    assert set(lines) == {"opvc_qp_n6_N5", "opvc_dart_direct"}
+    assert all(rest[1] == "s" and float(rest[0]) > 0 for rest in lines.values()), out
+    assert out[-1].startswith(f"2 libraries in {cache}: 2 compiled, 0 cached;"), out[-1]
+    for lib in (artifacts.build("opvc_qp_n6_N5")[0], dart_direct.build_library()[0]):
+        assert lib.is_file() and lib.parent.parent == cache  # where load() finds it: no compile
+    assert main(["build", "--only", only]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert sorted(out[:-1]) == sorted(f"{n:<26} cached" for n in ("opvc_qp_n6_N5", "opvc_dart_direct"))
+    assert out[-1].startswith(f"2 libraries in {cache}: 0 compiled, 2 cached;")
+
+
+def test_build_lists_every_committed_library():
+    from opvc_codegen import artifacts
+    from opvc_runtime.build import committed_libraries
+
+    names = committed_libraries()
+    assert names == sorted(artifacts.read_manifest()["artifacts"]) + ["opvc_dart_direct"]
+    assert committed_libraries("opvc_step_robust_*") == [f"opvc_step_robust_{r}" for r in ("panda", "ur5", "xarm7")]
+
+
+@pytest.mark.parametrize("case", ["unwritable_cache", "no_compiler", "no_match"])
+def test_build_errors_are_one_line_before_any_compile(case, tmp_path, monkeypatch, capsys):
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("OPVC_CACHE_DIR", str(tmp_path / "cache"))
+    argv, want = ["build"], ""
+    if case == "unwritable_cache":  # a cache folder below a regular file: cannot be created
+        monkeypatch.setenv("OPVC_CACHE_DIR", str(tmp_path / "file" / "cache"))
+        want = "cannot be written"
+    elif case == "no_compiler":
+        monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+        monkeypatch.delenv("CC", raising=False)
+        want = "no C compiler found"
+    else:
+        argv += ["--only", "opvc_qp_*,no_such_lib"]
+        want = "--only 'no_such_lib' matches no library"
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("opvc build: error: ") and want in err, err
+    assert not list(tmp_path.rglob("*.so"))
