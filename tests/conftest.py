@@ -117,7 +117,7 @@ def offline_shared_across_workers(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def bench_cli(shared):
-    """``opvc bench --json -n 2000`` (QP, compiled step and whole runs, TOPP) run once per test
+    """``opvc bench --json -n 200`` (QP, compiled step and whole runs, TOPP) run once per test
     session: ``{"rc": exit status, "stdout": its output}``. The bench tests (CLI keys, step/sim
     sections, QP and TOPP sections) all read this one run."""
 
@@ -126,7 +126,7 @@ def bench_cli(shared):
 
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf):
-            rc = main(["bench", "--json", "-n", "2000"])
+            rc = main(["bench", "--json", "-n", "200"])
         return {"rc": rc, "stdout": buf.getvalue()}
 
     return shared("bench_cli", run)

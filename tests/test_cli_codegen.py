@@ -34,7 +34,7 @@ def test_codegen_rebuilds_libraries_into_the_cache(capsys):
 def test_bench_json_has_the_issue_keys(bench_cli):
     import json
 
-    assert bench_cli["rc"] == 0  # `opvc bench --json -n 2000`, once per session (conftest.bench_cli)
+    assert bench_cli["rc"] == 0  # `opvc bench --json -n 200`, once per session (conftest.bench_cli)
     out = json.loads(bench_cli["stdout"])
     for k in ("c_median_us", "c_p99_us", "python_call_median_us", "reference_median_us",
               "reference_over_c_median"):

@@ -109,12 +109,13 @@ def test_tampered_source_refused_by_build(tmp_path):
         rbuild.build_qp_library(5, source_dir=d)
 
 
-def test_build_from_copied_sources(tmp_path, monkeypatch):
-    monkeypatch.setenv("OPVC_CACHE_DIR", str(tmp_path / "cache"))
+def test_build_from_copied_sources(tmp_path):
+    """Sources copied elsewhere build the very library of the committed ones (the cache key is the
+    bytes, flags and compiler, not the folder), in the session's cache: no compile when it is warm
+    (compile-then-cached on a fresh cache: tests/test_cli_codegen.py, `opvc build`)."""
     d = _copy_generated(tmp_path / "g")
     lib = rbuild.build_qp_library(5, source_dir=d)
-    assert lib.is_file() and str(lib).startswith(str(tmp_path / "cache"))
-    assert rbuild.build_qp_library(5, source_dir=d) == lib  # cached
+    assert lib.is_file() and lib == rbuild.build_qp_library(5)
     s = OpvcSolver(5, library=lib)
     a = np.ones((5, 7))
     assert s.solve(a, np.zeros((5, 7)), np.zeros(5), 0.5, -np.ones(7), np.ones(7)) == (1.0, "optimal")
@@ -272,7 +273,7 @@ def test_register_artifact_is_generic(tmp_path):
 @pytest.mark.slow
 @pytest.mark.xdist_group("bench")
 def test_bench_smoke(bench_cli):
-    """The QP section of the session's `opvc bench --json -n 2000` (conftest.bench_cli)."""
+    """The QP section of the session's `opvc bench --json -n 200` (conftest.bench_cli)."""
     import json
 
     from opvc_runtime.bench import format_bench

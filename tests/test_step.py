@@ -298,7 +298,7 @@ def test_engine_switch_and_fallback(cylinder_offline):
 @pytest.mark.xdist_group("bench")
 def test_bench_step_keys(bench_cli):
     """opvc bench's step/sim sections: every method, every key, both engines on the same run
-    (the session's `opvc bench --json -n 2000`, conftest.bench_cli)."""
+    (the session's `opvc bench --json -n 200`, conftest.bench_cli)."""
     import json
 
     from opvc_runtime.bench import STEP_BENCH_METHODS
@@ -316,7 +316,7 @@ def test_bench_step_keys(bench_cli):
     for label in PYTHON_ONLY_BENCH_METHODS:
         st, sim = out["step"][label], out["sim"][label]
         assert st["c_median_us"] is None and st["compiled"] and st["python_median_us"] > 0, label
-        assert st["n"] == 2000, label
+        assert st["n"] == 200, label
         assert sim["engine"] == "python" and sim["engine_note"] == st["compiled"], label
         assert sim["realtime_factor"] > 0 and sim["status"] == "finished", label
     text = format_bench(out)

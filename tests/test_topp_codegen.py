@@ -192,7 +192,7 @@ def test_solve_profile_returns_topp_profile(cylinder, gen, cyl_solutions):
 @pytest.mark.slow
 @pytest.mark.xdist_group("bench")
 def test_bench_topp_keys(bench_cli):
-    """The TOPP section of the session's `opvc bench --json -n 2000` (conftest.bench_cli)."""
+    """The TOPP section of the session's `opvc bench --json -n 200` (conftest.bench_cli)."""
     import json
 
     out = json.loads(bench_cli["stdout"])["topp"]
