@@ -37,10 +37,10 @@ from opvc_codegen import artifacts, codegen, topp
 from opvc_runtime import OpvcSolver
 
 out = {}
-s = OpvcSolver(5)
-a = np.ones((5, 7))
-out["qp"] = list(s.solve(a, np.zeros((5, 7)), np.zeros(5), 0.5, -np.ones(7), np.ones(7)))
-out["qp_infeasible"] = list(s.solve(a, np.full((5, 7), 5.0), np.ones(5), 0.5, -np.ones(7), np.ones(7)))
+s = OpvcSolver(5, n=6)                     # the smallest committed QP (the cold compile: about 1 s)
+a = np.ones((5, 6))
+out["qp"] = list(s.solve(a, np.zeros((5, 6)), np.zeros(5), 0.5, -np.ones(6), np.ones(6)))
+out["qp_infeasible"] = list(s.solve(a, np.full((5, 6), 5.0), np.ones(5), 0.5, -np.ones(6), np.ones(6)))
 out["qp_library_in_cache"] = str(s.library_path).startswith(sys.argv[2])
 try:
     topp.ToppSolver(1000, "generated")

@@ -137,9 +137,11 @@ def test_missing_compiler_message(tmp_path):
 
 @pytest.mark.slow
 def test_concurrent_builds_are_atomic(tmp_path):
+    """Two processes want the same library on a fresh cache (the smallest QP, n = 6): one compiles,
+    the other waits on the folder's lock and reuses it; one library, no leftovers."""
     env = {**os.environ, "OPVC_CACHE_DIR": str(tmp_path / "cache")}
     code = ("from opvc_runtime.qp_solver import OpvcSolver\nimport numpy as np\n"
-            "s = OpvcSolver(5)\nprint(s.solve(np.ones((5,7)), np.zeros((5,7)), np.zeros(5), 0.5, -np.ones(7), np.ones(7)))")
+            "s = OpvcSolver(5, n=6)\nprint(s.solve(np.ones((5,6)), np.zeros((5,6)), np.zeros(5), 0.5, -np.ones(6), np.ones(6)))")
     procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for _ in range(2)]
     outs = [p.communicate(timeout=180) for p in procs]
