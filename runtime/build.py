@@ -74,14 +74,20 @@ def build_all(only: str | None = None, workers: int | None = None,
     """Compile every committed library (:func:`committed_libraries`) into the build cache, the
     compiles in parallel over ``workers`` threads (default ``os.cpu_count()``; each waits on its
     compiler subprocess, and ``artifacts.build`` holds a file lock per cache folder), skipping
-    what is cached. The compiler and a writable cache are checked first (one-line
-    :class:`CodegenError`). ``report`` is called with each :class:`Built` as it finishes; the
-    result is in the order of the names."""
+    what is cached. The compiler, a writable cache, every source against the manifest and the
+    casadi of a casadi-linked artifact are checked first (one-line :class:`CodegenError`).
+    ``report`` is called with each :class:`Built` as it finishes; the result is in the order of
+    the names."""
     from . import dart_direct
 
     names = committed_libraries(only)
     find_compiler()
     check_cache_writable()
+    for name in names:  # stale sources and a wrong casadi, too, before the first compile
+        if name != dart_direct.LIBRARY:
+            art = describe(name)
+            art.check_dependencies()
+            sources(art)
 
     def one(name: str) -> Built:
         lib, seconds = dart_direct.build_library() if name == dart_direct.LIBRARY else build(name)

@@ -144,7 +144,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         return ru.ru_utime + ru.ru_stime
 
     def line(b) -> None:
-        print(f"{b.name:<26} " + ("cached" if b.cached else f"{b.compile_s:5.1f} s"), flush=True)
+        print(f"{b.name:<26} " + ("cached" if b.cached else f"{b.compile_s:6.2f} s"), flush=True)
 
     t0, c0 = time.perf_counter(), cpu()
     built = build_all(only=args.only, workers=args.jobs, report=line)
