@@ -179,7 +179,7 @@ def test_counts_split_by_status_and_inversions_apart(scen, tmp_path):
     from opvc_runtime.sweep import STATUS_GROUPS
 
     res = sweep(str(scen), [("true_model.mass_scale", [1.1, 1.3])], 1,
-                ["pvc", "adaptive_paper_k_gamma"], tmp_path, workers=2, progress=False)
+                ["pvc", "adaptive_paper_k_gamma"], tmp_path, workers=1, progress=False)  # (2: `local`)
     by = {(e["cell"]["true_model.mass_scale"], e["label"]): e for e in res["summary"]}
     for e in res["summary"]:
         rs = [r for r in res["runs"] if r["label"] == e["label"]
