@@ -99,9 +99,14 @@ def build_all(only: str | None = None, workers: int | None = None,
     done: dict[str, Built] = {}
     with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
         futures = [pool.submit(one, n) for n in sorted(names, key=size, reverse=True)]
-        for fut in as_completed(futures):
-            b = fut.result()  # the first error (stale source, compile error) propagates
-            done[b.name] = b
-            if report is not None:
-                report(b)
+        try:
+            for fut in as_completed(futures):
+                b = fut.result()  # the first error (a compile error) propagates
+                done[b.name] = b
+                if report is not None:
+                    report(b)
+        except BaseException:  # do not start the queued compiles (the running ones finish)
+            for fut in futures:
+                fut.cancel()
+            raise
     return [done[n] for n in names]

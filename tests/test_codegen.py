@@ -286,3 +286,16 @@ def test_bench_smoke(bench_cli):
     for k in ("c_median_us", "c_p99_us", "python_call_median_us", "python_call_p99_us", "reference_median_us",
               "reference_p99_us", "reference_over_c_median", "python_over_c_median"):
         assert r[k] > 0, k
+
+
+def test_build_sources_is_the_one_compile_and_names_a_compile_error(tmp_path, monkeypatch):
+    """artifacts.build_sources (what build() and build_template() call): a C error is one
+    CodegenError naming the file and the compiler's message; nothing is left in the cache."""
+    from opvc_codegen import artifacts
+
+    monkeypatch.setenv("OPVC_CACHE_DIR", str(tmp_path / "cache"))
+    with pytest.raises(CodegenError, match=r"(?s)compiling broken\.c failed .*error"):
+        artifacts.build_sources("broken", {"broken.c": b"int broken(void) { return ; }\nint x = ;\n"}, "broken.c")
+    assert not list((tmp_path / "cache").rglob("*.so")) and not list((tmp_path / "cache").rglob(".build-*"))
+    with pytest.raises(ValueError, match="links must be one of"):
+        artifacts.build_sources("x", {"x.c": b""}, "x.c", links="static")
