@@ -115,18 +115,15 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     code = main_codegen(check=args.check)
     if code != 0 or args.check:
         return code
-    from opvc_runtime.build import build_qp_library
-    from opvc_runtime.topp_solver import build_topp_library
-
-    for N in QP_HORIZONS:
-        print(f"built {build_qp_library(N)}")
-    lib, seconds = build_topp_library()
-    print(f"built {lib}" + (f" ({seconds:.1f} s)" if seconds else " (cached)"))
-    from opvc_codegen.artifacts import build
+    from opvc_codegen import topp
     from opvc_codegen.step_codegen import ARTIFACT
+    from opvc_runtime.build import build_all, qp_artifact_name
 
-    lib, seconds = build(ARTIFACT)  # the compiled 1 kHz step (simulate's default engine)
-    print(f"built {lib}" + (f" ({seconds:.1f} s)" if seconds else " (cached)"))
+    # the QPs, the TOPP and the cylinder's compiled step (simulate's default engine) through the
+    # one build step; `opvc build` compiles every committed library
+    only = ",".join([*(qp_artifact_name(N) for N in QP_HORIZONS), topp.artifact_name(topp.DEFAULT_K), ARTIFACT])
+    for b in build_all(only=only):
+        print(f"built {b.path}" + (" (cached)" if b.cached else f" ({b.compile_s:.1f} s)"))
     return 0
 
 
