@@ -271,23 +271,6 @@ def test_register_artifact_is_generic(tmp_path):
         del codegen.ARTIFACTS["dummy_test"]
 
 
-@pytest.mark.dart
-@pytest.mark.slow
-@pytest.mark.xdist_group("bench")
-def test_bench_smoke(bench_cli):
-    """The QP section of the session's `opvc bench --json -n 200` (conftest.bench_cli)."""
-    import json
-
-    from opvc_runtime.bench import format_bench
-
-    r = json.loads(bench_cli["stdout"])["qp"]
-    text = format_bench({"qp": r})
-    assert "generated C" in text and "reference / C" in text
-    for k in ("c_median_us", "c_p99_us", "python_call_median_us", "python_call_p99_us", "reference_median_us",
-              "reference_p99_us", "reference_over_c_median", "python_over_c_median"):
-        assert r[k] > 0, k
-
-
 def test_build_sources_is_the_one_compile_and_names_a_compile_error(tmp_path, monkeypatch):
     """artifacts.build_sources (what build() and build_template() call): a C error is one
     CodegenError naming the file and the compiler's message; nothing is left in the cache."""

@@ -36,3 +36,14 @@ def test_pickled_offline_runs_bit_for_bit(cylinder_offline):
         a = simulate(off, "opvc", t_max=0.5, engine=engine)
         b = simulate(copy, "opvc", t_max=0.5, engine=engine)
         assert np.array_equal(a.tau_cmd, b.tau_cmd) and np.array_equal(a.gamma, b.gamma), engine
+
+
+def test_shared_fixture_readers_are_grouped(request):
+    """Every reader of the session's bench run is in xdist group "bench" and nothing else
+    (pytest-xdist joins all xdist_group markers of a test into one name: a module-level group
+    would move a reader to a group of its own, on a worker that then waits for the bench)."""
+    readers = [item for item in request.session.items if "bench_cli" in getattr(item, "fixturenames", ())]
+    if not readers:
+        pytest.skip("no reader of the bench run selected (-k, a file)")
+    for item in readers:
+        assert {m.args[0] for m in item.iter_markers("xdist_group")} == {"bench"}, item.nodeid

@@ -1,0 +1,25 @@
+"""`opvc bench`'s QP section (the session's one bench run, conftest.bench_cli).
+
+Here rather than in tests/test_codegen.py: pytest-xdist joins every xdist_group marker of a test,
+so inside that module (group codegen) this test would form a group of its own and could wait on
+the other worker for the bench run.
+"""
+
+import pytest
+
+pytestmark = [pytest.mark.codegen, pytest.mark.dart, pytest.mark.slow]
+
+
+@pytest.mark.xdist_group("bench")
+def test_bench_smoke(bench_cli):
+    """The QP section of the session's `opvc bench --json -n 200` (conftest.bench_cli)."""
+    import json
+
+    from opvc_runtime.bench import format_bench
+
+    r = json.loads(bench_cli["stdout"])["qp"]
+    text = format_bench({"qp": r})
+    assert "generated C" in text and "reference / C" in text
+    for k in ("c_median_us", "c_p99_us", "python_call_median_us", "python_call_p99_us", "reference_median_us",
+              "reference_p99_us", "reference_over_c_median", "python_over_c_median"):
+        assert r[k] > 0, k
