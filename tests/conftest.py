@@ -196,13 +196,17 @@ def cylinder_run(cylinder_offline, cylinder_reproduce):
 
 
 @pytest.fixture(scope="session")
-def synthetic_topp():
+def synthetic_topp(shared):
     """(robot with the TIGHT torque limits, the synthetic joint path, solve_topp(robot, jp,
-    K=1000)) of tests/synthetic.py, solved once per session."""
-    from opvc_codegen import topp
-    from opvc_codegen.model import load_panda
-    from synthetic import TIGHT, synthetic_path, with_limits
+    K=1000)) of tests/synthetic.py, solved once per session (across xdist workers: ``shared``)."""
 
-    robot = with_limits(load_panda(), TIGHT)
-    jp = synthetic_path()
-    return robot, jp, topp.solve_topp(robot, jp, K=1000)
+    def make():
+        from opvc_codegen import topp
+        from opvc_codegen.model import load_panda
+        from synthetic import TIGHT, synthetic_path, with_limits
+
+        robot = with_limits(load_panda(), TIGHT)
+        jp = synthetic_path()
+        return robot, jp, topp.solve_topp(robot, jp, K=1000)
+
+    return shared("synthetic_topp", make, pickled=True)

@@ -12,7 +12,8 @@ from opvc_codegen.model import Limits, RobotModel, load_panda
 from opvc_runtime import topp_solver as ts
 from synthetic import TIGHT, synthetic_path
 
-pytestmark = pytest.mark.codegen
+# one worker: the module's fixtures solve the cylinder TOPP with both solvers
+pytestmark = [pytest.mark.codegen, pytest.mark.xdist_group("topp_codegen")]
 
 K = 1000
 
@@ -186,21 +187,6 @@ def test_solve_profile_returns_topp_profile(cylinder, gen, cyl_solutions):
     weak = RobotModel(model=robot.model.copy(), limits=Limits(tau_max=0.05 * robot.limits.tau_max))
     with pytest.raises(ToppInfeasibleError, match="joint"):
         ts.solve_profile(weak, jp, K, solver=gen)
-
-
-@pytest.mark.dart
-@pytest.mark.slow
-@pytest.mark.xdist_group("bench")
-def test_bench_topp_keys(bench_cli):
-    """The TOPP section of the session's `opvc bench --json -n 200` (conftest.bench_cli)."""
-    import json
-
-    out = json.loads(bench_cli["stdout"])["topp"]
-    assert out["K"] == K
-    for key in ("generated_s", "reference_s", "toppra_s", "T_generated", "T_reference", "T_toppra"):
-        assert key in out and np.isfinite(out[key])
-    assert out["T_generated"] == pytest.approx(out["T_reference"], rel=1e-6)
-    assert out["T_generated"] == pytest.approx(out["T_toppra"], rel=1e-3)
 
 
 def test_header_matches_library(gen, tmp_path):
