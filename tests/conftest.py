@@ -4,10 +4,16 @@ Hypothesis runs derandomized so that every run sees the same examples (the proje
 same numbers run after run; a failing example reproduces exactly).
 
 Session fixtures hold what several modules need and is costly to make (an offline pipeline, a
-whole ``opvc reproduce``): built once per session, never mutated by a test (variants by
-``dataclasses.replace``). The offline results are those of
+whole ``opvc reproduce``, the bench): built once per session, never mutated by a test (variants
+by ``dataclasses.replace``). The offline results are those of
 :func:`opvc_codegen.pipeline.cached_offline`, the cache the CLI's in-process commands use, so
 ``main(["simulate", "cylinder", ...])`` in a test reuses the same offline result.
+
+With pytest-xdist (``-n 2`` in pyproject.toml) a session fixture is built by every worker that
+needs it; the costly ones are therefore made once per session across workers (``shared``: a
+file lock and a file in the session's common base directory; every offline case likewise), and
+tests that read one module fixture carry an ``xdist_group`` (``--dist loadgroup``) so that one
+worker builds it.
 """
 
 from hypothesis import settings
