@@ -607,9 +607,16 @@ class OPVCRobust(OPVC):
         fp = self.fprof
         sk = np.minimum(s + self._kf, 1.0)
         g1 = 1.0 + self.theta
-        b = fp.s_dot_sq(sk)
-        A = g1 * fp.scalable_torque(sk)                    # (M+1, 7) rows at x: A x + C
-        C = g1 * fp.gravity(sk) + self.r_hat
+        # one table location for the whole grid; the same expressions as ToppProfile.s_dot_sq,
+        # scalable_torque, gravity, gamma1, gamma2 (same bits, one _locate instead of five)
+        ss, k, i, w = fp._locate(sk)
+        ak = fp.a[k]
+        b = np.maximum(fp.b[k] + 2 * ak * (ss - fp.s[k]), 0.0)
+        ww = w[:, None]
+        G1 = fp._tab_G1[i] + ww * fp._d_G1[i]
+        G2 = fp._tab_G2[i] + ww * fp._d_G2[i]
+        A = g1 * (G1 * ak[:, None] + G2 * b[:, None])          # (M+1, 7) rows at x: A x + C
+        C = g1 * (fp._tab_G[i] + ww * fp._d_G[i]) + self.r_hat
         lb, ub = self.row_bounds(C)
         pos, neg = A > _BETA_EPS, A < -_BETA_EPS
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -618,34 +625,22 @@ class OPVCRobust(OPVC):
         self.X_grid = X
         blim = X * b
         # rows in s̈ at ṡ² = B: lb <= P s̈ + C + Q B <= ub
-        P = g1 * fp.gamma1(sk)
-        Q = g1 * fp.gamma2(sk)
+        P = g1 * G1
+        Q = g1 * G2
         ok = np.abs(P) > _BETA_EPS
         Ps = np.where(ok, P, 1.0)
         l1 = np.where(ok, (lb - C) / Ps, -np.inf)
         l2 = np.where(ok, (ub - C) / Ps, np.inf)
         cq = np.where(ok, Q / Ps, 0.0)
         ds2 = 2.0 * self.params.brake_kappa * np.diff(sk)
-        B = blim[-1]
-        Bn = B
-        def decel(j, Bq):  # −s̈_min of the rows at (s_j, ṡ² = Bq), 0 if their interval is empty
-            r1 = l1[j] - cq[j] * Bq
-            r2 = l2[j] - cq[j] * Bq
-            smin = np.minimum(r1, r2).max()
-            smax = np.maximum(r1, r2).min()
-            return -smin if (smin <= smax and smin < 0.0) else 0.0
-
-        for j in range(sk.size - 2, -1, -1):
-            D = decel(j, B)
-            Bn = B + ds2[j] * D
-            # the capability at the faster end of the interval too (it shrinks with ṡ²): one
-            # corrector step with the smaller of the two (an empty interval there means Bn is
-            # above the MVC at s_j, which b_lim,j already caps)
-            D2 = decel(j, Bn)
-            if D2 > 0.0:
-                D = min(D, D2)
-            Bn = B + ds2[j] * D
-            B = min(blim[j], Bn)
+        if (ok.any(axis=1).all() and np.isfinite(blim).all() and np.isfinite(ds2).all()
+                and np.isfinite(l1[ok]).all() and np.isfinite(l2[ok]).all()
+                and np.isfinite(cq[ok]).all()):
+            B, Bn = _brake_backward(blim.tolist(), np.minimum(l1, l2).tolist(),
+                                    np.maximum(l1, l2).tolist(), cq.tolist(), ok.tolist(),
+                                    ds2.tolist())
+        else:  # non-finite data or a row with no constraining joint: numpy's NaN/inf semantics
+            B, Bn = _brake_backward_np(blim, l1, l2, cq, ds2)
         self.B0 = Bn
         b0 = b[0]
         return B / b0 if b0 > 1e-9 else math.inf
@@ -726,6 +721,74 @@ class OPVCRobust(OPVC):
         sdd = self.sat(u)
         self.sdd_prev = sdd
         return sdd
+
+
+# ----------------------------------------------------------------------------------------------
+# The backward recursion of OPVCRobust's braking look-ahead (class docstring)
+# ----------------------------------------------------------------------------------------------
+
+
+def _brake_backward_np(blim, l1, l2, cq, ds2):
+    """(B_0 after the min with b_lim,0, B'_0) of the recursion, on the (M+1, 7) row arrays: the
+    reference form, for any data (NaN and inf propagate as numpy's min/max do)."""
+    B = blim[-1]
+    Bn = B
+
+    def decel(j, Bq):  # −s̈_min of the rows at (s_j, ṡ² = Bq), 0 if their interval is empty
+        r1 = l1[j] - cq[j] * Bq
+        r2 = l2[j] - cq[j] * Bq
+        smin = np.minimum(r1, r2).max()
+        smax = np.maximum(r1, r2).min()
+        return -smin if (smin <= smax and smin < 0.0) else 0.0
+
+    for j in range(blim.size - 2, -1, -1):
+        D = decel(j, B)
+        Bn = B + ds2[j] * D
+        # the capability at the faster end of the interval too (it shrinks with ṡ²): one
+        # corrector step with the smaller of the two (an empty interval there means Bn is
+        # above the MVC at s_j, which b_lim,j already caps)
+        D2 = decel(j, Bn)
+        if D2 > 0.0:
+            D = min(D, D2)
+        Bn = B + ds2[j] * D
+        B = min(blim[j], Bn)
+    return B, Bn
+
+
+def _brake_backward(blim, lmin, lmax, cq, ok, ds2):
+    """:func:`_brake_backward_np` in Python floats (lists; every row with a constraining joint,
+    all its data finite), bit for bit: the same IEEE operations per joint, and
+    min(l1 − cB, l2 − cB) = min(l1, l2) − cB exactly (rounding is monotone), so the lower and
+    upper ends come from ``lmin`` and ``lmax``; the joints ``ok`` = False contribute −inf / +inf
+    to the max / min and are dropped. ~10× faster than numpy on 7-element rows."""
+    rows = [[(a, h, c) for a, h, c, o in zip(ra, rh, rc, ro) if o]
+            for ra, rh, rc, ro in zip(lmin, lmax, cq, ok)]
+
+    def decel(row, Bq):
+        smin = -math.inf
+        smax = math.inf
+        for a, h, c in row:
+            cb = c * Bq
+            r = a - cb
+            if r > smin:
+                smin = r
+            r = h - cb
+            if r < smax:
+                smax = r
+        return -smin if (smin <= smax and smin < 0.0) else 0.0
+
+    B = blim[-1]
+    Bn = B
+    for j in range(len(blim) - 2, -1, -1):
+        row = rows[j]
+        D = decel(row, B)
+        Bn = B + ds2[j] * D
+        D2 = decel(row, Bn)
+        if D2 > 0.0:
+            D = min(D, D2)
+        Bn = B + ds2[j] * D
+        B = min(blim[j], Bn)
+    return B, Bn
 
 
 _CLASSES = {"pvc": PVC, "adaptive": AdaptivePVC, "opvc": OPVC, "opvc_robust": OPVCRobust}
