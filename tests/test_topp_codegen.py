@@ -67,10 +67,11 @@ def _load(grid, b):
             "velocity": float(np.max(b[1:-1] / grid.b_max_nodes[1:-1]))}
 
 
-def test_same_optimum_as_topp_py_and_ipopt(cylinder, cyl_solutions):
-    robot, jp, grid = cylinder
+def test_same_optimum_as_topp_py_and_ipopt(cylinder, cyl_solutions, cylinder_offline):
+    _, _, grid = cylinder
     (rg, _), _ = cyl_solutions
-    prof = topp.solve_topp(robot, jp, K=K)
+    prof = cylinder_offline.profile  # topp.solve_topp(robot, jp, K=1000): the pipeline's own solve
+    assert cylinder_offline.scenario.topp_intervals == K
     assert rg.T == pytest.approx(prof.T, rel=1e-6)
     np.testing.assert_allclose(rg.b, prof.b, rtol=1e-4, atol=1e-6)
     ri, si = ts.ReferenceToppSolver(K, plugin="ipopt").solve(grid)
@@ -85,16 +86,16 @@ def test_within_0p1_percent_of_toppra(cylinder, cyl_solutions):
     assert rr.T == pytest.approx(T_toppra, rel=1e-3)
 
 
-def test_one_generated_solver_serves_other_paths_and_limits(gen, ref):
-    """The grid data and limits are parameters: same library, another path and torque set."""
-    base = load_panda()
-    robot = RobotModel(model=base.model.copy(), limits=Limits(tau_max=TIGHT))
-    jp = synthetic_path()
+def test_one_generated_solver_serves_other_paths_and_limits(gen, ref, synthetic_topp):
+    """The grid data and limits are parameters: same library, another path and torque set (the
+    session's synthetic_topp: the Panda with TIGHT torque limits, its IPOPT solve at K=1000)."""
+    robot, jp, prof = synthetic_topp
+    assert np.array_equal(robot.limits.tau_max, TIGHT)
     grid = topp.make_grid(robot, jp, K)
     (rg, sg), (rr, sr) = gen.solve(grid), ref.solve(grid)
     assert sg == sr == "optimal"
     assert rg.T == pytest.approx(rr.T, rel=1e-6)
-    assert rg.T == pytest.approx(topp.solve_topp(robot, jp, K=K).T, rel=1e-6)
+    assert rg.T == pytest.approx(prof.T, rel=1e-6)
     assert _load(grid, rg.b)["torque"] > 1 - 1e-5  # the torque rows (26) bind here
 
 
@@ -227,10 +228,12 @@ def test_missing_compiler_says_how_to_install(monkeypatch, tmp_path):
 
 
 @pytest.mark.parametrize("backend", topp.BACKENDS)
-def test_solve_topp_backends_agree(cylinder, backend):
-    """solve_topp(..., backend=...) gives the same ToppProfile type and T from every backend."""
+def test_solve_topp_backends_agree(cylinder, cylinder_offline, backend):
+    """solve_topp(..., backend=...) gives the same ToppProfile type and T from every backend
+    (ipopt, the default: the session's cylinder offline made exactly this call)."""
     robot, jp, _ = cylinder
-    prof = topp.solve_topp(robot, jp, K, backend=backend)
+    prof = (cylinder_offline.profile if backend == "ipopt"
+            else topp.solve_topp(robot, jp, K, backend=backend))
     assert isinstance(prof, topp.ToppProfile)
     assert prof.T == pytest.approx(5.5764, abs=1e-4)  # the cylinder's nominal T (README, Table II)
     assert prof.max_violation <= topp.VIOLATION_TOL
