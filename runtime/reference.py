@@ -633,12 +633,11 @@ class OPVCRobust(OPVC):
         l2 = np.where(ok, (ub - C) / Ps, np.inf)
         cq = np.where(ok, Q / Ps, 0.0)
         ds2 = 2.0 * self.params.brake_kappa * np.diff(sk)
-        if (ok.any(axis=1).all() and np.isfinite(blim).all() and np.isfinite(ds2).all()
-                and np.isfinite(l1[ok]).all() and np.isfinite(l2[ok]).all()
-                and np.isfinite(cq[ok]).all()):
-            B, Bn = _brake_backward(blim.tolist(), np.minimum(l1, l2).tolist(),
-                                    np.maximum(l1, l2).tolist(), cq.tolist(), ok.tolist(),
-                                    ds2.tolist())
+        lmin, lmax = np.minimum(l1, l2), np.maximum(l1, l2)
+        with np.errstate(invalid="ignore"):  # (−inf + inf of the unconstrained joints: masked)
+            fin = math.isfinite(blim.sum() + ds2.sum() + np.where(ok, lmin + lmax + cq, 0.0).sum())
+        if fin and ok.any(axis=1).all():
+            B, Bn = _brake_backward(blim, lmin, lmax, cq, ds2)
         else:  # non-finite data or a row with no constraining joint: numpy's NaN/inf semantics
             B, Bn = _brake_backward_np(blim, l1, l2, cq, ds2)
         self.B0 = Bn
@@ -755,16 +754,31 @@ def _brake_backward_np(blim, l1, l2, cq, ds2):
     return B, Bn
 
 
-def _brake_backward(blim, lmin, lmax, cq, ok, ds2):
-    """:func:`_brake_backward_np` in Python floats (lists; every row with a constraining joint,
-    all its data finite), bit for bit: the same IEEE operations per joint, and
-    min(l1 − cB, l2 − cB) = min(l1, l2) − cB exactly (rounding is monotone), so the lower and
-    upper ends come from ``lmin`` and ``lmax``; the joints ``ok`` = False contribute −inf / +inf
-    to the max / min and are dropped. ~10× faster than numpy on 7-element rows."""
-    rows = [[(a, h, c) for a, h, c, o in zip(ra, rh, rc, ro) if o]
-            for ra, rh, rc, ro in zip(lmin, lmax, cq, ok)]
+def _brake_backward(blim, lmin, lmax, cq, ds2):
+    """:func:`_brake_backward_np`, bit for bit, for finite data with a constraining joint in every
+    row (``lmin``, ``lmax`` = min, max of its l1, l2: min(l1 − cB, l2 − cB) = min(l1, l2) − cB
+    exactly, rounding being monotone; an unconstrained joint's −inf / +inf never wins).
 
-    def decel(row, Bq):
+    Speculation: with B_{j+1} = b_lim,j+1 (the MVC caps the recursion there: 98 % of the grid
+    points on the cylinder, 92 % on brake1) step j does not depend on the rest, so all such steps
+    are computed at once in numpy, elementwise the very operations of ``decel``. The backward walk
+    then takes them wherever B_{j+1} really was b_lim,j+1, and steps through the others in Python
+    floats (~10× faster than numpy on 7-element rows)."""
+    Bs = blim[1:]
+    lm, lM, cc = lmin[:-1], lmax[:-1], cq[:-1]
+
+    def decel_all(Bq):
+        cb = cc * Bq[:, None]
+        smin = (lm - cb).max(axis=1)
+        smax = (lM - cb).min(axis=1)
+        return np.where((smin <= smax) & (smin < 0.0), -smin, 0.0)
+
+    D = decel_all(Bs)
+    D2 = decel_all(Bs + ds2 * D)
+    D = np.where(D2 > 0.0, np.minimum(D, D2), D)
+    Bn_capped = (Bs + ds2 * D).tolist()
+
+    def decel(row, Bq):  # decel of _brake_backward_np at one row, in Python floats
         smin = -math.inf
         smax = math.inf
         for a, h, c in row:
@@ -777,19 +791,24 @@ def _brake_backward(blim, lmin, lmax, cq, ok, ds2):
                 smax = r
         return -smin if (smin <= smax and smin < 0.0) else 0.0
 
-    B = blim[-1]
+    bl = blim.tolist()
+    B = bl[-1]
     Bn = B
-    for j in range(len(blim) - 2, -1, -1):
-        row = rows[j]
-        D = decel(row, B)
-        Bn = B + ds2[j] * D
-        D2 = decel(row, Bn)
-        if D2 > 0.0:
-            D = min(D, D2)
-        Bn = B + ds2[j] * D
-        B = min(blim[j], Bn)
+    capped = True
+    for j in range(len(bl) - 2, -1, -1):
+        if capped:
+            Bn = Bn_capped[j]
+        else:
+            row = list(zip(lmin[j].tolist(), lmax[j].tolist(), cq[j].tolist()))
+            d = ds2[j]
+            D = decel(row, B)
+            D2 = decel(row, B + d * D)
+            if D2 > 0.0:
+                D = min(D, D2)
+            Bn = B + d * D
+        capped = not Bn < bl[j]  # B = min(b_lim,j, Bn) as the builtin picks it
+        B = bl[j] if capped else Bn
     return B, Bn
-
 
 _CLASSES = {"pvc": PVC, "adaptive": AdaptivePVC, "opvc": OPVC, "opvc_robust": OPVCRobust}
 
