@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -247,11 +248,57 @@ def cached_offline(scenario: Scenario, backend: str = "ipopt") -> OfflineResult:
 
 
 def _offline_with(scenario: Scenario, backend: str) -> OfflineResult:
-    if backend == "ipopt":
-        return run_offline(scenario)
-    return run_offline(scenario, lambda robot, jp, K: topp.solve_topp(robot, jp, K, backend=backend))
+    return run_offline(scenario, functools.partial(_shared_topp, backend=backend))
 
 
 @functools.lru_cache(maxsize=32)  # a few MB each; a test session uses about 20 cases
 def _cached_offline(scenario: Scenario, backend: str) -> OfflineResult:
-    return _offline_with(scenario, backend)
+    off = _offline_with(scenario, backend)
+    for robot, profile in ((off.robot, off.profile), (off.robot_true, off.profile_true)):
+        key = _topp_key(robot, off.joint_path, scenario.topp_intervals, backend)
+        if key is not None:  # (a result made elsewhere, e.g. unpickled: its solves count too)
+            _remember_topp(key, profile)
+    return off
+
+
+#: TOPP profiles of the cached offline cases by (problem data, backend), at most _TOPP_MEMO_SIZE:
+#: offline cases that pose the same TOPP problem solve it once per process (a payload or mass
+#: error changes only the true model, so such a scenario's nominal solve is its base's; a true
+#: model equal to the nominal one). Keyed by the grid data, which is all the solve reads.
+_TOPP_MEMO: dict[tuple[str, int, str], ToppProfile] = {}
+_TOPP_MEMO_SIZE = 64
+
+
+def _topp_key(robot: RobotModel, jp: JointPath, K: int, backend: str) -> tuple[str, int, str] | None:
+    """sha256 of the problem's :class:`~opvc_codegen.topp.ToppGrid` (every array, bit for bit),
+    K and the backend; None if no grid can be made (the solve then raises its own error)."""
+    try:
+        grid = topp.make_grid(robot, jp, K)
+    except Exception:  # solve_topp raises it again, with its own message
+        return None
+    h = hashlib.sha256()
+    for f in dataclasses.fields(grid):
+        v = getattr(grid, f.name)
+        h.update(f.name.encode())
+        if v is not None:
+            v = np.ascontiguousarray(v, dtype=float)
+            h.update(repr(v.shape).encode() + v.tobytes())
+    return h.hexdigest(), int(K), str(backend)
+
+
+def _remember_topp(key: tuple[str, int, str], profile: ToppProfile) -> None:
+    if key not in _TOPP_MEMO and len(_TOPP_MEMO) >= _TOPP_MEMO_SIZE:
+        _TOPP_MEMO.pop(next(iter(_TOPP_MEMO)))  # the oldest
+    _TOPP_MEMO.setdefault(key, profile)
+
+
+def _shared_topp(robot: RobotModel, jp: JointPath, K: int, backend: str) -> ToppProfile:
+    """:func:`~opvc_codegen.topp.solve_topp` with ``backend``, once per process and problem
+    (:data:`_TOPP_MEMO`; the deterministic solve gives the same profile again). Never mutate it."""
+    key = _topp_key(robot, jp, K, backend)
+    if key is not None and key in _TOPP_MEMO:
+        return _TOPP_MEMO[key]
+    profile = topp.solve_topp(robot, jp, K, backend=backend)
+    if key is not None:
+        _remember_topp(key, profile)
+    return profile

@@ -250,5 +250,30 @@ def test_cached_offline_once_per_offline_case():
     assert b.scenario == online and b.weighting_criterion == "points"
     assert b.joint_path is a.joint_path and b.profile is a.profile  # not computed again
     c = cached_offline(apply_overrides(sc, {"critical.eps": 0.2}))
-    assert c.profile is not a.profile and c.T_nominal == a.T_nominal
-    assert cached_offline(sc, "fatrop").profile is not a.profile  # the backend is part of the key
+    assert c.joint_path is not a.joint_path  # a new case: computed again ...
+    assert c.profile is a.profile and c.profile_true is a.profile_true  # ... but the same TOPP problems
+    f = cached_offline(sc, "fatrop")
+    assert f.profile is not a.profile and f.T_nominal == pytest.approx(a.T_nominal, rel=1e-6)  # backend: key
+
+
+def test_cached_offline_solves_each_topp_problem_once(monkeypatch):
+    """A case that changes only the true model (payload) reuses its base case's nominal TOPP solve
+    (pipeline._TOPP_MEMO, keyed by the grid data): one solve_topp call for the new true model."""
+    from opvc_codegen import pipeline, topp
+    from opvc_codegen.scenario import parse_scenario
+
+    sc = parse_scenario('[scenario]\nname = "memo arc"\n[path]\nx = "0.5 + 0.05*cos(pi*s)"\n'
+                        'y = "0.05*sin(pi*s)"\nz = "0.37"\n[grid]\ntopp_intervals = 40\nik_points = 81\n')
+    calls = []
+    solve = topp.solve_topp
+    monkeypatch.setattr(topp, "solve_topp", lambda *a, **k: calls.append(a[0]) or solve(*a, **k))
+    a = pipeline.cached_offline(sc)
+    assert len(calls) == 2 and a.profile is not a.profile_true  # nominal and true differ (mass scale)
+    heavy = apply_overrides(sc, {"true_model.payload_kg": 0.5})
+    b = pipeline.cached_offline(heavy)
+    assert len(calls) == 3 and calls[-1] is b.robot_true  # the payload's true model only
+    assert b.profile is a.profile and b.profile_true is not a.profile_true
+    again = pipeline.run_offline(heavy)  # uncached: solves both again, same numbers
+    assert len(calls) == 5
+    np.testing.assert_array_equal(again.profile.b, b.profile.b)
+    np.testing.assert_array_equal(again.profile_true.b, b.profile_true.b)
