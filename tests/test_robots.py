@@ -134,14 +134,16 @@ def test_ik_follows_the_circle_within_the_limits(arm):
 
 def test_topp_matches_toppra_and_the_circle_has_a_critical_region(arm):
     name, robot, jp = arm
-    prof = topp.solve_topp(robot, jp, 1000)
+    # the formulation on another arm, not the NLP solver: the in-process fatrop backend (a third of
+    # IPOPT's time; tests/test_topp_codegen.py shows the backends agree to 1e-6)
+    prof = topp.solve_topp(robot, jp, 1000, backend="fatrop")
     T_ref, _ = toppra_T(robot, jp, 4000)
     assert abs(prof.T - T_ref) <= 1e-3 * T_ref
     true = load_robot(scenario_spec(name), mass_scale=1.1)
     regions = mvc.infeasible_regions(prof, true, jp)
     # the nominal profile exceeds the x1.1 robot's torque limits mid-path (and near the ends)
     assert any(a < 0.5 < b for a, b in regions), regions
-    prof_true = topp.solve_topp(true, jp, 1000)
+    prof_true = topp.solve_topp(true, jp, 1000, backend="fatrop")
     assert prof_true.T > 1.05 * prof.T
 
 

@@ -133,7 +133,7 @@ def test_with_model_tables(setup):
 def test_heavier_model_is_slower(setup):
     robot, jp, prof = setup
     heavy = with_limits(load_panda(mass_scale=1.1), TIGHT)
-    p2 = topp.solve_topp(heavy, jp, K=1000)
+    p2 = topp.solve_topp(heavy, jp, K=1000, backend="fatrop")  # physics, not IPOPT: the faster backend
     check_profile(p2, heavy, jp)
     assert p2.T > prof.T
     # the nominal profile violates the heavy model's torque limits somewhere
