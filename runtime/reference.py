@@ -566,6 +566,7 @@ class OPVCRobust(OPVC):
         self.x_b = math.inf
         self.B0 = math.inf
         self.X_grid = np.ones(0)
+        self._gtab_of = None  # the profile whose tables _gtab holds
 
     def result_extra(self) -> dict[str, Any]:
         # own_inversions goes to results.json; θ at the end stays in SimResult.extra
@@ -610,17 +611,23 @@ class OPVCRobust(OPVC):
         # one table location for the whole grid; the same expressions as ToppProfile.s_dot_sq,
         # scalable_torque, gravity, gamma1, gamma2 (same bits, one _locate instead of five)
         ss, k, i, w = fp._locate(sk)
+        if self._gtab_of is not fp:  # per profile: Γ1, Γ2, Ĝ and their slopes, one gather per step
+            self._gtab = np.stack([fp._tab_G1[:-1], fp._d_G1, fp._tab_G2[:-1], fp._d_G2,
+                                   fp._tab_G[:-1], fp._d_G], axis=1)
+            self._gtab_of = fp
+        T = self._gtab[i]
         ak = fp.a[k]
         b = np.maximum(fp.b[k] + 2 * ak * (ss - fp.s[k]), 0.0)
         ww = w[:, None]
-        G1 = fp._tab_G1[i] + ww * fp._d_G1[i]
-        G2 = fp._tab_G2[i] + ww * fp._d_G2[i]
+        G1 = T[:, 0] + ww * T[:, 1]
+        G2 = T[:, 2] + ww * T[:, 3]
         A = g1 * (G1 * ak[:, None] + G2 * b[:, None])          # (M+1, 7) rows at x: A x + C
-        C = g1 * (fp._tab_G[i] + ww * fp._d_G[i]) + self.r_hat
+        C = g1 * (T[:, 4] + ww * T[:, 5]) + self.r_hat
         lb, ub = self.row_bounds(C)
+        uC, lC = ub - C, lb - C
         pos, neg = A > _BETA_EPS, A < -_BETA_EPS
         with np.errstate(divide="ignore", invalid="ignore"):
-            xu = np.where(pos, (ub - C) / A, np.where(neg, (lb - C) / A, np.inf))
+            xu = np.where(pos, uC / A, np.where(neg, lC / A, np.inf))
         X = np.minimum(np.maximum(xu.min(axis=1), 0.0), 1.0)
         self.X_grid = X
         blim = X * b
@@ -628,16 +635,20 @@ class OPVCRobust(OPVC):
         P = g1 * G1
         Q = g1 * G2
         ok = np.abs(P) > _BETA_EPS
-        Ps = np.where(ok, P, 1.0)
-        l1 = np.where(ok, (lb - C) / Ps, -np.inf)
-        l2 = np.where(ok, (ub - C) / Ps, np.inf)
-        cq = np.where(ok, Q / Ps, 0.0)
-        ds2 = 2.0 * self.params.brake_kappa * np.diff(sk)
-        lmin, lmax = np.minimum(l1, l2), np.maximum(l1, l2)
-        with np.errstate(invalid="ignore"):  # (−inf + inf of the unconstrained joints: masked)
-            fin = math.isfinite(blim.sum() + ds2.sum() + np.where(ok, lmin + lmax + cq, 0.0).sum())
-        if fin and ok.any(axis=1).all():
-            B, Bn = _brake_backward(blim, lmin, lmax, cq, ds2)
+        ds2 = 2.0 * self.params.brake_kappa * (sk[1:] - sk[:-1])
+        if ok.all():  # the usual case: every joint constrains s̈ on every row
+            l1, l2, cq = lC / P, uC / P, Q / P
+            fin = math.isfinite(blim.sum() + ds2.sum() + (l1 + l2 + cq).sum())
+        else:
+            Ps = np.where(ok, P, 1.0)
+            l1 = np.where(ok, lC / Ps, -np.inf)
+            l2 = np.where(ok, uC / Ps, np.inf)
+            cq = np.where(ok, Q / Ps, 0.0)
+            with np.errstate(invalid="ignore"):  # (−inf + inf of the unconstrained joints: masked)
+                fin = (math.isfinite(blim.sum() + ds2.sum() + np.where(ok, l1 + l2 + cq, 0.0).sum())
+                       and ok.any(axis=1).all())
+        if fin:
+            B, Bn = _brake_backward(blim, np.minimum(l1, l2), np.maximum(l1, l2), cq, ds2)
         else:  # non-finite data or a row with no constraining joint: numpy's NaN/inf semantics
             B, Bn = _brake_backward_np(blim, l1, l2, cq, ds2)
         self.B0 = Bn
@@ -776,7 +787,10 @@ def _brake_backward(blim, lmin, lmax, cq, ds2):
     D = decel_all(Bs)
     D2 = decel_all(Bs + ds2 * D)
     D = np.where(D2 > 0.0, np.minimum(D, D2), D)
-    Bn_capped = (Bs + ds2 * D).tolist()
+    Bn_capped = Bs + ds2 * D
+    unc = np.flatnonzero(Bn_capped < blim[:-1])  # steps whose B = min(b_lim, Bn) is Bn
+    if unc.size == 0:  # capped all the way down
+        return blim[0], Bn_capped[0]
 
     def decel(row, Bq):  # decel of _brake_backward_np at one row, in Python floats
         smin = -math.inf
@@ -791,11 +805,13 @@ def _brake_backward(blim, lmin, lmax, cq, ds2):
                 smax = r
         return -smin if (smin <= smax and smin < 0.0) else 0.0
 
+    # the highest such step followed capped ones, so its speculated value is exact: walk from it
+    j0 = int(unc[-1])
     bl = blim.tolist()
-    B = bl[-1]
-    Bn = B
-    capped = True
-    for j in range(len(bl) - 2, -1, -1):
+    Bn_capped = Bn_capped.tolist()
+    B = Bn = Bn_capped[j0]
+    capped = False
+    for j in range(j0 - 1, -1, -1):
         if capped:
             Bn = Bn_capped[j]
         else:
@@ -809,6 +825,7 @@ def _brake_backward(blim, lmin, lmax, cq, ds2):
         capped = not Bn < bl[j]  # B = min(b_lim,j, Bn) as the builtin picks it
         B = bl[j] if capped else Bn
     return B, Bn
+
 
 _CLASSES = {"pvc": PVC, "adaptive": AdaptivePVC, "opvc": OPVC, "opvc_robust": OPVCRobust}
 
