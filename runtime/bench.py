@@ -251,6 +251,12 @@ int main(int argc, char** argv) {
 #: k_γ, PVC with the inversion policy that reaches the end
 STEP_BENCH_METHODS = {"pvc": ("pvc", {"inversion_policy": "least_violation"}),
                       "adaptive": ("adaptive", {}), "opvc": ("opvc", {}), "opvc_robust": ("opvc_robust", {})}
+#: the methods whose whole cylinder run the bench also times on the Python engine
+#: (``python_realtime_factor``, ``same_T_as_python``): not opvc_robust, whose Python reference run
+#: costs more than the rest of the step bench (its look-ahead in Python); its agreement with the
+#: compiled run is tests/test_step.py::test_robust_whole_run_cylinder's, its Python step time is in
+#: ``step``. The others' ``python_*`` keys are None.
+PYTHON_RUN_METHODS = ("pvc", "adaptive", "opvc")
 #: methods the bench reports although simulate(engine="c") runs them on the Python reference
 #: (no compiled kernel yet, step_engine.compiled_support says why): their step entry has the
 #: Python timing only, their sim entry the realtime factor of the engine that actually ran
@@ -349,7 +355,7 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
     ``realtime_factor`` = simulated time (path steps plus the 0.5 s settle window) / wall time of
     the whole ``simulate(..., engine="c")`` call on a plant built beforehand (DART stepping, C
     step, traces, tip FK, settle; the median of ``sim_repeats`` runs); ``python_realtime_factor`` the
-    same for ``engine="python"`` (one run). :data:`PYTHON_ONLY_BENCH_METHODS` (no compiled kernel
+    same for ``engine="python"`` (one run; :data:`PYTHON_RUN_METHODS` only, else None). :data:`PYTHON_ONLY_BENCH_METHODS` (no compiled kernel
     yet): ``step`` has the Python timing along the method's own run with ``c_*`` = None and
     ``compiled`` = the reason, ``sim`` the realtime factor of the engine that ran (``engine``).
     """
@@ -383,15 +389,17 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
             runs.append((simulated / wall, wall, simulated, r))
         runs.sort(key=lambda x: x[0])
         rf, wall, simulated, r = runs[len(runs) // 2]
-        t0 = time.perf_counter()
-        rp = simulate(off, method, params, plant=plant, engine="python")
-        wall_p = time.perf_counter() - t0
         sim[label] = {"realtime_factor": rf, "wall_s": wall, "simulated_s": simulated,
                       "loop_realtime_factor": r.extra["steps"] * 1e-3 / r.wall_time_s,
                       "status": str(r.status), "T": r.T,
-                      "python_realtime_factor": simulated / wall_p, "python_wall_s": wall_p,
-                      "same_T_as_python": (r.T == rp.T) if r.T is None or rp.T is None
-                      else abs(r.T - rp.T) <= 1e-6 * abs(rp.T)}
+                      "python_realtime_factor": None, "python_wall_s": None, "same_T_as_python": None}
+        if label in PYTHON_RUN_METHODS:
+            t0 = time.perf_counter()
+            rp = simulate(off, method, params, plant=plant, engine="python")
+            wall_p = time.perf_counter() - t0
+            sim[label].update(python_realtime_factor=simulated / wall_p, python_wall_s=wall_p,
+                              same_T_as_python=(r.T == rp.T) if r.T is None or rp.T is None
+                              else abs(r.T - rp.T) <= 1e-6 * abs(rp.T))
     for label, (method, over) in PYTHON_ONLY_BENCH_METHODS.items():
         params = method_params(method, off.scenario.params(method), **over)
         why = se.compiled_support(off, method, params)
@@ -515,9 +523,9 @@ def format_bench(result: dict) -> str:
                 lines.append(f"  {label:10s} engine {v['engine']} {v['realtime_factor']:6.1f}x real time "
                              f"({v['simulated_s']:.2f} s in {v['wall_s']:.3f} s; {v['engine_note']})")
                 continue
+            py = "-" if v["python_realtime_factor"] is None else f"{v['python_realtime_factor']:5.1f}x"
             lines.append(f"  {label:10s} engine c {v['realtime_factor']:6.1f}x real time "
-                         f"({v['simulated_s']:.2f} s in {v['wall_s']:.3f} s), python "
-                         f"{v['python_realtime_factor']:5.1f}x")
+                         f"({v['simulated_s']:.2f} s in {v['wall_s']:.3f} s), python {py}")
     topp = result.get("topp")
     if topp is not None:
         lines.append("TOPP")

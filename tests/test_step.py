@@ -301,14 +301,19 @@ def test_bench_step_keys(bench_cli):
     (the session's `opvc bench --json -n 200`, conftest.bench_cli)."""
     import json
 
-    from opvc_runtime.bench import STEP_BENCH_METHODS
+    from opvc_runtime.bench import PYTHON_RUN_METHODS, STEP_BENCH_METHODS
 
     out = json.loads(bench_cli["stdout"])
+    assert {"pvc", "adaptive", "opvc"} <= set(PYTHON_RUN_METHODS) <= set(STEP_BENCH_METHODS)
     for label in STEP_BENCH_METHODS:
         st, sim = out["step"][label], out["sim"][label]
         for k in ("c_median_us", "c_p99_us", "python_median_us"):
             assert st[k] > 0, (label, k)
-        assert sim["realtime_factor"] > 0 and sim["same_T_as_python"], label
+        assert sim["realtime_factor"] > 0, label
+        if label in PYTHON_RUN_METHODS:  # both engines on the same run
+            assert sim["same_T_as_python"] is True and sim["python_realtime_factor"] > 0, label
+        else:  # opvc_robust: test_robust_whole_run_cylinder compares the engines' whole runs
+            assert sim["same_T_as_python"] is None and sim["python_realtime_factor"] is None, label
         assert sim["status"] in ("finished", "overran_end"), label
     # a method without compiled kernel: the Python timing only, the reason, and the engine that ran
     from opvc_runtime.bench import PYTHON_ONLY_BENCH_METHODS, format_bench
