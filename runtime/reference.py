@@ -618,11 +618,11 @@ class OPVCRobust(OPVC):
         T = self._gtab[i]
         ak = fp.a[k]
         b = np.maximum(fp.b[k] + 2 * ak * (ss - fp.s[k]), 0.0)
-        ww = w[:, None]
-        G1 = T[:, 0] + ww * T[:, 1]
-        G2 = T[:, 2] + ww * T[:, 3]
+        # Γ1, Γ2, Ĝ at the grid: table + w · slope (ToppProfile._lerp), the three in one operation
+        G = T[:, 0::2] + w[:, None, None] * T[:, 1::2]
+        G1, G2 = G[:, 0], G[:, 1]
         A = g1 * (G1 * ak[:, None] + G2 * b[:, None])          # (M+1, 7) rows at x: A x + C
-        C = g1 * (T[:, 4] + ww * T[:, 5]) + self.r_hat
+        C = g1 * G[:, 2] + self.r_hat
         lb, ub = self.row_bounds(C)
         uC, lC = ub - C, lb - C
         pos, neg = A > _BETA_EPS, A < -_BETA_EPS
@@ -632,8 +632,8 @@ class OPVCRobust(OPVC):
         self.X_grid = X
         blim = X * b
         # rows in s̈ at ṡ² = B: lb <= P s̈ + C + Q B <= ub
-        P = g1 * G1
-        Q = g1 * G2
+        PQ = g1 * G[:, :2]
+        P, Q = PQ[:, 0], PQ[:, 1]
         ok = np.abs(P) > _BETA_EPS
         ds2 = 2.0 * self.params.brake_kappa * (sk[1:] - sk[:-1])
         if ok.all():  # the usual case: every joint constrains s̈ on every row
