@@ -545,6 +545,8 @@ class OPVCRobust(OPVC):
         kk = np.rint(self._ks / self._step).astype(int)
         self._wlo = np.maximum(kk - 1, 0)
         self._whi = np.minimum(kk + 2, p.brake_N) + 1
+        j = np.arange(p.brake_N + 1)
+        self._wmask = (j >= self._wlo[:, None]) & (j < self._whi[:, None])  # (N, M+1) windows
         self.warmup_steps = 3.0 * p.theta_time / dt
 
     def reset(self) -> None:
@@ -669,8 +671,7 @@ class OPVCRobust(OPVC):
             self.start_end = s + self._kf[min(end + 1, crit.size - 1)] if end >= 0 else -1.0
         if self.start_end > 0:
             crit = crit & ((s + self._kf) >= self.start_end)
-        cs = np.concatenate([[0], np.cumsum(crit)])
-        flagged = cs[self._whi] - cs[self._wlo] > 0
+        flagged = (self._wmask & crit).any(axis=1)  # a flagged grid point in k's window
         return np.where(flagged, p.w_high, p.w_low)
 
     def qp_data(self, s: float, fb: np.ndarray, q=None, dq=None):
@@ -805,25 +806,31 @@ def _brake_backward(blim, lmin, lmax, cq, ds2):
                 smax = r
         return -smin if (smin <= smax and smin < 0.0) else 0.0
 
-    # the highest such step followed capped ones, so its speculated value is exact: walk from it
-    j0 = int(unc[-1])
+    # A speculated step is exact wherever the step above it ended capped; the highest uncapped
+    # one (only capped ones above it) starts the walk. From a capped state the walk jumps to
+    # the next speculated-uncapped step (the ones between end capped, as speculated).
     bl = blim.tolist()
     Bn_capped = Bn_capped.tolist()
-    B = Bn = Bn_capped[j0]
-    capped = False
-    for j in range(j0 - 1, -1, -1):
-        if capped:
+    unc = unc.tolist()
+    j = unc.pop()
+    B = Bn = Bn_capped[j]
+    while j > 0:
+        j -= 1
+        row = list(zip(lmin[j].tolist(), lmax[j].tolist(), cq[j].tolist()))
+        d = ds2[j]
+        D = decel(row, B)
+        D2 = decel(row, B + d * D)
+        if D2 > 0.0:
+            D = min(D, D2)
+        Bn = B + d * D
+        if not Bn < bl[j]:  # B = min(b_lim,j, Bn) as the builtin picks it: capped
+            while unc and unc[-1] >= j:  # (speculated for a state that did not occur)
+                unc.pop()
+            if not unc:
+                return (bl[0], Bn_capped[0]) if j > 0 else (bl[0], Bn)
+            j = unc.pop()
             Bn = Bn_capped[j]
-        else:
-            row = list(zip(lmin[j].tolist(), lmax[j].tolist(), cq[j].tolist()))
-            d = ds2[j]
-            D = decel(row, B)
-            D2 = decel(row, B + d * D)
-            if D2 > 0.0:
-                D = min(D, D2)
-            Bn = B + d * D
-        capped = not Bn < bl[j]  # B = min(b_lim,j, Bn) as the builtin picks it
-        B = bl[j] if capped else Bn
+        B = Bn
     return B, Bn
 
 
