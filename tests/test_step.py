@@ -143,7 +143,9 @@ def _per_step_agreement(off, method, params, label, every=173):
 
 
 @pytest.fixture(scope="module")
-def both_engines(cylinder_offline):
+def both_engines(cylinder_offline, cylinder_run):
+    """(Python-engine run, compiled run) per row and law; the compiled runs of the cylinder's own
+    law are the session's (conftest.cylinder_run: the same call, same numbers)."""
     out = {}
     for law in LAWS:
         off = _offline(cylinder_offline, law)
@@ -151,7 +153,8 @@ def both_engines(cylinder_offline):
         for label, method, over in ROWS:
             p = _params(off, method, over)
             out[label, law] = (simulate(off, method, p, plant=plant, engine="python"),
-                               simulate(off, method, p, plant=plant))
+                               cylinder_run(method, p) if off is cylinder_offline
+                               else simulate(off, method, p, plant=plant))
     return out
 
 
