@@ -233,6 +233,20 @@ def adaptive_min_k_gamma_row(data, scenario, plant=None, progress=None, candidat
     return best
 
 
+def _load_row_libraries(data, sc, plant) -> None:
+    """Load every library the rows' compiled runs use (on a cold build cache: compile it, the
+    work of ``opvc build``) before the closed-loop clock starts, so that ``wall_s["rows"]`` is
+    the closed loop alone and the one-time build is reported apart (``wall_s["build"]``)."""
+    from .reference import validate_params
+    from .step_engine import compiled_support, start_run
+
+    for label in ROWS:
+        method, params = row_method(sc, label)
+        p = validate_params(method, params)
+        if compiled_support(data, method, p) is None:
+            start_run(data, method, p, plant)
+
+
 def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
               progress: bool = True, figures: bool = True,
               sets: Sequence[str] | None = None, engine: str = "c") -> dict[str, Any]:
@@ -240,7 +254,8 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     ``--set`` overrides ``sets``); write results, table, figures to ``out_dir``.
 
     Returns {"offline": {...}, "rows": [row dicts], "results": [SimResult], "wall_s": {"rows":
-    seconds of every closed-loop run after the offline step, "figures": ...}}; ``engine`` is
+    seconds of every closed-loop run after the offline step, "build": seconds loading (and on first
+    use compiling) the libraries before them, "figures": ...}}; ``engine`` is
     :func:`~opvc_runtime.simulate.simulate`'s.
     """
     import time
@@ -257,6 +272,9 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     off = data = _offline(sc)
     bar.update(f"offline done: T_nom {off.T_nominal:.3f} s, T_true {off.T_true:.3f} s", advance=True)
     plant = make_plant(data)
+    t_build = time.perf_counter()
+    if engine == "c":
+        _load_row_libraries(data, sc, plant)
     results = []
     t_rows = time.perf_counter()
 
@@ -281,7 +299,7 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     run("opvc", *row_method(sc, "opvc"))
     run("opvc_robust", *row_method(sc, "opvc_robust"))
 
-    wall = {"rows": time.perf_counter() - t_rows}
+    wall = {"rows": time.perf_counter() - t_rows, "build": t_rows - t_build}
     rows = [r.metrics() for r in results]
     offline = {
         "scenario": sc.name, "T_nominal": off.T_nominal, "T_true": off.T_true,
@@ -322,7 +340,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         print(res["table_md"], end="")
     w = res["wall_s"]
     print(f"closed loop: {len(res['results'])} rows in {w['rows']:.2f} s after the offline step "
-          f"(engine {res['engine']})" + (f", figures {w['figures']:.2f} s" if "figures" in w else ""))
+          f"(engine {res['engine']}; libraries loaded before it in {w['build']:.2f} s, compiling any "
+          "not yet built)" + (f", figures {w['figures']:.2f} s" if "figures" in w else ""))
     print(f"wrote {out / 'results.json'}, {out / 'table.md'} and figures in {out}/")
     return 0
 
