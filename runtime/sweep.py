@@ -243,13 +243,15 @@ _LOCK = threading.Lock()
 
 
 def compute_case(scenario) -> tuple[bytes, dict[str, Any]]:
-    """Run the offline pipeline of ``scenario`` once and pickle it for the workers."""
+    """Run the offline pipeline of ``scenario`` once and pickle it for the workers (through the
+    product's per-process cache: cases posing the same TOPP problem, e.g. a payload error on one
+    nominal model, solve it once; the deterministic solve makes the rows bit-identical)."""
     import casadi
 
-    from opvc_codegen.pipeline import run_offline
+    from opvc_codegen.pipeline import cached_offline
 
     t0 = time.perf_counter()
-    off = run_offline(scenario)
+    off = cached_offline(scenario)
     seconds = time.perf_counter() - t0
     with casadi.global_pickle_context():  # p(s) is a CasADi SX expression
         blob = pickle.dumps(off, protocol=pickle.HIGHEST_PROTOCOL)
