@@ -198,3 +198,25 @@ def test_counts_split_by_status_and_inversions_apart(scen, tmp_path):
     row = next(line for line in text if "1.1" in line and "adaptive_paper" in line).split()
     assert row[-6:-2] == ["0/1", "1/1", "0/1", "0/1"]  # finished, overran_end, failed, inverted
     assert (tmp_path / "sweep_true_model.mass_scale.png").stat().st_size > 10_000
+
+
+def test_cases_sharing_a_nominal_model_solve_its_topp_once(tmp_path, monkeypatch):
+    """The sweep's offline cases go through pipeline.cached_offline: two payloads on one nominal
+    model are two offline cases but three TOPP solves (one nominal, two true), and the case that
+    reuses the nominal solve has the numbers of an uncached run_offline."""
+    from opvc_codegen import topp
+    from opvc_codegen.pipeline import run_offline
+
+    f = tmp_path / "memo_sweep.toml"
+    f.write_text('[scenario]\nname = "sweep memo arc"\n[path]\nx = "0.5 + 0.05*cos(pi*s)"\n'
+                 'y = "0.05*sin(pi*s)"\nz = "0.37"\n[grid]\ntopp_intervals = 40\nik_points = 81\n')
+    calls = []
+    solve = topp.solve_topp
+    monkeypatch.setattr(topp, "solve_topp", lambda *a, **k: calls.append(a[0]) or solve(*a, **k))
+    res = sweep(str(f), [("true_model.payload_kg", [0.2, 0.4])], 1, ["pvc"], tmp_path / "out",
+                workers=1, progress=False)
+    cases = res["offline_cases"]
+    assert len(cases) == 2 and len(calls) == 3
+    direct = run_offline(apply_overrides(load_scenario(str(f)), cases[1]["cell"]))  # the reused one
+    assert (cases[1]["T_nominal"], cases[1]["T_true"]) == (direct.T_nominal, direct.T_true)
+    assert cases[0]["T_nominal"] == cases[1]["T_nominal"] and cases[0]["T_true"] != cases[1]["T_true"]
