@@ -204,9 +204,12 @@ def test_cases_sharing_a_nominal_model_solve_its_topp_once(tmp_path, monkeypatch
     """The sweep's offline cases go through pipeline.cached_offline: two payloads on one nominal
     model are two offline cases but three TOPP solves (one nominal, two true), and the case that
     reuses the nominal solve has the numbers of an uncached run_offline."""
-    from opvc_codegen import topp
+    from opvc_codegen import pipeline, topp
     from opvc_codegen.pipeline import run_offline
 
+    # an empty per-process TOPP memo: test_cli_topp's memo test poses the same nominal problem
+    # and may have run in this worker (then the nominal solve would already be remembered)
+    monkeypatch.setattr(pipeline, "_TOPP_MEMO", {})
     f = tmp_path / "memo_sweep.toml"
     f.write_text('[scenario]\nname = "sweep memo arc"\n[path]\nx = "0.5 + 0.05*cos(pi*s)"\n'
                  'y = "0.05*sin(pi*s)"\nz = "0.37"\n[grid]\ntopp_intervals = 40\nik_points = 81\n')
