@@ -96,7 +96,7 @@ from opvc_codegen.model import (
     validate_friction,
 )
 
-from .dart_direct import DirectSkeleton, direct_skeleton
+from .dart_direct import DirectPlant, DirectSkeleton, direct_plant, direct_skeleton
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 #: The Panda's actuated joints (DOF order of its plant).
@@ -343,9 +343,9 @@ class RobotPlant:
         self._tau = np.zeros(n)                 # clipped torque of the last step
         self._tau_f = np.zeros(n)               # friction torque of the last step
         self._fifo = np.zeros((self.delay_steps, n))  # ring buffer of delayed commands
-        self._fifo_pos = 0
-        self._fifo_primed = False
-        self._tau_hold = None
+        self._fifo_state = np.zeros(3, np.int64)  # [position, primed, tau_hold given]
+        self._tau_hold = np.zeros(n)
+        self._count = np.zeros(2, np.int64)     # [steps, saturated_steps]
         self._abs = np.zeros(n)                 # scratch
         self._force = np.zeros(n)               # motor + friction torque (scratch)
         self._diag = np.diag_indices(n)         # B + J: J on the diagonal
@@ -353,8 +353,13 @@ class RobotPlant:
         self._dq_next = np.zeros(n)             # with _q/_dq after a finite step)
         self._neg_tau_max = -self.tau_max
         self._inv_tau_max = 1.0 / self.tau_max
-        self.saturated_steps = 0
-        self.steps = 0
+        # the whole step in C (delay, clipping, friction, armature, DART) on these same buffers;
+        # None where not possible, then the Python code below
+        self._cplant = direct_plant(self._direct, skel, tau_max=self.tau_max, friction=self.friction,
+                                    armature=self.armature, delay=self.delay_steps,
+                                    buffers={"fifo": self._fifo, "fstate": self._fifo_state,
+                                             "tau_hold": self._tau_hold, "tau": self._tau,
+                                             "tau_f": self._tau_f, "count": self._count})
         self.reset(np.zeros(n))
 
     # ------------------------------------------------------------------ state
@@ -378,13 +383,31 @@ class RobotPlant:
         self._skel.resetGeneralizedForces()
         self._tau.fill(0.0)
         self._tau_f.fill(0.0)
-        self._fifo_pos = 0
-        self._fifo_primed = False
-        self._tau_hold = None if tau_hold is None else _vector("tau_hold", tau_hold, n).copy()
+        self._fifo_state[:] = (0, 0, tau_hold is not None)
+        if tau_hold is not None:
+            self._tau_hold[:] = _vector("tau_hold", tau_hold, n)
         self._q = q0.copy()
         self._dq = dq0.copy()
         self.saturated_steps = 0
         self.steps = 0
+
+    @property
+    def steps(self) -> int:
+        """Steps taken since the last :meth:`reset`."""
+        return int(self._count[0])
+
+    @steps.setter
+    def steps(self, value: int) -> None:
+        self._count[0] = value
+
+    @property
+    def saturated_steps(self) -> int:
+        """Steps since the last :meth:`reset` in which the command was clipped."""
+        return int(self._count[1])
+
+    @saturated_steps.setter
+    def saturated_steps(self, value: int) -> None:
+        self._count[1] = value
 
     @property
     def q(self) -> np.ndarray:
@@ -442,6 +465,8 @@ class RobotPlant:
             raise InputShapeError(f"tau_cmd must be a numeric array of shape ({self.n},)") from None
         if tau.shape != (self.n,):
             raise InputShapeError(f"tau_cmd must have shape ({self.n},), got shape {tau.shape}")
+        if self._cplant is not None:
+            return self._step_c(np.ascontiguousarray(tau))
         if self.delay_steps:
             tau = self._delayed(tau)
         # Largest |tau_i| / tau_max_i in three ufunc calls; NaN propagates through maximum.
@@ -502,15 +527,45 @@ class RobotPlant:
         """Push ``tau`` into the d-step FIFO and return the command that is due now."""
         if not np.isfinite(tau).all():  # fail now, not d steps later
             raise SimulationError(f"non-finite torque command at t = {self.time:.3f} s: {tau}")
-        fifo = self._fifo
-        if not self._fifo_primed:
-            fifo[:] = tau if self._tau_hold is None else self._tau_hold
-            self._fifo_primed = True
-        k = self._fifo_pos
+        fifo, state = self._fifo, self._fifo_state
+        if not state[1]:
+            fifo[:] = self._tau_hold if state[2] else tau
+            state[1] = 1
+        k = int(state[0])
         out = fifo[k].copy()
         fifo[k] = tau
-        self._fifo_pos = (k + 1) % self.delay_steps
+        state[0] = (k + 1) % self.delay_steps
         return out
+
+    def _step_c(self, tau: np.ndarray) -> bool:
+        """:meth:`step` through :class:`~opvc_runtime.dart_direct.DirectPlant` (the same
+        operations in C on the same buffers; the errors and their messages as in Python)."""
+        q, dq = self._q_next, self._dq_next
+        rc = self._cplant.step(tau, self._dq, q, dq)
+        if rc >= 0 or rc == -3:  # the world's clock, as World.step (before the state check)
+            world = self._world
+            world.setTime(world.getTime() + self.dt)
+        if rc < 0:
+            self.raise_step_error(rc, tau, q, dq)
+        self._q_next, self._dq_next = self._q, self._dq
+        self._q = q
+        self._dq = dq
+        return bool(rc)
+
+    def raise_step_error(self, rc: int, tau, q, dq) -> None:
+        """The :class:`SimulationError` of a failed C step ``rc`` (:meth:`DirectPlant.step
+        <opvc_runtime.dart_direct.DirectPlant.step>`), the message :meth:`step` gives: ``tau``
+        the command, ``q``, ``dq`` the state after the step."""
+        if rc == -1:
+            raise SimulationError(f"non-finite torque command at t = {self.time:.3f} s: {tau}")
+        if rc == -2:
+            due = self._cplant._keep["due"].copy()
+            raise SimulationError(f"non-finite torque command at t = {self.time:.3f} s: {due}")
+        if rc == -3:
+            raise SimulationError(f"simulation diverged at t = {self.time:.3f} s: q = {q}, dq = {dq}")
+        if rc == -4:
+            raise np.linalg.LinAlgError("Singular matrix")
+        raise SimulationError(f"DART's mass matrix or C + G is not of size {self.n} (dart_direct)")
 
     def tip_position(self) -> np.ndarray:
         """Position (m) of the tip frame (the Panda's ``panda_hand_tcp``) in the base (world) frame."""

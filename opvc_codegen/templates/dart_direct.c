@@ -1,4 +1,5 @@
 /* opvc_dart_direct: DART's skeleton stepped from C (runtime/dart_direct.py). */
+#include <math.h>
 typedef void (*opvc_fv)(void *);
 typedef void (*opvc_fvd)(void *, double);
 typedef double (*opvc_gd)(const void *);
@@ -77,4 +78,195 @@ void opvc_dart_run(const opvc_dart *d, opvc_row kernel, void *loop, long long n_
     out[0] = n;
     out[1] = i;
     out[2] = ev;
+}
+
+/* ---- the realistic plant (RobotPlant.step in C): delay FIFO, clipping, friction, armature ---- */
+typedef struct { double *data; long long rows, cols; } opvc_eigen_mat; /* Eigen::MatrixXd */
+typedef struct { double *data; long long rows; } opvc_eigen_vec;       /* Eigen::VectorXd */
+typedef const void *(*opvc_getref)(const void *);
+typedef void (*opvc_uloop)(char **, const long long *, const long long *, void *);
+typedef void (*opvc_gesv)(const long long *, const long long *, double *, const long long *,
+                          long long *, double *, const long long *, long long *);
+
+typedef struct {
+    long long n, delay, friction, tanh_on, armature;
+    const double *tau_max, *inv_tau_max, *fv, *fc, *vs_div, *vs_pos, *arm;
+    double *fifo;         /* delay x n ring buffer */
+    long long *fstate;    /* [position, primed, tau_hold given] */
+    const double *tau_hold;
+    double *tau, *tau_f;  /* the applied (clipped) torque and the friction torque of the last step */
+    double *due, *force, *B, *x, *th;
+    long long *ipiv;
+    long long *count;     /* [steps, saturated_steps] */
+    opvc_getref mass, cg;
+    opvc_gesv gesv;
+    opvc_uloop tanh_loop;
+    void *tanh_data;
+} opvc_plant;
+
+long long opvc_plant_size(void) { return (long long)sizeof(opvc_plant); }
+
+/* B (n x n, column-major) and C + G (n) of DART at the skeleton's state; -1 on a shape mismatch */
+int opvc_plant_dyn(const opvc_dart *d, const opvc_plant *p, double *B, double *cg) {
+    const opvc_eigen_mat *M = (const opvc_eigen_mat *)p->mass(d->skel);
+    const opvc_eigen_vec *c = (const opvc_eigen_vec *)p->cg(d->skel);
+    long long k, n = d->n;
+    if (M->rows != n || M->cols != n || c->rows != n) return -1;
+    for (k = 0; k < n * n; ++k) B[k] = M->data[k];
+    for (k = 0; k < n; ++k) cg[k] = c->data[k];
+    return 0;
+}
+
+/* numpy's tanh ufunc loop over n contiguous doubles (the same routine np.tanh runs) */
+void opvc_plant_tanh(const opvc_plant *p, const double *x, double *y, long long n) {
+    char *args[2];
+    long long steps[2] = {(long long)sizeof(double), (long long)sizeof(double)};
+    args[0] = (char *)x;
+    args[1] = (char *)y;
+    p->tanh_loop(args, &n, steps, p->tanh_data);
+}
+
+static int opvc_finite(double v) { return v - v == 0.0; }
+
+static double opvc_sign(double v) { return v > 0.0 ? 1.0 : (v < 0.0 ? -1.0 : (v == 0.0 ? 0.0 : v)); }
+
+/* RobotPlant.step from the command cmd and the state's velocity dq0 (friction at q̇_k): the new
+   state into q, dq. 1 saturated, 0 not; -1 non-finite command (delay: before the FIFO), -2
+   non-finite torque due, -3 non-finite state after the step, -4 singular B + J, -5 DART's B or
+   C + G not of size n. The same operations in the same order as the Python code. */
+int opvc_plant_step(const opvc_dart *d, opvc_plant *p, const double *cmd, const double *dq0,
+                    double *q, double *dq) {
+    long long k, r, n = p->n;
+    const double *tau = cmd, *force;
+    int bad = 0, over = 0;
+    if (p->delay) {
+        double *slot;
+        for (k = 0; k < n; ++k)
+            if (!opvc_finite(cmd[k])) return -1;
+        if (!p->fstate[1]) {
+            const double *src = p->fstate[2] ? p->tau_hold : cmd;
+            for (r = 0; r < p->delay; ++r)
+                for (k = 0; k < n; ++k) p->fifo[r * n + k] = src[k];
+            p->fstate[1] = 1;
+        }
+        slot = p->fifo + p->fstate[0] * n;
+        for (k = 0; k < n; ++k) {
+            p->due[k] = slot[k];
+            slot[k] = cmd[k];
+        }
+        p->fstate[0] = (p->fstate[0] + 1) % p->delay;
+        tau = p->due;
+    }
+    for (k = 0; k < n; ++k) {
+        double v = fabs(tau[k]) * p->inv_tau_max[k];
+        if (!opvc_finite(v)) bad = 1;
+        else if (v > 1.0) over = 1;
+    }
+    if (bad) {
+        if (tau != p->due)
+            for (k = 0; k < n; ++k) p->due[k] = tau[k]; /* for the message */
+        return -2;
+    }
+    if (over) {
+        p->count[1] += 1;
+        for (k = 0; k < n; ++k) {
+            double t = tau[k] < p->tau_max[k] ? tau[k] : p->tau_max[k];
+            p->tau[k] = t > -p->tau_max[k] ? t : -p->tau_max[k];
+        }
+    } else {
+        for (k = 0; k < n; ++k) p->tau[k] = tau[k];
+    }
+    force = p->tau;
+    if (p->friction) {
+        if (p->tanh_on) {
+            for (k = 0; k < n; ++k) p->x[k] = dq0[k] / p->vs_div[k];
+            opvc_plant_tanh(p, p->x, p->th, n);
+        }
+        for (k = 0; k < n; ++k) {
+            double sigma = (p->tanh_on && p->vs_pos[k] != 0.0) ? p->th[k] : opvc_sign(dq0[k]);
+            p->tau_f[k] = -(p->fv[k] * dq0[k] + p->fc[k] * sigma);
+            p->force[k] = p->tau[k] + p->tau_f[k];
+        }
+        force = p->force;
+    }
+    if (p->armature) {
+        /* (B + J) q̈ = τ − C − G by LAPACK dgesv (numpy.linalg.solve's routine), DART gets τ − J q̈ */
+        long long one = 1, info = 0;
+        const opvc_eigen_vec *c = (const opvc_eigen_vec *)p->cg(d->skel);
+        const opvc_eigen_mat *M = (const opvc_eigen_mat *)p->mass(d->skel);
+        if (M->rows != n || M->cols != n || c->rows != n) return -5;
+        for (k = 0; k < n * n; ++k) p->B[k] = M->data[k];
+        for (k = 0; k < n; ++k) {
+            p->B[k * n + k] += p->arm[k];
+            p->x[k] = force[k] - c->data[k];
+        }
+        p->gesv(&n, &one, p->B, &n, p->ipiv, p->x, &n, &info);
+        if (info != 0) return -4;
+        for (k = 0; k < n; ++k) p->force[k] = force[k] - p->arm[k] * p->x[k];
+        force = p->force;
+    }
+    opvc_dart_step(d, force, q, dq);
+    p->count[0] += 1;
+    for (k = 0; k < n; ++k)
+        if (!opvc_finite(q[k]) || !opvc_finite(dq[k])) return -3;
+    return over;
+}
+
+/* The measurement of sensors.SensorModel for block row j: q + σ_q n_q, q̇ + σ_q̇ n_q̇ (the noise
+   drawn ahead by the caller, same streams), all NaN when the dropout draw u < p. */
+typedef struct {
+    long long active;
+    double sq, sdq, drop;
+    const double *zq, *zdq, *u;  /* (rows, n), (rows, n), (rows,) */
+    long long dropped;
+} opvc_sensor;
+
+long long opvc_sensor_size(void) { return (long long)sizeof(opvc_sensor); }
+
+/* The general closed loop of step_engine.run over steps i0 <= i < i1 (sensor block row i - i0):
+   measure, ev = kernel(loop, i), stop before the plant on stop1/stop2, the plant step
+   (opvc_plant_step) under the command in the trace row (column o_tau), its applied torque and
+   saturation into the row, stop on any other nonzero event or plant error.
+   out = [steps taken (i + 1 of the last plant step, 0 if none), last i, ev, plant error]. */
+void opvc_plant_run(const opvc_dart *d, opvc_plant *p, opvc_row kernel, void *loop, long long i0,
+                    long long i1, double *trace, long long nout, long long o_tau, long long o_app,
+                    long long o_sat, double *q, double *dq, double *qm, double *dqm, double *qn,
+                    double *dqn, opvc_sensor *s, int stop1, int stop2, long long *out) {
+    long long i, k, n = p->n, taken = 0;
+    int ev = 0, err = 0;
+    for (i = i0; i < i1; ++i) {
+        double *row = trace + i * nout;
+        int rc;
+        if (s->active) {
+            long long j = i - i0;
+            for (k = 0; k < n; ++k) {
+                qm[k] = s->sq != 0.0 ? q[k] + s->sq * s->zq[j * n + k] : q[k];
+                dqm[k] = s->sdq != 0.0 ? dq[k] + s->sdq * s->zdq[j * n + k] : dq[k];
+            }
+            if (s->drop != 0.0 && s->u[j] < s->drop) {
+                s->dropped += 1;
+                for (k = 0; k < n; ++k) qm[k] = dqm[k] = NAN;
+            }
+        }
+        ev = kernel(loop, i);
+        if (ev && (ev == stop1 || ev == stop2)) break;
+        taken = i + 1;
+        for (k = 0; k < n; ++k) row[o_app + k] = 0.0;
+        rc = opvc_plant_step(d, p, row + o_tau, dq, qn, dqn);
+        if (rc < 0) {
+            err = rc;
+            break;
+        }
+        row[o_sat] = (double)rc;
+        for (k = 0; k < n; ++k) {
+            row[o_app + k] = p->tau[k];
+            q[k] = qn[k];
+            dq[k] = dqn[k];
+        }
+        if (ev) break;
+    }
+    out[0] = taken;
+    out[1] = i;
+    out[2] = ev;
+    out[3] = err;
 }
