@@ -134,8 +134,36 @@ def sddot_bounds(
 
 
 def _bounds_vec(beta1, beta2, tau_min, tau_max):
-    """Vectorised :func:`sddot_bounds` plus a flag for joints violated independently of s̈."""
-    if np.abs(beta1).min() > _BETA_EPS:  # the usual case: every joint constrains s̈
+    """:func:`sddot_bounds` plus a flag for joints violated independently of s̈.
+
+    ``tau_min``, ``tau_max``: sequences of floats (the generators pass lists: per joint the same
+    IEEE operations as numpy's elementwise ones, without the small-array overhead of a 1 kHz loop).
+    """
+    b1s = beta1.tolist()
+    b2s = beta2.tolist()
+    lo = -math.inf
+    hi = math.inf
+    usual = True  # every joint constrains s̈ (|β1| > 1e-12) and the data are finite
+    for b1, b2, tl, th in zip(b1s, b2s, tau_min, tau_max):
+        if not abs(b1) > _BETA_EPS:
+            usual = False
+            break
+        r1 = (tl - b2) / b1
+        r2 = (th - b2) / b1
+        if r1 > r2:
+            r1, r2 = r2, r1
+        if r1 > lo:
+            lo = r1
+        if r2 < hi:
+            hi = r2
+    if usual and math.isfinite(sum(b1s) + sum(b2s)):  # (NaN: numpy's semantics below)
+        return lo, hi, False
+    return _bounds_vec_np(beta1, beta2, np.asarray(tau_min, float), np.asarray(tau_max, float))
+
+
+def _bounds_vec_np(beta1, beta2, tau_min, tau_max):
+    """:func:`_bounds_vec` on arrays, for any data (a flat joint, NaN and inf as numpy has them)."""
+    if np.abs(beta1).min() > _BETA_EPS:  # every joint constrains s̈
         r1 = (tau_min - beta2) / beta1
         r2 = (tau_max - beta2) / beta1
         return float(np.minimum(r1, r2).max()), float(np.maximum(r1, r2).min()), False
@@ -253,6 +281,7 @@ class ReferenceGenerator:
         half = 0.5 * (self.tau_max - self.tau_min) * (1.0 - _TAU_MARGIN)
         self.tau_lo_b = mid - half
         self.tau_hi_b = mid + half
+        self._tau_b = (self.tau_lo_b.tolist(), self.tau_hi_b.tolist())  # for _bounds_vec
         self.fpath = joint_path  # JointPath.eval(float): the scalar fast path
         self.profile = profile
         self.fprof = profile  # ToppProfile.state(float) / .horizon_data: the fast lookups
@@ -292,7 +321,7 @@ class ReferenceGenerator:
         """β1, β2 of the law in force (:meth:`ControlLaw.beta`) and s̈_min, s̈_max at the
         measured state; sets ``lo``, ``hi``, ``inverted``."""
         beta1, beta2 = self.law.beta(q, dq, f1, f2, sd, fb)
-        lo, hi, stuck = _bounds_vec(beta1, beta2, self.tau_lo_b, self.tau_hi_b)
+        lo, hi, stuck = _bounds_vec(beta1, beta2, *self._tau_b)
         self.beta1 = beta1
         self.beta2 = beta2
         self.lo = lo
@@ -428,7 +457,8 @@ class OPVC(ReferenceGenerator):
 
     def update_gamma(self, t, s, sd, sd_r, sdd_r, dv) -> None:
         x, status = self.solve_qp(s, dv)
-        x = float(np.asarray(x).reshape(-1)[0]) if np.ndim(x) else float(x)
+        if type(x) is not float:  # (the generated solvers return a float)
+            x = float(np.asarray(x).reshape(-1)[0]) if np.ndim(x) else float(x)
         self.qp_status = status
         if math.isfinite(x):
             x = min(max(x, 0.0), 1.0)
@@ -714,7 +744,7 @@ class OPVCRobust(OPVC):
             g1 = 1.0 + self.theta
             b1 = g1 * self.beta1
             b2 = g1 * self.beta2_0 + self.r_hat
-            lo, hi, stuck = _bounds_vec(b1, b2, self.tau_lo_b, self.tau_hi_b)
+            lo, hi, stuck = _bounds_vec(b1, b2, *self._tau_b)
             self.beta1, self.beta2, self.lo, self.hi = b1, b2, lo, hi
             self.inverted = lo > hi or stuck
         if self.inverted:

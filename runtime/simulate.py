@@ -153,15 +153,32 @@ def make_reference(offline: OfflineResult, method: str, params: PvcParams | Mapp
     params = validate_params(method, params)
     kw: dict[str, Any] = {"law": make_law(offline) if law is None else law}
     if method in ("opvc", "opvc_robust"):
-        w_low, w_high = params.w_low, params.w_high
-        wfun = offline.weighting
-        kw["weighting"] = lambda s_arr: wfun(s_arr, w_low, w_high)
+        kw["weighting"] = horizon_weighting(offline, params.w_low, params.w_high)
         if solver is not None:
             kw["solver"] = solver
     if method in ("adaptive", "opvc", "opvc_robust"):
         kw["dt"] = dt
     return make_generator(method, offline.robot, offline.joint_path, offline.profile, params,
                           tau_min=offline.tau_min, tau_max=offline.tau_max, **kw)
+
+
+def horizon_weighting(offline: OfflineResult, w_low: float, w_high: float) -> Callable[[Any], np.ndarray]:
+    """w(s) of eq. (33), ``offline.weighting(s, w_low, w_high)`` bit for bit, for the 1 kHz loop:
+    the closed intervals where w = w_high (``offline.w_high_intervals``, the same a − before and
+    b + after) are read once, and a 1-D s (the horizon s_k) is tested in Python floats."""
+    wfun = offline.weighting
+    if type(offline).weighting is not OfflineResult.weighting:  # a custom rule: as it is
+        return lambda s_arr: wfun(s_arr, w_low, w_high)
+    iv = offline.w_high_intervals
+    w_low, w_high = float(w_low), float(w_high)
+
+    def w(s_arr) -> np.ndarray:
+        if type(s_arr) is np.ndarray and s_arr.ndim == 1:
+            return np.array([w_high if any(a <= x <= b for a, b in iv) else w_low
+                             for x in s_arr.tolist()])
+        return np.asarray(wfun(s_arr, w_low, w_high), float)
+
+    return w
 
 
 def _crossing_time(s: float, sd: float, sdd: float, dt: float) -> float:
