@@ -12,7 +12,17 @@ The generated solvers and their in-process references share call shapes::
 library is built and loaded by ``opvc_codegen.artifacts``)
 """
 
-from .qp_solver import OpvcSolver, ReferenceOpvcSolver
-from .topp_solver import GeneratedToppSolver, ReferenceToppSolver
+# Imported on first use (PEP 562): `opvc scenario show` and the CLI's one-line errors start
+# without loading CasADi and pinocchio.
+_LAZY = {"OpvcSolver": "qp_solver", "ReferenceOpvcSolver": "qp_solver",
+         "GeneratedToppSolver": "topp_solver", "ReferenceToppSolver": "topp_solver"}
 
 __all__ = ["GeneratedToppSolver", "OpvcSolver", "ReferenceOpvcSolver", "ReferenceToppSolver"]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -47,7 +47,6 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from opvc_codegen.errors import OpvcError, ScenarioError
-from opvc_codegen.pipeline import ONLINE_KEYS, ONLINE_SECTIONS  # what run_offline never reads
 
 from .commands import ROWS, Progress, require_simulation, writable_dir
 
@@ -169,6 +168,8 @@ def offline_key(scenario) -> str:
     """The part of ``scenario`` the offline pipeline depends on, as canonical JSON (equal keys,
     equal :func:`~opvc_codegen.pipeline.run_offline` results)."""
     import tomllib
+
+    from opvc_codegen.pipeline import ONLINE_KEYS, ONLINE_SECTIONS  # what run_offline never reads
 
     data = tomllib.loads(scenario.source) if scenario.source else {}
     kept = {}
