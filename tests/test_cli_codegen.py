@@ -4,13 +4,16 @@ import pytest
 
 from opvc_runtime.cli import main
 
+from _fixtures_h2 import regenerated  # noqa: F401
+
 pytestmark = pytest.mark.codegen
 
 
-@pytest.mark.xdist_group("codegen")  # beside tests/test_codegen.py: one regeneration per worker
-def test_codegen_rebuilds_libraries_into_the_cache(capsys):
+@pytest.mark.xdist_group("codegen")  # beside tests/test_codegen.py, which reads the same regeneration
+def test_codegen_rebuilds_libraries_into_the_cache(capsys, regenerated):
     """Into the session's build cache (the one every other test loads from): the TOPP library is
-    compiled cold once per cache, not once more here; each library lands where load() finds it."""
+    compiled cold once per cache, not once more here; each library lands where load() finds it.
+    The regenerated texts are the session's fresh-process regeneration's (`regenerated`)."""
     from pathlib import Path
 
     from opvc_codegen import artifacts

@@ -19,8 +19,10 @@ from opvc_codegen.errors import CodegenError
 from opvc_runtime import OpvcSolver, ReferenceOpvcSolver
 from opvc_runtime import build as rbuild
 
-# one worker: most tests here regenerate every artifact's text (codegen.expected_files, about 6 s
-# once per process), which the worker then keeps
+from _fixtures_h2 import regenerated  # noqa: F401
+
+# one worker: the tests that read every artifact's text (check, generate, the manifest's hashes)
+# take it from the session's one fresh-process regeneration (_fixtures_h2.regenerated)
 pytestmark = [pytest.mark.codegen, pytest.mark.xdist_group("codegen")]
 
 GEN = codegen.default_out_dir()
@@ -36,27 +38,27 @@ def _copy_generated(dst: Path) -> Path:
     return dst
 
 
-def test_committed_generated_is_up_to_date():
+def test_committed_generated_is_up_to_date(regenerated):
     assert codegen.check() == []
     assert codegen.check(GEN, deep=False) == []
 
 
 @pytest.mark.slow
-def test_regeneration_is_byte_identical(tmp_path):
+def test_regeneration_is_byte_identical(tmp_path, regenerated):
+    # a fresh process (the session's one regeneration, `regenerated`) produces the committed bytes
+    # (no hidden state, timestamps, dict order, ...), every file codegen writes and no other
+    fresh = sorted(str(p.relative_to(regenerated)) for p in regenerated.rglob("*") if p.is_file())
+    assert fresh == sorted(codegen.expected_files())
+    for fn in fresh:
+        assert (regenerated / fn).read_bytes() == (GEN / fn).read_bytes(), fn
     written = codegen.generate(tmp_path)
-    assert sorted(written) == sorted(codegen.expected_files())
+    assert sorted(written) == fresh
     for fn in written:
         assert (tmp_path / fn).read_bytes() == (GEN / fn).read_bytes(), fn
     assert codegen.generate(tmp_path) == []  # second run: nothing to write
-    # a fresh process produces the same bytes (no hidden state, timestamps, dict order, ...)
-    out2 = tmp_path / "again"
-    subprocess.run([sys.executable, "-c", f"from opvc_codegen.codegen import generate; generate({str(out2)!r})"],
-                   check=True)
-    for fn in written:
-        assert (out2 / fn).read_bytes() == (GEN / fn).read_bytes(), fn
 
 
-def test_manifest_content():
+def test_manifest_content(regenerated):
     m = codegen.read_manifest()
     assert m["regenerate"] == "opvc codegen"
     for name, art in codegen.ARTIFACTS.items():
@@ -67,7 +69,7 @@ def test_manifest_content():
     assert {"opvc_qp_N5", "opvc_qp_N10"} <= set(m["artifacts"])
 
 
-def test_tampered_and_missing_files_are_reported(tmp_path, capsys):
+def test_tampered_and_missing_files_are_reported(tmp_path, capsys, regenerated):
     d = _copy_generated(tmp_path / "g")
     assert codegen.check(d) == []
     c = d / "opvc_qp_N5.c"
@@ -87,7 +89,7 @@ def test_tampered_and_missing_files_are_reported(tmp_path, capsys):
     assert codegen.main_codegen(check=True, out_dir=d) == 0
 
 
-def test_stale_manifest_formulation_hash(tmp_path):
+def test_stale_manifest_formulation_hash(tmp_path, regenerated):
     d = _copy_generated(tmp_path / "g")
     m = json.loads((d / "manifest.json").read_text())
     m["artifacts"]["opvc_qp_N5"]["formulation_hash"] = "0" * 64
@@ -255,7 +257,7 @@ def test_wrapper_templates_are_files():
     assert "@NAME@_formulation_hash" in artifacts.template("qp_wrapper.c")
 
 
-def test_register_artifact_is_generic(tmp_path):
+def test_register_artifact_is_generic(tmp_path, regenerated):
     art = codegen.Artifact("dummy_test", c_file="dummy.txt", exports=(),
                            produce=lambda: {"dummy.txt": "hello\n"},
                            formulation=lambda: codegen.sha256_text("dummy"))
