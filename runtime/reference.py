@@ -657,9 +657,10 @@ class OPVCRobust(OPVC):
         C = g1 * G[:, 2] + self.r_hat
         lb, ub = self.row_bounds(C)
         uC, lC = ub - C, lb - C
-        pos, neg = A > _BETA_EPS, A < -_BETA_EPS
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xu = np.where(pos, uC / A, np.where(neg, lC / A, np.inf))
+        # per row the largest x its upper (A > 0) or lower (A < 0) limit allows; ∞ where A ≈ 0
+        xu = np.full(A.shape, np.inf)
+        np.divide(uC, A, out=xu, where=A > _BETA_EPS)
+        np.divide(lC, A, out=xu, where=A < -_BETA_EPS)
         X = np.minimum(np.maximum(xu.min(axis=1), 0.0), 1.0)
         self.X_grid = X
         blim = X * b
