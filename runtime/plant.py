@@ -465,7 +465,8 @@ class RobotPlant:
             raise InputShapeError(f"tau_cmd must be a numeric array of shape ({self.n},)") from None
         if tau.shape != (self.n,):
             raise InputShapeError(f"tau_cmd must have shape ({self.n},), got shape {tau.shape}")
-        if self._cplant is not None:
+        cp = self._cplant
+        if cp is not None and cp.direct is self._direct:  # (a plant whose direct was taken away: dartpy)
             return self._step_c(np.ascontiguousarray(tau))
         if self.delay_steps:
             tau = self._delayed(tau)

@@ -449,6 +449,100 @@ def _fast_plant(plant, sensor) -> bool:
             and (sensor is None or not sensor.active))
 
 
+def _c_plant(plant, sensor):
+    """The plant's step in C (:class:`~opvc_runtime.dart_direct.DirectPlant`) when the whole
+    general loop can run in C: a :class:`~opvc_runtime.plant.RobotPlant` itself (not a wrapper or
+    subclass with its own ``step``) with its C step bound, and no sensor or a
+    :class:`~opvc_runtime.sensors.SensorModel` itself; else None."""
+    from .plant import RobotPlant
+    from .sensors import SensorModel
+
+    if not (isinstance(plant, RobotPlant) and type(plant).step is RobotPlant.step):
+        return None
+    if sensor is not None and sensor.active and type(sensor).measure is not SensorModel.measure:
+        return None
+    cp = getattr(plant, "_cplant", None)
+    return cp if cp is not None and cp.direct is plant.direct else None
+
+
+#: Steps per block of sensor draws in the C loop (the draws of a block are made ahead).
+SENSOR_BLOCK = 4096
+
+
+def _sensor_draws(sensor, rows: int, nj: int):
+    """The next ``rows`` steps' draws of ``sensor`` (SensorModel: position noise, velocity noise,
+    dropout; None for a stream that is not drawn), made ahead as one block per stream (the same
+    numbers as ``rows`` calls of :meth:`~opvc_runtime.sensors.SensorModel.measure`), and the
+    streams' states before it (:func:`_sensor_rewind`)."""
+    gens = (sensor._rng_q, sensor._rng_dq, sensor._rng_drop)
+    saved = tuple(g.bit_generator.state for g in gens)
+    zq = sensor._rng_q.standard_normal((rows, nj)) if sensor.q_noise_std else None
+    zdq = sensor._rng_dq.standard_normal((rows, nj)) if sensor.dq_noise_std else None
+    u = sensor._rng_drop.random(rows) if sensor.dropout else None
+    return (zq, zdq, u), saved
+
+
+def _sensor_rewind(sensor, saved, used: int, nj: int) -> None:
+    """Leave the streams as ``used`` per-step measurements after ``saved`` would: back to the
+    saved states, then draw exactly ``used`` steps again."""
+    gens = (sensor._rng_q, sensor._rng_dq, sensor._rng_drop)
+    for g, st in zip(gens, saved):
+        g.bit_generator.state = st
+    _sensor_draws(sensor, used, nj)
+
+
+def _run_c_plant(cp, cstep, plant, n_max: int, sensor, fn, lptr, trace, stop_now):
+    """The general loop of :func:`run` (measurement, kernel, :meth:`RobotPlant.step`) in C:
+    :meth:`DirectPlant.run <opvc_runtime.dart_direct.DirectPlant.run>` over blocks of steps.
+    Returns (n, i, ev, the plant's SimulationError as its step would raise it, or None)."""
+    from .dart_direct import sensor_block
+
+    lay, nj = cstep.lay, cstep.nj
+    meas = cstep.meas
+    qv, dqv = meas[0:nj], meas[nj:2 * nj]
+    qm, dqm = meas[2 * nj:3 * nj], meas[3 * nj:4 * nj]
+    cols = (lay.OUT["tau"][0], lay.OUT["tau_applied"][0], lay.OUT["saturated"][0])
+    active = sensor is not None and sensor.active
+    block = SENSOR_BLOCK if active else max(n_max, 1)
+    world = plant._world
+    t_world, h = world.getTime(), plant.dt
+    steps0 = plant.steps
+    n, i, ev, err, i0 = 0, -1, 0, 0, 0
+    while i0 < n_max:
+        i1 = min(n_max, i0 + block)
+        if active:
+            (zq, zdq, u), saved = _sensor_draws(sensor, i1 - i0, nj)
+            sb, _keep = sensor_block(True, sensor.q_noise_std, sensor.dq_noise_std, sensor.dropout, zq, zdq, u)
+        else:
+            sb, _keep = sensor_block(False, 0.0, 0.0, 0.0, None, None, None)
+        n_b, i, ev, err = cp.run(fn, lptr, i0, i1, trace, cols, qv, dqv, qm, dqm, sb, stop_now)
+        n = max(n, n_b)
+        if active:
+            used = (i - i0 + 1) if i < i1 else i1 - i0
+            if used < i1 - i0:
+                _sensor_rewind(sensor, saved, used, nj)
+            sensor.steps += used
+            sensor.dropped += int(sb.dropped)
+        if i < i1:
+            break
+        i0 = i1
+    if i == n_max:
+        i = n_max - 1  # Python's for-loop index after a full loop
+    for _ in range(plant.steps - steps0):  # the plant's clock, as its own steps advance it
+        t_world += h
+    world.setTime(t_world)
+    plant._q = qv.copy()
+    plant._dq = dqv.copy()
+    failed = None
+    if err:
+        qn, dqn = cp._keep["next"]
+        try:
+            plant.raise_step_error(err, trace[i, cols[0]:cols[0] + nj].copy(), qn.copy(), dqn.copy())
+        except Exception as exc:  # noqa: BLE001 - handed to run, which treats it like the step's own
+            failed = exc
+    return n, i, ev, failed
+
+
 def _sync_plant(plant, q, dq, tau_applied, steps: int, saturated: int) -> None:
     """After a direct-DART run: the plant's cached state and counters as if it had stepped itself."""
     plant._q = np.array(q, float)
@@ -527,6 +621,12 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
                 if not (np.isfinite(qv).all() and np.isfinite(dqv).all()):
                     raise SimulationError(f"simulation diverged at t = {plant.time:.3f} s: q = {qv}, "
                                           f"dq = {dqv}")
+        elif (cp := _c_plant(plant, sensor)) is not None and direct is not False \
+                and cp.direct.h == float(plant._world.getTimeStep()):
+            # the general loop in C: sensor draws made ahead per block, RobotPlant.step in C
+            n, i, ev, failed = _run_c_plant(cp, cstep, plant, n_max, sensor, fn, lptr, trace, stop_now)
+            if failed is not None:
+                raise failed
         else:
             qm, dqm = meas[2 * nj:3 * nj], meas[3 * nj:4 * nj]
             active = sensor is not None and sensor.active
