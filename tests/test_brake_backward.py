@@ -37,9 +37,16 @@ def _bits(x) -> bytes:
 
 def _stretches(blim, l1, l2, cq, ds2) -> int:
     """Number of maximal runs of uncapped grid steps (B_j < b_lim,j), from the reference form on
-    every suffix of the grid (B_j is its B_0)."""
-    unc = [_brake_backward_np(blim[j:], l1[j:], l2[j:], cq[j:], ds2[j:])[0] < blim[j]
-           for j in range(blim.size - 1)]
+    every suffix of the grid (B_j is its B_0). The recursion runs backward, so the suffix from j
+    is one step of the reference form from B_{j+1}, the B_0 of the suffix from j + 1: the form on
+    the two-point grid (s_j, s_j+1) with b_lim,j+1 replaced by B_{j+1} gives that B_0 bit for bit
+    (the same float operations as on the whole suffix, in O(M) steps instead of O(M^2))."""
+    unc = []
+    B = blim[-1]
+    for j in range(blim.size - 2, -1, -1):
+        B = _brake_backward_np(np.array([blim[j], B]), l1[j:j + 2], l2[j:j + 2], cq[j:j + 2], ds2[j:j + 1])[0]
+        unc.append(B < blim[j])
+    unc.reverse()
     return sum(1 for j, u in enumerate(unc) if u and (j + 1 == len(unc) or not unc[j + 1]))
 
 
