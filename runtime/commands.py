@@ -72,9 +72,9 @@ def require_simulation() -> None:
 def preflight(scenario) -> None:
     """Everything checkable in well under a second, before the offline pipeline: the
     simulation's imports and the tip path itself (zero length, vanishing speed)."""
+    require_simulation()  # first: a missing dartpy is one line before the numerical imports
     from opvc_codegen.pipeline import build_path
 
-    require_simulation()
     build_path(scenario)
 
 
@@ -133,9 +133,6 @@ def method_params(scenario, method: str, overrides: dict[str, Any] | None = None
 
 # --------------------------------------------------------------------------------------- simulate
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .figures import plot_run
-    from .simulate import simulate
-
     sc = load_with_overrides(args.scenario, args.set)
     try:
         params = method_params(sc, args.method, _overrides(args))
@@ -143,7 +140,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise ParameterError(f"--method {args.method}: {exc}") from None
     if args.plot:
         writable_file(args.plot)
-    preflight(sc)  # fail fast, before the offline pipeline runs
+    preflight(sc)  # fail fast, before the offline pipeline runs (and before its imports)
+    from .figures import plot_run
+    from .simulate import simulate
+
     off = _offline(sc)
     kw = {}
     if args.mass_scale is not None:
@@ -260,13 +260,13 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     """
     import time
 
+    sc = load_with_overrides(scenario, sets)
+    out = writable_dir(out_dir) if out_dir is not None else None
+    preflight(sc)  # fail fast, before the offline pipeline runs (and before its imports)
     from .figures import MvcCurves, plot_run, plot_tip_paths
     from .simulate import make_plant, simulate
     from .table import markdown_table, paper_table
 
-    sc = load_with_overrides(scenario, sets)
-    out = writable_dir(out_dir) if out_dir is not None else None
-    preflight(sc)
     bar = Progress(total=len(ROWS) + 1, enabled=progress)
     bar.update("offline: IK, nominal and true TOPP")
     off = data = _offline(sc)
@@ -353,11 +353,11 @@ def tune(scenario, w_lows=TUNE_W_LOW, w_highs=TUNE_W_HIGH, progress: bool = True
     that reaches s = 1 (``finished`` or ``overran_end``)."""
     from dataclasses import replace
 
-    from .simulate import make_plant, simulate
-
     sc = load_with_overrides(scenario, sets)
     base = method_params(sc, "opvc")
-    preflight(sc)
+    preflight(sc)  # fail fast, before the offline pipeline runs (and before its imports)
+    from .simulate import make_plant, simulate
+
     off = data = _offline(sc)
     plant = make_plant(data)
     grid = []

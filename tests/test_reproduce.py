@@ -157,8 +157,10 @@ def test_tune_prints_grid_and_best(capsys):
     assert main(["tune", "cylinder", "--w-low", "-1"]) == 2
 
 
-def test_payload_scenario_end_to_end(tmp_path):
-    """A true robot with nominal link masses and an unmodelled 0.5 kg tool payload."""
+def test_payload_scenario_end_to_end(tmp_path, cylinder_offline):
+    """A true robot with nominal link masses and an unmodelled 0.5 kg tool payload. (Its nominal
+    TOPP is the cylinder's problem: with the session's cylinder offline result in this process,
+    pipeline.cached_offline solves only the payload's true-model TOPP.)"""
     from opvc_runtime.simulate import build_offline, simulate
 
     f = tmp_path / "payload.toml"
@@ -183,11 +185,12 @@ def test_experiment_scenarios_use_the_table_iii_iv_layout():
         "delta_s", "N"]
 
 
-def test_reproduce_zigzag_experiment_prints_table_iv(capsys, tmp_path, monkeypatch):
+def test_reproduce_zigzag_experiment_prints_table_iv(capsys, tmp_path, monkeypatch, zigzag_offline):
     """The experiment's law (37) with noise, friction, per-link error, armature and delay: every
     row runs, the printed table is Table IV's layout with the paper's values in brackets. (The
     CLI's reproduce without its figures, half of this command's time: the same plotting code is
-    checked on the session's cylinder reproduce.)"""
+    checked on the session's cylinder reproduce. Its nominal TOPP is the zig-zag's problem: with
+    the session's zig-zag offline result in this process it is not solved again.)"""
     import functools
 
     from opvc_runtime import commands
