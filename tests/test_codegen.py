@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import json
 import re
-import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +17,7 @@ from opvc_codegen.errors import CodegenError
 from opvc_runtime import OpvcSolver, ReferenceOpvcSolver
 from opvc_runtime import build as rbuild
 
-from _fixtures_h2 import regenerated  # noqa: F401
+from _fixtures_h2 import regenerated, two_processes_another_casadi  # noqa: F401
 
 # one worker: the tests that read every artifact's text (check, generate, the manifest's hashes)
 # take it from the session's one fresh-process regeneration (_fixtures_h2.regenerated)
@@ -123,36 +121,30 @@ def test_build_from_copied_sources(tmp_path):
     assert s.solve(a, np.zeros((5, 7)), np.zeros(5), 0.5, -np.ones(7), np.ones(7)) == (1.0, "optimal")
 
 
-def test_missing_compiler_message(tmp_path):
+def test_missing_compiler_message(tmp_path, monkeypatch):
+    """No compiler on a cold cache: loading the QP is one CodegenError naming the fix."""
     empty = tmp_path / "empty_bin"
     empty.mkdir()
-    env = {**os.environ, "CC": str(tmp_path / "no-such-cc"), "PATH": str(empty),
-           "OPVC_CACHE_DIR": str(tmp_path / "fresh_cache")}
-    code = ("from opvc_codegen.errors import CodegenError\n"
-            "from opvc_runtime.qp_solver import OpvcSolver\n"
-            "try:\n    OpvcSolver(5)\nexcept CodegenError as e:\n    print('ERR', e)\n")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert ("ERR no C compiler found (looked for $CC, cc, gcc): install one, e.g. apt-get install gcc"
-            in out.stdout), out.stdout + out.stderr
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    monkeypatch.setenv("PATH", str(empty))
+    monkeypatch.setenv("OPVC_CACHE_DIR", str(tmp_path / "fresh_cache"))
+    with pytest.raises(CodegenError) as exc:
+        OpvcSolver(5)
+    assert str(exc.value) == "no C compiler found (looked for $CC, cc, gcc): install one, e.g. apt-get install gcc"
 
 
 @pytest.mark.slow
-def test_concurrent_builds_are_atomic(tmp_path):
-    """Two processes want the same library on a fresh cache (the smallest QP, n = 6): one compiles,
-    the other waits on the folder's lock and reuses it; one library, no leftovers."""
-    env = {**os.environ, "OPVC_CACHE_DIR": str(tmp_path / "cache")}
-    code = ("from opvc_runtime.qp_solver import OpvcSolver\nimport numpy as np\n"
-            "s = OpvcSolver(5, n=6)\nprint(s.solve(np.ones((5,6)), np.zeros((5,6)), np.zeros(5), 0.5, -np.ones(6), np.ones(6)))")
-    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True) for _ in range(2)]
-    outs = [p.communicate(timeout=180) for p in procs]
-    for p, (o, e) in zip(procs, outs):
-        assert p.returncode == 0, e
-        assert o.strip() == "(1.0, 'optimal')"
-    libs = list((tmp_path / "cache").rglob("*.so"))
-    assert len(libs) == 1
-    assert not [p for p in (tmp_path / "cache").rglob(".build-*")]
+def test_concurrent_builds_are_atomic(two_processes_another_casadi):
+    """Two processes started together want the same library on a fresh cache (the smallest QP,
+    n = 6): one compiles, the other waits on the folder's lock and reuses it; both solve; one
+    library, no leftovers. The two are _fixtures_h2.two_processes_another_casadi (they also pretend
+    another casadi is installed, which a self-contained QP's build ignores: test_casadi_version.py)."""
+    runs = two_processes_another_casadi
+    assert runs["returncodes"] == [0, 0], runs["stderr"]
+    for out in runs["outputs"]:
+        assert out["qp"] == [1.0, "optimal"]
+    assert len(runs["libraries"]) == 1, runs["libraries"]
+    assert runs["leftovers"] == []
 
 
 def _example_instance(c_shift):
