@@ -398,6 +398,35 @@ def solver_options(K: int, plugin: str = "fatrop", n: int = N_JOINTS) -> dict[st
     raise ScenarioError(f"TOPP solver plugin must be 'fatrop' or 'ipopt', got {plugin!r}")
 
 
+_BLAS_SET: set[str] = set()
+
+
+def single_thread_casadi_blas() -> bool:
+    """Run CasADi's bundled OpenBLAS (MUMPS's BLAS under IPOPT) on one thread.
+
+    MUMPS factors the TOPP's KKT system in small dense fronts (the stage-wise band structure):
+    OpenBLAS's worker threads only spin on them. One thread takes ~half the CPU of the default
+    (one per core) and is no slower, with bit-identical iterates (the threads split blocks, not
+    sums). The copy set is the one loaded in this process (``/proc/self/maps``: the wheel ships
+    several files of it, each its own library instance), so call it after the IPOPT plugin is
+    loaded; numpy's OpenBLAS is another library and is left alone, as is a platform without
+    /proc. True if a loaded copy is now on one thread.
+    """
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = {line.split(None, 5)[5].strip() for line in fh
+                     if "libcasadi-tp-openblas" in line and len(line.split(None, 5)) == 6}
+    except OSError:
+        return False
+    for lib in sorted(paths - _BLAS_SET):
+        try:
+            ctypes.CDLL(lib).openblas_set_num_threads(1)  # the loaded instance (same file)
+        except (OSError, AttributeError):  # not loadable / another BLAS: keep its default
+            continue
+        _BLAS_SET.add(lib)
+    return bool(paths & _BLAS_SET)
+
+
 @lru_cache(maxsize=4)
 def make_nlpsol(K: int = DEFAULT_K, plugin: str = "fatrop", n: int = N_JOINTS) -> ca.Function:
     """The CasADi nlpsol of the NLP (the in-process backends and the code generator)."""
@@ -611,6 +640,7 @@ class ToppSolver:
             self._nlpsol = (make_nlpsol(self.K, backend, n) if not options else
                             ca.nlpsol(f"opvc_topp_solver_K{self.K}", backend, topp_nlp(self.K, n).as_dict(),
                                       {**solver_options(self.K, backend, n), **options}))
+            single_thread_casadi_blas()  # after the plugin (and its BLAS) is loaded
 
     def _load(self, source_dir) -> None:
         from . import artifacts

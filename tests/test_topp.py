@@ -61,8 +61,23 @@ def test_matches_toppra(setup):
 
 
 def test_deterministic(setup):
+    """Solved again (the fixture's solve may be another process's), this time with CasADi's
+    OpenBLAS on two threads instead of the one topp.single_thread_casadi_blas sets: the same
+    numbers bit for bit (the setting is for speed only)."""
+    import ctypes
+
     robot, jp, prof = setup
-    again = topp.solve_topp(robot, jp, K=1000)
+    topp.toppsolver(1000, "ipopt")  # the plugin loaded, its BLAS set to one thread
+    assert topp.single_thread_casadi_blas()
+    libs = [ctypes.CDLL(p) for p in sorted(topp._BLAS_SET)]
+    assert [lib.openblas_get_num_threads() for lib in libs] == [1] * len(libs)
+    for lib in libs:
+        lib.openblas_set_num_threads(2)
+    try:
+        again = topp.solve_topp(robot, jp, K=1000)
+    finally:
+        for lib in libs:
+            lib.openblas_set_num_threads(1)
     np.testing.assert_array_equal(again.b, prof.b)
     assert again.T == prof.T
 
