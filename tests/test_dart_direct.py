@@ -119,3 +119,170 @@ def test_run_equals_python_loop():
     assert np.array_equal(trace, ref["trace"])
     assert np.array_equal(qv, ref["q_final"]) and np.array_equal(dqv, ref["dq_final"])
     assert plant.direct.run(cs.fn_row, ctypes.addressof(loop), 0, cmd, qv, dqv, (1, 2)) == (0, -1, 0)
+
+
+# ----------------------------------------------------------------- the realistic plant in C
+
+REALISTIC = {"viscous_friction": [0.05] * 7, "coulomb_friction": [0.27, 0.44, 0.32, 0.64, 0.42, 0.15, 0.28],
+             "coulomb_velocity": [0.39, 0.0, 0.20, 0.36, 0.0, 0.12, 0.19], "armature": [0.1] * 7,
+             "delay_steps": 2, "link_mass_error": 0.1, "link_seed": 3}
+
+
+def test_the_c_step_is_bound_and_its_routines_are_numpys():
+    """numpy's own tanh loop and dgesv, reached from C, give np.tanh / np.linalg.solve bit for bit
+    (checked at load on probe values; here the plant with tanh friction and armature binds)."""
+    lib, _ = dart_direct._load()
+    assert dart_direct._extras(lib) is not None, dart_direct._state.get("extra_error")
+    plant = RobotPlant(**REALISTIC)
+    assert plant._cplant is not None and plant._cplant.direct is plant.direct
+    x = np.linspace(-3.0, 3.0, 1001)
+    y = np.empty_like(x)
+    lib.opvc_plant_tanh(plant._cplant.ptr, x.ctypes.data, y.ctypes.data, x.size)
+    assert np.array_equal(y, np.tanh(x))
+
+
+@pytest.mark.parametrize("kw", [REALISTIC, {**REALISTIC, "delay_steps": 0, "coulomb_velocity": None},
+                                {"coulomb_friction": [0.3] * 7, "delay_steps": 1}])
+@pytest.mark.parametrize("hold", [False, True])
+def test_realistic_step_equals_the_python_step(kw, hold):
+    """RobotPlant.step in C (DirectPlant: FIFO, clipping, friction, armature, DART) against the
+    Python step on the dartpy calls (a twin without ``direct``), from a moving state with
+    saturating commands: state, clock, applied and friction torque, counters, bit for bit."""
+    mine, ref = RobotPlant(**kw), RobotPlant(**kw)
+    ref._direct = None
+    rng = np.random.default_rng(9)
+    for p in (mine, ref):
+        p.reset(Q0, 0.2 * Q0, tau_hold=rng.uniform(-5, 5, 7) if hold else None)
+        rng = np.random.default_rng(9)
+    for k in range(400):
+        tau = rng.uniform(-60, 60, 7)
+        assert mine.step(tau) == ref.step(tau), k
+        assert np.array_equal(mine.q, ref.q) and np.array_equal(mine.dq, ref.dq), k
+        assert np.array_equal(mine.tau_applied, ref.tau_applied), k
+        assert np.array_equal(mine.tau_friction, ref.tau_friction), k
+        assert mine.time == ref.time
+    assert (mine.saturated_steps, mine.steps) == (ref.saturated_steps, ref.steps) == (mine.saturated_steps, 400)
+    assert mine.saturated_steps > 0
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+def test_realistic_step_errors_are_the_python_ones(delay):
+    """A non-finite command and a diverged state: the same SimulationError message, state and
+    counters through C as through Python."""
+    kw = {**REALISTIC, "delay_steps": delay}
+    msgs = []
+    for direct in (True, False):
+        p = RobotPlant(**kw)
+        if not direct:
+            p._direct = None
+        p.reset(Q0)
+        p.step(np.ones(7))
+        with pytest.raises(SimulationError) as e1:
+            p.step(np.array([1.0, np.nan, 0, 0, 0, 0, 0]))
+        p.skeleton.setVelocities(np.full(7, np.inf))
+        p._dq = p.skeleton.getVelocities()
+        with pytest.raises(SimulationError) as e2:
+            p.step(np.zeros(7))
+        msgs.append((str(e1.value), str(e2.value), p.q.tolist(), p.steps, p.time))
+    assert msgs[0] == msgs[1]
+    assert "non-finite torque command" in msgs[0][0] and "diverged" in msgs[0][1]
+
+
+def _counted_c_loop(monkeypatch):
+    from opvc_runtime import step_engine as se
+
+    calls = []
+    real = se._run_c_plant
+
+    def counted(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(se, "_run_c_plant", counted)
+    return calls
+
+
+def _same_result(a, b) -> None:
+    import dataclasses
+
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "wall_time_s":
+            continue
+        if isinstance(x, np.ndarray):
+            assert np.array_equal(x, y, equal_nan=True), f.name
+        elif f.name == "extra":
+            assert {k: v for k, v in x.items() if "wall" not in k} == {k: v for k, v in y.items()
+                                                                      if "wall" not in k}
+        else:
+            assert x == y, f.name
+
+
+def _general_and_c(scenario, method, monkeypatch, overrides=None):
+    from opvc_codegen.scenario import method_params
+    from opvc_runtime import step_engine as se
+    from opvc_runtime.simulate import build_offline, make_plant
+
+    off = build_offline(scenario, overrides)
+    params = method_params(method, off.scenario.params(method))
+    ref_plant = make_plant(off)
+    ref_plant._direct = None  # the Python loop on RobotPlant.step with the dartpy calls
+    calls = _counted_c_loop(monkeypatch)
+    ref = se.simulate_compiled(off, method, params, plant=ref_plant)
+    assert not calls
+    mine = se.simulate_compiled(off, method, params, plant=make_plant(off))
+    assert len(calls) == 1 + (mine.settle_emax_mm is not None)  # the path, the settle window
+    return mine, ref
+
+
+@pytest.mark.xdist_group("dart_direct_experiment")  # one worker builds the experiment offlines
+@pytest.mark.parametrize("method", ["opvc", "adaptive", "pvc", "opvc_robust"])
+@pytest.mark.parametrize("scenario", ["cylinder_experiment", "zigzag_experiment"])
+def test_experiment_run_in_c_equals_the_general_path(scenario, method, monkeypatch):
+    """A whole closed-loop run of an experiment scenario (law (37), Gaz friction, armature,
+    delay 1, encoder noise, per-link model error) with the general loop in C against the Python
+    loop on the dartpy plant: every trace, status, T, inversions, saturated steps and sensor
+    faults bit for bit."""
+    mine, ref = _general_and_c(scenario, method, monkeypatch)
+    _same_result(mine, ref)
+    assert mine.saturated_steps > 0
+
+
+@pytest.mark.xdist_group("dart_direct_experiment")
+def test_dropout_run_in_c_equals_the_general_path(monkeypatch):
+    """The same with 3 % measurement dropout on top (NaN measurements held by the kernel)."""
+    mine, ref = _general_and_c("zigzag_experiment", "opvc", monkeypatch, {"sensors.dropout": 0.03})
+    _same_result(mine, ref)
+    assert mine.sensor_faults > 20
+
+
+@pytest.mark.xdist_group("dart_direct_experiment")
+@pytest.mark.parametrize("block", [97, 4096])
+def test_c_loop_leaves_the_sensor_streams_as_the_per_step_path(block, monkeypatch):
+    """step_engine.run with sensor draws made ahead in blocks (here also of 97 steps, so runs end
+    inside a block and the streams are rewound): trace, final state and the three streams' states
+    after the run equal those of the per-step Python loop."""
+    from opvc_codegen.scenario import method_params
+    from opvc_runtime import step_engine as se
+    from opvc_runtime.sensors import SensorModel
+    from opvc_runtime.simulate import build_offline, make_plant
+
+    monkeypatch.setattr(se, "SENSOR_BLOCK", block)
+    off = build_offline("zigzag_experiment")
+    params = method_params("opvc", off.scenario.params("opvc"))
+    out = []
+    for direct in (True, False):
+        plant = make_plant(off)
+        if not direct:
+            plant._direct = None
+        sensor = SensorModel(1e-4, 1e-2, 5, 0.05)
+        _, _, _, cs = se.start_run(off, "opvc", params, plant, meas_is_true=False)
+        r = se.run(cs, plant, 1000, sensor=sensor)
+        states = [g.bit_generator.state for g in (sensor._rng_q, sensor._rng_dq, sensor._rng_drop)]
+        out.append((r, states, sensor.steps, sensor.dropped, plant.q, plant.steps, plant.time))
+    (a, sa, *ra), (b, sb, *rb) = out
+    assert (a["n"], a["i"], a["event"]) == (b["n"], b["i"], b["event"]) == (1000, 999, 0)
+    assert np.array_equal(a["trace"], b["trace"]) and np.array_equal(a["q_final"], b["q_final"])
+    assert sa == sb
+    assert all(np.array_equal(x, y) for x, y in zip(ra, rb))
+    assert ra[1] > 20  # some steps were dropped
