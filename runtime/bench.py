@@ -6,9 +6,10 @@ QP:
 
 One run, one set of instances (deterministic seed) for all three:
 
-* **C**: a small benchmark program (:data:`_BENCH_C`) compiled with the library's flags against the
-  generated source; it reads the instances from a binary file, calls ``opvc_qp_N<N>_solve`` on each
-  (cycling), timing every call with ``clock_gettime(CLOCK_MONOTONIC)``, and prints JSON.
+* **C**: a small benchmark program (:data:`_BENCH_C`) compiled with the library's flags and linked
+  against the generated solver's library (the one the controller loads); it reads the instances from
+  a binary file, calls ``opvc_qp_N<N>_solve`` on each (cycling), timing every call with
+  ``clock_gettime(CLOCK_MONOTONIC)``, and prints JSON.
 * **Python**: ``OpvcSolver.solve`` per call (``time.perf_counter_ns``).
 * **Reference**: ``ReferenceOpvcSolver.solve`` (CasADi + HiGHS) on a subset.
 
@@ -30,7 +31,7 @@ import numpy as np
 from opvc_codegen.errors import CodegenError
 from opvc_codegen.qp import N_JOINTS, ReferenceOpvcSolver
 
-from opvc_codegen.artifacts import CFLAGS, describe, find_compiler, sources
+from opvc_codegen.artifacts import CFLAGS, build, describe, find_compiler, sources
 from .qp_solver import OpvcSolver
 
 #: timer and sort of both C benchmark programs
@@ -122,17 +123,22 @@ def _split(row: np.ndarray, N: int):
 
 
 def _c_bench(N: int, inst: np.ndarray, n: int) -> dict:
+    """The C timings: :data:`_BENCH_C` linked against the QP library the controller loads
+    (``artifacts.build``: the build cache's, compiled once by ``opvc build``), so only the small
+    benchmark program is compiled here, not the generated solver again."""
     name = f"opvc_qp_N{N}"
-    files = sources(describe(name))
+    art = describe(name)
+    lib, _ = build(name)
     cc = find_compiler()
     with tempfile.TemporaryDirectory(prefix="opvc-bench-") as td:
-        for fn, data in files.items():
-            Path(td, fn).write_bytes(data)
+        header = f"{name}.h"
+        Path(td, header).write_bytes(sources(art)[header])  # checked against the manifest
         src = _BENCH_C.replace("@NAME@", name).replace("@N@", str(N)).replace("@NJ@", str(N_JOINTS))
         Path(td, "bench.c").write_text(src)
         exe = Path(td, "bench")
         flags = [f for f in CFLAGS if f not in ("-shared", "-fPIC")]
-        cmd = [cc, *flags, "-I", td, "-o", str(exe), str(Path(td, "bench.c")), str(Path(td, name + ".c")), "-lm"]
+        cmd = [cc, *flags, "-I", td, "-o", str(exe), str(Path(td, "bench.c")), str(lib),
+               f"-Wl,-rpath,{lib.parent}", "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             raise CodegenError(f"compiling the C benchmark failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
