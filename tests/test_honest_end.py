@@ -16,7 +16,8 @@ from opvc_codegen.status import END_SPEED_TOL, RunStatus
 from opvc_runtime.commands import ROWS, reproduce
 from opvc_runtime.table import row_flags
 
-pytestmark = [pytest.mark.dart, pytest.mark.slow]
+# one xdist worker runs this module's tests: its reproduce (the s_curve fixture) is made once
+pytestmark = [pytest.mark.dart, pytest.mark.slow, pytest.mark.xdist_group("s_curve")]
 
 S_CURVE = Path(__file__).with_name("data") / "s_curve.toml"
 
