@@ -179,6 +179,22 @@ def zigzag_reproduce(shared):
 
 
 @pytest.fixture(scope="session")
+def circle_reproduce_of(tmp_path_factory, shared):
+    """``get(name)``: ``opvc reproduce <name>`` (``ur5_circle``, ``xarm7_circle``; results.json and
+    table.md, no figures) run once per session across xdist workers: (output directory, the dict
+    :func:`opvc_runtime.commands.reproduce` returns). test_any_arm checks its rows; test_step's
+    other-arm tests take its compiled PVC and OPVC runs."""
+    from opvc_runtime.commands import reproduce
+
+    def get(name):
+        out = _session_root(tmp_path_factory) / f"reproduce_{name}"
+        return out, shared(f"reproduce_{name}", lambda: reproduce(name, out, progress=False, figures=False),
+                           pickled=True)
+
+    return get
+
+
+@pytest.fixture(scope="session")
 def cylinder_run(cylinder_offline, cylinder_reproduce):
     """``run(method, params=None)``: the SimResult of ``simulate(cylinder_offline, method, params)``
     on the scenario's plant, once per session. A run ``opvc reproduce cylinder`` made with the

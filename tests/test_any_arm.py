@@ -196,15 +196,14 @@ def test_other_joint_count_is_generated_on_first_use_into_the_cache(tmp_path, mo
 
 # --------------------------------------------------------------------------- reproduce ur5_circle
 @pytest.fixture(scope="module", params=["ur5_circle", "xarm7_circle"])
-def circle_reproduce(request, tmp_path_factory):
-    from opvc_runtime.commands import reproduce
-
-    out = tmp_path_factory.mktemp(request.param)
-    return request.param, out, reproduce(request.param, out, progress=False, figures=False)
+def circle_reproduce(request, circle_reproduce_of):
+    # once per session (conftest.circle_reproduce_of): test_step's other-arm tests read its runs
+    return (request.param, *circle_reproduce_of(request.param))
 
 
 @pytest.mark.slow
 @pytest.mark.dart
+@pytest.mark.xdist_group("arm_reproduce")  # one worker: the arm offline cases and the reproduce
 def test_reproduce_circles_table_ii_layout_and_acceptance(circle_reproduce):
     """Issue 11's acceptance: OPVC has no inversion where PVC has some and beats the adaptive
     law (smallest inversion-free k_γ, else the largest tried) on Δp_true."""

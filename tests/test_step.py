@@ -525,19 +525,36 @@ def arm_offline(request):
     return build_offline(request.param)
 
 
+def _reproduced_run(res, offline, method, params=None):
+    """The SimResult of ``simulate(offline, method, params)`` (compiled engine, a fresh plant of the
+    scenario): the row of the reproduce result ``res`` made with the same method and parameters
+    (same call, same numbers), else simulated now."""
+    from opvc_runtime.simulate import simulate, validate_params
+
+    params = validate_params(method, params)
+    for r in res["results"]:
+        if (r.method, r.params) == (method, params):
+            return r
+    return simulate(offline, method, params)
+
+
 @pytest.mark.dart
-def test_other_arms_run_their_own_libraries(arm_offline):
+@pytest.mark.xdist_group("arm_reproduce")  # the worker that runs test_any_arm's reproduce of the arm
+def test_other_arms_run_their_own_libraries(arm_offline, circle_reproduce_of):
     """The UR5 (6 joints) and the xArm7: their committed step libraries (their nominal dynamics,
     layouts sized by the joint count); OPVC per step to 1e-10 (lost measurements included) and
-    PVC and OPVC whole runs equal to the Python engine's."""
+    PVC and OPVC whole runs equal to the Python engine's (the compiled runs: the rows of the
+    session's `opvc reproduce <arm>_circle`, the same call)."""
     off = arm_offline
     robot = off.scenario.name.removesuffix("_circle")
     p = _params(off, "opvc", {})
     _per_step_agreement(off, "opvc", p, off.scenario.name, every=61)
+    _, res = circle_reproduce_of(off.scenario.name)
     plant = make_plant(off)
     for method in ("pvc", "opvc"):
         pm = _params(off, method, {})
-        c, py = simulate(off, method, pm, plant=plant), simulate(off, method, pm, plant=plant, engine="python")
+        c, py = _reproduced_run(res, off, method, pm), simulate(off, method, pm, plant=plant, engine="python")
+        assert c.label == method  # the reproduce row itself
         _whole_runs_agree(py, c)
     cs = se.CompiledStep(off, "opvc", make_reference(off, "opvc"), make_law(off))
     assert cs.lib.artifact == sc.artifact_name(robot, "ct") and cs.nj == off.robot.model.nv
