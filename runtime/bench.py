@@ -472,9 +472,13 @@ def bench_all(n: int = 20000, N: int = 5, topp: bool = True, step: bool = True) 
     """``{"qp": bench_qp(N, n), "topp": bench_topp(), "step": ..., "sim": ...}`` (the TOPP part if
     its solver module is installed; an :class:`~opvc_codegen.errors.OpvcError` there is reported
     as ``{"error": message}``; ``step``/``sim`` from :func:`bench_step` on the cylinder)."""
+    from .simulate import build_offline
+
     out = {"qp": bench_qp(N=N, n=n)}
-    if step:
-        out.update(bench_step(n=n, n_python=min(3000, n)))
+    off = None
+    if step:  # the cylinder's offline result, also the TOPP bench's robot and joint path
+        off = build_offline("cylinder")
+        out.update(bench_step(off, n=n, n_python=min(3000, n)))
     if topp:
         try:
             from .topp_solver import bench_topp
@@ -484,7 +488,7 @@ def bench_all(n: int = 20000, N: int = 5, topp: bool = True, step: bool = True) 
             from opvc_codegen.errors import OpvcError
 
             try:
-                out["topp"] = bench_topp()
+                out["topp"] = bench_topp(offline=off)
             except OpvcError as exc:
                 out["topp"] = {"error": str(exc)}
     return out

@@ -50,8 +50,12 @@ def toppra_solve(robot, joint_path, K: int = DEFAULT_K) -> tuple[float, float]:
     return toppra_T(robot, joint_path, K)
 
 
-def cylinder_setup(K: int = DEFAULT_K):
-    """(robot, joint path, grid data) of the paper's cylinder scenario (nominal model)."""
+def cylinder_setup(K: int = DEFAULT_K, offline=None):
+    """(robot, joint path, grid data) of the paper's cylinder scenario (nominal model). With
+    ``offline``, an offline result of the built-in cylinder (``build_offline("cylinder")``), its
+    nominal robot and joint path: the same model and IK, bit for bit, without solving the IK again."""
+    if offline is not None:
+        return offline.robot, offline.joint_path, tp.make_grid(offline.robot, offline.joint_path, K)
     from opvc_codegen import ik, path
     from opvc_codegen.model import load_panda
 
@@ -60,12 +64,14 @@ def cylinder_setup(K: int = DEFAULT_K):
     return robot, jp, tp.make_grid(robot, jp, K)
 
 
-def bench_topp(K: int = DEFAULT_K, repeats: int = 3) -> dict[str, float]:
-    """Generated C vs in-process CasADi vs toppra on the cylinder at K, in one run (best of
-    ``repeats`` solve times; toppra's time includes its constraint setup per solve)."""
-    robot, jp, grid = cylinder_setup(K)
-    gen = GeneratedToppSolver(K)
-    ref = ReferenceToppSolver(K)
+def bench_topp(K: int = DEFAULT_K, repeats: int = 3, offline=None) -> dict[str, float]:
+    """Generated C vs in-process CasADi (fatrop) vs toppra on the cylinder at K, in one run (best
+    of ``repeats`` solve times; toppra's time includes its constraint setup per solve). The
+    solvers are the process's cached ones (``topp.toppsolver``: one nlpsol, one loaded library);
+    ``offline``: as in :func:`cylinder_setup`."""
+    robot, jp, grid = cylinder_setup(K, offline)
+    gen = tp.toppsolver(K, "generated")
+    ref = tp.toppsolver(K, "fatrop")
     out: dict[str, float] = {"K": K, "compile_s": gen.compile_time_s}
     for key, solver in (("generated", gen), ("reference", ref)):
         times = []

@@ -20,9 +20,11 @@ K = 1000
 
 @pytest.fixture(scope="module")
 def cylinder(cylinder_offline):
-    """(robot, joint path, grid data) of ts.cylinder_setup(K), from the session's cylinder."""
-    off = cylinder_offline
-    return off.robot, off.joint_path, topp.make_grid(off.robot, off.joint_path, K)
+    """(robot, joint path, grid data) of ts.cylinder_setup(K), from the session's cylinder (its
+    pipeline made the same IK call: the built-in path, default IkSettings, 2001 nodes)."""
+    sc = cylinder_offline.scenario
+    assert (sc.path.builtin, sc.ik_points, sc.motion_weights) == ("cylinder", 2001, None)
+    return ts.cylinder_setup(K, cylinder_offline)
 
 
 @pytest.fixture(scope="module")
