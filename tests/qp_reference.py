@@ -7,9 +7,11 @@ is every instance's own optimum, exactly. Stage 1 (LP) ``min sum_i t_i`` subject
 feasible iff ``t_i* <= 1e-10 scale_i``. Stage 2 (QP) maximise ``sum_i J_i`` (33) with the rows
 relaxed by ``r_i = 0`` (feasible) or ``t_i* + 1e-14 scale_i`` (least violation) - the rules of
 :class:`opvc_codegen.qp.ReferenceOpvcSolver`, which solves one instance per call (two HiGHS
-calls of about 0.7 ms each). If HiGHS does not report success on a chunk's QP (the rounding of
-one t_i* left its relaxed set empty), that chunk is solved one instance at a time by
-``ReferenceOpvcSolver``, whose margins grow until HiGHS succeeds.
+calls of about 0.7 ms each). If HiGHS does not report success on a chunk (its QP: the rounding
+of one t_i* left its relaxed set empty; 7 of the 100 chunks of test_qp's robust-QP 10^4), the
+chunk's pieces of 10 instances go through the batch again, and a piece that fails too is solved
+one instance at a time by ``ReferenceOpvcSolver``, whose margins grow until HiGHS succeeds.
+The cases are stacked into arrays once (``_stack``): no per-instance Python in the stages.
 
 Non-finite input, w < 0 and x_b = NaN are ``invalid_input`` before any solver, as there.
 """
@@ -24,6 +26,7 @@ from opvc_codegen.qp import ReferenceOpvcSolver
 _OPTS = {"error_on_fail": False, "highs": {"output_flag": False, "qp_regularization_value": 0.0,
                                            "dual_feasibility_tolerance": 1e-10,
                                            "primal_feasibility_tolerance": 1e-10}}
+_PIECE = 10  # instances per piece of a chunk HiGHS failed on
 
 
 class BatchReference:
@@ -33,28 +36,48 @@ class BatchReference:
     def __init__(self, N: int, n: int, rows: bool = False, chunk: int = 100):
         self.N, self.n, self.rows, self.chunk = N, n, rows, chunk
         self.single = ReferenceOpvcSolver(N, row_bounds=rows, x_bound=rows, n=n)
-        self.n_fallback = 0  # chunks solved one instance at a time
+        self.n_fallback = 0  # pieces solved one instance at a time
         self._memo: dict = {}
 
     def solve(self, cases) -> list[tuple[float, str]]:
-        out: list[tuple[float, str] | None] = [None] * len(cases)
-        valid = []
-        for i, p in enumerate(cases):
-            if self._invalid(p):
-                out[i] = (0.0, "invalid_input")
-            else:
-                valid.append(i)
+        out: list[tuple[float, str]] = [(0.0, "invalid_input")] * len(cases)
+        if not cases:
+            return out
+        data = self._stack(cases)
+        valid = np.flatnonzero(~data["invalid"])
         for k in range(0, len(valid), self.chunk):
             idx = valid[k:k + self.chunk]
-            for i, r in zip(idx, self._solve_chunk([cases[i] for i in idx])):
+            block = {name: v[idx] for name, v in data.items()}
+            for i, r in zip(idx, self._solve_block(block, [cases[i] for i in idx])):
                 out[i] = r
         return out
 
-    def _invalid(self, p) -> bool:
-        if self.rows and np.isnan(p[6]):
-            return True
-        vals = np.concatenate([np.ravel(np.asarray(v, float)) for v in p[:6]])
-        return not np.all(np.isfinite(vals)) or np.any(np.asarray(p[2]) < 0)
+    def _stack(self, cases) -> dict:
+        """The cases as arrays, one row per instance (a, c, lo, hi (m, N n); W = mean(w); x_prev;
+        the box's upper end ubx; scale) and the ``invalid`` mask, computed for all at once."""
+        m, N, n = len(cases), self.N, self.n
+
+        def rows(j):  # lo/hi: (n,) limits (paper QP) or (N, n) per-row bounds (rows=True)
+            v = np.array([p[j] for p in cases], dtype=float)
+            return np.broadcast_to(v.reshape(m, -1, n), (m, N, n)).reshape(m, N * n)
+
+        a = np.array([p[0] for p in cases], dtype=float).reshape(m, N * n)
+        c = np.array([p[1] for p in cases], dtype=float).reshape(m, N * n)
+        w = np.array([p[2] for p in cases], dtype=float).reshape(m, N)
+        xp = np.array([p[3] for p in cases], dtype=float).reshape(m)
+        lo, hi = rows(4), rows(5)
+        finite = np.all(np.isfinite(np.hstack([a, c, w, xp[:, None], lo, hi])), axis=1)
+        invalid = ~finite | np.any(w < 0, axis=1)
+        if self.rows:
+            xb = np.array([p[6] for p in cases], dtype=float).reshape(m)
+            invalid |= np.isnan(xb)
+            ubx = np.maximum(0.0, np.minimum(1.0, xb))
+        else:
+            ubx = np.ones(m)
+        with np.errstate(invalid="ignore"):  # (non-finite rows are invalid: never solved)
+            scale = np.maximum(1.0, np.max(np.abs(np.hstack([a, c, lo, hi])), axis=1))
+        return {"a": a, "c": c, "W": np.mean(w, axis=1), "xp": xp, "lo": lo, "hi": hi, "ubx": ubx,
+                "scale": scale, "invalid": invalid}
 
     def _solvers(self, m: int):
         """The chunk's LP and QP (HiGHS) and the column layouts of their constraint matrices,
@@ -75,16 +98,13 @@ class BatchReference:
         return self._memo[m]
 
     def _solve_chunk(self, cases) -> list[tuple[float, str]]:
+        """One chunk of valid cases through both stages (the batch's own path)."""
+        return self._solve_block(self._stack(cases), cases)
+
+    def _solve_block(self, d: dict, cases) -> list[tuple[float, str]]:
         m, R = len(cases), self.N * self.n
         lp, qp, sp1, sp2, t_data = self._solvers(m)
-        a = np.array([np.ravel(p[0]) for p in cases])                       # (m, R)
-        c = np.array([np.ravel(p[1]) for p in cases])
-        W = np.array([np.mean(p[2]) for p in cases])                        # J = x - W (x_prev - x)^2
-        xp = np.array([float(p[3]) for p in cases])
-        lo = np.array([np.broadcast_to(p[4], (self.N, self.n)).ravel() for p in cases])
-        hi = np.array([np.broadcast_to(p[5], (self.N, self.n)).ravel() for p in cases])
-        ubx = np.array([max(0.0, min(1.0, float(p[6]))) for p in cases]) if self.rows else np.ones(m)
-        scale = np.maximum(1.0, np.max(np.abs(np.hstack([a, c, lo, hi])), axis=1))
+        a, c, W, xp, lo, hi, ubx, scale = (d[k] for k in ("a", "c", "W", "xp", "lo", "hi", "ubx", "scale"))
         inf = np.full(m * R, np.inf)
         # stage 1: min sum t subject to a x + t >= lo - c, a x - t <= hi - c
         A1 = ca.DM(sp1, np.concatenate([np.hstack([a, a]).ravel(), t_data]))
@@ -92,7 +112,7 @@ class BatchReference:
                 lba=np.concatenate([(lo - c).ravel(), -inf]), uba=np.concatenate([inf, (hi - c).ravel()]),
                 lbx=np.zeros(2 * m), ubx=np.concatenate([ubx, np.full(m, np.inf)]))
         if not lp.stats()["success"]:
-            return self._one_by_one(cases)
+            return self._split(d, cases)
         tstar = np.asarray(s1["x"]).ravel()[m:]
         feasible = tstar <= 1e-10 * scale
         rr = np.repeat(np.where(feasible, 0.0, tstar + 1e-14 * scale), R)
@@ -101,9 +121,23 @@ class BatchReference:
                 lba=(lo - c).ravel() - rr, uba=(hi - c).ravel() + rr, lbx=np.zeros(m), ubx=ubx)
         x = np.asarray(s2["x"]).ravel()
         if not qp.stats()["success"] or not np.all(np.isfinite(x)):
-            return self._one_by_one(cases)
+            return self._split(d, cases)
         x = np.minimum(np.maximum(x, 0.0), ubx)
         return [(float(xi), "optimal" if f else "infeasible") for xi, f in zip(x, feasible)]
+
+    def _split(self, d: dict, cases) -> list[tuple[float, str]]:
+        """A chunk on which HiGHS did not report success: its pieces of ``_PIECE`` instances
+        through the batch again (the failure is normally one instance's), a failing piece one
+        instance at a time."""
+        if len(cases) <= _PIECE:
+            return self._one_by_one(cases)
+        out = []
+        for k in range(0, len(cases), _PIECE):
+            sl = slice(k, k + _PIECE)
+            piece = cases[sl]
+            block = {name: v[sl] for name, v in d.items()}
+            out += self._solve_block(block, piece)
+        return out
 
     def _one_by_one(self, cases) -> list[tuple[float, str]]:
         self.n_fallback += 1
