@@ -271,8 +271,8 @@ PYTHON_ONLY_BENCH_METHODS: dict = {}
 
 def _record_states(offline, method, params, cap: int = 8000):
     """(states (m, NSTATE), measurements (m, NMEAS), the CompiledStep, generator, law): every
-    step of a run of the compiled step on the plant (a Python loop), as the C and Python timings'
-    inputs."""
+    step of a run of the compiled step on the plant (a Python loop), up to ``cap`` steps, as the
+    C and Python timings' inputs."""
     from opvc_codegen import step_codegen as sc
 
     from . import step_engine as se
@@ -290,33 +290,43 @@ def _record_states(offline, method, params, cap: int = 8000):
     return np.array(S).reshape(-1, sc.NSTATE), np.array(M).reshape(-1, sc.NMEAS), cs, gen, law
 
 
-def _c_bench_step(cs, S: np.ndarray, M: np.ndarray, n: int) -> dict:
+def _step_bench_exe(cs, td: str, exes: dict) -> Path:
+    """The C step benchmark program for ``cs``'s library, compiled into ``td`` once per library
+    and header (``exes``): the kernel is chosen at run time from the tables (``opvc_step_find``),
+    so the methods of one library share one program."""
     from opvc_codegen.artifacts import generated_dir
 
-    from . import step_engine as se
-
     lib = cs.lib.path
-    gen_dir = generated_dir()
-    cc = find_compiler()
-    with tempfile.TemporaryDirectory(prefix="opvc-bench-step-") as td:
-        Path(td, "bench_step.c").write_text(_BENCH_STEP_C)
-        exe = Path(td, "bench_step")
+    key = (str(lib), cs.lib.header)
+    if key not in exes:
+        gen_dir = generated_dir()
+        src = Path(td, "bench_step.c")
+        src.write_text(_BENCH_STEP_C)
+        exe = Path(td, f"bench_step_{len(exes)}")
         flags = [f for f in CFLAGS if f not in ("-shared", "-fPIC")]
-        cmd = [cc, *flags, f"-I{gen_dir}", f"-I{gen_dir / 'example'}", f'-DOPVC_STEP_HEADER="{cs.lib.header}"',
-               "-o", str(exe),
-               str(Path(td, "bench_step.c")), str(lib), f"-Wl,-rpath,{os.path.dirname(lib)}", "-lm"]
+        cmd = [find_compiler(), *flags, f"-I{gen_dir}", f"-I{gen_dir / 'example'}",
+               f'-DOPVC_STEP_HEADER="{cs.lib.header}"', "-o", str(exe),
+               str(src), str(lib), f"-Wl,-rpath,{os.path.dirname(lib)}", "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             raise CodegenError(f"compiling the C step benchmark failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
-        tables = Path(td, "tables.bin")
-        se.export_tables(cs, tables)
-        states = Path(td, "states.bin")
-        np.ascontiguousarray(np.hstack([S, M]), "<f8").tofile(states)
-        out = subprocess.run([str(exe), str(tables), str(states), str(len(S)), str(n)], capture_output=True,
-                             text=True)
-        if out.returncode != 0:
-            raise CodegenError(f"C step benchmark failed (exit {out.returncode}): {out.stderr[-2000:]}")
-        return json.loads(out.stdout)
+        exes[key] = exe
+    return exes[key]
+
+
+def _c_bench_step(cs, S: np.ndarray, M: np.ndarray, n: int, td: str, exes: dict) -> dict:
+    from . import step_engine as se
+
+    exe = _step_bench_exe(cs, td, exes)
+    tables = Path(td, "tables.bin")
+    se.export_tables(cs, tables)
+    states = Path(td, "states.bin")
+    np.ascontiguousarray(np.hstack([S, M]), "<f8").tofile(states)
+    out = subprocess.run([str(exe), str(tables), str(states), str(len(S)), str(n)], capture_output=True,
+                         text=True)
+    if out.returncode != 0:
+        raise CodegenError(f"C step benchmark failed (exit {out.returncode}): {out.stderr[-2000:]}")
+    return json.loads(out.stdout)
 
 
 def _python_bench_step(gen, law, S: np.ndarray, M: np.ndarray, n: int) -> np.ndarray:
@@ -356,7 +366,9 @@ def _python_bench_step(gen, law, S: np.ndarray, M: np.ndarray, n: int) -> np.nda
 def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: int = 3) -> dict:
     """The compiled step alone (C, per call) against the Python reference on the same states, and
     whole cylinder runs: ``{"step": {label: {c_median_us, c_p99_us, python_median_us, ...}},
-    "sim": {label: {realtime_factor, ...}}}`` for :data:`STEP_BENCH_METHODS`.
+    "sim": {label: {realtime_factor, ...}}}`` for :data:`STEP_BENCH_METHODS`. The step timings
+    cycle through the states of the method's compiled cylinder run (``states``: its first
+    ``max(n, n_python)`` steps, the whole run when shorter).
 
     ``realtime_factor`` = simulated time (path steps plus the 0.5 s settle window) / wall time of
     the whole ``simulate(..., engine="c")`` call on a plant built beforehand (DART stepping, C
@@ -373,39 +385,42 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
     off = build_offline("cylinder") if offline is None else offline
     step, sim = {}, {}
     us = 1e-3
-    for label, (method, over) in STEP_BENCH_METHODS.items():
-        params = method_params(method, off.scenario.params(method), **over)
-        S, M, cs, gen, law = _record_states(off, method, params)
-        c = _c_bench_step(cs, S, M, n)
-        tp = (_python_run_step_times(off, method, params, n_python)[0] if method == "opvc_robust"
-              else _python_bench_step(gen, law, S, M, n_python))  # OPVCRobust's state is its own
-        step[label] = {"kernel": cs.name, "states": int(len(S)), "n": int(c["n"]),
-                       "c_median_us": c["median_ns"] * us, "c_p99_us": c["p99_ns"] * us,
-                       "c_max_us": c["max_ns"] * us, "c_timer_overhead_us": c["timer_overhead_ns"] * us,
-                       "python_median_us": float(np.median(tp)) * us,
-                       "python_p99_us": float(np.percentile(tp, 99)) * us}
-        step[label]["python_over_c_median"] = step[label]["python_median_us"] / step[label]["c_median_us"]
-        plant = make_plant(off)
-        runs = []
-        for _ in range(max(1, sim_repeats)):
-            t0 = time.perf_counter()
-            r = se.simulate_compiled(off, method, params, plant=plant)
-            wall = time.perf_counter() - t0
-            simulated = (r.extra["steps"] + (500 if r.settle_emax_mm is not None else 0)) * 1e-3
-            runs.append((simulated / wall, wall, simulated, r))
-        runs.sort(key=lambda x: x[0])
-        rf, wall, simulated, r = runs[len(runs) // 2]
-        sim[label] = {"realtime_factor": rf, "wall_s": wall, "simulated_s": simulated,
-                      "loop_realtime_factor": r.extra["steps"] * 1e-3 / r.wall_time_s,
-                      "status": str(r.status), "T": r.T,
-                      "python_realtime_factor": None, "python_wall_s": None, "same_T_as_python": None}
-        if label in PYTHON_RUN_METHODS:
-            t0 = time.perf_counter()
-            rp = simulate(off, method, params, plant=plant, engine="python")
-            wall_p = time.perf_counter() - t0
-            sim[label].update(python_realtime_factor=simulated / wall_p, python_wall_s=wall_p,
-                              same_T_as_python=(r.T == rp.T) if r.T is None or rp.T is None
-                              else abs(r.T - rp.T) <= 1e-6 * abs(rp.T))
+    exes: dict = {}  # one C step benchmark program per step library
+    with tempfile.TemporaryDirectory(prefix="opvc-bench-step-") as td:
+        for label, (method, over) in STEP_BENCH_METHODS.items():
+            params = method_params(method, off.scenario.params(method), **over)
+            # the timings cycle through the first max(n, n_python) states: record no more of the run
+            S, M, cs, gen, law = _record_states(off, method, params, cap=min(8000, max(n, n_python)))
+            c = _c_bench_step(cs, S, M, n, td, exes)
+            tp = (_python_run_step_times(off, method, params, n_python)[0] if method == "opvc_robust"
+                  else _python_bench_step(gen, law, S, M, n_python))  # OPVCRobust's state is its own
+            step[label] = {"kernel": cs.name, "states": int(len(S)), "n": int(c["n"]),
+                           "c_median_us": c["median_ns"] * us, "c_p99_us": c["p99_ns"] * us,
+                           "c_max_us": c["max_ns"] * us, "c_timer_overhead_us": c["timer_overhead_ns"] * us,
+                           "python_median_us": float(np.median(tp)) * us,
+                           "python_p99_us": float(np.percentile(tp, 99)) * us}
+            step[label]["python_over_c_median"] = step[label]["python_median_us"] / step[label]["c_median_us"]
+            plant = make_plant(off)
+            runs = []
+            for _ in range(max(1, sim_repeats)):
+                t0 = time.perf_counter()
+                r = se.simulate_compiled(off, method, params, plant=plant)
+                wall = time.perf_counter() - t0
+                simulated = (r.extra["steps"] + (500 if r.settle_emax_mm is not None else 0)) * 1e-3
+                runs.append((simulated / wall, wall, simulated, r))
+            runs.sort(key=lambda x: x[0])
+            rf, wall, simulated, r = runs[len(runs) // 2]
+            sim[label] = {"realtime_factor": rf, "wall_s": wall, "simulated_s": simulated,
+                          "loop_realtime_factor": r.extra["steps"] * 1e-3 / r.wall_time_s,
+                          "status": str(r.status), "T": r.T,
+                          "python_realtime_factor": None, "python_wall_s": None, "same_T_as_python": None}
+            if label in PYTHON_RUN_METHODS:
+                t0 = time.perf_counter()
+                rp = simulate(off, method, params, plant=plant, engine="python")
+                wall_p = time.perf_counter() - t0
+                sim[label].update(python_realtime_factor=simulated / wall_p, python_wall_s=wall_p,
+                                  same_T_as_python=(r.T == rp.T) if r.T is None or rp.T is None
+                                  else abs(r.T - rp.T) <= 1e-6 * abs(rp.T))
     for label, (method, over) in PYTHON_ONLY_BENCH_METHODS.items():
         params = method_params(method, off.scenario.params(method), **over)
         why = se.compiled_support(off, method, params)
