@@ -173,12 +173,25 @@ def run_offline(scenario: Scenario, solve: ToppSolve | None = None) -> OfflineRe
     IPOPT solve :func:`opvc_codegen.topp.solve_topp` (the online side offers the generated C
     solver, ``opvc_runtime.topp_solver.solve_profile``, with the same signature).
     """
+    return _run_offline(scenario, solve)
+
+
+def _run_offline(scenario: Scenario, solve: ToppSolve | None = None,
+                 joint_path: Callable[[Callable[[], JointPath]], JointPath] | None = None
+                 ) -> OfflineResult:
+    """:func:`run_offline`; ``joint_path(solve_ik) -> JointPath`` (default: calls it) may answer
+    the IK from elsewhere (``solve_ik()``: :func:`~opvc_codegen.ik.solve_ik` of the scenario's
+    robot, path and grid)."""
     solve = topp.solve_topp if solve is None else solve
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     robot, robot_true = build_robots(scenario)
     cart = build_path(scenario)
-    jp = ik.solve_ik(robot, cart, n_points=scenario.ik_points, settings=ik_settings(scenario))
+
+    def solve_ik() -> JointPath:
+        return ik.solve_ik(robot, cart, n_points=scenario.ik_points, settings=ik_settings(scenario))
+
+    jp = solve_ik() if joint_path is None else joint_path(solve_ik)
     timings["ik_s"] = time.perf_counter() - t0
     profile = solve(robot, jp, scenario.topp_intervals)
     profile_true = solve(robot_true, jp, scenario.topp_intervals)
@@ -248,7 +261,47 @@ def cached_offline(scenario: Scenario, backend: str = "ipopt") -> OfflineResult:
 
 
 def _offline_with(scenario: Scenario, backend: str) -> OfflineResult:
-    return run_offline(scenario, functools.partial(_shared_topp, backend=backend))
+    return _run_offline(scenario, functools.partial(_shared_topp, backend=backend),
+                        functools.partial(_shared_ik, _ik_key(scenario)))
+
+
+#: Scenario fields the IK (the nominal robot, the tip path, the grid, the IK settings) never reads:
+#: the true model, the TOPP's grid and ε, and the online fields. Any other field is part of the
+#: IK key (safe default), the name too unless the path is a built-in (whose name is its own).
+IK_IGNORED_FIELDS = (*ONLINE_FIELDS, "mass_scale", "payload_kg", "payload_com", "link_mass_error",
+                     "link_seed", "armature", "topp_intervals", "eps")
+
+#: Joint paths of the cached offline cases by :func:`_ik_key`, at most _IK_MEMO_SIZE: offline
+#: cases that pose the same IK problem (another true model, TOPP backend, ε, an experiment
+#: variant of a built-in) solve it once per process; the IK is deterministic, so bit for bit.
+_IK_MEMO: dict[Scenario, JointPath] = {}
+_IK_MEMO_SIZE = 32
+
+
+def _ik_key(scenario: Scenario) -> Scenario | None:
+    """The scenario with :data:`IK_IGNORED_FIELDS` at their defaults; None if unhashable."""
+    defaults = Scenario(name=scenario.name, path=scenario.path)
+    reset = {f: getattr(defaults, f) for f in IK_IGNORED_FIELDS}
+    if scenario.path.builtin is not None:
+        reset["name"] = scenario.path.builtin
+    key = dataclasses.replace(scenario, **reset)
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
+def _shared_ik(key: Scenario | None, solve_ik: Callable[[], JointPath]) -> JointPath:
+    """``solve_ik()`` once per process and IK problem (:data:`_IK_MEMO`). Never mutate it."""
+    if key is not None and key in _IK_MEMO:
+        return _IK_MEMO[key]
+    jp = solve_ik()
+    if key is not None:
+        if len(_IK_MEMO) >= _IK_MEMO_SIZE:
+            _IK_MEMO.pop(next(iter(_IK_MEMO)))  # the oldest
+        _IK_MEMO[key] = jp
+    return jp
 
 
 @functools.lru_cache(maxsize=32)  # a few MB each; a test session uses about 20 cases
@@ -258,6 +311,9 @@ def _cached_offline(scenario: Scenario, backend: str) -> OfflineResult:
         key = _topp_key(robot, off.joint_path, scenario.topp_intervals, backend)
         if key is not None:  # (a result made elsewhere, e.g. unpickled: its solves count too)
             _remember_topp(key, profile)
+    ik_key = _ik_key(scenario)
+    if ik_key is not None and ik_key not in _IK_MEMO:  # (likewise its IK)
+        _shared_ik(ik_key, lambda: off.joint_path)
     return off
 
 

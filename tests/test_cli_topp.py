@@ -237,7 +237,8 @@ def test_weighting_rule_from_toml(tmp_path, capsys):
 
 def test_cached_offline_once_per_offline_case():
     """pipeline.cached_offline: one computation per offline case; online keys get it with their
-    own scenario, an offline key (here ε) is a new case."""
+    own scenario, an offline key (here ε) is a new case - with the same IK and TOPP problems,
+    solved once (pipeline._IK_MEMO, _TOPP_MEMO); another grid is another IK problem."""
     from opvc_codegen.pipeline import cached_offline
     from opvc_codegen.scenario import parse_scenario
 
@@ -250,8 +251,11 @@ def test_cached_offline_once_per_offline_case():
     assert b.scenario == online and b.weighting_criterion == "points"
     assert b.joint_path is a.joint_path and b.profile is a.profile  # not computed again
     c = cached_offline(apply_overrides(sc, {"critical.eps": 0.2}))
-    assert c.joint_path is not a.joint_path  # a new case: computed again ...
-    assert c.profile is a.profile and c.profile_true is a.profile_true  # ... but the same TOPP problems
+    assert c is not a and c.scenario.eps == 0.2  # a new case: computed again ...
+    assert c.joint_path is a.joint_path  # ... but the same IK problem ...
+    assert c.profile is a.profile and c.profile_true is a.profile_true  # ... and TOPP problems
+    d = cached_offline(apply_overrides(sc, {"grid.ik_points": 201}))
+    assert d.joint_path is not a.joint_path and d.joint_path.q.shape == (201, 7)  # IK: a new problem
     f = cached_offline(sc, "fatrop")
     assert f.profile is not a.profile and f.T_nominal == pytest.approx(a.T_nominal, rel=1e-6)  # backend: key
 
@@ -273,7 +277,10 @@ def test_cached_offline_solves_each_topp_problem_once(monkeypatch):
     b = pipeline.cached_offline(heavy)
     assert len(calls) == 3 and calls[-1] is b.robot_true  # the payload's true model only
     assert b.profile is a.profile and b.profile_true is not a.profile_true
-    again = pipeline.run_offline(heavy)  # uncached: solves both again, same numbers
-    assert len(calls) == 5
+    assert b.joint_path is a.joint_path  # the same IK problem too (pipeline._IK_MEMO)
+    again = pipeline.run_offline(heavy)  # uncached: the IK and both TOPPs again, same numbers
+    assert len(calls) == 5 and again.joint_path is not b.joint_path
+    for f in ("q", "dq", "ddq"):
+        np.testing.assert_array_equal(getattr(again.joint_path, f), getattr(b.joint_path, f))
     np.testing.assert_array_equal(again.profile.b, b.profile.b)
     np.testing.assert_array_equal(again.profile_true.b, b.profile_true.b)
