@@ -257,6 +257,11 @@ class ExperimentLaw(ControlLaw):
         self.friction_compensation = float(c)
         self.friction = JointFriction.make(viscous_friction, coulomb_friction, coulomb_velocity, self.n)
         self._has_friction = self.friction.active and self.friction_compensation > 0
+        # F̂'s σ(q̇) per joint, decided once (JointFriction.torque's selection, same operations)
+        vs = self.friction.coulomb_velocity
+        self._vs_pos = vs > 0
+        self._vs_div = np.where(self._vs_pos, vs, 1.0)
+        self._sigma = "tanh" if self._vs_pos.all() else ("mixed" if vs.any() else "sign")
 
     @property
     def K_q(self) -> np.ndarray:
@@ -274,7 +279,16 @@ class ExperimentLaw(ControlLaw):
         """F̂ = c (F_v q̇ + F_c sign(q̇)) (tanh(q̇/v_s) where v_s > 0)."""
         if not self._has_friction:
             return np.zeros(self.n)
-        return self.friction_compensation * self.friction.torque(dq)
+        # c · JointFriction.torque(q̇) bit for bit, without re-deciding tanh/sign every 1 ms step
+        dq = np.asarray(dq, dtype=float)
+        if self._sigma == "tanh":
+            sigma = np.tanh(dq / self._vs_div)
+        elif self._sigma == "mixed":
+            sigma = np.where(self._vs_pos, np.tanh(dq / self._vs_div), np.sign(dq))
+        else:
+            sigma = np.sign(dq)
+        fr = self.friction
+        return self.friction_compensation * (fr.viscous * dq + fr.coulomb * sigma)
 
     def _bg(self, q, a) -> np.ndarray:
         """B̂(q) a + Ĝ(q): RNEA at zero velocity has no Coriolis term."""

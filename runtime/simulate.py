@@ -173,10 +173,17 @@ def horizon_weighting(offline: OfflineResult, w_low: float, w_high: float) -> Ca
     w_low, w_high = float(w_low), float(w_high)
 
     def w(s_arr) -> np.ndarray:
-        if type(s_arr) is np.ndarray and s_arr.ndim == 1:
-            return np.array([w_high if any(a <= x <= b for a, b in iv) else w_low
-                             for x in s_arr.tolist()])
-        return np.asarray(wfun(s_arr, w_low, w_high), float)
+        if type(s_arr) is not np.ndarray or s_arr.ndim != 1:
+            return np.asarray(wfun(s_arr, w_low, w_high), float)
+        out = []
+        for x in s_arr.tolist():
+            wk = w_low
+            for a, b in iv:
+                if a <= x <= b:
+                    wk = w_high
+                    break
+            out.append(wk)
+        return np.array(out)
 
     return w
 

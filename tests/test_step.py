@@ -627,3 +627,52 @@ def test_opvc_n10_runs_its_own_library(cylinder_offline):
     c, py = simulate(off, "opvc", p, t_max=0.8), simulate(off, "opvc", p, t_max=0.8, engine="python")
     assert c.extra["engine"] == "c" and py.extra["engine"] == "python"
     assert np.allclose(c.tau_cmd, py.tau_cmd, rtol=1e-9, atol=1e-9) and np.allclose(c.x_opt, py.x_opt, atol=1e-10)
+
+
+def test_python_engine_fast_paths_equal_their_reference_forms(cylinder_offline):
+    """The Python engine's 1 kHz shortcuts give the bits of the forms they replace: the online
+    bounds (6) in Python floats (``_bounds_vec``) against the numpy form (flat joints, NaN and inf
+    included), OPVC's w(s) (``simulate.horizon_weighting``) against ``offline.weighting`` on every
+    horizon of a fine grid (and at the interval ends), and (37)'s F̂ against
+    c · ``JointFriction.torque`` for tanh, sign and mixed joints."""
+    from opvc_codegen.model import JointFriction
+    from opvc_runtime import reference as ref
+    from opvc_runtime.controller import ExperimentLaw
+    from opvc_runtime.simulate import horizon_weighting
+
+    rng = np.random.default_rng(11)
+    lim = rng.uniform(5, 90, 7)
+    lo_l, hi_l = (-lim).tolist(), lim.tolist()
+    kinds = set()
+    for i in range(3000):
+        b1 = rng.uniform(-3, 3, 7) * 10.0 ** rng.integers(-14, 2, 7)
+        b2 = rng.uniform(-0.5, 0.5, 7) * lim if i % 3 == 0 else rng.uniform(-120, 120, 7)  # s̈ = 0 feasible
+        if i % 7 == 3:
+            b1[rng.integers(7)] = 0.0  # a joint that does not constrain s̈
+        if i % 11 == 5:
+            (b1 if i % 2 else b2)[rng.integers(7)] = rng.choice([np.nan, np.inf, -np.inf])
+        got = ref._bounds_vec(b1, b2, lo_l, hi_l)
+        want = ref._bounds_vec_np(b1, b2, -lim, lim)
+        assert len(got) == 3 and all(type(x) is type(y) for x, y in zip(got, want)), (got, want)
+        assert np.array_equal(np.array(got[:2]), np.array(want[:2]), equal_nan=True) and got[2] == want[2], (
+            i, b1, b2, got, want)
+        kinds.add((bool(np.isfinite(got[:2]).all()), bool(got[0] > got[1]), got[2]))
+    assert {(True, False, False), (True, True, False)} <= kinds and any(k[2] for k in kinds)
+
+    off = cylinder_offline
+    w = horizon_weighting(off, 1.0, 1000.0)
+    ends = [x for ab in off.w_high_intervals for x in ab]
+    starts = np.concatenate([np.linspace(0.0, 1.0, 4001), ends, np.nextafter(ends, 0), np.nextafter(ends, 2)])
+    for s in starts:
+        sk = np.minimum(s + np.arange(5) * 0.01, 1.0)
+        assert np.array_equal(w(sk), np.asarray(off.weighting(sk, 1.0, 1000.0), float)), s
+    grid = np.linspace(0, 1, 12).reshape(3, 4)  # any other shape: offline.weighting itself
+    assert np.array_equal(w(grid), off.weighting(grid, 1.0, 1000.0)) and float(w(0.3)) == off.weighting(0.3, 1.0, 1000.0)
+
+    fv, fc = rng.uniform(0, 0.1, 7), rng.uniform(0.1, 0.7, 7)
+    for vs in (rng.uniform(0.1, 0.4, 7), np.zeros(7), np.where(np.arange(7) % 2 == 0, 0.2, 0.0)):
+        law = ExperimentLaw(off.robot, viscous_friction=fv, coulomb_friction=fc, coulomb_velocity=vs,
+                            friction_compensation=0.9)
+        fr = JointFriction.make(fv, fc, vs, 7)
+        for dq in (rng.uniform(-2, 2, 7), np.zeros(7), np.array([0.0, -0.0, 1e-9, -1e-9, 3.0, -3.0, 0.5])):
+            assert np.array_equal(law.friction_compensation_torque(dq), 0.9 * fr.torque(dq)), (vs, dq)
