@@ -69,14 +69,24 @@ def _fm_b_range(P, Q, H):
     pos = P > 0
     neg = P < 0
     zer = ~(pos | neg)
-    # pair (i: p_i > 0, j: p_j < 0): b (p_i q_j − p_j q_i) ≤ p_i h_j − p_j h_i
-    c = P[:, :, None] * Q[:, None, :] - P[:, None, :] * Q[:, :, None]
-    d = P[:, :, None] * H[:, None, :] - P[:, None, :] * H[:, :, None]
-    pair = pos[:, :, None] & neg[:, None, :]
+    # Only pairs (i: p_i > 0, j: p_j < 0) bound b: per row, the p > 0 columns and the p < 0
+    # columns, each in increasing order (so the first minimum is the first pair in (i, j) order),
+    # padded to the widest row. The ± rows of each limit make that ~R/2 x R/2 pairs, not R x R.
+    rows = np.arange(n)[:, None]
+    n_pos, n_neg = pos.sum(axis=1), neg.sum(axis=1)
+    mp, mn = max(int(n_pos.max(initial=0)), 1), max(int(n_neg.max(initial=0)), 1)
+    Ip = np.argsort(~pos, axis=1, kind="stable")[:, :mp]
+    In = np.argsort(~neg, axis=1, kind="stable")[:, :mn]
+    Pi, Qi, Hi = P[rows, Ip], Q[rows, Ip], H[rows, Ip]
+    Pj, Qj, Hj = P[rows, In], Q[rows, In], H[rows, In]
+    # pair (i, j): b (p_i q_j − p_j q_i) ≤ p_i h_j − p_j h_i
+    c = Pi[:, :, None] * Qj[:, None, :] - Pj[:, None, :] * Qi[:, :, None]
+    d = Pi[:, :, None] * Hj[:, None, :] - Pj[:, None, :] * Hi[:, :, None]
+    pair = (np.arange(mp) < n_pos[:, None])[:, :, None] & (np.arange(mn) < n_neg[:, None])[:, None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = d / c
-    up = np.where(pair & (c > 0), ratio, np.inf).reshape(n, R * R)
-    lo = np.where(pair & (c < 0), ratio, -np.inf).reshape(n, R * R)
+    up = np.where(pair & (c > 0), ratio, np.inf).reshape(n, mp * mn)
+    lo = np.where(pair & (c < 0), ratio, -np.inf).reshape(n, mp * mn)
     bad = np.any(pair & (c == 0) & (d < 0), axis=(1, 2))
     # single rows with p = 0: q b ≤ h
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -84,13 +94,14 @@ def _fm_b_range(P, Q, H):
     up1 = np.where(zer & (Q > 0), r1, np.inf)
     lo1 = np.where(zer & (Q < 0), r1, -np.inf)
     bad |= np.any(zer & (Q == 0) & (H < 0), axis=1)
-    ip = np.argmin(up, axis=1)
+    kp = np.argmin(up, axis=1)
     i1 = np.argmin(up1, axis=1)
-    up_p = up[np.arange(n), ip]
+    up_p = up[np.arange(n), kp]
     up_1 = up1[np.arange(n), i1]
     b_hi = np.minimum(up_p, up_1)
     b_lo = np.maximum(np.maximum(lo.max(axis=1), lo1.max(axis=1)), 0.0)
-    arg = np.where((up_p <= up_1)[:, None], np.stack([ip // R, ip % R], 1),
+    ip, jp = Ip[np.arange(n), kp // mn], In[np.arange(n), kp % mn]
+    arg = np.where((up_p <= up_1)[:, None], np.stack([ip, jp], 1),
                    np.stack([i1, np.full(n, -1)], 1))
     arg[~np.isfinite(b_hi)] = -1
     infeasible = bad | (b_lo > b_hi * (1 + 1e-12) + 1e-12)
