@@ -218,7 +218,10 @@ def _same_result(a, b) -> None:
             assert x == y, f.name
 
 
-def _general_and_c(scenario, method, monkeypatch, overrides=None):
+def _general_and_c(scenario, method, monkeypatch, overrides=None, dartpy=True):
+    """(the run with the general loop in C, the reference run): the reference is step_engine.run's
+    Python loop on RobotPlant.step, through the dartpy calls (``dartpy``) or through the C step
+    (itself checked against them above and on the zigzag_experiment runs)."""
     from opvc_codegen.scenario import method_params
     from opvc_runtime import step_engine as se
     from opvc_runtime.simulate import build_offline, make_plant
@@ -226,9 +229,15 @@ def _general_and_c(scenario, method, monkeypatch, overrides=None):
     off = build_offline(scenario, overrides)
     params = method_params(method, off.scenario.params(method))
     ref_plant = make_plant(off)
-    ref_plant._direct = None  # the Python loop on RobotPlant.step with the dartpy calls
     calls = _counted_c_loop(monkeypatch)
-    ref = se.simulate_compiled(off, method, params, plant=ref_plant)
+    if dartpy:
+        ref_plant._direct = None  # the Python loop on RobotPlant.step with the dartpy calls
+        ref = se.simulate_compiled(off, method, params, plant=ref_plant)
+    else:
+        with monkeypatch.context() as m:  # the Python loop on the C step
+            m.setattr(se, "_c_plant", lambda plant, sensor: None)
+            ref = se.simulate_compiled(off, method, params, plant=ref_plant)
+        assert ref_plant._cplant is not None
     assert not calls
     mine = se.simulate_compiled(off, method, params, plant=make_plant(off))
     assert len(calls) == 1 + (mine.settle_emax_mm is not None)  # the path, the settle window
@@ -242,8 +251,9 @@ def test_experiment_run_in_c_equals_the_general_path(scenario, method, monkeypat
     """A whole closed-loop run of an experiment scenario (law (37), Gaz friction, armature,
     delay 1, encoder noise, per-link model error) with the general loop in C against the Python
     loop on the dartpy plant: every trace, status, T, inversions, saturated steps and sensor
-    faults bit for bit."""
-    mine, ref = _general_and_c(scenario, method, monkeypatch)
+    faults bit for bit. The reference of the longer cylinder runs steps the plant in C (the dartpy
+    reference of every step costs 4x)."""
+    mine, ref = _general_and_c(scenario, method, monkeypatch, dartpy=scenario == "zigzag_experiment")
     _same_result(mine, ref)
     assert mine.saturated_steps > 0
 
