@@ -79,6 +79,7 @@ exact arithmetic; then x is still the (near-)tangency point, so x is continuous 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -503,8 +504,16 @@ def build_explicit_solver(N: int = DEFAULT_N, name: str | None = None, row_bound
 
     An MX function: the fast path (one SX function) either proves the instance valid and feasible and
     returns x, or hands the instance to the exact solver (:func:`_exact_solver`) through a
-    ``Function.conditional`` switch, so the generated C evaluates the latter only when needed."""
-    name = name or qp_name(N, row_bounds, x_bound, n)
+    ``Function.conditional`` switch, so the generated C evaluates the latter only when needed.
+
+    Built once per process and arguments (a casadi Function is immutable): ``opvc codegen`` needs
+    each QP for its own library and again inside the step libraries that embed it."""
+    return _explicit_solver(int(N), name or qp_name(N, row_bounds, x_bound, n), bool(row_bounds),
+                            bool(x_bound), int(n))
+
+
+@lru_cache(maxsize=None)
+def _explicit_solver(N: int, name: str, row_bounds: bool, x_bound: bool, n: int) -> ca.Function:
     F = formulation(N, row_bounds, x_bound, n)
     names = list(F.names)
     x_u, A, C, lb, ub = _derived(F)
