@@ -554,7 +554,7 @@ def test_other_arms_run_their_own_libraries(arm_offline, circle_reproduce_of):
     for method in ("pvc", "opvc"):
         pm = _params(off, method, {})
         c, py = _reproduced_run(res, off, method, pm), simulate(off, method, pm, plant=plant, engine="python")
-        assert c.label == method  # the reproduce row itself
+        assert any(r is c for r in res["results"]), method  # the reproduce's row itself, not a rerun
         _whole_runs_agree(py, c)
     cs = se.CompiledStep(off, "opvc", make_reference(off, "opvc"), make_law(off))
     assert cs.lib.artifact == sc.artifact_name(robot, "ct") and cs.nj == off.robot.model.nv
