@@ -24,12 +24,13 @@ def robot():
 
 
 def _pose_errors(robot, path, q: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Tip errors by pinocchio's own FK (independent of the CasADi FK used inside the IK)."""
-    ep, eo = np.empty(s.size), np.empty(s.size)
+    """Tip errors by pinocchio's own FK (independent of the CasADi FK used inside the IK), at
+    every sample; p(s) and the angles evaluated batched."""
+    p, R = np.empty((s.size, 3)), np.empty((s.size, 3, 3))
     for k in range(s.size):
-        p, R = robot.tip_pose(q[k])
-        ep[k] = np.linalg.norm(p - path.p(s[k]))
-        eo[k] = rotation_angle(path.R0, R)
+        p[k], R[k] = robot.tip_pose(q[k])
+    ep = np.linalg.norm(p - path.p(np.asarray(s, float)), axis=1)
+    eo = rotation_angle(path.R0, R)
     return ep, eo
 
 
