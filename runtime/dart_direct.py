@@ -13,11 +13,26 @@ first use, through the artifact pipeline) calls the very same member functions d
 (``<kernel>_row`` of the generated step library) and the plant in one C loop, so a whole closed-loop
 run is one foreign call.
 
+The realistic plant (issue 8) runs in C too: :class:`DirectPlant` is the whole
+:meth:`RobotPlant.step <opvc_runtime.plant.RobotPlant.step>` — the delay FIFO with its ``tau_hold``
+priming, clipping and the saturation count, the explicit friction τ_f(q̇_k) with F_c tanh(q̇/v_s) or
+sign, and the armature solve (B + J) q̈ = τ − C − G from DART's own ``Skeleton::getMassMatrix`` and
+``getCoriolisAndGravityForces`` (Eigen objects read in place, their size checked and their values
+compared with the binding's at binding) — and :meth:`DirectPlant.run` is step_engine.run's general
+loop (measurement with noise and dropout from draws made ahead, the kernel, the plant). Bit for bit:
+the tanh is numpy's own float64 loop (its SIMD tanh differs from libm's in the last bit on about a
+quarter of the arguments), taken from the ``np.tanh`` ufunc object, and the solve is the LAPACK
+``dgesv`` that ``np.linalg.solve`` calls (numpy's bundled OpenBLAS), both checked against numpy on
+probe values at load; the C is compiled with -std=c99 (no FMA contraction), so every other
+operation is numpy's IEEE one in numpy's order (tests/test_dart_direct.py: steps, and whole
+experiment runs with noise and dropout, against the Python path on the dartpy calls).
+
 The ``Skeleton*`` is read from the dartpy object (pybind11's simple instance layout: the value
 pointer right after the object header, equal to the pointer its ``shared_ptr`` holder keeps).
 Everything is checked before the first call into DART, and any mismatch (another dartpy build, a
 symbol not exported, no C compiler) makes :func:`direct_skeleton` return None with the reason in
-:func:`unavailable_reason`; the callers then use the dartpy calls.
+:func:`unavailable_reason`; the callers then use the dartpy calls (and :func:`direct_plant` returns
+None where numpy's tanh loop or dgesv cannot be reached: the plant's Python step on the C skeleton).
 """
 
 from __future__ import annotations

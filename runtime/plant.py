@@ -68,6 +68,11 @@ The actuators cannot exceed Table I: :meth:`PandaPlant.step` clips the command t
 reports whether any joint saturated and counts those steps in :attr:`PandaPlant.saturated_steps`.
 Non-finite inputs or states raise :class:`~opvc_codegen.errors.InputShapeError` /
 :class:`~opvc_codegen.errors.SimulationError` (DART itself would only print warnings).
+
+Where DART can be stepped from C (:mod:`opvc_runtime.dart_direct`), the whole :meth:`step` — delay,
+clipping, friction, armature solve, DART step and the state check — is one C call
+(:class:`~opvc_runtime.dart_direct.DirectPlant`, on this plant's own buffers: FIFO, applied and
+friction torque, counters), bit for bit the Python code below, which stays for the dartpy fallback.
 """
 
 from __future__ import annotations

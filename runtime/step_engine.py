@@ -15,7 +15,10 @@ saturation flag are computed in the C step exactly as :meth:`RobotPlant.step` do
 :attr:`RobotPlant.direct <opvc_runtime.plant.RobotPlant.direct>` is available, the kernel and those
 DART calls run in one C loop, :meth:`opvc_runtime.dart_direct.DirectSkeleton.run`, bit for bit the
 same) whenever the plant has no friction, armature or delay and the measurement is exact; otherwise the general path
-calls :meth:`RobotPlant.step` and the sensor model per step. The tip error is computed after the run
+measures with the sensor model and calls :meth:`RobotPlant.step` per step — also in one C loop
+(:meth:`opvc_runtime.dart_direct.DirectPlant.run`: the plant's whole step, the noise and dropout
+drawn ahead per block of steps from the same streams) where the plant's C step is bound, bit for bit
+the Python loop, which remains for other plants and sensors. The tip error is computed after the run
 from the joint trace by forward kinematics (the plant's geometry is the nominal model's: mass
 errors and payload change no frame), not per step.
 
@@ -564,6 +567,13 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
     velocity then position integration, exactly what ``World.step`` does for this world (one
     skeleton, no contacts, no enforced limits: its constraint solver has nothing to do; equal bit
     for bit, tests/test_step.py) — with the C step's clipped torque.
+
+    General path (friction, armature, delay or an active sensor): per step the sensor's
+    measurement, the kernel, :meth:`RobotPlant.step` under the kernel's unclipped command (its own
+    delay, clipping and saturation count). In C (:func:`_c_plant`, :func:`_run_c_plant`) for a
+    RobotPlant with its C step and a SensorModel (the draws of up to :data:`SENSOR_BLOCK` steps made
+    ahead, the streams rewound to the state the per-step calls leave), else in Python; both give the
+    same numbers bit for bit (tests/test_dart_direct.py). ``direct=False``: the Python loops.
     """
     from opvc_codegen.errors import SimulationError
 
