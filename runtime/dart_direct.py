@@ -401,9 +401,11 @@ def direct_plant(direct: DirectSkeleton | None, skel, *, tau_max: np.ndarray, fr
         **buffers,
     }
     for k, v in keep.items():
-        if v.dtype != (np.int64 if k in ("fstate", "count", "ipiv") else np.float64) or not v.flags.c_contiguous:
-            raise ValueError(f"direct_plant: buffer {k} must be C-contiguous {v.dtype}")
-    p.n, p.delay, p.friction, p.tanh_on, p.armature = n, int(delay), int(bool(friction.active)), int(tanh_on), int(arm_on)
+        want = np.dtype(np.int64 if k in ("fstate", "count", "ipiv") else np.float64)
+        if v.dtype != want or not v.flags.c_contiguous:
+            raise ValueError(f"direct_plant: buffer {k} must be a C-contiguous {want} array, got {v.dtype}")
+    p.n, p.delay, p.friction = n, int(delay), int(bool(friction.active))
+    p.tanh_on, p.armature = int(tanh_on), int(arm_on)
     for k in ("tau_max", "inv_tau_max", "fv", "fc", "vs_div", "vs_pos", "arm", "fifo", "fstate", "tau_hold",
               "tau", "tau_f", "due", "force", "B", "x", "th", "ipiv", "count"):
         setattr(p, k, keep[k].ctypes.data)
