@@ -26,6 +26,9 @@ from opvc_codegen.qp import ReferenceOpvcSolver
 _OPTS = {"error_on_fail": False, "highs": {"output_flag": False, "qp_regularization_value": 0.0,
                                            "dual_feasibility_tolerance": 1e-10,
                                            "primal_feasibility_tolerance": 1e-10}}
+# stage 1 without HiGHS's presolve, which costs more than it saves on the block LP: measured on
+# test_qp's 2 x 10^4 instances, 25 % less LP time, the same statuses, x within 7e-15
+_LP_OPTS = {**_OPTS, "highs": {**_OPTS["highs"], "presolve": "off"}}
 _PIECE = 10  # instances per piece of a chunk HiGHS failed on
 
 
@@ -91,7 +94,7 @@ class BatchReference:
             r2 = np.stack([rows_x.reshape(m, R), m * R + rows_x.reshape(m, R)], axis=1).ravel()
             sp1 = ca.Sparsity(2 * m * R, 2 * m, colind1.tolist(), np.concatenate([r2, r2]).tolist())
             sp2 = ca.Sparsity(m * R, m, col_x.tolist(), rows_x.tolist())
-            lp = ca.conic("ref_lp", "highs", {"a": sp1}, _OPTS)
+            lp = ca.conic("ref_lp", "highs", {"a": sp1}, _LP_OPTS)
             qp = ca.conic("ref_qp", "highs", {"h": ca.Sparsity.diag(m), "a": sp2}, _OPTS)
             t_data = np.tile(np.concatenate([np.ones(R), -np.ones(R)]), m)
             self._memo[m] = (lp, qp, sp1, sp2, t_data)
