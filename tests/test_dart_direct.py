@@ -296,3 +296,13 @@ def test_c_loop_leaves_the_sensor_streams_as_the_per_step_path(block, monkeypatc
     assert sa == sb
     assert all(np.array_equal(x, y) for x, y in zip(ra, rb))
     assert ra[1] > 20  # some steps were dropped
+
+
+@pytest.mark.xdist_group("dart_direct_experiment")
+def test_noise_run_on_the_ideal_plant_in_c_equals_the_general_path(monkeypatch):
+    """Sensor noise on the paper's plant (no friction, armature or delay): the general loop in C
+    (clipping and DART only) against the Python loop on the dartpy plant, bit for bit."""
+    mine, ref = _general_and_c("cylinder", "opvc", monkeypatch,
+                               {"sensors.q_noise_std": 1e-5, "sensors.dq_noise_std": 1e-3})
+    _same_result(mine, ref)
+    assert mine.status == ref.status and mine.T is not None
