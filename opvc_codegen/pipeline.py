@@ -265,11 +265,14 @@ def _offline_with(scenario: Scenario, backend: str) -> OfflineResult:
                         functools.partial(_shared_ik, _ik_key(scenario)))
 
 
-#: Scenario fields the IK (the nominal robot, the tip path, the grid, the IK settings) never reads:
-#: the true model, the TOPP's grid and ε, and the online fields. Any other field is part of the
-#: IK key (safe default), the name too unless the path is a built-in (whose name is its own).
-IK_IGNORED_FIELDS = (*ONLINE_FIELDS, "mass_scale", "payload_kg", "payload_com", "link_mass_error",
-                     "link_seed", "armature", "topp_intervals", "eps")
+#: Scenario fields the IK (the nominal robot's kinematics, joint-position limits and posture
+#: weights, the tip path, the grid, the IK settings) never reads: the torque, velocity and
+#: acceleration limits, the true model, the TOPP's grid and ε, and the online fields. Any other
+#: field is part of the IK key (safe default), the name too unless the path is a built-in (whose
+#: name is its own).
+IK_IGNORED_FIELDS = (*ONLINE_FIELDS, "torque_limits", "velocity_limits", "acceleration_limits",
+                     "mass_scale", "payload_kg", "payload_com", "link_mass_error", "link_seed",
+                     "armature", "topp_intervals", "eps")
 
 #: Joint paths of the cached offline cases by :func:`_ik_key`, at most _IK_MEMO_SIZE: offline
 #: cases that pose the same IK problem (another true model, TOPP backend, ε, an experiment

@@ -254,6 +254,8 @@ def test_cached_offline_once_per_offline_case():
     assert c is not a and c.scenario.eps == 0.2  # a new case: computed again ...
     assert c.joint_path is a.joint_path  # ... but the same IK problem ...
     assert c.profile is a.profile and c.profile_true is a.profile_true  # ... and TOPP problems
+    e = cached_offline(apply_overrides(sc, {"robot.torque_limits": [80.0] * 4 + [20.0] * 3}))
+    assert e.joint_path is a.joint_path and e.T_nominal < a.T_nominal  # torque limits: TOPP only
     d = cached_offline(apply_overrides(sc, {"grid.ik_points": 201}))
     assert d.joint_path is not a.joint_path and d.joint_path.q.shape == (201, 7)  # IK: a new problem
     f = cached_offline(sc, "fatrop")
