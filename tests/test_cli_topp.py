@@ -11,8 +11,8 @@ import pytest
 from opvc_codegen import mvc
 from opvc_codegen.pipeline import cached_offline, run_offline
 from opvc_codegen.scenario import apply_overrides, load_scenario
-from opvc_codegen.toppra_ref import toppra_T
 from opvc_runtime.cli import main
+from _fixtures_h4 import cylinder_toppra_fine  # noqa: F401
 
 
 def run_json(capsys, *args) -> dict:
@@ -25,15 +25,14 @@ def cylinder(cylinder_offline):
     return cylinder_offline  # once per session (conftest.py); `opvc topp cylinder` reuses it
 
 
-def test_cylinder_json_acceptance(capsys, cylinder):
+def test_cylinder_json_acceptance(capsys, cylinder, cylinder_toppra_fine):
     out = run_json(capsys, "cylinder")
     for key in ("T_nominal", "T_true", "solve_time_s", "grid_points", "critical_points",
                 "infeasible_regions"):
         assert key in out
     assert out["grid_points"] == 1001
     # toppra on the same joint path and limits, refined grid (first-order scheme): < 0.1 %
-    T_nom, _ = toppra_T(cylinder.robot, cylinder.joint_path, 4000)
-    T_true, _ = toppra_T(cylinder.robot_true, cylinder.joint_path, 4000)
+    T_nom, T_true = cylinder_toppra_fine["nominal"], cylinder_toppra_fine["true"]
     assert out["T_nominal"] == pytest.approx(T_nom, rel=1e-3)
     assert out["T_true"] == pytest.approx(T_true, rel=1e-3)
     assert out["T_true"] > out["T_nominal"]
