@@ -372,6 +372,11 @@ class CompiledStep:
         """One step from the plant state (q, q̇) and the measurement (default: exact); returns the
         output row as a dict (fresh arrays) and advances the state. For tests and examples; the
         loop of :func:`run` calls the kernel directly."""
+        return unpack(self.step_row(q, dq, q_m, dq_m), self.lay)
+
+    def step_row(self, q, dq, q_m=None, dq_m=None) -> np.ndarray:
+        """:meth:`step` without the dict: the output row itself (``lay.OUT`` offsets; this object's
+        buffer, overwritten by the next step)."""
         m, NJ = self.meas, self.nj
         m[0:NJ] = q
         m[NJ:2 * NJ] = dq
@@ -380,7 +385,7 @@ class CompiledStep:
         ev = self.fn(self.dptr, self.sptr, self.mptr, self.optr)
         if ev < 0:
             raise CodegenError(f"{self.name}: internal error {ev}")
-        return unpack(self.out, self.lay)
+        return self.out
 
 
 def robust_rpar(gen) -> dict:

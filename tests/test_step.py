@@ -57,6 +57,8 @@ def _sampled_states(offline, method, params, every=173, n_faults=12):
     out, inverted, faults = [], 0, 0
     rng = np.random.default_rng(7)
     nj = cs.nj
+    o_inv, o_ev = cs.lay.OUT["inverted"][0], cs.lay.OUT["event"][0]
+    o_tau = cs.lay.OUT["tau"][0]
     for i in range(20000):
         q, dq = plant.q, plant.dq
         qm, dqm = q, dq
@@ -67,15 +69,15 @@ def _sampled_states(offline, method, params, every=173, n_faults=12):
             faults += 1
         keep = lose or i % every == 0
         prev = cs.state.copy()
-        row = cs.step(q, dq, qm, dqm)
-        if row["inverted"] and inverted < 25:
+        row = cs.step_row(q, dq, qm, dqm)  # (the fields this loop reads, no dict per step)
+        if row[o_inv] and inverted < 25:
             inverted += 1
             keep = True
         if keep:
             out.append((prev, q, dq, qm, dqm, i))
-        if row["event"]:
+        if row[o_ev]:
             break
-        plant.step(row["tau"])
+        plant.step(row[o_tau:o_tau + nj].copy())
     return out, cs, gen, law
 
 
@@ -239,12 +241,13 @@ def test_c_example_loop(cylinder_offline, tmp_path):
     head = dict(kv.split("=") for kv in lines[0].split())
     # the same stand-in loop from Python
     q, dq, dt, inv = q0.copy(), np.zeros(7), 1e-3, 0
+    (o_inv, _), (o_ev, _), (o_dd, n), (o_fb, _) = (cs.lay.OUT[k] for k in ("inverted", "event", "ddq_r", "fb"))
     for i in range(60000):
-        row = cs.step(q, dq)
-        inv += row["inverted"] != 0
-        dq = dq + dt * (row["ddq_r"] + row["fb"])
+        row = cs.step_row(q, dq)
+        inv += row[o_inv] != 0
+        dq = dq + dt * (row[o_dd:o_dd + n] + row[o_fb:o_fb + n])
         q = q + dt * dq
-        if row["event"]:
+        if row[o_ev]:
             break
     assert head["event"] == "end" and int(head["steps"]) == i + 1
     assert int(head["inversions"]) == inv == 0
