@@ -228,13 +228,13 @@ def test_fast_path_certifies_the_common_case_and_equals_the_exact_solver():
 
 
 def test_n10_matches_reference():
-    g10, r10 = OpvcSolver(10), ReferenceOpvcSolver(10)
+    """N = 10 against HiGHS (the batch reference, as above: ReferenceOpvcSolver's rules)."""
+    g10 = OpvcSolver(10)
     rng = np.random.default_rng(99)
-    for i in range(300):
-        kind = ("feasible", "infeasible", "mixed", "zero_rows", "w0", "invalid")[i % 6]
-        p = make_case(rng, kind, n=10)
+    kinds = [("feasible", "infeasible", "mixed", "zero_rows", "w0", "invalid")[i % 6] for i in range(300)]
+    cases = [make_case(rng, kind, n=10) for kind in kinds]
+    for i, (kind, p, (xr, sr)) in enumerate(zip(kinds, cases, BatchReference(10, NJ).solve(cases))):
         xg, sg = g10.solve(*p)
-        xr, sr = r10.solve(*p)
         assert sg == sr and abs(xg - xr) <= 1e-9, (kind, i, xg, sg, xr, sr)
 
 
