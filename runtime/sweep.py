@@ -21,10 +21,11 @@ so shipping beats letting every worker rebuild the case by two orders of magnitu
 then builds its :class:`~opvc_runtime.simulate.OfflineData` from the cached result and the run's own
 scenario, so the online settings (controller law, noise, seed …) are the run's.
 
-Runs go to a local process pool (spawned workers) or, with ``--scheduler``, to a Dask distributed
-cluster; the rows are the same either way and in a fixed order (cell, method, seed), so the same
-arguments give the same numbers (wall times aside). A run that raises is a row with status
-``error`` and the message; a run that does not finish is a row with its status.
+Runs go to a local process pool (workers forked from a fork server that has done the imports,
+:func:`pool_context`) or, with ``--scheduler``, to a Dask distributed cluster; the rows are the same
+either way and in a fixed order (cell, method, seed), so the same arguments give the same numbers
+(wall times aside). A run that raises is a row with status ``error`` and the message; a run that
+does not finish is a row with its status.
 """
 
 from __future__ import annotations
@@ -261,8 +262,16 @@ def compute_case(scenario) -> tuple[bytes, dict[str, Any]]:
     return blob, info
 
 
-def _install_blobs(blobs: dict[str, bytes]) -> None:
-    """Process-pool initializer: the offline cases, pickled once per worker."""
+def _install_blobs(blobs: dict[str, bytes], environ: dict[str, str] | None = None,
+                  cwd: str | None = None) -> None:
+    """Process-pool initializer: the offline cases, pickled once per worker; and the parent's
+    environment and working directory as the pool starts (a fork server keeps those of its own
+    start, a spawned worker would have the parent's)."""
+    if environ is not None:
+        os.environ.clear()
+        os.environ.update(environ)
+    if cwd is not None:
+        os.chdir(cwd)
     _BLOBS.update(blobs)
 
 
@@ -321,12 +330,31 @@ def _error_row(label: str, message: str) -> dict[str, Any]:
     return {"label": label, "status": "error", "message": message}
 
 
+#: What every local-pool worker imports for its runs (the offline result's classes, the online
+#: side): imported once, in the fork server, instead of once per spawned worker.
+WORKER_MODULES = ("opvc_codegen.pipeline", "opvc_runtime.simulate", "opvc_runtime.commands",
+                  "opvc_runtime.sweep")
+
+
+def pool_context():
+    """The local pool's start method: a fork server that has imported :data:`WORKER_MODULES`
+    and nothing else (no solver, plant or CasADi function made), forked per worker; so a worker
+    starts with the imports done, and the parent, which may hold IPOPT/CasADi state, is never
+    forked. Where there is no fork server (Windows): spawned workers."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(WORKER_MODULES))  # (no effect once this process's server runs)
+    return ctx
+
+
 class _LocalPool:
-    """Spawned worker processes (no fork of a parent that already holds IPOPT/CasADi state)."""
+    """Worker processes from :func:`pool_context` (never a fork of the parent)."""
 
     def __init__(self, workers: int, blobs: dict[str, bytes]) -> None:
-        self.ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=_install_blobs, initargs=(blobs,))
+        self.ex = cf.ProcessPoolExecutor(workers, mp_context=pool_context(),
+                                         initializer=_install_blobs,
+                                         initargs=(blobs, dict(os.environ), os.getcwd()))
 
     def submit(self, task):
         return self.ex.submit(run_task, task)

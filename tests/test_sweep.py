@@ -139,6 +139,29 @@ def test_dask_cluster_gives_the_local_pool_numbers(local, scen, tmp_path):
     assert [e["errors"] for e in dres["summary"]] == [0, 0, 2, 2]
 
 
+@pytest.mark.xdist_group("sweep_local")  # the local sweep's fork server
+def test_pool_workers_fork_from_the_server_with_the_parents_environment(local, monkeypatch, tmp_path):
+    """Local-pool workers come from the fork server (started by the `local` sweep in this
+    process, before this test changed anything), not from this process, which holds CasADi and
+    IPOPT state; they still run with this process's environment and working directory as the
+    pool starts, as spawned workers would."""
+    import os
+
+    from opvc_runtime import sweep as sw
+
+    assert sw.pool_context().get_start_method() == "forkserver"
+    monkeypatch.setenv("OPVC_SWEEP_PROBE", "42")
+    monkeypatch.chdir(tmp_path)
+    pool = sw._LocalPool(1, {})
+    try:
+        ppid = pool.ex.submit(os.getppid).result()
+        assert ppid != os.getpid()
+        assert pool.ex.submit(os.getenv, "OPVC_SWEEP_PROBE").result() == "42"
+        assert pool.ex.submit(os.getcwd).result() == str(tmp_path)
+    finally:
+        pool.close()
+
+
 def test_split_values_keeps_lists_and_strings():
     assert split_values('0, 1e-3,[1, 2, 3],"a,b"') == ["0", "1e-3", "[1, 2, 3]", '"a,b"']
 
