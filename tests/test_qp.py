@@ -183,14 +183,22 @@ def test_batch_reference_equals_the_one_instance_reference():
         assert all(sa == sb and abs(xa - xb) <= 1e-9 for (xa, sa), (xb, sb) in zip(one, block))
 
 
+def _casadi_eval(f, args):
+    """CasADi's own evaluation of ``f`` on every instance's arguments: ``Function.map`` runs f once
+    per column, the operations of one call each (bit for bit the values of one call per instance),
+    without a Python call per instance. Returns (n_instances, n_outputs) floats."""
+    cols = [np.column_stack([np.ravel(np.asarray(v, dtype=float)) for v in arg]) for arg in zip(*args)]
+    return np.column_stack([np.asarray(o, dtype=float).ravel() for o in f.map(len(args))(*cols)])
+
+
 def test_generated_bitwise_equals_casadi_function(gen):
     """The C code and CasADi's own evaluation of the same Function agree bit for bit."""
     f = build_explicit_solver(N)
     rng = np.random.default_rng(7)
-    for i in range(600):
-        kind = list(KINDS)[i % len(KINDS)]
-        p = make_case(rng, kind)
-        r = f(p[0].ravel(), p[1].ravel(), p[2], p[3], p[4], p[5])
+    kinds = [list(KINDS)[i % len(KINDS)] for i in range(600)]
+    cases = [make_case(rng, kind) for kind in kinds]
+    ref = _casadi_eval(f, [(p[0].ravel(), p[1].ravel(), p[2], p[3], p[4], p[5]) for p in cases])
+    for i, (kind, p, r) in enumerate(zip(kinds, cases, ref)):
         x, s = gen.solve(*p)
         assert x == float(r[0]) and s == STATUS_NAMES[int(r[1])], (kind, i)
 
@@ -210,12 +218,11 @@ def test_fast_path_certifies_the_common_case_and_equals_the_exact_solver():
     exact = qp._exact_solver(N)
     rng = np.random.default_rng(11)
     n_fast = 0
-    for i in range(1300):
-        kind = list(KINDS)[i % len(KINDS)]
-        p = make_case(rng, kind)
-        args = (p[0].ravel(), p[1].ravel(), p[2], p[3], p[4], p[5])
-        xf, fl = (float(v) for v in fast(*args))
-        xe, se = (float(v) for v in exact(*args))
+    kinds = [list(KINDS)[i % len(KINDS)] for i in range(1300)]
+    cases = [make_case(rng, kind) for kind in kinds]
+    args = [(p[0].ravel(), p[1].ravel(), p[2], p[3], p[4], p[5]) for p in cases]
+    for i, (kind, p, (xf, fl), (xe, se)) in enumerate(zip(kinds, cases, _casadi_eval(fast, args),
+                                                           _casadi_eval(exact, args))):
         assert fl in (0.0, 1.0)
         if fl == 0.0:
             n_fast += 1
@@ -545,14 +552,12 @@ def test_rows_generated_bitwise_equals_casadi_function_and_fast_path(gen_rows):
     fast = ca.Function("fast", list(F.params), [x_f, flag])
     rng = np.random.default_rng(8)
     n_fast = 0
-    for i in range(600):
-        kind = list(KINDS)[i % len(KINDS)]
-        p = make_rows_case(rng, kind)
-        args = (p[0].ravel(), p[1].ravel(), p[2], p[3], p[4].ravel(), p[5].ravel(), p[6])
-        r = f(*args)
+    kinds = [list(KINDS)[i % len(KINDS)] for i in range(600)]
+    cases = [make_rows_case(rng, kind) for kind in kinds]
+    args = [(p[0].ravel(), p[1].ravel(), p[2], p[3], p[4].ravel(), p[5].ravel(), p[6]) for p in cases]
+    for i, (kind, p, r, (xf, fl)) in enumerate(zip(kinds, cases, _casadi_eval(f, args), _casadi_eval(fast, args))):
         x, s = gen_rows.solve(*p)
         assert x == float(r[0]) and s == STATUS_NAMES[int(r[1])], (kind, i)
-        xf, fl = (float(v) for v in fast(*args))
         if fl == 0.0:
             n_fast += 1
             assert s == "optimal" and xf == x, (kind, i)
