@@ -306,3 +306,34 @@ def test_noise_run_on_the_ideal_plant_in_c_equals_the_general_path(monkeypatch):
                                {"sensors.q_noise_std": 1e-5, "sensors.dq_noise_std": 1e-3})
     _same_result(mine, ref)
     assert mine.status == ref.status and mine.T is not None
+
+
+@pytest.mark.xdist_group("dart_direct_experiment")
+def test_c_loop_divergence_is_the_python_loops(monkeypatch):
+    """A plant that diverges in its first step (DART's velocity made infinite behind the plant's
+    back): the C loop reports the same step, message and trace as the Python loop on dartpy."""
+    from opvc_codegen.scenario import method_params
+    from opvc_runtime import step_engine as se
+    from opvc_runtime.simulate import build_offline, make_plant, make_sensors
+
+    off = build_offline("zigzag_experiment")
+    params = method_params("pvc", off.scenario.params("pvc"))
+    calls = _counted_c_loop(monkeypatch)
+    out = []
+    for direct in (True, False):
+        plant = make_plant(off)
+        if not direct:
+            plant._direct = None
+        sensor = make_sensors(off)
+        _, _, _, cs = se.start_run(off, "pvc", params, plant, meas_is_true=False)
+        plant.skeleton.setVelocities(np.full(7, np.inf))
+        r = se.run(cs, plant, 50, sensor=sensor)
+        out.append((r, plant.steps, plant.time, plant.q, sensor.steps))
+    assert len(calls) == 1
+    (a, *ra), (b, *rb) = out
+    assert a["diverged"] is not None and "simulation diverged at t = 0.001 s" in a["diverged"]
+    assert (a["diverged"], a["n"], a["i"], a["event"]) == (b["diverged"], b["n"], b["i"], b["event"]) == (
+        a["diverged"], 1, 0, 0)
+    assert np.array_equal(a["trace"], b["trace"], equal_nan=True)  # (γ̂, x* of an unset QP: NaN)
+    assert np.array_equal(a["q_final"], b["q_final"])
+    assert all(np.array_equal(x, y) for x, y in zip(ra, rb))
