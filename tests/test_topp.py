@@ -62,25 +62,32 @@ def test_matches_toppra(setup):
 
 
 def test_deterministic(setup):
-    """Solved again (the fixture's solve may be another process's), this time with CasADi's
-    OpenBLAS on two threads instead of the one topp.single_thread_casadi_blas sets: the same
-    numbers bit for bit (the setting is for speed only)."""
+    robot, jp, prof = setup
+    again = topp.solve_topp(robot, jp, K=1000)
+    np.testing.assert_array_equal(again.b, prof.b)
+    assert again.T == prof.T
+
+
+def test_single_thread_blas_gives_the_same_solution(setup):
+    """topp.single_thread_casadi_blas: once the IPOPT plugin is loaded, CasADi's OpenBLAS runs on
+    one thread; a solve on two threads gives the same numbers bit for bit (speed only)."""
     import ctypes
 
-    robot, jp, prof = setup
-    topp.toppsolver(1000, "ipopt")  # the plugin loaded, its BLAS set to one thread
-    assert topp.single_thread_casadi_blas()
+    robot, jp, _ = setup
+    solver = topp.toppsolver(200, "ipopt")  # the plugin loaded, its BLAS set to one thread
+    assert topp.single_thread_casadi_blas() and topp._BLAS_SET
     libs = [ctypes.CDLL(p) for p in sorted(topp._BLAS_SET)]
     assert [lib.openblas_get_num_threads() for lib in libs] == [1] * len(libs)
+    one = topp.solve_topp(robot, jp, K=200, backend=solver)
     for lib in libs:
         lib.openblas_set_num_threads(2)
     try:
-        again = topp.solve_topp(robot, jp, K=1000)
+        two = topp.solve_topp(robot, jp, K=200, backend=solver)
     finally:
         for lib in libs:
             lib.openblas_set_num_threads(1)
-    np.testing.assert_array_equal(again.b, prof.b)
-    assert again.T == prof.T
+    np.testing.assert_array_equal(two.b, one.b)
+    assert two.T == one.T and two.iterations == one.iterations
 
 
 def test_queries_tables(setup):
