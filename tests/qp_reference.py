@@ -56,8 +56,9 @@ class BatchReference:
         return out
 
     def _stack(self, cases) -> dict:
-        """The cases as arrays, one row per instance (a, c, lo, hi (m, N n); W = mean(w); x_prev;
-        the box's upper end ubx; scale) and the ``invalid`` mask, computed for all at once."""
+        """The cases as arrays, one row per instance (a, c, lo, hi (m, N n); W = mean(w), as
+        J = x - W (x_prev - x)^2; x_prev; the box's upper end ubx; scale) and the ``invalid``
+        mask, computed for all at once."""
         m, N, n = len(cases), self.N, self.n
 
         def rows(j):  # lo/hi: (n,) limits (paper QP) or (N, n) per-row bounds (rows=True)
