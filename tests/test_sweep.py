@@ -194,6 +194,7 @@ def test_unwritable_out_is_one_line_and_exit_2(scen, tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "--out" in err and "writable" in err
 
 
+@pytest.mark.xdist_group("sweep_local")  # the local sweep's fork server starts its one worker
 def test_counts_split_by_status_and_inversions_apart(scen, tmp_path):
     """finished / overran_end / failed (did_not_finish, diverged, error) are separate counts in
     the summary, its table and the figure, and runs with inversions are counted apart: on one
@@ -223,6 +224,7 @@ def test_counts_split_by_status_and_inversions_apart(scen, tmp_path):
     assert (tmp_path / "sweep_true_model.mass_scale.png").stat().st_size > 10_000
 
 
+@pytest.mark.xdist_group("sweep_local")  # the local sweep's fork server starts its one worker
 def test_cases_sharing_a_nominal_model_solve_its_topp_once(tmp_path, monkeypatch):
     """The sweep's offline cases go through pipeline.cached_offline: two payloads on one nominal
     model are two offline cases but three TOPP solves (one nominal, two true), and the case that
@@ -240,7 +242,7 @@ def test_cases_sharing_a_nominal_model_solve_its_topp_once(tmp_path, monkeypatch
     solve = topp.solve_topp
     monkeypatch.setattr(topp, "solve_topp", lambda *a, **k: calls.append(a[0]) or solve(*a, **k))
     res = sweep(str(f), [("true_model.payload_kg", [0.2, 0.4])], 1, ["pvc"], tmp_path / "out",
-                workers=1, progress=False)
+                workers=1, progress=False, figures=False)  # (figures: the two tests above)
     cases = res["offline_cases"]
     assert len(cases) == 2 and len(calls) == 3
     direct = run_offline(apply_overrides(load_scenario(str(f)), cases[1]["cell"]))  # the reused one
