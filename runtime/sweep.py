@@ -333,7 +333,7 @@ def _error_row(label: str, message: str) -> dict[str, Any]:
 #: What every local-pool worker imports for its runs (the offline result's classes, the online
 #: side): imported once, in the fork server, instead of once per spawned worker.
 WORKER_MODULES = ("opvc_codegen.pipeline", "opvc_runtime.simulate", "opvc_runtime.commands",
-                  "opvc_runtime.sweep")
+                  "opvc_runtime.plant", "opvc_runtime.step_engine", "opvc_runtime.sweep")
 
 
 def pool_context():
