@@ -311,7 +311,9 @@ def _shared_ik(key: Scenario | None, solve_ik: Callable[[], JointPath]) -> Joint
 def _cached_offline(scenario: Scenario, backend: str) -> OfflineResult:
     off = _offline_with(scenario, backend)
     for robot, profile in ((off.robot, off.profile), (off.robot_true, off.profile_true)):
-        key = _topp_key(robot, off.joint_path, scenario.topp_intervals, backend)
+        grid = profile.grid if profile.grid is not None else _topp_grid(robot, off.joint_path,
+                                                                         scenario.topp_intervals)
+        key = _topp_key(grid, scenario.topp_intervals, backend)
         if key is not None:  # (a result made elsewhere, e.g. unpickled: its solves count too)
             _remember_topp(key, profile)
     ik_key = _ik_key(scenario)
@@ -328,12 +330,19 @@ _TOPP_MEMO: dict[tuple[str, int, str], ToppProfile] = {}
 _TOPP_MEMO_SIZE = 64
 
 
-def _topp_key(robot: RobotModel, jp: JointPath, K: int, backend: str) -> tuple[str, int, str] | None:
-    """sha256 of the problem's :class:`~opvc_codegen.topp.ToppGrid` (every array, bit for bit),
-    K and the backend; None if no grid can be made (the solve then raises its own error)."""
+def _topp_grid(robot: RobotModel, jp: JointPath, K: int) -> topp.ToppGrid | None:
+    """:func:`~opvc_codegen.topp.make_grid`, None if it raises (solve_topp raises it again, with
+    its own message)."""
     try:
-        grid = topp.make_grid(robot, jp, K)
-    except Exception:  # solve_topp raises it again, with its own message
+        return topp.make_grid(robot, jp, K)
+    except Exception:
+        return None
+
+
+def _topp_key(grid: topp.ToppGrid | None, K: int, backend: str) -> tuple[str, int, str] | None:
+    """sha256 of the problem's :class:`~opvc_codegen.topp.ToppGrid` (every array, bit for bit),
+    K and the backend; None without a grid."""
+    if grid is None:
         return None
     h = hashlib.sha256()
     for f in dataclasses.fields(grid):
@@ -354,10 +363,11 @@ def _remember_topp(key: tuple[str, int, str], profile: ToppProfile) -> None:
 def _shared_topp(robot: RobotModel, jp: JointPath, K: int, backend: str) -> ToppProfile:
     """:func:`~opvc_codegen.topp.solve_topp` with ``backend``, once per process and problem
     (:data:`_TOPP_MEMO`; the deterministic solve gives the same profile again). Never mutate it."""
-    key = _topp_key(robot, jp, K, backend)
+    grid = _topp_grid(robot, jp, K)
+    key = _topp_key(grid, K, backend)
     if key is not None and key in _TOPP_MEMO:
         return _TOPP_MEMO[key]
-    profile = topp.solve_topp(robot, jp, K, backend=backend)
+    profile = topp.solve_topp(robot, jp, K, backend=backend, grid=grid)
     if key is not None:
         _remember_topp(key, profile)
     return profile

@@ -1005,17 +1005,18 @@ class ToppProfile:
 
 def solve_topp(robot, joint_path, K: int = DEFAULT_K, check: bool = True,
                backend: str | ToppSolver = "ipopt", tol_violation: float = VIOLATION_TOL,
-               ipopt_options: dict | None = None) -> ToppProfile:
+               ipopt_options: dict | None = None, grid: ToppGrid | None = None) -> ToppProfile:
     """Solve (23)-(27) with Δv = 0 on a uniform K-interval grid (deterministic).
 
     ``backend``: ``"ipopt"`` (default), ``"fatrop"``, ``"generated"`` or a :class:`ToppSolver`.
+    ``grid``: ``make_grid(robot, joint_path, K)`` when the caller has made it already.
     Raises :class:`ToppInfeasibleError` if the problem is infeasible (named s and joint) or the
     solution violates a constraint by more than ``tol_violation`` (relative to the limit's
     half-range).
     """
     K = check_K(K)
     t0 = time.perf_counter()
-    grid = make_grid(robot, joint_path, K)
+    grid = make_grid(robot, joint_path, K) if grid is None else grid
     gravity_msg = check_feasibility(grid) if check else None
     if isinstance(backend, ToppSolver):
         solver = backend
