@@ -192,6 +192,7 @@ def bench_qp(N: int = 5, n: int = 20000, n_reference: int | None = None, seed: i
         "c_feasible_median_us": c["feasible_median_ns"] * us,
         "c_infeasible_median_us": c["infeasible_median_ns"] * us,
         "c_timer_overhead_us": c["timer_overhead_ns"] * us,
+        "c_checksum": c["checksum"],  # the sum of x over the n timed solves, in call order
         "python_call_median_us": float(np.median(tp)) * us,
         "python_call_p99_us": float(np.percentile(tp, 99)) * us,
         "reference_median_us": float(np.median(tr)) * us,

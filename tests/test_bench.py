@@ -27,6 +27,40 @@ def test_bench_smoke(bench_cli):
 
 
 @pytest.mark.xdist_group("bench")
+def test_bench_c_program_solves_the_ctypes_problems(bench_cli):
+    """The C timing program of the session's bench run links the library the controller loads:
+    its sum of x over the n = 200 timed instances equals, bit for bit, the same sum of
+    OpvcSolver's (ctypes) solves, and so does the infeasible count."""
+    import json
+
+    from opvc_runtime.bench import _split, make_instances
+    from opvc_runtime.qp_solver import OpvcSolver
+
+    r = json.loads(bench_cli["stdout"])["qp"]
+    assert r["n"] == 200
+    solver = OpvcSolver(r["N"])
+    total, infeasible = 0.0, 0
+    for row in make_instances(r["N"], 1000)[:r["n"]]:
+        x, status = solver.solve(*_split(row, r["N"]))
+        total += x
+        infeasible += status == "infeasible"
+    assert r["c_checksum"] == total
+    assert r["infeasible_fraction"] == infeasible / r["n"] and infeasible > 0
+
+
+@pytest.mark.xdist_group("bench")
+def test_bench_step_records_the_states_it_times(bench_cli):
+    """Each step entry of the session's bench (n = 200, so n_python = 200 too) times the first
+    200 states of the method's compiled cylinder run (a run is thousands of steps long)."""
+    import json
+
+    out = json.loads(bench_cli["stdout"])
+    for label, st in out["step"].items():
+        assert st["states"] == st["n"] == 200, label
+        assert out["sim"][label]["simulated_s"] > 1.0, label
+
+
+@pytest.mark.xdist_group("bench")
 def test_bench_topp_keys(bench_cli):
     """The TOPP section of the session's `opvc bench --json -n 200` (conftest.bench_cli)."""
     import json
