@@ -932,10 +932,54 @@ class ToppProfile:
         Bt = np.stack([B[:-1], self._d_B], axis=1)  # (cells, 2, n, n)
         uniform = bool(np.allclose(h, h[0], rtol=1e-9, atol=0.0))
         self._horizon = (P, Bt, h.size, uniform, float(tab_s[0]), 1.0 / float(h[0]))
+        self._tab_s_list = tab_s.tolist()  # horizon_data's scalar cell location
 
-    def horizon_data(self, sk: np.ndarray, dv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def horizon_data(self, sk: np.ndarray, dv: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
         """a_k = Γ1 s̈_r + Γ2 ṡ_r² and c_k = Ĝ + B̂ Δv at the points ``sk`` (N,) — the data of (34),
-        equal to ``scalable_torque(sk)`` and ``gravity(sk) + mass_matrix(sk) @ Δv`` to rounding."""
+        equal to ``scalable_torque(sk)`` and ``gravity(sk) + mass_matrix(sk) @ Δv`` to rounding.
+
+        ``dv = None`` means Δv = 0 (law (37), opvc_robust): c_k = Ĝ without the product B̂ · 0,
+        the same bits as :meth:`horizon_data_reference` with ``dv = np.zeros(n)`` (B̂ · 0 is +0,
+        and x + 0 + w·0 is x + 0.0). On a uniform grid the cells are located in Python floats
+        (the N points of one step), with the same operations as the array form."""
+        if self._horizon is None:
+            self._horizon_tables()
+        P_all, Bt, ncell, uniform, t0_, inv_h = self._horizon
+        if uniform and sk.ndim == 1:
+            tl = self._tab_s_list
+            js, ws = [], []
+            try:
+                for x in sk.tolist():
+                    j = int((x - t0_) * inv_h)  # = astype(intp): truncation toward 0
+                    if j > ncell - 1:
+                        j = ncell - 1
+                    elif j < 0:
+                        j = 0
+                    # rounding at a cell edge: t_j <= s < t_j+1 (the profile's right convention)
+                    if x < tl[j]:
+                        j -= 1  # (−1 below s_0 indexes the last cell, as numpy's ts[j] does)
+                    if x >= tl[j + 1] and j < ncell - 1:
+                        j += 1
+                    t0 = tl[j]
+                    js.append(j)
+                    ws.append((x - t0) / (tl[j + 1] - t0))
+            except (ValueError, OverflowError, ZeroDivisionError):  # NaN / inf s: numpy's semantics
+                return self.horizon_data_reference(sk, np.zeros(Bt.shape[-1]) if dv is None else dv)
+            w = np.array(ws)[:, None]
+            P = P_all[js]
+            a = P[:, 0] + w * (P[:, 1] + w * P[:, 2])
+            if dv is None:
+                c = P[:, 3] + w * P[:, 4]
+                c += 0.0  # (+ B̂·0: a −0 becomes +0, as in the reference form)
+            else:
+                Bd = Bt[js] @ dv  # (N, 2, n)
+                c = P[:, 3] + w * P[:, 4] + Bd[:, 0] + w * Bd[:, 1]
+            return a, c
+        return self.horizon_data_reference(sk, np.zeros(Bt.shape[-1]) if dv is None else dv)
+
+    def horizon_data_reference(self, sk: np.ndarray, dv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`horizon_data` in array operations (the reference form; any grid and ``sk``)."""
         if self._horizon is None:
             self._horizon_tables()
         P_all, Bt, ncell, uniform, t0_, inv_h = self._horizon

@@ -445,7 +445,8 @@ class OPVC(ReferenceGenerator):
         else:
             dv_k, tau_c = self.law.opvc_terms(self.q_m if q is None else q,
                                               self.dq_m if dq is None else dq, fb)
-            a, c = self.fprof.horizon_data(sk, dv_k)
+            # (37): dv_k = 0, so c_k = Ĝ without B̂ · 0 (horizon_data's Δv = 0 path, same bits)
+            a, c = self.fprof.horizon_data(sk, dv_k if dv_k.any() else None)
             c = c + tau_c
         w = np.asarray(self.weighting(sk), float)
         return a, c, w
@@ -710,7 +711,7 @@ class OPVCRobust(OPVC):
         p = self.params
         if p.prediction == "theta":
             sk = self.horizon(s)
-            a, c = self.fprof.horizon_data(sk, np.zeros_like(self.theta))
+            a, c = self.fprof.horizon_data(sk)  # the nominal tables, Δv = 0
             g1 = 1.0 + self.theta
             a = g1 * a
             c = g1 * c + self.r_hat
