@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Callable
 
 import casadi as ca
@@ -913,15 +913,64 @@ def model_fingerprint(model) -> str:
 
 
 def _kernel_inputs(lay: StepLayout):
-    """The SX inputs state, meas, local, par of a kernel's stages, their splits and MX twins."""
+    """The SX inputs state, meas, local, par of a kernel's stages and their splits."""
     xs = ca.SX.sym("state", lay.NSTATE)
     xm = ca.SX.sym("meas", lay.NMEAS)
     xl = ca.SX.sym("local", lay.NLOCAL)
     xp = ca.SX.sym("par", lay.NPAR)
     S, M, L, P = _split(xs, lay.STATE), _split(xm, lay.MEAS), _split(xl, lay.LOCAL), _split(xp, lay.PAR)
-    mx_in = [ca.MX.sym("state", lay.NSTATE), ca.MX.sym("meas", lay.NMEAS), ca.MX.sym("local", lay.NLOCAL),
-             ca.MX.sym("par", lay.NPAR)]
-    return [xs, xm, xl, xp], (S, M, L, P), mx_in, ["state", "meas", "local", "par"]
+    return [xs, xm, xl, xp], (S, M, L, P)
+
+
+def _mx_inputs(lay: StepLayout):
+    """The MX twins of :func:`_kernel_inputs` (a fresh list per kernel: the caller extends it)."""
+    return ([ca.MX.sym("state", lay.NSTATE), ca.MX.sym("meas", lay.NMEAS), ca.MX.sym("local", lay.NLOCAL),
+             ca.MX.sym("par", lay.NPAR)], ["state", "meas", "local", "par"])
+
+
+class _Stages:
+    """The SX pieces every kernel of one (robot, law) has in common, built once per process
+    (:func:`_stages`): the stage inputs, the measured (q, q̇, fb) of steps 1-2, the law's β's of
+    (6), the OPVC rows' (Δv, τ_c) split of (34), β2⁰ = rnea(q, q̇, f''ṡ²) and the "post" stage.
+
+    Ten kernels per robot used to rebuild these (108 RNEA graphs for the fifteen committed
+    libraries, now 30). Each kernel's Functions still see, node for node, the graph a fresh build
+    gives -- nothing is shared *inside* one Function that a fresh build would have duplicated --
+    so the generated C and the serialised formulations are byte-identical; only object identity
+    across Functions differs, which neither depends on.
+    """
+
+    def __init__(self, robot: str, law: str):
+        self.lawm = _Law(_dynamics(robot), law)
+        self.lay = layout(self.lawm.d.nv)
+        self.sx_in, (self.S, self.M, self.L, self.P) = _kernel_inputs(self.lay)
+        self.q, self.dq, self.fb, self.fault, self.valid = _measured(self.lawm, self.S, self.M, self.L, self.P)
+
+    @cached_property
+    def beta(self):
+        """(β1, β2) of the law: τ = β1 s̈ + β2 (6)."""
+        return self.lawm.beta(self.P, self.q, self.dq, self.L["f1"], self.L["f2"], self.S["sd"], self.fb)
+
+    @cached_property
+    def opvc_terms(self):
+        """(dv_k, τ_c) of the OPVC rows (34) (:meth:`_Law.opvc_terms`)."""
+        return self.lawm.opvc_terms(self.P, self.q, self.dq, self.fb)
+
+    @cached_property
+    def beta20(self):
+        """β2⁰ = rnea(q, q̇, f''ṡ²) (+ armature) of opvc_robust's estimate."""
+        sd = self.S["sd"]
+        return self.lawm._rnea(self.q, self.dq, self.L["f2"] * (sd * sd), self.P["armature"])
+
+    @cached_property
+    def post(self):
+        """(inputs, outputs) of stage "post" (:func:`_post_function`)."""
+        return _post_expressions(self.lawm, self.lay, self.sx_in, self.S, self.M, self.L, self.P)
+
+
+@lru_cache(maxsize=None)
+def _stages(robot: str, law: str) -> _Stages:
+    return _Stages(robot, law)
 
 
 def _measured(lawm: "_Law", S, M, L, P):
@@ -940,10 +989,18 @@ def _measured(lawm: "_Law", S, M, L, P):
     return q, dq, fb, fault, valid
 
 
-def _post_function(name: str, lawm: "_Law", lay: StepLayout, sx_in, S, M, L, P) -> ca.Function:
+def _post_function(name: str, st: _Stages) -> ca.Function:
     """Stage "post" (SX): τ of the law, clipping, the path-state integration (eq. 7) and the end
     events, from s̈, the (held) q, q̇, fb, ``gam`` = (γ, γ̂, x*, QP status, x_prev, mstate) and
     ``misc`` = (u, lo, hi, inverted, fault, inverted_raw)."""
+    ins, outs = st.post
+    return ca.Function(f"{name}_post", ins, outs,
+                       ["state", "meas", "local", "par", "sdd", "q", "dq", "fb", "gam", "misc"],
+                       ["state_next", "out"], {"cse": True})
+
+
+def _post_expressions(lawm: "_Law", lay: StepLayout, sx_in, S, M, L, P):
+    """The inputs and outputs (state_next, out) of :func:`_post_function`."""
     s, sd = S["s"], S["sd"]
     f1, f2 = L["f1"], L["f2"]
     NJ = lay.nj
@@ -979,9 +1036,7 @@ def _post_function(name: str, lawm: "_Law", lay: StepLayout, sx_in, S, M, L, P) 
     out = ca.vertcat(tau, tau_app, M["q"], s, sd, ps, pmisc[0], pgam[0], pgam[1], pgam[2], pgam[3],
                      pmisc[1], pmisc[2], pmisc[3], pmisc[5], pmisc[4], saturated, s_new, sd_new, t_stop,
                      ev, L["f"], ddq_r, pfb)
-    return ca.Function(f"{name}_post", [*sx_in, ps, pq, pdq, pfb, pgam, pmisc], [st_next, out],
-                       ["state", "meas", "local", "par", "sdd", "q", "dq", "fb", "gam", "misc"],
-                       ["state_next", "out"], {"cse": True})
+    return [*sx_in, ps, pq, pdq, pfb, pgam, pmisc], [st_next, out]
 
 
 def build_kernel(method: str, law: str, N: int = 0, name: str | None = None, robot: str = "panda") -> ca.Function:
@@ -999,15 +1054,13 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None, rob
         return build_robust_kernel(law, N or ROBUST_N, ROBUST_M, name, robot)
     m = STEP_METHODS[method]
     name = name or kernel_name(method, law, N, robot) + "_kernel"
-    d = _dynamics(robot)
-    lawm = _Law(d, law)
-    lay = layout(d.nv)
+    st = _stages(robot, law)
+    lay = st.lay
     NJ, STATE, PAR, NP_CELL, NB_CELL = lay.nj, lay.STATE, lay.PAR, lay.NP_CELL, lay.NB_CELL
-    sx_in, (S, M, L, P), mx_in, in_names = _kernel_inputs(lay)
-    xs, xm, xl, xp = sx_in
+    sx_in, S, L, P = st.sx_in, st.S, st.L, st.P
+    mx_in, in_names = _mx_inputs(lay)
     s, sd = S["s"], S["sd"]
-    q, dq, fb, fault, valid = _measured(lawm, S, M, L, P)
-    f1, f2 = L["f1"], L["f2"]
+    q, dq, fb, fault, valid = st.q, st.dq, st.fb, st.fault, st.valid
 
     # ---- stage "pre" (SX): for a horizon method, the QP data (34) at the horizon points
     x_qp = st_qp = None
@@ -1015,7 +1068,7 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None, rob
         xw = ca.SX.sym("w", 2 * N)
         Ps = [ca.SX.sym(f"P{k}", NP_CELL) for k in range(N)]
         Bs = [ca.SX.sym(f"B{k}", NB_CELL) for k in range(N)]
-        dv_k, tau_c = lawm.opvc_terms(P, q, dq, fb)
+        dv_k, tau_c = st.opvc_terms
         a_rows, c_rows = [], []
         for k in range(N):
             w = xw[k]
@@ -1060,7 +1113,7 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None, rob
     guard = ca.logic_and(s > P["s_guard"], sd > 0.0)
     u_stop = -sd * sd / (2.0 * (1.0 - ca.if_else(guard, s, 0.0)))
     u = ca.if_else(ca.logic_and(guard, u < u_stop), u_stop, u)
-    beta1, beta2 = lawm.beta(P, q, dq, f1, f2, sd, fb)
+    beta1, beta2 = st.beta
     if m.adjust is not None:
         u, beta1, beta2 = m.adjust(sym, u, beta1, beta2)
     lo, hi, inverted = _bounds6(beta1, beta2, P["tau_lo_b"], P["tau_hi_b"])
@@ -1082,7 +1135,7 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None, rob
     sdd_m = ca.if_else(mp[PAR["settle"][0]] > 0, 0.0, sdd_m)
 
     # ---- stage "post" (SX): τ, clipping, path-state integration, events
-    post = _post_function(name, lawm, lay, sx_in, S, M, L, P)
+    post = _post_function(name, st)
     misc = ca.vertcat(u_m, lo_m, hi_m, inv_m, fault_m, inv_m)
     st_o, out_o = post(*mx_in[:4], sdd_m, q_m, dq_m, fb_m, gam_m, misc)
     return ca.Function(name, mx_in, [st_o, out_o], in_names, ["state_next", "out"])
@@ -1114,18 +1167,17 @@ def build_robust_kernel(law: str, N: int | None = None, M: int | None = None, na
     M = ROBUST_M if M is None else M
     n1 = M + 1
     name = name or kernel_name(ROBUST_METHOD, law, N, robot) + "_kernel"
-    lawm = _Law(_dynamics(robot), law)
-    lay = layout(lawm.d.nv)
+    stg = _stages(robot, law)
+    lay = stg.lay
     NJ, STATE, PAR, LOCAL, NP_CELL = lay.nj, lay.STATE, lay.PAR, lay.LOCAL, lay.NP_CELL
-    sx_in, (S, Mm, L, P), mx_in, in_names = _kernel_inputs(lay)
-    sd = S["sd"]
-    q, dq, fb, fault, _ = _measured(lawm, S, Mm, L, P)
-    f2 = L["f2"]
+    sx_in = stg.sx_in
+    mx_in, in_names = _mx_inputs(lay)
+    q, dq, fb, fault = stg.q, stg.dq, stg.fb, stg.fault
     # ---- stage "pre" (SX): the law's β's, β2⁰ = rnea(q, q̇, f''ṡ²) and the nominal horizon rows
     xw = ca.SX.sym("w", 2 * N)
     Ps = [ca.SX.sym(f"P{k}", NP_CELL) for k in range(N)]
-    beta1, beta2 = lawm.beta(P, q, dq, L["f1"], f2, sd, fb)
-    beta20 = lawm._rnea(q, dq, f2 * (sd * sd), P["armature"])
+    beta1, beta2 = stg.beta
+    beta20 = stg.beta20
     a_rows, c_rows = [], []
     for k in range(N):
         w = xw[k]
@@ -1161,7 +1213,7 @@ def build_robust_kernel(law: str, N: int | None = None, M: int | None = None, na
     sdd = ca.if_else(mp[PAR["settle"][0]] > 0, 0.0, sdd)  # the settle window, as build_kernel
     mstate_next = ca.vertcat(rs_next[:nr], mst[nr:])
     gam = ca.vertcat(gamma, ghat, x, qst, rs_next[lay.NRSTATE - 1], mstate_next)
-    post = _post_function(name, lawm, lay, sx_in, S, Mm, L, P)
+    post = _post_function(name, stg)
     misc = ca.vertcat(u, lo, hi, inv, fault_m, inv_raw)
     st_o, out_o = post(*mx_in[:4], sdd, q_m, dq_m, fb_m, gam, misc)
     return ca.Function(name, mx_in, [st_o, out_o], in_names, ["state_next", "out"])
