@@ -100,6 +100,8 @@ class JointPath:
 
         A Python/NumPy scalar takes the fast path (bisection, monomial tables, no temporary arrays
         beyond the three results); it agrees with the array path to rounding."""
+        if type(s) is float:  # the 1 kHz loop's s: no np.ndim dispatch
+            return self._eval_scalar(s)
         scalar = np.ndim(s) == 0
         if scalar:
             return self._eval_scalar(float(s))

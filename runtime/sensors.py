@@ -117,6 +117,7 @@ class HoldLastValid:
 
     def __init__(self, q0, dq0=None, n: int | None = None) -> None:
         self.n = int(np.shape(q0)[0]) if n is None else int(n)  # default: the start state's size
+        self._zero = np.zeros(self.n)
         self.reset(q0, dq0)
 
     def reset(self, q0, dq0=None) -> None:
@@ -143,7 +144,13 @@ class HoldLastValid:
 
     def __call__(self, q_m, dq_m) -> tuple[np.ndarray, np.ndarray]:
         """The measurement if every entry of q_m and q̇_m is finite, else the last valid one."""
-        if np.isfinite(q_m).all() and np.isfinite(dq_m).all():
+        # x·0 is 0 for every finite x and NaN for NaN or ±inf: one dot product per vector
+        # decides what isfinite(x).all() does (the 1 kHz loop's per-step test)
+        try:
+            ok = math.isfinite(np.dot(q_m, self._zero) + np.dot(dq_m, self._zero))
+        except ValueError:  # (not of length n: the elementwise test)
+            ok = bool(np.isfinite(q_m).all() and np.isfinite(dq_m).all())
+        if ok:
             self._q = q_m
             self._dq = dq_m
             self.fault = False
