@@ -10,7 +10,7 @@ from opvc_codegen.errors import ScenarioError, ToppInfeasibleError
 from opvc_codegen.model import load_panda
 from opvc_codegen.toppra_ref import toppra_T
 from synthetic import Q1, TIGHT, synthetic_path, with_limits
-from _fixtures_h4 import cylinder_toppra_fine  # noqa: F401
+from _fixtures_h4 import cylinder_toppra_1000, cylinder_toppra_fine  # noqa: F401
 
 
 @pytest.fixture(scope="module")
@@ -225,10 +225,10 @@ def test_cylinder_nominal_and_true(cylinder):
 
 
 @pytest.mark.parametrize("which", ["nominal", "true"])
-def test_cylinder_matches_toppra(cylinder, cylinder_toppra_fine, which):
+def test_cylinder_matches_toppra(cylinder, cylinder_toppra_1000, cylinder_toppra_fine, which):
     robot, heavy, jp, prof, prof_true = cylinder
     rob, p = (robot, prof) if which == "nominal" else (heavy, prof_true)
-    T_col, t_col = toppra_T(rob, jp, 1000)
+    T_col, t_col = cylinder_toppra_1000(which)  # toppra_T(rob, jp, 1000), once per session
     T_fine = cylinder_toppra_fine[which]  # toppra_T(rob, jp, 4000), once per session
     print(f"{which}: ours {p.T:.4f} s in {p.solve_time_s:.2f} s; toppra K=1000 {T_col:.4f} s in "
           f"{t_col:.3f} s, K=4000 {T_fine:.4f} s")

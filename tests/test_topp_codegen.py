@@ -11,6 +11,7 @@ from opvc_codegen.errors import CodegenError, InputShapeError, ToppInfeasibleErr
 from opvc_codegen.model import Limits, RobotModel, load_panda
 from opvc_runtime import topp_solver as ts
 from synthetic import TIGHT, synthetic_path
+from _fixtures_h4 import cylinder_toppra_1000  # noqa: F401
 
 # one worker: the module's fixtures solve the cylinder TOPP with both solvers
 pytestmark = [pytest.mark.codegen, pytest.mark.xdist_group("topp_codegen")]
@@ -70,20 +71,28 @@ def _load(grid, b):
 
 
 def test_same_optimum_as_topp_py_and_ipopt(cylinder, cyl_solutions, cylinder_offline):
+    """The generated solver's optimum is topp.py's IPOPT one. That IPOPT solve is the session
+    cylinder's own: the pipeline's solve_topp(robot, jp, K=1000) ran ReferenceToppSolver(K,
+    plugin="ipopt")'s nlpsol (topp.make_nlpsol, one per process) on this very grid, and passed
+    the residual check (solve_topp raises otherwise): it is not solved a second time here."""
     _, _, grid = cylinder
     (rg, _), _ = cyl_solutions
     prof = cylinder_offline.profile  # topp.solve_topp(robot, jp, K=1000): the pipeline's own solve
     assert cylinder_offline.scenario.topp_intervals == K
     assert rg.T == pytest.approx(prof.T, rel=1e-6)
     np.testing.assert_allclose(rg.b, prof.b, rtol=1e-4, atol=1e-6)
-    ri, si = ts.ReferenceToppSolver(K, plugin="ipopt").solve(grid)
-    assert si == "optimal" and ri.T == pytest.approx(rg.T, rel=1e-6)
+    ri = ts.ReferenceToppSolver(K, plugin="ipopt")
+    assert ri.backend == "ipopt" and ri._nlpsol is topp.toppsolver(K, "ipopt")._nlpsol
+    for f in dataclasses.fields(grid):  # the pipeline solved this grid, bit for bit
+        assert np.array_equal(getattr(prof.grid, f.name), getattr(grid, f.name)), f.name
+    assert prof.status == "Solve_Succeeded" and prof.max_violation <= ri.tol
 
 
-def test_within_0p1_percent_of_toppra(cylinder, cyl_solutions):
-    robot, jp, _ = cylinder
+def test_within_0p1_percent_of_toppra(cyl_solutions, cylinder_toppra_1000):
+    """Both backends within 0.1 % of toppra at the same K (ts.toppra_solve(robot, jp, K) on the
+    session's cylinder: its nominal robot and joint path, the session's one solve of it)."""
     (rg, _), (rr, _) = cyl_solutions
-    T_toppra, _ = ts.toppra_solve(robot, jp, K)
+    T_toppra, _ = cylinder_toppra_1000("nominal")
     assert rg.T == pytest.approx(T_toppra, rel=1e-3)
     assert rr.T == pytest.approx(T_toppra, rel=1e-3)
 
