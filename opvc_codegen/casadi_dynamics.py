@@ -120,11 +120,11 @@ def _lin(R, x):
     return ca.mtimes(_c(R), _c(x))
 
 
-def _motion_act_inv(R, p, v, w):
-    """bMa m_a for X = aMb: (Rᵀ(v − p × w), Rᵀ w); p None means p = 0."""
+def _motion_act_inv(R, p, v, w, Rt=None):
+    """bMa m_a for X = aMb: (Rᵀ(v − p × w), Rᵀ w); p None means p = 0; ``Rt``: Rᵀ if known."""
     if p is not None:
         v = v - ca.cross(_c(p), w)
-    Rt = _c(R).T
+    Rt = _c(R).T if Rt is None else Rt
     return ca.mtimes(Rt, v), ca.mtimes(Rt, w)
 
 
@@ -171,27 +171,49 @@ def _origin_inertia(body: Body) -> tuple[np.ndarray, np.ndarray]:
     return body.mass * c, body.inertia_com - body.mass * Cx @ Cx
 
 
-def _inertia_mul(body: Body, v, w):
-    """Y m = (m v − h × w, I_o w + h × v) for Y = (m, h, I_o) about the frame origin.
+def _inertia_mul(body: Body, v, w, h, Io):
+    """Y m = (m v − h × w, I_o w + h × v) for Y = (m, h, I_o) about the frame origin
+    (h, I_o: :func:`_origin_inertia` as DMs).
 
     Equal to pinocchio's (m(v − c × w), I_c w + c × f) but 12 multiplications cheaper.
     """
-    h, Io = (ca.DM(x) for x in _origin_inertia(body))
     return body.mass * v - ca.cross(h, w), ca.mtimes(Io, w) + ca.cross(h, v)
+
+
+@dataclass(frozen=True)
+class _BodyConstants:
+    """A body's constants as CasADi DMs, converted once per model rather than on every pass
+    (the same values, so the same graphs): placement rotation R_P, its transpose, translation
+    p_P (None if zero), joint axis, first moment h and origin inertia I_o (:func:`_origin_inertia`)."""
+
+    R_P: ca.DM
+    R_Pt: ca.DM
+    p_P: ca.DM | None
+    axis: ca.DM
+    h: ca.DM
+    Io: ca.DM
+
+    @classmethod
+    def of(cls, b: Body) -> "_BodyConstants":
+        R = ca.DM(b.placement_R)
+        h, Io = _origin_inertia(b)
+        return cls(R, R.T, ca.DM(b.placement_p) if np.any(b.placement_p) else None, ca.DM(b.axis),
+                   ca.DM(h), ca.DM(Io))
 
 
 @dataclass
 class _JointTransform:
     """liMi(q) = P · J(q): constant placement P = (R_P, p_P), joint motion J = (R_J, p_J)."""
 
-    R_P: np.ndarray
-    p_P: np.ndarray | None
+    R_P: object  # constant 3x3 (numeric or DM)
+    p_P: object  # constant 3-vector or None
     R_J: object  # 3x3 CasADi rotation, or the numeric identity for a prismatic joint
     p_J: object  # joint translation (prismatic) or None
+    R_Pt: object = None  # R_Pᵀ if known
 
     def motion_inv(self, v, w):
         """iMli m: the parent-frame motion m expressed in the joint frame."""
-        v, w = _motion_act_inv(self.R_P, self.p_P, v, w)
+        v, w = _motion_act_inv(self.R_P, self.p_P, v, w, self.R_Pt)
         return _motion_act_inv(self.R_J, self.p_J, v, w)
 
     def force(self, f, n):
@@ -242,6 +264,7 @@ class SymbolicDynamics:
                 com=np.asarray(Y.lever, float).copy(),
                 inertia_com=np.asarray(Y.inertia, float).copy()))
         self.bodies: tuple[Body, ...] = tuple(bodies)
+        self._const = tuple(_BodyConstants.of(b) for b in self.bodies)
         self._index = index
 
     # -- symbols ---------------------------------------------------------------------------
@@ -254,19 +277,18 @@ class SymbolicDynamics:
     def transforms(self, q) -> list[_JointTransform]:
         """liMi(q) of every body; build once and pass to several passes to share cos/sin."""
         out = []
-        for b in self.bodies:
+        for b, k in zip(self.bodies, self._const):
             qi = q[b.idx_v]
-            p_P = None if not np.any(b.placement_p) else b.placement_p
             if b.kind == "revolute":
-                out.append(_JointTransform(b.placement_R, p_P, _rot_axis(b.axis, ca.cos(qi),
-                                                                         ca.sin(qi)), None))
+                out.append(_JointTransform(k.R_P, k.p_P, _rot_axis(b.axis, ca.cos(qi), ca.sin(qi)), None,
+                                           k.R_Pt))
             else:
-                out.append(_JointTransform(b.placement_R, p_P, np.eye(3), ca.DM(b.axis) * qi))
+                out.append(_JointTransform(k.R_P, k.p_P, np.eye(3), k.axis * qi, k.R_Pt))
         return out
 
     def _subspace(self, b: Body, x):
         """S x: the joint's motion subspace times the scalar x, as (linear, angular)."""
-        ax = ca.DM(b.axis) * x
+        ax = self._const[self._index[b.joint_id]].axis * x
         z = self._zeros3()
         return (z, ax) if b.kind == "revolute" else (ax, z)
 
@@ -285,7 +307,7 @@ class SymbolicDynamics:
         g_lin = -ca.DM(self.gravity_linear) if gravity else z
         g_ang = -ca.DM(self.gravity_angular) if gravity else z
         vel, acc, frc = [], [], []
-        for b, Xi in zip(self.bodies, X):
+        for b, Xi, k in zip(self.bodies, X, self._const):
             if b.parent < 0:
                 vp, wp, ap, alp = z, z, g_lin, g_ang
             else:
@@ -301,8 +323,8 @@ class SymbolicDynamics:
             if a is not None:
                 sa, swa = self._subspace(b, a[b.idx_v])
                 ai, ali = ai + sa, ali + swa
-            f, n = _inertia_mul(b, ai, ali)
-            hf, hn = _inertia_mul(b, vi, wi)
+            f, n = _inertia_mul(b, ai, ali, k.h, k.Io)
+            hf, hn = _inertia_mul(b, vi, wi, k.h, k.Io)
             cf, cn = _force_cross(vi, wi, hf, hn)
             vel.append((vi, wi))
             acc.append((ai, ali))
@@ -326,7 +348,7 @@ class SymbolicDynamics:
         h' = R h + m p, I_o' = R I_o Rᵀ − ([h_r]×[p]× + [p]×[h_r]×) − m [p]×² with h_r = R h.
         """
         X = self.transforms(q) if X is None else X
-        comp = [[ca.DM(b.mass), *(ca.DM(x) for x in _origin_inertia(b))] for b in self.bodies]
+        comp = [[ca.DM(b.mass), k.h, k.Io] for b, k in zip(self.bodies, self._const)]
         for k in range(len(self.bodies) - 1, -1, -1):
             b = self.bodies[k]
             if b.parent < 0:
@@ -354,10 +376,9 @@ class SymbolicDynamics:
         zero = self.dtype(0)
         return ca.vertcat(*[ca.horzcat(*[zero if e is None else e for e in row]) for row in B])
 
-    @staticmethod
-    def _project(b: Body, f, n):
+    def _project(self, b: Body, f, n):
         """S_bᵀ (f, n): the joint-axis component of a spatial force (a generalised force)."""
-        return ca.dot(ca.DM(b.axis), n if b.kind == "revolute" else f)
+        return ca.dot(self._const[self._index[b.joint_id]].axis, n if b.kind == "revolute" else f)
 
     def frame_placement(self, q, frame_id: int, X: list | None = None):
         """oMf(q) of ``model.frames[frame_id]``: position (3,) and rotation (3, 3) in the base frame."""
