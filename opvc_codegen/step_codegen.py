@@ -930,8 +930,8 @@ def _mx_inputs(lay: StepLayout):
 
 class _Stages:
     """The SX pieces every kernel of one (robot, law) has in common, built once per process
-    (:func:`_stages`): the stage inputs, the measured (q, q̇, fb) of steps 1-2, the law's β's of
-    (6), the OPVC rows' (Δv, τ_c) split of (34), β2⁰ = rnea(q, q̇, f''ṡ²) and the "post" stage.
+    (:func:`_stages`): the stage inputs, the measured (q, q̇, fb) of steps 1-2, the law's β's and
+    bounds (6), the OPVC rows' (Δv, τ_c) split of (34), β2⁰ = rnea(q, q̇, f''ṡ²) and the "post" stage.
 
     Ten kernels per robot used to rebuild these (108 RNEA graphs for the fifteen committed
     libraries, now 30). Each kernel's Functions still see, node for node, the graph a fresh build
@@ -950,6 +950,11 @@ class _Stages:
     def beta(self):
         """(β1, β2) of the law: τ = β1 s̈ + β2 (6)."""
         return self.lawm.beta(self.P, self.q, self.dq, self.L["f1"], self.L["f2"], self.S["sd"], self.fb)
+
+    @cached_property
+    def bounds(self):
+        """(lo, hi, inverted) of the bounds (6) from :attr:`beta` (a method without ``adjust``)."""
+        return _bounds6(*self.beta, self.P["tau_lo_b"], self.P["tau_hi_b"])
 
     @cached_property
     def opvc_terms(self):
@@ -1116,7 +1121,9 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None, rob
     beta1, beta2 = st.beta
     if m.adjust is not None:
         u, beta1, beta2 = m.adjust(sym, u, beta1, beta2)
-    lo, hi, inverted = _bounds6(beta1, beta2, P["tau_lo_b"], P["tau_hi_b"])
+        lo, hi, inverted = _bounds6(beta1, beta2, P["tau_lo_b"], P["tau_hi_b"])
+    else:
+        lo, hi, inverted = st.bounds
     core_sx_in = sx_in + ([x_qp, st_qp] if m.horizon else [])
     core = ca.Function(f"{name}_core", core_sx_in,
                        [u, lo, hi, beta1, beta2, inverted, q, dq, fb, fault,
