@@ -122,20 +122,44 @@ def offline_shared_across_workers(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def bench_cli(shared):
+def bench_run(shared):
     """``opvc bench --json -n 200`` (QP, compiled step and whole runs, TOPP) run once per test
-    session: ``{"rc": exit status, "stdout": its output}``. The bench tests (CLI keys, step/sim
-    sections, QP and TOPP sections) all read this one run."""
+    session (across xdist workers: ``shared``): ``{"rc": exit status, "stdout": its output,
+    "python_runs": {(method, params): SimResult}}``, the last the bench's Python-engine whole
+    cylinder runs (``simulate(cylinder, method, params, plant=..., engine="python")``, recorded
+    by a spy on ``opvc_runtime.simulate.simulate`` that returns the real result unchanged).
+    Its readers are in xdist group "bench" (test_shared_fixtures)."""
 
     def run():
+        from opvc_runtime import simulate as sim
         from opvc_runtime.cli import main
 
-        buf = io.StringIO()
-        with contextlib.redirect_stdout(buf):
-            rc = main(["bench", "--json", "-n", "200"])
-        return {"rc": rc, "stdout": buf.getvalue()}
+        real, runs = sim.simulate, {}
 
-    return shared("bench_cli", run)
+        def recording(offline, method, params=None, **kw):
+            r = real(offline, method, params, **kw)
+            if kw.get("engine") == "python" and offline.scenario.name == "cylinder":
+                runs[method, r.params] = r
+            return r
+
+        buf = io.StringIO()
+        sim.simulate = recording  # bench_step imports it from the module at call time
+        try:
+            with contextlib.redirect_stdout(buf):
+                rc = main(["bench", "--json", "-n", "200"])
+        finally:
+            sim.simulate = real
+        return {"rc": rc, "stdout": buf.getvalue(), "python_runs": runs}
+
+    return shared("bench_run", run, pickled=True)
+
+
+@pytest.fixture(scope="session")
+def bench_cli(bench_run):
+    """``opvc bench --json -n 200`` run once per test session (``bench_run``): ``{"rc": exit
+    status, "stdout": its output}``. The bench tests (CLI keys, step/sim sections, QP and TOPP
+    sections) all read this one run."""
+    return {"rc": bench_run["rc"], "stdout": bench_run["stdout"]}
 
 
 @pytest.fixture(scope="session")

@@ -42,7 +42,8 @@ def test_shared_fixture_readers_are_grouped(request):
     """Every reader of the session's bench run is in xdist group "bench" and nothing else
     (pytest-xdist joins all xdist_group markers of a test into one name: a module-level group
     would move a reader to a group of its own, on a worker that then waits for the bench)."""
-    readers = [item for item in request.session.items if "bench_cli" in getattr(item, "fixturenames", ())]
+    readers = [item for item in request.session.items
+               if {"bench_cli", "bench_run"} & set(getattr(item, "fixturenames", ()))]
     if not readers:
         pytest.skip("no reader of the bench run selected (-k, a file)")
     for item in readers:

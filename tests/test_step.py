@@ -145,22 +145,28 @@ def _per_step_agreement(off, method, params, label, every=173):
 
 
 @pytest.fixture(scope="module")
-def both_engines(cylinder_offline, cylinder_run):
+def both_engines(cylinder_offline, cylinder_run, bench_run):
     """(Python-engine run, compiled run) per row and law; the compiled runs of the cylinder's own
-    law are the session's (conftest.cylinder_run: the same call, same numbers)."""
+    law are the session's (conftest.cylinder_run: the same call, same numbers), and so are its
+    Python-engine runs that `opvc bench` makes (conftest.bench_run: the same simulate call on the
+    cylinder, same numbers)."""
+    from opvc_runtime.simulate import validate_params
+
     out = {}
     for law in LAWS:
         off = _offline(cylinder_offline, law)
         plant = make_plant(off)
         for label, method, over in ROWS:
             p = _params(off, method, over)
-            out[label, law] = (simulate(off, method, p, plant=plant, engine="python"),
+            py = (bench_run["python_runs"].get((method, validate_params(method, p)))
+                  if off is cylinder_offline else None)
+            out[label, law] = (simulate(off, method, p, plant=plant, engine="python") if py is None else py,
                                cylinder_run(method, p) if off is cylinder_offline
                                else simulate(off, method, p, plant=plant))
     return out
 
 
-@pytest.mark.xdist_group("both_engines")  # one worker builds both_engines
+@pytest.mark.xdist_group("bench")  # one worker builds both_engines, beside the bench it reads
 @pytest.mark.parametrize("law", list(LAWS))
 @pytest.mark.parametrize("label", [r[0] for r in ROWS])
 def test_whole_runs_agree(both_engines, label, law):
