@@ -241,9 +241,19 @@ def test_missing_compiler_says_how_to_install(monkeypatch, tmp_path):
 @pytest.mark.parametrize("backend", topp.BACKENDS)
 def test_solve_topp_backends_agree(cylinder, cylinder_offline, backend):
     """solve_topp(..., backend=...) gives the same ToppProfile type and T from every backend
-    (ipopt, the default: the session's cylinder offline made exactly this call)."""
+    (ipopt, the default: the session's cylinder offline made exactly this call; generated: the
+    cylinder's offline case with that backend made it, solve_topp(robot, jp, K, backend=
+    "generated", grid=make_grid(robot, jp, K)), the case `opvc topp cylinder --solver generated`
+    reads in tests/test_cli_topp.py: pipeline.cached_offline, once per session)."""
+    from opvc_codegen.pipeline import cached_offline
+
     robot, jp, _ = cylinder
+    if backend == "generated":
+        off = cached_offline(cylinder_offline.scenario, "generated")
+        assert np.array_equal(off.joint_path.q, jp.q) and np.array_equal(off.robot.limits.tau_max,
+                                                                          robot.limits.tau_max)
     prof = (cylinder_offline.profile if backend == "ipopt"
+            else off.profile if backend == "generated"
             else topp.solve_topp(robot, jp, K, backend=backend))
     assert isinstance(prof, topp.ToppProfile)
     assert prof.T == pytest.approx(5.5764, abs=1e-4)  # the cylinder's nominal T (README, Table II)
