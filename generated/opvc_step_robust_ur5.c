@@ -1,4 +1,4 @@
-/* opvc_step_robust_ur5: opvc formulation hash e189393a0357bc01fcad6d5d3b01dc442340adb7396a76ee63811fbaf6f25a33 (regenerate with `opvc codegen`) */
+/* opvc_step_robust_ur5: opvc formulation hash f069fcceba9476c24ef48a8a06e25a206002f64c415a401585a36b5d7a2919db (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -173,7 +173,7 @@ static const casadi_int casadi_s1[5] = {1, 1, 0, 1, 0};
 static const casadi_int casadi_s2[3] = {54, 1, 1};
 static const casadi_int casadi_s3[3] = {24, 1, 1};
 static const casadi_int casadi_s4[3] = {20, 1, 1};
-static const casadi_int casadi_s5[3] = {113, 1, 1};
+static const casadi_int casadi_s5[3] = {112, 1, 1};
 static const casadi_int casadi_s6[3] = {10, 1, 1};
 static const casadi_int casadi_s7[3] = {30, 1, 1};
 static const casadi_int casadi_s8[3] = {46, 1, 1};
@@ -185,7 +185,7 @@ static const casadi_int casadi_s12[3] = {3, 1, 1};
 static const casadi_real casadi_zeros[276] = 
   {0.};
 
-/* opvc_step_robust_ur5_opvc_robust5_ct_kernel_pre:(state[54],meas[24],local[20],par[113],w[10],P0[30],P1[30],P2[30],P3[30],P4[30])->(q[6],dq[6],fb[6],fault,beta1[6],beta2[6],beta2_0[6],a[30],c[30]) */
+/* opvc_step_robust_ur5_opvc_robust5_ct_kernel_pre:(state[54],meas[24],local[20],par[112],w[10],P0[30],P1[30],P2[30],P3[30],P4[30])->(q[6],dq[6],fb[6],fault,beta1[6],beta2[6],beta2_0[6],a[30],c[30]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -17395,7 +17395,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* opvc_step_robust_ur5_opvc_robust5_ct_kernel_post:(state[54],meas[24],local[20],par[113],sdd,q[6],dq[6],fb[6],gam[33],misc[6])->(state_next[54],out[54]) */
+/* opvc_step_robust_ur5_opvc_robust5_ct_kernel_post:(state[54],meas[24],local[20],par[112],sdd,q[6],dq[6],fb[6],gam[33],misc[6])->(state_next[54],out[54]) */
 static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -18362,7 +18362,7 @@ static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a002=(a010?a002:0);
   a005=(a005+a002);
   if (res[1]!=0) res[1][34]=a005;
-  a005=arg[3]? arg[3][80] : 0;
+  a005=arg[3]? arg[3][79] : 0;
   a004=(a004<a005);
   a005=4.8828125000000000e-04;
   a001=(a005*a001);
@@ -18447,7 +18447,7 @@ static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_robust_ur5_opvc_robust5_ct_kernel:(state[54],meas[24],local[20],par[113],w[10],P0[30],P1[30],P2[30],P3[30],P4[30],sk[46],b[46],A[276],G[276],G1[276],G2[276],mask[230])->(state_next[54],out[54]) */
+/* opvc_step_robust_ur5_opvc_robust5_ct_kernel:(state[54],meas[24],local[20],par[112],w[10],P0[30],P1[30],P2[30],P3[30],P4[30],sk[46],b[46],A[276],G[276],G1[276],G2[276],mask[230])->(state_next[54],out[54]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_int i;
   casadi_real **res1=res+2, *rr, w04, w05, *w06=w+3218, w07, *w08=w+3246, w09, w10, *w12=w+3276, *w17=w+3306, *w18=w+3312;
@@ -18466,8 +18466,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   wr03 = arg[3] ? arg[3] : casadi_zeros;
   /* #4: @4 = 0 */
   w04 = 0.;
-  /* #5: @5 = @3[80] */
-  w05 = wr03[80];
+  /* #5: @5 = @3[79] */
+  w05 = wr03[79];
   /* #6: @4 = (@4<@5) */
   w04  = (w04<w05);
   /* #7: @4 = (!@4) */
@@ -18546,44 +18546,44 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   wr35 = wr03+30;
   /* #33: @36 = @3[36:42] */
   wr36 = wr03+36;
-  /* #34: @37 = @3[81] */
-  w37 = wr03[81];
-  /* #35: @38 = @3[82] */
-  w38 = wr03[82];
-  /* #36: @39 = @3[83] */
-  w39 = wr03[83];
-  /* #37: @40 = @3[84] */
-  w40 = wr03[84];
-  /* #38: @41 = @3[85] */
-  w41 = wr03[85];
-  /* #39: @42 = @3[86] */
-  w42 = wr03[86];
-  /* #40: @43 = @3[87] */
-  w43 = wr03[87];
-  /* #41: @44 = @3[88] */
-  w44 = wr03[88];
-  /* #42: @45 = @3[89] */
-  w45 = wr03[89];
-  /* #43: @46 = @3[90] */
-  w46 = wr03[90];
-  /* #44: @47 = @3[91] */
-  w47 = wr03[91];
-  /* #45: @48 = @3[92] */
-  w48 = wr03[92];
-  /* #46: @49 = @3[93] */
-  w49 = wr03[93];
-  /* #47: @50 = @3[94] */
-  w50 = wr03[94];
-  /* #48: @51 = @3[95] */
-  w51 = wr03[95];
-  /* #49: @52 = @3[96] */
-  w52 = wr03[96];
-  /* #50: @53 = @3[97] */
-  w53 = wr03[97];
-  /* #51: @54 = @3[98] */
-  w54 = wr03[98];
-  /* #52: @55 = @3[99] */
-  w55 = wr03[99];
+  /* #34: @37 = @3[80] */
+  w37 = wr03[80];
+  /* #35: @38 = @3[81] */
+  w38 = wr03[81];
+  /* #36: @39 = @3[82] */
+  w39 = wr03[82];
+  /* #37: @40 = @3[83] */
+  w40 = wr03[83];
+  /* #38: @41 = @3[84] */
+  w41 = wr03[84];
+  /* #39: @42 = @3[85] */
+  w42 = wr03[85];
+  /* #40: @43 = @3[86] */
+  w43 = wr03[86];
+  /* #41: @44 = @3[87] */
+  w44 = wr03[87];
+  /* #42: @45 = @3[88] */
+  w45 = wr03[88];
+  /* #43: @46 = @3[89] */
+  w46 = wr03[89];
+  /* #44: @47 = @3[90] */
+  w47 = wr03[90];
+  /* #45: @48 = @3[91] */
+  w48 = wr03[91];
+  /* #46: @49 = @3[92] */
+  w49 = wr03[92];
+  /* #47: @50 = @3[93] */
+  w50 = wr03[93];
+  /* #48: @51 = @3[94] */
+  w51 = wr03[94];
+  /* #49: @52 = @3[95] */
+  w52 = wr03[95];
+  /* #50: @53 = @3[96] */
+  w53 = wr03[96];
+  /* #51: @54 = @3[97] */
+  w54 = wr03[97];
+  /* #52: @55 = @3[98] */
+  w55 = wr03[98];
   /* #53: @56 = @3[69] */
   w56 = wr03[69];
   /* #54: @57 = @3[70] */
@@ -18808,7 +18808,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_ur5_opvc_robust5_ct_kernel_work_bytes(
   return 0;
 }
 
-/* opvc_step_robust_ur5_opvc_robust5_exp_kernel_pre:(state[54],meas[24],local[20],par[113],w[10],P0[30],P1[30],P2[30],P3[30],P4[30])->(q[6],dq[6],fb[6],fault,beta1[6],beta2[6],beta2_0[6],a[30],c[30]) */
+/* opvc_step_robust_ur5_opvc_robust5_exp_kernel_pre:(state[54],meas[24],local[20],par[112],w[10],P0[30],P1[30],P2[30],P3[30],P4[30])->(q[6],dq[6],fb[6],fault,beta1[6],beta2[6],beta2_0[6],a[30],c[30]) */
 static int casadi_f30(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -20819,7 +20819,7 @@ static int casadi_f30(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_robust_ur5_opvc_robust5_exp_kernel_post:(state[54],meas[24],local[20],par[113],sdd,q[6],dq[6],fb[6],gam[33],misc[6])->(state_next[54],out[54]) */
+/* opvc_step_robust_ur5_opvc_robust5_exp_kernel_post:(state[54],meas[24],local[20],par[112],sdd,q[6],dq[6],fb[6],gam[33],misc[6])->(state_next[54],out[54]) */
 static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -21557,7 +21557,7 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a02=(a10?a02:0);
   a05=(a05+a02);
   if (res[1]!=0) res[1][34]=a05;
-  a05=arg[3]? arg[3][80] : 0;
+  a05=arg[3]? arg[3][79] : 0;
   a04=(a04<a05);
   a05=4.8828125000000000e-04;
   a01=(a05*a01);
@@ -21642,7 +21642,7 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_robust_ur5_opvc_robust5_exp_kernel:(state[54],meas[24],local[20],par[113],w[10],P0[30],P1[30],P2[30],P3[30],P4[30],sk[46],b[46],A[276],G[276],G1[276],G2[276],mask[230])->(state_next[54],out[54]) */
+/* opvc_step_robust_ur5_opvc_robust5_exp_kernel:(state[54],meas[24],local[20],par[112],w[10],P0[30],P1[30],P2[30],P3[30],P4[30],sk[46],b[46],A[276],G[276],G1[276],G2[276],mask[230])->(state_next[54],out[54]) */
 static int casadi_f29(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_int i;
   casadi_real **res1=res+2, *rr, w04, w05, *w06=w+3218, w07, *w08=w+3246, w09, w10, *w12=w+3276, *w17=w+3306, *w18=w+3312;
@@ -21661,8 +21661,8 @@ static int casadi_f29(const casadi_real** arg, casadi_real** res, casadi_int* iw
   wr03 = arg[3] ? arg[3] : casadi_zeros;
   /* #4: @4 = 0 */
   w04 = 0.;
-  /* #5: @5 = @3[80] */
-  w05 = wr03[80];
+  /* #5: @5 = @3[79] */
+  w05 = wr03[79];
   /* #6: @4 = (@4<@5) */
   w04  = (w04<w05);
   /* #7: @4 = (!@4) */
@@ -21741,44 +21741,44 @@ static int casadi_f29(const casadi_real** arg, casadi_real** res, casadi_int* iw
   wr35 = wr03+30;
   /* #33: @36 = @3[36:42] */
   wr36 = wr03+36;
-  /* #34: @37 = @3[81] */
-  w37 = wr03[81];
-  /* #35: @38 = @3[82] */
-  w38 = wr03[82];
-  /* #36: @39 = @3[83] */
-  w39 = wr03[83];
-  /* #37: @40 = @3[84] */
-  w40 = wr03[84];
-  /* #38: @41 = @3[85] */
-  w41 = wr03[85];
-  /* #39: @42 = @3[86] */
-  w42 = wr03[86];
-  /* #40: @43 = @3[87] */
-  w43 = wr03[87];
-  /* #41: @44 = @3[88] */
-  w44 = wr03[88];
-  /* #42: @45 = @3[89] */
-  w45 = wr03[89];
-  /* #43: @46 = @3[90] */
-  w46 = wr03[90];
-  /* #44: @47 = @3[91] */
-  w47 = wr03[91];
-  /* #45: @48 = @3[92] */
-  w48 = wr03[92];
-  /* #46: @49 = @3[93] */
-  w49 = wr03[93];
-  /* #47: @50 = @3[94] */
-  w50 = wr03[94];
-  /* #48: @51 = @3[95] */
-  w51 = wr03[95];
-  /* #49: @52 = @3[96] */
-  w52 = wr03[96];
-  /* #50: @53 = @3[97] */
-  w53 = wr03[97];
-  /* #51: @54 = @3[98] */
-  w54 = wr03[98];
-  /* #52: @55 = @3[99] */
-  w55 = wr03[99];
+  /* #34: @37 = @3[80] */
+  w37 = wr03[80];
+  /* #35: @38 = @3[81] */
+  w38 = wr03[81];
+  /* #36: @39 = @3[82] */
+  w39 = wr03[82];
+  /* #37: @40 = @3[83] */
+  w40 = wr03[83];
+  /* #38: @41 = @3[84] */
+  w41 = wr03[84];
+  /* #39: @42 = @3[85] */
+  w42 = wr03[85];
+  /* #40: @43 = @3[86] */
+  w43 = wr03[86];
+  /* #41: @44 = @3[87] */
+  w44 = wr03[87];
+  /* #42: @45 = @3[88] */
+  w45 = wr03[88];
+  /* #43: @46 = @3[89] */
+  w46 = wr03[89];
+  /* #44: @47 = @3[90] */
+  w47 = wr03[90];
+  /* #45: @48 = @3[91] */
+  w48 = wr03[91];
+  /* #46: @49 = @3[92] */
+  w49 = wr03[92];
+  /* #47: @50 = @3[93] */
+  w50 = wr03[93];
+  /* #48: @51 = @3[94] */
+  w51 = wr03[94];
+  /* #49: @52 = @3[95] */
+  w52 = wr03[95];
+  /* #50: @53 = @3[96] */
+  w53 = wr03[96];
+  /* #51: @54 = @3[97] */
+  w54 = wr03[97];
+  /* #52: @55 = @3[98] */
+  w55 = wr03[98];
   /* #53: @56 = @3[69] */
   w56 = wr03[69];
   /* #54: @57 = @3[70] */
@@ -22224,7 +22224,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_ur5_tip_kernel_work_bytes(casadi_int *
 #include <math.h>
 #include "opvc_step_robust_ur5.h"
 
-CASADI_SYMBOL_EXPORT const char* opvc_step_robust_ur5_formulation_hash(void) { return "e189393a0357bc01fcad6d5d3b01dc442340adb7396a76ee63811fbaf6f25a33"; }
+CASADI_SYMBOL_EXPORT const char* opvc_step_robust_ur5_formulation_hash(void) { return "f069fcceba9476c24ef48a8a06e25a206002f64c415a401585a36b5d7a2919db"; }
 CASADI_SYMBOL_EXPORT const char* opvc_step_robust_ur5_model_fingerprint(void) { return "43896fe1b431a116b0a6047250bf6689022ed2702f2e75d9ab19edc18e9eb785"; }
 CASADI_SYMBOL_EXPORT void opvc_step_robust_ur5_layout(long long* sizes) {
   sizes[0] = OPVC_STEP_NSTATE; sizes[1] = OPVC_STEP_NMEAS; sizes[2] = OPVC_STEP_NPAR;
@@ -22366,7 +22366,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_ur5_opvc_robust5_ct(const opvc_step_da
   const casadi_real* arg[86 + 1];
   casadi_real* res[28 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[5390 + 1];
+  casadi_real work[5389 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 1
@@ -22418,7 +22418,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_ur5_opvc_robust5_exp(const opvc_step_d
   const casadi_real* arg[86 + 1];
   casadi_real* res[28 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[5390 + 1];
+  casadi_real work[5389 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 1

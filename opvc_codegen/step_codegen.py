@@ -127,7 +127,7 @@ def _fields(nj: int) -> dict[str, tuple]:
                 ("fric_vs", nj), ("fric_comp", 1), ("fric_on", 1), ("fric_in_bounds", 1),
                 ("half_alpha", 1), ("s_guard", 1), ("dt", 1), ("least_violation", 1),
                 ("k_gamma", 1), ("sdot_r_min", 1), ("gamma_min", 1), ("end_tol", 1), ("n_stall", 1),
-                ("meas_is_true", 1), ("hold_gamma_on_fault", 1), ("settle", 1), ("mpar", NMPAR)),
+                ("meas_is_true", 1), ("settle", 1), ("mpar", NMPAR)),
         #: one output row (the trace row of the Python loop)
         "OUT": (("tau", nj), ("tau_applied", nj), ("q", nj), ("s", 1), ("sd", 1), ("sdd", 1),
                 ("u", 1), ("gamma", 1), ("gamma_hat", 1), ("x_opt", 1), ("qp_status", 1), ("lo", 1),
@@ -944,7 +944,7 @@ class _Stages:
         self.lawm = _Law(_dynamics(robot), law)
         self.lay = layout(self.lawm.d.nv)
         self.sx_in, (self.S, self.M, self.L, self.P) = _kernel_inputs(self.lay)
-        self.q, self.dq, self.fb, self.fault, self.valid = _measured(self.lawm, self.S, self.M, self.L, self.P)
+        self.q, self.dq, self.fb, self.fault = _measured(self.lawm, self.S, self.M, self.L, self.P)
 
     @cached_property
     def beta(self):
@@ -979,7 +979,7 @@ def _stages(robot: str, law: str) -> _Stages:
 
 
 def _measured(lawm: "_Law", S, M, L, P):
-    """Steps 1-2 of the module docstring: (q, q̇, fb, fault flag, valid flag)."""
+    """Steps 1-2 of the module docstring: (q, q̇, fb, fault flag)."""
     # 1. hold last valid (sensors.HoldLastValid); meas_is_true: the measurement is the plant state
     qm = ca.if_else(P["meas_is_true"] > 0, M["q"], M["q_m"])
     dqm = ca.if_else(P["meas_is_true"] > 0, M["dq"], M["dq_m"])
@@ -991,7 +991,7 @@ def _measured(lawm: "_Law", S, M, L, P):
     #    q against the advanced q_r is a one-step spike, simulate.py)
     dq_r = L["f1"] * S["sd"]
     fb = ca.if_else(valid, lawm.feedback(P, q, dq, L["f"], dq_r), S["fb_held"])
-    return q, dq, fb, fault, valid
+    return q, dq, fb, fault
 
 
 def _post_function(name: str, st: _Stages) -> ca.Function:
@@ -1065,7 +1065,7 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None, rob
     sx_in, S, L, P = st.sx_in, st.S, st.L, st.P
     mx_in, in_names = _mx_inputs(lay)
     s, sd = S["s"], S["sd"]
-    q, dq, fb, fault, valid = st.q, st.dq, st.fb, st.fault, st.valid
+    q, dq, fb, fault = st.q, st.dq, st.fb, st.fault
 
     # ---- stage "pre" (SX): for a horizon method, the QP data (34) at the horizon points
     x_qp = st_qp = None
@@ -1108,10 +1108,7 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None, rob
     upd = tuple(m.update(sym))
     if len(upd) == 5:
         upd = upd + (S["mstate"],)
-    # optionally on a lost measurement: γ (and OPVC's x*) held, not adapted
-    held = (S["gamma"], S["gamma_hat"], S["x_opt"], S["qp_status"], S["x_prev"], S["mstate"])
-    adapt = ca.logic_or(valid, ca.logic_not(P["hold_gamma_on_fault"] > 0))
-    gamma, ghat, x_opt, qst, x_prev_next, mstate_next = (ca.if_else(adapt, a, b) for a, b in zip(upd, held))
+    gamma, ghat, x_opt, qst, x_prev_next, mstate_next = upd
     sd_r, sdd_r = L["sd_r"], L["sdd_r"]
     g2 = gamma * gamma
     u = g2 * sdd_r + P["half_alpha"] * (g2 * sd_r * sd_r - sd * sd)
