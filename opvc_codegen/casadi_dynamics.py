@@ -36,6 +36,7 @@ gives cos = 6e-17 or 2e-16) are snapped to exactly 0/±1: the SX graph then fold
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -264,8 +265,12 @@ class SymbolicDynamics:
                 com=np.asarray(Y.lever, float).copy(),
                 inertia_com=np.asarray(Y.inertia, float).copy()))
         self.bodies: tuple[Body, ...] = tuple(bodies)
-        self._const = tuple(_BodyConstants.of(b) for b in self.bodies)
         self._index = index
+
+    @cached_property
+    def _const(self) -> tuple[_BodyConstants, ...]:
+        """Each body's DM constants (on first symbolic use: model_fingerprint needs none)."""
+        return tuple(_BodyConstants.of(b) for b in self.bodies)
 
     # -- symbols ---------------------------------------------------------------------------
     def sym(self, name: str, n: int | None = None):
