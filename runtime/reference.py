@@ -282,6 +282,7 @@ class ReferenceGenerator:
         self.tau_lo_b = mid - half
         self.tau_hi_b = mid + half
         self._tau_b = (self.tau_lo_b.tolist(), self.tau_hi_b.tolist())  # for _bounds_vec
+        self._tau_max_col, self._tau_min_col = self.tau_max[:, None], self.tau_min[:, None]
         self.fpath = joint_path  # JointPath.eval(float): the scalar fast path
         self.profile = profile
         self.fprof = profile  # ToppProfile.state(float) / .horizon_data: the fast lookups
@@ -600,6 +601,7 @@ class OPVCRobust(OPVC):
         self.B0 = math.inf
         self.X_grid = np.ones(0)
         self._gtab_of = None  # the profile whose tables _gtab holds
+        self._btab_of = None  # the profile whose tables _btab holds
 
     def result_extra(self) -> dict[str, Any]:
         # own_inversions goes to results.json; θ at the end stays in SimResult.extra
@@ -637,7 +639,71 @@ class OPVCRobust(OPVC):
 
     # -- step 4: the QP data --------------------------------------------------------------------
     def braking_bound(self, s: float) -> float:
-        """x_b of the braking look-ahead (class docstring); sets ``X_grid`` and ``B0``."""
+        """x_b of the braking look-ahead (class docstring); sets ``X_grid`` and ``B0``.
+
+        :meth:`braking_bound_reference` bit for bit, on a uniform profile grid with s in it (the
+        run's case; else that form runs): the clamp of s_j to the profile is the identity there,
+        the table interval i gives the profile interval k = i // 2 (⌊2x⌋ // 2 = ⌊x⌋, 2x exact),
+        so one gather of a per-interval table [Γ1, Γ2, Ĝ, their slopes, a_k, 2a_k, b_k, s_k]
+        replaces five; the rows are held joint-major, (7, M+1), so that the minima and maxima
+        over the joints are reductions over the outer axis (order-free: the same values)."""
+        fp = self.fprof
+        if not (fp._uniform and s >= fp._s0 and fp._s1 >= 1.0):
+            return self.braking_bound_reference(s)
+        if self._btab_of is not fp:
+            self._btab = self._braking_table(fp)
+            self._btab_of = fp
+        sk = np.minimum(s + self._kf, 1.0)
+        g1 = (1.0 + self.theta)[:, None]
+        x2 = 2.0 * ((sk - fp._s0) * fp._inv_h)  # ToppProfile._locate, uniform grid
+        i = x2.astype(np.intp)
+        np.minimum(i, self._btab.shape[2] - 1, out=i)
+        w = x2 - i
+        T = self._btab[:, :, i]                                  # (10, 7, M+1)
+        G = T[0:3] + w * T[3:6]                                  # Γ1, Γ2, Ĝ
+        b = T[8, 0] + T[7, 0] * (sk - T[9, 0])                   # ṡ_r² = b_k + 2a_k (s − s_k)
+        np.maximum(b, 0.0, out=b)
+        PQ = g1 * G[:2]
+        A = g1 * (G[0] * T[6, 0] + G[1] * b)                    # (7, M+1) rows at x: A x + C
+        C = g1 * G[2] + self.r_hat[:, None]
+        # row_bounds(C), joint-major
+        beta = self.params.margin_headroom
+        m = self.margin[:, None]
+        tmax, tmin = self._tau_max_col, self._tau_min_col
+        ub = tmax - np.minimum(m, beta * np.maximum(tmax - C, 0.0))
+        lb = tmin + np.minimum(m, beta * np.maximum(C - tmin, 0.0))
+        uC, lC = ub - C, lb - C
+        xu = np.full(A.shape, np.inf)
+        np.divide(uC, A, out=xu, where=A > _BETA_EPS)
+        np.divide(lC, A, out=xu, where=A < -_BETA_EPS)
+        X = np.minimum(np.maximum(xu.min(axis=0), 0.0), 1.0)
+        self.X_grid = X
+        blim = X * b
+        P, Q = PQ[0], PQ[1]
+        if not np.abs(P).min() > _BETA_EPS:  # a joint that does not constrain s̈ (or NaN)
+            return self.braking_bound_reference(s)
+        ds2 = 2.0 * self.params.brake_kappa * (sk[1:] - sk[:-1])
+        l1, l2, cq = lC / P, uC / P, Q / P
+        if not math.isfinite(blim.sum() + ds2.sum() + (l1 + l2 + cq).sum()):
+            return self.braking_bound_reference(s)  # non-finite data: numpy's NaN/inf semantics
+        B, Bn = _brake_backward(blim, np.minimum(l1, l2).T, np.maximum(l1, l2).T, cq.T, ds2)
+        self.B0 = Bn
+        b0 = b[0]
+        return B / b0 if b0 > 1e-9 else math.inf
+
+    @staticmethod
+    def _braking_table(fp) -> np.ndarray:
+        """Per table interval i of ``fp``: Γ1, Γ2, Ĝ, their slopes, a_k, 2a_k, b_k, s_k (k = i // 2;
+        the scalars repeated per joint), joint-major (10, n, 2K), for :meth:`braking_bound`."""
+        k = np.arange(fp._d_G.shape[0]) // 2
+        one = np.ones(fp._d_G.shape[1])
+        tab = np.stack([fp._tab_G1[:-1], fp._tab_G2[:-1], fp._tab_G[:-1], fp._d_G1, fp._d_G2,
+                        fp._d_G, fp.a[k][:, None] * one, (2 * fp.a[k])[:, None] * one,
+                        fp.b[k][:, None] * one, fp.s[k][:, None] * one])
+        return np.ascontiguousarray(tab.transpose(0, 2, 1))
+
+    def braking_bound_reference(self, s: float) -> float:
+        """:meth:`braking_bound` in its reference form (any profile grid, any data)."""
         fp = self.fprof
         sk = np.minimum(s + self._kf, 1.0)
         g1 = 1.0 + self.theta
@@ -809,12 +875,14 @@ def _brake_backward(blim, lmin, lmax, cq, ds2):
     then takes them wherever B_{j+1} really was b_lim,j+1, and steps through the others in Python
     floats (~10× faster than numpy on 7-element rows)."""
     Bs = blim[1:]
-    lm, lM, cc = lmin[:-1], lmax[:-1], cq[:-1]
+    # joint-major (7, M): the min / max over the joints reduce the outer axis (fast when the
+    # caller's rows are transposed views of joint-major arrays, as braking_bound's are)
+    lm, lM, cc = lmin[:-1].T, lmax[:-1].T, cq[:-1].T
 
     def decel_all(Bq):
-        cb = cc * Bq[:, None]
-        smin = (lm - cb).max(axis=1)
-        smax = (lM - cb).min(axis=1)
+        cb = cc * Bq
+        smin = (lm - cb).max(axis=0)
+        smax = (lM - cb).min(axis=0)
         return np.where((smin <= smax) & (smin < 0.0), -smin, 0.0)
 
     D = decel_all(Bs)
