@@ -117,7 +117,7 @@ class HoldLastValid:
 
     def __init__(self, q0, dq0=None, n: int | None = None) -> None:
         self.n = int(np.shape(q0)[0]) if n is None else int(n)  # default: the start state's size
-        self._zero = np.zeros(self.n)
+        self._tiny = np.full(self.n, 2.0 ** -1000)
         self.reset(q0, dq0)
 
     def reset(self, q0, dq0=None) -> None:
@@ -144,10 +144,11 @@ class HoldLastValid:
 
     def __call__(self, q_m, dq_m) -> tuple[np.ndarray, np.ndarray]:
         """The measurement if every entry of q_m and q̇_m is finite, else the last valid one."""
-        # x·0 is 0 for every finite x and NaN for NaN or ±inf: one dot product per vector
-        # decides what isfinite(x).all() does (the 1 kHz loop's per-step test)
+        # one dot product per vector decides what isfinite(x).all() does (the 1 kHz loop's test):
+        # weighted by 2^-1000, no finite x overflows (|x_i| 2^-1000 < 2e7), NaN gives NaN and
+        # ±inf gives ±inf or NaN (no 0 · inf, so no invalid-value warning for a lone inf)
         try:
-            ok = math.isfinite(np.dot(q_m, self._zero) + np.dot(dq_m, self._zero))
+            ok = math.isfinite(np.dot(q_m, self._tiny) + np.dot(dq_m, self._tiny))
         except ValueError:  # (not of length n: the elementwise test)
             ok = bool(np.isfinite(q_m).all() and np.isfinite(dq_m).all())
         if ok:

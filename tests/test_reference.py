@@ -299,3 +299,73 @@ def test_opvc_needs_weighting_and_uses_generated_solver(robot):
     # N = 10 uses the N = 10 library
     gen10 = ref.make_generator("opvc", robot, jp, prof, {"N": 10}, critical_regions=[])
     assert gen10.solver.N == 10 and gen10.horizon(0.0).size == 10
+
+
+# ---------------------------------------------------------------------------- fast paths
+def _bits(x) -> bytes:
+    return np.ascontiguousarray(np.asarray(x, float)).tobytes()
+
+
+def test_fast_paths_equal_their_reference_forms(robot):
+    """The 1 kHz Python-engine fast paths against the reference forms beside them, bit for bit
+    (signed zeros included): ToppProfile.horizon_data (Python-float cell location; Δv = None
+    skips B̂·0), OPVCRobust.braking_bound (joint-major table gather), JointPath.eval(float),
+    HoldLastValid's finiteness test."""
+    from opvc_runtime.sensors import HoldLastValid
+
+    jp = _joint_path()
+    base = _profile(60)
+    prof = ToppProfile(s=base.s, b=16.0 * base.b, a=16.0 * base.a, T=float("nan"), solve_time_s=0.0,
+                       status="test", robot=robot, joint_path=jp)
+    rng = np.random.default_rng(5)
+    ts = prof._tab_s
+    s_all = np.concatenate([rng.uniform(0.0, 1.0, 300), ts, np.nextafter(ts, -1.0)[1:],
+                            np.nextafter(ts, 2.0)[:-1], [1.0]])
+    ks = np.arange(5) * (0.04 / 4)
+    for s in s_all:
+        sk = np.minimum(s + ks, 1.0)
+        dv = rng.normal(0.0, 20.0, 7)
+        for fast, ref_dv in ((None, np.zeros(7)), (dv, dv)):
+            got, want = prof.horizon_data(sk, fast), prof.horizon_data_reference(sk, ref_dv)
+            assert [_bits(x) for x in got] == [_bits(x) for x in want], s
+    nan_sk = np.array([0.2, np.nan])  # NaN: the array form's semantics
+    with np.errstate(invalid="ignore"):  # (its cast of NaN to an index)
+        for x, y in zip(prof.horizon_data(nan_sk), prof.horizon_data_reference(nan_sk, np.zeros(7))):
+            assert np.array_equal(x, y, equal_nan=True)
+
+    # braking look-ahead: limits at 35 % so that the rows cap the grid (X < 1) on part of it
+    tau_max = 0.35 * robot.limits.tau_max
+    gen = ref.make_generator("opvc_robust", robot, jp, prof, tau_min=-tau_max, tau_max=tau_max)
+    kinds = {"capped": 0, "free": 0, "finite_xb": 0}
+    for s in np.concatenate([rng.uniform(0.0, 1.0, 150), [0.0, 0.75, 0.99, 1.0]]):
+        gen.theta = rng.uniform(-0.3, 0.5, 7)
+        gen.r_hat = rng.normal(0.0, 1.0, 7)
+        gen.margin = rng.uniform(0.0, 2.0, 7)
+        x_b = gen.braking_bound(float(s))
+        X, B0 = gen.X_grid.copy(), gen.B0
+        x_r = gen.braking_bound_reference(float(s))
+        assert _bits(x_b) == _bits(x_r) and _bits(B0) == _bits(gen.B0), s
+        assert _bits(X) == _bits(gen.X_grid), s
+        kinds["capped" if (X < 1.0).any() else "free"] += 1
+        kinds["finite_xb"] += math.isfinite(x_b)
+    assert min(kinds.values()) >= 10, kinds
+
+    for s in s_all[:200]:
+        got, want = jp.eval(float(s)), jp.eval(np.float64(s))  # the dispatch, not the array form
+        assert [_bits(x) for x in got] == [_bits(x) for x in want]
+
+    guard = HoldLastValid(np.zeros(7))
+    for bad in (np.nan, np.inf, -np.inf, None):
+        for big in (1e308, -0.0, 5e-324):
+            q = np.full(7, big)
+            dq = np.ones(7)
+            if bad is not None:
+                dq[int(rng.integers(7))] = bad
+            n0 = guard.sensor_faults
+            guard(q, dq)
+            assert guard.fault == (bad is not None) == (guard.sensor_faults == n0 + 1)
+    both = np.ones(7)
+    both[2], both[5] = np.inf, -np.inf
+    with np.errstate(invalid="ignore"):
+        guard(np.ones(7), both)
+    assert guard.fault
