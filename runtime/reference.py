@@ -837,9 +837,10 @@ class OPVCRobust(OPVC):
 # ----------------------------------------------------------------------------------------------
 
 
-def _brake_backward_np(blim, l1, l2, cq, ds2):
+def _brake_backward_np(blim, l1, l2, cq, ds2, trace: list | None = None):
     """(B_0 after the min with b_lim,0, B'_0) of the recursion, on the (M+1, 7) row arrays: the
-    reference form, for any data (NaN and inf propagate as numpy's min/max do)."""
+    reference form, for any data (NaN and inf propagate as numpy's min/max do). ``trace``: a list
+    that receives B_j for j = M−1, ..., 0 (tests/test_brake_backward.py)."""
     B = blim[-1]
     Bn = B
 
@@ -861,6 +862,8 @@ def _brake_backward_np(blim, l1, l2, cq, ds2):
             D = min(D, D2)
         Bn = B + ds2[j] * D
         B = min(blim[j], Bn)
+        if trace is not None:
+            trace.append(B)
     return B, Bn
 
 

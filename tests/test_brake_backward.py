@@ -35,17 +35,10 @@ def _bits(x) -> bytes:
     return np.float64(x).tobytes()
 
 
-def _stretches(blim, l1, l2, cq, ds2) -> int:
-    """Number of maximal runs of uncapped grid steps (B_j < b_lim,j), from the reference form on
-    every suffix of the grid (B_j is its B_0). The recursion runs backward, so the suffix from j
-    is one step of the reference form from B_{j+1}, the B_0 of the suffix from j + 1: the form on
-    the two-point grid (s_j, s_j+1) with b_lim,j+1 replaced by B_{j+1} gives that B_0 bit for bit
-    (the same float operations as on the whole suffix, in O(M) steps instead of O(M^2))."""
-    unc = []
-    B = blim[-1]
-    for j in range(blim.size - 2, -1, -1):
-        B = _brake_backward_np(np.array([blim[j], B]), l1[j:j + 2], l2[j:j + 2], cq[j:j + 2], ds2[j:j + 1])[0]
-        unc.append(B < blim[j])
+def _stretches(blim, trace) -> int:
+    """Number of maximal runs of uncapped grid steps (B_j < b_lim,j), from the reference form's
+    own B_j (``trace``: j = M−1, ..., 0, as the recursion runs backward)."""
+    unc = [B < blim[j] for j, B in zip(range(blim.size - 2, -1, -1), trace)]
     unc.reverse()
     return sum(1 for j, u in enumerate(unc) if u and (j + 1 == len(unc) or not unc[j + 1]))
 
@@ -56,10 +49,12 @@ def test_fast_recursion_is_the_reference_bit_for_bit(free):
     kinds = {0: 0, 1: 0, 2: 0}  # no / one / several uncapped stretches
     for _ in range(80):
         blim, l1, l2, cq, ds2 = _rows(rng, free=free)
-        ref = _brake_backward_np(blim, l1, l2, cq, ds2)
+        trace: list = []
+        ref = _brake_backward_np(blim, l1, l2, cq, ds2, trace)
         fast = _brake_backward(blim, np.minimum(l1, l2), np.maximum(l1, l2), cq, ds2)
         assert [_bits(v) for v in fast] == [_bits(v) for v in ref]
-        kinds[min(_stretches(blim, l1, l2, cq, ds2), 2)] += 1
+        assert len(trace) == blim.size - 1 and _bits(trace[-1]) == _bits(ref[0])
+        kinds[min(_stretches(blim, trace), 2)] += 1
     # the data exercise the all-capped return, the walk, and its jumps over capped stretches
     assert min(kinds.values()) >= 5, kinds
 
