@@ -73,16 +73,16 @@ def _load(grid, b):
 def test_same_optimum_as_topp_py_and_ipopt(cylinder, cyl_solutions, cylinder_offline):
     """The generated solver's optimum is topp.py's IPOPT one. That IPOPT solve is the session
     cylinder's own: the pipeline's solve_topp(robot, jp, K=1000) ran ReferenceToppSolver(K,
-    plugin="ipopt")'s nlpsol (topp.make_nlpsol, one per process) on this very grid, and passed
-    the residual check (solve_topp raises otherwise): it is not solved a second time here."""
+    plugin="ipopt")'s solver (topp.ToppSolver(K, "ipopt"), topp.make_nlpsol) on this very grid
+    and passed the residual check (solve_topp raises otherwise): it is not solved again here."""
     _, _, grid = cylinder
     (rg, _), _ = cyl_solutions
     prof = cylinder_offline.profile  # topp.solve_topp(robot, jp, K=1000): the pipeline's own solve
     assert cylinder_offline.scenario.topp_intervals == K
     assert rg.T == pytest.approx(prof.T, rel=1e-6)
     np.testing.assert_allclose(rg.b, prof.b, rtol=1e-4, atol=1e-6)
-    ri = ts.ReferenceToppSolver(K, plugin="ipopt")
-    assert ri.backend == "ipopt" and ri._nlpsol is topp.toppsolver(K, "ipopt")._nlpsol
+    ri = ts.ReferenceToppSolver(K, plugin="ipopt")  # topp.ToppSolver(K, "ipopt"): solve_topp's default
+    assert ri.backend == ri.plugin == "ipopt" and ri.tol == topp.VIOLATION_TOL and ri.K == K
     for f in dataclasses.fields(grid):  # the pipeline solved this grid, bit for bit
         assert np.array_equal(getattr(prof.grid, f.name), getattr(grid, f.name)), f.name
     assert prof.status == "Solve_Succeeded" and prof.max_violation <= ri.tol
