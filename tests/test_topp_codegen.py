@@ -39,9 +39,22 @@ def ref():
 
 
 @pytest.fixture(scope="module")
-def cyl_solutions(cylinder, gen, ref):
+def fatrop_profile(cylinder):
+    """topp.solve_topp(robot, jp, K, backend="fatrop") on the cylinder: the in-process fatrop
+    reference (topp.ToppSolver(K, "fatrop"), the NLP and nlpsol ReferenceToppSolver(K) solves) on
+    this grid. test_solve_topp_backends_agree[fatrop] checks the profile; cyl_solutions compares
+    the generated solver with it."""
+    robot, jp, _ = cylinder
+    return topp.solve_topp(robot, jp, K, backend="fatrop")
+
+
+@pytest.fixture(scope="module")
+def cyl_solutions(cylinder, gen, fatrop_profile):
+    """((result, status) of the generated solver, (the fatrop reference's profile, its status))
+    on the cylinder grid; the profile has the result's T, b and status ("optimal": solve_topp
+    raises otherwise)."""
     _, _, grid = cylinder
-    return gen.solve(grid), ref.solve(grid)
+    return gen.solve(grid), (fatrop_profile, fatrop_profile.status)
 
 
 def test_generated_matches_reference_on_cylinder(cylinder, cyl_solutions):
@@ -239,22 +252,25 @@ def test_missing_compiler_says_how_to_install(monkeypatch, tmp_path):
 
 
 @pytest.mark.parametrize("backend", topp.BACKENDS)
-def test_solve_topp_backends_agree(cylinder, cylinder_offline, backend):
+def test_solve_topp_backends_agree(cylinder, cylinder_offline, fatrop_profile, backend):
     """solve_topp(..., backend=...) gives the same ToppProfile type and T from every backend
     (ipopt, the default: the session's cylinder offline made exactly this call; generated: the
     cylinder's offline case with that backend made it, solve_topp(robot, jp, K, backend=
     "generated", grid=make_grid(robot, jp, K)), the case `opvc topp cylinder --solver generated`
-    reads in tests/test_cli_topp.py: pipeline.cached_offline, once per session)."""
+    reads in tests/test_cli_topp.py: pipeline.cached_offline, once per session; fatrop: the
+    module's fatrop_profile)."""
     from opvc_codegen.pipeline import cached_offline
 
     robot, jp, _ = cylinder
-    if backend == "generated":
+    if backend == "ipopt":
+        prof = cylinder_offline.profile
+    elif backend == "generated":
         off = cached_offline(cylinder_offline.scenario, "generated")
         assert np.array_equal(off.joint_path.q, jp.q) and np.array_equal(off.robot.limits.tau_max,
                                                                           robot.limits.tau_max)
-    prof = (cylinder_offline.profile if backend == "ipopt"
-            else off.profile if backend == "generated"
-            else topp.solve_topp(robot, jp, K, backend=backend))
+        prof = off.profile
+    else:
+        prof = fatrop_profile  # solve_topp(robot, jp, K, backend="fatrop")
     assert isinstance(prof, topp.ToppProfile)
     assert prof.T == pytest.approx(5.5764, abs=1e-4)  # the cylinder's nominal T (README, Table II)
     assert prof.max_violation <= topp.VIOLATION_TOL
