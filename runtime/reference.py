@@ -619,9 +619,10 @@ class OPVCRobust(OPVC):
         self.S_tt = lam * self.S_tt + (1.0 - lam) * tff * tff
         th = self.S_dt / (self.S_tt + (1.0 - lam) * self.reg2 + 1e-300)
         self.theta = np.minimum(np.maximum(th, p.theta_min), p.theta_max)
+        dr = d - self.theta * tff  # (one array for r̂ and e: the same operations)
         if self.lam_r is not None:
-            self.r_hat = self.lam_r * self.r_hat + (1.0 - self.lam_r) * (d - self.theta * tff)
-        e = d - self.theta * tff - self.r_hat
+            self.r_hat = self.lam_r * self.r_hat + (1.0 - self.lam_r) * dr
+        e = dr - self.r_hat
         if p.huber > 0 and self.n > 200:
             lim = p.huber * np.sqrt(self.var_r) + 1e-6
             e = np.minimum(np.maximum(e, -lim), lim)
