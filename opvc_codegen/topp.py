@@ -967,13 +967,14 @@ class ToppProfile:
             except (ValueError, OverflowError, ZeroDivisionError):  # NaN / inf s: numpy's semantics
                 return self.horizon_data_reference(sk, np.zeros(Bt.shape[-1]) if dv is None else dv)
             w = np.array(ws)[:, None]
-            P = P_all[js]
+            ja = np.array(js, dtype=np.intp)
+            P = P_all.take(ja, axis=0)  # (take: the same gather as P_all[j], less overhead)
             a = P[:, 0] + w * (P[:, 1] + w * P[:, 2])
             if dv is None:
                 c = P[:, 3] + w * P[:, 4]
                 c += 0.0  # (+ B̂·0: a −0 becomes +0, as in the reference form)
             else:
-                Bd = Bt[js] @ dv  # (N, 2, n)
+                Bd = Bt.take(ja, axis=0) @ dv  # (N, 2, n)
                 c = P[:, 3] + w * P[:, 4] + Bd[:, 0] + w * Bd[:, 1]
             return a, c
         return self.horizon_data_reference(sk, np.zeros(Bt.shape[-1]) if dv is None else dv)
