@@ -629,13 +629,17 @@ class OPVCRobust(OPVC):
         self.var_r = lam * self.var_r + (1.0 - lam) * e * e
         self.margin = p.margin_sigma * np.sqrt(self.var_r)
 
-    def row_bounds(self, c):
-        """Per-row (lb, ub) of the corrected rows with constant part ``c`` (…, 7): the limits
-        shrunk by the noise margin m, at most ``margin_headroom`` of the headroom at x = 0."""
+    def row_bounds(self, c, joint_major: bool = False):
+        """Per-row (lb, ub) of the corrected rows with constant part ``c`` (…, 7), or (7, …) when
+        ``joint_major``: the limits shrunk by the noise margin m, at most ``margin_headroom`` of
+        the headroom at x = 0."""
         beta = self.params.margin_headroom
-        m = self.margin
-        ub = self.tau_max - np.minimum(m, beta * np.maximum(self.tau_max - c, 0.0))
-        lb = self.tau_min + np.minimum(m, beta * np.maximum(c - self.tau_min, 0.0))
+        if joint_major:
+            m, tmax, tmin = self.margin[:, None], self._tau_max_col, self._tau_min_col
+        else:
+            m, tmax, tmin = self.margin, self.tau_max, self.tau_min
+        ub = tmax - np.minimum(m, beta * np.maximum(tmax - c, 0.0))
+        lb = tmin + np.minimum(m, beta * np.maximum(c - tmin, 0.0))
         return lb, ub
 
     # -- step 4: the QP data --------------------------------------------------------------------
@@ -667,17 +671,9 @@ class OPVCRobust(OPVC):
         PQ = g1 * G[:2]
         A = g1 * (G[0] * T[6, 0] + G[1] * b)                    # (7, M+1) rows at x: A x + C
         C = g1 * G[2] + self.r_hat[:, None]
-        # row_bounds(C), joint-major
-        beta = self.params.margin_headroom
-        m = self.margin[:, None]
-        tmax, tmin = self._tau_max_col, self._tau_min_col
-        ub = tmax - np.minimum(m, beta * np.maximum(tmax - C, 0.0))
-        lb = tmin + np.minimum(m, beta * np.maximum(C - tmin, 0.0))
+        lb, ub = self.row_bounds(C, joint_major=True)
         uC, lC = ub - C, lb - C
-        xu = np.full(A.shape, np.inf)
-        np.divide(uC, A, out=xu, where=A > _BETA_EPS)
-        np.divide(lC, A, out=xu, where=A < -_BETA_EPS)
-        X = np.minimum(np.maximum(xu.min(axis=0), 0.0), 1.0)
+        X = _x_max(A, uC, lC, axis=0)
         self.X_grid = X
         blim = X * b
         P, Q = PQ[0], PQ[1]
@@ -725,11 +721,7 @@ class OPVCRobust(OPVC):
         C = g1 * G[:, 2] + self.r_hat
         lb, ub = self.row_bounds(C)
         uC, lC = ub - C, lb - C
-        # per row the largest x its upper (A > 0) or lower (A < 0) limit allows; ∞ where A ≈ 0
-        xu = np.full(A.shape, np.inf)
-        np.divide(uC, A, out=xu, where=A > _BETA_EPS)
-        np.divide(lC, A, out=xu, where=A < -_BETA_EPS)
-        X = np.minimum(np.maximum(xu.min(axis=1), 0.0), 1.0)
+        X = _x_max(A, uC, lC, axis=1)
         self.X_grid = X
         blim = X * b
         # rows in s̈ at ṡ² = B: lb <= P s̈ + C + Q B <= ub
@@ -831,6 +823,16 @@ class OPVCRobust(OPVC):
         sdd = self.sat(u)
         self.sdd_prev = sdd
         return sdd
+
+
+def _x_max(A, uC, lC, axis: int) -> np.ndarray:
+    """X of the braking look-ahead: per grid point the largest x in [0, 1] its rows A x + C allow,
+    each row by its upper (A > 0: (ub − C)/A) or lower (A < 0: (lb − C)/A) limit, ∞ where A ≈ 0;
+    ``axis``: the joints' axis."""
+    xu = np.full(A.shape, np.inf)
+    np.divide(uC, A, out=xu, where=A > _BETA_EPS)
+    np.divide(lC, A, out=xu, where=A < -_BETA_EPS)
+    return np.minimum(np.maximum(xu.min(axis=axis), 0.0), 1.0)
 
 
 # ----------------------------------------------------------------------------------------------
