@@ -226,10 +226,10 @@ def test_cylinder_nominal_and_true(cylinder):
 
 @pytest.mark.parametrize("which", ["nominal", "true"])
 def test_cylinder_matches_toppra(cylinder, cylinder_toppra_1000, cylinder_toppra_fine, which):
-    robot, heavy, jp, prof, prof_true = cylinder
-    rob, p = (robot, prof) if which == "nominal" else (heavy, prof_true)
-    T_col, t_col = cylinder_toppra_1000(which)  # toppra_T(rob, jp, 1000), once per session
-    T_fine = cylinder_toppra_fine[which]  # toppra_T(rob, jp, 4000), once per session
+    *_, prof, prof_true = cylinder
+    p = prof if which == "nominal" else prof_true
+    T_col, t_col = cylinder_toppra_1000(which)  # toppra_T(robot or heavy, jp, 1000), once per session
+    T_fine = cylinder_toppra_fine[which]  # toppra_T(robot or heavy, jp, 4000), once per session
     print(f"{which}: ours {p.T:.4f} s in {p.solve_time_s:.2f} s; toppra K=1000 {T_col:.4f} s in "
           f"{t_col:.3f} s, K=4000 {T_fine:.4f} s")
     # toppra's collocation is first order in Δs (0.09 % / 0.11 % above ours at K = 1000 for the
