@@ -484,6 +484,82 @@ def _python_run_step_times(offline, method, params, n: int) -> tuple[np.ndarray,
     return out[:k], k
 
 
+#: the realistic plant the experiment section runs: law (37), Coulomb friction, armature, a
+#: one-step delay, encoder noise (the paper's Table III conditions in simulation)
+EXPERIMENT_SCENARIO = "cylinder_experiment"
+#: a short bench (``n`` below this, e.g. the test suite's ``-n 200``) times the experiment runs
+#: once and the Python engine on :data:`EXPERIMENT_SHORT_PYTHON_METHODS` only (its runs cost
+#: 0.7 s to 2.4 s each, opvc_robust the most); the full bench: median of 3, the Python engine on all
+EXPERIMENT_FULL_N = 20000
+EXPERIMENT_SHORT_PYTHON_METHODS = ("opvc",)
+
+
+def _same_T(a, b, rel: float = 0.0) -> bool:
+    """Both runs ended without T, or with T within ``rel`` (0: equal)."""
+    if a is None or b is None:
+        return a is None and b is None
+    return abs(a - b) <= rel * abs(b)
+
+
+def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_BENCH_METHODS)) -> dict:
+    """Whole runs of :data:`EXPERIMENT_SCENARIO` (the realistic plant: friction, armature, delay,
+    encoder noise) per :data:`STEP_BENCH_METHODS` label, three drivers side by side in one run:
+
+    * ``c_loop``: the compiled step with the closed loop in C (``step_engine.run``'s general path
+      through ``DirectPlant.run``: sensor draws, kernel, the plant's step);
+    * ``python_loop``: the same compiled step driven by the Python loop (``simulate_compiled(...,
+      direct=False)``: ``SensorModel.measure``, the kernel through ctypes, ``RobotPlant.step``);
+    * ``python``: the Python engine (``simulate(..., engine="python")``), for ``python_methods``
+      only (else None).
+
+    ``*_realtime_factor`` as in :func:`bench_step` (simulated time incl. the settle window / wall
+    time of the whole call, on a plant built beforehand; C and Python loop: the median of
+    ``repeats``), ``*_loop_realtime_factor`` the closed loop alone (steps / the loop's wall time).
+    ``same_T_python_loop``: the Python loop's T equals the C loop's exactly (and ``status``);
+    ``same_T_as_python``: the Python engine's to 1e-6 relative (None when not run)."""
+    from opvc_codegen.scenario import method_params
+
+    from . import step_engine as se
+    from .simulate import build_offline, make_plant, simulate
+
+    off = build_offline(EXPERIMENT_SCENARIO) if offline is None else offline
+    out = {}
+    for label, (method, over) in STEP_BENCH_METHODS.items():
+        params = method_params(method, off.scenario.params(method), **over)
+        plant = make_plant(off)
+        e = {}
+        for key, direct in (("c_loop", None), ("python_loop", False)):
+            runs = []
+            for _ in range(max(1, repeats)):
+                t0 = time.perf_counter()
+                r = se.simulate_compiled(off, method, params, plant=plant, direct=direct)
+                wall = time.perf_counter() - t0
+                simulated = (r.extra["steps"] + (500 if r.settle_emax_mm is not None else 0)) * 1e-3
+                runs.append((simulated / wall, wall, simulated, r))
+            runs.sort(key=lambda x: x[0])
+            rf, wall, simulated, r = runs[len(runs) // 2]
+            e.update({f"{key}_realtime_factor": rf, f"{key}_wall_s": wall,
+                      f"{key}_loop_realtime_factor": r.extra["steps"] * 1e-3 / r.wall_time_s,
+                      f"{key}_T": r.T, f"{key}_status": str(r.status)})
+        e["simulated_s"] = simulated
+        e["c_over_python_loop"] = e["c_loop_realtime_factor"] / e["python_loop_realtime_factor"]
+        e["same_T_python_loop"] = (e["c_loop_T"] == e["python_loop_T"]
+                                   and e["c_loop_status"] == e["python_loop_status"])
+        e.update(python_realtime_factor=None, python_wall_s=None, python_T=None, python_status=None,
+                 c_over_python=None, same_T_as_python=None)
+        if label in python_methods:
+            t0 = time.perf_counter()
+            rp = simulate(off, method, params, plant=plant, engine="python")
+            wall_p = time.perf_counter() - t0
+            e.update(python_realtime_factor=simulated / wall_p, python_wall_s=wall_p, python_T=rp.T,
+                     python_status=str(rp.status),
+                     c_over_python=e["c_loop_realtime_factor"] * wall_p / simulated,
+                     same_T_as_python=_same_T(e["c_loop_T"], rp.T, 1e-6)
+                     and e["c_loop_status"] == str(rp.status))
+        out[label] = e
+    return {"scenario": off.scenario.name, "repeats": max(1, repeats), "methods": out}
+
+
 def bench_all(n: int = 20000, N: int = 5, topp: bool = True, step: bool = True) -> dict:
     """``{"qp": bench_qp(N, n), "topp": bench_topp(), "step": ..., "sim": ...}`` (the TOPP part if
     its solver module is installed; an :class:`~opvc_codegen.errors.OpvcError` there is reported
@@ -495,6 +571,9 @@ def bench_all(n: int = 20000, N: int = 5, topp: bool = True, step: bool = True) 
     if step:  # the cylinder's offline result, also the TOPP bench's robot and joint path
         off = build_offline("cylinder")
         out.update(bench_step(off, n=n, n_python=min(3000, n)))
+        full = n >= EXPERIMENT_FULL_N
+        out["experiment"] = bench_experiment(repeats=3 if full else 1, python_methods=(
+            tuple(STEP_BENCH_METHODS) if full else EXPERIMENT_SHORT_PYTHON_METHODS))
     if topp:
         try:
             from .topp_solver import bench_topp
@@ -552,6 +631,18 @@ def format_bench(result: dict) -> str:
             py = "-" if v["python_realtime_factor"] is None else f"{v['python_realtime_factor']:5.1f}x"
             lines.append(f"  {label:10s} engine c {v['realtime_factor']:6.1f}x real time "
                          f"({v['simulated_s']:.2f} s in {v['wall_s']:.3f} s), python {py}")
+    ex = result.get("experiment")
+    if ex:
+        lines.append(f"Whole {ex['scenario']} runs (friction, armature, delay, encoder noise; simulated / wall "
+                     f"time, median of {ex['repeats']})")
+        lines.append(f"  {'':12s} {'C loop':>8s} {'Python loop':>12s} {'ratio':>7s} {'Python engine':>14s} "
+                     f"{'ratio':>7s}  same T (loop, engine)")
+        for label, v in ex["methods"].items():
+            py = "-" if v["python_realtime_factor"] is None else f"{v['python_realtime_factor']:13.1f}x"
+            ratio = "-" if v["c_over_python"] is None else f"{v['c_over_python']:6.1f}x"
+            lines.append(f"  {label:12s} {v['c_loop_realtime_factor']:7.1f}x {v['python_loop_realtime_factor']:11.1f}x "
+                         f"{v['c_over_python_loop']:6.1f}x {py:>14s} {ratio:>7s}  "
+                         f"{v['same_T_python_loop']}, {_fmt(v['same_T_as_python'])}")
     topp = result.get("topp")
     if topp is not None:
         lines.append("TOPP")

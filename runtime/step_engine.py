@@ -677,10 +677,11 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
 def simulate_compiled(offline, method: str, params=None, *, label: str | None = None, plant=None,
                       mass_scale: float | None = None, t_max: float | None = None,
                       stall_time: float = 0.5, end_tol: float = 1e-5, settle_time: float = 0.5,
-                      raise_on_divergence: bool = False, dt: float = 1e-3):
+                      raise_on_divergence: bool = False, dt: float = 1e-3, direct: bool | None = None):
     """:func:`opvc_runtime.simulate.simulate` with the compiled step (``engine="c"``): the same
     arguments, semantics (start, end criterion, honest end and settle window, stall, divergence)
-    and :class:`~opvc_runtime.metrics.SimResult`; ``extra["engine"] = "c"``."""
+    and :class:`~opvc_runtime.metrics.SimResult`; ``extra["engine"] = "c"``. ``direct``: :func:`run`'s
+    (False: the Python loops, as opvc bench times them beside the C loop)."""
     import time
 
     from opvc_codegen.errors import SimulationError
@@ -701,7 +702,7 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
     plant, law, gen, cstep = start_run(offline, method, params, plant, meas_is_true=not sensor.active,
                                        dt=dt, end_tol=end_tol, n_stall=n_stall)
     wall0 = time.perf_counter()
-    r = run(cstep, plant, n_max, sensor=sensor)
+    r = run(cstep, plant, n_max, sensor=sensor, direct=direct)
     wall = time.perf_counter() - wall0
     tr, n, i, ev = r["trace"], r["n"], r["i"], r["event"]
     lay = cstep.lay
@@ -749,7 +750,7 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
              else gen.result_extra() if hasattr(gen, "result_extra") else {})
     settle_emax_mm = None
     if end_speed is not None:  # the reference reached s = 1: hold q_r = f(1) and watch the tip
-        settle_emax_mm, faults = settle(cstep, plant, offline, settle_time, dt, sensor)
+        settle_emax_mm, faults = settle(cstep, plant, offline, settle_time, dt, sensor, direct=direct)
         sensor_faults += faults
     q_tr = col["q"].copy()
     tip = tip_positions(offline.robot, q_tr, cstep.lib) if n else np.zeros((0, 3))
@@ -771,8 +772,8 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
         extra={"steps": steps, **extra, "engine": "c"})
 
 
-def settle(cstep: CompiledStep, plant, offline, settle_time: float, dt: float, sensor=None
-           ) -> tuple[float, int]:
+def settle(cstep: CompiledStep, plant, offline, settle_time: float, dt: float, sensor=None,
+           direct: bool | None = None) -> tuple[float, int]:
     """The settle window of :func:`opvc_runtime.simulate._settle` with the compiled step
     (``par[settle] = 1``: q_r = f(1), q̇_r = q̈_r = 0): (largest tip error against p(1) in mm,
     lost measurements). The tips come from the joint trace by forward kinematics."""
@@ -783,7 +784,7 @@ def settle(cstep: CompiledStep, plant, offline, settle_time: float, dt: float, s
     o = lay.PAR["settle"][0]
     cstep.par[o] = 1.0
     try:
-        r = run(cstep, plant, int(round(settle_time / dt)), sensor=sensor)
+        r = run(cstep, plant, int(round(settle_time / dt)), sensor=sensor, direct=direct)
     finally:
         cstep.par[o] = 0.0
     if r["diverged"] is not None:
