@@ -489,9 +489,10 @@ def _python_run_step_times(offline, method, params, n: int) -> tuple[np.ndarray,
 EXPERIMENT_SCENARIO = "cylinder_experiment"
 #: a short bench (``n`` below this, e.g. the test suite's ``-n 200``) times the experiment runs
 #: once and the Python engine on :data:`EXPERIMENT_SHORT_PYTHON_METHODS` only (its runs cost
-#: 0.7 s to 2.4 s each, opvc_robust the most); the full bench: median of 3, the Python engine on all
+#: 0.65 s to 2.4 s each, opvc_robust the most; adaptive's is the cheapest and reaches s = 1, so
+#: its T is compared); the full bench: median of 3, the Python engine on all
 EXPERIMENT_FULL_N = 20000
-EXPERIMENT_SHORT_PYTHON_METHODS = ("opvc",)
+EXPERIMENT_SHORT_PYTHON_METHODS = ("adaptive",)
 
 
 def _same_T(a, b, rel: float = 0.0) -> bool:
