@@ -1,6 +1,7 @@
 """``opvc bench``: the generated OPVC QP solver timed in C, through ctypes, and against the reference
 (:func:`bench_qp`); the compiled 1 kHz step against the Python step, and whole simulations
-(:func:`bench_step`); the TOPP solvers (:mod:`opvc_runtime.topp_solver`).
+(:func:`bench_step`); whole runs on the realistic plant, the loop in C against the Python loop and
+the Python engine (:func:`bench_experiment`); the TOPP solvers (:mod:`opvc_runtime.topp_solver`).
 
 QP:
 
@@ -515,7 +516,8 @@ def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_B
 
     ``*_realtime_factor`` as in :func:`bench_step` (simulated time incl. the settle window / wall
     time of the whole call, on a plant built beforehand; C and Python loop: the median of
-    ``repeats``), ``*_loop_realtime_factor`` the closed loop alone (steps / the loop's wall time).
+    ``repeats``), ``*_loop_realtime_factor`` the closed loop alone (steps / the loop's wall time);
+    ``c_over_python_loop``, ``loop_c_over_python_loop``, ``c_over_python``: their ratios.
     ``same_T_python_loop``: the Python loop's T equals the C loop's exactly (and ``status``);
     ``same_T_as_python``: the Python engine's to 1e-6 relative (None when not run)."""
     from opvc_codegen.scenario import method_params
@@ -544,6 +546,7 @@ def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_B
                       f"{key}_T": r.T, f"{key}_status": str(r.status)})
         e["simulated_s"] = simulated
         e["c_over_python_loop"] = e["c_loop_realtime_factor"] / e["python_loop_realtime_factor"]
+        e["loop_c_over_python_loop"] = e["c_loop_loop_realtime_factor"] / e["python_loop_loop_realtime_factor"]
         e["same_T_python_loop"] = (e["c_loop_T"] == e["python_loop_T"]
                                    and e["c_loop_status"] == e["python_loop_status"])
         e.update(python_realtime_factor=None, python_wall_s=None, python_T=None, python_status=None,
@@ -562,9 +565,10 @@ def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_B
 
 
 def bench_all(n: int = 20000, N: int = 5, topp: bool = True, step: bool = True) -> dict:
-    """``{"qp": bench_qp(N, n), "topp": bench_topp(), "step": ..., "sim": ...}`` (the TOPP part if
-    its solver module is installed; an :class:`~opvc_codegen.errors.OpvcError` there is reported
-    as ``{"error": message}``; ``step``/``sim`` from :func:`bench_step` on the cylinder)."""
+    """``{"qp": bench_qp(N, n), "topp": bench_topp(), "step": ..., "sim": ..., "experiment": ...}``
+    (the TOPP part if its solver module is installed; an :class:`~opvc_codegen.errors.OpvcError`
+    there is reported as ``{"error": message}``; ``step``/``sim`` from :func:`bench_step` on the
+    cylinder, ``experiment`` from :func:`bench_experiment`, short below :data:`EXPERIMENT_FULL_N`)."""
     from .simulate import build_offline
 
     out = {"qp": bench_qp(N=N, n=n)}
@@ -636,13 +640,13 @@ def format_bench(result: dict) -> str:
     if ex:
         lines.append(f"Whole {ex['scenario']} runs (friction, armature, delay, encoder noise; simulated / wall "
                      f"time, median of {ex['repeats']})")
-        lines.append(f"  {'':12s} {'C loop':>8s} {'Python loop':>12s} {'ratio':>7s} {'Python engine':>14s} "
-                     f"{'ratio':>7s}  same T (loop, engine)")
+        lines.append(f"  {'':12s} {'C loop':>8s} {'Python loop':>12s} {'ratio':>7s} {'loop only':>10s} "
+                     f"{'Python engine':>14s} {'ratio':>7s}  same T (loop, engine)")
         for label, v in ex["methods"].items():
             py = "-" if v["python_realtime_factor"] is None else f"{v['python_realtime_factor']:13.1f}x"
             ratio = "-" if v["c_over_python"] is None else f"{v['c_over_python']:6.1f}x"
             lines.append(f"  {label:12s} {v['c_loop_realtime_factor']:7.1f}x {v['python_loop_realtime_factor']:11.1f}x "
-                         f"{v['c_over_python_loop']:6.1f}x {py:>14s} {ratio:>7s}  "
+                         f"{v['c_over_python_loop']:6.1f}x {v['loop_c_over_python_loop']:9.1f}x {py:>14s} {ratio:>7s}  "
                          f"{v['same_T_python_loop']}, {_fmt(v['same_T_as_python'])}")
     topp = result.get("topp")
     if topp is not None:

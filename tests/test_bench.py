@@ -98,6 +98,8 @@ def test_bench_experiment_loops_agree(bench_cli):
         assert e["same_T_python_loop"] is True, label
         assert e["c_over_python_loop"] == pytest.approx(e["c_loop_realtime_factor"]
                                                         / e["python_loop_realtime_factor"], rel=1e-12)
+        assert e["loop_c_over_python_loop"] == pytest.approx(e["c_loop_loop_realtime_factor"]
+                                                             / e["python_loop_loop_realtime_factor"], rel=1e-12)
         finished += e["c_loop_T"] is not None
         if label in EXPERIMENT_SHORT_PYTHON_METHODS:
             assert e["python_realtime_factor"] > 0 and e["c_over_python"] > 0, label
