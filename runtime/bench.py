@@ -365,6 +365,23 @@ def _python_bench_step(gen, law, S: np.ndarray, M: np.ndarray, n: int) -> np.nda
     return out
 
 
+def _median_compiled_run(off, method, params, plant, repeats: int, direct: bool | None = None):
+    """(realtime factor, wall s, simulated s, SimResult) of the median of ``repeats`` (at least
+    one) ``simulate_compiled`` calls on ``plant``: simulated = path steps plus the 0.5 s settle
+    window when the run has one; wall = the whole call's."""
+    from . import step_engine as se
+
+    runs = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        r = se.simulate_compiled(off, method, params, plant=plant, direct=direct)
+        wall = time.perf_counter() - t0
+        simulated = (r.extra["steps"] + (500 if r.settle_emax_mm is not None else 0)) * 1e-3
+        runs.append((simulated / wall, wall, simulated, r))
+    runs.sort(key=lambda x: x[0])
+    return runs[len(runs) // 2]
+
+
 def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: int = 3) -> dict:
     """The compiled step alone (C, per call) against the Python reference on the same states, and
     whole cylinder runs: ``{"step": {label: {c_median_us, c_p99_us, python_median_us, ...}},
@@ -403,15 +420,7 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
                            "python_p99_us": float(np.percentile(tp, 99)) * us}
             step[label]["python_over_c_median"] = step[label]["python_median_us"] / step[label]["c_median_us"]
             plant = make_plant(off)
-            runs = []
-            for _ in range(max(1, sim_repeats)):
-                t0 = time.perf_counter()
-                r = se.simulate_compiled(off, method, params, plant=plant)
-                wall = time.perf_counter() - t0
-                simulated = (r.extra["steps"] + (500 if r.settle_emax_mm is not None else 0)) * 1e-3
-                runs.append((simulated / wall, wall, simulated, r))
-            runs.sort(key=lambda x: x[0])
-            rf, wall, simulated, r = runs[len(runs) // 2]
+            rf, wall, simulated, r = _median_compiled_run(off, method, params, plant, sim_repeats)
             sim[label] = {"realtime_factor": rf, "wall_s": wall, "simulated_s": simulated,
                           "loop_realtime_factor": r.extra["steps"] * 1e-3 / r.wall_time_s,
                           "status": str(r.status), "T": r.T,
@@ -522,7 +531,6 @@ def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_B
     ``same_T_as_python``: the Python engine's to 1e-6 relative (None when not run)."""
     from opvc_codegen.scenario import method_params
 
-    from . import step_engine as se
     from .simulate import build_offline, make_plant, simulate
 
     off = build_offline(EXPERIMENT_SCENARIO) if offline is None else offline
@@ -532,15 +540,7 @@ def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_B
         plant = make_plant(off)
         e = {}
         for key, direct in (("c_loop", None), ("python_loop", False)):
-            runs = []
-            for _ in range(max(1, repeats)):
-                t0 = time.perf_counter()
-                r = se.simulate_compiled(off, method, params, plant=plant, direct=direct)
-                wall = time.perf_counter() - t0
-                simulated = (r.extra["steps"] + (500 if r.settle_emax_mm is not None else 0)) * 1e-3
-                runs.append((simulated / wall, wall, simulated, r))
-            runs.sort(key=lambda x: x[0])
-            rf, wall, simulated, r = runs[len(runs) // 2]
+            rf, wall, simulated, r = _median_compiled_run(off, method, params, plant, repeats, direct)
             e.update({f"{key}_realtime_factor": rf, f"{key}_wall_s": wall,
                       f"{key}_loop_realtime_factor": r.extra["steps"] * 1e-3 / r.wall_time_s,
                       f"{key}_T": r.T, f"{key}_status": str(r.status)})
