@@ -121,3 +121,26 @@ def test_same_T():
     assert _same_T(None, None) and not _same_T(None, 5.0) and not _same_T(5.0, None)
     assert _same_T(5.0, 5.0) and not _same_T(5.0, 5.0 + 1e-12)
     assert _same_T(5.0, 5.0 + 1e-6, 1e-6) and not _same_T(5.0, 5.0 + 1e-4, 1e-6)
+
+
+@pytest.mark.xdist_group("bench")  # the worker whose bench run built the cylinder_experiment offline
+def test_python_loop_is_the_python_loop(monkeypatch):
+    """The bench's ``python_loop`` driver, ``simulate_compiled(..., direct=False)``, never enters
+    the C loop (step_engine._run_c_plant) on cylinder_experiment's plant, and gives the C loop's
+    run bit for bit (the first 50 steps of pvc: trace, torques, sensor faults)."""
+    from opvc_codegen.scenario import method_params
+    from opvc_runtime import step_engine as se
+    from opvc_runtime.simulate import build_offline, make_plant
+
+    off = build_offline("cylinder_experiment")
+    params = method_params("pvc", off.scenario.params("pvc"))
+    calls, real = [], se._run_c_plant
+    monkeypatch.setattr(se, "_run_c_plant", lambda *a, **k: calls.append(1) or real(*a, **k))
+    py = se.simulate_compiled(off, "pvc", params, plant=make_plant(off), t_max=0.05, direct=False)
+    assert not calls
+    c = se.simulate_compiled(off, "pvc", params, plant=make_plant(off), t_max=0.05)
+    assert calls == [1]
+    assert py.extra["steps"] == c.extra["steps"] == 50 and py.status == c.status
+    for k in ("s", "sd", "u", "tau_cmd", "tau_applied", "q", "tip_error"):
+        assert np.array_equal(getattr(py, k), getattr(c, k)), k
+    assert py.saturated_steps == c.saturated_steps and py.sensor_faults == c.sensor_faults
