@@ -244,16 +244,50 @@ def _general_and_c(scenario, method, monkeypatch, overrides=None, dartpy=True):
     return mine, ref
 
 
+#: the cylinder_experiment runs `opvc bench` makes itself (its experiment section: the same
+#: simulate_compiled calls, C loop and Python loop), read from the session's bench run
+BENCH_EXPERIMENT_METHODS = ("opvc", "adaptive", "opvc_robust")
+
+
 @pytest.mark.xdist_group("dart_direct_experiment")  # one worker builds the experiment offlines
-@pytest.mark.parametrize("method", ["opvc", "adaptive", "pvc", "opvc_robust"])
-@pytest.mark.parametrize("scenario", ["cylinder_experiment", "zigzag_experiment"])
+@pytest.mark.parametrize("scenario, method", [
+    *(("cylinder_experiment", m) for m in ["opvc", "adaptive", "pvc", "opvc_robust"]
+      if m not in BENCH_EXPERIMENT_METHODS),
+    *(("zigzag_experiment", m) for m in ["opvc", "adaptive", "pvc", "opvc_robust"])])
 def test_experiment_run_in_c_equals_the_general_path(scenario, method, monkeypatch):
     """A whole closed-loop run of an experiment scenario (law (37), Gaz friction, armature,
     delay 1, encoder noise, per-link model error) with the general loop in C against the Python
     loop on the dartpy plant: every trace, status, T, inversions, saturated steps and sensor
     faults bit for bit. The reference of the longer cylinder runs steps the plant in C (the dartpy
-    reference of every step costs 4x)."""
+    reference of every step costs 4x). The cylinder runs of BENCH_EXPERIMENT_METHODS: below."""
     mine, ref = _general_and_c(scenario, method, monkeypatch, dartpy=scenario == "zigzag_experiment")
+    _same_result(mine, ref)
+    assert mine.saturated_steps > 0
+
+
+@pytest.mark.xdist_group("bench")  # reads the session's bench run (conftest.bench_run)
+@pytest.mark.parametrize("method", BENCH_EXPERIMENT_METHODS)
+def test_bench_experiment_run_in_c_equals_the_general_path(method, bench_run):
+    """The same on cylinder_experiment for the methods `opvc bench` runs there: its C-loop and
+    Python-loop runs are _general_and_c's two calls (the scenario's parameters of ``method``, a
+    fresh plant of make_plant for the C loop, sensors made per call; the Python loop steps the
+    plant in C, as _general_and_c's cylinder reference; its plant, the C loop's, reset by
+    start_run), so they are read from the bench run instead of made again, and compared bit for
+    bit as above, with the C loop entered once for the path and once for the settle window and
+    never by the Python loop."""
+    from opvc_codegen.scenario import method_params
+    from opvc_runtime.simulate import build_offline
+
+    off = build_offline("cylinder_experiment")
+    params = method_params(method, off.scenario.params(method))
+    runs = bench_run["experiment_runs"]
+    assert (method, params, None) in runs and (method, params, False) in runs, sorted(runs, key=str)
+    c, py = runs[method, params, None], runs[method, params, False]
+    assert c["kwargs"] == py["kwargs"] == ("direct", "plant")  # nothing else set: the defaults
+    assert c["fresh_plant"] and c["c_step_plant"] and py["c_step_plant"]
+    mine, ref = c["result"], py["result"]
+    assert c["c_loop_calls"] == 1 + (mine.settle_emax_mm is not None) and py["c_loop_calls"] == 0
+    assert mine.extra["engine"] == ref.extra["engine"] == "c"
     _same_result(mine, ref)
     assert mine.saturated_steps > 0
 
