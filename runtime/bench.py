@@ -568,16 +568,20 @@ def bench_all(n: int = 20000, N: int = 5, topp: bool = True, step: bool = True) 
     """``{"qp": bench_qp(N, n), "topp": bench_topp(), "step": ..., "sim": ..., "experiment": ...}``
     (the TOPP part if its solver module is installed; an :class:`~opvc_codegen.errors.OpvcError`
     there is reported as ``{"error": message}``; ``step``/``sim`` from :func:`bench_step` on the
-    cylinder, ``experiment`` from :func:`bench_experiment`, short below :data:`EXPERIMENT_FULL_N`)."""
+    cylinder, ``experiment`` from :func:`bench_experiment`; below :data:`EXPERIMENT_FULL_N` a short
+    bench: every whole run and TOPP solve timed once, the experiment section short)."""
     from .simulate import build_offline
 
     out = {"qp": bench_qp(N=N, n=n)}
     off = None
+    # a short bench (n below EXPERIMENT_FULL_N: a smoke run, e.g. the test suite's -n 200) times every
+    # whole run and TOPP solve once; the full one takes the median of 3
+    full = n >= EXPERIMENT_FULL_N
+    repeats = 3 if full else 1
     if step:  # the cylinder's offline result, also the TOPP bench's robot and joint path
         off = build_offline("cylinder")
-        out.update(bench_step(off, n=n, n_python=min(3000, n)))
-        full = n >= EXPERIMENT_FULL_N
-        out["experiment"] = bench_experiment(repeats=3 if full else 1, python_methods=(
+        out.update(bench_step(off, n=n, n_python=min(3000, n), sim_repeats=repeats))
+        out["experiment"] = bench_experiment(repeats=repeats, python_methods=(
             tuple(STEP_BENCH_METHODS) if full else EXPERIMENT_SHORT_PYTHON_METHODS))
     if topp:
         try:
@@ -588,7 +592,7 @@ def bench_all(n: int = 20000, N: int = 5, topp: bool = True, step: bool = True) 
             from opvc_codegen.errors import OpvcError
 
             try:
-                out["topp"] = bench_topp(offline=off)
+                out["topp"] = bench_topp(repeats=repeats, offline=off)
             except OpvcError as exc:
                 out["topp"] = {"error": str(exc)}
     return out
