@@ -316,9 +316,7 @@ def _cached_offline(scenario: Scenario, backend: str) -> OfflineResult:
         key = _topp_key(grid, scenario.topp_intervals, backend)
         if key is not None:  # (a result made elsewhere, e.g. unpickled: its solves count too)
             _remember_topp(key, profile)
-    ik_key = _ik_key(scenario)
-    if ik_key is not None and ik_key not in _IK_MEMO:  # (likewise its IK)
-        _shared_ik(ik_key, lambda: off.joint_path)
+    _shared_ik(_ik_key(scenario), lambda: off.joint_path)  # (likewise its IK, if not memoised yet)
     return off
 
 
