@@ -430,8 +430,7 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
                 rp = simulate(off, method, params, plant=plant, engine="python")
                 wall_p = time.perf_counter() - t0
                 sim[label].update(python_realtime_factor=simulated / wall_p, python_wall_s=wall_p,
-                                  same_T_as_python=(r.T == rp.T) if r.T is None or rp.T is None
-                                  else abs(r.T - rp.T) <= 1e-6 * abs(rp.T))
+                                  same_T_as_python=_same_T(r.T, rp.T, 1e-6))
     for label, (method, over) in PYTHON_ONLY_BENCH_METHODS.items():
         params = method_params(method, off.scenario.params(method), **over)
         why = se.compiled_support(off, method, params)
