@@ -76,10 +76,11 @@ class _Dart(ctypes.Structure):
 class _Plant(ctypes.Structure):
     """ctypes mirror of ``opvc_plant`` (the realistic plant's parameters and buffers)."""
 
+    #: the array pointers (set from :func:`direct_plant`'s arrays of the same names)
+    BUFFERS = ("tau_max", "inv_tau_max", "fv", "fc", "vs_div", "vs_pos", "arm", "fifo", "fstate", "tau_hold",
+               "tau", "tau_f", "due", "force", "B", "x", "th", "ipiv", "count")
     _fields_ = [(k, ctypes.c_longlong) for k in ("n", "delay", "friction", "tanh_on", "armature")] + [
-        (k, _vp) for k in ("tau_max", "inv_tau_max", "fv", "fc", "vs_div", "vs_pos", "arm", "fifo",
-                           "fstate", "tau_hold", "tau", "tau_f", "due", "force", "B", "x", "th", "ipiv",
-                           "count", "mass", "cg", "gesv", "tanh_loop", "tanh_data")]
+        (k, _vp) for k in BUFFERS + ("mass", "cg", "gesv", "tanh_loop", "tanh_data")]
 
 
 class _Sensor(ctypes.Structure):
@@ -406,8 +407,7 @@ def direct_plant(direct: DirectSkeleton | None, skel, *, tau_max: np.ndarray, fr
             raise ValueError(f"direct_plant: buffer {k} must be a C-contiguous {want} array, got {v.dtype}")
     p.n, p.delay, p.friction = n, int(delay), int(bool(friction.active))
     p.tanh_on, p.armature = int(tanh_on), int(arm_on)
-    for k in ("tau_max", "inv_tau_max", "fv", "fc", "vs_div", "vs_pos", "arm", "fifo", "fstate", "tau_hold",
-              "tau", "tau_f", "due", "force", "B", "x", "th", "ipiv", "count"):
+    for k in _Plant.BUFFERS:
         setattr(p, k, keep[k].ctypes.data)
     p.mass, p.cg = fns[8], fns[9]
     if arm_on:  # DART's B and C + G read as Eigen objects equal the binding's, on a distinctive state
