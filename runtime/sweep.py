@@ -262,16 +262,13 @@ def compute_case(scenario) -> tuple[bytes, dict[str, Any]]:
     return blob, info
 
 
-def _install_blobs(blobs: dict[str, bytes], environ: dict[str, str] | None = None,
-                  cwd: str | None = None) -> None:
+def _install_blobs(blobs: dict[str, bytes], environ: dict[str, str], cwd: str) -> None:
     """Process-pool initializer: the offline cases, pickled once per worker; and the parent's
     environment and working directory as the pool starts (a fork server keeps those of its own
     start, a spawned worker would have the parent's)."""
-    if environ is not None:
-        os.environ.clear()
-        os.environ.update(environ)
-    if cwd is not None:
-        os.chdir(cwd)
+    os.environ.clear()
+    os.environ.update(environ)
+    os.chdir(cwd)
     _BLOBS.update(blobs)
 
 
