@@ -192,13 +192,10 @@ int opvc_plant_step(const opvc_dart *d, opvc_plant *p, const double *cmd, const 
     if (p->armature) {
         /* (B + J) q̈ = τ − C − G by LAPACK dgesv (numpy.linalg.solve's routine), DART gets τ − J q̈ */
         long long one = 1, info = 0;
-        const opvc_eigen_vec *c = (const opvc_eigen_vec *)p->cg(d->skel);
-        const opvc_eigen_mat *M = (const opvc_eigen_mat *)p->mass(d->skel);
-        if (M->rows != n || M->cols != n || c->rows != n) return -5;
-        for (k = 0; k < n * n; ++k) p->B[k] = M->data[k];
+        if (opvc_plant_dyn(d, p, p->B, p->x) != 0) return -5; /* B into B, C + G into x */
         for (k = 0; k < n; ++k) {
             p->B[k * n + k] += p->arm[k];
-            p->x[k] = force[k] - c->data[k];
+            p->x[k] = force[k] - p->x[k];
         }
         p->gesv(&n, &one, p->B, &n, p->ipiv, p->x, &n, &info);
         if (info != 0) return -4;
