@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Callable
 
 from opvc_codegen.artifacts import (CFLAGS, STALE, build, cache_root, check_cache_writable, describe,  # noqa: F401
-                                    find_compiler, generated_dir, read_manifest, sources)
+                                    find_compiler, read_manifest, sources)
 from opvc_codegen.errors import CodegenError
 
 
@@ -83,22 +83,20 @@ def build_all(only: str | None = None, workers: int | None = None,
     names = committed_libraries(only)
     find_compiler()
     check_cache_writable()
+    size = dict.fromkeys(names, 0)  # of the C file: the largest first, the last compile to start is short
     for name in names:  # stale sources and a wrong casadi, too, before the first compile
         if name != dart_direct.LIBRARY:
             art = describe(name)
             art.check_dependencies()
-            sources(art)
+            size[name] = len(sources(art)[art.c_file])
 
     def one(name: str) -> Built:
         lib, seconds = dart_direct.build_library() if name == dart_direct.LIBRARY else build(name)
         return Built(name, lib, seconds)
 
-    def size(name: str) -> int:  # the largest C first: the last compile to start is a short one
-        return 0 if name == dart_direct.LIBRARY else (generated_dir() / describe(name).c_file).stat().st_size
-
     done: dict[str, Built] = {}
     with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
-        futures = [pool.submit(one, n) for n in sorted(names, key=size, reverse=True)]
+        futures = [pool.submit(one, n) for n in sorted(names, key=size.get, reverse=True)]
         try:
             for fut in as_completed(futures):
                 b = fut.result()  # the first error (a compile error) propagates
