@@ -37,6 +37,7 @@ None where numpy's tanh loop or dgesv cannot be reached: the plant's Python step
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 from pathlib import Path
 
@@ -255,6 +256,21 @@ def _skeleton_address(skel) -> int | None:
     return value
 
 
+@contextlib.contextmanager
+def _probe_state(skel, n: int):
+    """``skel`` at a distinctive state (q, q̇) (yielded) for comparing what C reads with what the
+    binding returns; then the skeleton's own state is put back exactly."""
+    q0, dq0 = skel.getPositions(), skel.getVelocities()
+    probe_q, probe_dq = np.linspace(-0.9, 1.3, n), np.linspace(2.1, -0.7, n)
+    try:
+        skel.setPositions(probe_q)
+        skel.setVelocities(probe_dq)
+        yield probe_q, probe_dq
+    finally:
+        skel.setPositions(q0)
+        skel.setVelocities(dq0)
+
+
 def unavailable_reason() -> str | None:
     """Why DART cannot be stepped from C in this process (None: it can)."""
     return None if _load() is not None else _state.get("error", "unknown")
@@ -315,18 +331,9 @@ def direct_skeleton(skel, h: float) -> DirectSkeleton | None:
     except OSError:
         return None
     # the state read through the pointers is the binding's, bit for bit, on a distinctive state
-    # (then the skeleton's own state is put back exactly)
-    q0, dq0 = skel.getPositions(), skel.getVelocities()
-    n = direct.n
-    probe_q, probe_dq = np.linspace(-0.9, 1.3, n), np.linspace(2.1, -0.7, n)
-    q, dq = np.empty(n), np.empty(n)
-    try:
-        skel.setPositions(probe_q)
-        skel.setVelocities(probe_dq)
+    q, dq = np.empty(direct.n), np.empty(direct.n)
+    with _probe_state(skel, direct.n) as (probe_q, probe_dq):
         direct.get(q, dq)
-    finally:
-        skel.setPositions(q0)
-        skel.setVelocities(dq0)
     if not (np.array_equal(q, probe_q) and np.array_equal(dq, probe_dq)):
         return None
     return direct
@@ -411,17 +418,11 @@ def direct_plant(direct: DirectSkeleton | None, skel, *, tau_max: np.ndarray, fr
         setattr(p, k, keep[k].ctypes.data)
     p.mass, p.cg = fns[8], fns[9]
     if arm_on:  # DART's B and C + G read as Eigen objects equal the binding's, on a distinctive state
-        q0, dq0 = skel.getPositions(), skel.getVelocities()
         B, cg = np.zeros(n * n), np.zeros(n)
-        try:
-            skel.setPositions(np.linspace(-0.9, 1.3, n))
-            skel.setVelocities(np.linspace(2.1, -0.7, n))
+        with _probe_state(skel, n):
             rc = lib.opvc_plant_dyn(direct.ptr, ctypes.addressof(p), B.ctypes.data, cg.ctypes.data)
             ok = (rc == 0 and np.array_equal(B.reshape(n, n, order="F"), skel.getMassMatrix())
                   and np.array_equal(cg, skel.getCoriolisAndGravityForces()))
-        finally:
-            skel.setPositions(q0)
-            skel.setVelocities(dq0)
         if not ok:
             return None
     return DirectPlant(direct, p, keep)
