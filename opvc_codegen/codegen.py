@@ -81,9 +81,9 @@ def _qp_templates(rows: bool) -> tuple[str, str]:
     return QP_ROWS_TEMPLATES if rows else QP_TEMPLATES
 
 
-@lru_cache(maxsize=None)
 def _qp_function(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> ca.Function:
-    """The QP's explicit solver, built once per process: its hash and its C text both need it."""
+    """The QP's explicit solver (built once per process by ``qp.build_explicit_solver``): its hash
+    and its C text both need it."""
     return _qp.build_explicit_solver(N, name=_qp.qp_name(N, rows, rows, n), row_bounds=rows,
                                      x_bound=rows, n=n)
 

@@ -65,7 +65,6 @@ def test_qp_formulation_hash_ignores_the_casadi_version(monkeypatch):
 
     want = codegen.read_manifest()["artifacts"]["opvc_qp_N5"]["formulation_hash"]
     monkeypatch.setattr(casadi, "__version__", OTHER)
-    codegen._qp_function.cache_clear()  # the explicit solver, too, built under the other version
-    codegen._qp._explicit_solver.cache_clear()  # (qp.build_explicit_solver's own per-process cache)
+    codegen._qp._explicit_solver.cache_clear()  # the explicit solver, too, built under the other version
     assert codegen._qp_hash(5) == want
     assert artifacts.describe("opvc_qp_N5").casadi is None  # no casadi requirement recorded
