@@ -380,7 +380,7 @@ class DirectPlant:
         return tuple(int(v) for v in self._out)
 
 
-def direct_plant(direct: DirectSkeleton | None, skel, *, tau_max: np.ndarray, friction, armature: np.ndarray,
+def direct_plant(direct: DirectSkeleton | None, *, tau_max: np.ndarray, friction, armature: np.ndarray,
                  delay: int, buffers: dict) -> DirectPlant | None:
     """The plant step in C on ``direct`` (see :class:`DirectPlant`), or None where it is not
     possible (no direct skeleton; friction with v_s > 0 or armature without numpy's tanh loop /
@@ -419,6 +419,7 @@ def direct_plant(direct: DirectSkeleton | None, skel, *, tau_max: np.ndarray, fr
     p.mass, p.cg = fns[8], fns[9]
     if arm_on:  # DART's B and C + G read as Eigen objects equal the binding's, on a distinctive state
         B, cg = np.zeros(n * n), np.zeros(n)
+        skel = direct._skel
         with _probe_state(skel, n):
             rc = lib.opvc_plant_dyn(direct.ptr, ctypes.addressof(p), B.ctypes.data, cg.ctypes.data)
             ok = (rc == 0 and np.array_equal(B.reshape(n, n, order="F"), skel.getMassMatrix())

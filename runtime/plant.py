@@ -360,7 +360,7 @@ class RobotPlant:
         self._inv_tau_max = 1.0 / self.tau_max
         # the whole step in C (delay, clipping, friction, armature, DART) on these same buffers;
         # None where not possible, then the Python code below
-        self._cplant = direct_plant(self._direct, skel, tau_max=self.tau_max, friction=self.friction,
+        self._cplant = direct_plant(self._direct, tau_max=self.tau_max, friction=self.friction,
                                     armature=self.armature, delay=self.delay_steps,
                                     buffers={"fifo": self._fifo, "fstate": self._fifo_state,
                                              "tau_hold": self._tau_hold, "tau": self._tau,
