@@ -48,6 +48,9 @@ STALE = f"generated/ is stale: run `{REGENERATE}`"
 #: compile flags of every library, deliberately without -ffast-math (the solvers rely on IEEE
 #: inf/NaN)
 CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
+#: extra compile flags from the environment, appended after :data:`CFLAGS` and part of the cache
+#: key (e.g. ``OPVC_CFLAGS="-O3 -march=native -ffp-contract=fast"``, as .ci/portability builds)
+CFLAGS_ENV = "OPVC_CFLAGS"
 LINKS = ("libm", "casadi-fatrop")
 TEMPLATE_DIR = Path(__file__).resolve().parent / "templates"
 
@@ -291,6 +294,7 @@ def build_sources(name: str, files: dict[str, bytes], c_file: str,
         raise ValueError(f"links must be one of {LINKS}, got {links!r}")
     cc = find_compiler()
     cflags, ldflags = _link_flags(links)
+    cflags = [*cflags, *extra_cflags()]
     flags = [*CFLAGS, *cflags, *ldflags]
     out_dir = cache_root() / cache_key(files, flags, compiler_identity(cc))
     lib = out_dir / f"lib{name}.so"
@@ -304,6 +308,18 @@ def build_sources(name: str, files: dict[str, bytes], c_file: str,
         if lib.is_file():
             return lib, 0.0
         return lib, _compile(files, c_file, cc, cflags, ldflags, lib)
+
+
+def extra_cflags() -> list[str]:
+    """The compile flags of ``$OPVC_CFLAGS`` (split as a shell splits words), checked to be flags."""
+    import shlex
+
+    extra = shlex.split(os.environ.get(CFLAGS_ENV, ""))
+    bad = [f for f in extra if not f.startswith("-")]
+    if bad:
+        raise CodegenError(f"{CFLAGS_ENV} holds {bad[0]!r}, not a compiler flag: give flags only, "
+                           f"e.g. {CFLAGS_ENV}='-O3 -march=native'")
+    return extra
 
 
 def _compile(files: dict[str, bytes], c_file: str, cc: str, cflags, ldflags, lib: Path) -> float:

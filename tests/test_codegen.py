@@ -276,3 +276,20 @@ def test_build_sources_is_the_one_compile_and_names_a_compile_error(tmp_path, mo
     assert not list((tmp_path / "cache").rglob("*.so")) and not list((tmp_path / "cache").rglob(".build-*"))
     with pytest.raises(ValueError, match="links must be one of"):
         artifacts.build_sources("x", {"x.c": b""}, "x.c", links="static")
+
+
+def test_extra_cflags_from_the_environment_build_their_own_library(tmp_path, monkeypatch):
+    """``$OPVC_CFLAGS`` (what .ci/portability sets) is appended to the compile and to the cache
+    key: the same sources under other flags are another library; a non-flag is one CodegenError."""
+    from opvc_codegen import artifacts
+
+    monkeypatch.setenv("OPVC_CACHE_DIR", str(tmp_path / "cache"))
+    files = {"two.c": b"int two(void) { return 2; }\n"}
+    monkeypatch.delenv("OPVC_CFLAGS", raising=False)
+    plain, _ = artifacts.build_sources("two", files, "two.c")
+    monkeypatch.setenv("OPVC_CFLAGS", "-O3 -ffp-contract=fast")
+    tuned, seconds = artifacts.build_sources("two", files, "two.c")
+    assert tuned != plain and tuned.is_file() and seconds > 0
+    monkeypatch.setenv("OPVC_CFLAGS", "O3")
+    with pytest.raises(CodegenError, match=r"OPVC_CFLAGS holds 'O3', not a compiler flag"):
+        artifacts.build_sources("two", files, "two.c")
