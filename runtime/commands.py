@@ -17,6 +17,8 @@ from typing import Any, Sequence
 
 from opvc_codegen.errors import DependencyError, OutputPathError, ParameterError, ScenarioError
 
+from . import provenance
+
 log = logging.getLogger("opvc")
 
 #: The rows of ``opvc reproduce`` (Table II), in order.
@@ -314,7 +316,7 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     if out is not None:
         (out / "results.json").write_text(json.dumps(rows, indent=2) + "\n")
         (out / "offline.json").write_text(json.dumps(offline, indent=2) + "\n")
-        (out / "table.md").write_text(md)
+        (out / "table.md").write_text(provenance.header() + md)
         if figures:
             t_fig = time.perf_counter()
             bar.update("figures")

@@ -49,6 +49,7 @@ from typing import Any, Sequence
 
 from opvc_codegen.errors import OpvcError, ScenarioError
 
+from . import provenance
 from .commands import ROWS, Progress, require_simulation, writable_dir
 
 #: The label whose k_γ is searched once per cell (seed 0) and then held fixed.
@@ -524,6 +525,7 @@ def sweep(
     write_csv(runs, out / "sweep.csv")
     text = format_summary(result["summary"])
     (out / "summary.txt").write_text(text + "\n")
+    (out / "summary.md").write_text(provenance.header() + format_summary_markdown(result["summary"]))
     if figures:
         result["figures"] = [str(p) for p in plot_sweep(result, out)]
     return result
@@ -597,15 +599,17 @@ def summarize(runs, cells: Sequence[dict[str, Any]], methods: Sequence[str]) -> 
     return out
 
 
+def _spread_text(sp: dict[str, float] | None, scale: float, fmt: str) -> str:
+    """``median [min, max]`` of a :func:`_spread`, scaled; ``-`` when no run gave a value."""
+    if sp is None:
+        return "-"
+    return (f"{format(sp['median'] * scale, fmt)} [{format(sp['min'] * scale, fmt)}, "
+            f"{format(sp['max'] * scale, fmt)}]")
+
+
 def format_summary(summary: Sequence[dict[str, Any]]) -> str:
     """The text table: median [min, max] over the seeds; runs per status group (finished /
     overran_end / failed = did_not_finish, diverged or error) and runs with inversions."""
-    def cell(sp, scale, fmt):
-        if sp is None:
-            return "-"
-        return (f"{format(sp['median'] * scale, fmt)} [{format(sp['min'] * scale, fmt)}, "
-                f"{format(sp['max'] * scale, fmt)}]")
-
     wc = max([4] + [len(_cell_name(e["cell"])) for e in summary])
     wl = max([5] + [len(e["label"]) for e in summary])
     counts = ("finished", "overran_end", "failed", "inverted")
@@ -615,11 +619,25 @@ def format_summary(summary: Sequence[dict[str, Any]]) -> str:
     lines = [head, "-" * len(head)]
     for e in summary:
         lines.append(f"{_cell_name(e['cell']):{wc}s} {e['label']:{wl}s} "
-                     f"{cell(e['dp_true'], 100, '.1f'):30s} {cell(e['emax_mm'], 1, '.3g'):30s} "
-                     f"{cell(e['bound_inversions'], 1, 'g'):18s} "
+                     f"{_spread_text(e['dp_true'], 100, '.1f'):30s} {_spread_text(e['emax_mm'], 1, '.3g'):30s} "
+                     f"{_spread_text(e['bound_inversions'], 1, 'g'):18s} "
                      + " ".join(f"{str(e[c]) + '/' + str(e['runs']):>11s}" for c in counts) + "  "
                      + ", ".join(f"{s} {n}" for s, n in e["statuses"].items()))
     return "\n".join(lines)
+
+
+def format_summary_markdown(summary: Sequence[dict[str, Any]]) -> str:
+    """:func:`format_summary` as a markdown table (``summary.md``, what docs/results/ stores)."""
+    counts = ("finished", "overran_end", "failed", "inverted")
+    lines = ["| cell | method | Δp_true % median [min, max] | e_max mm median [min, max] | inversions | "
+             + " | ".join(counts) + " | statuses |",
+             "|---" * (6 + len(counts)) + "|"]
+    for e in summary:
+        lines.append(f"| {_cell_name(e['cell'])} | {e['label']} | {_spread_text(e['dp_true'], 100, '.1f')} | "
+                     f"{_spread_text(e['emax_mm'], 1, '.3g')} | {_spread_text(e['bound_inversions'], 1, 'g')} | "
+                     + " | ".join(f"{e[c]}/{e['runs']}" for c in counts) + " | "
+                     + ", ".join(f"{s} {n}" for s, n in e["statuses"].items()) + " |")
+    return "\n".join(lines) + "\n"
 
 
 # ---------------------------------------------------------------------------------------- figures

@@ -36,6 +36,7 @@ def test_outputs_written(cylinder):
         for k in KEYS:
             assert k in r, (r["label"], k)
     table = (out / "table.md").read_text()
+    assert table.startswith("_Produced by `") and " at commit " in table.splitlines()[0]
     for name in ("Nominal", "True", "PVC", "OPVC", "(1.22)", "(6.23)", "1500 (1500)", "50 (50)"):
         assert name in table
     for png in ["fig2_tip_paths.png"] + [f"fig3_{label}.png" for label in ROWS]:

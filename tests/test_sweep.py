@@ -66,6 +66,8 @@ def test_local_pool_writes_rows_csv_and_figures(local):
         fig = out / f"sweep_{key}.png"
         assert fig.stat().st_size > 10_000
     assert len((out / "summary.txt").read_text().splitlines()) == 2 + 4  # header, rule, 4 cells
+    md = (out / "summary.md").read_text().splitlines()
+    assert md[0].startswith("_Produced by `") and len(md) == 2 + 2 + 4  # provenance, blank, header, rule
     assert [e["label"] for e in res["summary"]] == ["opvc"] * 4
 
 
