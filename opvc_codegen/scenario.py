@@ -47,13 +47,15 @@ Sections and keys (every key optional except the path; unknown keys are errors):
                  point; mvc.WEIGHTING_CRITERIA), halfwidth = 0.02 (in s, only with "points";
                  mvc.DEFAULT_HALFWIDTH gives the reason)
     [pvc]        alpha = 100 (eq. 13), inversion_policy = "saturate" | "least_violation"
-                 (the base of every method: [adaptive] and [opvc] inherit them unless they set them)
+                 (the base of every method: [adaptive] and [opvc] inherit them unless they set them),
+                 terminal_stop = true (the end-of-path rule of every method, [opvc_robust] included,
+                 set here only: opvc_runtime.reference; false = the paper's law (13) with the guard)
     [adaptive]   the fields of AdaptiveParams (k_gamma = 5, smallest inversion-free on this setup),
                  k_gamma_paper = 1900
     [opvc]       the fields of OpvcParams (k_gamma = 200, w_high = 1500, w_low = 50, delta_s = 0.04,
                  N = 5: Table II)
     [opvc_robust] the fields of OpvcRobustParams (robust OPVC, beyond the paper; inherits neither
-                 [opvc] nor [pvc]: the same defaults for every scenario)
+                 [opvc] nor [pvc], but for [pvc] terminal_stop: the same defaults for every scenario)
 
 The method sections are derived from the frozen dataclasses :class:`PvcParams`,
 :class:`AdaptiveParams` and :class:`OpvcParams`, which hold the one set of defaults and validate in
@@ -124,11 +126,17 @@ class PvcParams:
     alpha: α of eq. (13) (> 0; why 100: :mod:`opvc_runtime.reference`).
     inversion_policy: what sat(·) does when the online bounds invert (eq. 11): ``saturate``
     (the paper's sat taken literally) or ``least_violation``.
+    terminal_stop: beyond the paper, the same for every method: within 1/α of the end (s > 1 − 1/α,
+    ṡ > 0) u = −ṡ²/(2(1 − s)), the constant deceleration that stops exactly at s = 1, before
+    the method's saturation; ``False``: the paper's u of (13)/(14), only raised to at least that
+    value (the terminal guard of :mod:`opvc_runtime.reference`). In a scenario only ``[pvc]``
+    sets it, for every method at once.
     """
 
     method: ClassVar[str] = "pvc"
     alpha: float = 100.0
     inversion_policy: str = "saturate"
+    terminal_stop: bool = True
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -136,6 +144,8 @@ class PvcParams:
             v = getattr(self, f.name)
             if f.type in ("float", "int"):
                 object.__setattr__(self, f.name, _number(name, f.name, v, integer=f.type == "int"))
+            elif f.type == "bool" and not isinstance(v, bool):
+                raise ParameterError(f"{name}: {f.name} must be true or false, got {v!r}")
         if self.inversion_policy not in INVERSION_POLICIES:
             raise ParameterError(f"{name}: unknown inversion_policy {self.inversion_policy!r}; "
                                  f"choose one of {', '.join(INVERSION_POLICIES)}")
@@ -215,8 +225,9 @@ class OpvcRobustParams(OpvcParams):
 
     The OPVC fields (the paper's QP (33)-(36), filter, horizon) are OpvcParams' — the Python
     class shares their definitions and checks — but the TOML section is ``[opvc_robust]`` only:
-    it inherits neither [opvc] nor [pvc], so every scenario runs it with these same defaults
-    unless [opvc_robust] itself sets a key. Additional fields:
+    it inherits neither [opvc] nor [pvc] (but for the shared ``[pvc] terminal_stop``), so every
+    scenario runs it with these same defaults unless [opvc_robust] itself sets a key. Additional
+    fields:
 
     θ estimator (per-joint relative model error): theta_time T_θ (s, EW least-squares time
     constant), theta_reg ρ (N m, regulariser), theta_min/theta_max (clip), residual_time (s,
@@ -229,8 +240,9 @@ class OpvcRobustParams(OpvcParams):
     OPVC, the κ_b × κ_σ trade-off). Ablation switches: braking (1: the QP row x <= x_b of the
     look-ahead; 0: off, the grid still serves the online w), prediction ("theta" | "paper"), weighting
     ("online" | "regions" = the offline critical regions | "uniform" = w_low), brake_state (1: if
-    ṡ² is above what can still be braked, command s̈_min), exact_stop (1: s̈ = −ṡ²/(2(1 − s)) within
-    1/α of the end), denoised_bounds (1: saturate with the de-noised bounds once θ has settled).
+    ṡ² is above what can still be braked, command s̈_min), denoised_bounds (1: saturate with the
+    de-noised bounds once θ has settled). The end of the path is every method's ``terminal_stop``
+    (set in [pvc], which [opvc_robust] takes that one key from).
     """
 
     method: ClassVar[str] = "opvc_robust"
@@ -249,7 +261,6 @@ class OpvcRobustParams(OpvcParams):
     prediction: str = "theta"
     weighting: str = "online"
     brake_state: int = 1
-    exact_stop: int = 1
     denoised_bounds: int = 1
 
     def _check(self, name: str) -> None:
@@ -277,7 +288,7 @@ class OpvcRobustParams(OpvcParams):
             if getattr(self, f) not in allowed:
                 raise ParameterError(f"{name}: unknown {f} {getattr(self, f)!r}; choose one of "
                                      f"{', '.join(allowed)}")
-        for f in ("braking", "brake_state", "exact_stop", "denoised_bounds"):
+        for f in ("braking", "brake_state", "denoised_bounds"):
             if getattr(self, f) not in (0, 1):
                 raise ParameterError(f"{name}: {f} must be 0 or 1 (a switch), got {getattr(self, f)!r}")
 
@@ -385,7 +396,7 @@ class Scenario:
 _DEFAULT = {f.name: (f.default if f.default is not MISSING else f.default_factory())  # type: ignore[misc]
             for f in fields(Scenario) if f.default is not MISSING or f.default_factory is not MISSING}
 
-_TOML_TYPES = {"float": (int, float), "int": int, "str": str}
+_TOML_TYPES = {"float": (int, float), "int": int, "str": str, "bool": bool}
 
 
 def _param_schema(cls: type[PvcParams]) -> dict[str, type | tuple[type, ...]]:
@@ -431,8 +442,9 @@ def _check_types(data: dict[str, Any], origin: str) -> None:
                     f"{origin}: unknown key {key!r} in [{section}]; allowed: {', '.join(allowed)}"
                 )
             want = allowed[key]
-            if isinstance(value, bool) or not isinstance(value, want):
-                names = want.__name__ if isinstance(want, type) else "/".join(t.__name__ for t in want)
+            if isinstance(value, bool) is not (want is bool) or not isinstance(value, want):
+                names = ("true or false" if want is bool else want.__name__ if isinstance(want, type)
+                         else "/".join(t.__name__ for t in want))
                 raise ScenarioError(
                     f"{origin}: [{section}] {key} must be {names}, got {value!r}"
                 )
@@ -671,13 +683,19 @@ def _from_data(data: dict[str, Any], text: str, origin: str, name: str | None,
                                 f"per joint of {robot_name})")
         weights = tuple(float(v) for v in weights)
     # [pvc] is the base of every method; [adaptive] / [opvc] override what they set.
+    for section in ("adaptive", "opvc", "opvc_robust"):
+        if "terminal_stop" in data.get(section, {}):
+            raise ScenarioError(f"{origin}: [{section}] terminal_stop is shared by every method: set "
+                                f"it in [pvc] (pvc.terminal_stop)")
     pvc = _section_params(PvcParams, data.get("pvc", {}), {}, origin, "pvc")
     base = pvc.as_dict()
     ada_body = data.get("adaptive", {})
     adaptive = _section_params(AdaptiveParams, ada_body, base, origin, "adaptive")
     opvc = _section_params(OpvcParams, data.get("opvc", {}), base, origin, "opvc")
-    # [opvc_robust] inherits nothing ([pvc] included): the same defaults in every scenario
-    opvc_robust = _section_params(OpvcRobustParams, data.get("opvc_robust", {}), {}, origin, "opvc_robust")
+    # [opvc_robust] inherits nothing from [pvc] but the shared end rule: the same defaults in
+    # every scenario
+    opvc_robust = _section_params(OpvcRobustParams, data.get("opvc_robust", {}),
+                                  {"terminal_stop": pvc.terminal_stop}, origin, "opvc_robust")
     return Scenario(
         name=sc.get("name", name or (Path(origin).stem if origin.endswith(".toml") else origin)),
         description=sc.get("description", D["description"]),

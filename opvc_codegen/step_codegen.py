@@ -25,7 +25,7 @@ operation so that both agree to rounding:
 3. the method's γ update (:data:`STEP_METHODS`): none (PVC), implicit Euler of (17) (adaptive),
    QP (33)-(36) + the low-pass on γ (OPVC; the QP is :func:`opvc_codegen.qp.build_explicit_solver`
    called as a sub-function, and its rows use the law's (dv_k, τ_c) split of (34));
-4. u of (13)/(14) with the terminal guard, the online bounds (6) from τ = β1 s̈ + β2 of the law
+4. u of (13)/(14) with the end-of-path rule (terminal stop or guard), the online bounds (6) from τ = β1 s̈ + β2 of the law
    in force, inverted flag (eq. 11), s̈ = sat(u) or the least-violation s̈ (a conditional
    sub-function, evaluated only on inverted steps with that policy);
 5. q̈_r = f' s̈ + f'' ṡ², τ of the law; τ clipped to the plant limits (saturated flag);
@@ -76,7 +76,7 @@ ROBUST_METHOD = "opvc_robust"
 #: OpvcRobustParams; another N or brake_N runs on the Python engine (compiled_support says so)
 ROBUST_N = 5
 ROBUST_M = 45
-#: free internal parameters of a method (``mpar``; opvc_robust uses 19) and, for 7 joints, its
+#: free internal parameters of a method (``mpar``; opvc_robust uses 18) and, for 7 joints, its
 #: internal state (``mstate``, :func:`nmstate`)
 NMSTATE = 32
 NMPAR = 32
@@ -125,7 +125,7 @@ def _fields(nj: int) -> dict[str, tuple]:
         "PAR": (("kq", nj), ("kd", nj), ("armature", nj), ("tau_lo_b", nj), ("tau_hi_b", nj),
                 ("tau_min", nj), ("tau_max", nj), ("tau_plant", nj), ("fric_v", nj), ("fric_c", nj),
                 ("fric_vs", nj), ("fric_comp", 1), ("fric_on", 1), ("fric_in_bounds", 1),
-                ("half_alpha", 1), ("s_guard", 1), ("dt", 1), ("least_violation", 1),
+                ("half_alpha", 1), ("s_guard", 1), ("terminal_stop", 1), ("dt", 1), ("least_violation", 1),
                 ("k_gamma", 1), ("sdot_r_min", 1), ("gamma_min", 1), ("end_tol", 1), ("n_stall", 1),
                 ("meas_is_true", 1), ("settle", 1), ("mpar", NMPAR)),
         #: one output row (the trace row of the Python loop)
@@ -210,6 +210,15 @@ def _pmin(a, b):
 def _sat(u, lo, hi):
     """min(max(u, lo), hi) with Python's builtins (reference.saturate)."""
     return _pmin(_pmax(u, lo), hi)
+
+
+def _end_rule(u, s, sd, s_guard, terminal_stop):
+    """ReferenceGenerator.end_rule (runtime/reference.py): within 1/α of the end (s > s_guard,
+    ṡ > 0) u_stop = −ṡ²/(2(1 − s)) itself when ``terminal_stop`` > 0, else u raised to u_stop
+    (the guard); outside, u. (1 − s is replaced by 1 where the rule is off: no division by 0.)"""
+    zone = ca.logic_and(s > s_guard, sd > 0.0)
+    u_stop = -sd * sd / (2.0 * (1.0 - ca.if_else(zone, s, 0.0)))
+    return ca.if_else(ca.logic_and(zone, ca.logic_or(terminal_stop > 0, u < u_stop)), u_stop, u)
 
 
 def _all_finite(v):
@@ -307,8 +316,7 @@ class StepMethod:
     ``update(sym) -> (gamma, gamma_hat, x_opt, qp_status, x_prev_next[, mstate_next])``: the γ
     update (mstate_next: the next NMSTATE method-state doubles; default unchanged);
     ``adjust(sym, u, beta1, beta2) -> (u, beta1, beta2)``: optional, applied to u of (13)/(14)
-    and the law's τ = β1 s̈ + β2 before the bounds (6) (e.g. a de-noised torque model or an
-    exact stop); ``horizon``: the kernel gets the horizon tables and calls the QP (33)-(36) at N
+    and the law's τ = β1 s̈ + β2 before the bounds (6) (e.g. a de-noised torque model); ``horizon``: the kernel gets the horizon tables and calls the QP (33)-(36) at N
     points; ``par``: names of the Python generator's attributes the engine copies into ``mpar``;
     ``mstate0``: the start value of ``mstate`` (default zeros).
     """
@@ -669,7 +677,7 @@ def robust_window_mask(wlo, whi, M: int) -> np.ndarray:
 #: opvc_robust parameters of :func:`robust_core_function` (``rpar``), in this order
 ROBUST_PAR = ("lam", "reg2", "lam_r", "has_r", "theta_min", "theta_max", "huber", "margin_sigma",
               "margin_headroom", "brake_kappa", "warmup_steps", "step", "w_low", "w_high", "braking",
-              "brake_state", "exact_stop", "denoised_bounds", "online", "half_alpha", "s_guard", "k_gamma",
+              "brake_state", "terminal_stop", "denoised_bounds", "online", "half_alpha", "s_guard", "k_gamma",
               "dt", "gamma_min", "least_violation")
 #: opvc_robust state of :func:`robust_core_function` (``rstate``): name -> size
 ROBUST_STATE = _L7.fields["RSTATE"]
@@ -743,12 +751,10 @@ def robust_core_function(N: int, M: int, name: str | None = None, n: int = NJ) -
     g = R["gamma"] + stp * (ghat - R["gamma"])
     g = ca.if_else(Q["gamma_min"] > g, Q["gamma_min"], g)
     gamma = ca.if_else(1.0 < g, 1.0, g)
-    # 5. u of (14), terminal guard / exact stop
+    # 5. u of (14), the end-of-path rule of every method
     g2 = gamma * gamma
-    u = g2 * sdd_r + Q["half_alpha"] * (g2 * sd_r * sd_r - sd * sd)
-    guard = ca.logic_and(s > Q["s_guard"], sd > 0.0)
-    u_stop = -sd * sd / (2.0 * (1.0 - ca.if_else(guard, s, 0.0)))
-    u = ca.if_else(ca.logic_and(guard, ca.logic_or(Q["exact_stop"] > 0, u < u_stop)), u_stop, u)
+    u = _end_rule(g2 * sdd_r + Q["half_alpha"] * (g2 * sd_r * sd_r - sd * sd), s, sd, Q["s_guard"],
+                  Q["terminal_stop"])
     # 6. brake now, then sat (12) with the bounds in force
     now = ca.logic_and(ca.logic_and(Q["brake_state"] > 0, Q["braking"] > 0),
                        ca.logic_and(sd * sd > B0, ca.fabs(lo) < np.inf))
@@ -1111,10 +1117,8 @@ def build_kernel(method: str, law: str, N: int = 0, name: str | None = None, rob
     gamma, ghat, x_opt, qst, x_prev_next, mstate_next = upd
     sd_r, sdd_r = L["sd_r"], L["sdd_r"]
     g2 = gamma * gamma
-    u = g2 * sdd_r + P["half_alpha"] * (g2 * sd_r * sd_r - sd * sd)
-    guard = ca.logic_and(s > P["s_guard"], sd > 0.0)
-    u_stop = -sd * sd / (2.0 * (1.0 - ca.if_else(guard, s, 0.0)))
-    u = ca.if_else(ca.logic_and(guard, u < u_stop), u_stop, u)
+    u = _end_rule(g2 * sdd_r + P["half_alpha"] * (g2 * sd_r * sd_r - sd * sd), s, sd, P["s_guard"],
+                  P["terminal_stop"])
     beta1, beta2 = st.beta
     if m.adjust is not None:
         u, beta1, beta2 = m.adjust(sym, u, beta1, beta2)
@@ -1156,7 +1160,7 @@ def build_robust_kernel(law: str, N: int | None = None, M: int | None = None, na
     """The ``opvc_robust`` step kernel under ``law`` (OPVCRobust.step, runtime/reference.py): the
     stages of :func:`build_kernel` (hold last valid, the law's feedback; τ, clipping, integration,
     events) around :func:`robust_core_function` (estimate, raw and de-noised bounds (6),
-    look-ahead, online w, the rows QP, the filter, exact stop, brake now, the inversion policy).
+    look-ahead, online w, the rows QP, the filter, the end rule, brake now, the inversion policy).
 
     Inputs: ``state``, ``meas``, ``local``, ``par`` as every kernel (the robust state is
     ``mstate[0:NRSTATE-2]``, :data:`ROBUST_STATE` without γ and x_prev, which are the step's own;

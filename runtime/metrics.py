@@ -11,6 +11,9 @@ Definitions (Sec. IV):
 * ``dp_nom`` = (T − T_nom)/T_nom, ``dp_true`` = (T − T_true)/T_true (fractions, not per cent);
 * ``gamma_mean`` = ∫₀¹ γ ds (trapezoid over the s samples; 1 for ``pvc``). For a run that did not
   reach s = 1 it is the mean over the part covered, ∫₀^{s_end} γ ds / s_end;
+* ``rmse_pre_end_mm``, ``emax_pre_end_mm``, ``gamma_mean_pre_end``: the same over the samples with
+  s <= 1 − 1/α only, before the end-of-path rule of :mod:`opvc_runtime.reference` can act (so the
+  rule's setting, ``[pvc] terminal_stop``, leaves them unchanged);
 * ``bound_inversions``: number of control steps with s̈_min > s̈_max (eq. 11);
 * ``saturated_steps``: plant steps on which some commanded torque exceeded Table I and was clipped;
 * ``wall_time_s``: wall-clock time of the closed loop (excluding the offline side).
@@ -66,6 +69,15 @@ def inversion_clusters(s_values, gap: float = 0.02) -> list[tuple[float, float, 
             out.append((float(s[start]), float(s[i - 1]), i - start))
             start = i
     return out
+
+
+def _mean_over_s(s: np.ndarray, g: np.ndarray) -> float:
+    """∫ g ds / span of s (trapezoid over the samples); g[0] on a zero span."""
+    span = float(s[-1] - s[0]) if s.size else 0.0
+    if span <= 0:
+        return float(g[0]) if g.size else math.nan
+    integral = float(np.sum(0.5 * (g[1:] + g[:-1]) * np.diff(s)))
+    return integral / span
 
 
 @dataclass
@@ -139,14 +151,34 @@ class SimResult:
 
     @property
     def gamma_mean(self) -> float:
+        return 1.0 if self.method == "pvc" else _mean_over_s(self.s, self.gamma)
+
+    @property
+    def s_end_rule(self) -> float:
+        """1 − 1/α: beyond it the end-of-path rule acts (opvc_runtime.reference)."""
+        return 1.0 - 1.0 / float(self.params.alpha)
+
+    def _pre_end(self) -> np.ndarray:
+        """Samples with s <= 1 − 1/α (s never decreases: the first ones)."""
+        return self.s <= self.s_end_rule
+
+    @property
+    def rmse_pre_end_mm(self) -> float:
+        e = self.tip_error[self._pre_end()[:self.tip_error.size]]
+        return float(np.sqrt(np.mean(e * e)) * 1e3) if e.size else math.nan
+
+    @property
+    def emax_pre_end_mm(self) -> float:
+        e = self.tip_error[self._pre_end()[:self.tip_error.size]]
+        return float(np.max(e) * 1e3) if e.size else math.nan
+
+    @property
+    def gamma_mean_pre_end(self) -> float:
+        """:attr:`gamma_mean` over the samples with s <= 1 − 1/α."""
         if self.method == "pvc":
             return 1.0
-        s, g = self.s, self.gamma
-        span = float(s[-1] - s[0]) if s.size else 0.0
-        if span <= 0:
-            return float(g[0]) if g.size else math.nan
-        integral = float(np.sum(0.5 * (g[1:] + g[:-1]) * np.diff(s)))
-        return integral / span
+        k = self._pre_end()
+        return _mean_over_s(self.s[k], self.gamma[k])
 
     @property
     def gamma_f(self) -> float | None:
@@ -186,6 +218,9 @@ class SimResult:
             "dp_nom": _f(self.dp_nom),
             "dp_true": _f(self.dp_true),
             "gamma_mean": _f(self.gamma_mean),
+            "rmse_pre_end_mm": _f(self.rmse_pre_end_mm),
+            "emax_pre_end_mm": _f(self.emax_pre_end_mm),
+            "gamma_mean_pre_end": _f(self.gamma_mean_pre_end),
             "bound_inversions": int(self.bound_inversions),
             "inversion_regions": [[round(a, 4), round(b, 4), n] for a, b, n in self.inversion_clusters()],
             "saturated_steps": int(self.saturated_steps),

@@ -45,17 +45,25 @@ at ṡ = 0 on a deceleration arc near s ≈ 0.06 (did_not_finish), where u = γ�
 at ṡ = 0; α = 20 meets 517 inversions in the final braking (s ∈ [0.9915, 0.9961]) and stalls there
 (did_not_finish); α = 50, 100, 200 have no inversion and Δp_true = 2.7 %, 2.2 %, 2.1 %
 (`python examples/calibrations.py`; README "Calibrations"). Hence the default α = 100, a factor
-two above the smallest value that worked. The same rate explains the end speed: ṡ_r² falls to 0
-over the last TOPP interval (Δs = 1e-3, α Δs = 0.1), so every method reaches s = 1 at a small
-ṡ > 0 (``overran_end``, :mod:`opvc_runtime.simulate`).
+two above the smallest value that worked. The same rate explains the end speed of the paper's law:
+ṡ_r² falls to 0 over the last TOPP interval (Δs = 1e-3, α Δs = 0.1), so (13) alone reaches s = 1
+at a small ṡ > 0 (0.005-0.055 1/s on the built-in scenarios: ``overran_end``,
+:mod:`opvc_runtime.simulate`).
 
-Terminal guard. ṡ_r → 0 as s → 1 and s̈_r < 0 there, so at ṡ = 0 within 1/α of the end
-u = γ²(s̈_r + (α/2) ṡ_r²) < 0: if ṡ² tracks γ²ṡ_r² from below (e.g. while γ is still rising, a
-term (14) does not feed forward) the reference comes to rest a hair before s = 1 and (13) then holds
-it there for ever (the creeping approach). Hence, only for s > 1 − 1/α and ṡ > 0, u is raised to at
-least −ṡ²/(2(1 − s)), the constant deceleration that comes to rest exactly at s = 1. Where ṡ² is on
-or above γ²ṡ_r² this is inactive (it is the braking the law already asks for), so it only removes
-the premature stop; the online bounds (12) still apply after it.
+End of the path (beyond the paper; one rule for every method, :meth:`ReferenceGenerator.end_rule`,
+the key ``[pvc] terminal_stop``). With u_stop = −ṡ²/(2(1 − s)), the constant deceleration that
+comes to rest exactly at s = 1, for s > 1 − 1/α and ṡ > 0:
+
+* terminal stop (``terminal_stop = True``, the default): u = u_stop. The method's saturation (12)
+  (or least violation) still applies after it, and opvc_robust's brake-now, so a run whose bounds
+  forbid that deceleration still reaches s = 1 moving (``overran_end``). Before s = 1 − 1/α
+  nothing changes.
+* terminal guard (``terminal_stop = False``: the paper's law (13)/(14) otherwise literal): u is only
+  raised to at least u_stop. ṡ_r → 0 as s → 1 and s̈_r < 0 there, so at ṡ = 0 within 1/α of the
+  end u = γ²(s̈_r + (α/2) ṡ_r²) < 0: if ṡ² tracks γ²ṡ_r² from below (e.g. while γ is still rising,
+  a term (14) does not feed forward) the reference comes to rest a hair before s = 1 and (13) then
+  holds it there for ever (the creeping approach). Where ṡ² is on or above γ²ṡ_r² the guard is
+  inactive (it is the braking the law already asks for), so it only removes the premature stop.
 
 Adaptive law (17), discretised. γ̇ = k_γ (ṡ − γ ṡ_r) γ̂ when γ ṡ_r >= ṡ, else 0, with γ̂ = ṡ / ṡ_r.
 Where ṡ_r < ``sdot_r_min`` (default 1e-3 1/s: only at the very start and end of the path, where
@@ -289,6 +297,7 @@ class ReferenceGenerator:
         self.alpha = self.params.alpha
         self.half_alpha = 0.5 * self.alpha
         self.s_guard = 1.0 - 1.0 / self.alpha
+        self.terminal_stop = self.params.terminal_stop
         self.policy = self.params.inversion_policy
         self.least = self.policy == "least_violation"
         self.reset()
@@ -330,6 +339,16 @@ class ReferenceGenerator:
         self.inverted = lo > hi or stuck
         return lo, hi
 
+    def end_rule(self, u: float, s: float, sd: float) -> float:
+        """u of (13)/(14) after the end-of-path rule of every method (module docstring): within
+        1/α of the end (s > 1 − 1/α, ṡ > 0) u_stop = −ṡ²/(2(1 − s)) itself (``terminal_stop``)
+        or u raised to at least u_stop (the guard); the saturation comes after."""
+        if s > self.s_guard and sd > 0.0:
+            u_stop = -sd * sd / (2.0 * (1.0 - s))
+            if self.terminal_stop or u < u_stop:
+                return u_stop
+        return u
+
     def sat(self, u: float) -> float:
         if self.least and self.inverted:
             return least_violation(u, self.beta1, self.beta2, self.tau_lo_b, self.tau_hi_b)
@@ -345,13 +364,7 @@ class ReferenceGenerator:
         sd_r, sdd_r = self.fprof.state(s)
         self.update_gamma(t, s, sd, sd_r, sdd_r, fb)
         g2 = self.gamma * self.gamma
-        u = g2 * sdd_r + self.half_alpha * (g2 * sd_r * sd_r - sd * sd)
-        # Terminal guard (see the module docstring): within 1/α of the end never brake harder
-        # than needed to come to rest exactly at s = 1.
-        if s > self.s_guard and sd > 0.0:
-            u_stop = -sd * sd / (2.0 * (1.0 - s))
-            if u < u_stop:
-                u = u_stop
+        u = self.end_rule(g2 * sdd_r + self.half_alpha * (g2 * sd_r * sd_r - sd * sd), s, sd)
         self.u = u
         self.bounds(q, dq, fb, f1, f2, sd)
         if self.inverted:
@@ -512,8 +525,8 @@ class OPVCRobust(OPVC):
        margin_headroom: the margin never removes more than β of the headroom at x = 0, so the
        rest state stays feasible), the braking row x <= x_b, and the online w (below). x* → γ by
        the paper's filter (OPVC's).
-    5. u of (14); within 1/α of the end (``exact_stop``) u = −ṡ²/(2(1 − s)), the constant
-       deceleration that stops at s = 1.
+    5. u of (14), then the end-of-path rule of every method (``end_rule``, ``terminal_stop``:
+       within 1/α of the end u = −ṡ²/(2(1 − s)), the constant deceleration that stops at s = 1).
     6. **Brake now** (``brake_state``): if ṡ² > B_0 (the state can no longer be braked in time,
        below) u := min(u, s̈_min). Then sat(·) (12).
 
@@ -812,11 +825,7 @@ class OPVCRobust(OPVC):
             self.own_inversions.append((t, s))
         self.update_gamma(t, s, sd, sd_r, sdd_r, fb)  # 4.
         g2 = self.gamma * self.gamma
-        u = g2 * sdd_r + self.half_alpha * (g2 * sd_r * sd_r - sd * sd)   # 5. (14)
-        if s > self.s_guard and sd > 0.0:
-            u_stop = -sd * sd / (2.0 * (1.0 - s))
-            if p.exact_stop or u < u_stop:
-                u = u_stop
+        u = self.end_rule(g2 * sdd_r + self.half_alpha * (g2 * sd_r * sd_r - sd * sd), s, sd)  # 5.
         if p.brake_state and p.braking and sd * sd > self.B0 and math.isfinite(self.lo):  # 6.
             u = min(u, self.lo)
         self.u = u

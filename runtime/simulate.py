@@ -40,9 +40,10 @@ ends on the step at which
 * the reference comes to rest (ṡ⁺ = 0, as above) within ``end_tol`` (default 1e-5) of the end,
   1 − s⁺ <= ``end_tol``: T = t + (stopping time within the step). This is the creeping approach:
   ṡ_r → 0 as s → 1, and when ṡ² approaches ṡ_r² from below ṡ reaches 0 a hair before s = 1, after
-  which (13) would hold it there (u < 0 at ṡ = 0 within 1/α of the end). The generators' terminal
-  guard (:mod:`opvc_runtime.reference`: within 1/α of the end never brake harder than
-  −ṡ²/(2(1 − s))) makes this case rare; the tolerance catches what the online bounds still cause.
+  which (13) would hold it there (u < 0 at ṡ = 0 within 1/α of the end). The generators'
+  end-of-path rule (:mod:`opvc_runtime.reference`: within 1/α of the end u = −ṡ²/(2(1 − s)), the
+  terminal stop, or with ``[pvc] terminal_stop = false`` the guard that never brakes harder than
+  that) makes this case rare; the tolerance catches what the online bounds still cause.
 
 Either way s is then clamped to 1 and ṡ to 0 and the reference stops: the final sample is the
 plant state after that last step against p(1); no step of the path is taken with the clamped state.
@@ -50,7 +51,9 @@ plant state after that last step against p(1); no step of the path is taken with
 Honest end (the reference is never declared finished while moving): ``end_speed`` is ṡ at the
 instant s reaches 1 (ṡ + s̈ τ_f, or 0 when it came to rest). Status ``finished`` only if
 end_speed <= :data:`~opvc_codegen.status.END_SPEED_TOL` (1e-3 1/s), otherwise ``overran_end``
-(T is still the crossing time; the table flags it). Then the loop keeps simulating ``settle_time``
+(T is still the crossing time; the table flags it). With the terminal stop (the default) a run
+reaches s = 1 at rest unless its bounds (6) forbid the stop's deceleration there; with the paper's
+law alone ṡ² lags ṡ_r² → 0 and the run arrives at a small ṡ > 0. Then the loop keeps simulating ``settle_time``
 (0.5 s) with q_r = f(1), q̇_r = q̈_r = 0 and records ``settle_emax_mm``, the largest tip error
 against p(1) in that window (the overshoot of a reference that arrived moving); the window enters
 neither T nor ``rmse_mm``/``emax_mm``, nor the traces. The settle steps use the same sensors, fault

@@ -298,7 +298,7 @@ class CompiledStep:
             "tau_max": gen.tau_max,
             "tau_plant": np.asarray(offline.tau_max if tau_plant is None else tau_plant, float),
             "fric_in_bounds": float(bool(include_friction)),
-            "half_alpha": gen.half_alpha, "s_guard": gen.s_guard,
+            "half_alpha": gen.half_alpha, "s_guard": gen.s_guard, "terminal_stop": float(gen.terminal_stop),
             "dt": float(getattr(gen, "dt", 1e-3)), "least_violation": float(gen.least),
             "k_gamma": float(getattr(gen, "k_gamma", 0.0)),
             "sdot_r_min": float(getattr(gen, "sdot_r_min", 0.0)),
@@ -396,7 +396,7 @@ def robust_rpar(gen) -> dict:
          "theta_min": p.theta_min, "theta_max": p.theta_max, "huber": p.huber, "margin_sigma": p.margin_sigma,
          "margin_headroom": p.margin_headroom, "brake_kappa": p.brake_kappa, "warmup_steps": gen.warmup_steps,
          "step": gen._step, "w_low": p.w_low, "w_high": p.w_high, "braking": p.braking,
-         "brake_state": p.brake_state, "exact_stop": p.exact_stop, "denoised_bounds": p.denoised_bounds,
+         "brake_state": p.brake_state, "terminal_stop": gen.terminal_stop, "denoised_bounds": p.denoised_bounds,
          "online": p.weighting == "online", "half_alpha": gen.half_alpha, "s_guard": gen.s_guard,
          "k_gamma": gen.k_gamma, "dt": gen.dt, "gamma_min": gen.gamma_min, "least_violation": gen.least}
     return {k: float(v[k]) for k in sc.ROBUST_PAR}

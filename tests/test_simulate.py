@@ -41,7 +41,8 @@ def runs(cylinder_run):
 def test_metrics_keys_and_json(runs):
     keys = {"label", "method", "params", "status", "rmse_mm", "emax_mm", "T", "dp_nom", "dp_true",
             "gamma_mean", "bound_inversions", "saturated_steps", "wall_time_s",
-            "end_speed", "settle_emax_mm", "gamma_f", "sensor_faults"}
+            "end_speed", "settle_emax_mm", "gamma_f", "sensor_faults", "rmse_pre_end_mm",
+            "emax_pre_end_mm", "gamma_mean_pre_end"}
     for r in runs.values():
         m = r.metrics()
         assert keys <= set(m)
@@ -224,7 +225,7 @@ def test_real_divergence_stops_with_time_and_s(offline):
     assert r.t.size < 100
 
 
-def test_honest_end(runs, offline, plant):
+def test_honest_end(runs, offline, plant, cylinder_run):
     """The reference is never declared finished while moving: end_speed is ṡ at s = 1, status
     ``finished`` only at <= 1e-3 1/s; the 0.5 s hold at f(1) is measured but enters no other metric."""
     for name, r in runs.items():
@@ -240,13 +241,14 @@ def test_honest_end(runs, offline, plant):
         # the settle window is not in the traces: the last sample is at s = 1 at time T
         if r.T is not None:
             assert r.t[-1] == pytest.approx(r.T)
-    # on the cylinder the law (13) cannot follow ṡ_r² -> 0 over the last TOPP interval
-    # (α Δs = 0.1): OPVC reaches s = 1 at ṡ ≈ 0.018 1/s and is reported as such
-    op = runs["opvc"]
+    # on the cylinder the paper's law (13) (terminal_stop = false) cannot follow ṡ_r² -> 0 over the
+    # last TOPP interval (α Δs = 0.1): OPVC reaches s = 1 at ṡ ≈ 0.018 1/s and is reported as such
+    assert runs["opvc"].status == RunStatus.FINISHED and runs["opvc"].end_speed == 0.0
+    op = cylinder_run("opvc", {"terminal_stop": False})
     assert op.status == RunStatus.OVERRAN_END and 1e-3 < op.end_speed < 0.05, op.message
     assert "still moving" in op.message
     # without the settle window the path metrics are the same (the window is extra plant steps)
-    short = simulate(offline, "opvc", plant=plant, settle_time=0.0)
+    short = simulate(offline, "opvc", {"terminal_stop": False}, plant=plant, settle_time=0.0)
     a, b = op.metrics(), short.metrics()
     for k in ("T", "rmse_mm", "emax_mm", "saturated_steps", "bound_inversions", "end_speed"):
         assert a[k] == b[k], k

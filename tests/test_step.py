@@ -388,7 +388,7 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
     cs.reset(gen, law, plant.q, plant.dq)
     s = sd = 0.0
     checked = n_high = n_denoised = n_c = n_fault = 0
-    # (18) clean: the whole run (the end: exact stop, brake now); the others: past the warm-up
+    # (18) clean: the whole run (the end: terminal stop, brake now); the others: past the warm-up
     for i in range(7000 if (noise == 0.0 and law_name == "computed_torque") else 1500):
         qm = plant.q + noise * 1e-5 * rng.standard_normal(7)
         dqm = plant.dq + noise * 1e-3 * rng.standard_normal(7)

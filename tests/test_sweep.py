@@ -198,11 +198,14 @@ def test_unwritable_out_is_one_line_and_exit_2(scen, tmp_path, capsys):
 def test_counts_split_by_status_and_inversions_apart(scen, tmp_path):
     """finished / overran_end / failed (did_not_finish, diverged, error) are separate counts in
     the summary, its table and the figure, and runs with inversions are counted apart: on one
-    turn PVC finishes with inversions, the paper's adaptive k_γ reaches s = 1 still moving
-    without any, and masses ×1.3 make the offline pipeline fail (error rows)."""
+    turn under the paper's law (13) (``terminal_stop = false``) PVC finishes with inversions, the
+    paper's adaptive k_γ reaches s = 1 still moving without any, and masses ×1.3 make the offline
+    pipeline fail (error rows)."""
     from opvc_runtime.sweep import STATUS_GROUPS
 
-    res = sweep(str(scen), [("true_model.mass_scale", [1.1, 1.3])], 1,
+    literal = tmp_path / "one_turn_literal.toml"
+    literal.write_text(scen.read_text() + "[pvc]\nterminal_stop = false\n")
+    res = sweep(str(literal), [("true_model.mass_scale", [1.1, 1.3])], 1,
                 ["pvc", "adaptive_paper_k_gamma"], tmp_path, workers=1, progress=False)  # (2: `local`)
     by = {(e["cell"]["true_model.mass_scale"], e["label"]): e for e in res["summary"]}
     for e in res["summary"]:
