@@ -1,6 +1,6 @@
 /* opvc_step_panda_ct_n10: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash afcfecf2b807993cb2f6c45a1b482f3bd1ba32a0e256fea7d08b71409d8d9217
+ * Formulation hash db8fad8c10b7fe176ae21fec3f6a4d8c3308811bce23d2006b373161795b5f6f
  * Nominal model fingerprint 50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57 (the rigid-body parameters compiled into the kernels:
  * the nominal panda of example-robot-data (panda.urdf; other joints locked), 7 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
@@ -32,7 +32,7 @@ extern "C" {
 #define OPVC_STEP_NB_CELL 98  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 28  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
 #define OPVC_STEP_FORMULATION_HASH opvc_step_panda_ct_n10_formulation_hash
-#define OPVC_STEP_HASH "afcfecf2b807993cb2f6c45a1b482f3bd1ba32a0e256fea7d08b71409d8d9217"
+#define OPVC_STEP_HASH "db8fad8c10b7fe176ae21fec3f6a4d8c3308811bce23d2006b373161795b5f6f"
 #define OPVC_STEP_MODEL_FINGERPRINT "50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57"
 /* state (in/out): double[61] */
 #define OPVC_STEP_NSTATE 61
@@ -54,8 +54,8 @@ extern "C" {
 #define OPVC_STEP_MEAS_DQ 7  /* [7] */
 #define OPVC_STEP_MEAS_Q_M 14  /* [7] */
 #define OPVC_STEP_MEAS_DQ_M 21  /* [7] */
-/* run-time parameters: double[123] */
-#define OPVC_STEP_NPAR 123
+/* run-time parameters: double[124] */
+#define OPVC_STEP_NPAR 124
 #define OPVC_STEP_PAR_KQ 0  /* [7] */
 #define OPVC_STEP_PAR_KD 7  /* [7] */
 #define OPVC_STEP_PAR_ARMATURE 14  /* [7] */
@@ -72,16 +72,17 @@ extern "C" {
 #define OPVC_STEP_PAR_FRIC_IN_BOUNDS 79
 #define OPVC_STEP_PAR_HALF_ALPHA 80
 #define OPVC_STEP_PAR_S_GUARD 81
-#define OPVC_STEP_PAR_DT 82
-#define OPVC_STEP_PAR_LEAST_VIOLATION 83
-#define OPVC_STEP_PAR_K_GAMMA 84
-#define OPVC_STEP_PAR_SDOT_R_MIN 85
-#define OPVC_STEP_PAR_GAMMA_MIN 86
-#define OPVC_STEP_PAR_END_TOL 87
-#define OPVC_STEP_PAR_N_STALL 88
-#define OPVC_STEP_PAR_MEAS_IS_TRUE 89
-#define OPVC_STEP_PAR_SETTLE 90
-#define OPVC_STEP_PAR_MPAR 91  /* [32] */
+#define OPVC_STEP_PAR_TERMINAL_STOP 82
+#define OPVC_STEP_PAR_DT 83
+#define OPVC_STEP_PAR_LEAST_VIOLATION 84
+#define OPVC_STEP_PAR_K_GAMMA 85
+#define OPVC_STEP_PAR_SDOT_R_MIN 86
+#define OPVC_STEP_PAR_GAMMA_MIN 87
+#define OPVC_STEP_PAR_END_TOL 88
+#define OPVC_STEP_PAR_N_STALL 89
+#define OPVC_STEP_PAR_MEAS_IS_TRUE 90
+#define OPVC_STEP_PAR_SETTLE 91
+#define OPVC_STEP_PAR_MPAR 92  /* [32] */
 /* output row: double[60] */
 #define OPVC_STEP_NOUT 60
 #define OPVC_STEP_OUT_TAU 0  /* [7] */
@@ -163,7 +164,7 @@ int opvc_step_panda_ct_n10_tip_positions(const double* q, long long n, double* p
 /* sizes[0..5] = NSTATE, NMEAS, NPAR, NOUT, NLOCAL, NJ (a loader checks them) */
 void opvc_step_panda_ct_n10_layout(long long* sizes);
 
-/* OPVC (31)-(36), law computed_torque, N = 10; work: 3116 doubles, 0 ints, 66/15 pointers on the stack */
+/* OPVC (31)-(36), law computed_torque, N = 10; work: 3117 doubles, 0 ints, 66/15 pointers on the stack */
 int opvc_step_panda_opvc10_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_panda_opvc10_ct_row(const opvc_step_loop* L, long long i);
 

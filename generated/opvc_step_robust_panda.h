@@ -1,6 +1,6 @@
 /* opvc_step_robust_panda: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash e1eca22b3a0cc3e6a9c4c1165ea437ad06d0594911e1022845ccede640874189
+ * Formulation hash e68d95ba79be204c83dd2230c59e5edf280e4096484af26fb2c9dcc54f383cdc
  * Nominal model fingerprint 50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57 (the rigid-body parameters compiled into the kernels:
  * the nominal panda of example-robot-data (panda.urdf; other joints locked), 7 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
@@ -32,7 +32,7 @@ extern "C" {
 #define OPVC_STEP_NB_CELL 98  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 28  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
 #define OPVC_STEP_FORMULATION_HASH opvc_step_robust_panda_formulation_hash
-#define OPVC_STEP_HASH "e1eca22b3a0cc3e6a9c4c1165ea437ad06d0594911e1022845ccede640874189"
+#define OPVC_STEP_HASH "e68d95ba79be204c83dd2230c59e5edf280e4096484af26fb2c9dcc54f383cdc"
 #define OPVC_STEP_MODEL_FINGERPRINT "50465636666240b9fbefd38ea0fb7639d6e377deb3c82d072456be7999f09b57"
 /* state (in/out): double[61] */
 #define OPVC_STEP_NSTATE 61
@@ -54,8 +54,8 @@ extern "C" {
 #define OPVC_STEP_MEAS_DQ 7  /* [7] */
 #define OPVC_STEP_MEAS_Q_M 14  /* [7] */
 #define OPVC_STEP_MEAS_DQ_M 21  /* [7] */
-/* run-time parameters: double[123] */
-#define OPVC_STEP_NPAR 123
+/* run-time parameters: double[124] */
+#define OPVC_STEP_NPAR 124
 #define OPVC_STEP_PAR_KQ 0  /* [7] */
 #define OPVC_STEP_PAR_KD 7  /* [7] */
 #define OPVC_STEP_PAR_ARMATURE 14  /* [7] */
@@ -72,16 +72,17 @@ extern "C" {
 #define OPVC_STEP_PAR_FRIC_IN_BOUNDS 79
 #define OPVC_STEP_PAR_HALF_ALPHA 80
 #define OPVC_STEP_PAR_S_GUARD 81
-#define OPVC_STEP_PAR_DT 82
-#define OPVC_STEP_PAR_LEAST_VIOLATION 83
-#define OPVC_STEP_PAR_K_GAMMA 84
-#define OPVC_STEP_PAR_SDOT_R_MIN 85
-#define OPVC_STEP_PAR_GAMMA_MIN 86
-#define OPVC_STEP_PAR_END_TOL 87
-#define OPVC_STEP_PAR_N_STALL 88
-#define OPVC_STEP_PAR_MEAS_IS_TRUE 89
-#define OPVC_STEP_PAR_SETTLE 90
-#define OPVC_STEP_PAR_MPAR 91  /* [32] */
+#define OPVC_STEP_PAR_TERMINAL_STOP 82
+#define OPVC_STEP_PAR_DT 83
+#define OPVC_STEP_PAR_LEAST_VIOLATION 84
+#define OPVC_STEP_PAR_K_GAMMA 85
+#define OPVC_STEP_PAR_SDOT_R_MIN 86
+#define OPVC_STEP_PAR_GAMMA_MIN 87
+#define OPVC_STEP_PAR_END_TOL 88
+#define OPVC_STEP_PAR_N_STALL 89
+#define OPVC_STEP_PAR_MEAS_IS_TRUE 90
+#define OPVC_STEP_PAR_SETTLE 91
+#define OPVC_STEP_PAR_MPAR 92  /* [32] */
 /* output row: double[60] */
 #define OPVC_STEP_NOUT 60
 #define OPVC_STEP_OUT_TAU 0  /* [7] */
@@ -163,10 +164,10 @@ int opvc_step_robust_panda_tip_positions(const double* q, long long n, double* p
 /* sizes[0..5] = NSTATE, NMEAS, NPAR, NOUT, NLOCAL, NJ (a loader checks them) */
 void opvc_step_robust_panda_layout(long long* sizes);
 
-/* robust OPVC (opvc_robust, beyond the paper; M = 45 look-ahead), law computed_torque, N = 5; work: 6140 doubles, 0 ints, 86/28 pointers on the stack */
+/* robust OPVC (opvc_robust, beyond the paper; M = 45 look-ahead), law computed_torque, N = 5; work: 6141 doubles, 0 ints, 86/28 pointers on the stack */
 int opvc_step_robust_panda_opvc_robust5_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_robust_panda_opvc_robust5_ct_row(const opvc_step_loop* L, long long i);
-/* robust OPVC (opvc_robust, beyond the paper; M = 45 look-ahead), law experiment, N = 5; work: 6140 doubles, 0 ints, 86/28 pointers on the stack */
+/* robust OPVC (opvc_robust, beyond the paper; M = 45 look-ahead), law experiment, N = 5; work: 6141 doubles, 0 ints, 86/28 pointers on the stack */
 int opvc_step_robust_panda_opvc_robust5_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_robust_panda_opvc_robust5_exp_row(const opvc_step_loop* L, long long i);
 

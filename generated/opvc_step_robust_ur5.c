@@ -1,4 +1,4 @@
-/* opvc_step_robust_ur5: opvc formulation hash f069fcceba9476c24ef48a8a06e25a206002f64c415a401585a36b5d7a2919db (regenerate with `opvc codegen`) */
+/* opvc_step_robust_ur5: opvc formulation hash eee2ae34b60b47b8a097bec48c7d1280b05ccdfc07625ea0379a6335c614d057 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -173,7 +173,7 @@ static const casadi_int casadi_s1[5] = {1, 1, 0, 1, 0};
 static const casadi_int casadi_s2[3] = {54, 1, 1};
 static const casadi_int casadi_s3[3] = {24, 1, 1};
 static const casadi_int casadi_s4[3] = {20, 1, 1};
-static const casadi_int casadi_s5[3] = {112, 1, 1};
+static const casadi_int casadi_s5[3] = {113, 1, 1};
 static const casadi_int casadi_s6[3] = {10, 1, 1};
 static const casadi_int casadi_s7[3] = {30, 1, 1};
 static const casadi_int casadi_s8[3] = {46, 1, 1};
@@ -185,7 +185,7 @@ static const casadi_int casadi_s12[3] = {3, 1, 1};
 static const casadi_real casadi_zeros[276] = 
   {0.};
 
-/* opvc_step_robust_ur5_opvc_robust5_ct_kernel_pre:(state[54],meas[24],local[20],par[112],w[10],P0[30],P1[30],P2[30],P3[30],P4[30])->(q[6],dq[6],fb[6],fault,beta1[6],beta2[6],beta2_0[6],a[30],c[30]) */
+/* opvc_step_robust_ur5_opvc_robust5_ct_kernel_pre:(state[54],meas[24],local[20],par[113],w[10],P0[30],P1[30],P2[30],P3[30],P4[30])->(q[6],dq[6],fb[6],fault,beta1[6],beta2[6],beta2_0[6],a[30],c[30]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -203,7 +203,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a156, a157, a158, a159, a160, a161, a162, a163, a164, a165;
   a000=4.8828125000000000e-04;
   a001=0.;
-  a002=arg[3]? arg[3][78] : 0;
+  a002=arg[3]? arg[3][79] : 0;
   a001=(a001<a002);
   a002=arg[1]? arg[1][0] : 0;
   a002=(a001?a002:0);
@@ -17395,7 +17395,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* opvc_step_robust_ur5_opvc_robust5_ct_kernel_post:(state[54],meas[24],local[20],par[112],sdd,q[6],dq[6],fb[6],gam[33],misc[6])->(state_next[54],out[54]) */
+/* opvc_step_robust_ur5_opvc_robust5_ct_kernel_post:(state[54],meas[24],local[20],par[113],sdd,q[6],dq[6],fb[6],gam[33],misc[6])->(state_next[54],out[54]) */
 static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -17412,7 +17412,7 @@ static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw
   casadi_real a144;
   a000=arg[0]? arg[0][1] : 0;
   a001=arg[4]? arg[4][0] : 0;
-  a002=arg[3]? arg[3][71] : 0;
+  a002=arg[3]? arg[3][72] : 0;
   a003=(a001*a002);
   a003=(a000+a003);
   a004=0.;
@@ -18362,7 +18362,7 @@ static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a002=(a010?a002:0);
   a005=(a005+a002);
   if (res[1]!=0) res[1][34]=a005;
-  a005=arg[3]? arg[3][79] : 0;
+  a005=arg[3]? arg[3][80] : 0;
   a004=(a004<a005);
   a005=4.8828125000000000e-04;
   a001=(a005*a001);
@@ -18390,7 +18390,7 @@ static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a047=(a062?a014:0);
   a062=(!a062);
   a014=(a014-a008);
-  a035=arg[3]? arg[3][76] : 0;
+  a035=arg[3]? arg[3][77] : 0;
   a014=(a014<=a035);
   a012=(a012&&a014);
   a014=2.;
@@ -18405,7 +18405,7 @@ static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a123=(!a008);
   a010=5.;
   a123=(a123?a010:0);
-  a010=arg[3]? arg[3][77] : 0;
+  a010=arg[3]? arg[3][78] : 0;
   a010=(a010<=a013);
   a013=3.;
   a010=(a010?a013:0);
@@ -18447,7 +18447,7 @@ static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_robust_ur5_opvc_robust5_ct_kernel:(state[54],meas[24],local[20],par[112],w[10],P0[30],P1[30],P2[30],P3[30],P4[30],sk[46],b[46],A[276],G[276],G1[276],G2[276],mask[230])->(state_next[54],out[54]) */
+/* opvc_step_robust_ur5_opvc_robust5_ct_kernel:(state[54],meas[24],local[20],par[113],w[10],P0[30],P1[30],P2[30],P3[30],P4[30],sk[46],b[46],A[276],G[276],G1[276],G2[276],mask[230])->(state_next[54],out[54]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_int i;
   casadi_real **res1=res+2, *rr, w04, w05, *w06=w+3218, w07, *w08=w+3246, w09, w10, *w12=w+3276, *w17=w+3306, *w18=w+3312;
@@ -18466,8 +18466,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   wr03 = arg[3] ? arg[3] : casadi_zeros;
   /* #4: @4 = 0 */
   w04 = 0.;
-  /* #5: @5 = @3[79] */
-  w05 = wr03[79];
+  /* #5: @5 = @3[80] */
+  w05 = wr03[80];
   /* #6: @4 = (@4<@5) */
   w04  = (w04<w05);
   /* #7: @4 = (!@4) */
@@ -18546,40 +18546,40 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   wr35 = wr03+30;
   /* #33: @36 = @3[36:42] */
   wr36 = wr03+36;
-  /* #34: @37 = @3[80] */
-  w37 = wr03[80];
-  /* #35: @38 = @3[81] */
-  w38 = wr03[81];
-  /* #36: @39 = @3[82] */
-  w39 = wr03[82];
-  /* #37: @40 = @3[83] */
-  w40 = wr03[83];
-  /* #38: @41 = @3[84] */
-  w41 = wr03[84];
-  /* #39: @42 = @3[85] */
-  w42 = wr03[85];
-  /* #40: @43 = @3[86] */
-  w43 = wr03[86];
-  /* #41: @44 = @3[87] */
-  w44 = wr03[87];
-  /* #42: @45 = @3[88] */
-  w45 = wr03[88];
-  /* #43: @46 = @3[89] */
-  w46 = wr03[89];
-  /* #44: @47 = @3[90] */
-  w47 = wr03[90];
-  /* #45: @48 = @3[91] */
-  w48 = wr03[91];
-  /* #46: @49 = @3[92] */
-  w49 = wr03[92];
-  /* #47: @50 = @3[93] */
-  w50 = wr03[93];
-  /* #48: @51 = @3[94] */
-  w51 = wr03[94];
-  /* #49: @52 = @3[95] */
-  w52 = wr03[95];
-  /* #50: @53 = @3[96] */
-  w53 = wr03[96];
+  /* #34: @37 = @3[81] */
+  w37 = wr03[81];
+  /* #35: @38 = @3[82] */
+  w38 = wr03[82];
+  /* #36: @39 = @3[83] */
+  w39 = wr03[83];
+  /* #37: @40 = @3[84] */
+  w40 = wr03[84];
+  /* #38: @41 = @3[85] */
+  w41 = wr03[85];
+  /* #39: @42 = @3[86] */
+  w42 = wr03[86];
+  /* #40: @43 = @3[87] */
+  w43 = wr03[87];
+  /* #41: @44 = @3[88] */
+  w44 = wr03[88];
+  /* #42: @45 = @3[89] */
+  w45 = wr03[89];
+  /* #43: @46 = @3[90] */
+  w46 = wr03[90];
+  /* #44: @47 = @3[91] */
+  w47 = wr03[91];
+  /* #45: @48 = @3[92] */
+  w48 = wr03[92];
+  /* #46: @49 = @3[93] */
+  w49 = wr03[93];
+  /* #47: @50 = @3[94] */
+  w50 = wr03[94];
+  /* #48: @51 = @3[95] */
+  w51 = wr03[95];
+  /* #49: @52 = @3[96] */
+  w52 = wr03[96];
+  /* #50: @53 = @3[71] */
+  w53 = wr03[71];
   /* #51: @54 = @3[97] */
   w54 = wr03[97];
   /* #52: @55 = @3[98] */
@@ -18588,14 +18588,14 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   w56 = wr03[69];
   /* #54: @57 = @3[70] */
   w57 = wr03[70];
-  /* #55: @58 = @3[73] */
-  w58 = wr03[73];
-  /* #56: @59 = @3[71] */
-  w59 = wr03[71];
-  /* #57: @60 = @3[75] */
-  w60 = wr03[75];
-  /* #58: @61 = @3[72] */
-  w61 = wr03[72];
+  /* #55: @58 = @3[74] */
+  w58 = wr03[74];
+  /* #56: @59 = @3[72] */
+  w59 = wr03[72];
+  /* #57: @60 = @3[76] */
+  w60 = wr03[76];
+  /* #58: @61 = @3[73] */
+  w61 = wr03[73];
   /* #59: @62 = vertcat(@37, @38, @39, @40, @41, @42, @43, @44, @45, @46, @47, @48, @49, @50, @51, @52, @53, @54, @55, @56, @57, @58, @59, @60, @61) */
   rr=w62;
   *rr++ = w37;
@@ -18808,7 +18808,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_ur5_opvc_robust5_ct_kernel_work_bytes(
   return 0;
 }
 
-/* opvc_step_robust_ur5_opvc_robust5_exp_kernel_pre:(state[54],meas[24],local[20],par[112],w[10],P0[30],P1[30],P2[30],P3[30],P4[30])->(q[6],dq[6],fb[6],fault,beta1[6],beta2[6],beta2_0[6],a[30],c[30]) */
+/* opvc_step_robust_ur5_opvc_robust5_exp_kernel_pre:(state[54],meas[24],local[20],par[113],w[10],P0[30],P1[30],P2[30],P3[30],P4[30])->(q[6],dq[6],fb[6],fault,beta1[6],beta2[6],beta2_0[6],a[30],c[30]) */
 static int casadi_f30(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -18823,7 +18823,7 @@ static int casadi_f30(const casadi_real** arg, casadi_real** res, casadi_int* iw
   casadi_real a120;
   a000=4.8828125000000000e-04;
   a001=0.;
-  a002=arg[3]? arg[3][78] : 0;
+  a002=arg[3]? arg[3][79] : 0;
   a002=(a001<a002);
   a003=arg[1]? arg[1][0] : 0;
   a003=(a002?a003:0);
@@ -20819,7 +20819,7 @@ static int casadi_f30(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_robust_ur5_opvc_robust5_exp_kernel_post:(state[54],meas[24],local[20],par[112],sdd,q[6],dq[6],fb[6],gam[33],misc[6])->(state_next[54],out[54]) */
+/* opvc_step_robust_ur5_opvc_robust5_exp_kernel_post:(state[54],meas[24],local[20],par[113],sdd,q[6],dq[6],fb[6],gam[33],misc[6])->(state_next[54],out[54]) */
 static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -20831,7 +20831,7 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   casadi_real a84, a85, a86;
   a00=arg[0]? arg[0][1] : 0;
   a01=arg[4]? arg[4][0] : 0;
-  a02=arg[3]? arg[3][71] : 0;
+  a02=arg[3]? arg[3][72] : 0;
   a03=(a01*a02);
   a03=(a00+a03);
   a04=0.;
@@ -21557,7 +21557,7 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a02=(a10?a02:0);
   a05=(a05+a02);
   if (res[1]!=0) res[1][34]=a05;
-  a05=arg[3]? arg[3][79] : 0;
+  a05=arg[3]? arg[3][80] : 0;
   a04=(a04<a05);
   a05=4.8828125000000000e-04;
   a01=(a05*a01);
@@ -21585,7 +21585,7 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a69=(a77?a14:0);
   a77=(!a77);
   a14=(a14-a08);
-  a35=arg[3]? arg[3][76] : 0;
+  a35=arg[3]? arg[3][77] : 0;
   a14=(a14<=a35);
   a12=(a12&&a14);
   a14=2.;
@@ -21600,7 +21600,7 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a63=(!a08);
   a10=5.;
   a63=(a63?a10:0);
-  a10=arg[3]? arg[3][77] : 0;
+  a10=arg[3]? arg[3][78] : 0;
   a10=(a10<=a13);
   a13=3.;
   a10=(a10?a13:0);
@@ -21642,7 +21642,7 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_robust_ur5_opvc_robust5_exp_kernel:(state[54],meas[24],local[20],par[112],w[10],P0[30],P1[30],P2[30],P3[30],P4[30],sk[46],b[46],A[276],G[276],G1[276],G2[276],mask[230])->(state_next[54],out[54]) */
+/* opvc_step_robust_ur5_opvc_robust5_exp_kernel:(state[54],meas[24],local[20],par[113],w[10],P0[30],P1[30],P2[30],P3[30],P4[30],sk[46],b[46],A[276],G[276],G1[276],G2[276],mask[230])->(state_next[54],out[54]) */
 static int casadi_f29(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_int i;
   casadi_real **res1=res+2, *rr, w04, w05, *w06=w+3218, w07, *w08=w+3246, w09, w10, *w12=w+3276, *w17=w+3306, *w18=w+3312;
@@ -21661,8 +21661,8 @@ static int casadi_f29(const casadi_real** arg, casadi_real** res, casadi_int* iw
   wr03 = arg[3] ? arg[3] : casadi_zeros;
   /* #4: @4 = 0 */
   w04 = 0.;
-  /* #5: @5 = @3[79] */
-  w05 = wr03[79];
+  /* #5: @5 = @3[80] */
+  w05 = wr03[80];
   /* #6: @4 = (@4<@5) */
   w04  = (w04<w05);
   /* #7: @4 = (!@4) */
@@ -21741,40 +21741,40 @@ static int casadi_f29(const casadi_real** arg, casadi_real** res, casadi_int* iw
   wr35 = wr03+30;
   /* #33: @36 = @3[36:42] */
   wr36 = wr03+36;
-  /* #34: @37 = @3[80] */
-  w37 = wr03[80];
-  /* #35: @38 = @3[81] */
-  w38 = wr03[81];
-  /* #36: @39 = @3[82] */
-  w39 = wr03[82];
-  /* #37: @40 = @3[83] */
-  w40 = wr03[83];
-  /* #38: @41 = @3[84] */
-  w41 = wr03[84];
-  /* #39: @42 = @3[85] */
-  w42 = wr03[85];
-  /* #40: @43 = @3[86] */
-  w43 = wr03[86];
-  /* #41: @44 = @3[87] */
-  w44 = wr03[87];
-  /* #42: @45 = @3[88] */
-  w45 = wr03[88];
-  /* #43: @46 = @3[89] */
-  w46 = wr03[89];
-  /* #44: @47 = @3[90] */
-  w47 = wr03[90];
-  /* #45: @48 = @3[91] */
-  w48 = wr03[91];
-  /* #46: @49 = @3[92] */
-  w49 = wr03[92];
-  /* #47: @50 = @3[93] */
-  w50 = wr03[93];
-  /* #48: @51 = @3[94] */
-  w51 = wr03[94];
-  /* #49: @52 = @3[95] */
-  w52 = wr03[95];
-  /* #50: @53 = @3[96] */
-  w53 = wr03[96];
+  /* #34: @37 = @3[81] */
+  w37 = wr03[81];
+  /* #35: @38 = @3[82] */
+  w38 = wr03[82];
+  /* #36: @39 = @3[83] */
+  w39 = wr03[83];
+  /* #37: @40 = @3[84] */
+  w40 = wr03[84];
+  /* #38: @41 = @3[85] */
+  w41 = wr03[85];
+  /* #39: @42 = @3[86] */
+  w42 = wr03[86];
+  /* #40: @43 = @3[87] */
+  w43 = wr03[87];
+  /* #41: @44 = @3[88] */
+  w44 = wr03[88];
+  /* #42: @45 = @3[89] */
+  w45 = wr03[89];
+  /* #43: @46 = @3[90] */
+  w46 = wr03[90];
+  /* #44: @47 = @3[91] */
+  w47 = wr03[91];
+  /* #45: @48 = @3[92] */
+  w48 = wr03[92];
+  /* #46: @49 = @3[93] */
+  w49 = wr03[93];
+  /* #47: @50 = @3[94] */
+  w50 = wr03[94];
+  /* #48: @51 = @3[95] */
+  w51 = wr03[95];
+  /* #49: @52 = @3[96] */
+  w52 = wr03[96];
+  /* #50: @53 = @3[71] */
+  w53 = wr03[71];
   /* #51: @54 = @3[97] */
   w54 = wr03[97];
   /* #52: @55 = @3[98] */
@@ -21783,14 +21783,14 @@ static int casadi_f29(const casadi_real** arg, casadi_real** res, casadi_int* iw
   w56 = wr03[69];
   /* #54: @57 = @3[70] */
   w57 = wr03[70];
-  /* #55: @58 = @3[73] */
-  w58 = wr03[73];
-  /* #56: @59 = @3[71] */
-  w59 = wr03[71];
-  /* #57: @60 = @3[75] */
-  w60 = wr03[75];
-  /* #58: @61 = @3[72] */
-  w61 = wr03[72];
+  /* #55: @58 = @3[74] */
+  w58 = wr03[74];
+  /* #56: @59 = @3[72] */
+  w59 = wr03[72];
+  /* #57: @60 = @3[76] */
+  w60 = wr03[76];
+  /* #58: @61 = @3[73] */
+  w61 = wr03[73];
   /* #59: @62 = vertcat(@37, @38, @39, @40, @41, @42, @43, @44, @45, @46, @47, @48, @49, @50, @51, @52, @53, @54, @55, @56, @57, @58, @59, @60, @61) */
   rr=w62;
   *rr++ = w37;
@@ -22224,7 +22224,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_ur5_tip_kernel_work_bytes(casadi_int *
 #include <math.h>
 #include "opvc_step_robust_ur5.h"
 
-CASADI_SYMBOL_EXPORT const char* opvc_step_robust_ur5_formulation_hash(void) { return "f069fcceba9476c24ef48a8a06e25a206002f64c415a401585a36b5d7a2919db"; }
+CASADI_SYMBOL_EXPORT const char* opvc_step_robust_ur5_formulation_hash(void) { return "eee2ae34b60b47b8a097bec48c7d1280b05ccdfc07625ea0379a6335c614d057"; }
 CASADI_SYMBOL_EXPORT const char* opvc_step_robust_ur5_model_fingerprint(void) { return "43896fe1b431a116b0a6047250bf6689022ed2702f2e75d9ab19edc18e9eb785"; }
 CASADI_SYMBOL_EXPORT void opvc_step_robust_ur5_layout(long long* sizes) {
   sizes[0] = OPVC_STEP_NSTATE; sizes[1] = OPVC_STEP_NMEAS; sizes[2] = OPVC_STEP_NPAR;
@@ -22366,7 +22366,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_ur5_opvc_robust5_ct(const opvc_step_da
   const casadi_real* arg[86 + 1];
   casadi_real* res[28 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[5389 + 1];
+  casadi_real work[5390 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 1
@@ -22418,7 +22418,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_ur5_opvc_robust5_exp(const opvc_step_d
   const casadi_real* arg[86 + 1];
   casadi_real* res[28 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[5389 + 1];
+  casadi_real work[5390 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 1

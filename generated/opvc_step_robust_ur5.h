@@ -1,6 +1,6 @@
 /* opvc_step_robust_ur5: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash f069fcceba9476c24ef48a8a06e25a206002f64c415a401585a36b5d7a2919db
+ * Formulation hash eee2ae34b60b47b8a097bec48c7d1280b05ccdfc07625ea0379a6335c614d057
  * Nominal model fingerprint 43896fe1b431a116b0a6047250bf6689022ed2702f2e75d9ab19edc18e9eb785 (the rigid-body parameters compiled into the kernels:
  * the nominal ur5 of example-robot-data (ur5_robot.urdf; no locked joints), 6 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
@@ -32,7 +32,7 @@ extern "C" {
 #define OPVC_STEP_NB_CELL 72  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 24  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
 #define OPVC_STEP_FORMULATION_HASH opvc_step_robust_ur5_formulation_hash
-#define OPVC_STEP_HASH "f069fcceba9476c24ef48a8a06e25a206002f64c415a401585a36b5d7a2919db"
+#define OPVC_STEP_HASH "eee2ae34b60b47b8a097bec48c7d1280b05ccdfc07625ea0379a6335c614d057"
 #define OPVC_STEP_MODEL_FINGERPRINT "43896fe1b431a116b0a6047250bf6689022ed2702f2e75d9ab19edc18e9eb785"
 /* state (in/out): double[54] */
 #define OPVC_STEP_NSTATE 54
@@ -54,8 +54,8 @@ extern "C" {
 #define OPVC_STEP_MEAS_DQ 6  /* [6] */
 #define OPVC_STEP_MEAS_Q_M 12  /* [6] */
 #define OPVC_STEP_MEAS_DQ_M 18  /* [6] */
-/* run-time parameters: double[112] */
-#define OPVC_STEP_NPAR 112
+/* run-time parameters: double[113] */
+#define OPVC_STEP_NPAR 113
 #define OPVC_STEP_PAR_KQ 0  /* [6] */
 #define OPVC_STEP_PAR_KD 6  /* [6] */
 #define OPVC_STEP_PAR_ARMATURE 12  /* [6] */
@@ -72,16 +72,17 @@ extern "C" {
 #define OPVC_STEP_PAR_FRIC_IN_BOUNDS 68
 #define OPVC_STEP_PAR_HALF_ALPHA 69
 #define OPVC_STEP_PAR_S_GUARD 70
-#define OPVC_STEP_PAR_DT 71
-#define OPVC_STEP_PAR_LEAST_VIOLATION 72
-#define OPVC_STEP_PAR_K_GAMMA 73
-#define OPVC_STEP_PAR_SDOT_R_MIN 74
-#define OPVC_STEP_PAR_GAMMA_MIN 75
-#define OPVC_STEP_PAR_END_TOL 76
-#define OPVC_STEP_PAR_N_STALL 77
-#define OPVC_STEP_PAR_MEAS_IS_TRUE 78
-#define OPVC_STEP_PAR_SETTLE 79
-#define OPVC_STEP_PAR_MPAR 80  /* [32] */
+#define OPVC_STEP_PAR_TERMINAL_STOP 71
+#define OPVC_STEP_PAR_DT 72
+#define OPVC_STEP_PAR_LEAST_VIOLATION 73
+#define OPVC_STEP_PAR_K_GAMMA 74
+#define OPVC_STEP_PAR_SDOT_R_MIN 75
+#define OPVC_STEP_PAR_GAMMA_MIN 76
+#define OPVC_STEP_PAR_END_TOL 77
+#define OPVC_STEP_PAR_N_STALL 78
+#define OPVC_STEP_PAR_MEAS_IS_TRUE 79
+#define OPVC_STEP_PAR_SETTLE 80
+#define OPVC_STEP_PAR_MPAR 81  /* [32] */
 /* output row: double[54] */
 #define OPVC_STEP_NOUT 54
 #define OPVC_STEP_OUT_TAU 0  /* [6] */
@@ -163,10 +164,10 @@ int opvc_step_robust_ur5_tip_positions(const double* q, long long n, double* p);
 /* sizes[0..5] = NSTATE, NMEAS, NPAR, NOUT, NLOCAL, NJ (a loader checks them) */
 void opvc_step_robust_ur5_layout(long long* sizes);
 
-/* robust OPVC (opvc_robust, beyond the paper; M = 45 look-ahead), law computed_torque, N = 5; work: 5389 doubles, 0 ints, 86/28 pointers on the stack */
+/* robust OPVC (opvc_robust, beyond the paper; M = 45 look-ahead), law computed_torque, N = 5; work: 5390 doubles, 0 ints, 86/28 pointers on the stack */
 int opvc_step_robust_ur5_opvc_robust5_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_robust_ur5_opvc_robust5_ct_row(const opvc_step_loop* L, long long i);
-/* robust OPVC (opvc_robust, beyond the paper; M = 45 look-ahead), law experiment, N = 5; work: 5389 doubles, 0 ints, 86/28 pointers on the stack */
+/* robust OPVC (opvc_robust, beyond the paper; M = 45 look-ahead), law experiment, N = 5; work: 5390 doubles, 0 ints, 86/28 pointers on the stack */
 int opvc_step_robust_ur5_opvc_robust5_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_robust_ur5_opvc_robust5_exp_row(const opvc_step_loop* L, long long i);
 

@@ -1,4 +1,4 @@
-/* opvc_step_robust_xarm7: opvc formulation hash 2dbc0ed23dc5e5e56bad6740f72df7f482227ce62702b932f6a29d54157b3638 (regenerate with `opvc codegen`) */
+/* opvc_step_robust_xarm7: opvc formulation hash df756900e088922f2e880dc712d3c0b5da255883dbdf0a28b3d15992b4151e64 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -174,7 +174,7 @@ static const casadi_int casadi_s1[5] = {1, 1, 0, 1, 0};
 static const casadi_int casadi_s2[3] = {61, 1, 1};
 static const casadi_int casadi_s3[3] = {28, 1, 1};
 static const casadi_int casadi_s4[3] = {23, 1, 1};
-static const casadi_int casadi_s5[3] = {123, 1, 1};
+static const casadi_int casadi_s5[3] = {124, 1, 1};
 static const casadi_int casadi_s6[3] = {10, 1, 1};
 static const casadi_int casadi_s7[3] = {35, 1, 1};
 static const casadi_int casadi_s8[3] = {46, 1, 1};
@@ -187,7 +187,7 @@ static const casadi_int casadi_s13[3] = {3, 1, 1};
 static const casadi_real casadi_zeros[322] = 
   {0.};
 
-/* opvc_step_robust_xarm7_opvc_robust5_ct_kernel_pre:(state[61],meas[28],local[23],par[123],w[10],P0[35],P1[35],P2[35],P3[35],P4[35])->(q[7],dq[7],fb[7],fault,beta1[7],beta2[7],beta2_0[7],a[35],c[35]) */
+/* opvc_step_robust_xarm7_opvc_robust5_ct_kernel_pre:(state[61],meas[28],local[23],par[124],w[10],P0[35],P1[35],P2[35],P3[35],P4[35])->(q[7],dq[7],fb[7],fault,beta1[7],beta2[7],beta2_0[7],a[35],c[35]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -211,7 +211,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a228, a229, a230, a231, a232, a233, a234, a235, a236, a237, a238;
   a000=4.8828125000000000e-04;
   a001=0.;
-  a002=arg[3]? arg[3][89] : 0;
+  a002=arg[3]? arg[3][90] : 0;
   a001=(a001<a002);
   a002=arg[1]? arg[1][0] : 0;
   a002=(a001?a002:0);
@@ -20890,7 +20890,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* opvc_step_robust_xarm7_opvc_robust5_ct_kernel_post:(state[61],meas[28],local[23],par[123],sdd,q[7],dq[7],fb[7],gam[37],misc[6])->(state_next[61],out[60]) */
+/* opvc_step_robust_xarm7_opvc_robust5_ct_kernel_post:(state[61],meas[28],local[23],par[124],sdd,q[7],dq[7],fb[7],gam[37],misc[6])->(state_next[61],out[60]) */
 static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -20912,7 +20912,7 @@ static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw
   casadi_real a204, a205, a206, a207, a208, a209, a210, a211, a212, a213, a214, a215;
   a000=arg[0]? arg[0][1] : 0;
   a001=arg[4]? arg[4][0] : 0;
-  a002=arg[3]? arg[3][82] : 0;
+  a002=arg[3]? arg[3][83] : 0;
   a003=(a001*a002);
   a003=(a000+a003);
   a004=0.;
@@ -22493,7 +22493,7 @@ static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a002=(a010?a002:0);
   a005=(a005+a002);
   if (res[1]!=0) res[1][37]=a005;
-  a005=arg[3]? arg[3][90] : 0;
+  a005=arg[3]? arg[3][91] : 0;
   a004=(a004<a005);
   a005=4.8828125000000000e-04;
   a001=(a005*a001);
@@ -22523,7 +22523,7 @@ static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a066=(a100?a014:0);
   a100=(!a100);
   a014=(a014-a008);
-  a051=arg[3]? arg[3][87] : 0;
+  a051=arg[3]? arg[3][88] : 0;
   a014=(a014<=a051);
   a012=(a012&&a014);
   a014=2.;
@@ -22538,7 +22538,7 @@ static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a199=(!a008);
   a010=5.;
   a199=(a199?a010:0);
-  a010=arg[3]? arg[3][88] : 0;
+  a010=arg[3]? arg[3][89] : 0;
   a010=(a010<=a013);
   a013=3.;
   a010=(a010?a013:0);
@@ -22584,7 +22584,7 @@ static int casadi_f28(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_robust_xarm7_opvc_robust5_ct_kernel:(state[61],meas[28],local[23],par[123],w[10],P0[35],P1[35],P2[35],P3[35],P4[35],sk[46],b[46],A[322],G[322],G1[322],G2[322],mask[230])->(state_next[61],out[60]) */
+/* opvc_step_robust_xarm7_opvc_robust5_ct_kernel:(state[61],meas[28],local[23],par[124],w[10],P0[35],P1[35],P2[35],P3[35],P4[35],sk[46],b[46],A[322],G[322],G1[322],G2[322],mask[230])->(state_next[61],out[60]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_int i;
   casadi_real **res1=res+2, *rr, w04, w05, *w06=w+3650, w07, *w08=w+3682, w09, w10, *w17=w+3716, *w18=w+3723, *w19=w+3730;
@@ -22604,8 +22604,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   wr03 = arg[3] ? arg[3] : casadi_zeros;
   /* #4: @4 = 0 */
   w04 = 0.;
-  /* #5: @5 = @3[90] */
-  w05 = wr03[90];
+  /* #5: @5 = @3[91] */
+  w05 = wr03[91];
   /* #6: @4 = (@4<@5) */
   w04  = (w04<w05);
   /* #7: @4 = (!@4) */
@@ -22684,40 +22684,40 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   wr35 = wr03+35;
   /* #33: @36 = @3[42:49] */
   wr36 = wr03+42;
-  /* #34: @37 = @3[91] */
-  w37 = wr03[91];
-  /* #35: @38 = @3[92] */
-  w38 = wr03[92];
-  /* #36: @39 = @3[93] */
-  w39 = wr03[93];
-  /* #37: @40 = @3[94] */
-  w40 = wr03[94];
-  /* #38: @41 = @3[95] */
-  w41 = wr03[95];
-  /* #39: @42 = @3[96] */
-  w42 = wr03[96];
-  /* #40: @43 = @3[97] */
-  w43 = wr03[97];
-  /* #41: @44 = @3[98] */
-  w44 = wr03[98];
-  /* #42: @45 = @3[99] */
-  w45 = wr03[99];
-  /* #43: @46 = @3[100] */
-  w46 = wr03[100];
-  /* #44: @47 = @3[101] */
-  w47 = wr03[101];
-  /* #45: @48 = @3[102] */
-  w48 = wr03[102];
-  /* #46: @49 = @3[103] */
-  w49 = wr03[103];
-  /* #47: @50 = @3[104] */
-  w50 = wr03[104];
-  /* #48: @51 = @3[105] */
-  w51 = wr03[105];
-  /* #49: @52 = @3[106] */
-  w52 = wr03[106];
-  /* #50: @53 = @3[107] */
-  w53 = wr03[107];
+  /* #34: @37 = @3[92] */
+  w37 = wr03[92];
+  /* #35: @38 = @3[93] */
+  w38 = wr03[93];
+  /* #36: @39 = @3[94] */
+  w39 = wr03[94];
+  /* #37: @40 = @3[95] */
+  w40 = wr03[95];
+  /* #38: @41 = @3[96] */
+  w41 = wr03[96];
+  /* #39: @42 = @3[97] */
+  w42 = wr03[97];
+  /* #40: @43 = @3[98] */
+  w43 = wr03[98];
+  /* #41: @44 = @3[99] */
+  w44 = wr03[99];
+  /* #42: @45 = @3[100] */
+  w45 = wr03[100];
+  /* #43: @46 = @3[101] */
+  w46 = wr03[101];
+  /* #44: @47 = @3[102] */
+  w47 = wr03[102];
+  /* #45: @48 = @3[103] */
+  w48 = wr03[103];
+  /* #46: @49 = @3[104] */
+  w49 = wr03[104];
+  /* #47: @50 = @3[105] */
+  w50 = wr03[105];
+  /* #48: @51 = @3[106] */
+  w51 = wr03[106];
+  /* #49: @52 = @3[107] */
+  w52 = wr03[107];
+  /* #50: @53 = @3[82] */
+  w53 = wr03[82];
   /* #51: @54 = @3[108] */
   w54 = wr03[108];
   /* #52: @55 = @3[109] */
@@ -22726,14 +22726,14 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   w56 = wr03[80];
   /* #54: @57 = @3[81] */
   w57 = wr03[81];
-  /* #55: @58 = @3[84] */
-  w58 = wr03[84];
-  /* #56: @59 = @3[82] */
-  w59 = wr03[82];
-  /* #57: @60 = @3[86] */
-  w60 = wr03[86];
-  /* #58: @61 = @3[83] */
-  w61 = wr03[83];
+  /* #55: @58 = @3[85] */
+  w58 = wr03[85];
+  /* #56: @59 = @3[83] */
+  w59 = wr03[83];
+  /* #57: @60 = @3[87] */
+  w60 = wr03[87];
+  /* #58: @61 = @3[84] */
+  w61 = wr03[84];
   /* #59: @62 = vertcat(@37, @38, @39, @40, @41, @42, @43, @44, @45, @46, @47, @48, @49, @50, @51, @52, @53, @54, @55, @56, @57, @58, @59, @60, @61) */
   rr=w62;
   *rr++ = w37;
@@ -22946,7 +22946,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_xarm7_opvc_robust5_ct_kernel_work_byte
   return 0;
 }
 
-/* opvc_step_robust_xarm7_opvc_robust5_exp_kernel_pre:(state[61],meas[28],local[23],par[123],w[10],P0[35],P1[35],P2[35],P3[35],P4[35])->(q[7],dq[7],fb[7],fault,beta1[7],beta2[7],beta2_0[7],a[35],c[35]) */
+/* opvc_step_robust_xarm7_opvc_robust5_exp_kernel_pre:(state[61],meas[28],local[23],par[124],w[10],P0[35],P1[35],P2[35],P3[35],P4[35])->(q[7],dq[7],fb[7],fault,beta1[7],beta2[7],beta2_0[7],a[35],c[35]) */
 static int casadi_f30(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -22966,7 +22966,7 @@ static int casadi_f30(const casadi_real** arg, casadi_real** res, casadi_int* iw
   casadi_real a180, a181, a182, a183, a184, a185;
   a000=4.8828125000000000e-04;
   a001=0.;
-  a002=arg[3]? arg[3][89] : 0;
+  a002=arg[3]? arg[3][90] : 0;
   a002=(a001<a002);
   a003=arg[1]? arg[1][0] : 0;
   a003=(a002?a003:0);
@@ -26277,7 +26277,7 @@ static int casadi_f30(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_robust_xarm7_opvc_robust5_exp_kernel_post:(state[61],meas[28],local[23],par[123],sdd,q[7],dq[7],fb[7],gam[37],misc[6])->(state_next[61],out[60]) */
+/* opvc_step_robust_xarm7_opvc_robust5_exp_kernel_post:(state[61],meas[28],local[23],par[124],sdd,q[7],dq[7],fb[7],gam[37],misc[6])->(state_next[61],out[60]) */
 static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -26292,7 +26292,7 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   casadi_real a120, a121, a122, a123, a124, a125, a126, a127;
   a000=arg[0]? arg[0][1] : 0;
   a001=arg[4]? arg[4][0] : 0;
-  a002=arg[3]? arg[3][82] : 0;
+  a002=arg[3]? arg[3][83] : 0;
   a003=(a001*a002);
   a003=(a000+a003);
   a004=0.;
@@ -27419,7 +27419,7 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a002=(a010?a002:0);
   a005=(a005+a002);
   if (res[1]!=0) res[1][37]=a005;
-  a005=arg[3]? arg[3][90] : 0;
+  a005=arg[3]? arg[3][91] : 0;
   a004=(a004<a005);
   a005=4.8828125000000000e-04;
   a001=(a005*a001);
@@ -27449,7 +27449,7 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a057=(a072?a014:0);
   a072=(!a072);
   a014=(a014-a008);
-  a047=arg[3]? arg[3][87] : 0;
+  a047=arg[3]? arg[3][88] : 0;
   a014=(a014<=a047);
   a012=(a012&&a014);
   a014=2.;
@@ -27464,7 +27464,7 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   a122=(!a008);
   a010=5.;
   a122=(a122?a010:0);
-  a010=arg[3]? arg[3][88] : 0;
+  a010=arg[3]? arg[3][89] : 0;
   a010=(a010<=a013);
   a013=3.;
   a010=(a010?a013:0);
@@ -27510,7 +27510,7 @@ static int casadi_f31(const casadi_real** arg, casadi_real** res, casadi_int* iw
   return 0;
 }
 
-/* opvc_step_robust_xarm7_opvc_robust5_exp_kernel:(state[61],meas[28],local[23],par[123],w[10],P0[35],P1[35],P2[35],P3[35],P4[35],sk[46],b[46],A[322],G[322],G1[322],G2[322],mask[230])->(state_next[61],out[60]) */
+/* opvc_step_robust_xarm7_opvc_robust5_exp_kernel:(state[61],meas[28],local[23],par[124],w[10],P0[35],P1[35],P2[35],P3[35],P4[35],sk[46],b[46],A[322],G[322],G1[322],G2[322],mask[230])->(state_next[61],out[60]) */
 static int casadi_f29(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_int i;
   casadi_real **res1=res+2, *rr, w04, w05, *w06=w+3650, w07, *w08=w+3682, w09, w10, *w17=w+3716, *w18=w+3723, *w19=w+3730;
@@ -27530,8 +27530,8 @@ static int casadi_f29(const casadi_real** arg, casadi_real** res, casadi_int* iw
   wr03 = arg[3] ? arg[3] : casadi_zeros;
   /* #4: @4 = 0 */
   w04 = 0.;
-  /* #5: @5 = @3[90] */
-  w05 = wr03[90];
+  /* #5: @5 = @3[91] */
+  w05 = wr03[91];
   /* #6: @4 = (@4<@5) */
   w04  = (w04<w05);
   /* #7: @4 = (!@4) */
@@ -27610,40 +27610,40 @@ static int casadi_f29(const casadi_real** arg, casadi_real** res, casadi_int* iw
   wr35 = wr03+35;
   /* #33: @36 = @3[42:49] */
   wr36 = wr03+42;
-  /* #34: @37 = @3[91] */
-  w37 = wr03[91];
-  /* #35: @38 = @3[92] */
-  w38 = wr03[92];
-  /* #36: @39 = @3[93] */
-  w39 = wr03[93];
-  /* #37: @40 = @3[94] */
-  w40 = wr03[94];
-  /* #38: @41 = @3[95] */
-  w41 = wr03[95];
-  /* #39: @42 = @3[96] */
-  w42 = wr03[96];
-  /* #40: @43 = @3[97] */
-  w43 = wr03[97];
-  /* #41: @44 = @3[98] */
-  w44 = wr03[98];
-  /* #42: @45 = @3[99] */
-  w45 = wr03[99];
-  /* #43: @46 = @3[100] */
-  w46 = wr03[100];
-  /* #44: @47 = @3[101] */
-  w47 = wr03[101];
-  /* #45: @48 = @3[102] */
-  w48 = wr03[102];
-  /* #46: @49 = @3[103] */
-  w49 = wr03[103];
-  /* #47: @50 = @3[104] */
-  w50 = wr03[104];
-  /* #48: @51 = @3[105] */
-  w51 = wr03[105];
-  /* #49: @52 = @3[106] */
-  w52 = wr03[106];
-  /* #50: @53 = @3[107] */
-  w53 = wr03[107];
+  /* #34: @37 = @3[92] */
+  w37 = wr03[92];
+  /* #35: @38 = @3[93] */
+  w38 = wr03[93];
+  /* #36: @39 = @3[94] */
+  w39 = wr03[94];
+  /* #37: @40 = @3[95] */
+  w40 = wr03[95];
+  /* #38: @41 = @3[96] */
+  w41 = wr03[96];
+  /* #39: @42 = @3[97] */
+  w42 = wr03[97];
+  /* #40: @43 = @3[98] */
+  w43 = wr03[98];
+  /* #41: @44 = @3[99] */
+  w44 = wr03[99];
+  /* #42: @45 = @3[100] */
+  w45 = wr03[100];
+  /* #43: @46 = @3[101] */
+  w46 = wr03[101];
+  /* #44: @47 = @3[102] */
+  w47 = wr03[102];
+  /* #45: @48 = @3[103] */
+  w48 = wr03[103];
+  /* #46: @49 = @3[104] */
+  w49 = wr03[104];
+  /* #47: @50 = @3[105] */
+  w50 = wr03[105];
+  /* #48: @51 = @3[106] */
+  w51 = wr03[106];
+  /* #49: @52 = @3[107] */
+  w52 = wr03[107];
+  /* #50: @53 = @3[82] */
+  w53 = wr03[82];
   /* #51: @54 = @3[108] */
   w54 = wr03[108];
   /* #52: @55 = @3[109] */
@@ -27652,14 +27652,14 @@ static int casadi_f29(const casadi_real** arg, casadi_real** res, casadi_int* iw
   w56 = wr03[80];
   /* #54: @57 = @3[81] */
   w57 = wr03[81];
-  /* #55: @58 = @3[84] */
-  w58 = wr03[84];
-  /* #56: @59 = @3[82] */
-  w59 = wr03[82];
-  /* #57: @60 = @3[86] */
-  w60 = wr03[86];
-  /* #58: @61 = @3[83] */
-  w61 = wr03[83];
+  /* #55: @58 = @3[85] */
+  w58 = wr03[85];
+  /* #56: @59 = @3[83] */
+  w59 = wr03[83];
+  /* #57: @60 = @3[87] */
+  w60 = wr03[87];
+  /* #58: @61 = @3[84] */
+  w61 = wr03[84];
   /* #59: @62 = vertcat(@37, @38, @39, @40, @41, @42, @43, @44, @45, @46, @47, @48, @49, @50, @51, @52, @53, @54, @55, @56, @57, @58, @59, @60, @61) */
   rr=w62;
   *rr++ = w37;
@@ -28178,7 +28178,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_xarm7_tip_kernel_work_bytes(casadi_int
 #include <math.h>
 #include "opvc_step_robust_xarm7.h"
 
-CASADI_SYMBOL_EXPORT const char* opvc_step_robust_xarm7_formulation_hash(void) { return "2dbc0ed23dc5e5e56bad6740f72df7f482227ce62702b932f6a29d54157b3638"; }
+CASADI_SYMBOL_EXPORT const char* opvc_step_robust_xarm7_formulation_hash(void) { return "df756900e088922f2e880dc712d3c0b5da255883dbdf0a28b3d15992b4151e64"; }
 CASADI_SYMBOL_EXPORT const char* opvc_step_robust_xarm7_model_fingerprint(void) { return "80e6c02ba9bf6682f87c864c6aff753ca0a953fc20cd71fccf4bf4d88f2d237e"; }
 CASADI_SYMBOL_EXPORT void opvc_step_robust_xarm7_layout(long long* sizes) {
   sizes[0] = OPVC_STEP_NSTATE; sizes[1] = OPVC_STEP_NMEAS; sizes[2] = OPVC_STEP_NPAR;
@@ -28320,7 +28320,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_xarm7_opvc_robust5_ct(const opvc_step_
   const casadi_real* arg[86 + 1];
   casadi_real* res[28 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[6140 + 1];
+  casadi_real work[6141 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 1
@@ -28372,7 +28372,7 @@ CASADI_SYMBOL_EXPORT int opvc_step_robust_xarm7_opvc_robust5_exp(const opvc_step
   const casadi_real* arg[86 + 1];
   casadi_real* res[28 + 1];
   casadi_int iw[0 + 1];
-  casadi_real work[6140 + 1];
+  casadi_real work[6141 + 1];
   double local[OPVC_STEP_NLOCAL], next[OPVC_STEP_NSTATE];
   int i;
 #if 1

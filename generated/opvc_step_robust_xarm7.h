@@ -1,6 +1,6 @@
 /* opvc_step_robust_xarm7: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash 2dbc0ed23dc5e5e56bad6740f72df7f482227ce62702b932f6a29d54157b3638
+ * Formulation hash df756900e088922f2e880dc712d3c0b5da255883dbdf0a28b3d15992b4151e64
  * Nominal model fingerprint 80e6c02ba9bf6682f87c864c6aff753ca0a953fc20cd71fccf4bf4d88f2d237e (the rigid-body parameters compiled into the kernels:
  * the nominal xarm7 of example-robot-data (xarm7.urdf; no locked joints), 7 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
@@ -32,7 +32,7 @@ extern "C" {
 #define OPVC_STEP_NB_CELL 98  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 28  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
 #define OPVC_STEP_FORMULATION_HASH opvc_step_robust_xarm7_formulation_hash
-#define OPVC_STEP_HASH "2dbc0ed23dc5e5e56bad6740f72df7f482227ce62702b932f6a29d54157b3638"
+#define OPVC_STEP_HASH "df756900e088922f2e880dc712d3c0b5da255883dbdf0a28b3d15992b4151e64"
 #define OPVC_STEP_MODEL_FINGERPRINT "80e6c02ba9bf6682f87c864c6aff753ca0a953fc20cd71fccf4bf4d88f2d237e"
 /* state (in/out): double[61] */
 #define OPVC_STEP_NSTATE 61
@@ -54,8 +54,8 @@ extern "C" {
 #define OPVC_STEP_MEAS_DQ 7  /* [7] */
 #define OPVC_STEP_MEAS_Q_M 14  /* [7] */
 #define OPVC_STEP_MEAS_DQ_M 21  /* [7] */
-/* run-time parameters: double[123] */
-#define OPVC_STEP_NPAR 123
+/* run-time parameters: double[124] */
+#define OPVC_STEP_NPAR 124
 #define OPVC_STEP_PAR_KQ 0  /* [7] */
 #define OPVC_STEP_PAR_KD 7  /* [7] */
 #define OPVC_STEP_PAR_ARMATURE 14  /* [7] */
@@ -72,16 +72,17 @@ extern "C" {
 #define OPVC_STEP_PAR_FRIC_IN_BOUNDS 79
 #define OPVC_STEP_PAR_HALF_ALPHA 80
 #define OPVC_STEP_PAR_S_GUARD 81
-#define OPVC_STEP_PAR_DT 82
-#define OPVC_STEP_PAR_LEAST_VIOLATION 83
-#define OPVC_STEP_PAR_K_GAMMA 84
-#define OPVC_STEP_PAR_SDOT_R_MIN 85
-#define OPVC_STEP_PAR_GAMMA_MIN 86
-#define OPVC_STEP_PAR_END_TOL 87
-#define OPVC_STEP_PAR_N_STALL 88
-#define OPVC_STEP_PAR_MEAS_IS_TRUE 89
-#define OPVC_STEP_PAR_SETTLE 90
-#define OPVC_STEP_PAR_MPAR 91  /* [32] */
+#define OPVC_STEP_PAR_TERMINAL_STOP 82
+#define OPVC_STEP_PAR_DT 83
+#define OPVC_STEP_PAR_LEAST_VIOLATION 84
+#define OPVC_STEP_PAR_K_GAMMA 85
+#define OPVC_STEP_PAR_SDOT_R_MIN 86
+#define OPVC_STEP_PAR_GAMMA_MIN 87
+#define OPVC_STEP_PAR_END_TOL 88
+#define OPVC_STEP_PAR_N_STALL 89
+#define OPVC_STEP_PAR_MEAS_IS_TRUE 90
+#define OPVC_STEP_PAR_SETTLE 91
+#define OPVC_STEP_PAR_MPAR 92  /* [32] */
 /* output row: double[60] */
 #define OPVC_STEP_NOUT 60
 #define OPVC_STEP_OUT_TAU 0  /* [7] */
@@ -163,10 +164,10 @@ int opvc_step_robust_xarm7_tip_positions(const double* q, long long n, double* p
 /* sizes[0..5] = NSTATE, NMEAS, NPAR, NOUT, NLOCAL, NJ (a loader checks them) */
 void opvc_step_robust_xarm7_layout(long long* sizes);
 
-/* robust OPVC (opvc_robust, beyond the paper; M = 45 look-ahead), law computed_torque, N = 5; work: 6140 doubles, 0 ints, 86/28 pointers on the stack */
+/* robust OPVC (opvc_robust, beyond the paper; M = 45 look-ahead), law computed_torque, N = 5; work: 6141 doubles, 0 ints, 86/28 pointers on the stack */
 int opvc_step_robust_xarm7_opvc_robust5_ct(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_robust_xarm7_opvc_robust5_ct_row(const opvc_step_loop* L, long long i);
-/* robust OPVC (opvc_robust, beyond the paper; M = 45 look-ahead), law experiment, N = 5; work: 6140 doubles, 0 ints, 86/28 pointers on the stack */
+/* robust OPVC (opvc_robust, beyond the paper; M = 45 look-ahead), law experiment, N = 5; work: 6141 doubles, 0 ints, 86/28 pointers on the stack */
 int opvc_step_robust_xarm7_opvc_robust5_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_robust_xarm7_opvc_robust5_exp_row(const opvc_step_loop* L, long long i);
 

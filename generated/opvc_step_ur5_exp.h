@@ -1,6 +1,6 @@
 /* opvc_step_ur5_exp: the 1 kHz control step of opvc, generated (template opvc_codegen/templates/step.h).
  *
- * Formulation hash a65563eea588f2336d3c474929a947000abd6f603905f1bf448c0ee9d8ae0c93
+ * Formulation hash 818a274995ef646ed15aa8d65d938ad7f6d2cc8e52149bd1d094bc52e686f360
  * Nominal model fingerprint 43896fe1b431a116b0a6047250bf6689022ed2702f2e75d9ab19edc18e9eb785 (the rigid-body parameters compiled into the kernels:
  * the nominal ur5 of example-robot-data (ur5_robot.urdf; no locked joints), 6 joints).
  * Include one step header per translation unit (each defines the same OPVC_STEP_* layout names).
@@ -32,7 +32,7 @@ extern "C" {
 #define OPVC_STEP_NB_CELL 72  /* per horizon cell: B, dB, each double[NJ][NJ] row-major */
 #define OPVC_STEP_NL_CELL 24  /* per cell, opvc_robust's look-ahead: G1, dG1, G2, dG2, each double[NJ] */
 #define OPVC_STEP_FORMULATION_HASH opvc_step_ur5_exp_formulation_hash
-#define OPVC_STEP_HASH "a65563eea588f2336d3c474929a947000abd6f603905f1bf448c0ee9d8ae0c93"
+#define OPVC_STEP_HASH "818a274995ef646ed15aa8d65d938ad7f6d2cc8e52149bd1d094bc52e686f360"
 #define OPVC_STEP_MODEL_FINGERPRINT "43896fe1b431a116b0a6047250bf6689022ed2702f2e75d9ab19edc18e9eb785"
 /* state (in/out): double[54] */
 #define OPVC_STEP_NSTATE 54
@@ -54,8 +54,8 @@ extern "C" {
 #define OPVC_STEP_MEAS_DQ 6  /* [6] */
 #define OPVC_STEP_MEAS_Q_M 12  /* [6] */
 #define OPVC_STEP_MEAS_DQ_M 18  /* [6] */
-/* run-time parameters: double[112] */
-#define OPVC_STEP_NPAR 112
+/* run-time parameters: double[113] */
+#define OPVC_STEP_NPAR 113
 #define OPVC_STEP_PAR_KQ 0  /* [6] */
 #define OPVC_STEP_PAR_KD 6  /* [6] */
 #define OPVC_STEP_PAR_ARMATURE 12  /* [6] */
@@ -72,16 +72,17 @@ extern "C" {
 #define OPVC_STEP_PAR_FRIC_IN_BOUNDS 68
 #define OPVC_STEP_PAR_HALF_ALPHA 69
 #define OPVC_STEP_PAR_S_GUARD 70
-#define OPVC_STEP_PAR_DT 71
-#define OPVC_STEP_PAR_LEAST_VIOLATION 72
-#define OPVC_STEP_PAR_K_GAMMA 73
-#define OPVC_STEP_PAR_SDOT_R_MIN 74
-#define OPVC_STEP_PAR_GAMMA_MIN 75
-#define OPVC_STEP_PAR_END_TOL 76
-#define OPVC_STEP_PAR_N_STALL 77
-#define OPVC_STEP_PAR_MEAS_IS_TRUE 78
-#define OPVC_STEP_PAR_SETTLE 79
-#define OPVC_STEP_PAR_MPAR 80  /* [32] */
+#define OPVC_STEP_PAR_TERMINAL_STOP 71
+#define OPVC_STEP_PAR_DT 72
+#define OPVC_STEP_PAR_LEAST_VIOLATION 73
+#define OPVC_STEP_PAR_K_GAMMA 74
+#define OPVC_STEP_PAR_SDOT_R_MIN 75
+#define OPVC_STEP_PAR_GAMMA_MIN 76
+#define OPVC_STEP_PAR_END_TOL 77
+#define OPVC_STEP_PAR_N_STALL 78
+#define OPVC_STEP_PAR_MEAS_IS_TRUE 79
+#define OPVC_STEP_PAR_SETTLE 80
+#define OPVC_STEP_PAR_MPAR 81  /* [32] */
 /* output row: double[54] */
 #define OPVC_STEP_NOUT 54
 #define OPVC_STEP_OUT_TAU 0  /* [6] */
@@ -163,13 +164,13 @@ int opvc_step_ur5_exp_tip_positions(const double* q, long long n, double* p);
 /* sizes[0..5] = NSTATE, NMEAS, NPAR, NOUT, NLOCAL, NJ (a loader checks them) */
 void opvc_step_ur5_exp_layout(long long* sizes);
 
-/* PVC (12)-(13), γ ≡ 1, law experiment; work: 538 doubles, 0 ints, 19/13 pointers on the stack */
+/* PVC (12)-(13), γ ≡ 1, law experiment; work: 539 doubles, 0 ints, 19/13 pointers on the stack */
 int opvc_step_ur5_pvc_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_ur5_pvc_exp_row(const opvc_step_loop* L, long long i);
-/* PVC + adaptive scaling (14)-(17), law experiment; work: 538 doubles, 0 ints, 19/13 pointers on the stack */
+/* PVC + adaptive scaling (14)-(17), law experiment; work: 539 doubles, 0 ints, 19/13 pointers on the stack */
 int opvc_step_ur5_adaptive_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_ur5_adaptive_exp_row(const opvc_step_loop* L, long long i);
-/* OPVC (31)-(36), law experiment, N = 5; work: 1523 doubles, 0 ints, 56/15 pointers on the stack */
+/* OPVC (31)-(36), law experiment, N = 5; work: 1524 doubles, 0 ints, 56/15 pointers on the stack */
 int opvc_step_ur5_opvc5_exp(const opvc_step_data* d, double* state, const double* meas, double* out);
 int opvc_step_ur5_opvc5_exp_row(const opvc_step_loop* L, long long i);
 
