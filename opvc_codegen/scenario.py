@@ -130,7 +130,7 @@ class PvcParams:
     ṡ > 0) u = −ṡ²/(2(1 − s)), the constant deceleration that stops exactly at s = 1, before
     the method's saturation; ``False``: the paper's u of (13)/(14), only raised to at least that
     value (the terminal guard of :mod:`opvc_runtime.reference`). In a scenario only ``[pvc]``
-    sets it, for every method at once.
+    sets it, for every method at once. (With α <= 1 the zone is the whole path.)
     """
 
     method: ClassVar[str] = "pvc"

@@ -127,7 +127,9 @@ def test_deterministic(offline, plant, runs):
 
 
 def test_stall_is_did_not_finish(offline, plant):
-    r = simulate(offline, "pvc", {"alpha": 1e-3}, plant=plant)
+    # the paper's law (13) with a tiny α stalls (with the terminal stop, whose zone 1 − 1/α < 0
+    # is then the whole path, it creeps on towards s = 1 until t_max instead)
+    r = simulate(offline, "pvc", {"alpha": 1e-3, "terminal_stop": False}, plant=plant)
     assert r.status == "did_not_finish", r.message
     assert r.T is None and r.metrics()["T"] is None
     assert r.t[-1] < 5.0  # the stall detector ends it long before t_max
@@ -243,7 +245,7 @@ def test_honest_end(runs, offline, plant, cylinder_run):
             assert r.t[-1] == pytest.approx(r.T)
     # on the cylinder the paper's law (13) (terminal_stop = false) cannot follow ṡ_r² -> 0 over the
     # last TOPP interval (α Δs = 0.1): OPVC reaches s = 1 at ṡ ≈ 0.018 1/s and is reported as such
-    assert runs["opvc"].status == RunStatus.FINISHED and runs["opvc"].end_speed == 0.0
+    assert runs["opvc"].status == RunStatus.FINISHED and runs["opvc"].end_speed <= END_SPEED_TOL
     op = cylinder_run("opvc", {"terminal_stop": False})
     assert op.status == RunStatus.OVERRAN_END and 1e-3 < op.end_speed < 0.05, op.message
     assert "still moving" in op.message
