@@ -399,8 +399,13 @@ _DEFAULT = {f.name: (f.default if f.default is not MISSING else f.default_factor
 _TOML_TYPES = {"float": (int, float), "int": int, "str": str, "bool": bool}
 
 
+#: method parameters that only [pvc] sets, for every method at once
+PVC_ONLY_PARAMS = ("terminal_stop",)
+
+
 def _param_schema(cls: type[PvcParams]) -> dict[str, type | tuple[type, ...]]:
-    return {f.name: _TOML_TYPES[f.type] for f in fields(cls)}  # type: ignore[index]
+    return {f.name: _TOML_TYPES[f.type] for f in fields(cls)  # type: ignore[index]
+            if cls is PvcParams or f.name not in PVC_ONLY_PARAMS}
 
 
 _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
@@ -437,6 +442,9 @@ def _check_types(data: dict[str, Any], origin: str) -> None:
             raise ScenarioError(f"{origin}: [{section}] must be a table")
         for key, value in body.items():
             allowed = _SCHEMA[section]
+            if key in PVC_ONLY_PARAMS and section in METHOD_PARAMS and key not in allowed:
+                raise ScenarioError(f"{origin}: [{section}] {key} is shared by every method: set it "
+                                    f"in [pvc] (pvc.{key})")
             if key not in allowed:
                 raise ScenarioError(
                     f"{origin}: unknown key {key!r} in [{section}]; allowed: {', '.join(allowed)}"
@@ -683,10 +691,6 @@ def _from_data(data: dict[str, Any], text: str, origin: str, name: str | None,
                                 f"per joint of {robot_name})")
         weights = tuple(float(v) for v in weights)
     # [pvc] is the base of every method; [adaptive] / [opvc] override what they set.
-    for section in ("adaptive", "opvc", "opvc_robust"):
-        if "terminal_stop" in data.get(section, {}):
-            raise ScenarioError(f"{origin}: [{section}] terminal_stop is shared by every method: set "
-                                f"it in [pvc] (pvc.terminal_stop)")
     pvc = _section_params(PvcParams, data.get("pvc", {}), {}, origin, "pvc")
     base = pvc.as_dict()
     ada_body = data.get("adaptive", {})
