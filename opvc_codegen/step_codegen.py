@@ -25,9 +25,9 @@ operation so that both agree to rounding:
 3. the method's γ update (:data:`STEP_METHODS`): none (PVC), implicit Euler of (17) (adaptive),
    QP (33)-(36) + the low-pass on γ (OPVC; the QP is :func:`opvc_codegen.qp.build_explicit_solver`
    called as a sub-function, and its rows use the law's (dv_k, τ_c) split of (34));
-4. u of (13)/(14) with the end-of-path rule (terminal stop or guard), the online bounds (6) from τ = β1 s̈ + β2 of the law
-   in force, inverted flag (eq. 11), s̈ = sat(u) or the least-violation s̈ (a conditional
-   sub-function, evaluated only on inverted steps with that policy);
+4. u of (13)/(14) with the end-of-path rule (terminal stop or guard), the online bounds (6) from
+   τ = β1 s̈ + β2 of the law in force, inverted flag (eq. 11), s̈ = sat(u) or the least-violation
+   s̈ (a conditional sub-function, evaluated only on inverted steps with that policy);
 5. q̈_r = f' s̈ + f'' ṡ², τ of the law; τ clipped to the plant limits (saturated flag);
 6. the path state integrated with s̈ held over the step (forward motion, eq. 7) and the end
    events of ``simulate`` (reached s = 1, came to rest within end_tol, stall, non-finite).
@@ -125,7 +125,8 @@ def _fields(nj: int) -> dict[str, tuple]:
         "PAR": (("kq", nj), ("kd", nj), ("armature", nj), ("tau_lo_b", nj), ("tau_hi_b", nj),
                 ("tau_min", nj), ("tau_max", nj), ("tau_plant", nj), ("fric_v", nj), ("fric_c", nj),
                 ("fric_vs", nj), ("fric_comp", 1), ("fric_on", 1), ("fric_in_bounds", 1),
-                ("half_alpha", 1), ("s_guard", 1), ("terminal_stop", 1), ("dt", 1), ("least_violation", 1),
+                ("half_alpha", 1), ("s_guard", 1), ("terminal_stop", 1), ("dt", 1),
+                ("least_violation", 1),
                 ("k_gamma", 1), ("sdot_r_min", 1), ("gamma_min", 1), ("end_tol", 1), ("n_stall", 1),
                 ("meas_is_true", 1), ("settle", 1), ("mpar", NMPAR)),
         #: one output row (the trace row of the Python loop)
@@ -316,8 +317,9 @@ class StepMethod:
     ``update(sym) -> (gamma, gamma_hat, x_opt, qp_status, x_prev_next[, mstate_next])``: the γ
     update (mstate_next: the next NMSTATE method-state doubles; default unchanged);
     ``adjust(sym, u, beta1, beta2) -> (u, beta1, beta2)``: optional, applied to u of (13)/(14)
-    and the law's τ = β1 s̈ + β2 before the bounds (6) (e.g. a de-noised torque model); ``horizon``: the kernel gets the horizon tables and calls the QP (33)-(36) at N
-    points; ``par``: names of the Python generator's attributes the engine copies into ``mpar``;
+    and the law's τ = β1 s̈ + β2 before the bounds (6) (e.g. a de-noised torque model);
+    ``horizon``: the kernel gets the horizon tables and calls the QP (33)-(36) at N points;
+    ``par``: names of the Python generator's attributes the engine copies into ``mpar``;
     ``mstate0``: the start value of ``mstate`` (default zeros).
     """
 

@@ -53,9 +53,9 @@ instant s reaches 1 (ṡ + s̈ τ_f, or 0 when it came to rest). Status ``finish
 end_speed <= :data:`~opvc_codegen.status.END_SPEED_TOL` (1e-3 1/s), otherwise ``overran_end``
 (T is still the crossing time; the table flags it). With the terminal stop (the default) a run
 reaches s = 1 at rest unless its bounds (6) forbid the stop's deceleration there; with the paper's
-law alone ṡ² lags ṡ_r² → 0 and the run arrives at a small ṡ > 0. Then the loop keeps simulating ``settle_time``
-(0.5 s) with q_r = f(1), q̇_r = q̈_r = 0 and records ``settle_emax_mm``, the largest tip error
-against p(1) in that window (the overshoot of a reference that arrived moving); the window enters
+law alone ṡ² lags ṡ_r² → 0 and the run arrives at a small ṡ > 0. Then the loop keeps simulating
+``settle_time`` (0.5 s) with q_r = f(1), q̇_r = q̈_r = 0 and records ``settle_emax_mm``, the largest
+tip error against p(1) in that window (the overshoot of a reference that arrived moving); the window enters
 neither T nor ``rmse_mm``/``emax_mm``, nor the traces. The settle steps use the same sensors, fault
 handling, law and plant; ``sensor_faults`` counts the held steps of the path and of this window.
 

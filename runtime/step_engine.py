@@ -396,7 +396,8 @@ def robust_rpar(gen) -> dict:
          "theta_min": p.theta_min, "theta_max": p.theta_max, "huber": p.huber, "margin_sigma": p.margin_sigma,
          "margin_headroom": p.margin_headroom, "brake_kappa": p.brake_kappa, "warmup_steps": gen.warmup_steps,
          "step": gen._step, "w_low": p.w_low, "w_high": p.w_high, "braking": p.braking,
-         "brake_state": p.brake_state, "terminal_stop": gen.terminal_stop, "denoised_bounds": p.denoised_bounds,
+         "brake_state": p.brake_state, "terminal_stop": gen.terminal_stop,
+         "denoised_bounds": p.denoised_bounds,
          "online": p.weighting == "online", "half_alpha": gen.half_alpha, "s_guard": gen.s_guard,
          "k_gamma": gen.k_gamma, "dt": gen.dt, "gamma_min": gen.gamma_min, "least_violation": gen.least}
     return {k: float(v[k]) for k in sc.ROBUST_PAR}

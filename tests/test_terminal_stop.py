@@ -98,7 +98,8 @@ def test_default_cylinder_rows_finish_where_the_bounds_allow_the_stop(cylinder_r
 
 
 @pytest.mark.dart
-@pytest.mark.parametrize("method, over", PAPER + (("opvc_robust", {}),), ids=["adaptive", "opvc", "opvc_robust"])
+@pytest.mark.parametrize("method, over", PAPER + (("opvc_robust", {}),),
+                         ids=["adaptive", "opvc", "opvc_robust"])
 def test_key_off_gives_the_paper_literal_end(cylinder_offline, cylinder_run, method, over):
     """terminal_stop = false: the paper's law (13) with the guard reaches s = 1 still moving
     (ṡ ≈ 0.004-0.02 1/s, α Δs = 0.1 over the last TOPP interval); RMSE, e_max and γ̄ over
