@@ -199,8 +199,8 @@ def _crossing_time(s: float, sd: float, sdd: float, dt: float) -> float:
     if abs(sdd) < 1e-12:
         return min(rem / sd, dt) if sd > 0 else dt
     disc = sd * sd + 2.0 * sdd * rem
-    if disc < 0.0:
-        return dt
+    if disc < 0.0:  # (s̈ < 0) the step stops at s = 1 to rounding, the terminal stop's aim: its time
+        return min(sd / -sdd, dt)
     # numerically stable root of ½ sdd τ² + sd τ − rem = 0
     tau = 2.0 * rem / (sd + math.sqrt(disc))
     return min(max(tau, 0.0), dt)

@@ -63,6 +63,19 @@ def test_bad_value_in_python_and_on_the_command_line(capsys):
     assert len(err.splitlines()) == 1 and "terminal_stop must be true or false" in err, err
 
 
+def test_a_step_that_stops_at_s1_to_rounding_ends_at_its_stopping_time():
+    """The terminal stop aims the stop at s = 1, so ṡ² + 2 s̈ (1 − s) is 0 up to rounding on the
+    last step; when it rounds below 0 the crossing time is the stopping time ṡ/|s̈|, not dt."""
+    from opvc_runtime.simulate import end_of_path
+
+    t, s, sd, dt = 1.0, 1.0 - 1.6e-7, 1.6e-3, 1e-3
+    sdd = -sd * sd / (2.0 * (1.0 - s)) * (1.0 + 1e-12)
+    assert sd * sd + 2.0 * sdd * (1.0 - s) < 0.0
+    T, end_speed, status, _ = end_of_path(t, s, sd, sdd, dt)
+    assert status == RunStatus.FINISHED and end_speed <= END_SPEED_TOL
+    assert T == pytest.approx(t + sd / -sdd, rel=1e-9) and T - t < 0.5 * dt
+
+
 # ------------------------------------------------------------------------------------------ runs
 
 
