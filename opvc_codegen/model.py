@@ -845,40 +845,126 @@ def validate_friction(name: str, value, n: int = N_JOINTS) -> np.ndarray:
     return arr.copy()
 
 
+#: ``[true_model] friction_model``: the shape of the plant's Coulomb term (:class:`JointFriction`).
+FRICTION_MODELS = ("tanh", "gaz")
+#: Largest |φ3| (rad/s) of ``friction_offset``: Gaz et al.'s identified offsets are below 0.05 rad/s.
+MAX_FRICTION_OFFSET = 1.0
+
+
+def validate_friction_model(value) -> str:
+    """``friction_model`` as one of :data:`FRICTION_MODELS`, else a one-line error."""
+    if value not in FRICTION_MODELS:
+        raise ScenarioError(f"friction_model must be one of {', '.join(map(repr, FRICTION_MODELS))}, "
+                            f"got {value!r}")
+    return str(value)
+
+
+def validate_friction_offset(value, n: int = N_JOINTS) -> np.ndarray:
+    """``friction_offset`` φ3 (rad/s): n finite numbers of either sign, |φ3| <=
+    :data:`MAX_FRICTION_OFFSET`, ``None`` for zeros; else a one-line error."""
+    if value is None:
+        return np.zeros(n)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"friction_offset must be a list of {n} numbers (rad/s), got {value!r}") from None
+    if arr.shape != (n,):
+        raise ScenarioError(f"friction_offset must be a list of {n} numbers (one per joint), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(np.abs(arr) > MAX_FRICTION_OFFSET):
+        raise ScenarioError(f"friction_offset must be {n} finite numbers in [-{MAX_FRICTION_OFFSET:g}, "
+                            f"{MAX_FRICTION_OFFSET:g}] rad/s, got {arr.tolist()}")
+    return arr.copy()
+
+
+def validate_friction_error(value) -> float:
+    """``friction_error`` as a float in [0, 1) (a relative error), else a one-line error."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ScenarioError(f"friction_error must be a number in [0, 1), got {value!r}")
+    e = float(value)
+    if not (math.isfinite(e) and 0.0 <= e < 1.0):
+        raise ScenarioError(f"friction_error must be in [0, 1) (a relative error; 1 would allow zero "
+                            f"friction or v_s), got {value!r}")
+    return e
+
+
 @dataclass(frozen=True)
 class JointFriction:
-    """Joint friction of the true robot (issue 8): F(q̇) = F_v q̇ + F_c σ(q̇), per joint.
+    """Joint friction (issue 8): F(q̇) = F_v q̇ + F_c σ(q̇), per joint; the plant's, or the
+    controller's own model of it (F̂ of (37)).
 
-    σ(q̇) = sign(q̇) where ``coulomb_velocity`` v_s = 0 (the default: ideal Coulomb friction), and
-    σ(q̇) = tanh(q̇ / v_s) where v_s > 0. The smooth form is exactly the symmetric part of the
-    sigmoid model Gaz et al. (RA-L 2019) identified on the Panda,
-    φ1 / (1 + exp(−φ2 q̇)) − φ1/2 = (φ1/2) tanh(φ2 q̇ / 2), i.e. F_c = φ1/2, v_s = 2/φ2. The
-    friction torque acting on the joints is −F(q̇); F(q̇) is what the motors must add to overcome it.
+    ``model = "tanh"`` (default): σ(q̇) = sign(q̇) where ``coulomb_velocity`` v_s = 0 (ideal
+    Coulomb friction), σ(q̇) = tanh(q̇ / v_s) where v_s > 0. This smooth form is exactly the
+    symmetric part of the sigmoid model Gaz et al. (RA-L 2019) identified on the Panda,
+    φ1 / (1 + exp(−φ2 q̇)) − φ1/2 = (φ1/2) tanh(φ2 q̇ / 2), i.e. F_c = φ1/2, v_s = 2/φ2.
+
+    ``model = "gaz"``: their whole sigmoid, with the offset φ3 (``offset``, rad/s):
+    F(q̇) = F_v q̇ + φ1/(1 + exp(−φ2 (q̇ + φ3))) − φ1/(1 + exp(−φ2 φ3))  (Gaz, Cognetti, Oliva,
+    Robuffo Giordano, De Luca, "Dynamic identification of the Franka Emika Panda robot with
+    retrieval of feasible parameters using penalty-based optimization", IEEE RA-L 4(4), 2019),
+    computed as F_c [tanh((q̇ + φ3)/v_s) − tanh(φ3/v_s)] with φ1 = 2 F_c, φ2 = 2/v_s (the same
+    function; 1/(1 + e^(−x)) = (1 + tanh(x/2))/2): asymmetric, F(0) = 0, and with φ3 = 0 the tanh
+    model. It needs v_s > 0 wherever F_c > 0.
+
+    The friction torque acting on the joints is −F(q̇); F(q̇) is what the motors must add to overcome it.
     """
 
     viscous: np.ndarray
     coulomb: np.ndarray
     coulomb_velocity: np.ndarray
+    model: str = "tanh"
+    offset: np.ndarray | None = None   # φ3 (rad/s) of model = "gaz"; None: zeros
 
     @classmethod
     def make(cls, viscous_friction=None, coulomb_friction=None, coulomb_velocity=None,
-             n: int = N_JOINTS) -> "JointFriction":
+             n: int = N_JOINTS, *, model: str = "tanh", offset=None) -> "JointFriction":
         """Validated (one-line :class:`ScenarioError`); ``None`` entries mean zeros; n joints."""
         fv = validate_friction("viscous_friction", viscous_friction, n)
         fc = validate_friction("coulomb_friction", coulomb_friction, n)
         vs = validate_friction("coulomb_velocity", coulomb_velocity, n)
-        for arr in (fv, fc, vs):
+        model = validate_friction_model(model)
+        phi3 = validate_friction_offset(offset, n)
+        if model == "tanh" and phi3.any():
+            raise ScenarioError('friction_offset is the φ3 of friction_model = "gaz"; remove it or set '
+                                'friction_model = "gaz"')
+        if model == "gaz" and np.any((fc > 0) & (vs <= 0)):
+            bad = [j + 1 for j in np.flatnonzero((fc > 0) & (vs <= 0))]
+            raise ScenarioError(f'friction_model = "gaz" needs coulomb_velocity > 0 (v_s = 2/φ2) on every '
+                                f"joint with coulomb_friction > 0 (joints {bad})")
+        for arr in (fv, fc, vs, phi3):
             arr.setflags(write=False)
-        return cls(fv, fc, vs)
+        return cls(fv, fc, vs, model, phi3 if model == "gaz" else None)
+
+    def scaled(self, friction_error: float, friction_seed: int = 0) -> "JointFriction":
+        """This friction with a per-joint error: F_v, F_c × (1 + u_j), v_s × (1 + w_j), u, w
+        uniform in ±``friction_error``; draw order ``rng = numpy.random.default_rng(friction_seed)``,
+        ``u = rng.uniform(-e, e, n)``, then ``w = rng.uniform(-e, e, n)``. e = 0: ``self``."""
+        e = validate_friction_error(friction_error)
+        if isinstance(friction_seed, bool) or not isinstance(friction_seed, (int, np.integer)) or friction_seed < 0:
+            raise ScenarioError(f"friction_seed must be a non-negative integer, got {friction_seed!r}")
+        if e == 0.0:
+            return self
+        seed = int(friction_seed)
+        rng = np.random.default_rng(seed)
+        n = self.viscous.shape[0]
+        u = rng.uniform(-e, e, n)
+        w = rng.uniform(-e, e, n)
+        out = [a * (1.0 + x) for a, x in ((self.viscous, u), (self.coulomb, u), (self.coulomb_velocity, w))]
+        for arr in out:
+            arr.setflags(write=False)
+        return JointFriction(*out, self.model, self.offset)
 
     @property
     def active(self) -> bool:
         return bool(self.viscous.any() or self.coulomb.any())
 
     def torque(self, dq) -> np.ndarray:
-        """F(q̇) = F_v q̇ + F_c σ(q̇) (N m), a fresh array."""
+        """F(q̇) (N m), a fresh array (class docstring)."""
         dq = np.asarray(dq, dtype=float)
         vs = self.coulomb_velocity
+        if self.model == "gaz":
+            div = np.where(vs > 0, vs, 1.0)
+            phi3 = self.offset
+            return self.viscous * dq + self.coulomb * (np.tanh((dq + phi3) / div) - np.tanh(phi3 / div))
         if vs.any():
             sigma = np.where(vs > 0, np.tanh(dq / np.where(vs > 0, vs, 1.0)), np.sign(dq))
         else:

@@ -29,6 +29,14 @@ Sections and keys (every key optional except the path; unknown keys are errors):
                  issue 8's list: coulomb_velocity = [n numbers] (rad/s; v_s > 0 smooths sign(q̇)
                  into tanh(q̇/v_s), Gaz et al. 2019), armature = [n numbers] (kg m², reflected
                  motor inertia added to the diagonal of B(q)). Unset lists mean zeros.
+                 friction_model = "tanh" (F_c tanh(q̇/v_s), or sign with v_s = 0) | "gaz" (Gaz et
+                 al.'s sigmoid with the offset friction_offset = [n numbers] φ3 in [-1, 1] rad/s;
+                 model.JointFriction), friction_error = 0.0 in [0, 1) with friction_seed = 0
+                 (per joint F_c, F_v × (1 + u_j), v_s × (1 + w_j), u, w uniform in ±value),
+                 torque_rate_limit = N m/s, a number or [n numbers] in [0, 1e6] (libfranka's
+                 limitRate on the torque the user sends, gravity and F̂ excluded; libfranka's
+                 kMaxTorqueRate = 1000; default off), substeps = 1 (DART steps per 1 ms control
+                 step, 1..100, the torque held).
     [sensors]    q_noise_std = 0.0 (rad), dq_noise_std = 0.0 (rad/s): white Gaussian noise on each
                  measured joint position / velocity; seed = 0; dropout = 0.0 (probability in
                  [0, 1) per step that the measurement is lost: NaN delivered, the last valid one held)
@@ -39,7 +47,11 @@ Sections and keys (every key optional except the path; unknown keys are errors):
                  kq = [n], kd = [n] (K_q, D_q diagonals of (37), only with law = "experiment";
                  default the paper's EXPERIMENT_KQ / EXPERIMENT_KD, which are the Panda's: any
                  other robot must give both, there is no scaling rule for another arm's gains),
-                 friction_compensation = 1.0 (fraction c of the plant's friction (37) adds as F̂),
+                 friction_compensation = 1.0 (the scale c of the F̂ (37) adds),
+                 friction_viscous, friction_coulomb, friction_velocity = [n numbers] (the
+                 controller's own friction model F̂ = c (F_v q̇ + F_c tanh(q̇/v_s)), never the
+                 plant's; law = "experiment" only; default PANDA_CONTROLLER_FRICTION on the Panda,
+                 zeros on another robot: controller_friction),
                  delay_steps = 0 (the commanded torque reaches the plant this many 1 ms steps late)
     [critical]   eps = 0.1   (relative torque margin of the critical-region criterion, see mvc.py)
                  criterion = "margin" | "points" (where w(s) of eq. 33 is w_high: the critical
@@ -91,6 +103,22 @@ CONTROL_LAWS = ("computed_torque", "experiment")
 #: ``[controller] kq``, ``kd`` (opvc_runtime.controller uses these, one definition).
 EXPERIMENT_KQ = (800.0, 800.0, 800.0, 800.0, 250.0, 150.0, 50.0)
 EXPERIMENT_KD = (60.0, 60.0, 60.0, 60.0, 30.0, 25.0, 15.0)
+#: The controller's own friction model F̂ of (37) (FCI's internal compensation; the paper gives no
+#: values): the defaults of ``[controller] friction_viscous`` (N m s/rad), ``friction_coulomb``
+#: (N m), ``friction_velocity`` (rad/s) on the Panda: Gaz et al. (RA-L 2019)'s identified sigmoid
+#: without its offset φ3, F_c = φ1/2 and v_s = 2/φ2 rounded to 0.01 (the values the experiment
+#: scenarios cite), F_v = 0 (their model has none). On any other robot the default is zeros (no
+#: identified model): :func:`controller_friction`.
+PANDA_CONTROLLER_FRICTION = {
+    "friction_viscous": (0.0,) * 7,
+    "friction_coulomb": (0.27, 0.44, 0.32, 0.64, 0.42, 0.15, 0.28),
+    "friction_velocity": (0.39, 0.22, 0.20, 0.36, 0.24, 0.12, 0.19),
+}
+#: ``[true_model] torque_rate_limit``'s bound (N m/s): far above libfranka's kMaxTorqueRate
+#: (1000 N m/s); larger is a typo, not an interface.
+MAX_TORQUE_RATE = 1e6
+#: ``[true_model] substeps``: DART steps per 1 ms control step (the torque held), 1 ..
+MAX_SUBSTEPS = 100
 
 @dataclass(frozen=True)
 class PathSpec:
@@ -351,6 +379,12 @@ class Scenario:
     coulomb_friction: tuple[float, ...] | None = None
     coulomb_velocity: tuple[float, ...] | None = None
     armature: tuple[float, ...] | None = None
+    friction_model: str = "tanh"                       # model.FRICTION_MODELS
+    friction_offset: tuple[float, ...] | None = None   # φ3 of "gaz" (rad/s); None: zeros
+    friction_error: float = 0.0                        # per-joint ± error on F_c, F_v and v_s
+    friction_seed: int = 0
+    torque_rate_limit: tuple[float, ...] | None = None  # N m/s per joint; None: off
+    substeps: int = 1                                  # DART steps per control step
     # [sensors]
     q_noise_std: float = 0.0
     dq_noise_std: float = 0.0
@@ -361,6 +395,9 @@ class Scenario:
     kq: tuple[float, ...] | None = None      # None: EXPERIMENT_KQ (law = "experiment")
     kd: tuple[float, ...] | None = None
     friction_compensation: float = 1.0
+    friction_viscous: tuple[float, ...] | None = None   # F̂'s own model; None: controller_friction
+    friction_coulomb: tuple[float, ...] | None = None
+    friction_velocity: tuple[float, ...] | None = None
     delay_steps: int = 0
     source: str = ""
 
@@ -401,13 +438,16 @@ _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
              "z": (str, int, float), "waypoints": list, "tool_rpy": list},
     "true_model": {"mass_scale": (int, float), "payload_kg": (int, float), "payload_com": list,
                    "link_mass_error": (int, float), "link_seed": int, "viscous_friction": list,
-                   "coulomb_friction": list, "coulomb_velocity": list, "armature": list},
+                   "coulomb_friction": list, "coulomb_velocity": list, "armature": list,
+                   "friction_model": str, "friction_offset": list, "friction_error": (int, float),
+                   "friction_seed": int, "torque_rate_limit": (int, float, list), "substeps": int},
     "sensors": {"q_noise_std": (int, float), "dq_noise_std": (int, float), "seed": int,
                 "dropout": (int, float)},
     "grid": {"topp_intervals": int, "ik_points": int},
     "ik": {"motion_weights": list},
     "controller": {"omega0": (int, float), "law": str, "kq": list, "kd": list,
-                   "friction_compensation": (int, float), "delay_steps": int},
+                   "friction_compensation": (int, float), "delay_steps": int,
+                   "friction_viscous": list, "friction_coulomb": list, "friction_velocity": list},
     "critical": {"eps": (int, float), "criterion": str, "halfwidth": (int, float)},
     "pvc": _param_schema(PvcParams),
     "adaptive": {**_param_schema(AdaptiveParams), "k_gamma_paper": (int, float)},
@@ -577,6 +617,7 @@ def _realism(data: dict[str, Any], origin: str, n: int, robot: str = "panda") ->
         raise ScenarioError(f"{origin}: [true_model] {exc}") from None
     for key in ("viscous_friction", "coulomb_friction", "coulomb_velocity", "armature"):
         out[key] = _joint_list(origin, "true_model", key, tm[key], n) if key in tm else None
+    out.update(_plant_keys(tm, origin, n, out))
     for key, field_name in (("q_noise_std", "q_noise_std"), ("dq_noise_std", "dq_noise_std")):
         out[field_name] = _positive(origin, f"[sensors] {key} (a standard deviation)",
                                     sen.get(key, D[field_name]), allow_zero=True)
@@ -607,14 +648,79 @@ def _realism(data: dict[str, Any], origin: str, n: int, robot: str = "panda") ->
     for key in ("kq", "kd"):
         out[key] = _joint_list(origin, "controller", key, ctl[key], n) if key in ctl else None
     out["friction_compensation"] = _positive(
-        origin, "[controller] friction_compensation (a fraction of the plant's friction)",
+        origin, "[controller] friction_compensation (the scale of F̂)",
         ctl.get("friction_compensation", D["friction_compensation"]), allow_zero=True)
+    fkeys = [k for k in PANDA_CONTROLLER_FRICTION if k in ctl]
+    if fkeys and law != "experiment":
+        raise ScenarioError(f'{origin}: [controller] {"/".join(fkeys)} are the friction model of law = '
+                            f'"experiment" (its F̂); law = "{law}" has none (remove them or set law = '
+                            f'"experiment")')
+    for key in PANDA_CONTROLLER_FRICTION:
+        out[key] = _joint_list(origin, "controller", key, ctl[key], n) if key in ctl else None
     delay = ctl.get("delay_steps", D["delay_steps"])
     if delay < 0:
         raise ScenarioError(f"{origin}: [controller] delay_steps must be an integer >= 0 "
                             f"(steps of 1 ms), got {delay!r}")
     out["delay_steps"] = int(delay)
     return out
+
+
+def _plant_keys(tm: Mapping[str, Any], origin: str, n: int, friction: Mapping[str, Any]) -> dict[str, Any]:
+    """[true_model] friction_model, friction_offset, friction_error, friction_seed,
+    torque_rate_limit and substeps as Scenario fields, validated (model.JointFriction's checks,
+    one definition); the defaults (tanh, no offset, no error, no rate limit, 1 sub-step) are
+    today's plant."""
+    from .model import JointFriction, validate_friction_error
+
+    D = _DEFAULT
+    out: dict[str, Any] = {}
+    try:
+        model = tm.get("friction_model", D["friction_model"])
+        offset = tm.get("friction_offset")
+        JointFriction.make(friction["viscous_friction"], friction["coulomb_friction"],
+                           friction["coulomb_velocity"], n, model=model, offset=offset)
+        out["friction_model"] = model
+        out["friction_offset"] = None if offset is None else tuple(float(v) for v in offset)
+        out["friction_error"] = validate_friction_error(tm.get("friction_error", D["friction_error"]))
+    except ScenarioError as exc:
+        raise ScenarioError(f"{origin}: [true_model] {exc}") from None
+    seed = tm.get("friction_seed", D["friction_seed"])
+    if seed < 0:
+        raise ScenarioError(f"{origin}: [true_model] friction_seed must be a non-negative integer, got {seed!r}")
+    out["friction_seed"] = int(seed)
+    rate = tm.get("torque_rate_limit")
+    if rate is not None:
+        vals = [rate] * n if isinstance(rate, (int, float)) else rate
+        if len(vals) != n or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                     and math.isfinite(v) and 0 <= v <= MAX_TORQUE_RATE for v in vals):
+            raise ScenarioError(f"{origin}: [true_model] torque_rate_limit must be a number or {n} numbers "
+                                f"in [0, {MAX_TORQUE_RATE:g}] N m/s (0: no limit on that joint; libfranka: "
+                                f"1000), got {rate!r}")
+        rate = tuple(float(v) for v in vals)
+        out["torque_rate_limit"] = rate if any(rate) else None
+    else:
+        out["torque_rate_limit"] = None
+    sub = tm.get("substeps", D["substeps"])
+    if not 1 <= sub <= MAX_SUBSTEPS:
+        raise ScenarioError(f"{origin}: [true_model] substeps must be an integer in [1, {MAX_SUBSTEPS}] "
+                            f"(DART steps per 1 ms control step), got {sub!r}")
+    out["substeps"] = int(sub)
+    return out
+
+
+def controller_friction(scenario: Scenario) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """(F_v, F_c, v_s) of the controller's own friction model F̂ of (37): the scenario's
+    ``[controller] friction_viscous/coulomb/velocity`` where given, else
+    :data:`PANDA_CONTROLLER_FRICTION` on the Panda and zeros on any other robot. Never the plant's
+    ``[true_model]`` friction: the controller knows only its own model."""
+    n = scenario.n_joints
+    panda = scenario.robot_model == "panda" and n == 7
+    out = []
+    for key in PANDA_CONTROLLER_FRICTION:
+        v = getattr(scenario, key)
+        out.append(tuple(v) if v is not None else
+                   (PANDA_CONTROLLER_FRICTION[key] if panda else (0.0,) * n))
+    return out[0], out[1], out[2]
 
 
 def _weighting_rule(crit: Mapping[str, Any], origin: str) -> dict[str, Any]:

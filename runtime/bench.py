@@ -464,7 +464,7 @@ def _python_run_step_times(offline, method, params, n: int) -> tuple[np.ndarray,
     from . import step_engine as se
 
     plant = make_plant(offline)
-    law = make_law(offline, plant)
+    law = make_law(offline)
     gen = make_reference(offline, method, params, law=law, dt=1e-3)
     f0 = np.asarray(gen.path(0.0)[0], float).copy()
     plant.reset(f0)

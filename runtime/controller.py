@@ -15,9 +15,11 @@ The experiment's law, eq. (37) (Sec. IV-B, FCI on the real Panda):
     K_q = diag(800, 800, 800, 800, 250, 150, 50),  D_q = diag(60, 60, 60, 60, 30, 25, 15),
 
 no Coriolis term and no B̂ on the feedback. F̂ is FCI's internal friction compensation; here
-F̂ = c (F_v q̇ + F_c sign(q̇)) at the *measured* q̇, c = ``friction_compensation`` times the plant's
-own friction model (:class:`opvc_codegen.model.JointFriction`, the same F_v, F_c, v_s as
-:class:`~opvc_runtime.plant.PandaPlant`). The paper does not use F̂ in the
+F̂ = c (F_v q̇ + F_c tanh(q̇/v_s)) (sign(q̇) where v_s = 0) at the *measured* q̇, c =
+``friction_compensation`` times the controller's *own* friction model
+(:class:`opvc_codegen.model.JointFriction`; ``[controller] friction_viscous/coulomb/velocity``,
+default the identified values :func:`opvc_codegen.scenario.controller_friction`), never the
+plant's: like FCI, the controller knows only its model of the friction. The paper does not use F̂ in the
 limits (6) because FCI does not expose it; :meth:`ControlLaw.beta` and :meth:`ControlLaw.opvc_terms`
 follow it by default (``include_friction=False``) and give the exact decomposition with ``True``.
 
@@ -32,7 +34,10 @@ Common interface (the 1 kHz loop's order: feedback first, then s̈, then τ):
 * ``τ = law.torque_from_feedback(q, q̇, q̈_r, fb)``: the command (F̂ included);
 * ``dv_k, τ_c = law.opvc_terms(q, q̇, fb)``: the non-scalable part of the OPVC torque prediction
   (34), c_k = Ĝ(s_k) + B̂(s_k) dv_k + τ_c (see below);
-* ``law.feedback_torque(q, fb)``: the feedback torque actually in the command (B̂(q)Δv for (18)).
+* ``law.feedback_torque(q, fb)``: the feedback torque actually in the command (B̂(q)Δv for (18));
+* ``law.robot_torque(q, q̇)``: the part of the command a Panda adds itself (libfranka's torque
+  command is "without gravity and friction"): Ĝ(q) + F̂ for (37), Ĝ(q) for (18) (a user of FCI
+  sends τ − Ĝ). The plant's torque rate limit acts on the rest (:mod:`opvc_runtime.plant`).
 
 OPVC prediction (34) under each law. Sec. III writes the controller near the reference as
 τ ≈ τ_ff(q_r, q̇_r, q̈_r) + τ_fb with τ_ff = Γ1 s̈ + Γ2 ṡ² + Ĝ (21) and Γ2 = B̂ f'' + Ĉ(f, f'), the
@@ -118,6 +123,12 @@ class ControlLaw:
     def friction_compensation_torque(self, dq) -> np.ndarray:
         """F̂ at the measured velocity (0 for a law without friction compensation)."""
         return np.zeros(self.n)
+
+    def robot_torque(self, q, dq) -> np.ndarray:
+        """Ĝ(q) + F̂(q̇): the part of the command the robot adds itself (module docstring)."""
+        tau = pin.computeGeneralizedGravity(self._model, self._data, q).copy()
+        f = self.friction_compensation_torque(dq)
+        return tau + f if f.any() else tau
 
     def torque(self, q, dq, q_r, dq_r, ddq_r) -> tuple[np.ndarray, np.ndarray]:
         """Return (τ, fb) at the measured (q, q̇) for the reference (q_r, q̇_r, q̈_r).
@@ -237,9 +248,9 @@ class ExperimentLaw(ControlLaw):
         Diagonals of K_q (N m/rad), D_q (N m s/rad); default the paper's (37) values
         :data:`EXPERIMENT_KQ`, :data:`EXPERIMENT_KD`.
     viscous_friction, coulomb_friction, coulomb_velocity:
-        The plant's F_v, F_c, v_s (n numbers >= 0, or None for 0) that F̂ compensates.
+        The controller's own friction model F_v, F_c, v_s (n numbers >= 0, or None for 0).
     friction_compensation:
-        c >= 0: F̂ = c (F_v q̇ + F_c sign(q̇)) at the measured q̇ (1 = FCI-style full compensation).
+        c >= 0: F̂ = c (F_v q̇ + F_c tanh(q̇/v_s)) at the measured q̇ (1: the whole model).
     """
 
     law = "experiment"
@@ -249,8 +260,8 @@ class ExperimentLaw(ControlLaw):
                  coulomb_velocity=None) -> None:
         c = friction_compensation
         if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c < 0:
-            raise ScenarioError(f"friction_compensation must be a number >= 0 (a fraction of the "
-                                f"plant's friction), got {friction_compensation!r}")
+            raise ScenarioError(f"friction_compensation must be a number >= 0 (the scale of F̂), "
+                                f"got {friction_compensation!r}")
         super().__init__(robot)
         self.kq = _gain_vector("kq", kq, EXPERIMENT_KQ, self.n)
         self.kd = _gain_vector("kd", kd, EXPERIMENT_KD, self.n)
@@ -330,7 +341,7 @@ def make_control_law(robot: RobotModel, law: str = "computed_torque", *, omega0:
     """The law named by ``[controller] law``; one-line :class:`ScenarioError` on bad input.
 
     ``kq``/``kd`` belong to ``law = "experiment"`` only (the computed-torque gains come from
-    ω0); the friction arguments are the plant's, used only by (37)'s F̂.
+    ω0); the friction arguments are the controller's own model, used only by (37)'s F̂.
     """
     if law not in CONTROL_LAWS:
         raise ScenarioError(f"unknown controller law {law!r}; choose one of {', '.join(CONTROL_LAWS)}")

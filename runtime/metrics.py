@@ -13,6 +13,8 @@ Definitions (Sec. IV):
   reach s = 1 it is the mean over the part covered, ∫₀^{s_end} γ ds / s_end;
 * ``bound_inversions``: number of control steps with s̈_min > s̈_max (eq. 11);
 * ``saturated_steps``: plant steps on which some commanded torque exceeded Table I and was clipped;
+* ``rate_limited_steps``: plant steps of the path on which the torque rate limit (``[true_model]
+  torque_rate_limit``, libfranka's limitRate) changed the user torque of some joint (0 when off);
 * ``wall_time_s``: wall-clock time of the closed loop (excluding the offline side).
 """
 
@@ -115,6 +117,7 @@ class SimResult:
     end_speed: float | None = None        # ṡ (1/s) when s reached 1; None if it never did
     settle_emax_mm: float | None = None   # tip error against p(1) in the settle window
     sensor_faults: int = 0                # control steps that held the last valid measurement
+    rate_limited_steps: int = 0           # path steps on which the torque rate limit acted
     extra: dict[str, Any] = field(default_factory=dict)
 
     # ------------------------------------------------------------------ derived quantities
@@ -195,6 +198,7 @@ class SimResult:
             "settle_emax_mm": _f(self.settle_emax_mm),
             "gamma_f": _f(self.gamma_f),
             "sensor_faults": int(self.sensor_faults),
+            "rate_limited_steps": int(self.rate_limited_steps),
             "wall_time_s": _f(self.wall_time_s),
             # the k_γ search of the adaptive_min_k_gamma row (opvc_runtime.commands); opvc_robust's
             # inversions of its own de-noised bounds (ReferenceGenerator.result_extra)

@@ -58,11 +58,30 @@ applies the torque it held before t = 0: ``reset(..., tau_hold=...)``, by defaul
 command it is given (the controller ran before t = 0 holding the start state with the same law).
 Clipping and the saturation count act on the torque actually applied.
 
-Integration: ``World.step`` with time step ``dt`` (1 ms), gravity (0, 0, -9.81) m/s². DART's
+Friction shape and error (``friction_model``, ``friction_offset``, ``friction_error``,
+``friction_seed``): ``"gaz"`` is Gaz et al.'s whole identified sigmoid with its offset φ3 (asymmetric
+about q̇ = 0), and the per-joint error scales F_c, F_v and v_s of the plant only; the controller's F̂
+of (37) is its own model (:func:`opvc_codegen.scenario.controller_friction`), so plant and controller
+may disagree in shape and size, as on the real robot.
+
+Torque rate limit (``torque_rate_limit``, N m/s per joint): libfranka's ``limitRate`` with
+``kMaxTorqueRate`` = 1000 N m/s, which a real Panda's interface applies to the torque the *user*
+sends (franka::Torques: "without gravity and friction", which the robot adds itself). :meth:`step`
+gets the whole command τ and ``tau_robot``, the part the robot adds (the control law's
+:meth:`~opvc_runtime.controller.ControlLaw.robot_torque`: Ĝ(q) + F̂ for (37), Ĝ(q) for (18), at the
+measurement the law used); the user torque u = τ − tau_robot may change by at most rate·dt per
+step against the last u sent (libfranka: last + clip((u − last)/dt, ±rate)·dt; here a joint within
+the bound keeps its u exactly), then τ = u + tau_robot goes on (delay, clipping). Steps on which any
+joint was limited are counted in :attr:`rate_limited_steps`. Before t = 0 the last u is 0 (at rest
+the robot holds itself). The limit acts before the delay FIFO (libfranka limits on the PC side).
+
+Integration: ``World.step`` with time step ``dt`` / ``substeps`` (default 1 ms), gravity (0, 0, -9.81) m/s². DART's
 scheme is semi-implicit (symplectic) Euler: from the applied torque it computes the forward
 dynamics q̈_k = B(q_k)^-1 (τ_k - C(q_k, q̇_k) - G(q_k)), integrates the velocity first,
 q̇_{k+1} = q̇_k + dt q̈_k, then the position with the *new* velocity, q_{k+1} = q_k + dt q̇_{k+1}.
-The torque is held constant (zero-order hold) over the step.
+The motor torque is held constant (zero-order hold) over the control step; with ``substeps``
+k > 1 DART takes k steps of dt/k under it, friction and the armature solve evaluated at each
+sub-step's state (the convergence of the 1 ms integration: tests/test_plant_features.py).
 
 The actuators cannot exceed Table I: :meth:`PandaPlant.step` clips the command to ±``tau_max``,
 reports whether any joint saturated and counts those steps in :attr:`PandaPlant.saturated_steps`.
@@ -138,6 +157,24 @@ def _vector(name: str, value, n: int = N_JOINTS) -> np.ndarray:
         raise InputShapeError(f"{name} must have shape ({n},), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise InputShapeError(f"{name} must be finite, got {arr}")
+    return arr
+
+
+def _rate_limit(value, n: int) -> np.ndarray | None:
+    """``torque_rate_limit`` as n finite numbers >= 0 (N m/s; a number applies to every joint),
+    None when off (None, or 0 on every joint); else a one-line :class:`ScenarioError`."""
+    if value is None:
+        return None
+    try:
+        arr = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
+    except (TypeError, ValueError):
+        raise ScenarioError(f"torque_rate_limit must be a number or {n} numbers >= 0 (N m/s), "
+                            f"got {value!r}") from None
+    if not (np.all(np.isfinite(arr)) and np.all(arr >= 0)):
+        raise ScenarioError(f"torque_rate_limit must be finite numbers >= 0 (N m/s), got {arr.tolist()}")
+    if not arr.any():
+        return None
+    arr.setflags(write=False)
     return arr
 
 
@@ -233,6 +270,17 @@ class RobotPlant:
         Actuation delay d >= 0 in steps of ``dt``.
     armature:
         Reflected motor inertia J (kg m²) per joint, n numbers >= 0, or None for none.
+    friction_model, friction_offset:
+        The Coulomb term's shape, ``"tanh"`` (default) or ``"gaz"`` with the offsets φ3 (rad/s)
+        (:class:`~opvc_codegen.model.JointFriction`).
+    friction_error, friction_seed:
+        Per-joint error e in [0, 1) on F_v, F_c and v_s (:meth:`JointFriction.scaled
+        <opvc_codegen.model.JointFriction.scaled>`) and its seed.
+    torque_rate_limit:
+        libfranka's ``limitRate`` (N m/s per joint, a number or n numbers >= 0; 0 on a joint: no
+        limit there; None: off) on the torque the user sends (module docstring).
+    substeps:
+        DART steps per control step ``dt`` (1 .. 100), the motor torque held over all of them.
     """
 
     def __init__(
@@ -251,6 +299,12 @@ class RobotPlant:
         armature=None,
         *,
         robot="panda",
+        friction_model: str = "tanh",
+        friction_offset=None,
+        friction_error: float = 0.0,
+        friction_seed: int = 0,
+        torque_rate_limit=None,
+        substeps: int = 1,
     ) -> None:
         desc = _description(robot)
         self.description = desc
@@ -268,7 +322,9 @@ class RobotPlant:
             raise ScenarioError(f"tau_max must be positive for every joint, got {tau_max}")
         com = np.zeros(3) if payload_com is None else _vector("payload_com", payload_com, 3)
         pert = LinkPerturbation.draw(link_mass_error, link_seed, len(desc.bodies))
-        self.friction = JointFriction.make(viscous_friction, coulomb_friction, coulomb_velocity, n)
+        self.friction = JointFriction.make(viscous_friction, coulomb_friction, coulomb_velocity, n,
+                                           model=friction_model,
+                                           offset=friction_offset).scaled(friction_error, friction_seed)
         self.viscous_friction = self.friction.viscous
         self.coulomb_friction = self.friction.coulomb
         self._friction = self.friction.active
@@ -278,6 +334,11 @@ class RobotPlant:
         if isinstance(delay_steps, bool) or not isinstance(delay_steps, (int, np.integer)) or delay_steps < 0:
             raise ScenarioError(f"delay_steps must be an integer >= 0 (steps of dt), got {delay_steps!r}")
         self.delay_steps = int(delay_steps)
+        self.torque_rate_limit = _rate_limit(torque_rate_limit, n)
+        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or not 1 <= substeps <= 100:
+            raise ScenarioError(f"substeps must be an integer in [1, 100] (DART steps per control step), "
+                                f"got {substeps!r}")
+        self.substeps = int(substeps)
         self.link_mass_error = 0.0 if pert is None else pert.link_mass_error
         self.link_seed = int(link_seed)
         self.perturbation = pert
@@ -333,12 +394,12 @@ class RobotPlant:
 
         world = dart.simulation.World()
         world.setGravity(GRAVITY)
-        world.setTimeStep(self.dt)
+        world.setTimeStep(self.dt / self.substeps)
         world.addSkeleton(skel)
         self._world = world
         # DART stepped from C (dart_direct: the same member functions without the binding's
         # per-call conversions); None where that is not possible, then the dartpy calls
-        self._direct = direct_skeleton(skel, self.dt)
+        self._direct = direct_skeleton(skel, self.dt) if self.substeps == 1 else None
 
         # Separate copy for inverse_dynamics(), so queries never disturb the simulated state.
         with _dart_load_messages(desc.massless):
@@ -358,21 +419,27 @@ class RobotPlant:
         self._dq_next = np.zeros(n)             # with _q/_dq after a finite step)
         self._neg_tau_max = -self.tau_max
         self._inv_tau_max = 1.0 / self.tau_max
+        # the largest change of the user torque per step (inf: that joint unlimited)
+        self._rate_step = (None if self.torque_rate_limit is None else
+                           np.where(self.torque_rate_limit > 0, self.torque_rate_limit * self.dt, np.inf))
+        self._user_last = np.zeros(n)           # the user torque sent last (rate limit)
         # the whole step in C (delay, clipping, friction, armature, DART) on these same buffers;
         # None where not possible, then the Python code below
-        self._cplant = direct_plant(self._direct, tau_max=self.tau_max, friction=self.friction,
-                                    armature=self.armature, delay=self.delay_steps,
-                                    buffers={"fifo": self._fifo, "fstate": self._fifo_state,
-                                             "tau_hold": self._tau_hold, "tau": self._tau,
-                                             "tau_f": self._tau_f, "count": self._count})
+        self._cplant = None if self.needs_python_step else direct_plant(
+            self._direct, tau_max=self.tau_max, friction=self.friction,
+            armature=self.armature, delay=self.delay_steps,
+            buffers={"fifo": self._fifo, "fstate": self._fifo_state,
+                     "tau_hold": self._tau_hold, "tau": self._tau,
+                     "tau_f": self._tau_f, "count": self._count})
         self.reset(np.zeros(n))
 
     # ------------------------------------------------------------------ state
     def reset(self, q0, dq0=None, tau_hold=None) -> None:
-        """Set the state (q0, dq0 default 0), time 0, and the saturation counter to 0.
+        """Set the state (q0, dq0 default 0), time 0, and the saturation and rate-limit counters to 0.
 
         ``tau_hold`` (n,): with ``delay_steps`` d > 0, the torque applied during the first d steps
-        (default: the first command given to :meth:`step`). The delay FIFO is emptied.
+        (default: the first command given to :meth:`step`). The delay FIFO is emptied. With
+        ``torque_rate_limit`` the last user torque is 0 (at rest the robot holds itself).
         """
         n = self.n
         q0 = _as_array("q0", q0, n)
@@ -393,7 +460,9 @@ class RobotPlant:
             self._tau_hold[:] = _vector("tau_hold", tau_hold, n)
         self._q = q0.copy()
         self._dq = dq0.copy()
+        self._user_last.fill(0.0)
         self.saturated_steps = 0
+        self.rate_limited_steps = 0
         self.steps = 0
 
     @property
@@ -413,6 +482,13 @@ class RobotPlant:
     @saturated_steps.setter
     def saturated_steps(self, value: int) -> None:
         self._count[1] = value
+
+    @property
+    def needs_python_step(self) -> bool:
+        """True when a feature only :meth:`step` (Python, dartpy) implements is on: the torque
+        rate limit, sub-steps or the ``"gaz"`` friction shape; every faster path declines then."""
+        return (self.torque_rate_limit is not None or self.substeps > 1
+                or self.friction.model != "tanh")
 
     @property
     def q(self) -> np.ndarray:
@@ -455,11 +531,14 @@ class RobotPlant:
         return self._direct
 
     # ------------------------------------------------------------------ dynamics
-    def step(self, tau_cmd) -> bool:
+    def step(self, tau_cmd, tau_robot=None) -> bool:
         """Clip ``tau_cmd`` to ±tau_max, apply it for one ``dt`` step; True if any joint saturated.
 
-        With ``delay_steps`` d > 0 the torque applied is the command of d calls ago (module
-        docstring); with friction, τ_f(q̇_k) is added to the clipped torque.
+        With ``torque_rate_limit`` the user's part ``tau_cmd − tau_robot`` is rate-limited first
+        (``tau_robot``: what the robot adds itself, gravity and its friction compensation; None:
+        nothing, the whole command is the user's; module docstring). With ``delay_steps`` d > 0
+        the torque applied is the command of d calls ago; with friction, τ_f(q̇) is added to the
+        clipped torque (at every sub-step's q̇).
 
         Raises :class:`InputShapeError` for a wrong shape and :class:`SimulationError` for a
         non-finite command or a non-finite state after the step (naming the time).
@@ -473,6 +552,8 @@ class RobotPlant:
         cp = self._cplant
         if cp is not None and cp.direct is self._direct:  # (a plant whose direct was taken away: dartpy)
             return self._step_c(np.ascontiguousarray(tau))
+        if self._rate_step is not None:
+            tau = self._rate_limited(tau, tau_robot)
         if self.delay_steps:
             tau = self._delayed(tau)
         # Largest |tau_i| / tau_max_i in three ufunc calls; NaN propagates through maximum.
@@ -491,33 +572,35 @@ class RobotPlant:
         else:
             self._tau[:] = tau
         skel = self._skel
-        if self._friction:
-            # explicit friction at q̇_k (see the module docstring for why not DART's own)
-            self._tau_f[:] = self.friction.torque(self._dq)
-            np.negative(self._tau_f, out=self._tau_f)
-            force = np.add(self._tau, self._tau_f, out=self._force)
-        else:
-            force = self._tau
-        if self._armature:
-            # (B + J) q̈ = τ − C − G, then DART gets τ − J q̈ (module docstring)
-            B = skel.getMassMatrix()
-            B[self._diag] += self.armature
-            ddq = np.linalg.solve(B, force - skel.getCoriolisAndGravityForces())
-            force = force - self.armature * ddq
         direct = self._direct
-        if direct is not None:
-            # World.step of this world (one skeleton, no contacts, no enforced limits: its
-            # constraint solver has nothing to do): forward dynamics, velocity then position
-            # integration, the clock; bit for bit (tests/test_dart_direct.py)
-            q, dq = self._q_next, self._dq_next
-            direct.step(force, q, dq)
-            world = self._world
-            world.setTime(world.getTime() + self.dt)
-        else:
-            skel.setForces(force)
-            self._world.step()
-            q = skel.getPositions()
-            dq = skel.getVelocities()
+        dq = self._dq
+        for _ in range(self.substeps):  # the motor torque held; friction and armature per sub-step
+            if self._friction:
+                # explicit friction at q̇ (see the module docstring for why not DART's own)
+                self._tau_f[:] = self.friction.torque(dq)
+                np.negative(self._tau_f, out=self._tau_f)
+                force = np.add(self._tau, self._tau_f, out=self._force)
+            else:
+                force = self._tau
+            if self._armature:
+                # (B + J) q̈ = τ − C − G, then DART gets τ − J q̈ (module docstring)
+                B = skel.getMassMatrix()
+                B[self._diag] += self.armature
+                ddq = np.linalg.solve(B, force - skel.getCoriolisAndGravityForces())
+                force = force - self.armature * ddq
+            if direct is not None:
+                # World.step of this world (one skeleton, no contacts, no enforced limits: its
+                # constraint solver has nothing to do): forward dynamics, velocity then position
+                # integration, the clock; bit for bit (tests/test_dart_direct.py)
+                q, dq = self._q_next, self._dq_next
+                direct.step(force, q, dq)
+                world = self._world
+                world.setTime(world.getTime() + self.dt)
+            else:
+                skel.setForces(force)
+                self._world.step()
+                q = skel.getPositions()
+                dq = skel.getVelocities()
         self.steps += 1
         if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             raise SimulationError(
@@ -528,6 +611,23 @@ class RobotPlant:
         self._q = q
         self._dq = dq
         return saturated
+
+    def _rate_limited(self, tau: np.ndarray, tau_robot) -> np.ndarray:
+        """libfranka's ``limitRate`` on the user torque u = ``tau`` − ``tau_robot``: where
+        |u − u_last| > rate·dt, u = u_last ± rate·dt (a joint within the bound keeps its u
+        exactly); returns u + ``tau_robot`` and counts the step if any joint was limited."""
+        if not np.isfinite(tau).all():
+            raise SimulationError(f"non-finite torque command at t = {self.time:.3f} s: {tau}")
+        robot = None if tau_robot is None else _vector("tau_robot", tau_robot, self.n)
+        user = tau if robot is None else tau - robot
+        d = user - self._user_last
+        over = np.abs(d) > self._rate_step
+        if over.any():
+            self.rate_limited_steps += 1
+            user = np.where(over, self._user_last + np.copysign(self._rate_step, d), user)
+            tau = np.where(over, user if robot is None else user + robot, tau)
+        self._user_last[:] = user
+        return tau
 
     def _delayed(self, tau: np.ndarray) -> np.ndarray:
         """Push ``tau`` into the d-step FIFO and return the command that is due now."""

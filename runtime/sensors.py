@@ -186,13 +186,21 @@ EXPERIMENT_LEVELS: dict[str, object] = {
     # Assumption: the paper's own uncertainty level (Sec. IV: every mass +10 %), now drawn per
     # link (mass, inertia and CoM) instead of one common factor.
     "link_mass_error": 0.1,
-    # Gaz et al. 2019 (above): without the small offset φ3 their sigmoid is exactly
-    # (φ1/2) tanh(φ2 q̇ / 2), i.e. JointFriction with F_c = φ1/2 and v_s = 2/φ2 (rounded to
-    # 0.01); their model has no viscous term, so F_v = 0.
-    "coulomb_friction": [0.27, 0.44, 0.32, 0.64, 0.42, 0.15, 0.28],
-    "coulomb_velocity": [0.39, 0.22, 0.20, 0.36, 0.24, 0.12, 0.19],
+    # Gaz et al. 2019 (above): their whole sigmoid, friction_model = "gaz" with F_c = φ1/2,
+    # v_s = 2/φ2 (5 digits) and the offset φ3; their model has no viscous term, so F_v = 0.
+    "friction_model": "gaz",
+    "coulomb_friction": [0.273075, 0.43612, 0.32034, 0.6397, 0.41952, 0.151505, 0.282445],
+    "coulomb_velocity": [0.39077, 0.22061, 0.19732, 0.35776, 0.23961, 0.11673, 0.1935],
+    "friction_offset": [0.039533, 0.025882, -0.04607, 0.036194, 0.026226, -0.021047, 0.0035526],
     "viscous_friction": [0.0] * 7,
-    # Assumption: FCI's internal compensation F̂ of (37) removes 90 % of the friction.
+    # Assumption: the robot's friction differs from the identified one by ±20 % per joint (F_c and
+    # v_s); the controller's F̂ stays the identified model without φ3
+    # (opvc_codegen.scenario.PANDA_CONTROLLER_FRICTION).
+    "friction_error": 0.2,
+    # libfranka's kMaxTorqueRate (include/franka/rate_limiting.h): 1000 N m/s per joint on the
+    # torque the user sends.
+    "torque_rate_limit": 1000.0,
+    # Assumption: FCI's internal compensation F̂ of (37) is 90 % of its friction model.
     "friction_compensation": 0.9,
     # Assumption: reflected motor inertia 0.1 kg m² per joint, the order of a ~1e-5 kg m² rotor
     # behind a ~100:1 harmonic drive, and the value MuJoCo Menagerie's Panda uses

@@ -19,9 +19,10 @@ One control step i (t = i·dt, dt = 1 ms), from the path state (s, ṡ) and the 
    and fb; its bounds (6) and OPVC's prediction (34) are those of the same law;
 3. q̈_r = f' s̈ + f'' ṡ², τ = ``law.torque_from_feedback(q_m, q̇_m, q̈_r, fb)`` (nominal model;
    (37) adds its friction compensation F̂ at q̇_m);
-4. the plant (:func:`make_plant`: mass scale, payload, per-link error, armature, friction, delay
-   ``[controller] delay_steps``) applies the command of d steps ago, clips it to Table I, adds its
-   joint friction and integrates one step;
+4. the plant (:func:`make_plant`: mass scale, payload, per-link error, armature, friction, torque
+   rate limit, sub-steps, delay ``[controller] delay_steps``) rate-limits the user's part of the
+   command (τ minus ``law.robot_torque(q_m, q̇_m)``, what the robot adds itself), applies the
+   command of d steps ago, clips it to Table I, adds its joint friction and integrates one step;
 5. (s, ṡ) advance with s̈ held over the step: s⁺ = s + ṡ dt + ½ s̈ dt², ṡ⁺ = ṡ + s̈ dt.
 
 The tip error metrics and the ``q`` trace are the *true* plant state (``plant.tip_position()``,
@@ -99,8 +100,9 @@ def scenario_params(scenario, method: str) -> PvcParams:
 
 def make_plant(offline: OfflineResult, mass_scale: float | None = None):
     """The DART plant of the scenario's true robot: ``[true_model]`` (mass scale, payload,
-    per-link error, friction, armature) and ``[controller] delay_steps``, on the scenario's robot
-    (the nominal model's description: same URDF, same locked joints)."""
+    per-link error, friction with its shape and error, armature, torque rate limit, sub-steps)
+    and ``[controller] delay_steps``, on the scenario's robot (the nominal model's description:
+    same URDF, same locked joints)."""
     from .plant import RobotPlant
 
     sc = offline.scenario
@@ -118,20 +120,24 @@ def make_plant(offline: OfflineResult, mass_scale: float | None = None):
         coulomb_velocity=sc.coulomb_velocity,
         armature=sc.armature,
         robot="panda" if desc is None else desc,
+        friction_model=sc.friction_model,
+        friction_offset=sc.friction_offset,
+        friction_error=sc.friction_error,
+        friction_seed=sc.friction_seed,
+        torque_rate_limit=sc.torque_rate_limit,
+        substeps=sc.substeps,
     )
 
 
-def make_law(offline: OfflineResult, plant=None):
-    """The control law of ``[controller]`` on the nominal model; the friction that (37)'s F̂
-    compensates is the plant's (``plant.friction`` when given, else the scenario's)."""
+def make_law(offline: OfflineResult):
+    """The control law of ``[controller]`` on the nominal model; (37)'s F̂ is the controller's own
+    friction model (:func:`opvc_codegen.scenario.controller_friction`), never the plant's."""
+    from opvc_codegen.scenario import controller_friction
+
     from .controller import make_control_law
 
     sc = offline.scenario
-    fr = getattr(plant, "friction", None)
-    if fr is not None:
-        fv, fc, vs = fr.viscous, fr.coulomb, fr.coulomb_velocity
-    else:
-        fv, fc, vs = sc.viscous_friction, sc.coulomb_friction, sc.coulomb_velocity
+    fv, fc, vs = controller_friction(sc)
     return make_control_law(offline.robot, sc.law, omega0=offline.omega0, kq=sc.kq, kd=sc.kd,
                             viscous_friction=fv, coulomb_friction=fc, coulomb_velocity=vs,
                             friction_compensation=sc.friction_compensation)
@@ -280,7 +286,7 @@ def simulate(
     tau_max = np.asarray(offline.tau_max, float)
     if plant is None:
         plant = make_plant(offline, mass_scale)
-    law = make_law(offline, plant)
+    law = make_law(offline)
     gen = make_reference(offline, method, params, solver=solver, dt=dt, law=law)
     sensor = make_sensors(offline)
     if t_max is None:
@@ -288,6 +294,7 @@ def simulate(
     n_max = int(math.ceil(t_max / dt))
     n_stall = max(1, int(round(stall_time / dt)))
     nj = tau_max.shape[0]
+    split = _rate_limited(plant)
 
     # ---- preallocated traces (n_max steps + final sample)
     m = n_max + 1
@@ -338,7 +345,7 @@ def simulate(
             T_tau[i] = tau; T_q[i] = q_true  # noqa: E702
             T_tip[i] = plant.tip_position()
             n = i + 1
-            T_sat[i] = plant.step(tau)
+            T_sat[i] = plant.step(tau, law.robot_torque(q, dq)) if split else plant.step(tau)
             T_tap[i] = plant.tau_applied
             # ---- integrate the path state
             sd_new = sd + sdd * dt
@@ -391,6 +398,7 @@ def simulate(
         end_speed = None
     wall = time.perf_counter() - wall0
     saturated_steps = int(plant.saturated_steps)
+    rate_limited_steps = int(getattr(plant, "rate_limited_steps", 0))
     steps = int(plant.steps)
     settle_emax_mm = None
     if end_speed is not None:  # the reference reached s = 1: hold q_r = f(1) and watch the tip
@@ -421,8 +429,15 @@ def simulate(
         end_speed=end_speed,
         settle_emax_mm=settle_emax_mm,
         sensor_faults=int(guard.sensor_faults),
+        rate_limited_steps=rate_limited_steps,
         extra={"engine": "python", **({"engine_note": note} if note else {}), "steps": steps, **gen.result_extra()},
     )
+
+
+def _rate_limited(plant) -> bool:
+    """The plant rate-limits the user's torque: give it the part the robot adds itself
+    (``law.robot_torque`` at the measurement the law used; :mod:`opvc_runtime.plant`)."""
+    return getattr(plant, "torque_rate_limit", None) is not None
 
 
 def _settle(plant, law, gen, offline, settle_time: float, dt: float, sensor, guard) -> float:
@@ -437,11 +452,13 @@ def _settle(plant, law, gen, offline, settle_time: float, dt: float, sensor, gua
     zero = np.zeros_like(f_end)
     emax = float(np.linalg.norm(plant.tip_position() - p_end))
     fb = law.feedback(guard.last_q, guard.last_dq, f_end, zero)
+    split = _rate_limited(plant)
     for _ in range(int(round(settle_time / dt))):
         q, dq = guard(*sensor.measure(plant.q, plant.dq))
         if not guard.fault:  # a held step keeps the last valid error signal (module docstring)
             fb = law.feedback(q, dq, f_end, zero)
-        plant.step(law.torque_from_feedback(q, dq, zero, fb))
+        tau = law.torque_from_feedback(q, dq, zero, fb)
+        plant.step(tau, law.robot_torque(q, dq)) if split else plant.step(tau)
         emax = max(emax, float(np.linalg.norm(plant.tip_position() - p_end)))
     return emax * 1e3
 

@@ -427,7 +427,7 @@ def start_run(offline, method: str, params=None, plant=None, *, meas_is_true: bo
 
     if plant is None:
         plant = make_plant(offline)
-    law = make_law(offline, plant)
+    law = make_law(offline)
     gen = make_reference(offline, method, params, law=law, dt=dt)
     cs = CompiledStep(offline, method, gen, law, tau_plant=plant.tau_max, meas_is_true=meas_is_true, **kw)
     plant.reset(np.asarray(gen.path(0.0)[0], float).copy())
@@ -454,7 +454,7 @@ def _fast_plant(plant, sensor) -> bool:
 
     return (isinstance(plant, RobotPlant) and type(plant).step is RobotPlant.step
             and not plant._friction and not plant._armature and not plant.delay_steps
-            and (sensor is None or not sensor.active))
+            and not plant.needs_python_step and (sensor is None or not sensor.active))
 
 
 def _c_plant(plant, sensor):
@@ -465,7 +465,7 @@ def _c_plant(plant, sensor):
     from .plant import RobotPlant
     from .sensors import SensorModel
 
-    if not (isinstance(plant, RobotPlant) and type(plant).step is RobotPlant.step):
+    if not (isinstance(plant, RobotPlant) and type(plant).step is RobotPlant.step) or plant.needs_python_step:
         return None
     if sensor is not None and sensor.active and type(sensor).measure is not SensorModel.measure:
         return None
@@ -645,6 +645,12 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
         else:
             qm, dqm = meas[2 * nj:3 * nj], meas[3 * nj:4 * nj]
             active = sensor is not None and sensor.active
+            # the rate limit's split: what the robot adds, at the measurement the kernel's law used
+            # (the held q, q̇ of the state it returns)
+            split = getattr(plant, "torque_rate_limit", None) is not None
+            st = cstep.state
+            (oqh, _), (odqh, _) = lay.STATE["q_hold"], lay.STATE["dq_hold"]
+            robot_torque = cstep.law.robot_torque
             for i in range(n_max):
                 if active:
                     a, b = sensor.measure(qv, dqv)
@@ -655,7 +661,8 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
                     break
                 n = i + 1  # the row is a sample even if the plant step fails (like simulate)
                 trace[i, o_app:o_app + nj] = 0.0
-                trace[i, o_sat] = plant.step(tau_cmd[i])
+                trace[i, o_sat] = (plant.step(tau_cmd[i], robot_torque(st[oqh:oqh + nj], st[odqh:odqh + nj]))
+                                   if split else plant.step(tau_cmd[i]))
                 trace[i, o_app:o_app + nj] = plant.tau_applied
                 qv[:] = plant.q
                 dqv[:] = plant.dq
@@ -745,6 +752,7 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
         t_tr[n - 1] = T if T is not None else (n - 1) * dt
     sensor_faults = int(col["fault"][:r["n"]].sum())
     saturated_steps, steps = int(plant.saturated_steps), int(plant.steps)
+    rate_limited_steps = int(getattr(plant, "rate_limited_steps", 0))
     # the method's extras from the state after the path (the settle window below advances it)
     extra = (robust_extra(cstep, gen, tr, r["n"]) if method == sc.ROBUST_METHOD
              else gen.result_extra() if hasattr(gen, "result_extra") else {})
@@ -768,7 +776,7 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
         inverted=inv.copy(), tau_cmd=col["tau"].copy(), tau_applied=col["tau_applied"].copy(),
         saturated=col["saturated"] > 0, q=q_tr, tip=tip, p_ref=p_ref, tip_error=err,
         tau_max=tau_max.copy(), end_speed=end_speed, settle_emax_mm=settle_emax_mm,
-        sensor_faults=sensor_faults,
+        sensor_faults=sensor_faults, rate_limited_steps=rate_limited_steps,
         extra={"steps": steps, **extra, "engine": "c"})
 
 

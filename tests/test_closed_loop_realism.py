@@ -99,10 +99,8 @@ def test_the_law_in_force_reaches_generator_and_command(offline):
     is τ = β1 s̈ + β2 + F̂ for the chosen s̈ (F̂ not in the bounds, as in the paper)."""
     exp = _with(offline, controller__law="experiment", controller__friction_compensation=0.5,
                 true_model__coulomb_friction=[0.3] * 7)
-    plant = make_plant(exp)
-    law = make_law(exp, plant)
+    law = make_law(exp)
     assert isinstance(law, ExperimentLaw) and isinstance(make_law(offline), ComputedTorque)
-    assert np.array_equal(law.friction.coulomb, plant.friction.coulomb)
     rng = np.random.default_rng(0)
     for lw in (make_law(offline), law):
         gen = make_generator("pvc", offline.robot, offline.joint_path, offline.profile, law=lw)

@@ -368,7 +368,9 @@ def test_experiment_levels_are_valid_inputs():
     SensorModel(lv["q_noise_std"], lv["dq_noise_std"], 0, lv["dropout"])
     PandaPlant(link_mass_error=lv["link_mass_error"], viscous_friction=lv["viscous_friction"],
                coulomb_friction=lv["coulomb_friction"], coulomb_velocity=lv["coulomb_velocity"],
-               delay_steps=lv["delay_steps"], armature=lv["armature"])
+               delay_steps=lv["delay_steps"], armature=lv["armature"],
+               friction_model=lv["friction_model"], friction_offset=lv["friction_offset"],
+               friction_error=lv["friction_error"], torque_rate_limit=lv["torque_rate_limit"])
 
 
 def test_paper_wrist_damping_is_unstable_without_armature():

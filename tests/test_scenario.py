@@ -290,8 +290,12 @@ def test_experiment_scenarios_use_the_stated_levels(name):
     assert (sc.q_noise_std, sc.dq_noise_std, sc.dropout) == (L["q_noise_std"], L["dq_noise_std"],
                                                               L["dropout"])
     assert sc.link_mass_error == L["link_mass_error"]
-    for key in ("coulomb_friction", "coulomb_velocity", "viscous_friction", "armature"):
+    for key in ("coulomb_friction", "coulomb_velocity", "viscous_friction", "armature", "friction_offset"):
         assert list(getattr(sc, key)) == list(L[key]), key
+    assert (sc.friction_model, sc.friction_error) == (L["friction_model"], L["friction_error"])
+    assert sc.torque_rate_limit == (L["torque_rate_limit"],) * 7
+    # the controller's F̂: its own default model (Gaz et al.'s, rounded, without φ3)
+    assert (sc.friction_viscous, sc.friction_coulomb, sc.friction_velocity) == (None, None, None)
     assert (sc.friction_compensation, sc.delay_steps) == (L["friction_compensation"], L["delay_steps"])
     assert sc.law == "experiment" and sc.kq is None and sc.kd is None  # the paper's (37) gains
     assert sc.k_gamma_paper == 200 and sc.opvc.k_gamma == 200 and sc.opvc.w_high == 5e3

@@ -27,7 +27,8 @@ ROWS = (("pvc", "pvc", {"inversion_policy": "saturate"}),
         ("pvc_least_violation", "pvc", {"inversion_policy": "least_violation"}),
         ("adaptive", "adaptive", {"k_gamma": 5.0}),
         ("opvc", "opvc", {}))
-#: the two laws; (37) with plant friction and 90 % compensation, so F̂ is exercised, and the
+#: the two laws; (37) with plant friction, its own F̂ model (default F_c, v_s; a viscous term) and
+#: 90 % compensation, so F̂ is exercised, and the
 #: motor inertia its wrist damping needs at 1 kHz (runtime/plant.py); the plant then takes the
 #: general path (RobotPlant.step per step)
 LAWS = {"computed_torque": {},
@@ -35,6 +36,7 @@ LAWS = {"computed_torque": {},
                        "true_model.coulomb_friction": [0.27, 0.44, 0.32, 0.64, 0.42, 0.15, 0.28],
                        "true_model.coulomb_velocity": [0.39, 0.22, 0.20, 0.36, 0.24, 0.12, 0.19],
                        "true_model.viscous_friction": [0.05] * 7,
+                       "controller.friction_viscous": [0.05] * 7,
                        "true_model.armature": [0.1] * 7}}
 QS = {-1: "", 0: "optimal", 1: "infeasible", 2: "invalid_input"}
 
@@ -359,8 +361,7 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
     measurements (NaN, held)."""
     off = _offline(cylinder_offline, law_name)
     params = _params(off, "opvc_robust", {})
-    plant = make_plant(off)
-    law = make_law(off, plant)
+    law = make_law(off)
     gen = make_reference(off, "opvc_robust", params, law=law, dt=1e-3)
     p = gen.params
     est = sc.robust_estimate_function()
