@@ -173,6 +173,7 @@ def _print_rows(rows) -> None:
             ("γ_f", "gamma_f", "6.3f"), ("inv", "bound_inversions", "5d"),
             ("sat", "saturated_steps", "5d"), ("end ṡ", "end_speed", "8.4f"),
             ("settle mm", "settle_emax_mm", "9.3f"), ("faults", "sensor_faults", "6d"),
+            ("rate-lim", "rate_limited_steps", "8d"),
             ("wall s", "wall_time_s", "7.2f")]
 
     def width(fmt: str) -> int:

@@ -45,7 +45,7 @@ COLUMNS = [
     ("dp_nom", "Δp_nom"), ("dp_true", "Δp_true"), ("gamma_mean", "γ̄"),
     ("k_gamma", "k_γ"), ("w_high", "w_h"), ("w_low", "w_l"), ("delta_s", "Δs"), ("N", "N"),
     ("gamma_f", "γ_f"), ("end_speed", "end ṡ (1/s)"), ("settle_emax_mm", "settle e_max (mm)"),
-    ("sensor_faults", "sensor faults"),
+    ("sensor_faults", "sensor faults"), ("rate_limited_steps", "rate-limited steps"),
 ]
 #: The experiments' layout (Tables III/IV: Δp_true replaced by γ_f), then the honest-end columns.
 EXPERIMENT_COLUMNS = [
@@ -53,6 +53,7 @@ EXPERIMENT_COLUMNS = [
     ("gamma_f", "γ_f"), ("gamma_mean", "γ̄"), ("k_gamma", "k_γ"), ("w_high", "w_h"), ("w_low", "w_l"),
     ("delta_s", "Δs"), ("N", "N"), ("dp_true", "Δp_true"), ("end_speed", "end ṡ (1/s)"),
     ("settle_emax_mm", "settle e_max (mm)"), ("sensor_faults", "sensor faults"),
+    ("rate_limited_steps", "rate-limited steps"),
 ]
 _PERCENT = {"dp_nom", "dp_true", "delta_s"}
 ROW_NAMES = {
@@ -78,7 +79,7 @@ def _fmt(key: str, value) -> str:
         return f"{value:.3f}"
     if key == "end_speed":
         return f"{value:.4f}"
-    if key == "sensor_faults":
+    if key in ("sensor_faults", "rate_limited_steps"):
         return str(int(value))
     return f"{value:.3g}" if abs(value) >= 100 else f"{value:.2f}"
 

@@ -15,7 +15,7 @@ pytestmark = [pytest.mark.dart, pytest.mark.slow]
 
 KEYS = ("label", "method", "params", "status", "rmse_mm", "emax_mm", "T", "dp_nom", "dp_true",
         "gamma_mean", "bound_inversions", "saturated_steps", "wall_time_s",
-        "end_speed", "settle_emax_mm", "gamma_f", "sensor_faults")
+        "end_speed", "settle_emax_mm", "gamma_f", "sensor_faults", "rate_limited_steps")
 REACHED = ("finished", "overran_end")
 
 

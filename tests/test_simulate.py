@@ -41,7 +41,7 @@ def runs(cylinder_run):
 def test_metrics_keys_and_json(runs):
     keys = {"label", "method", "params", "status", "rmse_mm", "emax_mm", "T", "dp_nom", "dp_true",
             "gamma_mean", "bound_inversions", "saturated_steps", "wall_time_s",
-            "end_speed", "settle_emax_mm", "gamma_f", "sensor_faults"}
+            "end_speed", "settle_emax_mm", "gamma_f", "sensor_faults", "rate_limited_steps"}
     for r in runs.values():
         m = r.metrics()
         assert keys <= set(m)
