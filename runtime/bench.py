@@ -496,6 +496,10 @@ def _python_run_step_times(offline, method, params, n: int) -> tuple[np.ndarray,
 #: the realistic plant the experiment section runs: law (37), Coulomb friction, armature, a
 #: one-step delay, encoder noise (the paper's Table III conditions in simulation)
 EXPERIMENT_SCENARIO = "cylinder_experiment"
+#: ... with the plant features the C step has (tanh friction, no torque rate limit; the scenario's
+#: Gaz shape and rate limit run RobotPlant.step in Python, which the C loop does not time)
+EXPERIMENT_C_STEP = {"true_model.friction_model": "tanh", "true_model.friction_offset": [0.0] * 7,
+                     "true_model.torque_rate_limit": 0.0}
 #: a short bench (``n`` below this, e.g. the test suite's ``-n 200``) times the experiment runs
 #: once and the Python engine on :data:`EXPERIMENT_SHORT_PYTHON_METHODS` only (its runs cost
 #: 0.65 s to 2.4 s each, opvc_robust the most; adaptive's is the cheapest and reaches s = 1, so
@@ -532,7 +536,7 @@ def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_B
 
     from .simulate import build_offline, make_plant, simulate
 
-    off = build_offline(EXPERIMENT_SCENARIO) if offline is None else offline
+    off = build_offline(EXPERIMENT_SCENARIO, EXPERIMENT_C_STEP) if offline is None else offline
     out = {}
     for label, (method, over) in STEP_BENCH_METHODS.items():
         params = method_params(method, off.scenario.params(method), **over)

@@ -130,9 +130,10 @@ def test_python_loop_is_the_python_loop(monkeypatch):
     run bit for bit (the first 50 steps of pvc: trace, torques, sensor faults)."""
     from opvc_codegen.scenario import method_params
     from opvc_runtime import step_engine as se
+    from opvc_runtime.bench import EXPERIMENT_C_STEP
     from opvc_runtime.simulate import build_offline, make_plant
 
-    off = build_offline("cylinder_experiment")
+    off = build_offline("cylinder_experiment", EXPERIMENT_C_STEP)  # the bench's plant
     params = method_params("pvc", off.scenario.params("pvc"))
     calls, real = [], se._run_c_plant
     monkeypatch.setattr(se, "_run_c_plant", lambda *a, **k: calls.append(1) or real(*a, **k))

@@ -218,6 +218,12 @@ def _same_result(a, b) -> None:
             assert x == y, f.name
 
 
+#: the experiment built-ins with the plant features the C step has (its tanh friction, no torque
+#: rate limit): the Gaz shape and the rate limit run RobotPlant.step in Python only
+C_STEP_EXPERIMENT = {"true_model.friction_model": "tanh", "true_model.friction_offset": [0.0] * 7,
+                     "true_model.torque_rate_limit": 0.0}
+
+
 def _general_and_c(scenario, method, monkeypatch, overrides=None, dartpy=True):
     """(the run with the general loop in C, the reference run): the reference is step_engine.run's
     Python loop on RobotPlant.step, through the dartpy calls (``dartpy``) or through the C step
@@ -226,6 +232,8 @@ def _general_and_c(scenario, method, monkeypatch, overrides=None, dartpy=True):
     from opvc_runtime import step_engine as se
     from opvc_runtime.simulate import build_offline, make_plant
 
+    if scenario.endswith("_experiment"):
+        overrides = {**C_STEP_EXPERIMENT, **(overrides or {})}
     off = build_offline(scenario, overrides)
     params = method_params(method, off.scenario.params(method))
     ref_plant = make_plant(off)
@@ -278,7 +286,7 @@ def test_bench_experiment_run_in_c_equals_the_general_path(method, bench_run):
     from opvc_codegen.scenario import method_params
     from opvc_runtime.simulate import build_offline
 
-    off = build_offline("cylinder_experiment")
+    off = build_offline("cylinder_experiment", C_STEP_EXPERIMENT)
     params = method_params(method, off.scenario.params(method))
     runs = bench_run["experiment_runs"]
     assert (method, params, None) in runs and (method, params, False) in runs, sorted(runs, key=str)
@@ -350,7 +358,7 @@ def test_c_loop_divergence_is_the_python_loops(monkeypatch):
     from opvc_runtime import step_engine as se
     from opvc_runtime.simulate import build_offline, make_plant, make_sensors
 
-    off = build_offline("zigzag_experiment")
+    off = build_offline("zigzag_experiment", C_STEP_EXPERIMENT)
     params = method_params("pvc", off.scenario.params("pvc"))
     calls = _counted_c_loop(monkeypatch)
     out = []
