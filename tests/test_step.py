@@ -361,6 +361,7 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
     measurements (NaN, held)."""
     off = _offline(cylinder_offline, law_name)
     params = _params(off, "opvc_robust", {})
+    plant = make_plant(off)
     law = make_law(off)
     gen = make_reference(off, "opvc_robust", params, law=law, dt=1e-3)
     p = gen.params
