@@ -168,6 +168,17 @@ def test_one_substep_is_todays_plant():
     assert not np.array_equal(a.q, c.q) and c.time == pytest.approx(a.time, rel=1e-9)
 
 
+@pytest.mark.parametrize("kw, python_only", [
+    ({}, False), ({"coulomb_friction": [0.3] * 7, "coulomb_velocity": [0.2] * 7, "friction_error": 0.2}, False),
+    ({"coulomb_friction": [0.3] * 7, "coulomb_velocity": [0.2] * 7, "friction_model": "gaz"}, True),
+    ({"torque_rate_limit": 1000.0}, True), ({"substeps": 2}, True)])
+def test_features_only_the_python_step_has_are_flagged(kw, python_only):
+    """needs_python_step: every path that bypasses RobotPlant.step declines on it."""
+    plant = RobotPlant(1.0, **kw)
+    assert plant.needs_python_step is python_only
+    assert (plant._cplant is None) or not python_only
+
+
 def test_explicit_defaults_reproduce_the_cylinder(cylinder_run, cylinder_offline):
     """The new keys at their defaults change nothing (same path, same numbers)."""
     off = _with(cylinder_offline, {"true_model.substeps": 1, "true_model.torque_rate_limit": 0.0,
