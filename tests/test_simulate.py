@@ -42,7 +42,7 @@ def test_metrics_keys_and_json(runs):
     keys = {"label", "method", "params", "status", "rmse_mm", "emax_mm", "T", "dp_nom", "dp_true",
             "gamma_mean", "bound_inversions", "saturated_steps", "wall_time_s",
             "end_speed", "settle_emax_mm", "gamma_f", "sensor_faults", "rmse_pre_end_mm",
-            "emax_pre_end_mm", "gamma_mean_pre_end"}
+            "emax_pre_end_mm", "gamma_mean_pre_end", "rate_limited_steps"}
     for r in runs.values():
         m = r.metrics()
         assert keys <= set(m)
