@@ -273,14 +273,6 @@ def build(name: str, source_dir: str | os.PathLike | None = None) -> tuple[Path,
     return build_sources(name, sources(art, source_dir), art.c_file, art.links)
 
 
-def build_template(name: str, template_name: str) -> tuple[Path, float]:
-    """A hand-written C helper (``opvc_codegen/templates/<template_name>``, self-contained, no
-    manifest entry: it is not generated) through the same compile and cache-key rule as every
-    artifact: the library ``lib<name>.so`` from the file ``<name>.c``."""
-    data = (TEMPLATE_DIR / template_name).read_bytes()
-    return build_sources(name, {f"{name}.c": data}, f"{name}.c")
-
-
 def build_sources(name: str, files: dict[str, bytes], c_file: str,
                   links: str = "libm") -> tuple[Path, float]:
     """The one compile function: ``files`` (``{filename: bytes}``, ``c_file`` among them) into

@@ -260,7 +260,7 @@ int main(int argc, char** argv) {
 STEP_BENCH_METHODS = {"pvc": ("pvc", {"inversion_policy": "least_violation"}),
                       "adaptive": ("adaptive", {}), "opvc": ("opvc", {}), "opvc_robust": ("opvc_robust", {})}
 #: the methods whose whole cylinder run the bench also times on the Python engine
-#: (``python_realtime_factor``, ``same_T_as_python``): not opvc_robust, whose Python reference run
+#: (``python_realtime_factor``, ``python_T``, ``python_status``): not opvc_robust, whose Python reference run
 #: costs more than the rest of the step bench (its look-ahead in Python); its agreement with the
 #: compiled run is tests/test_step.py::test_robust_whole_run_cylinder's, its Python step time is in
 #: ``step``. The others' ``python_*`` keys are None.
@@ -365,7 +365,7 @@ def _python_bench_step(gen, law, S: np.ndarray, M: np.ndarray, n: int) -> np.nda
     return out
 
 
-def _median_compiled_run(off, method, params, plant, repeats: int, direct: bool | None = None):
+def _median_compiled_run(off, method, params, plant, repeats: int):
     """(realtime factor, wall s, simulated s, SimResult) of the median of ``repeats`` (at least
     one) ``simulate_compiled`` calls on ``plant``: simulated = path steps plus the 0.5 s settle
     window when the run has one; wall = the whole call's."""
@@ -374,7 +374,7 @@ def _median_compiled_run(off, method, params, plant, repeats: int, direct: bool 
     runs = []
     for _ in range(max(1, repeats)):
         t0 = time.perf_counter()
-        r = se.simulate_compiled(off, method, params, plant=plant, direct=direct)
+        r = se.simulate_compiled(off, method, params, plant=plant)
         wall = time.perf_counter() - t0
         simulated = (r.extra["steps"] + (500 if r.settle_emax_mm is not None else 0)) * 1e-3
         runs.append((simulated / wall, wall, simulated, r))
@@ -424,13 +424,14 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
             sim[label] = {"realtime_factor": rf, "wall_s": wall, "simulated_s": simulated,
                           "loop_realtime_factor": r.extra["steps"] * 1e-3 / r.wall_time_s,
                           "status": str(r.status), "T": r.T,
-                          "python_realtime_factor": None, "python_wall_s": None, "same_T_as_python": None}
+                          "python_realtime_factor": None, "python_wall_s": None, "python_T": None,
+                          "python_status": None}
             if label in PYTHON_RUN_METHODS:
                 t0 = time.perf_counter()
                 rp = simulate(off, method, params, plant=plant, engine="python")
                 wall_p = time.perf_counter() - t0
                 sim[label].update(python_realtime_factor=simulated / wall_p, python_wall_s=wall_p,
-                                  same_T_as_python=_same_T(r.T, rp.T, 1e-6))
+                                  python_T=rp.T, python_status=str(rp.status))
     for label, (method, over) in PYTHON_ONLY_BENCH_METHODS.items():
         params = method_params(method, off.scenario.params(method), **over)
         why = se.compiled_support(off, method, params)
@@ -504,30 +505,20 @@ EXPERIMENT_FULL_N = 20000
 EXPERIMENT_SHORT_PYTHON_METHODS = ("adaptive",)
 
 
-def _same_T(a, b, rel: float = 0.0) -> bool:
-    """Both runs ended without T, or with T within ``rel`` (0: equal)."""
-    if a is None or b is None:
-        return a is None and b is None
-    return abs(a - b) <= rel * abs(b)
-
-
 def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_BENCH_METHODS)) -> dict:
     """Whole runs of :data:`EXPERIMENT_SCENARIO` (the realistic plant: friction, armature, delay,
-    encoder noise) per :data:`STEP_BENCH_METHODS` label, three drivers side by side in one run:
+    encoder noise) per :data:`STEP_BENCH_METHODS` label, two engines side by side:
 
-    * ``c_loop``: the compiled step with the closed loop in C (``step_engine.run``'s general path
-      through ``DirectPlant.run``: sensor draws, kernel, the plant's step);
-    * ``python_loop``: the same compiled step driven by the Python loop (``simulate_compiled(...,
-      direct=False)``: ``SensorModel.measure``, the kernel through ctypes, ``RobotPlant.step``);
+    * ``c``: the compiled step (``simulate_compiled``: ``SensorModel.measure``, the kernel through
+      ctypes, ``RobotPlant.step``);
     * ``python``: the Python engine (``simulate(..., engine="python")``), for ``python_methods``
       only (else None).
 
     ``*_realtime_factor`` as in :func:`bench_step` (simulated time incl. the settle window / wall
-    time of the whole call, on a plant built beforehand; C and Python loop: the median of
-    ``repeats``), ``*_loop_realtime_factor`` the closed loop alone (steps / the loop's wall time);
-    ``c_over_python_loop``, ``loop_c_over_python_loop``, ``c_over_python``: their ratios.
-    ``same_T_python_loop``: the Python loop's T equals the C loop's exactly (and ``status``);
-    ``same_T_as_python``: the Python engine's to 1e-6 relative (None when not run)."""
+    time of the whole call, on a plant built beforehand; compiled: the median of ``repeats``),
+    ``c_loop_realtime_factor`` the closed loop alone (steps / the loop's wall time),
+    ``c_over_python`` their ratio; ``c_T``/``python_T`` and the statuses as they came (the
+    agreement is judged by the tests, under their tolerance contract)."""
     from opvc_codegen.scenario import method_params
 
     from .simulate import build_offline, make_plant, simulate
@@ -537,28 +528,18 @@ def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_B
     for label, (method, over) in STEP_BENCH_METHODS.items():
         params = method_params(method, off.scenario.params(method), **over)
         plant = make_plant(off)
-        e = {}
-        for key, direct in (("c_loop", None), ("python_loop", False)):
-            rf, wall, simulated, r = _median_compiled_run(off, method, params, plant, repeats, direct)
-            e.update({f"{key}_realtime_factor": rf, f"{key}_wall_s": wall,
-                      f"{key}_loop_realtime_factor": r.extra["steps"] * 1e-3 / r.wall_time_s,
-                      f"{key}_T": r.T, f"{key}_status": str(r.status)})
-        e["simulated_s"] = simulated
-        e["c_over_python_loop"] = e["c_loop_realtime_factor"] / e["python_loop_realtime_factor"]
-        e["loop_c_over_python_loop"] = e["c_loop_loop_realtime_factor"] / e["python_loop_loop_realtime_factor"]
-        e["same_T_python_loop"] = (e["c_loop_T"] == e["python_loop_T"]
-                                   and e["c_loop_status"] == e["python_loop_status"])
-        e.update(python_realtime_factor=None, python_wall_s=None, python_T=None, python_status=None,
-                 c_over_python=None, same_T_as_python=None)
+        rf, wall, simulated, r = _median_compiled_run(off, method, params, plant, repeats)
+        e = {"c_realtime_factor": rf, "c_wall_s": wall,
+             "c_loop_realtime_factor": r.extra["steps"] * 1e-3 / r.wall_time_s,
+             "c_T": r.T, "c_status": str(r.status), "simulated_s": simulated,
+             "python_realtime_factor": None, "python_wall_s": None, "python_T": None, "python_status": None,
+             "c_over_python": None}
         if label in python_methods:
             t0 = time.perf_counter()
             rp = simulate(off, method, params, plant=plant, engine="python")
             wall_p = time.perf_counter() - t0
             e.update(python_realtime_factor=simulated / wall_p, python_wall_s=wall_p, python_T=rp.T,
-                     python_status=str(rp.status),
-                     c_over_python=e["c_loop_realtime_factor"] * wall_p / simulated,
-                     same_T_as_python=_same_T(e["c_loop_T"], rp.T, 1e-6)
-                     and e["c_loop_status"] == str(rp.status))
+                     python_status=str(rp.status), c_over_python=rf * wall_p / simulated)
         out[label] = e
     return {"scenario": off.scenario.name, "repeats": max(1, repeats), "methods": out}
 
@@ -643,14 +624,13 @@ def format_bench(result: dict) -> str:
     if ex:
         lines.append(f"Whole {ex['scenario']} runs (friction, armature, delay, encoder noise; simulated / wall "
                      f"time, median of {ex['repeats']})")
-        lines.append(f"  {'':12s} {'C loop':>8s} {'Python loop':>12s} {'ratio':>7s} {'loop only':>10s} "
-                     f"{'Python engine':>14s} {'ratio':>7s}  same T (loop, engine)")
+        lines.append(f"  {'':12s} {'compiled':>9s} {'loop only':>10s} {'Python engine':>14s} {'ratio':>7s}  "
+                     "status (compiled, Python)")
         for label, v in ex["methods"].items():
             py = "-" if v["python_realtime_factor"] is None else f"{v['python_realtime_factor']:13.1f}x"
             ratio = "-" if v["c_over_python"] is None else f"{v['c_over_python']:6.1f}x"
-            lines.append(f"  {label:12s} {v['c_loop_realtime_factor']:7.1f}x {v['python_loop_realtime_factor']:11.1f}x "
-                         f"{v['c_over_python_loop']:6.1f}x {v['loop_c_over_python_loop']:9.1f}x {py:>14s} {ratio:>7s}  "
-                         f"{v['same_T_python_loop']}, {_fmt(v['same_T_as_python'])}")
+            lines.append(f"  {label:12s} {v['c_realtime_factor']:8.1f}x {v['c_loop_realtime_factor']:9.1f}x "
+                         f"{py:>14s} {ratio:>7s}  {v['c_status']}, {_fmt(v['python_status'])}")
     topp = result.get("topp")
     if topp is not None:
         lines.append("TOPP")

@@ -50,22 +50,19 @@ class Built:
 
 
 def committed_libraries(only: str | None = None) -> list[str]:
-    """Names of every committed library: the artifacts of ``generated/manifest.json`` and the
-    DART helper (:mod:`opvc_runtime.dart_direct`); ``only`` keeps the names matching one of its
-    comma-separated shell patterns (``fnmatch``: ``opvc_qp_*,opvc_dart_direct``), a one-line error
-    when a pattern matches none."""
+    """Names of every committed library: the artifacts of ``generated/manifest.json``; ``only``
+    keeps the names matching one of its comma-separated shell patterns (``fnmatch``:
+    ``opvc_qp_*,opvc_step_panda_ct``), a one-line error when a pattern matches none."""
     from fnmatch import fnmatchcase
 
-    from . import dart_direct
-
-    names = sorted(read_manifest().get("artifacts", {})) + [dart_direct.LIBRARY]
+    names = sorted(read_manifest().get("artifacts", {}))
     if only is None:
         return names
     patterns = [p.strip() for p in only.split(",") if p.strip()]
     for p in patterns or [only]:
         if not any(fnmatchcase(n, p) for n in names):
             raise CodegenError(f"--only {p!r} matches no library (names: opvc_qp_N5, opvc_step_panda_ct, "
-                               f"..., {dart_direct.LIBRARY}; shell patterns such as 'opvc_qp_*', comma-separated)")
+                               "...; shell patterns such as 'opvc_qp_*', comma-separated)")
     return [n for n in names if any(fnmatchcase(n, p) for p in patterns)]
 
 
@@ -78,20 +75,17 @@ def build_all(only: str | None = None, workers: int | None = None,
     casadi of a casadi-linked artifact are checked first (one-line :class:`CodegenError`).
     ``report`` is called with each :class:`Built` as it finishes; the result is in the order of
     the names."""
-    from . import dart_direct
-
     names = committed_libraries(only)
     find_compiler()
     check_cache_writable()
     size = dict.fromkeys(names, 0)  # of the C file: the largest first, the last compile to start is short
     for name in names:  # stale sources and a wrong casadi, too, before the first compile
-        if name != dart_direct.LIBRARY:
-            art = describe(name)
-            art.check_dependencies()
-            size[name] = len(sources(art)[art.c_file])
+        art = describe(name)
+        art.check_dependencies()
+        size[name] = len(sources(art)[art.c_file])
 
     def one(name: str) -> Built:
-        lib, seconds = dart_direct.build_library() if name == dart_direct.LIBRARY else build(name)
+        lib, seconds = build(name)
         return Built(name, lib, seconds)
 
     done: dict[str, Built] = {}

@@ -201,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     bd = sub.add_parser("build", help="compile every committed library into the build cache (parallel; "
                         "skips cached ones)")
     bd.add_argument("--only", metavar="PATTERN", help="only the libraries matching these shell patterns "
-                    "(comma-separated, e.g. 'opvc_qp_*,opvc_dart_direct')")
+                    "(comma-separated, e.g. 'opvc_qp_*,opvc_step_panda_ct')")
     bd.add_argument("-j", "--jobs", type=int, default=None, metavar="K",
                     help="parallel compiles (default: the number of CPUs)")
     bd.set_defaults(func=cmd_build)

@@ -68,11 +68,6 @@ The actuators cannot exceed Table I: :meth:`PandaPlant.step` clips the command t
 reports whether any joint saturated and counts those steps in :attr:`PandaPlant.saturated_steps`.
 Non-finite inputs or states raise :class:`~opvc_codegen.errors.InputShapeError` /
 :class:`~opvc_codegen.errors.SimulationError` (DART itself would only print warnings).
-
-Where DART can be stepped from C (:mod:`opvc_runtime.dart_direct`), the whole :meth:`step` — delay,
-clipping, friction, armature solve, DART step and the state check — is one C call
-(:class:`~opvc_runtime.dart_direct.DirectPlant`, on this plant's own buffers: FIFO, applied and
-friction torque, counters), bit for bit the Python code below, which stays for the dartpy fallback.
 """
 
 from __future__ import annotations
@@ -100,8 +95,6 @@ from opvc_codegen.model import (
     perturbed_urdf_text,
     validate_friction,
 )
-
-from .dart_direct import DirectPlant, DirectSkeleton, direct_plant, direct_skeleton
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 #: The Panda's actuated joints (DOF order of its plant).
@@ -336,9 +329,6 @@ class RobotPlant:
         world.setTimeStep(self.dt)
         world.addSkeleton(skel)
         self._world = world
-        # DART stepped from C (dart_direct: the same member functions without the binding's
-        # per-call conversions); None where that is not possible, then the dartpy calls
-        self._direct = direct_skeleton(skel, self.dt)
 
         # Separate copy for inverse_dynamics(), so queries never disturb the simulated state.
         with _dart_load_messages(desc.massless):
@@ -354,17 +344,8 @@ class RobotPlant:
         self._abs = np.zeros(n)                 # scratch
         self._force = np.zeros(n)               # motor + friction torque (scratch)
         self._diag = np.diag_indices(n)         # B + J: J on the diagonal
-        self._q_next = np.zeros(n)              # the direct step's output buffers (swapped
-        self._dq_next = np.zeros(n)             # with _q/_dq after a finite step)
         self._neg_tau_max = -self.tau_max
         self._inv_tau_max = 1.0 / self.tau_max
-        # the whole step in C (delay, clipping, friction, armature, DART) on these same buffers;
-        # None where not possible, then the Python code below
-        self._cplant = direct_plant(self._direct, tau_max=self.tau_max, friction=self.friction,
-                                    armature=self.armature, delay=self.delay_steps,
-                                    buffers={"fifo": self._fifo, "fstate": self._fifo_state,
-                                             "tau_hold": self._tau_hold, "tau": self._tau,
-                                             "tau_f": self._tau_f, "count": self._count})
         self.reset(np.zeros(n))
 
     # ------------------------------------------------------------------ state
@@ -448,12 +429,6 @@ class RobotPlant:
     def skeleton(self) -> dart.dynamics.Skeleton:
         return self._skel
 
-    @property
-    def direct(self) -> DirectSkeleton | None:
-        """The skeleton stepped from C (:mod:`opvc_runtime.dart_direct`), or None where the
-        dartpy calls are used (:func:`~opvc_runtime.dart_direct.unavailable_reason`)."""
-        return self._direct
-
     # ------------------------------------------------------------------ dynamics
     def step(self, tau_cmd) -> bool:
         """Clip ``tau_cmd`` to ±tau_max, apply it for one ``dt`` step; True if any joint saturated.
@@ -470,9 +445,6 @@ class RobotPlant:
             raise InputShapeError(f"tau_cmd must be a numeric array of shape ({self.n},)") from None
         if tau.shape != (self.n,):
             raise InputShapeError(f"tau_cmd must have shape ({self.n},), got shape {tau.shape}")
-        cp = self._cplant
-        if cp is not None and cp.direct is self._direct:  # (a plant whose direct was taken away: dartpy)
-            return self._step_c(np.ascontiguousarray(tau))
         if self.delay_steps:
             tau = self._delayed(tau)
         # Largest |tau_i| / tau_max_i in three ufunc calls; NaN propagates through maximum.
@@ -504,27 +476,15 @@ class RobotPlant:
             B[self._diag] += self.armature
             ddq = np.linalg.solve(B, force - skel.getCoriolisAndGravityForces())
             force = force - self.armature * ddq
-        direct = self._direct
-        if direct is not None:
-            # World.step of this world (one skeleton, no contacts, no enforced limits: its
-            # constraint solver has nothing to do): forward dynamics, velocity then position
-            # integration, the clock; bit for bit (tests/test_dart_direct.py)
-            q, dq = self._q_next, self._dq_next
-            direct.step(force, q, dq)
-            world = self._world
-            world.setTime(world.getTime() + self.dt)
-        else:
-            skel.setForces(force)
-            self._world.step()
-            q = skel.getPositions()
-            dq = skel.getVelocities()
+        skel.setForces(force)
+        self._world.step()
+        q = skel.getPositions()
+        dq = skel.getVelocities()
         self.steps += 1
         if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             raise SimulationError(
                 f"simulation diverged at t = {self.time:.3f} s: q = {q}, dq = {dq}"
             )
-        if direct is not None:
-            self._q_next, self._dq_next = self._q, self._dq
         self._q = q
         self._dq = dq
         return saturated
@@ -542,36 +502,6 @@ class RobotPlant:
         fifo[k] = tau
         state[0] = (k + 1) % self.delay_steps
         return out
-
-    def _step_c(self, tau: np.ndarray) -> bool:
-        """:meth:`step` through :class:`~opvc_runtime.dart_direct.DirectPlant` (the same
-        operations in C on the same buffers; the errors and their messages as in Python)."""
-        q, dq = self._q_next, self._dq_next
-        rc = self._cplant.step(tau, self._dq, q, dq)
-        if rc >= 0 or rc == -3:  # the world's clock, as World.step (before the state check)
-            world = self._world
-            world.setTime(world.getTime() + self.dt)
-        if rc < 0:
-            self.raise_step_error(rc, tau, q, dq)
-        self._q_next, self._dq_next = self._q, self._dq
-        self._q = q
-        self._dq = dq
-        return bool(rc)
-
-    def raise_step_error(self, rc: int, tau, q, dq) -> None:
-        """The :class:`SimulationError` of a failed C step ``rc`` (:meth:`DirectPlant.step
-        <opvc_runtime.dart_direct.DirectPlant.step>`), the message :meth:`step` gives: ``tau``
-        the command, ``q``, ``dq`` the state after the step."""
-        if rc == -1:
-            raise SimulationError(f"non-finite torque command at t = {self.time:.3f} s: {tau}")
-        if rc == -2:
-            due = self._cplant._keep["due"].copy()
-            raise SimulationError(f"non-finite torque command at t = {self.time:.3f} s: {due}")
-        if rc == -3:
-            raise SimulationError(f"simulation diverged at t = {self.time:.3f} s: q = {q}, dq = {dq}")
-        if rc == -4:
-            raise np.linalg.LinAlgError("Singular matrix")
-        raise SimulationError(f"DART's mass matrix or C + G is not of size {self.n} (dart_direct)")
 
     def tip_position(self) -> np.ndarray:
         """Position (m) of the tip frame (the Panda's ``panda_hand_tcp``) in the base (world) frame."""

@@ -7,20 +7,16 @@ offline result (tables by pointer, no copy) and runs the simulation of
 :func:`opvc_runtime.simulate.simulate` with it (``engine="c"``): same semantics, the Python
 implementation (:mod:`opvc_runtime.reference`, :mod:`opvc_runtime.controller`) stays the reference.
 
-Speed (the loop is Python around DART): every buffer (state, measurement block, the trace of all
-steps, the ctypes data structure) is allocated once; one foreign call per step writes its output
-row straight into the preallocated trace (pointer = base + i·row); the plant is stepped through
-DART directly (``setForces``, ``World.step``, ``getPositions``/``getVelocities``; clipping and the
-saturation flag are computed in the C step exactly as :meth:`RobotPlant.step` does; where
-:attr:`RobotPlant.direct <opvc_runtime.plant.RobotPlant.direct>` is available, the kernel and those
-DART calls run in one C loop, :meth:`opvc_runtime.dart_direct.DirectSkeleton.run`, bit for bit the
-same) whenever the plant has no friction, armature or delay and the measurement is exact; otherwise the general path
-measures with the sensor model and calls :meth:`RobotPlant.step` per step — also in one C loop
-(:meth:`opvc_runtime.dart_direct.DirectPlant.run`: the plant's whole step, the noise and dropout
-drawn ahead per block of steps from the same streams) where the plant's C step is bound, bit for bit
-the Python loop, which remains for other plants and sensors. The tip error is computed after the run
-from the joint trace by forward kinematics (the plant's geometry is the nominal model's: mass
-errors and payload change no frame), not per step.
+Speed (the loop is Python around DART, whose public dartpy calls cost most of a step): every
+buffer (state, measurement block, the trace of all steps, the ctypes data structure) is allocated
+once; one foreign call per step writes its output row straight into the preallocated trace
+(pointer = base + i·row) and the command; the methods are bound once. For an ideal plant with an
+exact measurement the loop steps DART itself (``setForces``, ``World.step``,
+``getPositions``/``getVelocities``; clipping and the saturation flag are computed in the C step as
+:meth:`RobotPlant.step` does); otherwise it measures with the sensor model and calls
+:meth:`RobotPlant.step` per step. The tip error is computed after the run from the joint trace by
+forward kinematics (the plant's geometry is the nominal model's: mass errors and payload change no
+frame), not per step.
 
 Parameters are read from the Python generator and law objects of the same run
 (:func:`opvc_runtime.simulate.make_reference`, :class:`~opvc_runtime.controller.ControlLaw`), so
@@ -447,7 +443,7 @@ def unpack(row: np.ndarray, lay: sc.StepLayout = sc.layout(sc.NJ)) -> dict:
 
 
 def _fast_plant(plant, sensor) -> bool:
-    """The plant can be stepped through DART directly: a :class:`~opvc_runtime.plant.RobotPlant`
+    """The plant can be stepped through dartpy by :func:`run` itself: a :class:`~opvc_runtime.plant.RobotPlant`
     itself (not a wrapper or subclass with its own ``step``) without friction, armature or delay,
     and an exact measurement."""
     from .plant import RobotPlant
@@ -457,102 +453,8 @@ def _fast_plant(plant, sensor) -> bool:
             and (sensor is None or not sensor.active))
 
 
-def _c_plant(plant, sensor):
-    """The plant's step in C (:class:`~opvc_runtime.dart_direct.DirectPlant`) when the whole
-    general loop can run in C: a :class:`~opvc_runtime.plant.RobotPlant` itself (not a wrapper or
-    subclass with its own ``step``) with its C step bound, and no sensor or a
-    :class:`~opvc_runtime.sensors.SensorModel` itself; else None."""
-    from .plant import RobotPlant
-    from .sensors import SensorModel
-
-    if not (isinstance(plant, RobotPlant) and type(plant).step is RobotPlant.step):
-        return None
-    if sensor is not None and sensor.active and type(sensor).measure is not SensorModel.measure:
-        return None
-    cp = getattr(plant, "_cplant", None)
-    return cp if cp is not None and cp.direct is plant.direct else None
-
-
-#: Steps per block of sensor draws in the C loop (the draws of a block are made ahead).
-SENSOR_BLOCK = 4096
-
-
-def _sensor_draws(sensor, rows: int, nj: int):
-    """The next ``rows`` steps' draws of ``sensor`` (SensorModel: position noise, velocity noise,
-    dropout; None for a stream that is not drawn), made ahead as one block per stream (the same
-    numbers as ``rows`` calls of :meth:`~opvc_runtime.sensors.SensorModel.measure`), and the
-    streams' states before it (:func:`_sensor_rewind`)."""
-    gens = (sensor._rng_q, sensor._rng_dq, sensor._rng_drop)
-    saved = tuple(g.bit_generator.state for g in gens)
-    zq = sensor._rng_q.standard_normal((rows, nj)) if sensor.q_noise_std else None
-    zdq = sensor._rng_dq.standard_normal((rows, nj)) if sensor.dq_noise_std else None
-    u = sensor._rng_drop.random(rows) if sensor.dropout else None
-    return (zq, zdq, u), saved
-
-
-def _sensor_rewind(sensor, saved, used: int, nj: int) -> None:
-    """Leave the streams as ``used`` per-step measurements after ``saved`` would: back to the
-    saved states, then draw exactly ``used`` steps again."""
-    gens = (sensor._rng_q, sensor._rng_dq, sensor._rng_drop)
-    for g, st in zip(gens, saved):
-        g.bit_generator.state = st
-    _sensor_draws(sensor, used, nj)
-
-
-def _run_c_plant(cp, cstep, plant, n_max: int, sensor, fn, lptr, trace, stop_now):
-    """The general loop of :func:`run` (measurement, kernel, :meth:`RobotPlant.step`) in C:
-    :meth:`DirectPlant.run <opvc_runtime.dart_direct.DirectPlant.run>` over blocks of steps.
-    Returns (n, i, ev, the plant's SimulationError as its step would raise it, or None)."""
-    from .dart_direct import sensor_block
-
-    lay, nj = cstep.lay, cstep.nj
-    meas = cstep.meas
-    qv, dqv = meas[0:nj], meas[nj:2 * nj]
-    qm, dqm = meas[2 * nj:3 * nj], meas[3 * nj:4 * nj]
-    cols = (lay.OUT["tau"][0], lay.OUT["tau_applied"][0], lay.OUT["saturated"][0])
-    active = sensor is not None and sensor.active
-    block = SENSOR_BLOCK if active else max(n_max, 1)
-    world = plant._world
-    t_world, h = world.getTime(), plant.dt
-    steps0 = plant.steps
-    n, i, ev, err, i0 = 0, -1, 0, 0, 0
-    while i0 < n_max:
-        i1 = min(n_max, i0 + block)
-        if active:
-            (zq, zdq, u), saved = _sensor_draws(sensor, i1 - i0, nj)
-            sb, _keep = sensor_block(True, sensor.q_noise_std, sensor.dq_noise_std, sensor.dropout, zq, zdq, u)
-        else:
-            sb, _keep = sensor_block(False, 0.0, 0.0, 0.0, None, None, None)
-        n_b, i, ev, err = cp.run(fn, lptr, i0, i1, trace, cols, qv, dqv, qm, dqm, sb, stop_now)
-        n = max(n, n_b)
-        if active:
-            used = (i - i0 + 1) if i < i1 else i1 - i0
-            if used < i1 - i0:
-                _sensor_rewind(sensor, saved, used, nj)
-            sensor.steps += used
-            sensor.dropped += int(sb.dropped)
-        if i < i1:
-            break
-        i0 = i1
-    if i == n_max:
-        i = n_max - 1  # Python's for-loop index after a full loop
-    for _ in range(plant.steps - steps0):  # the plant's clock, as its own steps advance it
-        t_world += h
-    world.setTime(t_world)
-    plant._q = qv.copy()
-    plant._dq = dqv.copy()
-    failed = None
-    if err:
-        qn, dqn = cp._keep["next"]
-        try:
-            plant.raise_step_error(err, trace[i, cols[0]:cols[0] + nj].copy(), qn.copy(), dqn.copy())
-        except Exception as exc:  # noqa: BLE001 - handed to run, which treats it like the step's own
-            failed = exc
-    return n, i, ev, failed
-
-
 def _sync_plant(plant, q, dq, tau_applied, steps: int, saturated: int) -> None:
-    """After a direct-DART run: the plant's cached state and counters as if it had stepped itself."""
+    """After a fast-path run: the plant's cached state and counters as if it had stepped itself."""
     plant._q = np.array(q, float)
     plant._dq = np.array(dq, float)
     plant._tau[:] = tau_applied
@@ -560,7 +462,7 @@ def _sync_plant(plant, q, dq, tau_applied, steps: int, saturated: int) -> None:
     plant.saturated_steps += saturated
 
 
-def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | None = None) -> dict:
+def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None) -> dict:
     """The closed loop with the compiled step: at most ``n_max`` steps from the plant's state.
 
     Returns {"trace": (n_max + 1, NOUT) output rows (row n is left for the final sample), "n"
@@ -568,17 +470,14 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
     (message or None), "q_final", "dq_final"}. ``cstep`` must have been reset
     (:meth:`CompiledStep.reset`); ``sensor`` (SensorModel) is applied per step when active.
 
-    Fast path (:func:`_fast_plant`): DART's skeleton stepped directly — forward dynamics,
-    velocity then position integration, exactly what ``World.step`` does for this world (one
-    skeleton, no contacts, no enforced limits: its constraint solver has nothing to do; equal bit
-    for bit, tests/test_step.py) — with the C step's clipped torque.
-
-    General path (friction, armature, delay or an active sensor): per step the sensor's
-    measurement, the kernel, :meth:`RobotPlant.step` under the kernel's unclipped command (its own
-    delay, clipping and saturation count). In C (:func:`_c_plant`, :func:`_run_c_plant`) for a
-    RobotPlant with its C step and a SensorModel (the draws of up to :data:`SENSOR_BLOCK` steps made
-    ahead, the streams rewound to the state the per-step calls leave), else in Python; both give the
-    same numbers bit for bit (tests/test_dart_direct.py). ``direct=False``: the Python loops.
+    One foreign call per step (the kernel writes its row of the trace and the command), then the
+    plant through dartpy's public API. Fast path (:func:`_fast_plant`: an ideal plant, exact
+    measurement): ``setForces`` with the C step's clipped torque, ``World.step``,
+    ``getPositions``/``getVelocities`` — what :meth:`RobotPlant.step` does for such a plant,
+    without its per-step validation (the kernel flags a non-finite state). General path
+    (friction, armature, delay or an active sensor): the sensor's measurement, the kernel,
+    :meth:`RobotPlant.step` under the kernel's unclipped command (its own delay, clipping and
+    saturation count).
     """
     from opvc_codegen.errors import SimulationError
 
@@ -602,52 +501,34 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
     diverged = None
     n = 0
     try:
-        if _fast_plant(plant, sensor) and direct is not False:
-            skel, world = plant.skeleton, plant._world
-            h = float(world.getTimeStep())
-            native = getattr(plant, "direct", None)
-            if native is not None and native.h == h:
-                # the whole loop in C: the kernel and DART's same member functions (dart_direct)
-                n, i, ev = native.run(fn, lptr, n_max, cmd, qv, dqv, stop_now)
-            else:
-                set_forces, fwd = skel.setForces, skel.computeForwardDynamics
-                int_v, int_q = skel.integrateVelocities, skel.integratePositions
-                get_q, get_dq = skel.getPositions, skel.getVelocities
-                for i in range(n_max):
-                    ev = fn(lptr, i)
-                    if ev and ev in stop_now:
-                        break
-                    set_forces(cmd)
-                    fwd()
-                    int_v(h)
-                    int_q(h)
-                    qv[:] = get_q()
-                    dqv[:] = get_dq()
-                    n = i + 1
-                    if ev:
-                        break
+        if _fast_plant(plant, sensor):
+            skel = plant.skeleton
+            set_forces, world_step = skel.setForces, plant._world.step
+            get_q, get_dq = skel.getPositions, skel.getVelocities
+            for i in range(n_max):
+                ev = fn(lptr, i)
+                if ev and ev in stop_now:
+                    break
+                set_forces(cmd)
+                world_step()
+                qv[:] = get_q()
+                dqv[:] = get_dq()
+                n = i + 1
+                if ev:
+                    break
             if n:
-                t_world = world.getTime()
-                for _ in range(n):  # World.step's own clock (mTime += dt)
-                    t_world += h
-                world.setTime(t_world)
                 _sync_plant(plant, qv, dqv, trace[n - 1, o_app:o_app + nj], n,
                             int(trace[:n, o_sat].sum()))
                 if not (np.isfinite(qv).all() and np.isfinite(dqv).all()):
                     raise SimulationError(f"simulation diverged at t = {plant.time:.3f} s: q = {qv}, "
                                           f"dq = {dqv}")
-        elif (cp := _c_plant(plant, sensor)) is not None and direct is not False \
-                and cp.direct.h == float(plant._world.getTimeStep()):
-            # the general loop in C: sensor draws made ahead per block, RobotPlant.step in C
-            n, i, ev, failed = _run_c_plant(cp, cstep, plant, n_max, sensor, fn, lptr, trace, stop_now)
-            if failed is not None:
-                raise failed
         else:
             qm, dqm = meas[2 * nj:3 * nj], meas[3 * nj:4 * nj]
             active = sensor is not None and sensor.active
+            measure, plant_step = (sensor.measure if active else None), plant.step
             for i in range(n_max):
                 if active:
-                    a, b = sensor.measure(qv, dqv)
+                    a, b = measure(qv, dqv)
                     qm[:] = a
                     dqm[:] = b
                 ev = fn(lptr, i)
@@ -655,7 +536,7 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
                     break
                 n = i + 1  # the row is a sample even if the plant step fails (like simulate)
                 trace[i, o_app:o_app + nj] = 0.0
-                trace[i, o_sat] = plant.step(tau_cmd[i])
+                trace[i, o_sat] = plant_step(tau_cmd[i])
                 trace[i, o_app:o_app + nj] = plant.tau_applied
                 qv[:] = plant.q
                 dqv[:] = plant.dq
@@ -677,11 +558,10 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None, direct: bool | N
 def simulate_compiled(offline, method: str, params=None, *, label: str | None = None, plant=None,
                       mass_scale: float | None = None, t_max: float | None = None,
                       stall_time: float = 0.5, end_tol: float = 1e-5, settle_time: float = 0.5,
-                      raise_on_divergence: bool = False, dt: float = 1e-3, direct: bool | None = None):
+                      raise_on_divergence: bool = False, dt: float = 1e-3):
     """:func:`opvc_runtime.simulate.simulate` with the compiled step (``engine="c"``): the same
     arguments, semantics (start, end criterion, honest end and settle window, stall, divergence)
-    and :class:`~opvc_runtime.metrics.SimResult`; ``extra["engine"] = "c"``. ``direct``: :func:`run`'s
-    (False: the Python loops, as opvc bench times them beside the C loop)."""
+    and :class:`~opvc_runtime.metrics.SimResult`; ``extra["engine"] = "c"``."""
     import time
 
     from opvc_codegen.errors import SimulationError
@@ -702,7 +582,7 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
     plant, law, gen, cstep = start_run(offline, method, params, plant, meas_is_true=not sensor.active,
                                        dt=dt, end_tol=end_tol, n_stall=n_stall)
     wall0 = time.perf_counter()
-    r = run(cstep, plant, n_max, sensor=sensor, direct=direct)
+    r = run(cstep, plant, n_max, sensor=sensor)
     wall = time.perf_counter() - wall0
     tr, n, i, ev = r["trace"], r["n"], r["i"], r["event"]
     lay = cstep.lay
@@ -750,7 +630,7 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
              else gen.result_extra() if hasattr(gen, "result_extra") else {})
     settle_emax_mm = None
     if end_speed is not None:  # the reference reached s = 1: hold q_r = f(1) and watch the tip
-        settle_emax_mm, faults = settle(cstep, plant, offline, settle_time, dt, sensor, direct=direct)
+        settle_emax_mm, faults = settle(cstep, plant, offline, settle_time, dt, sensor)
         sensor_faults += faults
     q_tr = col["q"].copy()
     tip = tip_positions(offline.robot, q_tr, cstep.lib) if n else np.zeros((0, 3))
@@ -772,8 +652,8 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
         extra={"steps": steps, **extra, "engine": "c"})
 
 
-def settle(cstep: CompiledStep, plant, offline, settle_time: float, dt: float, sensor=None,
-           direct: bool | None = None) -> tuple[float, int]:
+def settle(cstep: CompiledStep, plant, offline, settle_time: float, dt: float,
+           sensor=None) -> tuple[float, int]:
     """The settle window of :func:`opvc_runtime.simulate._settle` with the compiled step
     (``par[settle] = 1``: q_r = f(1), q̇_r = q̈_r = 0): (largest tip error against p(1) in mm,
     lost measurements). The tips come from the joint trace by forward kinematics."""
@@ -784,7 +664,7 @@ def settle(cstep: CompiledStep, plant, offline, settle_time: float, dt: float, s
     o = lay.PAR["settle"][0]
     cstep.par[o] = 1.0
     try:
-        r = run(cstep, plant, int(round(settle_time / dt)), sensor=sensor, direct=direct)
+        r = run(cstep, plant, int(round(settle_time / dt)), sensor=sensor)
     finally:
         cstep.par[o] = 0.0
     if r["diverged"] is not None:

@@ -125,25 +125,16 @@ def offline_shared_across_workers(tmp_path_factory):
 def bench_run(shared):
     """``opvc bench --json -n 200`` (QP, compiled step and whole runs, TOPP) run once per test
     session (across xdist workers: ``shared``): ``{"rc": exit status, "stdout": its output,
-    "python_runs": {(method, params): SimResult}, "experiment_runs": {(method, params, direct):
-    record}}``. ``python_runs``: the bench's Python-engine whole cylinder runs (``simulate(cylinder,
-    method, params, plant=..., engine="python")``); ``experiment_runs``: the first
-    ``step_engine.simulate_compiled`` call per key on cylinder_experiment (``direct``: None the C
-    loop, False the Python loop), ``record`` = {"result": SimResult, "kwargs": the call's keyword
-    names, "fresh_plant": its plant not passed to an earlier call, "c_step_plant": the plant's
-    step bound in C, "c_loop_calls": ``step_engine._run_c_plant`` calls during it (path, settle
-    window)}. Both recorded by spies that return the real results unchanged. Its readers are in
-    xdist group "bench" (test_shared_fixtures)."""
+    "python_runs": {(method, params): SimResult}}``. ``python_runs``: the bench's Python-engine
+    whole cylinder runs (``simulate(cylinder, method, params, plant=..., engine="python")``),
+    recorded by a spy that returns the real results unchanged. Its readers are in xdist group
+    "bench" (test_shared_fixtures)."""
 
     def run():
         from opvc_runtime import simulate as sim
-        from opvc_runtime import step_engine as se
-        from opvc_runtime.bench import EXPERIMENT_SCENARIO
         from opvc_runtime.cli import main
 
         real, runs = sim.simulate, {}
-        real_compiled, real_c_loop = se.simulate_compiled, se._run_c_plant
-        experiment, c_loops, plants = {}, [], []
 
         def recording(offline, method, params=None, **kw):
             r = real(offline, method, params, **kw)
@@ -151,32 +142,14 @@ def bench_run(shared):
                 runs[method, r.params] = r
             return r
 
-        def counted_c_loop(*a, **k):
-            c_loops.append(1)
-            return real_c_loop(*a, **k)
-
-        def recording_compiled(offline, method, params=None, **kw):
-            plant = kw.get("plant")
-            fresh = plant is not None and not any(p is plant for p in plants)
-            plants.append(plant)  # (kept: a later plant cannot reuse a seen one's id)
-            n0 = len(c_loops)
-            r = real_compiled(offline, method, params, **kw)
-            if offline.scenario.name == EXPERIMENT_SCENARIO:
-                experiment.setdefault((method, r.params, kw.get("direct")), {
-                    "result": r, "kwargs": tuple(sorted(kw)), "fresh_plant": fresh,
-                    "c_step_plant": getattr(plant, "_cplant", None) is not None,
-                    "c_loop_calls": len(c_loops) - n0})
-            return r
-
         buf = io.StringIO()
-        # bench_step / bench_experiment look these up in their modules at call time
-        sim.simulate, se.simulate_compiled, se._run_c_plant = recording, recording_compiled, counted_c_loop
+        sim.simulate = recording  # bench_step looks it up in its module at call time
         try:
             with contextlib.redirect_stdout(buf):
                 rc = main(["bench", "--json", "-n", "200"])
         finally:
-            sim.simulate, se.simulate_compiled, se._run_c_plant = real, real_compiled, real_c_loop
-        return {"rc": rc, "stdout": buf.getvalue(), "python_runs": runs, "experiment_runs": experiment}
+            sim.simulate = real
+        return {"rc": rc, "stdout": buf.getvalue(), "python_runs": runs}
 
     return shared("bench_run", run, pickled=True)
 

@@ -50,26 +50,25 @@ def test_bench_json_has_the_issue_keys(bench_cli):
 
 
 def test_build_compiles_into_a_fresh_cache_then_reports_cached(tmp_path, monkeypatch, capsys):
-    """`opvc build` compiles the committed libraries it is asked for (here the smallest QP and
-    the DART helper, both through artifacts.build_sources) into the build cache, one line each,
-    then a total; the second call finds both cached."""
+    """`opvc build` compiles the committed libraries it is asked for (here the two smallest QPs,
+    through artifacts.build_sources) into the build cache, one line each, then a total; the
+    second call finds both cached."""
     from opvc_codegen import artifacts
-    from opvc_runtime import dart_direct
 
     cache = tmp_path / "cache"
     monkeypatch.setenv("OPVC_CACHE_DIR", str(cache))
-    only = "opvc_qp_n6_N5,opvc_dart_*"
+    only = "opvc_qp_n6_N5,opvc_qp_rows_n6_*"
     assert main(["build", "--only", only]) == 0
     out = capsys.readouterr().out.splitlines()
     lines = {ln.split()[0]: ln.split()[1:] for ln in out[:-1]}
-    assert set(lines) == {"opvc_qp_n6_N5", "opvc_dart_direct"}
+    assert set(lines) == {"opvc_qp_n6_N5", "opvc_qp_rows_n6_N5"}
     assert all(rest[1] == "s" and float(rest[0]) > 0 for rest in lines.values()), out
     assert out[-1].startswith(f"2 libraries in {cache}: 2 compiled, 0 cached;"), out[-1]
-    for lib in (artifacts.build("opvc_qp_n6_N5")[0], dart_direct.build_library()[0]):
+    for lib in (artifacts.build("opvc_qp_n6_N5")[0], artifacts.build("opvc_qp_rows_n6_N5")[0]):
         assert lib.is_file() and lib.parent.parent == cache  # where load() finds it: no compile
     assert main(["build", "--only", only]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert sorted(out[:-1]) == sorted(f"{n:<26} cached" for n in ("opvc_qp_n6_N5", "opvc_dart_direct"))
+    assert sorted(out[:-1]) == sorted(f"{n:<26} cached" for n in ("opvc_qp_n6_N5", "opvc_qp_rows_n6_N5"))
     assert out[-1].startswith(f"2 libraries in {cache}: 0 compiled, 2 cached;")
 
 
@@ -78,7 +77,7 @@ def test_build_lists_every_committed_library():
     from opvc_runtime.build import committed_libraries
 
     names = committed_libraries()
-    assert names == sorted(artifacts.read_manifest()["artifacts"]) + ["opvc_dart_direct"]
+    assert names == sorted(artifacts.read_manifest()["artifacts"])
     assert committed_libraries("opvc_step_robust_*") == [f"opvc_step_robust_{r}" for r in ("panda", "ur5", "xarm7")]
 
 

@@ -266,7 +266,7 @@ def test_register_artifact_is_generic(tmp_path, regenerated):
 
 
 def test_build_sources_is_the_one_compile_and_names_a_compile_error(tmp_path, monkeypatch):
-    """artifacts.build_sources (what build() and build_template() call): a C error is one
+    """artifacts.build_sources (what build() calls): a C error is one
     CodegenError naming the file and the compiler's message; nothing is left in the cache."""
     from opvc_codegen import artifacts
 
