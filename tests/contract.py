@@ -30,13 +30,29 @@ import numpy as np
 #: The smallest literal tolerance a test may write outside this module (tests/test_contract.py).
 LITERAL_FLOOR = 1e-8
 
+#: Two evaluations of one closed-form formula, no iteration and no feedback (CasADi's generated
+#: code, pinocchio, DART, numpy, a closed form written out in the test), as rtol and as the atol
+#: of order-one quantities (rad, m, s, kg, kg m², tens of Nm). Each side is a few hundred
+#: floating-point operations: rounding differs by ~1e-13 of the magnitudes (the tests that use
+#: it passed with literals of 1e-15..1e-10 on this machine, casadi 3.8.2, pinocchio 4.1.0,
+#: dartpy 6.20.0, numpy 2.4.6). 1e-9 leaves margin for other BLAS/compilers and is still seven
+#: orders below the modelling effects the tests separate (a 1 % mass error, a 1e-3 m tip error).
+FORMULA_TOL = 1e-9
+
+#: A quantity of one solver's solution recomputed from the solution's nodes against the
+#: solver's own value (the TOPP time T = Σ 2Δs/(√b_k + √b_k+1) of the profile against the NLP's
+#: objective): the nodes satisfy the constraints to the solver's tolerance, and b near the rest
+#: points s = 0, 1 enters through 1/√b. Measured: 6.4e-11 relative on the cylinder (K = 1000,
+#: casadi 3.8.2 fatrop); 1e-8 covers it 150x over.
+SOLUTION_RTOL = 1e-8
+
 #: Per-step relative tolerance of two implementations of one step, against the magnitudes involved
 #: (:func:`assert_close_scaled`). The C kernels (CasADi's generated code: common subexpressions,
 #: its own operation order) and numpy evaluate the same formulas; each output goes through
 #: O(10^3) floating-point operations, so their rounding differs by ~10^3 · 2.2e-16 ≈ 2e-13 of the
-#: largest term involved. Measured (DESIGN.md): at most 1.5e-12 over every sampled step of
-#: tests/test_step.py's per-step tests. 1e-9 leaves three orders for ill-conditioned divisions
-#: (the bounds (6) divide by β1, which passes near 0 along the path).
+#: largest term involved. Measured (DESIGN.md): at most 2.6e-11 over every sampled step of
+#: tests/test_step.py's per-step tests (PVC, law (18), at an inverted step). 1e-9 leaves a
+#: factor 40 for ill-conditioned divisions (the bounds (6) divide by β1, which passes near 0).
 STEP_RTOL = 1e-9
 
 #: Relative size of the initial-state perturbation that defines a run's conditioning
@@ -44,11 +60,11 @@ STEP_RTOL = 1e-9
 PERTURBATION = 1e-12
 
 #: Whole-run relative tolerance on T, e_max (and the settle window's), γ's extremes, for a
-#: well-conditioned run (:func:`well_conditioned`). Measured (DESIGN.md): the spread of T, e_max
-#: and γ of the cylinder's well-conditioned runs under a PERTURBATION of q0 is at most ~1e-9
-#: relative, and the two engines (whose per-step differences are rounding, far below
-#: PERTURBATION) differ by less. 1e-6 is three orders above the measured spread and far below
-#: any physical effect a test looks for (a Table II difference is >= 1e-3).
+#: well-conditioned run (:func:`well_conditioned`). Measured (DESIGN.md table): under a
+#: PERTURBATION of q0 the well-conditioned runs move T by <= 1.7e-10, γ by <= 1e-9 and e_max (a
+#: few µm, moved absolutely) by <= 5e-7; the two engines, whose per-step differences are
+#: rounding, differ by <= 2e-13 (T) and 3e-10 (e_max). 1e-6 covers the perturbation spread and
+#: is far below any physical effect a test looks for (a Table II difference is >= 1e-3).
 RUN_RTOL = 1e-6
 
 #: Absolute floor of RUN_RTOL comparisons of quantities that may be 0 (the end speed ṡ(T), 1/s;
@@ -108,6 +124,15 @@ def vector_scale(*vectors, floor: float = 1.0) -> float:
     return m
 
 
+def close_lists(got, want, rtol: float = FORMULA_TOL) -> bool:
+    """Two sequences of results of two forms of one computation (a fast path and the reference
+    form beside it): the same length and each pair :func:`close_scaled` against its own
+    magnitude (:func:`vector_scale`)."""
+    got, want = list(got), list(want)
+    return len(got) == len(want) and all(
+        close_scaled(x, y, vector_scale(x, y), rtol) for x, y in zip(got, want))
+
+
 def close_run_value(a, b, rtol: float = RUN_RTOL, atol: float = RUN_ATOL) -> bool:
     """Two whole-run scalars (T, e_max, ...): both None, or within ``rtol`` relative / ``atol``."""
     if a is None or b is None:
@@ -118,7 +143,10 @@ def close_run_value(a, b, rtol: float = RUN_RTOL, atol: float = RUN_ATOL) -> boo
 def well_conditioned(*runs) -> bool:
     """The runs are in the regime where two computations give the same numbers to
     :data:`RUN_RTOL`: every run reached s = 1 without a bound inversion (eq. 11: the branch taken
-    flips with rounding) and without a saturated step (clipping switches with rounding)."""
+    flips with rounding) and without a saturated step (clipping switches with rounding).
+    Necessary, not sufficient: a braking-critical path (opvc_robust's braking row deciding step
+    by step, tests/data/brake1.toml) is chaotic without either, and its test names it so
+    (:func:`assert_run_properties`)."""
     return all(r.reached_end and r.bound_inversions == 0 and r.saturated_steps == 0 for r in runs)
 
 

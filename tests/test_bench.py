@@ -74,12 +74,13 @@ def test_bench_topp_keys(bench_cli):
 
 
 @pytest.mark.xdist_group("bench")
-def test_bench_experiment_loops_agree(bench_cli):
+def test_bench_experiment_section(bench_cli):
     """The experiment section of the session's `opvc bench --json -n 200` (a short bench: one
     repeat, the Python engine on EXPERIMENT_SHORT_PYTHON_METHODS only): per method, the compiled
-    step's whole cylinder_experiment run with the loop in C, the same step driven by the Python
-    loop (the same T, bit for bit, and status) and, where run, the Python engine (T to 1e-6,
-    status); every realtime factor positive; format_bench prints a row per method."""
+    step's whole cylinder_experiment run and, where run, the Python engine's, with the same
+    status (the plant saturates: a run compared by status and properties, tests/contract.py;
+    test_step compares whole runs); every realtime factor positive; format_bench prints a row
+    per method."""
     import json
 
     from opvc_runtime.bench import (EXPERIMENT_SCENARIO, EXPERIMENT_SHORT_PYTHON_METHODS, STEP_BENCH_METHODS,
@@ -90,57 +91,15 @@ def test_bench_experiment_loops_agree(bench_cli):
     assert set(ex["methods"]) == set(STEP_BENCH_METHODS)
     finished = 0
     for label, e in ex["methods"].items():
-        for k in ("c_loop", "python_loop"):
-            assert e[f"{k}_realtime_factor"] > 0 and e[f"{k}_loop_realtime_factor"] > 0, (label, k)
-            assert e[f"{k}_wall_s"] > 0, (label, k)
+        assert e["c_realtime_factor"] > 0 and e["c_loop_realtime_factor"] > 0 and e["c_wall_s"] > 0, label
         assert e["simulated_s"] > 1.0, label
-        assert e["c_loop_T"] == e["python_loop_T"] and e["c_loop_status"] == e["python_loop_status"], label
-        assert e["same_T_python_loop"] is True, label
-        assert e["c_over_python_loop"] == pytest.approx(e["c_loop_realtime_factor"]
-                                                        / e["python_loop_realtime_factor"], rel=1e-12)
-        assert e["loop_c_over_python_loop"] == pytest.approx(e["c_loop_loop_realtime_factor"]
-                                                             / e["python_loop_loop_realtime_factor"], rel=1e-12)
-        finished += e["c_loop_T"] is not None
+        finished += e["c_T"] is not None
         if label in EXPERIMENT_SHORT_PYTHON_METHODS:
             assert e["python_realtime_factor"] > 0 and e["c_over_python"] > 0, label
-            assert e["python_status"] == e["c_loop_status"], label
-            assert e["c_loop_T"] is not None, label  # adaptive reaches s = 1: its T is compared
-            assert e["python_T"] == pytest.approx(e["c_loop_T"], rel=1e-6), label
-            assert e["same_T_as_python"] is True, label
+            assert e["python_status"] == e["c_status"], label
+            assert e["c_T"] is not None and e["python_T"] is not None, label  # adaptive reaches s = 1
         else:
-            assert e["python_realtime_factor"] is None and e["same_T_as_python"] is None, label
+            assert e["python_realtime_factor"] is None and e["python_T"] is None, label
     assert finished >= 3  # pvc (least violation), adaptive and opvc_robust reach s = 1 here
     text = format_bench({"experiment": ex})
     assert "cylinder_experiment" in text and all(f"  {label} " in text for label in STEP_BENCH_METHODS)
-
-
-def test_same_T():
-    """bench._same_T: both without T, or both with T within the relative tolerance."""
-    from opvc_runtime.bench import _same_T
-
-    assert _same_T(None, None) and not _same_T(None, 5.0) and not _same_T(5.0, None)
-    assert _same_T(5.0, 5.0) and not _same_T(5.0, 5.0 + 1e-12)
-    assert _same_T(5.0, 5.0 + 1e-6, 1e-6) and not _same_T(5.0, 5.0 + 1e-4, 1e-6)
-
-
-@pytest.mark.xdist_group("bench")  # the worker whose bench run built the cylinder_experiment offline
-def test_python_loop_is_the_python_loop(monkeypatch):
-    """The bench's ``python_loop`` driver, ``simulate_compiled(..., direct=False)``, never enters
-    the C loop (step_engine._run_c_plant) on cylinder_experiment's plant, and gives the C loop's
-    run bit for bit (the first 50 steps of pvc: trace, torques, sensor faults)."""
-    from opvc_codegen.scenario import method_params
-    from opvc_runtime import step_engine as se
-    from opvc_runtime.simulate import build_offline, make_plant
-
-    off = build_offline("cylinder_experiment")
-    params = method_params("pvc", off.scenario.params("pvc"))
-    calls, real = [], se._run_c_plant
-    monkeypatch.setattr(se, "_run_c_plant", lambda *a, **k: calls.append(1) or real(*a, **k))
-    py = se.simulate_compiled(off, "pvc", params, plant=make_plant(off), t_max=0.05, direct=False)
-    assert not calls
-    c = se.simulate_compiled(off, "pvc", params, plant=make_plant(off), t_max=0.05)
-    assert calls == [1]
-    assert py.extra["steps"] == c.extra["steps"] == 50 and py.status == c.status
-    for k in ("s", "sd", "u", "tau_cmd", "tau_applied", "q", "tip_error"):
-        assert np.array_equal(getattr(py, k), getattr(c, k)), k
-    assert py.saturated_steps == c.saturated_steps and py.sensor_faults == c.sensor_faults

@@ -1,6 +1,6 @@
 """OPVCRobust's braking look-ahead recursion (runtime/reference.py): the fast form (speculation on
 capped grid steps + a Python-float walk, ``_brake_backward``) against the numpy reference form
-(``_brake_backward_np``), bit for bit, on rows like the look-ahead's (7 joints, 46 grid points),
+(``_brake_backward_np``) under the tolerance contract (tests/contract.py ``close_lists``), on rows like the look-ahead's (7 joints, 46 grid points),
 with capped and uncapped stretches and joints that do not constrain s̈ (−inf / +inf, 0)."""
 
 from __future__ import annotations
@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import contract
 from opvc_runtime.reference import _brake_backward, _brake_backward_np
 
 
@@ -31,9 +32,6 @@ def _rows(rng, n_pts=46, nj=7, free=0.0):
     return blim, l1, l2, cq, ds2
 
 
-def _bits(x) -> bytes:
-    return np.float64(x).tobytes()
-
 
 def _stretches(blim, trace) -> int:
     """Number of maximal runs of uncapped grid steps (B_j < b_lim,j), from the reference form's
@@ -44,7 +42,7 @@ def _stretches(blim, trace) -> int:
 
 
 @pytest.mark.parametrize("free", [0.0, 0.3])
-def test_fast_recursion_is_the_reference_bit_for_bit(free):
+def test_fast_recursion_agrees_with_the_reference(free):
     rng = np.random.default_rng(11)
     kinds = {0: 0, 1: 0, 2: 0}  # no / one / several uncapped stretches
     for _ in range(80):
@@ -52,8 +50,8 @@ def test_fast_recursion_is_the_reference_bit_for_bit(free):
         trace: list = []
         ref = _brake_backward_np(blim, l1, l2, cq, ds2, trace)
         fast = _brake_backward(blim, np.minimum(l1, l2), np.maximum(l1, l2), cq, ds2)
-        assert [_bits(v) for v in fast] == [_bits(v) for v in ref]
-        assert len(trace) == blim.size - 1 and _bits(trace[-1]) == _bits(ref[0])
+        assert contract.close_lists(fast, ref)
+        assert len(trace) == blim.size - 1 and contract.close_lists([trace[-1]], [ref[0]])
         kinds[min(_stretches(blim, trace), 2)] += 1
     # the data exercise the all-capped return, the walk, and its jumps over capped stretches
     assert min(kinds.values()) >= 5, kinds
@@ -68,4 +66,4 @@ def test_fast_recursion_on_a_rest_state_and_an_empty_interval():
     l1[10, 1], l2[10, 1] = -4.0, -3.0  # s̈ ∈ [−4, −3]: empty at ṡ² = 0
     ref = _brake_backward_np(blim, l1, l2, cq, ds2)
     fast = _brake_backward(blim, np.minimum(l1, l2), np.maximum(l1, l2), cq, ds2)
-    assert [_bits(v) for v in fast] == [_bits(v) for v in ref]
+    assert contract.close_lists(fast, ref)

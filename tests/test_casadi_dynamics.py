@@ -18,6 +18,7 @@ from opvc_codegen import casadi_dynamics as cd
 from opvc_codegen.artifacts import find_compiler
 from opvc_codegen.errors import InputShapeError
 from opvc_codegen.model import load_panda, urdf_path
+import contract
 
 N_STATES = 50
 TOL = 1e-10
@@ -168,7 +169,7 @@ def test_payload_and_mass_scale_change_the_dynamics():
     robot = load_panda(mass_scale=1.1, payload_kg=0.5, payload_com=[0, 0, 0.05])
     true = np.asarray(cd.rnea_function(robot)(q, v, a)).ravel()  # a RobotModel is accepted too
     assert np.max(np.abs(true - nom)) > 0.05 * np.max(np.abs(nom))
-    np.testing.assert_allclose(true, robot.rnea(q, v, a), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(true, robot.rnea(q, v, a), rtol=0, atol=contract.FORMULA_TOL)
 
 
 def test_mx_graph_matches_sx():
@@ -176,7 +177,7 @@ def test_mx_graph_matches_sx():
     q, v, a = (x[0] for x in _states(model, seed=5))
     sx = np.asarray(cd.rnea_function(model, ca.SX)(q, v, a))
     mx = np.asarray(cd.rnea_function(model, ca.MX)(q, v, a))
-    np.testing.assert_allclose(mx, sx, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(mx, sx, rtol=0, atol=contract.FORMULA_TOL)
 
 
 def test_configuration_round_trip():
@@ -184,11 +185,11 @@ def test_configuration_round_trip():
     q = _states(model, seed=2)[0][0]
     qp = cd.pinocchio_configuration(model, q)
     assert qp.shape == (model.nq,) and model.nq == 9
-    np.testing.assert_allclose(cd.coordinates_from_configuration(model, qp), q, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(cd.coordinates_from_configuration(model, qp), q, rtol=0, atol=contract.FORMULA_TOL)
     unbounded = np.array([b.unbounded for b in cd.SymbolicDynamics(model).bodies])
     assert unbounded.sum() == 3
     np.testing.assert_allclose(cd.pinocchio_configuration(model, q + 2 * np.pi * unbounded),
-                               qp, rtol=0, atol=1e-14)
+                               qp, rtol=0, atol=contract.FORMULA_TOL)
 
 
 def test_unsupported_joint_and_bad_input():
@@ -230,4 +231,4 @@ def test_generated_c_matches(tmp_path):
         res = (dbl_p * 1)(tau.ctypes.data_as(dbl_p))
         assert lib.opvc_rnea(arg, res, None, w.ctypes.data_as(dbl_p), 0) == 0
         _close(tau, pin.rnea(model, data, *ins))
-        np.testing.assert_allclose(tau, np.asarray(f(*ins)).ravel(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(tau, np.asarray(f(*ins)).ravel(), rtol=0, atol=contract.FORMULA_TOL)

@@ -16,6 +16,7 @@ from opvc_codegen.scenario import apply_overrides, method_params
 from opvc_runtime.controller import ComputedTorque, ExperimentLaw
 from opvc_runtime.reference import make_generator
 from opvc_runtime.simulate import make_law, make_plant, simulate
+import contract
 
 pytestmark = pytest.mark.dart
 
@@ -90,7 +91,7 @@ def test_tip_error_is_measured_on_the_true_state(offline):
     fid = model.getFrameId(offline.robot.tip_frame)
     for i in range(0, r.q.shape[0], 500):
         pin.framesForwardKinematics(model, data, r.q[i])
-        assert np.allclose(data.oMf[fid].translation, r.tip[i], atol=1e-9)
+        assert np.allclose(data.oMf[fid].translation, r.tip[i], atol=contract.FORMULA_TOL)
     assert np.allclose(r.tip_error, np.linalg.norm(r.tip - r.p_ref, axis=1))
 
 
@@ -115,7 +116,7 @@ def test_the_law_in_force_reaches_generator_and_command(offline):
             sdd = gen.step(0.0, s, sd, q, dq, fb, f1, f2)
             tau = lw.torque_from_feedback(q, dq, f1 * sdd + f2 * sd * sd, fb)
             expected = gen.beta1 * sdd + gen.beta2 + lw.friction_compensation_torque(dq)
-            assert np.allclose(tau, expected, atol=1e-9)
+            assert np.allclose(tau, expected, atol=contract.FORMULA_TOL)
             b1, b2 = lw.beta(q, dq, f1, f2, sd, fb)
             assert np.array_equal(b1, gen.beta1) and np.array_equal(b2, gen.beta2)
 

@@ -9,6 +9,7 @@ from opvc_codegen.errors import InputShapeError, ScenarioError
 from opvc_codegen.model import load_panda
 from opvc_runtime.controller import ComputedTorque
 from opvc_runtime.plant import PandaPlant
+import contract
 
 pytestmark = pytest.mark.dart
 
@@ -57,18 +58,18 @@ def test_torque_is_eq18_and_dv_is_feedback(controller, robot):
         q, dq, q_r, dq_r, ddq_r = rng.uniform(-1.5, 1.5, (5, 7))
         tau, dv = controller.torque(q, dq, q_r, dq_r, ddq_r)
         expected_dv = controller.K_q @ (q_r - q) + controller.D_q @ (dq_r - dq)
-        np.testing.assert_allclose(dv, expected_dv, rtol=1e-14, atol=1e-10)
+        np.testing.assert_allclose(dv, expected_dv, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
         expected_tau = (
             robot.mass_matrix(q) @ (ddq_r + expected_dv) + robot.coriolis(q, dq) + robot.gravity(q)
         )
-        np.testing.assert_allclose(tau, expected_tau, rtol=1e-12, atol=1e-8)
+        np.testing.assert_allclose(tau, expected_tau, rtol=contract.FORMULA_TOL, atol=1e-8)
 
 
 def test_on_reference_dv_is_zero_and_tau_is_feedforward(controller, robot):
     q_r, dq_r, ddq_r = reference(0.3)
     tau, dv = controller.torque(q_r, dq_r, q_r, dq_r, ddq_r)
     np.testing.assert_array_equal(dv, np.zeros(7))
-    np.testing.assert_allclose(tau, robot.rnea(q_r, dq_r, ddq_r), atol=1e-12)
+    np.testing.assert_allclose(tau, robot.rnea(q_r, dq_r, ddq_r), atol=contract.FORMULA_TOL)
 
 
 def test_outputs_are_fresh_arrays(controller):

@@ -14,6 +14,7 @@ from opvc_codegen import path as P
 from opvc_codegen.errors import InputShapeError, JointLimitError, UnreachablePathError
 from opvc_codegen.kinematics import robot_tip_kinematics, rotation_angle, tip_kinematics
 from opvc_codegen.model import load_panda
+import contract
 
 MARGIN = 0.05
 
@@ -45,13 +46,13 @@ def test_fk_and_jacobian_match_pinocchio(robot):
         q = rng.uniform(robot.limits.q_min, robot.limits.q_max)
         p, R = kin.fk(q)
         p_ref, R_ref = robot.tip_pose(q)
-        np.testing.assert_allclose(np.asarray(p).ravel(), p_ref, atol=1e-12, rtol=0)
-        np.testing.assert_allclose(np.asarray(R), R_ref, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(np.asarray(p).ravel(), p_ref, atol=contract.FORMULA_TOL, rtol=0)
+        np.testing.assert_allclose(np.asarray(R), R_ref, atol=contract.FORMULA_TOL, rtol=0)
         pin.computeJointJacobians(robot.model, robot.data, q)
         pin.updateFramePlacements(robot.model, robot.data)
         J_ref = pin.getFrameJacobian(robot.model, robot.data, robot.tip_id,
                                      pin.LOCAL_WORLD_ALIGNED)
-        np.testing.assert_allclose(np.asarray(kin.jac(q)), J_ref, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(np.asarray(kin.jac(q)), J_ref, atol=contract.FORMULA_TOL, rtol=0)
 
 
 def test_fk_general_joint_types():
@@ -75,11 +76,11 @@ def test_fk_general_joint_types():
         q = rng.uniform(-2, 2, model.nq)
         pin.framesForwardKinematics(model, data, q)
         p, R = kin.fk(q)
-        np.testing.assert_allclose(np.asarray(p).ravel(), data.oMf[fid].translation, atol=1e-12)
-        np.testing.assert_allclose(np.asarray(R), data.oMf[fid].rotation, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(p).ravel(), data.oMf[fid].translation, atol=contract.FORMULA_TOL)
+        np.testing.assert_allclose(np.asarray(R), data.oMf[fid].rotation, atol=contract.FORMULA_TOL)
         pin.computeJointJacobians(model, data, q)
         J_ref = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
-        np.testing.assert_allclose(np.asarray(kin.jac(q)), J_ref, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(kin.jac(q)), J_ref, atol=contract.FORMULA_TOL)
 
 
 def test_fk_rejects_unsupported_joint():

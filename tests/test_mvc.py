@@ -8,6 +8,7 @@ from scipy.optimize import linprog
 from opvc_codegen import mvc, topp
 from opvc_codegen.model import load_panda
 from synthetic import TIGHT, with_limits
+import contract
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +55,7 @@ def test_closed_form_lp_matches_linprog(combined):
             n_inf += 1
             assert np.isinf(b[i]), i
         else:
-            assert b[i] == pytest.approx(ref, rel=1e-7, abs=1e-9), i
+            assert b[i] == pytest.approx(ref, rel=1e-7, abs=contract.FORMULA_TOL), i
     assert n_nan > 0 and n - n_nan - n_inf > 100  # both cases exercised
 
 

@@ -11,6 +11,7 @@ import pytest
 
 from opvc_codegen.errors import ParameterError, ScenarioError
 from opvc_codegen.scenario import OpvcRobustParams, apply_overrides, load_scenario, method_params, parse_scenario
+import contract
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data"
@@ -67,12 +68,12 @@ def test_model_error_signal_follows_the_law_in_force(cylinder_offline, law_name)
             want = law.feedback_torque(q, fb)
         else:
             want = law.opvc_terms(q, dq, fb)[1]
-        assert np.allclose(gen.d, want, atol=1e-9)
+        assert np.allclose(gen.d, want, atol=contract.FORMULA_TOL)
         prev = gen.sdd_prev
         assert prev == sdd
     tff = pin.rnea(model, data, q, dq, f1 * gen.sdd_prev + f2 * sd * sd)
     gen.step(0.0, s, sd, q, dq, fb, f1, f2)
-    assert np.allclose(gen.tau_ff, tff, atol=1e-9)
+    assert np.allclose(gen.tau_ff, tff, atol=contract.FORMULA_TOL)
 
 
 def test_noisy_cylinder_one_seed(cylinder_offline):

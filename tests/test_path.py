@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from opvc_codegen import path as P
 from opvc_codegen.errors import InputShapeError, PathExpressionError, ScenarioError
+import contract
 
 WAYPOINTS = np.array([[0.40, 0.00, 0.30], [0.50, 0.10, 0.35], [0.55, -0.10, 0.30],
                       [0.45, 0.00, 0.40], [0.42, 0.15, 0.33]])
@@ -34,7 +35,7 @@ def test_cylinder_is_the_papers_path():
     s = np.linspace(0, 1, 37)
     th = 6 * np.pi * s
     expected = np.stack([0.484 + 0.2 * np.cos(th), 0.2 * np.sin(th), 0.25 * s], axis=1)
-    np.testing.assert_allclose(cyl.p(s), expected, atol=1e-15)
+    np.testing.assert_allclose(cyl.p(s), expected, atol=contract.FORMULA_TOL)
     np.testing.assert_allclose(cyl.R0, np.diag([1.0, -1.0, -1.0]))
     assert cyl.p(0.3).shape == (3,) and cyl.dp(s).shape == (37, 3) and cyl.ddp(s).shape == (37, 3)
     assert isinstance(cyl.s_sym, ca.SX) and cyl.p_expr.shape == (3, 1)
@@ -47,18 +48,18 @@ def test_zigzag_definition():
     p = zz.p(s)
     rho = P.ZIGZAG_RHO
     x = 0.64 + 0.04 * np.arcsin(rho * np.cos(7 * np.pi * s)) / math.asin(rho)
-    np.testing.assert_allclose(p[:, 0], x, atol=1e-15)
-    np.testing.assert_allclose(p[:, 1], 0.20 * (s - 0.5), atol=1e-15)
-    np.testing.assert_allclose(p[:, 2], 0.20, atol=1e-15)
+    np.testing.assert_allclose(p[:, 0], x, atol=contract.FORMULA_TOL)
+    np.testing.assert_allclose(p[:, 1], 0.20 * (s - 0.5), atol=contract.FORMULA_TOL)
+    np.testing.assert_allclose(p[:, 2], 0.20, atol=contract.FORMULA_TOL)
     # Starts at the far corner (x = 0.68), ends at a near one (x = 0.60).
-    np.testing.assert_allclose(zz.p(0.0), [0.68, -0.10, 0.20], atol=1e-15)
-    np.testing.assert_allclose(zz.p(1.0), [0.60, 0.10, 0.20], atol=1e-15)
+    np.testing.assert_allclose(zz.p(0.0), [0.68, -0.10, 0.20], atol=contract.FORMULA_TOL)
+    np.testing.assert_allclose(zz.p(1.0), [0.60, 0.10, 0.20], atol=contract.FORMULA_TOL)
     # Six reversals of x in between, at s = k / 7, where x' = 0 and |x - 0.64| = 0.04.
     dx = zz.dp(s[1:-1])[:, 0]
     assert np.count_nonzero(np.diff(np.sign(dx)) != 0) == 6
     rev = np.arange(1, 7) / 7
-    np.testing.assert_allclose(zz.dp(rev)[:, 0], 0.0, atol=1e-12)
-    np.testing.assert_allclose(np.abs(zz.p(rev)[:, 0] - 0.64), 0.04, atol=1e-12)
+    np.testing.assert_allclose(zz.dp(rev)[:, 0], 0.0, atol=contract.FORMULA_TOL)
+    np.testing.assert_allclose(np.abs(zz.p(rev)[:, 0] - 0.64), 0.04, atol=contract.FORMULA_TOL)
     # Sharp but smooth: the straight strokes are fast, the reversals curve hard but finitely.
     assert np.abs(zz.ddp(rev)[:, 0]).min() > 40 and np.all(np.isfinite(zz.ddp(s)))
 
@@ -89,7 +90,7 @@ def test_parser_accepts_elementary_functions():
     y = -s + abs(s - 0.5) + math.atan2(s, 1) + math.sqrt(1 + s)
     z = (math.e ** (-s) + math.log(2 + s) + math.tanh(s) + math.sinh(s) - math.cosh(s)
          + math.tan(s) + math.asin(s / 2) + math.acos(s / 2) + math.atan(s) + math.sin(s))
-    np.testing.assert_allclose(pth.p(s), [x, y, z], rtol=1e-14)
+    np.testing.assert_allclose(pth.p(s), [x, y, z], rtol=contract.FORMULA_TOL)
 
 
 @pytest.mark.parametrize("expr, token", [
@@ -134,7 +135,7 @@ def test_waypoints_interpolate_with_chord_length_and_are_c2():
     wp = P.waypoints(WAYPOINTS, name="wp")
     chord = np.linalg.norm(np.diff(WAYPOINTS, axis=0), axis=1)
     knots = np.concatenate([[0.0], np.cumsum(chord)]) / chord.sum()
-    np.testing.assert_allclose(wp.p(knots), WAYPOINTS, atol=1e-14)
+    np.testing.assert_allclose(wp.p(knots), WAYPOINTS, atol=contract.FORMULA_TOL)
     # Across each interior knot (where the polynomial piece switches) value, slope and curvature
     # are continuous: the jump over ±eps is what the next derivative predicts.
     eps = 1e-7
@@ -143,7 +144,7 @@ def test_waypoints_interpolate_with_chord_length_and_are_c2():
         assert np.abs(wp.dp(k + eps) - wp.dp(k - eps) - 2 * eps * wp.ddp(k)).max() < 1e-10
         assert np.abs(wp.ddp(k + eps) - wp.ddp(k - eps)).max() < 1e-4
     # Natural end conditions.
-    np.testing.assert_allclose(wp.ddp(np.array([0.0, 1.0])), 0.0, atol=1e-9)
+    np.testing.assert_allclose(wp.ddp(np.array([0.0, 1.0])), 0.0, atol=contract.FORMULA_TOL)
     assert wp.name == "wp"
 
 
@@ -151,8 +152,8 @@ def test_two_waypoints_give_a_straight_segment():
     a, b = np.array([0.4, -0.1, 0.3]), np.array([0.5, 0.2, 0.35])
     seg = P.waypoints(np.stack([a, b]))
     s = np.linspace(0, 1, 11)
-    np.testing.assert_allclose(seg.p(s), a + s[:, None] * (b - a), atol=1e-15)
-    np.testing.assert_allclose(seg.ddp(s), 0.0, atol=1e-12)
+    np.testing.assert_allclose(seg.p(s), a + s[:, None] * (b - a), atol=contract.FORMULA_TOL)
+    np.testing.assert_allclose(seg.ddp(s), 0.0, atol=contract.FORMULA_TOL)
 
 
 @pytest.mark.parametrize("pts, match", [
@@ -187,7 +188,7 @@ def test_waypoints_property(points):
     wp = P.waypoints(pts)
     chord = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     knots = np.concatenate([[0.0], np.cumsum(chord)]) / chord.sum()
-    np.testing.assert_allclose(wp.p(knots), pts, atol=1e-12)
+    np.testing.assert_allclose(wp.p(knots), pts, atol=contract.FORMULA_TOL)
     s = np.linspace(0.0, 1.0, 41)
     h = 1e-6
     sp, sm = np.clip(s + h, 0, 1), np.clip(s - h, 0, 1)

@@ -8,6 +8,7 @@ import pytest
 from opvc_codegen.errors import InputShapeError, OpvcError, ScenarioError, SimulationError
 from opvc_codegen.model import FINGER_JOINTS, TORQUE_LIMIT_SETS, load_panda
 from opvc_runtime.plant import ARM_JOINTS, PandaPlant
+import contract
 
 pytestmark = pytest.mark.dart
 
@@ -51,7 +52,7 @@ def test_inverse_dynamics_matches_pinocchio_equal_parameters(nominal_plant, nomi
 def test_mass_matrix_matches_pinocchio(nominal_plant, nominal_robot):
     for q, _, _ in random_states(20, seed=3):
         np.testing.assert_allclose(
-            nominal_plant.mass_matrix(q), nominal_robot.mass_matrix(q), rtol=0, atol=1e-10
+            nominal_plant.mass_matrix(q), nominal_robot.mass_matrix(q), rtol=0, atol=contract.FORMULA_TOL
         )
 
 
@@ -59,7 +60,7 @@ def test_scaled_plant_is_exactly_scaled_nominal(true_plant, nominal_robot):
     assert true_plant.mass_scale == 1.1
     for q, dq, a in random_states(200, seed=1):
         np.testing.assert_allclose(
-            true_plant.inverse_dynamics(q, dq, a), 1.1 * nominal_robot.rnea(q, dq, a), rtol=0, atol=1e-9
+            true_plant.inverse_dynamics(q, dq, a), 1.1 * nominal_robot.rnea(q, dq, a), rtol=0, atol=contract.FORMULA_TOL
         )
 
 
@@ -80,16 +81,16 @@ def test_payload_matches_pinocchio(mass_scale, payload_kg, com):
 
 def test_total_mass_includes_hand_and_scale(true_plant, nominal_robot):
     nominal_mass = sum(Y.mass for Y in nominal_robot.model.inertias)
-    assert true_plant.skeleton.getMass() == pytest.approx(1.1 * nominal_mass, abs=1e-12)
+    assert true_plant.skeleton.getMass() == pytest.approx(1.1 * nominal_mass, abs=contract.FORMULA_TOL)
     hand = true_plant.skeleton.getBodyNode("panda_hand").getMass()
-    assert hand == pytest.approx(1.1 * 0.73, abs=1e-12)
+    assert hand == pytest.approx(1.1 * 0.73, abs=contract.FORMULA_TOL)
 
 
 def test_tip_position_matches_pinocchio(nominal_plant, nominal_robot):
     for q, _, _ in random_states(20, seed=5):
         nominal_plant.reset(q)
         np.testing.assert_allclose(
-            nominal_plant.tip_position(), nominal_robot.tip_pose(q)[0], rtol=0, atol=1e-12
+            nominal_plant.tip_position(), nominal_robot.tip_pose(q)[0], rtol=0, atol=contract.FORMULA_TOL
         )
 
 
@@ -118,7 +119,7 @@ def test_gravity_compensation_holds_still(true_plant):
         assert not true_plant.step(g)
     assert np.abs(true_plant.q - Q0).max() < 1e-6
     assert np.abs(true_plant.dq).max() < 1e-6
-    assert true_plant.time == pytest.approx(1.0, abs=1e-9)
+    assert true_plant.time == pytest.approx(1.0, abs=contract.FORMULA_TOL)
     np.testing.assert_array_equal(
         true_plant.skeleton.getBodyNode(0).getWorldTransform().translation(), base
     )
@@ -148,7 +149,7 @@ def test_forward_consistency_semi_implicit_euler(plant_fixture, request):
         plant.reset(q, dq)
         assert plant.step(tau) is False
         np.testing.assert_allclose((plant.dq - dq) / plant.dt, a, rtol=0, atol=1e-7)
-        np.testing.assert_allclose(plant.q, q + plant.dt * plant.dq, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(plant.q, q + plant.dt * plant.dq, rtol=0, atol=contract.FORMULA_TOL)
         checked += 1
     assert plant.saturated_steps == 0
 

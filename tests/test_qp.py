@@ -15,6 +15,7 @@ from opvc_codegen.errors import CodegenError, InputShapeError
 from opvc_codegen.qp import N_JOINTS, STATUS_NAMES, ReferenceOpvcSolver, build_explicit_solver
 from opvc_runtime import OpvcSolver
 from qp_reference import BatchReference
+import contract
 
 N = 5
 NJ = N_JOINTS
@@ -273,7 +274,7 @@ def test_simple_known_answers(gen):
     assert gen.solve(a2, c, w, 0.3, tmin, tmax) == (0.5, "optimal")
     w2 = np.full(N, 10.0)  # x_u = x_prev + N / (2 sum w) = 0.3 + 0.05
     x, s = gen.solve(a, c, w2, 0.3, tmin, tmax)
-    assert s == "optimal" and x == pytest.approx(0.35, abs=1e-15)
+    assert s == "optimal" and x == pytest.approx(0.35, abs=contract.FORMULA_TOL)
     c3 = c.copy()
     c3[0, 0] = 60.0  # zero-slope-independent violation by 6 Nm at every x... with a = 1: best x = 0
     x, s = gen.solve(a, c3, w, 0.3, tmin, tmax)
@@ -283,7 +284,7 @@ def test_simple_known_answers(gen):
     c4[1, 6] = 13.0  # zero row 1 Nm out: every x is a minimiser of the violation; maximise J
     assert gen.solve(a4, c4, w, 0.3, tmin, tmax) == (1.0, "infeasible")
     assert gen.solve(a4, c4, w2, 0.3, tmin, tmax)[1] == "infeasible"
-    assert gen.solve(a4, c4, w2, 0.3, tmin, tmax)[0] == pytest.approx(0.35, abs=1e-15)
+    assert gen.solve(a4, c4, w2, 0.3, tmin, tmax)[0] == pytest.approx(0.35, abs=contract.FORMULA_TOL)
     c4[1, 6] = 12.0  # exactly at the limit: feasible
     assert gen.solve(a4, c4, w, 0.3, tmin, tmax) == (1.0, "optimal")
     a5 = a4.copy()
@@ -310,7 +311,7 @@ def test_huge_and_subnormal_weights(gen):
     for w, xp, expect in ((np.full(N, 1e308), 0.4, 0.4), (np.full(N, 1e-320), 0.4, 1.0),
                           (np.full(N, 1e308), -2.0, 0.0), (np.full(N, 1e308), 0.0, 0.0)):
         x, s = gen.solve(a, c, w, xp, -LIM, LIM)
-        assert s == "optimal" and x == pytest.approx(expect, abs=1e-12), (w[0], xp, x)
+        assert s == "optimal" and x == pytest.approx(expect, abs=contract.FORMULA_TOL), (w[0], xp, x)
 
 
 # --------------------------------------------------------------------------- properties (hypothesis)
@@ -577,7 +578,7 @@ def test_rows_known_answers_and_default_equivalence(gen_rows, gen):
             x1, s1 = gen_rows.solve(a, c, w, xp, lb, ub, xb)
             lo_ok = _violation(xb, a, c, tmin, tmax) == 0.0
             if lo_ok:
-                assert s1 == "optimal" and x1 == pytest.approx(min(x0, xb), abs=1e-12)
+                assert s1 == "optimal" and x1 == pytest.approx(min(x0, xb), abs=contract.FORMULA_TOL)
     a = np.zeros((N, NJ)); a[0, 0] = 10.0  # noqa: E702
     lb, ub = -np.ones((N, NJ)), np.ones((N, NJ))
     c = np.zeros((N, NJ))

@@ -23,6 +23,7 @@ from opvc_runtime.controller import (
 )
 from opvc_runtime.plant import PandaPlant
 from opvc_runtime.sensors import EXPERIMENT_LEVELS, HoldLastValid, SensorModel
+import contract
 
 pytestmark = pytest.mark.dart
 
@@ -133,14 +134,14 @@ def test_dart_bodies_are_perturbed_as_specified():
     for b, name in enumerate(PERTURBED_BODIES[:-1]):
         m0, c0, I0 = _spatial(nom.getBodyNode(name))
         m1, c1, I1 = _spatial(per.getBodyNode(name))
-        assert m1 == pytest.approx((1 + p.u[b]) * m0, rel=1e-15)
-        np.testing.assert_allclose(c1, (1 + p.v[b]) * c0, rtol=1e-15, atol=1e-18)
-        np.testing.assert_allclose(I1, (1 + p.u[b]) * I0, rtol=1e-14, atol=1e-18)
+        assert m1 == pytest.approx((1 + p.u[b]) * m0, rel=contract.FORMULA_TOL)
+        np.testing.assert_allclose(c1, (1 + p.v[b]) * c0, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
+        np.testing.assert_allclose(I1, (1 + p.u[b]) * I0, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
     m0, c0, I0 = _merged_hand(nom)
     m1, c1, I1 = _merged_hand(per)
-    assert m1 == pytest.approx((1 + p.u[-1]) * m0, rel=1e-14)
-    np.testing.assert_allclose(c1, (1 + p.v[-1]) * c0, rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(I1, (1 + p.u[-1]) * I0, rtol=1e-12, atol=1e-15)
+    assert m1 == pytest.approx((1 + p.u[-1]) * m0, rel=contract.FORMULA_TOL)
+    np.testing.assert_allclose(c1, (1 + p.v[-1]) * c0, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
+    np.testing.assert_allclose(I1, (1 + p.u[-1]) * I0, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
     # the base and the massless frames are untouched
     for name in ("panda_link0", "panda_link8", "panda_hand_tcp"):
         assert _spatial(per.getBodyNode(name))[0] == _spatial(nom.getBodyNode(name))[0]
@@ -188,9 +189,9 @@ def test_forward_step_applies_friction(vs, arm):
             p.reset(q, dq)
             assert not p.step(tau)
         dq1 = dq + DT * pin.aba(robot.model, data, q, dq, tau + friction(dq, vs=vs))
-        np.testing.assert_allclose(plant.dq, dq1, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(plant.q, q + DT * dq1, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(plant.tau_friction, friction(dq, vs=vs), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(plant.dq, dq1, rtol=0, atol=contract.FORMULA_TOL)
+        np.testing.assert_allclose(plant.q, q + DT * dq1, rtol=0, atol=contract.FORMULA_TOL)
+        np.testing.assert_allclose(plant.tau_friction, friction(dq, vs=vs), rtol=0, atol=contract.FORMULA_TOL)
         np.testing.assert_array_equal(plant.tau_applied, tau)  # friction is not motor torque
         # and without friction the same step is different by dt B⁻¹ τ_f
         assert np.abs(bare.dq - plant.dq).max() > 1e-4
@@ -427,11 +428,11 @@ def test_torque_is_beta1_sddot_plus_beta2(robot):
             fb = law.feedback(q, dq, q_r, dq_r)
             tau = law.torque_from_feedback(q, dq, f1 * sdd + f2 * sd * sd, fb)
             b1, b2 = law.beta(q, dq, f1, f2, sd, fb, include_friction=True)
-            np.testing.assert_allclose(b1 * sdd + b2, tau, rtol=0, atol=1e-10)
+            np.testing.assert_allclose(b1 * sdd + b2, tau, rtol=0, atol=contract.FORMULA_TOL)
             b1p, b2p = law.beta(q, dq, f1, f2, sd, fb)
             np.testing.assert_array_equal(b1p, b1)
-            np.testing.assert_allclose(b2p, b2 - law.friction_compensation_torque(dq), rtol=0, atol=1e-12)
-            np.testing.assert_allclose(b1, robot.mass_matrix(q) @ f1, rtol=0, atol=1e-10)
+            np.testing.assert_allclose(b2p, b2 - law.friction_compensation_torque(dq), rtol=0, atol=contract.FORMULA_TOL)
+            np.testing.assert_allclose(b1, robot.mass_matrix(q) @ f1, rtol=0, atol=contract.FORMULA_TOL)
 
 
 def test_experiment_law_is_eq37(robot):
@@ -445,7 +446,7 @@ def test_experiment_law_is_eq37(robot):
         tau, fb = law.torque(q, dq, q_r, dq_r, ddq_r)
         expected = (robot.mass_matrix(q) @ ddq_r + robot.gravity(q) + 0.7 * (FV * dq + FC * np.sign(dq))
                     + EXPERIMENT_KQ * (q_r - q) + EXPERIMENT_KD * (dq_r - dq))
-        np.testing.assert_allclose(tau, expected, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(tau, expected, rtol=0, atol=contract.FORMULA_TOL)
         np.testing.assert_allclose(law.feedback_torque(q, fb), fb, rtol=0, atol=0)
 
 
@@ -455,7 +456,7 @@ def test_experiment_law_without_gains_and_compensation_is_feedforward(robot):
     for q, dq, q_r, dq_r, f1, f2, sd, sdd in _law_states(3, 30):
         ddq_r = f1 * sdd + f2 * sd * sd
         tau, _ = law.torque(q, dq, q_r, dq_r, ddq_r)
-        np.testing.assert_allclose(tau, robot.mass_matrix(q) @ ddq_r + robot.gravity(q), rtol=0, atol=1e-10)
+        np.testing.assert_allclose(tau, robot.mass_matrix(q) @ ddq_r + robot.gravity(q), rtol=0, atol=contract.FORMULA_TOL)
 
 
 def test_opvc_prediction_equals_the_command_on_the_reference(robot):
@@ -471,7 +472,7 @@ def test_opvc_prediction_equals_the_command_on_the_reference(robot):
             gamma2 = robot.mass_matrix(q) @ f2 + robot.coriolis(q, f1)
             dv_k, tau_c = law.opvc_terms(q, dq, fb, include_friction=True)
             pred = gamma1 * sdd + gamma2 * sd * sd + robot.gravity(q) + robot.mass_matrix(q) @ dv_k + tau_c
-            np.testing.assert_allclose(pred, tau, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(pred, tau, rtol=0, atol=contract.FORMULA_TOL)
     # (18) keeps the paper's B̂_k Δv form
     ct = ComputedTorque(robot)
     dv = np.arange(7.0)
@@ -488,7 +489,7 @@ def test_computed_torque_interface_matches_its_old_form(robot):
         ddq_r = f1 * sdd + f2 * sd * sd
         np.testing.assert_array_equal(ct.torque_from_feedback(q, dq, ddq_r, dv),
                                       ct.torque_from_dv(q, dq, ddq_r, dv))
-        np.testing.assert_allclose(ct.feedback_torque(q, dv), robot.mass_matrix(q) @ dv, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(ct.feedback_torque(q, dv), robot.mass_matrix(q) @ dv, rtol=0, atol=contract.FORMULA_TOL)
 
 
 def test_full_friction_compensation_cancels_the_plant_friction(robot):
@@ -514,7 +515,7 @@ def test_full_friction_compensation_cancels_the_plant_friction(robot):
     q_comp = run(fric, comp)
     q_free = run(PandaPlant(mass_scale=1.0, tau_max=big), none)
     q_raw = run(fric, none)
-    np.testing.assert_allclose(q_comp, q_free, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(q_comp, q_free, rtol=0, atol=contract.FORMULA_TOL)
     assert np.abs(q_raw - q_free).max() > 1e-4
 
 

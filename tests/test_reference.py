@@ -16,6 +16,7 @@ from opvc_codegen.model import load_panda
 from opvc_codegen.topp import ToppProfile
 from opvc_runtime import reference as ref
 from opvc_runtime.controller import ComputedTorque
+import contract
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +98,7 @@ def test_scalar_joint_path_matches_array_path():
     for s in np.concatenate([np.linspace(0, 1, 97), jp.s, [0.0, 1.0, 1e-9, 1 - 1e-9]]):
         f, f1, f2 = (x[0] for x in jp.eval(np.array([s])))
         g, g1, g2 = jp.eval(float(s))
-        assert np.allclose(f, g, atol=1e-12) and np.allclose(f1, g1, atol=1e-10)
+        assert np.allclose(f, g, atol=contract.FORMULA_TOL) and np.allclose(f1, g1, atol=contract.FORMULA_TOL)
         assert np.allclose(f2, g2, atol=1e-8 * max(1, np.abs(f2).max()))
 
 
@@ -106,8 +107,8 @@ def test_scalar_profile_state_matches_array_queries():
     for s in np.linspace(0, 1, 333):
         sd, sdd = prof.state(float(s))
         assert type(sd) is float and type(sdd) is float
-        assert sd == pytest.approx(float(prof.s_dot(s)), abs=1e-12)
-        assert sdd == pytest.approx(float(prof.s_ddot(s)), abs=1e-12)
+        assert sd == pytest.approx(float(prof.s_dot(s)), abs=contract.FORMULA_TOL)
+        assert sdd == pytest.approx(float(prof.s_ddot(s)), abs=contract.FORMULA_TOL)
 
 
 # ---------------------------------------------------------------------------- bounds (6)
@@ -140,7 +141,7 @@ def test_online_bounds_match_brute_force(robot):
 
         # β1 s̈ + β2 is the controller's torque
         for x in (-3.0, 0.0, 2.0):
-            assert np.allclose(gen.beta1 * x + gen.beta2, tau_at(x), atol=1e-9)
+            assert np.allclose(gen.beta1 * x + gen.beta2, tau_at(x), atol=contract.FORMULA_TOL)
         grid = np.linspace(-200, 200, 40001)
         taus = gen.beta1[None, :] * grid[:, None] + gen.beta2[None, :]
         ok = np.all((taus >= robot.limits.tau_min - 1e-12) & (taus <= robot.limits.tau_max + 1e-12),
@@ -302,13 +303,10 @@ def test_opvc_needs_weighting_and_uses_generated_solver(robot):
 
 
 # ---------------------------------------------------------------------------- fast paths
-def _bits(x) -> bytes:
-    return np.ascontiguousarray(np.asarray(x, float)).tobytes()
-
 
 def test_fast_paths_equal_their_reference_forms(robot):
-    """The 1 kHz Python-engine fast paths against the reference forms beside them, bit for bit
-    (signed zeros included): ToppProfile.horizon_data (Python-float cell location; Δv = None
+    """The 1 kHz Python-engine fast paths against the reference forms beside them, under the
+    tolerance contract (``contract.close_lists``): ToppProfile.horizon_data (Python-float cell location; Δv = None
     skips B̂·0), OPVCRobust.braking_bound (joint-major table gather), JointPath.eval(float),
     HoldLastValid's finiteness test."""
     from opvc_runtime.sensors import HoldLastValid
@@ -327,7 +325,7 @@ def test_fast_paths_equal_their_reference_forms(robot):
         dv = rng.normal(0.0, 20.0, 7)
         for fast, ref_dv in ((None, np.zeros(7)), (dv, dv)):
             got, want = prof.horizon_data(sk, fast), prof.horizon_data_reference(sk, ref_dv)
-            assert [_bits(x) for x in got] == [_bits(x) for x in want], s
+            assert contract.close_lists(got, want), s
     nan_sk = np.array([0.2, np.nan])  # NaN: the array form's semantics
     with np.errstate(invalid="ignore"):  # (its cast of NaN to an index)
         for x, y in zip(prof.horizon_data(nan_sk), prof.horizon_data_reference(nan_sk, np.zeros(7))):
@@ -344,15 +342,15 @@ def test_fast_paths_equal_their_reference_forms(robot):
         x_b = gen.braking_bound(float(s))
         X, B0 = gen.X_grid.copy(), gen.B0
         x_r = gen.braking_bound_reference(float(s))
-        assert _bits(x_b) == _bits(x_r) and _bits(B0) == _bits(gen.B0), s
-        assert _bits(X) == _bits(gen.X_grid), s
+        assert contract.close_lists([x_b, B0], [x_r, gen.B0]), s
+        assert contract.close_lists([X], [gen.X_grid]), s
         kinds["capped" if (X < 1.0).any() else "free"] += 1
         kinds["finite_xb"] += math.isfinite(x_b)
     assert min(kinds.values()) >= 10, kinds
 
     for s in s_all[:200]:
         got, want = jp.eval(float(s)), jp.eval(np.float64(s))  # the dispatch, not the array form
-        assert [_bits(x) for x in got] == [_bits(x) for x in want]
+        assert contract.close_lists(got, want)
 
     guard = HoldLastValid(np.zeros(7))
     for bad in (np.nan, np.inf, -np.inf, None):

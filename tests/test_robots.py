@@ -35,6 +35,7 @@ from opvc_codegen.model import (
     urdf_path,
 )
 from opvc_codegen.toppra_ref import toppra_T
+import contract
 
 # The circles and limits of the built-in scenarios (values reported in the issue-11 notes):
 # two turns of a horizontal circle, tool z axis down; torque limits = URDF effort x factor.
@@ -114,7 +115,7 @@ def test_tool_rpy_gives_R0():
     np.testing.assert_array_equal(tool_rotation([np.pi, 0, 0]), P.R0_DOWN)
     np.testing.assert_array_equal(tool_rotation(None), P.R0_DOWN)
     R = tool_rotation([np.pi, 0, np.pi / 2])
-    np.testing.assert_allclose(R @ np.array([0, 0, 1.0]), [0, 0, -1], atol=1e-15)
+    np.testing.assert_allclose(R @ np.array([0, 0, 1.0]), [0, 0, -1], atol=contract.FORMULA_TOL)
     with pytest.raises(InputShapeError, match="tool_rpy must be 3"):
         tool_rotation([1.0, 2.0])
 
@@ -179,7 +180,7 @@ def test_tool_rpy_reaches_the_ik():
     robot = load_robot(scenario_spec("ur5"))
     jp = ik.solve_ik(robot, path, n_points=401)
     _, R = robot.tip_pose(jp.q[200])
-    np.testing.assert_allclose(R, R0, atol=1e-9)
+    np.testing.assert_allclose(R, R0, atol=contract.FORMULA_TOL)
     assert c["turns"] == 2
 
 
@@ -197,9 +198,9 @@ def test_dart_inverse_dynamics_equals_pinocchio(name):
     for _ in range(30):
         q, v, a = rng.uniform(-2, 2, (3, N[name]))
         np.testing.assert_allclose(plant.inverse_dynamics(q, v, a), robot.rnea(q, v, a),
-                                   rtol=0, atol=1e-9)
+                                   rtol=0, atol=contract.FORMULA_TOL)
     plant.reset(q)
-    np.testing.assert_allclose(plant.tip_position(), robot.tip_pose(q)[0], atol=1e-12)
+    np.testing.assert_allclose(plant.tip_position(), robot.tip_pose(q)[0], atol=contract.FORMULA_TOL)
 
 
 @pytest.mark.parametrize("name", ["ur5", "xarm7"])
@@ -210,7 +211,7 @@ def test_casadi_rnea_equals_pinocchio(name):
     for _ in range(30):
         q, v, a = rng.uniform(-3, 3, (3, N[name]))
         tau = np.asarray(f(q, v, a)).ravel()
-        np.testing.assert_allclose(tau, robot.rnea(q, v, a), rtol=0, atol=1e-10)
+        np.testing.assert_allclose(tau, robot.rnea(q, v, a), rtol=0, atol=contract.FORMULA_TOL)
 
 
 # --------------------------------------------------------------------------- a URDF given by path
@@ -247,7 +248,7 @@ def test_user_urdf_by_path_is_the_same_robot(user_urdf):
     np.testing.assert_array_equal(mine.rnea(q, v, a), builtin.rnea(q, v, a))
     np.testing.assert_array_equal(mine.limits.tau_max, builtin.limits.tau_max)
     plant = RobotPlant(robot=user_spec(user_urdf), mass_scale=1.0)
-    np.testing.assert_allclose(plant.inverse_dynamics(q, v, a), mine.rnea(q, v, a), atol=1e-9)
+    np.testing.assert_allclose(plant.inverse_dynamics(q, v, a), mine.rnea(q, v, a), atol=contract.FORMULA_TOL)
     # a dict (what a scenario's [robot] table gives) works too
     d = load_robot({"urdf": str(user_urdf), "joints": list(UR5_JOINTS), "tip_frame": "tool0",
                     "acceleration_limits": [4.0] * 6})
@@ -263,9 +264,9 @@ def test_user_urdf_locks_the_joints_left_out(user_urdf):
     assert five.description.locked == ("wrist_3_joint",) and five.n_joints == 5
     q, v, a = np.random.default_rng(2).uniform(-1, 1, (3, 5))
     full = six.rnea(np.append(q, 0), np.append(v, 0), np.append(a, 0))
-    np.testing.assert_allclose(five.rnea(q, v, a), full[:5], atol=1e-12)
+    np.testing.assert_allclose(five.rnea(q, v, a), full[:5], atol=contract.FORMULA_TOL)
     plant = RobotPlant(robot=spec, mass_scale=1.0)
-    np.testing.assert_allclose(plant.inverse_dynamics(q, v, a), full[:5], atol=1e-9)
+    np.testing.assert_allclose(plant.inverse_dynamics(q, v, a), full[:5], atol=contract.FORMULA_TOL)
     with pytest.raises(InputShapeError, match="needs at least 6 joints"):
         ik.solve_ik(five, circle("ur5"), n_points=101)
 
@@ -291,12 +292,12 @@ def test_continuous_joint_is_an_unbounded_revolute_joint(user_urdf):
     data = rub.createData()
     pin.framesForwardKinematics(rub, data, cd.pinocchio_configuration(rub, q))
     p, R = kin.fk(q)
-    np.testing.assert_allclose(np.asarray(p).ravel(), data.oMf[fid].translation, atol=1e-12)
-    np.testing.assert_allclose(np.asarray(R), data.oMf[fid].rotation, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(p).ravel(), data.oMf[fid].translation, atol=contract.FORMULA_TOL)
+    np.testing.assert_allclose(np.asarray(R), data.oMf[fid].rotation, atol=contract.FORMULA_TOL)
     J = pin.computeFrameJacobian(rub, data, cd.pinocchio_configuration(rub, q), fid,
                                  pin.LOCAL_WORLD_ALIGNED)
-    np.testing.assert_allclose(np.asarray(kin.jac(q)), J, atol=1e-12)
-    np.testing.assert_allclose(np.asarray(robot_tip_kinematics(robot).jac(q)), J, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(kin.jac(q)), J, atol=contract.FORMULA_TOL)
+    np.testing.assert_allclose(np.asarray(robot_tip_kinematics(robot).jac(q)), J, atol=contract.FORMULA_TOL)
 
 
 # --------------------------------------------------------------------------- bad input
@@ -386,14 +387,14 @@ def test_prismatic_joint_in_the_chain(user_urdf):
     kin = robot_tip_kinematics(robot)
     q, v, a = np.random.default_rng(9).uniform(-0.3, 0.3, (3, 7))
     p, R = robot.tip_pose(q)
-    np.testing.assert_allclose(np.asarray(kin.fk(q)[0]).ravel(), p, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(kin.fk(q)[0]).ravel(), p, atol=contract.FORMULA_TOL)
     pin.computeJointJacobians(robot.model, robot.data, q)
     J = pin.getFrameJacobian(robot.model, robot.data, robot.tip_id, pin.LOCAL_WORLD_ALIGNED)
-    np.testing.assert_allclose(np.asarray(kin.jac(q)), J, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(kin.jac(q)), J, atol=contract.FORMULA_TOL)
     plant = RobotPlant(robot=spec, mass_scale=1.1)
-    np.testing.assert_allclose(plant.inverse_dynamics(q, v, a), robot.rnea(q, v, a), atol=1e-9)
+    np.testing.assert_allclose(plant.inverse_dynamics(q, v, a), robot.rnea(q, v, a), atol=contract.FORMULA_TOL)
     tau = np.asarray(cd.rnea_function(robot)(q, v, a)).ravel()
-    np.testing.assert_allclose(tau, robot.rnea(q, v, a), atol=1e-10)
+    np.testing.assert_allclose(tau, robot.rnea(q, v, a), atol=contract.FORMULA_TOL)
     jp = ik.solve_ik(robot, circle("ur5"), n_points=401)
     ep, eo = ik.tracking_errors(robot, circle("ur5"), jp, np.linspace(0, 1, 801))
     assert ep.max() <= 1e-6 and eo.max() <= 1e-6

@@ -11,6 +11,7 @@ import pytest
 from opvc_codegen.errors import ScenarioError, SimulationError
 from opvc_codegen.status import END_SPEED_TOL, RunStatus
 from opvc_runtime.simulate import OfflineResult, make_reference, simulate
+import contract
 
 pytestmark = pytest.mark.dart
 
@@ -188,8 +189,8 @@ def test_opvc_horizon_tables_match_profile(offline):
         assert sk[0] == s0 and sk[-1] == min(s0 + 0.04, 1.0)
         dv = rng.normal(0, 30.0, 7)
         a, c, w = gen.qp_data(float(s0), dv)
-        assert np.allclose(a, prof.scalable_torque(sk), rtol=1e-9, atol=1e-9)
-        assert np.allclose(c, prof.gravity(sk) + prof.mass_matrix(sk) @ dv, rtol=1e-9, atol=1e-9)
+        assert np.allclose(a, prof.scalable_torque(sk), rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
+        assert np.allclose(c, prof.gravity(sk) + prof.mass_matrix(sk) @ dv, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
         assert np.array_equal(w, np.asarray(offline.weighting(sk, 50.0, 1.5e3)))
 
 

@@ -1,11 +1,14 @@
 """The compiled 1 kHz step (issue 10): generated C against the Python reference.
 
-Per step: the C kernel and the Python loop body (``step_engine.reference_step``: sensors'
-hold-last-valid, the law's feedback, the reference generator, the law's torque) get the same
-state and measurement, sampled from a cylinder run of every method under both laws (inverted steps
-and lost measurements included), and must agree to 1e-10. Whole runs: the two engines end with the
-same status; a run that reaches s = 1 has the same inversion count and T, e_max within 1e-6
-relative. Real pieces throughout (IK, TOPP, DART, the generated C compiled by the system compiler).
+Under the tolerance contract (tests/contract.py, DESIGN.md). Per step: the C kernel and the
+Python loop body (``step_engine.reference_step``: sensors' hold-last-valid, the law's feedback,
+the reference generator, the law's torque) get the same state and measurement, sampled from a
+cylinder run of every method under both laws (inverted steps and lost measurements included), and
+agree to ``contract.STEP_RTOL`` against the magnitudes involved (a torque against the largest
+torque of its step, s̈ and the bounds against the run's largest path acceleration). Whole runs:
+the status and properties always; T, e_max, γ and the counts where both runs are well
+conditioned (``contract.assert_runs_agree``). Real pieces throughout (IK, TOPP, DART, the
+generated C compiled by the system compiler).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from opvc_codegen.scenario import apply_overrides, method_params
 from opvc_runtime import step_engine as se
 from opvc_runtime.sensors import HoldLastValid
 from opvc_runtime.simulate import make_law, make_plant, make_reference, simulate
+import contract
 
 #: (label, method, parameter overrides): the reproduce rows, adaptive at the cylinder's k_γ = 5
 ROWS = (("pvc", "pvc", {"inversion_policy": "saturate"}),
@@ -81,13 +85,10 @@ def _sampled_states(offline, method, params, every=173, n_faults=12):
     return out, cs, gen, law
 
 
-def _close(a, b, tol=1e-10):
-    a, b = float(a), float(b)
-    if math.isnan(a) or math.isnan(b):
-        return math.isnan(a) and math.isnan(b)
-    if math.isinf(a) or math.isinf(b):
-        return a == b
-    return abs(a - b) <= tol * max(1.0, abs(a), abs(b))
+def _close(a, b, scale=1.0):
+    """One step's two computations of a scalar agree under the contract (``scale``: the
+    quantity's typical magnitude in the run; 1 for γ, x*, s and the estimator's states)."""
+    return contract.close_scaled(float(a), float(b), scale)
 
 
 @pytest.mark.parametrize("law", list(LAWS))
@@ -100,13 +101,18 @@ def test_step_agrees_with_python_per_step(cylinder_offline, law, label, method, 
 
 
 def _per_step_agreement(off, method, params, label, every=173):
-    """The compiled kernel and the Python loop body at the same sampled states agree to 1e-10;
-    returns how many sampled steps were held (lost measurement) and inverted."""
+    """The compiled kernel and the Python loop body at the same sampled states agree under the
+    contract; returns how many sampled steps were held (lost measurement) and inverted, and the
+    worst scaled difference seen ("worst")."""
     samples, cs, gen, lw = _sampled_states(off, method, params, every)
     assert len(samples) > 30
-    kinds = {"fault": 0, "inverted": 0}
+    kinds = {"fault": 0, "inverted": 0, "worst": 0.0}
     dt = 1e-3
     lay = cs.lay
+    # the run's typical magnitudes: path acceleration (s̈, u and the bounds (6)), speed, torque
+    sdd_scale = float(np.max(np.abs(off.profile.a)))
+    sd_scale = float(np.sqrt(np.max(off.profile.b)))
+    tau_scale = float(np.max(off.tau_max))
     for state, q, dq, qm, dqm, i in samples:
         S = {k: state[o:o + n] if n > 1 else float(state[o]) for k, (o, n) in lay.STATE.items()}
         # Python reference at the same state
@@ -123,21 +129,24 @@ def _per_step_agreement(off, method, params, label, every=173):
         ctx = f"{label} step {i}"
         assert row["fault"] == float(guard.fault), ctx
         assert row["inverted"] == float(gen.inverted) == row["inverted_raw"], ctx
-        for name, a, b in (("sdd", row["sdd"], sdd), ("u", row["u"], gen.u), ("lo", row["lo"], gen.lo),
-                           ("hi", row["hi"], gen.hi), ("gamma", row["gamma"], gen.gamma),
-                           ("gamma_hat", row["gamma_hat"], gen.gamma_hat),
-                           ("x_opt", row["x_opt"], gen.x_opt)):
-            assert _close(a, b), (ctx, name, a, b)
+        for name, a, b, scale in (("sdd", row["sdd"], sdd, sdd_scale), ("u", row["u"], gen.u, sdd_scale),
+                                  ("lo", row["lo"], gen.lo, sdd_scale), ("hi", row["hi"], gen.hi, sdd_scale),
+                                  ("gamma", row["gamma"], gen.gamma, 1.0),
+                                  ("gamma_hat", row["gamma_hat"], gen.gamma_hat, 1.0),
+                                  ("x_opt", row["x_opt"], gen.x_opt, 1.0)):
+            contract.assert_close_scaled(a, b, scale, what=f"{ctx} {name}")
+            kinds["worst"] = max(kinds["worst"], contract.scaled_difference(a, b, scale))
         assert QS[int(row["qp_status"])] == str(gen.qp_status), ctx
-        for j in range(cs.nj):
-            assert _close(row["tau"][j], tau[j]), (ctx, "tau", j, row["tau"], tau)
+        t_scale = contract.vector_scale(row["tau"], tau, floor=tau_scale)
+        contract.assert_close_scaled(row["tau"], tau, t_scale, what=f"{ctx} tau")
+        kinds["worst"] = max(kinds["worst"], contract.scaled_difference(row["tau"], tau, t_scale))
         # path state after the step (simulate's integration, eq. 7)
         sd_new = sd + sdd * dt
         if sd_new < 0.0:
             s_new, sd_new = s + 0.5 * sd * (sd / -sdd), 0.0
         else:
             s_new = s + sd * dt + 0.5 * sdd * dt * dt
-        assert _close(row["s_next"], s_new, 1e-12) and _close(row["sd_next"], sd_new), ctx
+        assert _close(row["s_next"], s_new) and _close(row["sd_next"], sd_new, sd_scale), ctx
         kinds["fault"] += int(guard.fault)
         kinds["inverted"] += int(gen.inverted)
     assert kinds["fault"] > 0
@@ -175,18 +184,9 @@ def test_whole_runs_agree(both_engines, label, law):
 
 
 def _whole_runs_agree(py, c):
+    """The whole-run contract (status and properties; the numbers where well conditioned)."""
     assert c.extra["engine"] == "c"
-    assert c.status == py.status, (c.message, py.message)
-    if not py.reached_end:
-        return
-    assert c.bound_inversions == py.bound_inversions
-    assert c.T == pytest.approx(py.T, rel=1e-6)
-    mp, mc = py.metrics(), c.metrics()
-    assert mc["emax_mm"] == pytest.approx(mp["emax_mm"], rel=1e-6)
-    assert mc["end_speed"] == pytest.approx(mp["end_speed"], rel=1e-6, abs=1e-9)
-    assert mc["settle_emax_mm"] == pytest.approx(mp["settle_emax_mm"], rel=1e-6)
-    assert c.sensor_faults == py.sensor_faults
-    assert c.saturated_steps == py.saturated_steps
+    contract.assert_runs_agree(c, py)
 
 
 @pytest.mark.parametrize("sensors", [{"sensors.dropout": 0.01},
@@ -194,34 +194,80 @@ def _whole_runs_agree(py, c):
                          ids=["dropout", "noise"])
 def test_sensor_runs_agree(cylinder_offline, sensors):
     """Lost measurements and noise through the general path (the sensor model per step, same
-    seeded streams in both engines): same faults, status, inversions and T."""
+    seeded streams in both engines): same faults; the whole-run contract (the dropout runs are
+    well conditioned: T and e_max compared; the noise moves the run onto one saturated,
+    inverted step: status and properties)."""
     off = dataclasses.replace(cylinder_offline, scenario=apply_overrides(cylinder_offline.scenario, sensors))
     p = _params(off, "opvc", {})
     py = simulate(off, "opvc", p, engine="python")
     c = se.simulate_compiled(off, "opvc", p)
     assert c.sensor_faults == py.sensor_faults and (py.sensor_faults > 0) == ("sensors.dropout" in sensors)
-    assert c.status == py.status and c.bound_inversions == py.bound_inversions
-    assert c.T == pytest.approx(py.T, rel=1e-6)
-    assert c.metrics()["emax_mm"] == pytest.approx(py.metrics()["emax_mm"], rel=1e-6)
+    assert contract.well_conditioned(c, py) == ("sensors.dropout" in sensors)
+    _whole_runs_agree(py, c)
 
 
-def test_direct_dart_stepping_equals_plant_step(cylinder_offline):
-    """The fast path (skeleton stepped directly) gives the same states bit for bit as
-    RobotPlant.step (World.step) for the same compiled step."""
+class _Wrapped:
+    """A plant seen through a wrapper (not a RobotPlant itself): step_engine.run takes its
+    general path, RobotPlant.step per step."""
+
+    def __init__(self, plant):
+        self._plant = plant
+
+    def __getattr__(self, name):
+        return getattr(self._plant, name)
+
+
+def test_fast_path_agrees_with_plant_step(cylinder_offline):
+    """The fast path (run's own setForces / World.step / getPositions / getVelocities with the C
+    step's clipped torque) against the general path (RobotPlant.step under the unclipped
+    command) for the same compiled step: traces, final state, saturation and step counts."""
     off = cylinder_offline
     runs = []
-    for direct in (True, False):
-        plant, _, _, cs = se.start_run(off, "opvc")
-        r = se.run(cs, plant, 1500, direct=direct)
-        runs.append((r["trace"][:r["n"]], plant.q, plant.saturated_steps, plant.steps))
-    (ta, qa, sa, na), (tb, qb, sb, nb) = runs
+    for plant in (make_plant(off), _Wrapped(make_plant(off))):
+        _, _, _, cs = se.start_run(off, "opvc", plant=plant)
+        r = se.run(cs, plant, 1500)
+        runs.append((r["trace"][:r["n"]], plant.q, plant.saturated_steps, plant.steps, plant.time))
+    (ta, qa, sa, na, tma), (tb, qb, sb, nb, tmb) = runs
     assert ta.shape == tb.shape == (1500, sc.NOUT)
-    assert np.array_equal(ta, tb) and np.array_equal(qa, qb) and (sa, na) == (sb, nb)
+    for k in ("q", "tau", "tau_applied", "s", "sd", "gamma"):
+        o, m = sc.OUT[k]
+        x, y = ta[:, o:o + m], tb[:, o:o + m]
+        contract.assert_close_scaled(x, y, contract.vector_scale(x, y), what=k)
+    contract.assert_close_scaled(qa, qb, 1.0, what="q_final")
+    assert (sa, na) == (sb, nb) == (0, 1500) and _close(tma, tmb)
+
+
+def test_run_reports_a_plant_that_diverges(cylinder_offline):
+    """A plant whose DART state is made infinite behind its back: both paths of step_engine.run
+    end the run after its first plant step (the general path: RobotPlant.step's divergence
+    error; the fast path: the kernel's non-finite-state event), without a traceback."""
+    off = cylinder_offline
+    for wrap in (False, True):
+        plant = make_plant(off)
+        plant = _Wrapped(plant) if wrap else plant
+        _, _, _, cs = se.start_run(off, "pvc", plant=plant)
+        plant.skeleton.setVelocities(np.full(7, np.inf))
+        r = se.run(cs, plant, 50)
+        assert r["diverged"] is not None, wrap
+        assert r["n"] == 1, (wrap, r["n"])  # the plant's step that diverged, then no other
+
+
+def test_compiled_runs_are_deterministic(cylinder_offline):
+    """The same compiled run twice (fresh plants, the same seeded sensor streams: noise and
+    dropout through the general path): identical numbers, bit for bit (same code, same seed)."""
+    off = dataclasses.replace(cylinder_offline, scenario=apply_overrides(
+        cylinder_offline.scenario, {"sensors.q_noise_std": 1e-5, "sensors.dq_noise_std": 1e-3,
+                                    "sensors.dropout": 0.01}))
+    a, b = (se.simulate_compiled(off, "opvc", t_max=0.4) for _ in range(2))
+    for k in ("s", "sd", "tau_cmd", "tau_applied", "q", "gamma", "tip_error"):
+        assert np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True), k
+    assert a.sensor_faults == b.sensor_faults > 0 and a.status == b.status
 
 
 def test_c_example_loop(cylinder_offline, tmp_path):
     """generated/example/opvc_step_example.c: exported tables, compiled against the step library,
-    run; its stand-in loop ends like the same loop driven from Python through ctypes, bit for bit."""
+    run; its stand-in loop ends like the same loop driven from Python through ctypes (the same
+    step count and inversions; s and q under the contract)."""
     import os
     import subprocess
 
@@ -259,8 +305,8 @@ def test_c_example_loop(cylinder_offline, tmp_path):
     assert int(head["inversions"]) == inv == 0
     assert abs(float(head["t"]) - off.T_nominal) < 0.05 * off.T_nominal  # the nominal motion
     s_final, q_final = lines[1].split(" q_final=")
-    assert float(s_final.split("=")[1]) == cs.state[sc.STATE["s"][0]]
-    assert [float(x) for x in q_final.split()] == q.tolist()
+    assert _close(float(s_final.split("=")[1]), cs.state[sc.STATE["s"][0]])
+    contract.assert_close_scaled([float(x) for x in q_final.split()], q, 1.0, what="q_final")
     assert lines[2] == f"formulation {_hash()}"
 
 
@@ -295,7 +341,7 @@ def test_engine_switch_and_fallback(cylinder_offline):
     c = simulate(off, "pvc", t_max=t_max)
     py = simulate(off, "pvc", t_max=t_max, engine="python")
     assert c.extra["engine"] == "c" and py.extra["engine"] == "python"
-    assert np.allclose(c.tau_cmd, py.tau_cmd, rtol=1e-9, atol=1e-9)
+    assert np.allclose(c.tau_cmd, py.tau_cmd, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
     r = simulate(off, "opvc", t_max=t_max, solver=OpvcSolver(5))
     assert r.extra["engine"] == "python" and "solver" in r.extra["engine_note"]
     from opvc_codegen.model import load_panda
@@ -322,10 +368,11 @@ def test_bench_step_keys(bench_cli):
         for k in ("c_median_us", "c_p99_us", "python_median_us"):
             assert st[k] > 0, (label, k)
         assert sim["realtime_factor"] > 0, label
-        if label in PYTHON_RUN_METHODS:  # both engines on the same run
-            assert sim["same_T_as_python"] is True and sim["python_realtime_factor"] > 0, label
+        if label in PYTHON_RUN_METHODS:  # both engines on the same run (their agreement: test_whole_runs_agree)
+            assert sim["python_status"] == sim["status"] and sim["python_realtime_factor"] > 0, label
+            assert (sim["python_T"] is None) == (sim["T"] is None), label
         else:  # opvc_robust: test_robust_whole_run_cylinder compares the engines' whole runs
-            assert sim["same_T_as_python"] is None and sim["python_realtime_factor"] is None, label
+            assert sim["python_T"] is None and sim["python_realtime_factor"] is None, label
         assert sim["status"] in ("finished", "overran_end"), label
     # a method without compiled kernel: the Python timing only, the reason, and the engine that ran
     from opvc_runtime.bench import PYTHON_ONLY_BENCH_METHODS, format_bench
@@ -350,7 +397,7 @@ def _robust_rpar(gen) -> list[float]:
 def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
     """The opvc_robust step on CasADi against OPVCRobust along a cylinder run (Python reference,
     law (18) clean and with measurement noise σ_q 1e-5, σ_q̇ 1e-3; law (37) with friction and
-    armature, clean), every output to 1e-10: the
+    armature, clean), every output under the contract (``_close``, STEP_RTOL): the
     pieces (estimator, braking look-ahead, online w, QP rows, de-noised bounds) against the
     reference's own attributes and solver inputs, sc.robust_core_function (the whole step
     after the law's β's) against OPVCRobust.step, and the compiled kernel (generated C, the
@@ -486,42 +533,47 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
 
 
 def _robust_runs_agree(c, py):
+    """The whole-run contract; where well conditioned also the estimator's θ after the path
+    and the own (de-noised) inversion count."""
     assert c.extra["engine"] == "c" and py.extra["engine"] == "python"
-    assert c.status == py.status, (c.message, py.message)
-    assert c.bound_inversions == py.bound_inversions
-    assert c.extra["own_inversions"] == py.extra["own_inversions"]
-    assert np.allclose(c.extra["theta"], py.extra["theta"], rtol=1e-8, atol=1e-10)
-    if py.reached_end:
-        assert c.T == pytest.approx(py.T, rel=1e-6)
-        assert c.metrics()["emax_mm"] == pytest.approx(py.metrics()["emax_mm"], rel=1e-6)
-        assert c.metrics()["settle_emax_mm"] == pytest.approx(py.metrics()["settle_emax_mm"], rel=1e-6)
+    contract.assert_runs_agree(c, py)
+    if contract.well_conditioned(c, py):
+        assert c.extra["own_inversions"] == py.extra["own_inversions"]
+        assert contract.close_lists([c.extra["theta"]], [py.extra["theta"]], contract.RUN_RTOL)
 
 
 def test_robust_whole_run_cylinder(cylinder_offline, cylinder_run):
-    """opvc_robust on the cylinder: the compiled run (reproduce cylinder's row) equals the Python
-    engine's (status, raw and own inversions, T, e_max)."""
+    """opvc_robust on the cylinder: the compiled run (reproduce cylinder's row) agrees with the
+    Python engine's; a well-conditioned run (no inversion, no saturation), so T, e_max, γ, θ and
+    the counts are compared."""
     p = _params(cylinder_offline, "opvc_robust", {})
     c = cylinder_run("opvc_robust", p)
     py = simulate(cylinder_offline, "opvc_robust", p, engine="python")
+    assert contract.well_conditioned(c, py)
     _robust_runs_agree(c, py)
     assert c.status == "finished"
 
 
 def test_robust_whole_run_braking_path():
-    """opvc_robust on the braking-critical vertical circle (tests/data/brake1.toml): both engines
-    end alike, with the defaults and with inverted bounds under the least-violation policy."""
+    """opvc_robust on the braking-critical vertical circle (tests/data/brake1.toml): a chaotic
+    run (the braking row decides step by step: rounding-level differences move T by ~1e-3), so
+    both engines are compared by status and properties (contract.assert_run_properties), with
+    the defaults and with inverted bounds under the least-violation policy."""
     from pathlib import Path
 
     from opvc_runtime.simulate import build_offline
 
     off = build_offline(str(Path(__file__).parent / "data" / "brake1.toml"))
     p = _params(off, "opvc_robust", {})
-    _robust_runs_agree(simulate(off, "opvc_robust", p), simulate(off, "opvc_robust", p, engine="python"))
+    c, py = simulate(off, "opvc_robust", p), simulate(off, "opvc_robust", p, engine="python")
+    contract.assert_run_properties(c, py)
+    assert c.reached_end and c.extra["engine"] == "c"
     # without the braking row and margins the bounds invert: the least-violation policy runs
     p = _params(off, "opvc_robust", {"inversion_policy": "least_violation", "braking": 0, "margin_sigma": 0.0})
     c, py = simulate(off, "opvc_robust", p), simulate(off, "opvc_robust", p, engine="python")
-    _robust_runs_agree(c, py)
+    contract.assert_run_properties(c, py)
     assert c.bound_inversions > 0 and c.extra["own_inversions"] > 0
+    assert py.bound_inversions > 0 and py.extra["own_inversions"] > 0
 
 
 # --------------------------------------------------------------------------- other robots (issue 11)
@@ -551,8 +603,8 @@ def _reproduced_run(res, offline, method, params=None):
 @pytest.mark.xdist_group("arm_reproduce")  # the worker that runs test_any_arm's reproduce of the arm
 def test_other_arms_run_their_own_libraries(arm_offline, circle_reproduce_of):
     """The UR5 (6 joints) and the xArm7: their committed step libraries (their nominal dynamics,
-    layouts sized by the joint count); OPVC per step to 1e-10 (lost measurements included) and
-    PVC and OPVC whole runs equal to the Python engine's (the compiled runs: the rows of the
+    layouts sized by the joint count); OPVC per step under the contract (lost measurements
+    included) and PVC and OPVC whole runs agreeing with the Python engine's (the compiled runs: the rows of the
     session's `opvc reproduce <arm>_circle`, the same call)."""
     off = arm_offline
     robot = off.scenario.name.removesuffix("_circle")
@@ -635,7 +687,7 @@ def test_opvc_n10_runs_its_own_library(cylinder_offline):
     assert cs.lib.artifact == sc.artifact_of("opvc", "computed_torque", "panda", 10) == "opvc_step_panda_ct_n10"
     c, py = simulate(off, "opvc", p, t_max=0.8), simulate(off, "opvc", p, t_max=0.8, engine="python")
     assert c.extra["engine"] == "c" and py.extra["engine"] == "python"
-    assert np.allclose(c.tau_cmd, py.tau_cmd, rtol=1e-9, atol=1e-9) and np.allclose(c.x_opt, py.x_opt, atol=1e-10)
+    assert np.allclose(c.tau_cmd, py.tau_cmd, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL) and np.allclose(c.x_opt, py.x_opt, atol=contract.FORMULA_TOL)
 
 
 def test_python_engine_fast_paths_equal_their_reference_forms(cylinder_offline):
@@ -663,8 +715,7 @@ def test_python_engine_fast_paths_equal_their_reference_forms(cylinder_offline):
         got = ref._bounds_vec(b1, b2, lo_l, hi_l)
         want = ref._bounds_vec_np(b1, b2, -lim, lim)
         assert len(got) == 3 and all(type(x) is type(y) for x, y in zip(got, want)), (got, want)
-        assert np.array_equal(np.array(got[:2]), np.array(want[:2]), equal_nan=True) and got[2] == want[2], (
-            i, b1, b2, got, want)
+        assert contract.close_lists(got[:2], want[:2]) and got[2] == want[2], (i, b1, b2, got, want)
         kinds.add((bool(np.isfinite(got[:2]).all()), bool(got[0] > got[1]), got[2]))
     assert {(True, False, False), (True, True, False)} <= kinds and any(k[2] for k in kinds)
 
@@ -684,4 +735,4 @@ def test_python_engine_fast_paths_equal_their_reference_forms(cylinder_offline):
                             friction_compensation=0.9)
         fr = JointFriction.make(fv, fc, vs, 7)
         for dq in (rng.uniform(-2, 2, 7), np.zeros(7), np.array([0.0, -0.0, 1e-9, -1e-9, 3.0, -3.0, 0.5])):
-            assert np.array_equal(law.friction_compensation_torque(dq), 0.9 * fr.torque(dq)), (vs, dq)
+            assert contract.close_lists([law.friction_compensation_torque(dq)], [0.9 * fr.torque(dq)]), (vs, dq)

@@ -15,6 +15,7 @@ import pytest
 from opvc_codegen.scenario import apply_overrides, load_scenario
 from opvc_runtime.cli import main
 from opvc_runtime.sweep import offline_key, split_values, sweep
+import contract
 
 pytestmark = [pytest.mark.dart, pytest.mark.slow]
 
@@ -61,7 +62,7 @@ def test_local_pool_writes_rows_csv_and_figures(local):
         table = list(csv.DictReader(fh))
     assert len(table) == len(runs)
     assert set(table[0]) == set(runs[0])
-    assert float(table[3]["T"]) == pytest.approx(runs[3]["T"], rel=1e-12)
+    assert float(table[3]["T"]) == pytest.approx(runs[3]["T"], rel=contract.FORMULA_TOL)
     for key, _ in VARY:
         fig = out / f"sweep_{key}.png"
         assert fig.stat().st_size > 10_000

@@ -11,6 +11,7 @@ from opvc_codegen.model import load_panda
 from opvc_codegen.toppra_ref import toppra_T
 from synthetic import Q1, TIGHT, synthetic_path, with_limits
 from _fixtures_h4 import cylinder_toppra_1000, cylinder_toppra_fine  # noqa: F401
+import contract
 
 
 @pytest.fixture(scope="module")
@@ -24,9 +25,9 @@ def check_profile(prof, robot, jp, tol=1e-6):
     assert prof.b[0] == 0.0 and prof.b[-1] == 0.0
     assert np.all(prof.b[1:-1] > 0)
     # b_{k+1} - b_k = 2 a_k Δs
-    np.testing.assert_allclose(np.diff(prof.b), 2 * prof.a * np.diff(prof.s), atol=1e-12)
+    np.testing.assert_allclose(np.diff(prof.b), 2 * prof.a * np.diff(prof.s), atol=contract.FORMULA_TOL)
     # T consistent with t(s): t(1) = T, t increasing, and T = ∫ ds/ṡ (fine quadrature)
-    assert prof.t(prof.s[-1]) == pytest.approx(prof.T, rel=1e-12)
+    assert prof.t(prof.s[-1]) == pytest.approx(prof.T, rel=contract.SOLUTION_RTOL)
     tn = prof.t(prof.s)
     assert tn[0] == 0.0 and np.all(np.diff(tn) > 0)
     sm = np.linspace(prof.s[0], prof.s[-1], 200001)[1:-1]
@@ -34,7 +35,7 @@ def check_profile(prof, robot, jp, tol=1e-6):
     assert quad == pytest.approx(prof.T, rel=2e-2)  # endpoint singularities left out
     # inverse timing law
     tt = np.linspace(0, prof.T, 57)
-    np.testing.assert_allclose(prof.t(prof.s_of_t(tt)), tt, atol=1e-9)
+    np.testing.assert_allclose(prof.t(prof.s_of_t(tt)), tt, atol=contract.FORMULA_TOL)
 
 
 def test_synthetic_profile_feasible_and_consistent(setup):
@@ -114,14 +115,14 @@ def test_queries_tables(setup):
     # the scalar fast path (a Python float) gives floats equal to the array queries
     sd_f, sdd_f = prof.state(0.4137)
     assert type(sd_f) is float and type(sdd_f) is float
-    assert sd_f == pytest.approx(float(prof.s_dot(0.4137)), abs=1e-12)
+    assert sd_f == pytest.approx(float(prof.s_dot(0.4137)), abs=contract.FORMULA_TOL)
     assert sdd_f == float(prof.s_ddot(0.4137))
     # horizon data of (34): scalable torque and Ĝ + B̂ Δv at N points
     s5 = np.linspace(0.3, 0.34, 5)
     dv = np.linspace(-3.0, 2.0, 7)
     a5, c5 = prof.horizon_data(s5, dv)
-    np.testing.assert_allclose(a5, prof.scalable_torque(s5), rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(c5, prof.gravity(s5) + prof.mass_matrix(s5) @ dv, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(a5, prof.scalable_torque(s5), rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
+    np.testing.assert_allclose(c5, prof.gravity(s5) + prof.mass_matrix(s5) @ dv, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
 
 
 def test_parametric_nlp_serves_other_paths(setup):
@@ -139,7 +140,7 @@ def test_parametric_nlp_serves_other_paths(setup):
                      lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
         ref = topp.solve_topp(robot, jp, K=K)
         np.testing.assert_allclose(lay.unpack(sol["x"]), ref.b, atol=1e-7)
-        assert float(sol["f"]) == pytest.approx(ref.T, rel=1e-9)
+        assert float(sol["f"]) == pytest.approx(ref.T, rel=contract.SOLUTION_RTOL)
 
 
 def test_with_model_tables(setup):
@@ -149,7 +150,7 @@ def test_with_model_tables(setup):
     s = np.linspace(0, 1, 101)
     _, tau = prof.torque_on(heavy, jp, s)
     np.testing.assert_allclose(ph.tau(s), tau, atol=1e-4)
-    np.testing.assert_allclose(ph.tau(s), 1.1 * prof.tau(s), atol=1e-9)
+    np.testing.assert_allclose(ph.tau(s), 1.1 * prof.tau(s), atol=contract.FORMULA_TOL)
     assert ph.T == prof.T and np.array_equal(ph.b, prof.b)
 
 

@@ -12,6 +12,7 @@ from opvc_codegen.model import Limits, RobotModel
 from opvc_runtime import topp_solver as ts
 from synthetic import TIGHT
 from _fixtures_h4 import cylinder_toppra_1000  # noqa: F401
+import contract
 
 # one worker: the module's fixtures solve the cylinder TOPP with both solvers
 pytestmark = [pytest.mark.codegen, pytest.mark.xdist_group("topp_codegen")]
@@ -62,10 +63,10 @@ def test_generated_matches_reference_on_cylinder(cylinder, cyl_solutions):
     (rg, sg), (rr, sr) = cyl_solutions
     assert sg == sr == "optimal"
     assert rg.T == pytest.approx(rr.T, rel=1e-6)
-    np.testing.assert_allclose(rg.b, rr.b, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(rg.b, rr.b, rtol=1e-6, atol=contract.FORMULA_TOL)
     assert rg.b.shape == (K + 1,) and rg.a.shape == (K,)
     assert rg.b[0] == rg.b[-1] == 0.0 and np.all(rg.b[1:-1] > 0)
-    np.testing.assert_allclose(np.diff(rg.b), 2 * rg.a * grid.ds, atol=1e-12)
+    np.testing.assert_allclose(np.diff(rg.b), 2 * rg.a * grid.ds, atol=contract.FORMULA_TOL)
     assert rg.max_violation <= topp.VIOLATION_TOL
     assert rg.solve_time_s > 0 and np.isfinite(rg.T)
     # time-optimal: some limit binds (the profile is on the boundary of the feasible set)
@@ -207,8 +208,8 @@ def test_solve_profile_returns_topp_profile(cylinder, gen, cyl_solutions):
     (rg, _), _ = cyl_solutions
     prof = ts.solve_profile(robot, jp, K, solver=gen)
     assert isinstance(prof, topp.ToppProfile)
-    assert prof.T == pytest.approx(rg.T, rel=1e-12) and prof.status == "optimal"
-    assert prof.t(prof.s[-1]) == pytest.approx(prof.T, rel=1e-12)
+    assert prof.T == pytest.approx(rg.T, rel=contract.FORMULA_TOL) and prof.status == "optimal"
+    assert prof.t(prof.s[-1]) == pytest.approx(prof.T, rel=contract.SOLUTION_RTOL)
     weak = RobotModel(model=robot.model.copy(), limits=Limits(tau_max=0.05 * robot.limits.tau_max))
     with pytest.raises(ToppInfeasibleError, match="joint"):
         ts.solve_profile(weak, jp, K, solver=gen)
