@@ -939,10 +939,8 @@ class ToppProfile:
         """a_k = Γ1 s̈_r + Γ2 ṡ_r² and c_k = Ĝ + B̂ Δv at the points ``sk`` (N,) — the data of (34),
         equal to ``scalable_torque(sk)`` and ``gravity(sk) + mass_matrix(sk) @ Δv`` to rounding.
 
-        ``dv = None`` means Δv = 0 (law (37), opvc_robust): c_k = Ĝ without the product B̂ · 0,
-        the same bits as :meth:`horizon_data_reference` with ``dv = np.zeros(n)`` (B̂ · 0 is +0,
-        and x + 0 + w·0 is x + 0.0). On a uniform grid the cells are located in Python floats
-        (the N points of one step), with the same operations as the array form."""
+        ``dv = None`` means Δv = 0 (law (37), opvc_robust): c_k = Ĝ without the product B̂ · 0.
+        On a uniform grid the cells are located in Python floats (the N points of one step)."""
         if self._horizon is None:
             self._horizon_tables()
         P_all, Bt, ncell, uniform, t0_, inv_h = self._horizon
@@ -972,7 +970,6 @@ class ToppProfile:
             a = P[:, 0] + w * (P[:, 1] + w * P[:, 2])
             if dv is None:
                 c = P[:, 3] + w * P[:, 4]
-                c += 0.0  # (+ B̂·0: a −0 becomes +0, as in the reference form)
             else:
                 Bd = Bt.take(ja, axis=0) @ dv  # (N, 2, n)
                 c = P[:, 3] + w * P[:, 4] + Bd[:, 0] + w * Bd[:, 1]

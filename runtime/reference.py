@@ -446,7 +446,7 @@ class OPVC(ReferenceGenerator):
         else:
             dv_k, tau_c = self.law.opvc_terms(self.q_m if q is None else q,
                                               self.dq_m if dq is None else dq, fb)
-            # (37): dv_k = 0, so c_k = Ĝ without B̂ · 0 (horizon_data's Δv = 0 path, same bits)
+            # (37): dv_k = 0, so c_k = Ĝ without B̂ · 0 (horizon_data's Δv = 0 path)
             a, c = self.fprof.horizon_data(sk, dv_k if dv_k.any() else None)
             c = c + tau_c
         w = np.asarray(self.weighting(sk), float)

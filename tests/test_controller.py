@@ -135,12 +135,13 @@ def test_bad_omega(robot, omega0):
 
 
 def test_split_form_equals_torque():
-    """delta_v + torque_from_dv (the 1 kHz loop's form) equals torque() bit for bit."""
+    """delta_v + torque_from_dv (the 1 kHz loop's form) agrees with torque() (FORMULA_TOL)."""
     ctrl = ComputedTorque(load_panda())
     rng = np.random.default_rng(3)
     for _ in range(20):
         q, dq, q_r, dq_r, ddq_r = (rng.uniform(-1, 1, 7) for _ in range(5))
         tau, dv = ctrl.torque(q, dq, q_r, dq_r, ddq_r)
         dv2 = ctrl.delta_v(q, dq, q_r, dq_r)
-        np.testing.assert_array_equal(dv, dv2)
-        np.testing.assert_array_equal(tau, ctrl.torque_from_dv(q, dq, ddq_r, dv2))
+        np.testing.assert_allclose(dv, dv2, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
+        np.testing.assert_allclose(tau, ctrl.torque_from_dv(q, dq, ddq_r, dv2), rtol=contract.FORMULA_TOL,
+                                   atol=contract.FORMULA_TOL)

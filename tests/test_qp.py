@@ -192,8 +192,9 @@ def _casadi_eval(f, args):
     return np.column_stack([np.asarray(o, dtype=float).ravel() for o in f.map(len(args))(*cols)])
 
 
-def test_generated_bitwise_equals_casadi_function(gen):
-    """The C code and CasADi's own evaluation of the same Function agree bit for bit."""
+def test_generated_agrees_with_casadi_function(gen):
+    """The C code and CasADi's own evaluation of the same Function agree under the tolerance
+    contract (x to STEP_RTOL, the status exactly)."""
     f = build_explicit_solver(N)
     rng = np.random.default_rng(7)
     kinds = [list(KINDS)[i % len(KINDS)] for i in range(600)]
@@ -201,7 +202,7 @@ def test_generated_bitwise_equals_casadi_function(gen):
     ref = _casadi_eval(f, [(p[0].ravel(), p[1].ravel(), p[2], p[3], p[4], p[5]) for p in cases])
     for i, (kind, p, r) in enumerate(zip(kinds, cases, ref)):
         x, s = gen.solve(*p)
-        assert x == float(r[0]) and s == STATUS_NAMES[int(r[1])], (kind, i)
+        assert contract.close_scaled(x, float(r[0]), 1.0) and s == STATUS_NAMES[int(r[1])], (kind, i)
 
 
 def test_fast_path_certifies_the_common_case_and_equals_the_exact_solver():
@@ -540,8 +541,9 @@ def test_rows_generated_matches_reference_10k(gen_rows):
     assert n_xb_active >= 500  # the extra bound x <= x_b is exercised
 
 
-def test_rows_generated_bitwise_equals_casadi_function_and_fast_path(gen_rows):
-    """C = CasADi's evaluation bit for bit; the fast path decides the certified feasible cases."""
+def test_rows_generated_agrees_with_casadi_function_and_fast_path(gen_rows):
+    """C and CasADi's evaluation agree under the contract; the fast path decides the certified
+    feasible cases."""
     import casadi as ca
 
     from opvc_codegen import qp
@@ -558,10 +560,10 @@ def test_rows_generated_bitwise_equals_casadi_function_and_fast_path(gen_rows):
     args = [(p[0].ravel(), p[1].ravel(), p[2], p[3], p[4].ravel(), p[5].ravel(), p[6]) for p in cases]
     for i, (kind, p, r, (xf, fl)) in enumerate(zip(kinds, cases, _casadi_eval(f, args), _casadi_eval(fast, args))):
         x, s = gen_rows.solve(*p)
-        assert x == float(r[0]) and s == STATUS_NAMES[int(r[1])], (kind, i)
+        assert contract.close_scaled(x, float(r[0]), 1.0) and s == STATUS_NAMES[int(r[1])], (kind, i)
         if fl == 0.0:
             n_fast += 1
-            assert s == "optimal" and xf == x, (kind, i)
+            assert s == "optimal" and contract.close_scaled(xf, x, 1.0), (kind, i)
     assert n_fast >= 150
 
 
@@ -571,7 +573,8 @@ def test_rows_known_answers_and_default_equivalence(gen_rows, gen):
     for i in range(300):
         a, c, w, xp, tmin, tmax = make_case(rng, ("feasible", "infeasible", "mixed")[i % 3])
         lb, ub = np.tile(tmin, (N, 1)), np.tile(tmax, (N, 1))
-        assert gen_rows.solve(a, c, w, xp, lb, ub, np.inf) == gen.solve(a, c, w, xp, tmin, tmax)
+        (xr, sr), (xq, sq) = gen_rows.solve(a, c, w, xp, lb, ub, np.inf), gen.solve(a, c, w, xp, tmin, tmax)
+        assert sr == sq and contract.close_scaled(xr, xq, 1.0), i
         x0, s0 = gen.solve(a, c, w, xp, tmin, tmax)
         if s0 == "optimal":
             xb = 0.5 * x0

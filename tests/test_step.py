@@ -691,7 +691,7 @@ def test_opvc_n10_runs_its_own_library(cylinder_offline):
 
 
 def test_python_engine_fast_paths_equal_their_reference_forms(cylinder_offline):
-    """The Python engine's 1 kHz shortcuts give the bits of the forms they replace: the online
+    """The Python engine's 1 kHz shortcuts agree with the forms they replace (contract): the online
     bounds (6) in Python floats (``_bounds_vec``) against the numpy form (flat joints, NaN and inf
     included), OPVC's w(s) (``simulate.horizon_weighting``) against ``offline.weighting`` on every
     horizon of a fine grid (and at the interval ends), and (37)'s F̂ against
