@@ -11,8 +11,8 @@ Speed (the loop is Python around DART, whose public dartpy calls cost most of a 
 buffer (state, measurement block, the trace of all steps, the ctypes data structure) is allocated
 once; one foreign call per step writes its output row straight into the preallocated trace
 (pointer = base + i·row) and the command; the methods are bound once. For an ideal plant with an
-exact measurement the loop steps DART itself (``setForces``, ``World.step``,
-``getPositions``/``getVelocities``; clipping and the saturation flag are computed in the C step as
+exact measurement the loop steps DART's skeleton itself (``setForces``, forward dynamics, velocity
+and position integration, ``getPositions``/``getVelocities``; clipping and the saturation flag are computed in the C step as
 :meth:`RobotPlant.step` does); otherwise it measures with the sensor model and calls
 :meth:`RobotPlant.step` per step. The tip error is computed after the run from the joint trace by
 forward kinematics (the plant's geometry is the nominal model's: mass errors and payload change no
@@ -472,9 +472,12 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None) -> dict:
 
     One foreign call per step (the kernel writes its row of the trace and the command), then the
     plant through dartpy's public API. Fast path (:func:`_fast_plant`: an ideal plant, exact
-    measurement): ``setForces`` with the C step's clipped torque, ``World.step``,
-    ``getPositions``/``getVelocities`` — what :meth:`RobotPlant.step` does for such a plant,
-    without its per-step validation (the kernel flags a non-finite state). General path
+    measurement): ``setForces`` with the C step's clipped torque, ``computeForwardDynamics``,
+    ``integrateVelocities``, ``integratePositions``, ``getPositions``/``getVelocities`` — the
+    steps of ``World.step`` for this world (one skeleton, no contacts, no enforced limits: its
+    constraint solver has nothing to do, and skipping it saves ~20 % of the DART time), without
+    :meth:`RobotPlant.step`'s per-step validation (the kernel flags a non-finite state); the
+    world's clock is advanced after the loop. General path
     (friction, armature, delay or an active sensor): the sensor's measurement, the kernel,
     :meth:`RobotPlant.step` under the kernel's unclipped command (its own delay, clipping and
     saturation count).
@@ -502,21 +505,29 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None) -> dict:
     n = 0
     try:
         if _fast_plant(plant, sensor):
-            skel = plant.skeleton
-            set_forces, world_step = skel.setForces, plant._world.step
+            skel, world = plant.skeleton, plant._world
+            h = float(world.getTimeStep())
+            set_forces, fwd = skel.setForces, skel.computeForwardDynamics
+            int_v, int_q = skel.integrateVelocities, skel.integratePositions
             get_q, get_dq = skel.getPositions, skel.getVelocities
             for i in range(n_max):
                 ev = fn(lptr, i)
                 if ev and ev in stop_now:
                     break
                 set_forces(cmd)
-                world_step()
+                fwd()
+                int_v(h)
+                int_q(h)
                 qv[:] = get_q()
                 dqv[:] = get_dq()
                 n = i + 1
                 if ev:
                     break
             if n:
+                t_world = world.getTime()
+                for _ in range(n):  # World.step's own clock (mTime += dt)
+                    t_world += h
+                world.setTime(t_world)
                 _sync_plant(plant, qv, dqv, trace[n - 1, o_app:o_app + nj], n,
                             int(trace[:n, o_sat].sum()))
                 if not (np.isfinite(qv).all() and np.isfinite(dqv).all()):

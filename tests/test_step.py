@@ -14,7 +14,6 @@ generated C compiled by the system compiler).
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
@@ -218,9 +217,10 @@ class _Wrapped:
 
 
 def test_fast_path_agrees_with_plant_step(cylinder_offline):
-    """The fast path (run's own setForces / World.step / getPositions / getVelocities with the C
-    step's clipped torque) against the general path (RobotPlant.step under the unclipped
-    command) for the same compiled step: traces, final state, saturation and step counts."""
+    """The fast path (run's own setForces / forward dynamics / integration / getPositions /
+    getVelocities with the C step's clipped torque, without World.step's constraint solver)
+    against the general path (RobotPlant.step: World.step under the unclipped command) for the
+    same compiled step: traces, final state, clock, saturation and step counts."""
     off = cylinder_offline
     runs = []
     for plant in (make_plant(off), _Wrapped(make_plant(off))):
