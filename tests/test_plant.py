@@ -225,15 +225,18 @@ def test_reset_validates(nominal_plant):
 
 
 def test_divergence_detected_after_step(nominal_plant):
-    """A non-finite state (here injected into DART directly) is reported with the time."""
+    """A non-finite state (here injected into DART directly) is reported with the time; the
+    plant's state stays the one before the failed step."""
     nominal_plant.reset(Q0)
     for _ in range(5):
         nominal_plant.step(np.zeros(7))
+    before = nominal_plant.q
     bad = Q0.copy()
     bad[1] = np.nan
     nominal_plant.skeleton.setPositions(bad)
     with pytest.raises(SimulationError, match=r"diverged at t = 0\.006 s"):
         nominal_plant.step(np.zeros(7))
+    assert np.array_equal(nominal_plant.q, before) and nominal_plant.steps == 6
     nominal_plant.reset(Q0)  # recoverable
     nominal_plant.step(np.zeros(7))
 
