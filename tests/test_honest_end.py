@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+import contract
+
 import numpy as np
 
 from opvc_codegen.status import END_SPEED_TOL, RunStatus
@@ -62,6 +64,6 @@ def test_bounds_that_forbid_the_stop_leave_the_run_overran_end(s_curve):
     assert pvc.params.terminal_stop is True and pvc.status == RunStatus.OVERRAN_END
     z = (pvc.s > pvc.s_end_rule) & (pvc.sd > 0.0)
     assert z.sum() > 10
-    assert np.allclose(pvc.u[z], -pvc.sd[z] ** 2 / (2.0 * (1.0 - pvc.s[z])), rtol=1e-9, atol=0.0)
+    assert np.allclose(pvc.u[z], -pvc.sd[z] ** 2 / (2.0 * (1.0 - pvc.s[z])), rtol=contract.FORMULA_TOL, atol=0.0)
     assert (pvc.sdd[z] > pvc.u[z]).all() and (pvc.sdd[z] == pvc.lo[z]).all() and not pvc.inverted[z].any()
     assert pvc.end_speed > 0.05

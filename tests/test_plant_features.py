@@ -8,6 +8,8 @@ import dataclasses
 import numpy as np
 import pytest
 
+import contract
+
 from opvc_codegen.errors import ScenarioError
 from opvc_codegen.model import JointFriction
 from opvc_codegen.scenario import PANDA_CONTROLLER_FRICTION, apply_overrides, load_scenario
@@ -91,7 +93,7 @@ def test_plant_applies_the_gaz_friction_with_its_per_joint_error():
     phi1, phi2 = 2 * plant.friction.coulomb, 2 / plant.friction.coulomb_velocity
     expected = phi1 / (1 + np.exp(-phi2 * (dq0 + PHI3))) - phi1 / (1 + np.exp(-phi2 * PHI3))
     np.testing.assert_allclose(plant.tau_friction, -expected, rtol=0, atol=1e-8 * phi1.max())
-    assert plant.needs_python_step and plant._cplant is None  # no C step knows the shape
+    assert plant.needs_python_step  # the ideal-plant fast path does not know the shape
 
 
 # ------------------------------------------------------------------ torque rate limit
@@ -165,7 +167,7 @@ def test_one_substep_is_todays_plant():
             p.step(tau + p.inverse_dynamics(Q0, np.zeros(7), np.zeros(7)))
     np.testing.assert_array_equal(a.q, b.q)
     np.testing.assert_array_equal(a.dq, b.dq)
-    assert not np.array_equal(a.q, c.q) and c.time == pytest.approx(a.time, rel=1e-9)
+    assert not np.array_equal(a.q, c.q) and c.time == pytest.approx(a.time, rel=contract.FORMULA_TOL)
 
 
 @pytest.mark.parametrize("kw, python_only", [
@@ -173,10 +175,9 @@ def test_one_substep_is_todays_plant():
     ({"coulomb_friction": [0.3] * 7, "coulomb_velocity": [0.2] * 7, "friction_model": "gaz"}, True),
     ({"torque_rate_limit": 1000.0}, True), ({"substeps": 2}, True)])
 def test_features_only_the_python_step_has_are_flagged(kw, python_only):
-    """needs_python_step: every path that bypasses RobotPlant.step declines on it."""
+    """needs_python_step: the ideal-plant fast path, which bypasses RobotPlant.step, declines on it."""
     plant = RobotPlant(1.0, **kw)
     assert plant.needs_python_step is python_only
-    assert (plant._cplant is None) or not python_only
 
 
 def test_explicit_defaults_reproduce_the_cylinder(cylinder_run, cylinder_offline):

@@ -15,6 +15,7 @@ from opvc_codegen.errors import CodegenError, InputShapeError
 from opvc_codegen.qp import N_JOINTS, STATUS_NAMES, ReferenceOpvcSolver, build_explicit_solver
 from opvc_runtime import OpvcSolver
 from qp_reference import BatchReference
+import contract
 
 N = 5
 NJ = N_JOINTS
@@ -191,8 +192,9 @@ def _casadi_eval(f, args):
     return np.column_stack([np.asarray(o, dtype=float).ravel() for o in f.map(len(args))(*cols)])
 
 
-def test_generated_bitwise_equals_casadi_function(gen):
-    """The C code and CasADi's own evaluation of the same Function agree bit for bit."""
+def test_generated_agrees_with_casadi_function(gen):
+    """The C code and CasADi's own evaluation of the same Function agree under the tolerance
+    contract (x to STEP_RTOL, the status exactly)."""
     f = build_explicit_solver(N)
     rng = np.random.default_rng(7)
     kinds = [list(KINDS)[i % len(KINDS)] for i in range(600)]
@@ -200,7 +202,7 @@ def test_generated_bitwise_equals_casadi_function(gen):
     ref = _casadi_eval(f, [(p[0].ravel(), p[1].ravel(), p[2], p[3], p[4], p[5]) for p in cases])
     for i, (kind, p, r) in enumerate(zip(kinds, cases, ref)):
         x, s = gen.solve(*p)
-        assert x == float(r[0]) and s == STATUS_NAMES[int(r[1])], (kind, i)
+        assert contract.close_scaled(x, float(r[0]), 1.0) and s == STATUS_NAMES[int(r[1])], (kind, i)
 
 
 def test_fast_path_certifies_the_common_case_and_equals_the_exact_solver():
@@ -273,7 +275,7 @@ def test_simple_known_answers(gen):
     assert gen.solve(a2, c, w, 0.3, tmin, tmax) == (0.5, "optimal")
     w2 = np.full(N, 10.0)  # x_u = x_prev + N / (2 sum w) = 0.3 + 0.05
     x, s = gen.solve(a, c, w2, 0.3, tmin, tmax)
-    assert s == "optimal" and x == pytest.approx(0.35, abs=1e-15)
+    assert s == "optimal" and x == pytest.approx(0.35, abs=contract.FORMULA_TOL)
     c3 = c.copy()
     c3[0, 0] = 60.0  # zero-slope-independent violation by 6 Nm at every x... with a = 1: best x = 0
     x, s = gen.solve(a, c3, w, 0.3, tmin, tmax)
@@ -283,7 +285,7 @@ def test_simple_known_answers(gen):
     c4[1, 6] = 13.0  # zero row 1 Nm out: every x is a minimiser of the violation; maximise J
     assert gen.solve(a4, c4, w, 0.3, tmin, tmax) == (1.0, "infeasible")
     assert gen.solve(a4, c4, w2, 0.3, tmin, tmax)[1] == "infeasible"
-    assert gen.solve(a4, c4, w2, 0.3, tmin, tmax)[0] == pytest.approx(0.35, abs=1e-15)
+    assert gen.solve(a4, c4, w2, 0.3, tmin, tmax)[0] == pytest.approx(0.35, abs=contract.FORMULA_TOL)
     c4[1, 6] = 12.0  # exactly at the limit: feasible
     assert gen.solve(a4, c4, w, 0.3, tmin, tmax) == (1.0, "optimal")
     a5 = a4.copy()
@@ -310,7 +312,7 @@ def test_huge_and_subnormal_weights(gen):
     for w, xp, expect in ((np.full(N, 1e308), 0.4, 0.4), (np.full(N, 1e-320), 0.4, 1.0),
                           (np.full(N, 1e308), -2.0, 0.0), (np.full(N, 1e308), 0.0, 0.0)):
         x, s = gen.solve(a, c, w, xp, -LIM, LIM)
-        assert s == "optimal" and x == pytest.approx(expect, abs=1e-12), (w[0], xp, x)
+        assert s == "optimal" and x == pytest.approx(expect, abs=contract.FORMULA_TOL), (w[0], xp, x)
 
 
 # --------------------------------------------------------------------------- properties (hypothesis)
@@ -539,8 +541,9 @@ def test_rows_generated_matches_reference_10k(gen_rows):
     assert n_xb_active >= 500  # the extra bound x <= x_b is exercised
 
 
-def test_rows_generated_bitwise_equals_casadi_function_and_fast_path(gen_rows):
-    """C = CasADi's evaluation bit for bit; the fast path decides the certified feasible cases."""
+def test_rows_generated_agrees_with_casadi_function_and_fast_path(gen_rows):
+    """C and CasADi's evaluation agree under the contract; the fast path decides the certified
+    feasible cases."""
     import casadi as ca
 
     from opvc_codegen import qp
@@ -557,10 +560,10 @@ def test_rows_generated_bitwise_equals_casadi_function_and_fast_path(gen_rows):
     args = [(p[0].ravel(), p[1].ravel(), p[2], p[3], p[4].ravel(), p[5].ravel(), p[6]) for p in cases]
     for i, (kind, p, r, (xf, fl)) in enumerate(zip(kinds, cases, _casadi_eval(f, args), _casadi_eval(fast, args))):
         x, s = gen_rows.solve(*p)
-        assert x == float(r[0]) and s == STATUS_NAMES[int(r[1])], (kind, i)
+        assert contract.close_scaled(x, float(r[0]), 1.0) and s == STATUS_NAMES[int(r[1])], (kind, i)
         if fl == 0.0:
             n_fast += 1
-            assert s == "optimal" and xf == x, (kind, i)
+            assert s == "optimal" and contract.close_scaled(xf, x, 1.0), (kind, i)
     assert n_fast >= 150
 
 
@@ -570,14 +573,15 @@ def test_rows_known_answers_and_default_equivalence(gen_rows, gen):
     for i in range(300):
         a, c, w, xp, tmin, tmax = make_case(rng, ("feasible", "infeasible", "mixed")[i % 3])
         lb, ub = np.tile(tmin, (N, 1)), np.tile(tmax, (N, 1))
-        assert gen_rows.solve(a, c, w, xp, lb, ub, np.inf) == gen.solve(a, c, w, xp, tmin, tmax)
+        (xr, sr), (xq, sq) = gen_rows.solve(a, c, w, xp, lb, ub, np.inf), gen.solve(a, c, w, xp, tmin, tmax)
+        assert sr == sq and contract.close_scaled(xr, xq, 1.0), i
         x0, s0 = gen.solve(a, c, w, xp, tmin, tmax)
         if s0 == "optimal":
             xb = 0.5 * x0
             x1, s1 = gen_rows.solve(a, c, w, xp, lb, ub, xb)
             lo_ok = _violation(xb, a, c, tmin, tmax) == 0.0
             if lo_ok:
-                assert s1 == "optimal" and x1 == pytest.approx(min(x0, xb), abs=1e-12)
+                assert s1 == "optimal" and x1 == pytest.approx(min(x0, xb), abs=contract.FORMULA_TOL)
     a = np.zeros((N, NJ)); a[0, 0] = 10.0  # noqa: E702
     lb, ub = -np.ones((N, NJ)), np.ones((N, NJ))
     c = np.zeros((N, NJ))

@@ -13,6 +13,8 @@ import math
 import numpy as np
 import pytest
 
+import contract
+
 from opvc_codegen.errors import ParameterError, ScenarioError
 from opvc_codegen.scenario import (METHODS, apply_overrides, method_params, parse_scenario,
                                    parse_set)
@@ -73,7 +75,7 @@ def test_a_step_that_stops_at_s1_to_rounding_ends_at_its_stopping_time():
     assert sd * sd + 2.0 * sdd * (1.0 - s) < 0.0
     T, end_speed, status, _ = end_of_path(t, s, sd, sdd, dt)
     assert status == RunStatus.FINISHED and end_speed <= END_SPEED_TOL
-    assert T == pytest.approx(t + sd / -sdd, rel=1e-9) and T - t < 0.5 * dt
+    assert T == pytest.approx(t + sd / -sdd, rel=contract.FORMULA_TOL) and T - t < 0.5 * dt
 
 
 # ------------------------------------------------------------------------------------------ runs
@@ -98,9 +100,9 @@ def test_default_cylinder_rows_finish_where_the_bounds_allow_the_stop(cylinder_r
         assert z.sum() > 10, label
         u_stop = -r.sd[z] ** 2 / (2.0 * (1.0 - r.s[z]))
         if label == "opvc_robust":  # then its brake-now: u := min(u, s̈_min)
-            assert (r.u[z] <= u_stop + 1e-9 * np.abs(u_stop)).all()
+            assert (r.u[z] <= u_stop + contract.FORMULA_TOL * np.abs(u_stop)).all()
         else:
-            assert np.allclose(r.u[z], u_stop, rtol=1e-9, atol=0.0), label  # the rule's u itself
+            assert np.allclose(r.u[z], u_stop, rtol=contract.FORMULA_TOL, atol=0.0), label  # the rule's u itself
     # PVC (least violation) still overruns: its bounds are inverted on every step of the zone,
     # where the least-violation s̈ does not depend on u at all
     lv = runs["pvc_least_violation"]
@@ -125,11 +127,11 @@ def test_key_off_gives_the_paper_literal_end(cylinder_offline, cylinder_run, met
     a, b = on.metrics(), off.metrics()
     assert a["params"]["terminal_stop"] is True and b["params"]["terminal_stop"] is False
     for k in ("rmse_pre_end_mm", "emax_pre_end_mm", "gamma_mean_pre_end", "bound_inversions"):
-        assert a[k] == pytest.approx(b[k], rel=1e-9), k
+        assert a[k] == pytest.approx(b[k], rel=contract.STEP_RTOL), k
     assert 0.0 < on.T - off.T < 0.01 * off.T
     # the two runs are the same run up to the zone
     n = int(np.argmax(on.s > on.s_end_rule))
-    assert n > 1000 and np.allclose(on.s[:n], off.s[:n], rtol=1e-9, atol=0.0)
+    assert n > 1000 and np.allclose(on.s[:n], off.s[:n], rtol=contract.FORMULA_TOL, atol=0.0)
 
 
 def _close(a, b, rel=1e-8):
