@@ -70,3 +70,8 @@ class UnsupportedJointError(ScenarioError):
 
 class MissingLimitError(ScenarioError):
     """A limit the robot has no default for (e.g. acceleration limits) was not given (names the key)."""
+
+
+class UnstableLoopError(ScenarioError):
+    """The control law's sampled feedback loop is unstable on the true plant at the start pose
+    (names the joint and the fix: armature, lower gains); found before any simulation."""

@@ -34,6 +34,13 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_scenario_keys(args: argparse.Namespace) -> int:
+    from opvc_codegen.scenario import key_listing
+
+    sys.stdout.write(key_listing())
+    return 0
+
+
 # ------------------------------------------------------------------------------------------- topp
 def topp_summary(off) -> dict:
     """The JSON object of ``opvc topp``."""
@@ -183,6 +190,8 @@ def build_parser() -> argparse.ArgumentParser:
     show = scs.add_parser("show", help="print a built-in scenario TOML (copy it and edit)")
     show.add_argument("name")
     show.set_defaults(func=cmd_scenario)
+    keys = scs.add_parser("keys", help="every scenario key with its type, range and the reason")
+    keys.set_defaults(func=cmd_scenario_keys)
 
     tp = sub.add_parser("topp", help="nominal and true-model TOPP, critical points, infeasible regions")
     tp.add_argument("scenario", help="built-in name (cylinder, zigzag) or path to a .toml file")

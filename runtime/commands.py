@@ -145,10 +145,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from .simulate import simulate
 
     off = _offline(sc)
-    kw = {}
-    if args.mass_scale is not None:
-        kw["mass_scale"] = args.mass_scale
-    r = simulate(off, args.method, params, label=args.label or args.method, engine=args.engine, **kw)
+    plant = stable_plant(off, args.mass_scale)  # an unstable law/plant pair: one line, exit 2
+    r = simulate(off, args.method, params, label=args.label or args.method, engine=args.engine,
+                 plant=plant)
     row = r.metrics()
     if args.plot:
         plot_run(off, r, args.plot, w_low=getattr(r.params, "w_low", None),
@@ -162,6 +161,35 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if r.message:
         print(r.message)
     return 0
+
+
+def stable_plant(offline, mass_scale: float | None = None):
+    """The run's plant (:func:`~opvc_runtime.simulate.make_plant`), after checking that the law's
+    sampled feedback loop is stable on it at the start pose
+    (:func:`~opvc_runtime.stability.require_stable_loop`: else one line naming the joint and the
+    fix, :class:`~opvc_codegen.errors.UnstableLoopError`, before any simulation)."""
+    from .simulate import make_plant
+    from .stability import require_stable_loop
+
+    plant = make_plant(offline, mass_scale)
+    require_stable_loop(offline, plant)
+    return plant
+
+
+def guarded_run(run, data, method: str, params, label: str):
+    """``run()`` (a closed-loop run returning a SimResult), or, if it raises a divergence
+    anyway (:class:`~opvc_codegen.errors.SimulationError`, a singular or non-finite linear
+    algebra), the ``diverged`` result naming it: one run never aborts a job of many."""
+    import numpy as np
+
+    from opvc_codegen.errors import SimulationError
+
+    from .simulate import failed_result
+
+    try:
+        return run()
+    except (SimulationError, FloatingPointError, np.linalg.LinAlgError) as exc:
+        return failed_result(data, method, params, label, "diverged", f"{type(exc).__name__}: {exc}")
 
 
 def _print_rows(rows) -> None:
@@ -264,14 +292,14 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     out = writable_dir(out_dir) if out_dir is not None else None
     preflight(sc)  # fail fast, before the offline pipeline runs (and before its imports)
     from .figures import MvcCurves, plot_run, plot_tip_paths
-    from .simulate import make_plant, simulate
+    from .simulate import simulate
     from .table import markdown_table, paper_table
 
     bar = Progress(total=len(ROWS) + 1, enabled=progress)
     bar.update("offline: IK, nominal and true TOPP")
     off = data = _offline(sc)
     bar.update(f"offline done: T_nom {off.T_nominal:.3f} s, T_true {off.T_true:.3f} s", advance=True)
-    plant = make_plant(data)
+    plant = stable_plant(data)  # an unstable law/plant pair: one line before any simulation
     t_build = time.perf_counter()
     if engine == "c":
         _load_row_libraries(data, sc, plant)
@@ -280,7 +308,8 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
 
     def run(label, method, params):
         bar.update(f"{label} …")
-        r = simulate(data, method, params, label=label, plant=plant, engine=engine)
+        r = guarded_run(lambda: simulate(data, method, params, label=label, plant=plant, engine=engine),
+                        data, method, params, label)
         results.append(r)
         bar.update(f"{label}: {r.status}, T {r.T if r.T is None else round(r.T, 3)}", advance=True)
         return r
@@ -288,10 +317,10 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     run("pvc", *row_method(sc, "pvc"))
     run("pvc_least_violation", *row_method(sc, "pvc_least_violation"))
     bar.update("adaptive_min_k_gamma: raising k_γ until no bound inversion")
-    best = adaptive_min_k_gamma_row(
+    best = guarded_run(lambda: adaptive_min_k_gamma_row(
         data, sc, plant,
         progress=lambda k, r: bar.update(f"adaptive k_γ={k:g}: {r.bound_inversions} inversions"),
-        engine=engine)
+        engine=engine), data, *row_method(sc, "adaptive_min_k_gamma"), "adaptive_min_k_gamma")
     results.append(best)
     bar.update(f"adaptive_min_k_gamma: k_γ = {best.params.k_gamma:g}"
                + (f" ({best.extra['k_gamma_search']})"), advance=True)
@@ -318,9 +347,10 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
         if figures:
             t_fig = time.perf_counter()
             bar.update("figures")
-            plot_tip_paths(off, results, out / "fig2_tip_paths.png")
+            plotted = [r for r in results if r.t.size]  # a run with no samples has no curves
+            plot_tip_paths(off, plotted, out / "fig2_tip_paths.png")
             curves = MvcCurves(off)
-            for r in results:
+            for r in plotted:
                 plot_run(off, r, out / f"fig3_{r.label}.png", curves,
                          w_low=getattr(r.params, "w_low", None), w_high=getattr(r.params, "w_high", None))
             wall["figures"] = time.perf_counter() - t_fig
@@ -356,10 +386,10 @@ def tune(scenario, w_lows=TUNE_W_LOW, w_highs=TUNE_W_HIGH, progress: bool = True
     sc = load_with_overrides(scenario, sets)
     base = method_params(sc, "opvc")
     preflight(sc)  # fail fast, before the offline pipeline runs (and before its imports)
-    from .simulate import make_plant, simulate
+    from .simulate import simulate
 
     off = data = _offline(sc)
-    plant = make_plant(data)
+    plant = stable_plant(data)
     grid = []
     bar = Progress(total=len(w_lows) * len(w_highs), enabled=progress)
     for wl in w_lows:
@@ -367,8 +397,8 @@ def tune(scenario, w_lows=TUNE_W_LOW, w_highs=TUNE_W_HIGH, progress: bool = True
             if wh < wl:
                 bar.update(f"skip w_l={wl:g} > w_h={wh:g}", advance=True)
                 continue
-            r = simulate(data, "opvc", replace(base, w_low=wl, w_high=wh),
-                         label=f"opvc_wl{wl:g}_wh{wh:g}", plant=plant)
+            p, lab = replace(base, w_low=wl, w_high=wh), f"opvc_wl{wl:g}_wh{wh:g}"
+            r = guarded_run(lambda: simulate(data, "opvc", p, label=lab, plant=plant), data, "opvc", p, lab)
             grid.append({"w_low": wl, "w_high": wh, "status": str(r.status), "T": r.T,
                          "end_speed": r.end_speed,
                          "bound_inversions": r.bound_inversions, "emax_mm": r.emax_mm,

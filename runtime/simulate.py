@@ -62,7 +62,9 @@ task about four times slower) ends with status ``did_not_finish`` (no settle win
 ṡ = 0 for ``stall_time`` (default 0.5 s) of consecutive steps away from the end (with ṡ = 0 the path
 state, and with it u of (13)/(14) and γ, cannot change unless the online bounds force s̈ > 0). A non-finite state, torque or s̈ (or a plant
 :class:`~opvc_codegen.errors.SimulationError`) stops the run with status ``diverged``; the message
-names t and s (``raise_on_divergence=True`` raises :class:`SimulationError` instead).
+names t and s (``raise_on_divergence=True`` raises :class:`SimulationError` instead). So does a
+divergence in the settle window (:func:`settle_divergence`): a run never raises for it, so that a
+job of many runs (reproduce, the k_γ search, a sweep) writes every other row.
 """
 
 from __future__ import annotations
@@ -381,7 +383,7 @@ def simulate(
         T_q[n] = plant.q
         T_tip[n] = plant.tip_position()
         n += 1
-    except (SimulationError, InputShapeError, FloatingPointError) as exc:
+    except (SimulationError, InputShapeError, FloatingPointError, np.linalg.LinAlgError) as exc:
         t_fail = i * dt
         status = RunStatus.DIVERGED
         message = f"diverged at t = {t_fail:.3f} s, s = {s:.4f}: {exc}"
@@ -394,7 +396,12 @@ def simulate(
     steps = int(plant.steps)
     settle_emax_mm = None
     if end_speed is not None:  # the reference reached s = 1: hold q_r = f(1) and watch the tip
-        settle_emax_mm = _settle(plant, law, gen, offline, settle_time, dt, sensor, guard)
+        try:
+            settle_emax_mm = _settle(plant, law, gen, offline, settle_time, dt, sensor, guard)
+        except (SimulationError, InputShapeError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            status, message = settle_divergence(message, plant.time, exc)
+            if raise_on_divergence:
+                raise SimulationError(message) from exc
 
     sl = slice(0, n)
     s_tr = T_s[sl].copy()
@@ -423,6 +430,30 @@ def simulate(
         sensor_faults=int(guard.sensor_faults),
         extra={"engine": "python", **({"engine_note": note} if note else {}), "steps": steps, **gen.result_extra()},
     )
+
+
+def settle_divergence(path_message: str, t: float, exc: BaseException) -> tuple[RunStatus, str]:
+    """(status, message) of a run that reached s = 1 and then diverged in the settle window: the
+    run is ``diverged`` (T, end ṡ and the path's samples stay in the result; the table blanks
+    them as for every run that is not finished/overran_end), the message says both."""
+    return RunStatus.DIVERGED, (f"diverged in the settle window after the end (t = {t:.3f} s): "
+                                f"{exc}; the path itself: {path_message}")
+
+
+def failed_result(offline: OfflineResult, method: str, params, label: str, status: str,
+                  message: str) -> SimResult:
+    """The result of a run that produced no samples (it raised before or outside the loop, or was
+    not run): ``status`` (``diverged``, ``rejected``) and ``message``, empty traces, no metrics."""
+    nj = int(np.asarray(offline.tau_max).shape[0])
+    e1, e2 = np.zeros(0), np.zeros((0, nj))
+    return SimResult(
+        label=label, method=method, params=params, status=status, message=message, T=None,
+        T_nominal=float(offline.T_nominal), T_true=float(offline.T_true), wall_time_s=0.0,
+        inversions=[], saturated_steps=0, t=e1, s=e1, sd=e1, sdd=e1, u=e1, gamma=e1,
+        gamma_hat=e1, x_opt=e1, qp_status=np.zeros(0, np.int8), lo=e1, hi=e1,
+        inverted=np.zeros(0, bool), tau_cmd=e2, tau_applied=e2, saturated=np.zeros(0, bool),
+        q=e2, tip=np.zeros((0, 3)), p_ref=np.zeros((0, 3)), tip_error=e1,
+        tau_max=np.asarray(offline.tau_max, float).copy())
 
 
 def _settle(plant, law, gen, offline, settle_time: float, dt: float, sensor, guard) -> float:

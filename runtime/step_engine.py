@@ -750,8 +750,13 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
              else gen.result_extra() if hasattr(gen, "result_extra") else {})
     settle_emax_mm = None
     if end_speed is not None:  # the reference reached s = 1: hold q_r = f(1) and watch the tip
-        settle_emax_mm, faults = settle(cstep, plant, offline, settle_time, dt, sensor, direct=direct)
-        sensor_faults += faults
+        try:
+            settle_emax_mm, faults = settle(cstep, plant, offline, settle_time, dt, sensor, direct=direct)
+            sensor_faults += faults
+        except SimulationError as exc:  # a diverged row, like simulate's (sim.settle_divergence)
+            status, message = sim.settle_divergence(message, plant.time, exc)
+            if raise_on_divergence:
+                raise SimulationError(message) from None
     q_tr = col["q"].copy()
     tip = tip_positions(offline.robot, q_tr, cstep.lib) if n else np.zeros((0, 3))
     s_tr = col["s"].copy()

@@ -24,8 +24,10 @@ scenario, so the online settings (controller law, noise, seed …) are the run's
 Runs go to a local process pool (workers forked from a fork server that has done the imports,
 :func:`pool_context`) or, with ``--scheduler``, to a Dask distributed cluster; the rows are the same
 either way and in a fixed order (cell, method, seed), so the same arguments give the same numbers
-(wall times aside). A run that raises is a row with status ``error`` and the message; a run that
-does not finish is a row with its status.
+(wall times aside). No run aborts the sweep: a run that diverges (on the path, in the settle
+window, in the k_γ search) is a row ``diverged`` with its message; a cell whose law is unstable
+on its plant (:mod:`opvc_runtime.stability`) has rows ``rejected`` with that line; any other
+exception is a row ``error``; a run that does not finish is a row with its status.
 """
 
 from __future__ import annotations
@@ -299,8 +301,11 @@ def _simulate_row(off, scenario, label: str, k_gamma: float | None) -> tuple[dic
     from .commands import adaptive_min_k_gamma_row, row_method
     from .simulate import simulate
 
+    from .stability import require_stable_loop
+
     run_off = dataclasses.replace(off, scenario=scenario)  # the run's online settings
     plant = _plant(run_off, scenario.source)
+    require_stable_loop(run_off, plant)  # UnstableLoopError: the cell's rows are ``rejected``
     if label == SEARCH_LABEL and k_gamma is None:
         r = adaptive_min_k_gamma_row(run_off, scenario, plant)  # its row has k_gamma_tried
         return r.metrics(), float(r.params.k_gamma)
@@ -314,17 +319,28 @@ def _simulate_row(off, scenario, label: str, k_gamma: float | None) -> tuple[dic
 
 
 def run_task(task: dict[str, Any], blob: bytes | None = None) -> dict[str, Any]:
-    """One run (or the seed-0 k_γ search) on a worker; never raises: errors become the row."""
+    """One run (or the seed-0 k_γ search) on a worker; never raises: errors become the row
+    (``rejected``: the law's loop is unstable on the cell's plant, not run; ``diverged``: a
+    divergence that escaped the run itself; ``error``: anything else)."""
+    import numpy as np
+
+    from opvc_codegen.errors import SimulationError, UnstableLoopError
+
     try:
         off = _offline_result(task["case_key"], blob)
         row, k = _simulate_row(off, task["scenario"], task["label"], task["k_gamma"])
         return {"row": row, "k_gamma": k}
+    except UnstableLoopError as exc:
+        return {"row": _error_row(task["label"], str(exc), "rejected"), "k_gamma": None}
+    except (SimulationError, FloatingPointError, np.linalg.LinAlgError) as exc:
+        return {"row": _error_row(task["label"], f"{type(exc).__name__}: {exc}", "diverged"),
+                "k_gamma": None}
     except Exception as exc:  # a failed run is a row, not a crashed sweep
         return {"row": _error_row(task["label"], f"{type(exc).__name__}: {exc}"), "k_gamma": None}
 
 
-def _error_row(label: str, message: str) -> dict[str, Any]:
-    return {"label": label, "status": "error", "message": message}
+def _error_row(label: str, message: str, status: str = "error") -> dict[str, Any]:
+    return {"label": label, "status": status, "message": message}
 
 
 #: What every local-pool worker imports for its runs (the offline result's classes, the online
@@ -487,7 +503,11 @@ def sweep(
                            f"{res['row'].get('status')}", advance=True)
                 if t["label"] == SEARCH_LABEL and t["k_gamma"] is None:
                     for seed in range(1, seeds):
-                        if res["k_gamma"] is None:
+                        if res["k_gamma"] is None and res["row"]["status"] == "rejected":
+                            rows[t["index"] + seed] = _error_row(SEARCH_LABEL, res["row"]["message"],
+                                                                 "rejected")
+                            bar.update(f"{SEARCH_LABEL} seed {seed}: rejected", advance=True)
+                        elif res["k_gamma"] is None:
                             rows[t["index"] + seed] = _error_row(
                                 SEARCH_LABEL, f"the seed-0 k_γ search failed: {res['row']['message']}")
                             bar.update(f"{SEARCH_LABEL} seed {seed}: no k_γ", advance=True)
@@ -568,7 +588,7 @@ def _spread(values: list[float]) -> dict[str, float] | None:
 #: always end so: law (13) leaves ṡ ≈ 0.005-0.055 1/s at s = 1, see the README's Statuses); did
 #: not reach s = 1 at all. Bound inversions are counted apart, whatever the status.
 STATUS_GROUPS = {"finished": ("finished",), "overran_end": ("overran_end",),
-                 "failed": ("did_not_finish", "diverged", "error")}
+                 "failed": ("did_not_finish", "diverged", "rejected", "error")}
 
 
 def summarize(runs, cells: Sequence[dict[str, Any]], methods: Sequence[str]) -> list[dict[str, Any]]:
@@ -599,7 +619,7 @@ def summarize(runs, cells: Sequence[dict[str, Any]], methods: Sequence[str]) -> 
 
 def format_summary(summary: Sequence[dict[str, Any]]) -> str:
     """The text table: median [min, max] over the seeds; runs per status group (finished /
-    overran_end / failed = did_not_finish, diverged or error) and runs with inversions."""
+    overran_end / failed = did_not_finish, diverged, rejected or error) and runs with inversions."""
     def cell(sp, scale, fmt):
         if sp is None:
             return "-"
@@ -682,7 +702,7 @@ def plot_sweep(result: dict[str, Any], out: Path) -> list[Path]:
                (line.get_ydata() for line in axes[1].get_lines())):
             axes[1].set_yscale("log")  # e_max spans decades between methods
         axes[2].set_ylabel(f"runs by status (of {result['seeds']}; bar edge = label)")
-        axes[2].legend(handles=[Patch(color=c, label=g + (" (did_not_finish, diverged, error)"
+        axes[2].legend(handles=[Patch(color=c, label=g + (" (did_not_finish, diverged, rejected, error)"
                                                            if g == "failed" else ""))
                                 for g, c in STATUS_COLORS.items()], fontsize=7, loc="upper center",
                        ncol=3, handlelength=1.2, columnspacing=0.8)
