@@ -482,7 +482,12 @@ def _describe(spec: RobotSpec) -> RobotDescription:
             raise ScenarioError("a robot needs model = \"panda\" | \"ur5\" | \"xarm7\" or urdf = path")
         builtin = None
         path = Path(spec.urdf).expanduser()
-        if not path.is_file():
+        try:
+            exists = path.is_file()
+        except OSError as exc:  # e.g. a name longer than the file system allows
+            raise RobotFileError(f"URDF {str(path)[:80]!r}… is not a usable path ({exc.strerror}); "
+                                 "give the path to a .urdf file") from None
+        if not exists:
             raise RobotFileError(f"URDF {str(path)!r} does not exist; give the path to a .urdf file")
         name = path.stem
         if spec.joints is None or spec.tip_frame is None:

@@ -460,6 +460,9 @@ class KeyRange:
         return above and below
 
 
+#: The schema (section -> key -> accepted TOML types), read-only: what the fuzz test enumerates.
+SCHEMA = _SCHEMA
+
 _SEED = KeyRange(0, 2**32 - 1, "", "a numpy seed (32 bits)", integer=True)
 _SWITCH = KeyRange(0, 1, "", "a switch: 0 off, 1 on", integer=True)
 _LENGTH_M = KeyRange(-5.0, 5.0, "m", "a position within 5 m of the base: no arm modelled here reaches farther")
@@ -511,10 +514,10 @@ KEY_RANGES: dict[str, KeyRange] = {
     "controller.kd": KeyRange(0, 1e4, "N m s/rad", "D_q of (37) (the paper's: 15-60)", length="n"),
     "controller.friction_compensation": KeyRange(0, 2, "", "a fraction of the plant's friction; "
                                                  "2 is twice over-compensated"),
-    "controller.delay_steps": KeyRange(0, 100, "steps of 1 ms", "100 ms is 100x the experiment's "
-                                       "1 ms; the laws here are unstable far below it (5 ms for "
-                                       "(18) at omega0 = 40 pi, opvc_runtime.stability), and the "
-                                       "stability check's loop matrix has n(d + 2) rows", integer=True),
+    "controller.delay_steps": KeyRange(0, 20, "steps of 1 ms", "20 ms is 20x the experiment's "
+                                       "1 ms, and the laws here are unstable far below it (beyond "
+                                       "4 steps for (18) at omega0 = 40 pi; opvc_runtime.stability, "
+                                       "whose loop matrix has n(d + 2) rows)", integer=True),
     "critical.eps": KeyRange(0, 1, "", "a relative torque margin of the critical-region criterion",
                              lo_open=True),
     "critical.halfwidth": KeyRange(0, 0.5, "", "a half-length in s (mvc.check_weighting_rule)",

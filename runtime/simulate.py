@@ -103,15 +103,21 @@ def make_plant(offline: OfflineResult, mass_scale: float | None = None):
     """The DART plant of the scenario's true robot: ``[true_model]`` (mass scale, payload,
     per-link error, friction, armature) and ``[controller] delay_steps``, on the scenario's robot
     (the nominal model's description: same URDF, same locked joints)."""
+    return scenario_plant(offline.scenario, offline.robot, mass_scale)
+
+
+def scenario_plant(scenario, robot, mass_scale: float | None = None):
+    """:func:`make_plant` from a :class:`~opvc_codegen.scenario.Scenario` and its nominal
+    :class:`~opvc_codegen.model.RobotModel` (``pipeline.build_robots``), before any offline work."""
     from .plant import RobotPlant
 
-    sc = offline.scenario
-    desc = getattr(offline.robot, "description", None)
+    sc = scenario
+    desc = getattr(robot, "description", None)
     return RobotPlant(
-        mass_scale=offline.mass_scale if mass_scale is None else mass_scale,
-        payload_kg=offline.payload_kg,
-        payload_com=np.asarray(offline.payload_com, float),
-        tau_max=offline.tau_max,
+        mass_scale=float(sc.mass_scale) if mass_scale is None else mass_scale,
+        payload_kg=float(sc.payload_kg),
+        payload_com=np.asarray(sc.payload_com, float),
+        tau_max=np.asarray(robot.limits.tau_max, float),
         link_mass_error=sc.link_mass_error,
         link_seed=sc.link_seed,
         viscous_friction=sc.viscous_friction,
@@ -126,15 +132,21 @@ def make_plant(offline: OfflineResult, mass_scale: float | None = None):
 def make_law(offline: OfflineResult, plant=None):
     """The control law of ``[controller]`` on the nominal model; the friction that (37)'s F̂
     compensates is the plant's (``plant.friction`` when given, else the scenario's)."""
+    return scenario_law(offline.scenario, offline.robot, plant)
+
+
+def scenario_law(scenario, robot, plant=None):
+    """:func:`make_law` from a :class:`~opvc_codegen.scenario.Scenario` and its nominal
+    :class:`~opvc_codegen.model.RobotModel`, before any offline work."""
     from .controller import make_control_law
 
-    sc = offline.scenario
+    sc = scenario
     fr = getattr(plant, "friction", None)
     if fr is not None:
         fv, fc, vs = fr.viscous, fr.coulomb, fr.coulomb_velocity
     else:
         fv, fc, vs = sc.viscous_friction, sc.coulomb_friction, sc.coulomb_velocity
-    return make_control_law(offline.robot, sc.law, omega0=offline.omega0, kq=sc.kq, kd=sc.kd,
+    return make_control_law(robot, sc.law, omega0=float(sc.omega0), kq=sc.kq, kd=sc.kd,
                             viscous_friction=fv, coulomb_friction=fc, coulomb_velocity=vs,
                             friction_compensation=sc.friction_compensation)
 

@@ -30,7 +30,7 @@ of the dominant eigenvalue) and two fixes, each found by bisection on the same l
 smallest armature J added on every joint that makes the loop stable, and the largest factor on
 the law's feedback gains (ω0 for (18); K_q and D_q for (37)) that does, or that none in the
 searched range does. The check costs one eigen-decomposition of the n(d + 2) square matrix
-(milliseconds for d <= 10; the fixes' searches some 60 more, only when it fails).
+(milliseconds for d <= 10; the fixes' searches at most 38 more, only when it fails).
 """
 
 from __future__ import annotations
@@ -58,8 +58,8 @@ GRAVITY_STEP = 1e-6
 #: by BISECTION_STEPS geometric halvings (a relative resolution far below the 2 digits printed).
 ARMATURE_SEARCH = (1e-5, 10.0)
 GAIN_SEARCH_MIN = 1e-3
-SCAN_POINTS = 25
-BISECTION_STEPS = 10
+SCAN_POINTS = 13
+BISECTION_STEPS = 6
 
 
 @dataclass(frozen=True)
@@ -206,7 +206,7 @@ def check_loop(offline, plant, law, dt: float = DT) -> LoopStability:
     arm = (f"add armature >= {j_min:.2g} kg m² on every joint ([true_model] armature; the built-in "
            "experiments use 0.1)" if j_min is not None
            else f"no armature up to {hi:g} kg m² on every joint makes it stable")
-    g_max = _boundary(ok_gain, np.geomspace(1.0, GAIN_SEARCH_MIN, SCAN_POINTS)[1:])
+    g_max = _boundary(ok_gain, np.geomspace(1.0, GAIN_SEARCH_MIN, SCAN_POINTS))
     if g_max is None:
         gain = f"no scaling of the gains down to {GAIN_SEARCH_MIN:g} makes it stable"
     elif law.law == "computed_torque":
