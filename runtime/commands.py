@@ -145,7 +145,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from .simulate import simulate
 
     off = _offline(sc)
-    plant = stable_plant(off, args.mass_scale)  # an unstable law/plant pair: one line, exit 2
+    plant = stable_plant(off, args.mass_scale, args.allow_unstable)  # unstable: one line, exit 2
     r = simulate(off, args.method, params, label=args.label or args.method, engine=args.engine,
                  plant=plant)
     row = r.metrics()
@@ -163,16 +163,25 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def stable_plant(offline, mass_scale: float | None = None):
+def stable_plant(offline, mass_scale: float | None = None, allow_unstable: bool = False):
     """The run's plant (:func:`~opvc_runtime.simulate.make_plant`), after checking that the law's
     sampled feedback loop is stable on it at the start pose
     (:func:`~opvc_runtime.stability.require_stable_loop`: else one line naming the joint and the
-    fix, :class:`~opvc_codegen.errors.UnstableLoopError`, before any simulation)."""
+    fix, :class:`~opvc_codegen.errors.UnstableLoopError`, before any simulation). With
+    ``allow_unstable`` (``--allow-unstable``) that line is logged as a warning and the runs go
+    ahead (to watch an unstable loop diverge)."""
+    from opvc_codegen.errors import UnstableLoopError
+
     from .simulate import make_plant
     from .stability import require_stable_loop
 
     plant = make_plant(offline, mass_scale)
-    require_stable_loop(offline, plant)
+    try:
+        require_stable_loop(offline, plant)
+    except UnstableLoopError as exc:
+        if not allow_unstable:
+            raise
+        log.warning("warning: %s (running anyway: --allow-unstable)", exc)
     return plant
 
 
@@ -277,14 +286,18 @@ def _load_row_libraries(data, sc, plant) -> None:
 
 def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
               progress: bool = True, figures: bool = True,
-              sets: Sequence[str] | None = None, engine: str = "c") -> dict[str, Any]:
+              sets: Sequence[str] | None = None, engine: str = "c",
+              allow_unstable: bool = False) -> dict[str, Any]:
     """Run the paper's comparison (Table II rows) on ``scenario`` (name, path or Scenario, with
     ``--set`` overrides ``sets``); write results, table, figures to ``out_dir``.
 
     Returns {"offline": {...}, "rows": [row dicts], "results": [SimResult], "wall_s": {"rows":
     seconds of every closed-loop run after the offline step, "build": seconds loading (and on first
     use compiling) the libraries before them, "figures": ...}}; ``engine`` is
-    :func:`~opvc_runtime.simulate.simulate`'s.
+    :func:`~opvc_runtime.simulate.simulate`'s. An unstable law/plant pair is one line before any
+    run (:func:`stable_plant`; ``allow_unstable``: a warning, and the rows run). No row aborts
+    the job: a run that diverges anywhere (path, settle window, the k_γ search) is its row
+    ``diverged`` with the message, and every other row is written.
     """
     import time
 
@@ -299,7 +312,7 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     bar.update("offline: IK, nominal and true TOPP")
     off = data = _offline(sc)
     bar.update(f"offline done: T_nom {off.T_nominal:.3f} s, T_true {off.T_true:.3f} s", advance=True)
-    plant = stable_plant(data)  # an unstable law/plant pair: one line before any simulation
+    plant = stable_plant(data, allow_unstable=allow_unstable)  # else one line, before any run
     t_build = time.perf_counter()
     if engine == "c":
         _load_row_libraries(data, sc, plant)
@@ -361,7 +374,8 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("out") / Path(args.scenario).stem
-    res = reproduce(args.scenario, out, progress=not args.quiet, sets=args.set, engine=args.engine)
+    res = reproduce(args.scenario, out, progress=not args.quiet, sets=args.set, engine=args.engine,
+                    allow_unstable=args.allow_unstable)
     off = res["offline"]
     print(f"scenario {off['scenario']}: T_nominal {off['T_nominal']:.3f} s, T_true {off['T_true']:.3f} s")
     _print_rows(res["rows"])
@@ -439,6 +453,10 @@ ENGINE_HELP = ("c: the compiled 1 kHz step (generated C, default); python: the P
                "implementation (same results to rounding, about 5-8x slower)")
 
 
+UNSTABLE_HELP = ("run even if the law's sampled feedback loop is unstable on the plant at the start "
+                 "pose (the check's line becomes a warning; the runs diverge)")
+
+
 def add_online_commands(sub) -> None:
     from opvc_codegen.scenario import INVERSION_POLICIES, METHODS
 
@@ -460,6 +478,7 @@ def add_online_commands(sub) -> None:
     sm.add_argument("--json", action="store_true")
     sm.add_argument("--plot", metavar="FILE.png")
     sm.add_argument("--engine", choices=("c", "python"), default="c", help=ENGINE_HELP)
+    sm.add_argument("--allow-unstable", dest="allow_unstable", action="store_true", help=UNSTABLE_HELP)
     sm.set_defaults(func=cmd_simulate)
 
     rp = sub.add_parser("reproduce", help="the paper's Table II rows and Figs. 2-3")
@@ -468,6 +487,7 @@ def add_online_commands(sub) -> None:
     rp.add_argument("--out", help="output directory (default out/SCENARIO)")
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
     rp.add_argument("--engine", choices=("c", "python"), default="c", help=ENGINE_HELP)
+    rp.add_argument("--allow-unstable", dest="allow_unstable", action="store_true", help=UNSTABLE_HELP)
     rp.set_defaults(func=cmd_reproduce)
 
     tn = sub.add_parser("tune", help="search (w_low, w_high) for the shortest inversion-free OPVC run")

@@ -448,8 +448,9 @@ def settle_divergence(path_message: str, t: float, exc: BaseException) -> tuple[
     """(status, message) of a run that reached s = 1 and then diverged in the settle window: the
     run is ``diverged`` (T, end ṡ and the path's samples stay in the result; the table blanks
     them as for every run that is not finished/overran_end), the message says both."""
+    why = str(exc).removeprefix("settle window after the end: ")  # the compiled engine's wording
     return RunStatus.DIVERGED, (f"diverged in the settle window after the end (t = {t:.3f} s): "
-                                f"{exc}; the path itself: {path_message}")
+                                f"{why}; the path itself: {path_message}")
 
 
 def failed_result(offline: OfflineResult, method: str, params, label: str, status: str,

@@ -296,7 +296,8 @@ def _plant(data, run_key: str):
     return _LOCAL.plant
 
 
-def _simulate_row(off, scenario, label: str, k_gamma: float | None) -> tuple[dict[str, Any], float | None]:
+def _simulate_row(off, scenario, label: str, k_gamma: float | None,
+                  allow_unstable: bool = False) -> tuple[dict[str, Any], float | None]:
     """The one place that calls the online side: (results.json row, k_γ found by the search)."""
     from .commands import adaptive_min_k_gamma_row, row_method
     from .simulate import simulate
@@ -305,7 +306,8 @@ def _simulate_row(off, scenario, label: str, k_gamma: float | None) -> tuple[dic
 
     run_off = dataclasses.replace(off, scenario=scenario)  # the run's online settings
     plant = _plant(run_off, scenario.source)
-    require_stable_loop(run_off, plant)  # UnstableLoopError: the cell's rows are ``rejected``
+    if not allow_unstable:
+        require_stable_loop(run_off, plant)  # UnstableLoopError: the cell's rows are ``rejected``
     if label == SEARCH_LABEL and k_gamma is None:
         r = adaptive_min_k_gamma_row(run_off, scenario, plant)  # its row has k_gamma_tried
         return r.metrics(), float(r.params.k_gamma)
@@ -328,7 +330,8 @@ def run_task(task: dict[str, Any], blob: bytes | None = None) -> dict[str, Any]:
 
     try:
         off = _offline_result(task["case_key"], blob)
-        row, k = _simulate_row(off, task["scenario"], task["label"], task["k_gamma"])
+        row, k = _simulate_row(off, task["scenario"], task["label"], task["k_gamma"],
+                               task.get("allow_unstable", False))
         return {"row": row, "k_gamma": k}
     except UnstableLoopError as exc:
         return {"row": _error_row(task["label"], str(exc), "rejected"), "k_gamma": None}
@@ -410,6 +413,7 @@ def sweep(
     sets: dict[str, Any] | None = None,
     progress: bool = True,
     figures: bool = True,
+    allow_unstable: bool = False,
 ) -> dict[str, Any]:
     """Run the study; write ``sweep.json``, ``sweep.csv``, ``summary.txt`` and figures to ``out_dir``.
 
@@ -464,7 +468,7 @@ def sweep(
         sc = apply_overrides(cell.scenario, {"sensors.seed": seed}) if seeded else cell.scenario
         return {"index": (ci * len(methods) + mi) * seeds + seed, "cell": ci, "method": mi,
                 "seed": seed, "label": methods[mi], "scenario": sc, "case_key": keys[cell.case],
-                "k_gamma": k_gamma}
+                "k_gamma": k_gamma, "allow_unstable": allow_unstable}
 
     rows: list[dict[str, Any] | None] = [None] * (len(cells) * len(methods) * seeds)
     todo: list[dict[str, Any]] = []
@@ -735,7 +739,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     sets = dict(parse_set(s) for s in (args.set or []))
     res = sweep(args.scenario, vary, _positive_int("--seeds", args.seeds), parse_methods(args.methods),
                 args.out, workers=None if args.workers is None else _positive_int("--workers", args.workers),
-                scheduler=args.scheduler, sets=sets, progress=not args.quiet)
+                scheduler=args.scheduler, sets=sets, progress=not args.quiet,
+                allow_unstable=args.allow_unstable)
     print(format_summary(res["summary"]))
     n_off = len(res["offline_cases"])
     print(f"{len(res['runs'])} runs on {res['backend']}, {n_off} offline case{'s' * (n_off != 1)}, "
@@ -758,4 +763,7 @@ def add_sweep_command(sub) -> None:
                     help="override a scenario key for every run")
     sw.add_argument("--out", required=True, metavar="DIR", help="output directory")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.add_argument("--allow-unstable", dest="allow_unstable", action="store_true",
+                    help="run the cells whose law is unstable on their plant instead of rejecting "
+                         "them (their runs diverge)")
     sw.set_defaults(func=cmd_sweep)
