@@ -480,7 +480,7 @@ KEY_RANGES: dict[str, KeyRange] = {
     "path.waypoints": KeyRange(-5.0, 5.0, "m", "[x, y, z] points within 5 m of the base", length=3),
     "path.tool_rpy": KeyRange(-2 * math.pi, 2 * math.pi, "rad", "roll, pitch, yaw: one turn either "
                               "way", length=3),
-    "true_model.mass_scale": KeyRange(0, 10, "", "> 0; a true robot over 10x its model is not a "
+    "true_model.mass_scale": KeyRange(0, 100, "", "> 0; a true robot over 100x its model is not a "
                                       "model error", lo_open=True),
     "true_model.payload_kg": KeyRange(0, 100, "kg", "the Panda carries 3 kg; 100 kg bounds every "
                                       "arm here"),
