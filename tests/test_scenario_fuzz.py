@@ -180,3 +180,24 @@ def test_a_few_validated_online_draws_simulate_a_short_stretch(cylinder_offline)
         assert r.t.size and math.isfinite(r.emax_mm) or r.status == "diverged"
         statuses.append(str(r.status))
     assert len(statuses) == len(chosen) >= 4
+
+
+def test_the_issue_key_value_is_one_line_and_exit_2(capsys):
+    """A 52 GiB ring buffer was a numpy traceback; now it is the key's range, before any work."""
+    from opvc_runtime.cli import main
+
+    assert main(["simulate", "cylinder", "--method", "opvc", "--set",
+                 "controller.delay_steps=1000000000"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "delay_steps must be an integer in [0, 20]" in err, err
+
+
+def test_scenario_keys_lists_every_key_with_its_range(capsys):
+    from opvc_runtime.cli import main
+
+    assert main(["scenario", "keys"]) == 0
+    out = capsys.readouterr().out
+    for sec, key in _keys():
+        rng = key_range(sec, key)
+        line = next(x for x in out.splitlines() if x.split()[:1] == [key])
+        assert rng is None or rng.describe() in line, line
