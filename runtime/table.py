@@ -106,8 +106,9 @@ def row_flags(row: Mapping) -> list[str]:
     T, T_true = row.get("T"), row.get("T_true")
     if row.get("status") == RunStatus.OVERRAN_END and row.get("end_speed") is not None:
         flags.append(f"overran the end at ṡ = {row['end_speed']:.3g} 1/s")
-    if T is not None and T_true is not None and T < T_true:
-        flags.append("T < T_true")
+    reached = row.get("status") in (RunStatus.FINISHED, RunStatus.OVERRAN_END)
+    if reached and T is not None and T_true is not None and T < T_true:  # (a diverged row's T is
+        flags.append("T < T_true")                                      # blanked, not flagged)
     if row.get("k_gamma_search") == K_GAMMA_NONE:
         flags.append(f"k_γ search: {K_GAMMA_NONE}")
     return flags

@@ -62,6 +62,9 @@ def test_reproduce_writes_every_row_when_runs_diverge(tmp_path, capsys):
     assert [r["label"] for r in rows] == list(ROWS)
     assert all(r["status"] == "diverged" and "settle window" in r["message"] for r in rows), rows
     assert len(res["rows"]) == len(ROWS)
+    from opvc_runtime.table import row_flags
+
+    assert all("T < T_true" not in row_flags(r) for r in rows)  # a diverged row's T is not a time
     table = (tmp_path / "yes" / "table.md").read_text()
     assert table.count("diverged") >= len(ROWS)
     tried = rows[ROWS.index("adaptive_min_k_gamma")]["k_gamma_tried"]
