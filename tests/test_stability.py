@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from pathlib import Path
 
 import pytest
 
@@ -96,16 +97,13 @@ def test_unstable_pair_is_one_line_before_any_simulation(capsys, monkeypatch, tm
 @pytest.mark.slow
 def test_unstable_sweep_cell_is_rejected_and_the_sweep_goes_on(tmp_path):
     """A cell with law (37) and no armature: every row ``rejected`` with the line (the k_γ search's
-    held seeds too); the other cell runs."""
+    held seeds too); the other cell runs (settle_diverge's line on the x1.1 plant: stable)."""
     from opvc_runtime.sweep import sweep
 
-    scen = tmp_path / "one_turn.toml"
-    scen.write_text('[scenario]\nname = "one_turn"\n[path]\nx = "0.484 + 0.2*cos(2*pi*s)"\n'
-                    'y = "0.2*sin(2*pi*s)"\nz = "0.25*s/3"\n[grid]\ntopp_intervals = 200\n'
-                    'ik_points = 401\n')
+    scen = Path(__file__).parent / "data" / "settle_diverge.toml"  # a 1 cm line: runs of 0.12 s
     res = sweep(str(scen), [("controller.law", ["computed_torque", "experiment"])], 2,
                 ["pvc_least_violation", "adaptive_min_k_gamma"], tmp_path / "out", workers=1,
-                progress=False, figures=False)
+                sets={"true_model.mass_scale": 1.1}, progress=False, figures=False)
     rows = res["runs"]
     assert len(rows) == 8
     bad = [r for r in rows if r["controller.law"] == "experiment"]
