@@ -24,8 +24,10 @@ scenario, so the online settings (controller law, noise, seed …) are the run's
 Runs go to a local process pool (workers forked from a fork server that has done the imports,
 :func:`pool_context`) or, with ``--scheduler``, to a Dask distributed cluster; the rows are the same
 either way and in a fixed order (cell, method, seed), so the same arguments give the same numbers
-(wall times aside). A run that raises is a row with status ``error`` and the message; a run that
-does not finish is a row with its status.
+(wall times aside). No run aborts the sweep: a run that diverges (on the path, in the settle
+window, in the k_γ search) is a row ``diverged`` with its message; a cell whose law is unstable
+on its plant (:mod:`opvc_runtime.stability`) has rows ``rejected`` with that line; any other
+exception is a row ``error``; a run that does not finish is a row with its status.
 """
 
 from __future__ import annotations
@@ -295,13 +297,18 @@ def _plant(data, run_key: str):
     return _LOCAL.plant
 
 
-def _simulate_row(off, scenario, label: str, k_gamma: float | None) -> tuple[dict[str, Any], float | None]:
+def _simulate_row(off, scenario, label: str, k_gamma: float | None,
+                  allow_unstable: bool = False) -> tuple[dict[str, Any], float | None]:
     """The one place that calls the online side: (results.json row, k_γ found by the search)."""
     from .commands import adaptive_min_k_gamma_row, row_method
     from .simulate import simulate
 
+    from .stability import require_stable_loop
+
     run_off = dataclasses.replace(off, scenario=scenario)  # the run's online settings
     plant = _plant(run_off, scenario.source)
+    if not allow_unstable:
+        require_stable_loop(run_off, plant)  # UnstableLoopError: the cell's rows are ``rejected``
     if label == SEARCH_LABEL and k_gamma is None:
         r = adaptive_min_k_gamma_row(run_off, scenario, plant)  # its row has k_gamma_tried
         return r.metrics(), float(r.params.k_gamma)
@@ -315,17 +322,29 @@ def _simulate_row(off, scenario, label: str, k_gamma: float | None) -> tuple[dic
 
 
 def run_task(task: dict[str, Any], blob: bytes | None = None) -> dict[str, Any]:
-    """One run (or the seed-0 k_γ search) on a worker; never raises: errors become the row."""
+    """One run (or the seed-0 k_γ search) on a worker; never raises: errors become the row
+    (``rejected``: the law's loop is unstable on the cell's plant, not run; ``diverged``: a
+    divergence that escaped the run itself; ``error``: anything else)."""
+    import numpy as np
+
+    from opvc_codegen.errors import SimulationError, UnstableLoopError
+
     try:
         off = _offline_result(task["case_key"], blob)
-        row, k = _simulate_row(off, task["scenario"], task["label"], task["k_gamma"])
+        row, k = _simulate_row(off, task["scenario"], task["label"], task["k_gamma"],
+                               task.get("allow_unstable", False))
         return {"row": row, "k_gamma": k}
+    except UnstableLoopError as exc:
+        return {"row": _error_row(task["label"], str(exc), "rejected"), "k_gamma": None}
+    except (SimulationError, FloatingPointError, np.linalg.LinAlgError) as exc:
+        return {"row": _error_row(task["label"], f"{type(exc).__name__}: {exc}", "diverged"),
+                "k_gamma": None}
     except Exception as exc:  # a failed run is a row, not a crashed sweep
         return {"row": _error_row(task["label"], f"{type(exc).__name__}: {exc}"), "k_gamma": None}
 
 
-def _error_row(label: str, message: str) -> dict[str, Any]:
-    return {"label": label, "status": "error", "message": message}
+def _error_row(label: str, message: str, status: str = "error") -> dict[str, Any]:
+    return {"label": label, "status": status, "message": message}
 
 
 #: What every local-pool worker imports for its runs (the offline result's classes, the online
@@ -395,6 +414,7 @@ def sweep(
     sets: dict[str, Any] | None = None,
     progress: bool = True,
     figures: bool = True,
+    allow_unstable: bool = False,
 ) -> dict[str, Any]:
     """Run the study; write ``sweep.json``, ``sweep.csv``, ``summary.txt`` and figures to ``out_dir``.
 
@@ -449,7 +469,7 @@ def sweep(
         sc = apply_overrides(cell.scenario, {"sensors.seed": seed}) if seeded else cell.scenario
         return {"index": (ci * len(methods) + mi) * seeds + seed, "cell": ci, "method": mi,
                 "seed": seed, "label": methods[mi], "scenario": sc, "case_key": keys[cell.case],
-                "k_gamma": k_gamma}
+                "k_gamma": k_gamma, "allow_unstable": allow_unstable}
 
     rows: list[dict[str, Any] | None] = [None] * (len(cells) * len(methods) * seeds)
     todo: list[dict[str, Any]] = []
@@ -488,7 +508,11 @@ def sweep(
                            f"{res['row'].get('status')}", advance=True)
                 if t["label"] == SEARCH_LABEL and t["k_gamma"] is None:
                     for seed in range(1, seeds):
-                        if res["k_gamma"] is None:
+                        if res["k_gamma"] is None and res["row"]["status"] == "rejected":
+                            rows[t["index"] + seed] = _error_row(SEARCH_LABEL, res["row"]["message"],
+                                                                 "rejected")
+                            bar.update(f"{SEARCH_LABEL} seed {seed}: rejected", advance=True)
+                        elif res["k_gamma"] is None:
                             rows[t["index"] + seed] = _error_row(
                                 SEARCH_LABEL, f"the seed-0 k_γ search failed: {res['row']['message']}")
                             bar.update(f"{SEARCH_LABEL} seed {seed}: no k_γ", advance=True)
@@ -570,7 +594,7 @@ def _spread(values: list[float]) -> dict[str, float] | None:
 #: always end so: law (13) leaves ṡ ≈ 0.005-0.055 1/s at s = 1, see the README's Statuses); did
 #: not reach s = 1 at all. Bound inversions are counted apart, whatever the status.
 STATUS_GROUPS = {"finished": ("finished",), "overran_end": ("overran_end",),
-                 "failed": ("did_not_finish", "diverged", "error")}
+                 "failed": ("did_not_finish", "diverged", "rejected", "error")}
 
 
 def summarize(runs, cells: Sequence[dict[str, Any]], methods: Sequence[str]) -> list[dict[str, Any]]:
@@ -609,7 +633,7 @@ def _spread_text(sp: dict[str, float] | None, scale: float, fmt: str) -> str:
 
 def format_summary(summary: Sequence[dict[str, Any]]) -> str:
     """The text table: median [min, max] over the seeds; runs per status group (finished /
-    overran_end / failed = did_not_finish, diverged or error) and runs with inversions."""
+    overran_end / failed = did_not_finish, diverged, rejected or error) and runs with inversions."""
     wc = max([4] + [len(_cell_name(e["cell"])) for e in summary])
     wl = max([5] + [len(e["label"]) for e in summary])
     counts = ("finished", "overran_end", "failed", "inverted")
@@ -700,7 +724,7 @@ def plot_sweep(result: dict[str, Any], out: Path) -> list[Path]:
                (line.get_ydata() for line in axes[1].get_lines())):
             axes[1].set_yscale("log")  # e_max spans decades between methods
         axes[2].set_ylabel(f"runs by status (of {result['seeds']}; bar edge = label)")
-        axes[2].legend(handles=[Patch(color=c, label=g + (" (did_not_finish, diverged, error)"
+        axes[2].legend(handles=[Patch(color=c, label=g + (" (did_not_finish, diverged, rejected, error)"
                                                            if g == "failed" else ""))
                                 for g, c in STATUS_COLORS.items()], fontsize=7, loc="upper center",
                        ncol=3, handlelength=1.2, columnspacing=0.8)
@@ -733,7 +757,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     sets = dict(parse_set(s) for s in (args.set or []))
     res = sweep(args.scenario, vary, _positive_int("--seeds", args.seeds), parse_methods(args.methods),
                 args.out, workers=None if args.workers is None else _positive_int("--workers", args.workers),
-                scheduler=args.scheduler, sets=sets, progress=not args.quiet)
+                scheduler=args.scheduler, sets=sets, progress=not args.quiet,
+                allow_unstable=args.allow_unstable)
     print(format_summary(res["summary"]))
     n_off = len(res["offline_cases"])
     print(f"{len(res['runs'])} runs on {res['backend']}, {n_off} offline case{'s' * (n_off != 1)}, "
@@ -756,4 +781,7 @@ def add_sweep_command(sub) -> None:
                     help="override a scenario key for every run")
     sw.add_argument("--out", required=True, metavar="DIR", help="output directory")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.add_argument("--allow-unstable", dest="allow_unstable", action="store_true",
+                    help="run the cells whose law is unstable on their plant instead of rejecting "
+                         "them (their runs diverge)")
     sw.set_defaults(func=cmd_sweep)
