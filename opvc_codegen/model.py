@@ -962,14 +962,20 @@ class JointFriction:
     def active(self) -> bool:
         return bool(self.viscous.any() or self.coulomb.any())
 
+    def __post_init__(self) -> None:
+        # the gaz shape's constant parts, once (torque() runs at every plant step)
+        if self.model == "gaz":
+            div = np.where(self.coulomb_velocity > 0, self.coulomb_velocity, 1.0)
+            phi3 = np.zeros_like(div) if self.offset is None else np.asarray(self.offset, float)
+            object.__setattr__(self, "_gaz", (phi3 / div, 1.0 / div, np.tanh(phi3 / div)))
+
     def torque(self, dq) -> np.ndarray:
         """F(q̇) (N m), a fresh array (class docstring)."""
         dq = np.asarray(dq, dtype=float)
         vs = self.coulomb_velocity
         if self.model == "gaz":
-            div = np.where(vs > 0, vs, 1.0)
-            phi3 = self.offset
-            return self.viscous * dq + self.coulomb * (np.tanh((dq + phi3) / div) - np.tanh(phi3 / div))
+            phi3_div, inv_div, tanh_phi3 = self._gaz
+            return self.viscous * dq + self.coulomb * (np.tanh(dq * inv_div + phi3_div) - tanh_phi3)
         if vs.any():
             sigma = np.where(vs > 0, np.tanh(dq / np.where(vs > 0, vs, 1.0)), np.sign(dq))
         else:

@@ -100,6 +100,7 @@ import tempfile
 
 import dartpy as dart
 import numpy as np
+from scipy.linalg.lapack import dposv as _dposv
 
 from opvc_codegen.errors import InputShapeError, ScenarioError, SimulationError
 from opvc_codegen.model import (
@@ -557,7 +558,12 @@ class RobotPlant:
                 # (B + J) q̈ = τ − C − G, then DART gets τ − J q̈ (module docstring)
                 B = skel.getMassMatrix()
                 B[self._diag] += self.armature
-                ddq = np.linalg.solve(B, force - skel.getCoriolisAndGravityForces())
+                # B + J is symmetric positive definite: LAPACK's Cholesky solve, without
+                # numpy.linalg.solve's per-call overhead (a third of this step)
+                _, ddq, info = _dposv(B, force - skel.getCoriolisAndGravityForces())
+                if info:
+                    raise SimulationError(f"B + J is not positive definite at t = {self.time:.3f} s "
+                                          f"(LAPACK dposv info {info}): q = {self._q}")
                 force = force - self.armature * ddq
             skel.setForces(force)
             self._world.step()
@@ -578,7 +584,8 @@ class RobotPlant:
         exactly); returns u + ``tau_robot`` and counts the step if any joint was limited."""
         if not np.isfinite(tau).all():
             raise SimulationError(f"non-finite torque command at t = {self.time:.3f} s: {tau}")
-        robot = None if tau_robot is None else _vector("tau_robot", tau_robot, self.n)
+        robot = (tau_robot if tau_robot is None or (isinstance(tau_robot, np.ndarray) and tau_robot.shape == tau.shape)
+                 else _vector("tau_robot", tau_robot, self.n))
         user = tau if robot is None else tau - robot
         d = user - self._user_last
         over = np.abs(d) > self._rate_step
