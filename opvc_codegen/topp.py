@@ -55,7 +55,9 @@ MIN_INTERVALS = 10
 DEFAULT_K = 1000
 N_JOINTS = 7
 VIOLATION_TOL = 1e-6  # relative to the half-range of each limit (torque, acceleration) / bmax
-BACKENDS = ("ipopt", "fatrop", "generated")
+#: "tridiag": :mod:`opvc_codegen.topp_fast` (generated C, tridiagonal interior point on b)
+BACKENDS = ("ipopt", "fatrop", "generated", "tridiag")
+NLP_BACKENDS = ("ipopt", "fatrop", "generated")
 #: kinds of the constraint rows of one interval, in order (n rows each)
 INTERVAL_KINDS = ("torque", "acceleration")
 
@@ -624,8 +626,9 @@ class ToppSolver:
 
     def __init__(self, K: int = DEFAULT_K, backend: str = "ipopt", tol: float = VIOLATION_TOL,
                  source_dir=None, options: dict | None = None, n: int = N_JOINTS):
-        if backend not in BACKENDS:
-            raise ScenarioError(f"TOPP backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        if backend not in NLP_BACKENDS:
+            raise ScenarioError(f"TOPP NLP backend must be one of {', '.join(NLP_BACKENDS)}, got "
+                                f"{backend!r} (the tridiag backend: opvc_codegen.topp_fast)")
         self.K = check_K(K)
         self.backend = backend
         self.tol = tol
@@ -722,8 +725,16 @@ class ToppSolver:
 
 
 @lru_cache(maxsize=8)
-def toppsolver(K: int = DEFAULT_K, backend: str = "ipopt", n: int = N_JOINTS) -> ToppSolver:
-    """A cached :class:`ToppSolver` (one nlpsol / one loaded library per (K, backend, n joints))."""
+def toppsolver(K: int = DEFAULT_K, backend: str = "ipopt", n: int = N_JOINTS):
+    """A cached solver of ``backend`` (one nlpsol / one loaded library / one workspace per (K,
+    backend, n joints)): a :class:`ToppSolver`, or for ``"tridiag"`` a
+    :class:`opvc_codegen.topp_fast.TridiagToppSolver` (the same ``solve(grid)`` interface)."""
+    if backend == "tridiag":
+        from .topp_fast import TridiagToppSolver  # local import: topp_fast imports this module
+
+        return TridiagToppSolver(K, n)
+    if backend not in BACKENDS:
+        raise ScenarioError(f"TOPP backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     return ToppSolver(K, backend, n=n)
 
 
@@ -1053,7 +1064,8 @@ def solve_topp(robot, joint_path, K: int = DEFAULT_K, check: bool = True,
                ipopt_options: dict | None = None, grid: ToppGrid | None = None) -> ToppProfile:
     """Solve (23)-(27) with Δv = 0 on a uniform K-interval grid (deterministic).
 
-    ``backend``: ``"ipopt"`` (default), ``"fatrop"``, ``"generated"`` or a :class:`ToppSolver`.
+    ``backend``: ``"ipopt"`` (default), ``"fatrop"``, ``"generated"``, ``"tridiag"`` or a solver
+    object with ``solve(grid, precheck=)`` (a :class:`ToppSolver`, a ``TridiagToppSolver``).
     ``grid``: ``make_grid(robot, joint_path, K)`` when the caller has made it already.
     Raises :class:`ToppInfeasibleError` if the problem is infeasible (named s and joint) or the
     solution violates a constraint by more than ``tol_violation`` (relative to the limit's
@@ -1063,8 +1075,13 @@ def solve_topp(robot, joint_path, K: int = DEFAULT_K, check: bool = True,
     t0 = time.perf_counter()
     grid = make_grid(robot, joint_path, K) if grid is None else grid
     gravity_msg = check_feasibility(grid) if check else None
-    if isinstance(backend, ToppSolver):
+    if not isinstance(backend, str):
         solver = backend
+    elif backend == "tridiag":
+        from .topp_fast import TridiagToppSolver
+
+        solver = (toppsolver(K, backend, grid.n) if tol_violation == VIOLATION_TOL else
+                  TridiagToppSolver(K, grid.n, tol=tol_violation))
     elif ipopt_options or tol_violation != VIOLATION_TOL:
         solver = ToppSolver(K, backend, tol=tol_violation, options=ipopt_options, n=grid.n)
     elif grid.n == N_JOINTS:

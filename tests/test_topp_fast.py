@@ -1,0 +1,268 @@
+"""The tridiagonal TOPP backend (opvc_codegen.topp_fast, generated C) against the in-process
+reference solvers of the same formulation (IPOPT / fatrop), an independent LP (HiGHS) for
+feasibility from a start state, and toppra."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from opvc_codegen import topp, topp_fast as tf
+from opvc_codegen.errors import InputShapeError, OpvcError, ScenarioError
+from opvc_codegen.model import load_panda
+from synthetic import TIGHT, synthetic_path, with_limits
+from _fixtures_h4 import cylinder_toppra_1000  # noqa: F401
+
+pytestmark = [pytest.mark.codegen, pytest.mark.xdist_group("topp_fast")]
+
+BUILTINS = ("cylinder", "cylinder_experiment", "zigzag", "zigzag_experiment", "ur5_circle",
+            "xarm7_circle")
+N_RANDOM = 100
+
+
+# ------------------------------------------------------------------------------ references
+
+def rows_of(grid, model, i0):
+    """Dense constraint data of the sub-problem from node i0: per interval k ≥ i0 the torque
+    values τ = m a + c b̄ + g and q̈ = f' a + f'' b̄ as functions of b (numpy, for the LP)."""
+    m, c, g = model
+    K, n = grid.K, grid.n
+    rows, lo, hi = [], [], []
+    for k in range(i0, K):
+        h = grid.ds[k]
+        for (p, q, r, lim_lo, lim_hi) in ((m[k], c[k], g[k], grid.tau_min, grid.tau_max),
+                                          (grid.dq[k], grid.ddq[k], np.zeros(n), grid.ddq_min,
+                                           grid.ddq_max)):
+            for j in range(n):
+                row = np.zeros(K + 1)
+                row[k] += -p[j] / (2 * h) + q[j] / 2
+                row[k + 1] += p[j] / (2 * h) + q[j] / 2
+                rows.append(row)
+                lo.append(lim_lo[j] - r[j])
+                hi.append(lim_hi[j] - r[j])
+    return np.array(rows), np.array(lo), np.array(hi)
+
+
+def lp_feasible(grid, model, i0, b0) -> bool:
+    """Is there a b with b_{i0} = b0, b_K = 0, 0 <= b <= bmax and every row (HiGHS)?"""
+    from scipy.optimize import linprog
+
+    A, lo, hi = rows_of(grid, model, i0)
+    K = grid.K
+    bounds = [(0.0, 0.0)] * (K + 1)
+    for k in range(i0 + 1, K):
+        bounds[k] = (0.0, grid.b_max_nodes[k])
+    bounds[i0] = (b0, b0)
+    res = linprog(np.zeros(K + 1), A_ub=np.vstack([A, -A]), b_ub=np.concatenate([hi, -lo]),
+                  bounds=bounds, method="highs")
+    assert res.status in (0, 2), res.message
+    return res.status == 0
+
+
+def ipopt_reference(grid, model, i0, b0) -> tuple[float, np.ndarray]:
+    """The same discretised TOPP from (s_{i0}, b0) by IPOPT in-process (dense CasADi NLP)."""
+    A, lo, hi = rows_of(grid, model, i0)
+    K = grid.K
+    nv = K - 1 - i0
+    x = ca.SX.sym("x", nv)
+    b = ca.vertcat(b0, x, 0)
+    ds = grid.ds[i0:]
+    sq = ca.sqrt(b)
+    f = ca.sum1(2 * ca.DM(ds) / (sq[:-1] + sq[1:]))
+    Asub = ca.DM(A[:, i0:])
+    g = ca.mtimes(Asub, b)
+    start = tf.TridiagToppSolver(K, grid.n)  # an interior start: half of the tridiag optimum
+    start.set_grid(grid, model)
+    x0 = 0.5 * start.solve_from(i0, np.sqrt(b0)).b[i0 + 1:K]
+    solver = ca.nlpsol("ref", "ipopt", {"x": x, "f": f, "g": g},
+                       {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+                        "ipopt.tol": 1e-12, "ipopt.bound_relax_factor": 0.0,
+                        "ipopt.max_iter": 1000})
+    sol = solver(x0=x0, lbx=np.zeros(nv), ubx=grid.b_max_nodes[i0 + 1:K], lbg=lo, ubg=hi)
+    assert solver.stats()["success"], solver.stats()["return_status"]
+    bb = np.concatenate([[b0], np.asarray(sol["x"]).ravel(), [0.0]])
+    return float(sol["f"]), bb
+
+
+# ------------------------------------------------------------------------------ fixtures
+
+@pytest.fixture(scope="module")
+def panda_tight():
+    return with_limits(load_panda("cylindrical"), TIGHT)
+
+
+@pytest.fixture(scope="module")
+def random_cases(panda_tight):
+    """N_RANDOM seeded cases at K ≤ 200: a random smooth joint path, a random torque-model
+    correction (1 + θ)⊙(m a + c b̄ + g) + r and a random start (node, speed: a fraction of the
+    largest feasible start speed, some above it)."""
+    rng = np.random.default_rng(20261222)
+    cases = []
+    grids = {}
+    for i in range(N_RANDOM):
+        path_id = i % 10
+        if path_id not in grids:
+            q0 = rng.uniform(-1.0, 1.0, 7) * [1.5, 0.8, 1.5, 0.5, 1.5, 0.8, 1.5] + [0, 0, 0, -2, 0, 1.6, 0.8]
+            q1 = q0 + rng.uniform(-0.8, 0.8, 7)
+            K = int(rng.choice([20, 50, 120, 200]))
+            jp = synthetic_path(q0, q1, m=401, wiggle=float(rng.uniform(0.0, 0.3)))
+            grids[path_id] = topp.make_grid(panda_tight, jp, K)
+        grid = grids[path_id]
+        theta = rng.uniform(-0.1, 0.1, 7)
+        r = rng.uniform(-0.5, 0.5, 7)
+        model = tf.corrected_model(grid, theta, r)
+        i0 = 0 if i % 4 == 0 else int(rng.integers(0, grid.K - 1))
+        frac = float(rng.choice([0.0, rng.uniform(0.1, 0.95), rng.uniform(1.05, 1.6)]))
+        cases.append((grid, model, i0, frac))
+    return cases
+
+
+def _solver(K, n=7):
+    return tf.TridiagToppSolver(K, n)
+
+
+# ------------------------------------------------------------------------------ tests
+
+def test_stage_function_matches_casadi_derivatives():
+    _, stage = tf.stage_functions()
+    x, y, ds = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("ds")
+    f = 2 * ds / (ca.sqrt(x) + ca.sqrt(y))
+    fx, fy = ca.jacobian(f, x), ca.jacobian(f, y)
+    ref = ca.Function("r", [x, y, ds], [f, fx, fy, ca.jacobian(fx, x), ca.jacobian(fx, y),
+                                        ca.jacobian(fy, y)])
+    for pt in ((1.0, 2.0, 1e-3), (0.01, 30.0, 0.5), (4.0, 4.0, 1.0)):
+        got = np.array([float(v) for v in stage(*pt)])
+        want = np.array([float(v) for v in ref(*pt)])
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+    # y = 0 (b_K): the x terms stay finite
+    got = [float(v) for v in stage(2.0, 0.0, 0.1)]
+    assert np.isfinite([got[0], got[1], got[3]]).all()
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_builtin_scenarios_match_reference(name):
+    """T within 1e-6 and b within 1e-5 of its scale of the pipeline's in-process IPOPT profile,
+    for the nominal and the true-model TOPP of every built-in scenario."""
+    from opvc_runtime.simulate import build_offline
+
+    off = build_offline(name)
+    for prof in (off.profile, off.profile_true):
+        grid = prof.grid
+        res, status = topp.toppsolver(grid.K, "tridiag", grid.n).solve(grid)
+        assert status == "optimal", res.message()
+        assert res.T == pytest.approx(prof.T, rel=1e-6)
+        assert np.max(np.abs(res.b - prof.b)) <= 1e-5 * np.max(prof.b)
+        assert res.max_violation <= topp.VIOLATION_TOL
+
+
+def test_solve_topp_tridiag_backend(cylinder_offline):
+    off = cylinder_offline
+    prof = topp.solve_topp(off.robot, off.joint_path, 1000, backend="tridiag", grid=off.profile.grid)
+    assert prof.status == "optimal" and prof.iterations > 0
+    assert prof.T == pytest.approx(off.profile.T, rel=1e-6)
+
+
+def test_against_toppra(cylinder_offline, cylinder_toppra_1000):
+    grid = cylinder_offline.profile.grid
+    res, status = topp.toppsolver(grid.K, "tridiag", grid.n).solve(grid)
+    assert status == "optimal"
+    T_toppra = cylinder_toppra_1000("nominal")[0]
+    assert res.T == pytest.approx(T_toppra, rel=1e-3)
+
+
+def test_random_cases_match_references(random_cases):
+    """≥ 100 seeded cases: feasibility from the start state as the LP decides; optimal cases
+    within 1e-6 (T) and 1e-5 of the scale (b) of IPOPT; infeasible ones the braking profile."""
+    n_inf = n_opt = 0
+    for grid, model, i0, frac in random_cases:
+        s = _solver(grid.K)
+        s.set_grid(grid, model)
+        probe = s.solve_from(i0, 0.0)  # from rest: the largest feasible start speed in b_max_start
+        u = s._info[2]
+        if probe.status != "optimal":  # the corrected model leaves no feasible profile at all
+            assert not lp_feasible(grid, model, i0, 0.0)
+            n_inf += 1
+            continue
+        b0 = frac * u
+        res = s.solve_from(i0, np.sqrt(b0))
+        feas = lp_feasible(grid, model, i0, b0)
+        if not feas:
+            assert res.status == "infeasible", (i0, frac)
+            assert res.b[i0] == pytest.approx(b0, rel=1e-12)
+            assert "maximum-braking" in res.worst["message"]
+            n_inf += 1
+            continue
+        assert res.status == "optimal", (i0, frac, res.message())
+        T_ref, b_ref = ipopt_reference(grid, model, i0, b0)
+        assert res.T == pytest.approx(T_ref, rel=1e-6), (i0, frac)
+        assert np.max(np.abs(res.b[i0:] - b_ref)) <= 1e-5 * np.max(b_ref), (i0, frac)
+        n_opt += 1
+    assert n_opt + n_inf == N_RANDOM and n_inf >= 10 and n_opt >= 50
+
+
+def test_infeasible_start_gives_braking_profile(cylinder_offline):
+    grid = cylinder_offline.profile.grid
+    s = _solver(grid.K)
+    s.set_grid(grid)
+    i0 = 500
+    s.solve_from(i0, 0.0)
+    u = s._info[2]
+    res = s.solve_from(i0, 1.2 * np.sqrt(u))
+    assert res.status == "infeasible" and res.status != "optimal"
+    assert res.b[i0] == pytest.approx(1.2 * 1.2 * u)
+    # the maximum-braking profile: finite, never above the start here, and it does not come to
+    # rest at s = 1 within the limits (else the start would have been feasible)
+    bb = res.b[i0:]
+    assert np.all(np.isfinite(bb)) and np.all(bb >= 0) and np.all(bb <= bb[0] * (1 + 1e-9))
+    assert bb[-1] > 0 or s.residual(grid, i0, bb)[0] > 1e-6
+
+
+def test_warm_resolve_matches_cold(cylinder_offline):
+    """The online use: remaining path from s = 0.5 on a slightly changed torque model, warm."""
+    grid = cylinder_offline.profile.grid
+    s = _solver(grid.K)
+    s.set_grid(grid, tf.corrected_model(grid, theta=np.full(7, 0.01)))
+    first = s.solve_from(0, 0.0)
+    i0 = grid.K // 2
+    model = tf.corrected_model(grid, theta=np.full(7, 0.012))
+    s.set_grid(grid, model)  # keeps the previous solution for the warm start
+    warm = s.solve_from(i0, np.sqrt(first.b[i0]), warm=True)
+    cold = _solver(grid.K)
+    cold.set_grid(grid, model)
+    ref = cold.solve_from(i0, np.sqrt(first.b[i0]))
+    assert warm.status == ref.status == "optimal"
+    assert warm.T == pytest.approx(ref.T, rel=1e-8)
+    assert np.max(np.abs(warm.b[i0:] - ref.b[i0:])) <= 1e-6 * np.max(ref.b)
+    np.testing.assert_array_equal(warm.b[:i0], first.b[:i0])  # the travelled part: as before
+
+
+def test_cold_solve_does_not_depend_on_history(cylinder_offline):
+    grid = cylinder_offline.profile.grid
+    s = _solver(grid.K)
+    s.set_grid(grid)
+    a = s.solve_from(0, 0.0)
+    s.solve_from(300, 0.5)
+    b = s.solve_from(0, 0.0)
+    np.testing.assert_array_equal(a.b, b.b)
+    assert a.T == b.T and a.iterations == b.iterations
+
+
+def test_bad_input_is_one_line(cylinder_offline):
+    grid = cylinder_offline.profile.grid
+    with pytest.raises(ScenarioError):
+        tf.TridiagToppSolver(1)
+    s = _solver(grid.K)
+    with pytest.raises(ScenarioError, match="set_grid"):
+        s.solve_from(0, 0.0)
+    s.set_grid(grid)
+    for s0 in (-0.1, 1.0, 1.5, float("nan")):
+        with pytest.raises(InputShapeError, match="outside"):
+            s.start_index(s0)
+    m, c, g = tf.corrected_model(grid)
+    m = m.copy()
+    m[3, 2] = np.nan
+    with pytest.raises(InputShapeError, match="non-finite"):
+        s.set_grid(grid, (m, c, g))
+    with pytest.raises(InputShapeError, match="s_dot0"):
+        s.solve_from(0, -1.0)
+    for err in (ScenarioError, InputShapeError):
+        assert issubclass(err, OpvcError)
