@@ -1,0 +1,934 @@
+/* opvc_topp_tridiag: opvc formulation hash adb31eaf6b19f60554256184cf49cdc328493047dc75b3d0a5b08aa07e6fa770 (regenerate with `opvc codegen`) */
+/* How to prefix internal symbols */
+#ifdef CASADI_CODEGEN_PREFIX
+  #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
+  #define _CASADI_NAMESPACE_CONCAT(NS, ID) NS ## ID
+  #define CASADI_PREFIX(ID) CASADI_NAMESPACE_CONCAT(CODEGEN_PREFIX, ID)
+#else
+  #define CASADI_PREFIX(ID) opvc_topp_tridiag_ ## ID
+#endif
+
+#include <math.h>
+
+#ifndef casadi_real
+#define casadi_real double
+#endif
+
+#ifndef casadi_int
+#define casadi_int long long int
+#endif
+
+/* Add prefix to internal symbols */
+#define casadi_f0 CASADI_PREFIX(f0)
+#define casadi_f1 CASADI_PREFIX(f1)
+#define casadi_s0 CASADI_PREFIX(s0)
+#define casadi_sq CASADI_PREFIX(sq)
+
+/* Symbol visibility in DLLs */
+#ifndef CASADI_SYMBOL_EXPORT
+  #if defined(_WIN32) || defined(__WIN32__) || defined(__CYGWIN__)
+    #if defined(STATIC_LINKED)
+      #define CASADI_SYMBOL_EXPORT
+    #else
+      #define CASADI_SYMBOL_EXPORT __declspec(dllexport)
+    #endif
+  #elif defined(__GNUC__) && defined(GCC_HASCLASSVISIBILITY)
+    #define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))
+  #else
+    #define CASADI_SYMBOL_EXPORT
+  #endif
+#endif
+
+casadi_real casadi_sq(casadi_real x) { return x*x;}
+
+/* Configuration this file was compiled with */
+CASADI_SYMBOL_EXPORT void opvc_topp_tridiag_casadi_version(int* major, int* minor, int* patch) {
+  *major = 3;
+  *minor = 8;
+  *patch = 2;
+}
+CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_casadi_int_size(void) { return (int) sizeof(casadi_int); }
+CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_casadi_real_size(void) { return (int) sizeof(casadi_real); }
+
+static const casadi_int casadi_s0[3] = {1, 1, 1};
+
+/* opvc_topp_tridiag_rows:(ds,p,q,r,lo,hi)->(a_u,b_u,c_u,a_l,b_l,c_l) */
+static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3, a4, a5, a6, a7;
+  a0=5.0000000000000000e-01;
+  a1=arg[2]? arg[2][0] : 0;
+  a2=(a0*a1);
+  a3=arg[1]? arg[1][0] : 0;
+  a4=arg[0]? arg[0][0] : 0;
+  a4=(2.*a4);
+  a5=(a3/a4);
+  a2=(a2-a5);
+  a5=arg[5]? arg[5][0] : 0;
+  a6=arg[4]? arg[4][0] : 0;
+  a7=(a5-a6);
+  a7=(a0*a7);
+  a2=(a2/a7);
+  if (res[0]!=0) res[0][0]=a2;
+  a3=(a3/a4);
+  a1=(a0*a1);
+  a3=(a3+a1);
+  a3=(a3/a7);
+  if (res[1]!=0) res[1][0]=a3;
+  a1=1.;
+  a4=arg[3]? arg[3][0] : 0;
+  a5=(a5+a6);
+  a0=(a0*a5);
+  a4=(a4-a0);
+  a4=(a4/a7);
+  a7=(a1-a4);
+  if (res[2]!=0) res[2][0]=a7;
+  a2=(-a2);
+  if (res[3]!=0) res[3][0]=a2;
+  a3=(-a3);
+  if (res[4]!=0) res[4][0]=a3;
+  a1=(a1+a4);
+  if (res[5]!=0) res[5][0]=a1;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_rows(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f0(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_rows_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void opvc_topp_tridiag_rows_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void opvc_topp_tridiag_rows_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void opvc_topp_tridiag_rows_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int opvc_topp_tridiag_rows_n_in(void) { return 6;}
+
+CASADI_SYMBOL_EXPORT casadi_int opvc_topp_tridiag_rows_n_out(void) { return 6;}
+
+CASADI_SYMBOL_EXPORT casadi_real opvc_topp_tridiag_rows_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* opvc_topp_tridiag_rows_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "ds";
+    case 1: return "p";
+    case 2: return "q";
+    case 3: return "r";
+    case 4: return "lo";
+    case 5: return "hi";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* opvc_topp_tridiag_rows_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "a_u";
+    case 1: return "b_u";
+    case 2: return "c_u";
+    case 3: return "a_l";
+    case 4: return "b_l";
+    case 5: return "c_l";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* opvc_topp_tridiag_rows_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s0;
+    case 2: return casadi_s0;
+    case 3: return casadi_s0;
+    case 4: return casadi_s0;
+    case 5: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* opvc_topp_tridiag_rows_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s0;
+    case 2: return casadi_s0;
+    case 3: return casadi_s0;
+    case 4: return casadi_s0;
+    case 5: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_rows_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 6;
+  if (sz_res) *sz_res = 6;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_rows_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 6*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 6*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* opvc_topp_tridiag_stage:(x,y,ds)->(f,fx,fy,fxx,fxy,fyy) */
+static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8;
+  a0=arg[2]? arg[2][0] : 0;
+  a1=(2.*a0);
+  a2=arg[0]? arg[0][0] : 0;
+  a3=sqrt(a2);
+  a4=arg[1]? arg[1][0] : 0;
+  a5=sqrt(a4);
+  a3=(a3+a5);
+  a1=(a1/a3);
+  if (res[0]!=0) res[0][0]=a1;
+  a1=(1./a3);
+  a5=casadi_sq(a1);
+  a6=(a0*a5);
+  a2=sqrt(a2);
+  a6=(a6/a2);
+  a6=(-a6);
+  if (res[1]!=0) res[1][0]=a6;
+  a6=(a0*a5);
+  a4=sqrt(a4);
+  a6=(a6/a4);
+  a6=(-a6);
+  if (res[2]!=0) res[2][0]=a6;
+  a6=(a0*a5);
+  a6=(a6/a2);
+  a6=(a6/a2);
+  a7=5.0000000000000000e-01;
+  a8=(a7/a2);
+  a8=(a1+a8);
+  a6=(a6*a8);
+  if (res[3]!=0) res[3][0]=a6;
+  a6=(a0*a5);
+  a6=(a6/a3);
+  a6=(a6/a2);
+  a6=(a6/a4);
+  if (res[4]!=0) res[4][0]=a6;
+  a0=(a0*a5);
+  a0=(a0/a4);
+  a0=(a0/a4);
+  a7=(a7/a4);
+  a1=(a1+a7);
+  a0=(a0*a1);
+  if (res[5]!=0) res[5][0]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f1(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void opvc_topp_tridiag_stage_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void opvc_topp_tridiag_stage_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void opvc_topp_tridiag_stage_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int opvc_topp_tridiag_stage_n_in(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_int opvc_topp_tridiag_stage_n_out(void) { return 6;}
+
+CASADI_SYMBOL_EXPORT casadi_real opvc_topp_tridiag_stage_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* opvc_topp_tridiag_stage_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "x";
+    case 1: return "y";
+    case 2: return "ds";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* opvc_topp_tridiag_stage_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "f";
+    case 1: return "fx";
+    case 2: return "fy";
+    case 3: return "fxx";
+    case 4: return "fxy";
+    case 5: return "fyy";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* opvc_topp_tridiag_stage_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s0;
+    case 2: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* opvc_topp_tridiag_stage_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s0;
+    case 2: return casadi_s0;
+    case 3: return casadi_s0;
+    case 4: return casadi_s0;
+    case 5: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 3;
+  if (sz_res) *sz_res = 6;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 6*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+
+
+/* ---- opvc tridiagonal TOPP solver (template opvc_codegen/templates/topp_tridiag.c) ----------------
+ * The discretised TOPP (23)-(27), Δv = 0, of opvc_codegen.topp in b = ṡ² at the nodes, from a start
+ * node i0 with b_{i0} = b0 given and b_K = 0. Interval k couples b_k and b_{k+1} only: every torque
+ * and joint-acceleration row is  A b_k + B b_{k+1} <= C  (coefficients from the CasADi function
+ * opvc_topp_tridiag_rows, normalised by the limit's half-range), the velocity bound is 0 <= b_k <= bmax_k and the
+ * objective sum_k 2 Δs_k/(sqrt(b_k) + sqrt(b_{k+1})) is a sum of stage terms (opvc_topp_tridiag_stage: value,
+ * gradient and Hessian). So the Newton system of a primal-dual interior point method is
+ * tridiagonal: O(K m) per iteration.
+ *
+ * 1. Backward pass over the controllable sets [L_k, U_k] (two-variable LPs, Seidel's incremental
+ *    algorithm; TOPP-RA's sets in b): the start is feasible iff L_{i0} <= b0 <= U_{i0}.
+ * 2. Forward pass inside the sets: a strictly interior start (or, infeasible, the maximum-braking
+ *    profile: at each interval the least b_{k+1} the rows allow).
+ * 3. Rows that cannot be active on the box of the sets (in (a, b̄) coordinates) are screened out;
+ *    the box itself (b_k <= U_k enlarged, never above bmax_k) is kept, so the feasible set is
+ *    unchanged.
+ * 4. Mehrotra predictor-corrector on the tridiagonal system (LDLᵀ, Thomas).
+ * All memory lives in the workspace made by opvc_topp_tridiag_create(K, n): a solve allocates nothing.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+const char* opvc_topp_tridiag_formulation_hash(void) { return "adb31eaf6b19f60554256184cf49cdc328493047dc75b3d0a5b08aa07e6fa770"; }
+
+#define TD_OPTIMAL 0
+#define TD_INFEASIBLE_START 1
+#define TD_INFEASIBLE_PATH 2
+#define TD_MAX_ITER 3
+#define TD_BAD_INPUT 4
+#ifndef TD_RHO
+#define TD_RHO 0.9
+#endif
+#ifndef TD_WARM_THETA
+#define TD_WARM_THETA 5e-2
+#endif
+#ifndef TD_WARM_MU0
+#define TD_WARM_MU0 1e-5
+#endif
+#ifndef TD_MU0
+#define TD_MU0 1e-1
+#endif
+
+typedef struct {
+  int K, n, m;                 /* intervals, joints, rows per interval (4n) */
+  int have_grid, have_prev;
+  double *s, *ds, *bmax;       /* K+1, K, K+1 */
+  double *A, *B, *C;           /* K*m row coefficients (row r of interval k at k*m + r) */
+  double *Cr;                  /* K*m right-hand sides after folding fixed nodes / relaxing */
+  double *Aa, *Ab;             /* K*m the same rows in (a, b̄) coordinates (screening) */
+  double *Aw, *Bw;             /* the active rows of the current solve, compacted, and Cr */
+  int *ro;                     /* K+1 the active rows of interval k are ro[k] .. ro[k+1]-1 */
+  double *L, *U, *up;          /* K+1 controllable sets, upper box */
+  double *b, *bprev;           /* K+1 iterate, previous solution */
+  double *lam, *sl, *dd, *dsa, *dla, *isl;      /* active rows: duals, slacks, λ/s, steps, 1/s */
+  /* K+1 bounds 0 <= b_k <= up_k: duals, slacks, 1/slacks, steps */
+  double *lml, *lmu, *sll, *slu, *isll, *islu, *dll, *dlu, *dsla, *dsua, *dlla, *dlua;
+  double *dg, *of, *rd, *rhs, *dx, *gr, *ldl_d, *ldl_l;  /* K+1 tridiagonal system */
+  double info_T, info_gap;
+  int info_iter;
+} opvc_topp_tridiag_ws;
+
+static double* td_alloc(size_t n, int* ok) {
+  double* p = (double*)calloc(n ? n : 1, sizeof(double));
+  if (!p) *ok = 0;
+  return p;
+}
+
+void opvc_topp_tridiag_free(void* wv) {
+  opvc_topp_tridiag_ws* w = (opvc_topp_tridiag_ws*)wv;
+  if (!w) return;
+  double** ps[] = {&w->s, &w->ds, &w->bmax, &w->A, &w->B, &w->C, &w->Cr, &w->Aa, &w->Ab, &w->Aw, &w->Bw, &w->L,
+                   &w->U, &w->up, &w->b, &w->bprev, &w->lam, &w->sl, &w->dd, &w->dsa, &w->dla,
+                   &w->isl, &w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
+                   &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs, &w->dx,
+                   &w->gr, &w->ldl_d, &w->ldl_l};
+  for (size_t i = 0; i < sizeof(ps) / sizeof(ps[0]); ++i) free(*ps[i]);
+  free(w->ro);
+  free(w);
+}
+
+/* The workspace for K intervals and n joints (NULL on allocation failure or bad sizes). */
+void* opvc_topp_tridiag_create(int K, int n) {
+  if (K < 2 || n < 1) return NULL;
+  opvc_topp_tridiag_ws* w = (opvc_topp_tridiag_ws*)calloc(1, sizeof(opvc_topp_tridiag_ws));
+  if (!w) return NULL;
+  int ok = 1;
+  size_t K1 = (size_t)K + 1, Km = (size_t)K * 4 * (size_t)n;
+  w->K = K; w->n = n; w->m = 4 * n;
+  w->s = td_alloc(K1, &ok); w->ds = td_alloc(K, &ok); w->bmax = td_alloc(K1, &ok);
+  w->A = td_alloc(Km, &ok); w->B = td_alloc(Km, &ok); w->C = td_alloc(Km, &ok);
+  w->Cr = td_alloc(Km, &ok); w->Aa = td_alloc(Km, &ok); w->Ab = td_alloc(Km, &ok);
+  w->Aw = td_alloc(Km, &ok); w->Bw = td_alloc(Km, &ok);
+  w->L = td_alloc(K1, &ok); w->U = td_alloc(K1, &ok); w->up = td_alloc(K1, &ok);
+  w->b = td_alloc(K1, &ok); w->bprev = td_alloc(K1, &ok);
+  w->lam = td_alloc(Km, &ok); w->sl = td_alloc(Km, &ok); w->dd = td_alloc(Km, &ok);
+  w->dsa = td_alloc(Km, &ok); w->dla = td_alloc(Km, &ok); w->isl = td_alloc(Km, &ok);
+  double** nodes[] = {&w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
+                      &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs,
+                      &w->dx, &w->gr, &w->ldl_d, &w->ldl_l};
+  for (size_t i = 0; i < sizeof(nodes) / sizeof(nodes[0]); ++i) *nodes[i] = td_alloc(K1, &ok);
+  w->ro = (int*)calloc(K1, sizeof(int));
+  if (!w->ro) ok = 0;
+  if (!ok) { opvc_topp_tridiag_free(w); return NULL; }
+  return w;
+}
+
+int opvc_topp_tridiag_sizes(void* wv, int* K, int* n) {
+  opvc_topp_tridiag_ws* w = (opvc_topp_tridiag_ws*)wv;
+  *K = w->K; *n = w->n;
+  return 0;
+}
+
+/* Grid and torque model: s (K+1) nodes, per interval midpoint (K x n, row-major) the torque
+ * model τ = m a + c b̄ + g and the joint-acceleration model q̈ = dq a + ddq b̄, bmax (K+1) the
+ * joint-velocity bound of b at the nodes, the limits (n each). Returns 0, or TD_BAD_INPUT. */
+int opvc_topp_tridiag_set_grid(void* wv, const double* s, const double* m, const double* c, const double* g,
+                    const double* dq, const double* ddq, const double* bmax, const double* tau_max,
+                    const double* tau_min, const double* ddq_max, const double* ddq_min) {
+  opvc_topp_tridiag_ws* w = (opvc_topp_tridiag_ws*)wv;
+  const int K = w->K, n = w->n, M = w->m;
+  for (int k = 0; k <= K; ++k) {
+    if (!isfinite(s[k]) || !isfinite(bmax[k]) || bmax[k] < 0) return TD_BAD_INPUT;
+    if (k > 0 && !(s[k] > s[k - 1])) return TD_BAD_INPUT;
+  }
+  for (int j = 0; j < n; ++j)
+    if (!(tau_max[j] > tau_min[j]) || !(ddq_max[j] > ddq_min[j]) || !isfinite(tau_max[j]) ||
+        !isfinite(tau_min[j]) || !isfinite(ddq_max[j]) || !isfinite(ddq_min[j]))
+      return TD_BAD_INPUT;
+  memcpy(w->s, s, sizeof(double) * (size_t)(K + 1));
+  memcpy(w->bmax, bmax, sizeof(double) * (size_t)(K + 1));
+  casadi_real res_[6];
+  casadi_real* res[6];
+  const casadi_real* arg[6];
+  casadi_real wk[8 + 1];
+  casadi_int iw[0 + 1];
+  for (int i = 0; i < 6; ++i) res[i] = res_ + i;
+  for (int k = 0; k < K; ++k) {
+    double ds = s[k + 1] - s[k];
+    w->ds[k] = ds;
+    for (int j = 0; j < n; ++j) {
+      for (int kind = 0; kind < 2; ++kind) {
+        size_t q = (size_t)k * n + j;
+        double p_ = kind ? dq[q] : m[q], q_ = kind ? ddq[q] : c[q], r_ = kind ? 0.0 : g[q];
+        double lo = kind ? ddq_min[j] : tau_min[j], hi = kind ? ddq_max[j] : tau_max[j];
+        if (!isfinite(p_) || !isfinite(q_) || !isfinite(r_)) return TD_BAD_INPUT;
+        arg[0] = &ds; arg[1] = &p_; arg[2] = &q_; arg[3] = &r_; arg[4] = &lo; arg[5] = &hi;
+        opvc_topp_tridiag_rows(arg, res, iw, wk, 0);
+        /* rows 4j + 2 kind + {0: upper, 1: lower} */
+        size_t r0 = (size_t)k * M + 4 * j + 2 * kind;
+        w->A[r0] = res_[0]; w->B[r0] = res_[1]; w->C[r0] = res_[2];
+        w->A[r0 + 1] = res_[3]; w->B[r0 + 1] = res_[4]; w->C[r0 + 1] = res_[5];
+        /* (a, b̄) coordinates: A x + B y = (B - A) Δs a + (A + B) b̄ */
+        w->Aa[r0] = (res_[1] - res_[0]) * ds; w->Ab[r0] = res_[0] + res_[1];
+        w->Aa[r0 + 1] = (res_[4] - res_[3]) * ds; w->Ab[r0 + 1] = res_[3] + res_[4];
+      }
+    }
+  }
+  w->have_grid = 1; /* the previous solution stays: a warm start blends it with an interior point */
+  return 0;
+}
+
+/* ---- two-variable LP (Seidel's incremental algorithm, deterministic order) ---------------- */
+
+static double td_tol(double a, double x, double b, double y, double c) {
+  return 1e-12 * (fabs(a * x) + fabs(b * y) + fabs(c)) + 1e-14;
+}
+
+/* max cx x + cy y s.t. A[i] x + B[i] y <= C[i] (i < m), xl <= x <= xu, yl <= y <= yu.
+ * 0 and the optimum in (xo, yo), or 1 if infeasible. */
+static int td_lp2(int m, const double* A, const double* B, const double* C, double xl, double xu,
+                  double yl, double yu, double cx, double cy, double* xo, double* yo) {
+  if (xl > xu || yl > yu) return 1;
+  double x = cx >= 0 ? xu : xl, y = cy >= 0 ? yu : yl;
+  for (int i = 0; i < m; ++i) {
+    double a = A[i], b = B[i], c = C[i];
+    if (a * x + b * y <= c + td_tol(a, x, b, y, c)) continue;
+    /* the optimum of the first i+1 rows lies on row i's line */
+    int byx = fabs(b) >= fabs(a); /* parameter t = x (y on the line), else t = y */
+    if (fabs(a) + fabs(b) == 0.0) return 1; /* 0 <= c < 0 */
+    double tl, tu, e0, f0;
+    if (byx) { tl = xl; tu = xu; } else { tl = yl; tu = yu; }
+    /* the other coordinate u = (c - p t)/q with p, q the row's (t, u) coefficients */
+    double p = byx ? a : b, q = byx ? b : a;
+    double ul = byx ? yl : xl, uu = byx ? yu : xu;
+    /* u >= ul: (c - p t)/q >= ul ; u <= uu */
+    for (int side = 0; side < 2; ++side) {
+      /* constraint: sgn (c - p t)/q <= sgn bound, sgn = +1 upper, -1 lower */
+      double sg = side ? -1.0 : 1.0, bound = side ? ul : uu;
+      e0 = -sg * p / q; f0 = sg * bound - sg * c / q; /* e0 t <= f0 */
+      if (e0 > 0) { double v = f0 / e0; if (v < tu) tu = v; }
+      else if (e0 < 0) { double v = f0 / e0; if (v > tl) tl = v; }
+      else if (f0 < -1e-14 * (fabs(bound) + fabs(c / q)) - 1e-14) return 1;
+    }
+    for (int j = 0; j < i; ++j) {
+      double pj = byx ? A[j] : B[j], qj = byx ? B[j] : A[j];
+      double e = pj - qj * p / q, f = C[j] - qj * c / q; /* e t <= f */
+      double sc = 1e-12 * (fabs(C[j]) + fabs(qj * c / q)) + 1e-14;
+      if (fabs(e) <= 1e-13 * (fabs(pj) + fabs(qj * p / q))) { /* parallel to row i */
+        if (f < -sc) return 1;
+        continue;
+      }
+      double v = f / e;
+      if (e > 0) { if (v < tu) tu = v; }
+      else if (v > tl) tl = v;
+    }
+    if (tl > tu) {
+      double sc = 1e-12 * (fabs(tl) + fabs(tu)) + 1e-14;
+      if (tl > tu + sc) return 1;
+      tu = tl = 0.5 * (tl + tu);
+    }
+    double ct = byx ? (cx - cy * a / b) : (cy - cx * b / a);
+    double t = ct >= 0 ? tu : tl;
+    double u = (c - p * t) / q;
+    if (byx) { x = t; y = u; } else { y = t; x = u; }
+  }
+  *xo = x; *yo = y;
+  return 0;
+}
+
+/* y-range of interval k's rows at b_k = x (intersected with [yl, yu]); 0 if nonempty. */
+static int td_yrange(const double* A, const double* B, const double* C, int m, double x, double* yl,
+                     double* yu) {
+  double lo = *yl, hi = *yu;
+  for (int r = 0; r < m; ++r) {
+    double rhs = C[r] - A[r] * x, b = B[r];
+    if (b > 0) { double v = rhs / b; if (v < hi) hi = v; }
+    else if (b < 0) { double v = rhs / b; if (v > lo) lo = v; }
+    else if (rhs < -td_tol(A[r], x, 0, 0, C[r])) { *yl = lo; *yu = lo - 1.0; return 1; }
+  }
+  *yl = lo; *yu = hi;
+  return !(lo <= hi + 1e-12 * (fabs(lo) + fabs(hi)) + 1e-14);
+}
+
+/* Backward pass: controllable sets C_k = [L_k, U_k] for k = K .. i0; returns the first (largest)
+ * k whose set is empty, or -1. */
+static int td_backward(opvc_topp_tridiag_ws* w, int i0) {
+  const int K = w->K, M = w->m;
+  w->L[K] = 0.0; w->U[K] = 0.0;
+  for (int k = K - 1; k >= i0; --k) {
+    const double *A = w->A + (size_t)k * M, *B = w->B + (size_t)k * M, *C = w->C + (size_t)k * M;
+    double xo, yo, cap = w->bmax[k];
+    if (td_lp2(M, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], 1.0, 0.0, &xo, &yo)) return k;
+    w->U[k] = xo;
+    double yl = w->L[k + 1], yu = w->U[k + 1];
+    if (!td_yrange(A, B, C, M, 0.0, &yl, &yu)) w->L[k] = 0.0;
+    else {
+      if (td_lp2(M, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], -1.0, 0.0, &xo, &yo)) return k;
+      w->L[k] = xo;
+    }
+  }
+  return -1;
+}
+
+/* The maximum-braking profile from b_{i0} = b0: b_{k+1} the least value >= 0 the rows of interval
+ * k allow at b_k; where no value meets every row (the state is beyond the limits), the least value
+ * the lower-bounding rows allow, but not above b_k (no speeding up). */
+static void td_brake(opvc_topp_tridiag_ws* w, int i0, double b0) {
+  const int K = w->K, M = w->m;
+  for (int k = 0; k < i0; ++k) w->b[k] = w->bprev[k];
+  w->b[i0] = b0;
+  for (int k = i0; k < K; ++k) {
+    const double *A = w->A + (size_t)k * M, *B = w->B + (size_t)k * M, *C = w->C + (size_t)k * M;
+    double lo = 0.0, hi = INFINITY, x = w->b[k];
+    for (int r = 0; r < M; ++r) {
+      if (B[r] < 0) { double v = (C[r] - A[r] * x) / B[r]; if (v > lo) lo = v; }
+      else if (B[r] > 0) { double v = (C[r] - A[r] * x) / B[r]; if (v < hi) hi = v; }
+    }
+    w->b[k + 1] = (lo <= hi || lo <= x) ? lo : x;
+  }
+}
+
+/* Stage term 2Δs/(√x + √y) and its derivatives (CasADi opvc_topp_tridiag_stage). */
+static void td_stage(double x, double y, double ds, double* out) {
+  const casadi_real* arg[3] = {&x, &y, &ds};
+  casadi_real* res[6] = {out, out + 1, out + 2, out + 3, out + 4, out + 5};
+  casadi_real wk[9 + 1];
+  casadi_int iw[0 + 1];
+  opvc_topp_tridiag_stage(arg, res, iw, wk, 0);
+}
+
+/* Slacks, 1/s, λ/s of every active row and bound; the dual residual rd = ∇f + Aᵀλ and the
+ * matrix H + Aᵀ D A (dg diagonal, of off-diagonal); returns T, sets *gap = Σ sλ. */
+static double td_assemble(opvc_topp_tridiag_ws* w, int i0, double* gap) {
+  const int K = w->K;
+  const int* ro = w->ro;
+  const double *Aw = w->Aw, *Bw = w->Bw, *Cr = w->Cr, *lam = w->lam, *b = w->b, *up = w->up;
+  const double *lml = w->lml, *lmu = w->lmu;
+  double *sl = w->sl, *isl = w->isl, *dd = w->dd, *dg = w->dg, *of = w->of, *rd = w->rd;
+  double T = 0.0, gp = 0.0, out[6];
+  for (int k = i0; k <= K; ++k) { dg[k] = 0.0; of[k] = 0.0; rd[k] = 0.0; }
+  for (int k = i0; k < K; ++k) {
+    const double x = b[k], y = b[k + 1];
+    td_stage(x, y, w->ds[k], out);
+    T += out[0];
+    double g0 = 0.0, g1 = 0.0, h00 = 0.0, h01 = 0.0, h11 = 0.0;
+    if (k > i0) { g0 = out[1]; h00 = out[3]; }
+    if (k + 1 < K) { g1 = out[2]; h11 = out[5]; }
+    if (k > i0 && k + 1 < K) h01 = out[4];
+    for (int p = ro[k]; p < ro[k + 1]; ++p) {
+      const double a = Aw[p], bb = Bw[p], l = lam[p];
+      const double sr = Cr[p] - a * x - bb * y, is = 1.0 / sr, d = l * is;
+      sl[p] = sr; isl[p] = is; dd[p] = d;
+      gp += sr * l;
+      g0 += a * l; g1 += bb * l;
+      h00 += a * a * d; h01 += a * bb * d; h11 += bb * bb * d;
+    }
+    rd[k] += g0; rd[k + 1] += g1;
+    dg[k] += h00; dg[k + 1] += h11; of[k] = h01;
+  }
+  double *sll = w->sll, *slu = w->slu, *isll = w->isll, *islu = w->islu;
+  for (int k = i0 + 1; k < K; ++k) {
+    const double x = b[k];
+    sll[k] = x; slu[k] = up[k] - x;
+    isll[k] = 1.0 / sll[k]; islu[k] = 1.0 / slu[k];
+    gp += sll[k] * lml[k] + slu[k] * lmu[k];
+    rd[k] += lmu[k] - lml[k];
+    dg[k] += lml[k] * isll[k] + lmu[k] * islu[k];
+  }
+  *gap = gp;
+  return T;
+}
+
+/* LDLᵀ of the tridiagonal matrix on nodes i0+1 .. K-1; 0 if positive definite. */
+static int td_factor(opvc_topp_tridiag_ws* w, int i0) {
+  const int K = w->K;
+  double dprev = 0.0, lprev = 0.0;
+  for (int k = i0 + 1; k < K; ++k) {
+    double d = w->dg[k] - (k > i0 + 1 ? lprev * lprev * dprev : 0.0);
+    /* cancellation when neighbouring rows are nearly active together: floor the pivot */
+    if (!(w->dg[k] > 0.0) || !isfinite(d)) {
+#ifdef TD_DEBUG
+      fprintf(stderr, "factor fails at %d: dg %g d %g of %g b %g up %g\n", k, w->dg[k], d, w->of[k], w->b[k], w->up[k]);
+#endif
+      return 1;
+    }
+    if (d < 1e-13 * w->dg[k]) d = 1e-13 * w->dg[k];
+    w->ldl_d[k] = d;
+    double l = (k + 1 < K) ? w->of[k] / d : 0.0;
+    w->ldl_l[k] = l;
+    dprev = d; lprev = l;
+  }
+  return 0;
+}
+
+static void td_solve_tri(opvc_topp_tridiag_ws* w, int i0) {
+  const int K = w->K;
+  double* x = w->dx;
+  for (int k = i0 + 1; k < K; ++k) x[k] = w->rhs[k] - (k > i0 + 1 ? w->ldl_l[k - 1] * x[k - 1] : 0.0);
+  for (int k = i0 + 1; k < K; ++k) x[k] /= w->ldl_d[k];
+  for (int k = K - 2; k > i0; --k) x[k] -= w->ldl_l[k] * x[k + 1];
+  x[i0] = 0.0; x[K] = 0.0;
+}
+
+/* rhs = -rd + Aᵀ(λ - t/s) with t the complementarity target per row (t = σμ - Δs_aff Δλ_aff when
+ * corr, else σμ), then Δx, Δs = -A Δx, Δλ = t/s - λ - (λ/s) Δs into (dsa, dla, dsla, dsua, dlla,
+ * dlua) (the corrector reads the predictor's step of a slot before overwriting it); the fraction
+ * to the boundary of the primal (*ap) and dual (*ad) step. */
+static void td_direction(opvc_topp_tridiag_ws* w, int i0, double smu, int corr, double* ap, double* ad) {
+  const int K = w->K;
+  const int* ro = w->ro;
+  const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl, *dd = w->dd;
+  const double *lml = w->lml, *lmu = w->lmu, *isll = w->isll, *islu = w->islu;
+  double *dsa = w->dsa, *dla = w->dla, *rhs = w->rhs, *dx = w->dx;
+  double *dsla = w->dsla, *dsua = w->dsua, *dlla = w->dlla, *dlua = w->dlua;
+  for (int k = i0; k <= K; ++k) rhs[k] = -w->rd[k];
+  for (int k = i0; k < K; ++k) {
+    double r0 = 0.0, r1 = 0.0;
+    for (int p = ro[k]; p < ro[k + 1]; ++p) {
+      const double t = corr ? smu - dsa[p] * dla[p] : smu;
+      const double v = lam[p] - t * isl[p];
+      r0 += Aw[p] * v; r1 += Bw[p] * v;
+    }
+    rhs[k] += r0; rhs[k + 1] += r1;
+  }
+  for (int k = i0 + 1; k < K; ++k) {
+    const double tl = corr ? smu - dsla[k] * dlla[k] : smu;
+    const double tu = corr ? smu - dsua[k] * dlua[k] : smu;
+    /* lower row -b <= 0 (coefficient -1), upper b <= up (+1) */
+    rhs[k] += -(lml[k] - tl * isll[k]) + (lmu[k] - tu * islu[k]);
+  }
+  td_solve_tri(w, i0);
+  double amp = 0.0, amd = 0.0; /* max of -Δs/s, -Δλ/λ */
+  for (int k = i0; k < K; ++k) {
+    const double dx0 = dx[k], dx1 = dx[k + 1];
+    for (int p = ro[k]; p < ro[k + 1]; ++p) {
+      const double t = corr ? smu - dsa[p] * dla[p] : smu;
+      const double dsv = -(Aw[p] * dx0 + Bw[p] * dx1);
+      const double dlv = t * isl[p] - lam[p] - dd[p] * dsv;
+      dsa[p] = dsv; dla[p] = dlv;
+      const double q = -dsv * isl[p];
+      if (q > amp) amp = q;
+      if (dlv < 0.0) { const double qd = -dlv / lam[p]; if (qd > amd) amd = qd; }
+    }
+  }
+  for (int k = i0 + 1; k < K; ++k) {
+    const double tl = corr ? smu - dsla[k] * dlla[k] : smu;
+    const double tu = corr ? smu - dsua[k] * dlua[k] : smu;
+    const double dl = dx[k], du = -dx[k];
+    const double vl = tl * isll[k] - lml[k] - lml[k] * isll[k] * dl;
+    const double vu = tu * islu[k] - lmu[k] - lmu[k] * islu[k] * du;
+    dsla[k] = dl; dsua[k] = du; dlla[k] = vl; dlua[k] = vu;
+    double q = -dl * isll[k]; if (q > amp) amp = q;
+    q = -du * islu[k]; if (q > amp) amp = q;
+    if (vl < 0.0) { q = -vl / lml[k]; if (q > amd) amd = q; }
+    if (vu < 0.0) { q = -vu / lmu[k]; if (q > amd) amd = q; }
+  }
+  *ap = amp > 0.99 ? 0.99 / amp : 1.0; /* fraction to the boundary */
+  *ad = amd > 0.99 ? 0.99 / amd : 1.0;
+}
+
+/* Σ (s + α Δs)(λ + α Δλ) over the affine step. */
+static double td_mu_aff(opvc_topp_tridiag_ws* w, int i0, double ap, double ad) {
+  const int K = w->K;
+  const double *sl = w->sl, *dsa = w->dsa, *lam = w->lam, *dla = w->dla;
+  double sum = 0.0;
+  for (int p = w->ro[i0]; p < w->ro[K]; ++p) sum += (sl[p] + ap * dsa[p]) * (lam[p] + ad * dla[p]);
+  for (int k = i0 + 1; k < K; ++k)
+    sum += (w->sll[k] + ap * w->dsla[k]) * (w->lml[k] + ad * w->dlla[k]) +
+           (w->slu[k] + ap * w->dsua[k]) * (w->lmu[k] + ad * w->dlua[k]);
+  return sum;
+}
+
+/* Screening: rows of interval k that hold with margin on the whole box
+ * a ∈ [a_lo, a_hi], b̄ ∈ [0, b̄_hi] of the upper box cannot be active: dropped (every iterate
+ * stays in the box, and a's bounds come from rows that are kept: a row defining a bound is never
+ * dropped). The kept rows go compacted into Aw, Bw, Cr with their ranges in ro. */
+static void td_screen(opvc_topp_tridiag_ws* w, int i0) {
+  const int K = w->K, M = w->m;
+  int p = 0;
+  for (int k = 0; k <= i0; ++k) w->ro[k] = 0;
+  for (int k = i0; k < K; ++k) {
+    const size_t o = (size_t)k * M;
+    const double ds = w->ds[k];
+    const double bh = 0.5 * (w->up[k] + w->up[k + 1]);
+    const double xl = (k == i0) ? w->up[i0] : 0.0, xu = w->up[k];
+    const double yl = 0.0, yu = w->up[k + 1];
+    double alo = (yl - xu) / (2 * ds), ahi = (yu - xl) / (2 * ds);
+    for (int r = 0; r < M; ++r) { /* Aa a + Ab b̄ <= C: a bound from each row over b̄ ∈ [0, bh] */
+      const double aa = w->Aa[o + r], ab = w->Ab[o + r], c = w->C[o + r];
+      if (aa > 0) { double v = (c - (ab < 0 ? ab * bh : 0.0)) / aa; if (v < ahi) ahi = v; }
+      else if (aa < 0) { double v = (c - (ab < 0 ? ab * bh : 0.0)) / aa; if (v > alo) alo = v; }
+    }
+    w->ro[k] = p;
+    for (int r = 0; r < M; ++r) {
+      const double aa = w->Aa[o + r], ab = w->Ab[o + r], cc = w->C[o + r];
+      const double mx = (aa > 0 ? aa * ahi : aa * alo) + (ab > 0 ? ab * bh : 0.0);
+      if (mx < cc - 1e-6 * (fabs(cc) + 1.0)) continue; /* inactive on the box */
+      w->Aw[p] = w->A[o + r]; w->Bw[p] = w->B[o + r]; w->Cr[p] = cc;
+      ++p;
+    }
+  }
+  w->ro[K] = p;
+}
+
+/* Solve from node i0 (0 <= i0 < K) with b_{i0} = b0 (= ṡ0²). warm != 0 starts from the previous
+ * solution (when there is one). b_out (K+1): the solution (nodes before i0: the previous solution,
+ * or 0), or the maximum-braking profile when infeasible. info (8): T, iterations, U_{i0} (largest
+ * feasible b0), L_{i0}, final gap, row count, first empty-set node (or -1), relaxation.
+ * Returns TD_OPTIMAL, TD_INFEASIBLE_START (b0 outside [L_{i0}, U_{i0}]), TD_INFEASIBLE_PATH (no
+ * feasible profile from any start: a set is empty), TD_MAX_ITER or TD_BAD_INPUT. */
+int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out, double* info) {
+  opvc_topp_tridiag_ws* w = (opvc_topp_tridiag_ws*)wv;
+  const int K = w->K, M = w->m;
+  for (int i = 0; i < 8; ++i) info[i] = 0.0;
+  if (!w->have_grid || i0 < 0 || i0 >= K || !isfinite(b0) || b0 < 0) return TD_BAD_INPUT;
+  if (!w->have_prev) for (int k = 0; k <= K; ++k) w->bprev[k] = 0.0;
+  int empty = td_backward(w, i0);
+  info[6] = empty;
+  info[2] = empty >= 0 ? -1.0 : w->U[i0];
+  info[3] = empty >= 0 ? -1.0 : w->L[i0];
+  double tolb = 1e-9 * (w->U[i0] + 1e-9);
+  if (empty >= 0 || b0 > w->U[i0] + tolb || b0 < w->L[i0] - tolb) {
+    td_brake(w, i0, b0);
+    double T = 0.0;
+    for (int k = i0; k < K; ++k) {
+      double sq = sqrt(w->b[k]) + sqrt(w->b[k + 1]);
+      T += sq > 0 ? 2 * w->ds[k] / sq : INFINITY;
+    }
+    info[0] = T;
+    memcpy(b_out, w->b, sizeof(double) * (size_t)(K + 1));
+    return empty >= 0 ? TD_INFEASIBLE_PATH : TD_INFEASIBLE_START;
+  }
+  if (b0 > w->U[i0]) b0 = w->U[i0];
+  if (b0 < w->L[i0]) b0 = w->L[i0];
+  /* upper box: the sets' bound enlarged (never above the velocity bound) */
+  for (int k = i0 + 1; k < K; ++k) {
+    double u = w->U[k] * (1.0 + 1e-3) + 1e-9;
+    w->up[k] = u < w->bmax[k] ? u : w->bmax[k];
+  }
+  w->up[i0] = b0; w->up[K] = 0.0;
+  for (int k = 0; k < i0; ++k) w->b[k] = w->bprev[k];
+  /* interior start: RHO of the greedy profile (TOPP-RA's: the top of the y-range inside the
+   * sets, near-optimal but on the boundary) plus 1 - RHO of the profile midway in the y-range
+   * (strictly interior); the blend is strictly interior and close to the optimum */
+  w->b[i0] = b0;
+  double xg = b0;
+  for (int k = i0; k < K - 1; ++k) {
+    const size_t o = (size_t)k * M;
+    double yl = w->L[k + 1], yu = w->U[k + 1];
+    td_yrange(w->A + o, w->B + o, w->C + o, M, w->b[k], &yl, &yu);
+    if (yu < yl) yu = yl;
+    double y = yl + 0.5 * (yu - yl);
+    if (!(y > 0)) y = 1e-12 * (w->U[k + 1] + 1e-12);
+    w->b[k + 1] = y;
+    double gl = w->L[k + 1], gu = w->U[k + 1];
+    td_yrange(w->A + o, w->B + o, w->C + o, M, xg, &gl, &gu);
+    xg = gu >= gl ? gu : gl;
+    w->dx[k + 1] = xg;
+  }
+  for (int k = i0 + 1; k < K; ++k) w->b[k] = TD_RHO * w->dx[k] + (1.0 - TD_RHO) * w->b[k];
+  w->b[K] = 0.0;
+  if (warm && w->have_prev) {
+    /* blend towards the previous solution as far as the rows allow (θ of the interior start) */
+    double th = TD_WARM_THETA;
+    for (int k = i0; k < K; ++k) {
+      const size_t o = (size_t)k * M;
+      double x1 = w->b[k], y1 = w->b[k + 1];
+      double x0 = (k == i0) ? b0 : w->bprev[k], y0 = (k + 1 == K) ? 0.0 : w->bprev[k + 1];
+      for (int r = 0; r < M; ++r) {
+        double si = w->C[o + r] - w->A[o + r] * x1 - w->B[o + r] * y1;
+        double sp = w->C[o + r] - w->A[o + r] * x0 - w->B[o + r] * y0;
+        if (sp < 0) { double t = -sp / (0.9 * si - sp); if (t > th) th = t; }
+      }
+      if (k > i0) {
+        double sp = w->up[k] - x0, si = w->up[k] - x1;
+        if (sp < 0) { double t = -sp / (0.9 * si - sp); if (t > th) th = t; }
+        if (x0 < 0) { double t = -x0 / (0.9 * x1 - x0); if (t > th) th = t; }
+      }
+    }
+    if (th < 1.0)
+      for (int k = i0 + 1; k < K; ++k) w->b[k] = th * w->b[k] + (1 - th) * w->bprev[k];
+  }
+  td_screen(w, i0);
+  /* fold the fixed nodes into the right-hand sides; relax rows the start touches */
+  double relax = 0.0;
+  for (int k = i0; k < K; ++k) {
+    for (int q = w->ro[k]; q < w->ro[k + 1]; ++q) {
+      double a = w->Aw[q], bb = w->Bw[q], c = w->Cr[q];
+      if (k == i0) { c -= a * b0; a = 0.0; }
+      if (k + 1 == K) bb = 0.0;
+      double sr = c - a * w->b[k] - bb * w->b[k + 1];
+      double smin = 1e-10 * (fabs(c) + fabs(a * w->b[k]) + fabs(bb * w->b[k + 1]) + 1e-6);
+      if (sr < smin) { relax = fmax(relax, smin - sr); c += smin - sr; }
+      w->Aw[q] = a; w->Bw[q] = bb; w->Cr[q] = c;
+    }
+  }
+  info[7] = relax;
+  /* initial duals: λ = μ0/s */
+  double T0 = 0.0;
+  for (int k = i0; k < K; ++k) {
+    double sq = sqrt(w->b[k]) + sqrt(w->b[k + 1]);
+    T0 += 2 * w->ds[k] / sq;
+  }
+  const int nrows = w->ro[K] - w->ro[i0] + 2 * (K - 1 - i0);
+  double mu0 = (warm && w->have_prev ? TD_WARM_MU0 : TD_MU0) * T0 / (nrows > 0 ? nrows : 1);
+  for (int k = i0; k < K; ++k) {
+    for (int q = w->ro[k]; q < w->ro[k + 1]; ++q) {
+      double sr = w->Cr[q] - w->Aw[q] * w->b[k] - w->Bw[q] * w->b[k + 1];
+      w->lam[q] = mu0 / sr;
+    }
+  }
+  for (int k = i0 + 1; k < K; ++k) {
+    w->lml[k] = mu0 / w->b[k];
+    w->lmu[k] = mu0 / (w->up[k] - w->b[k]);
+  }
+  int status = TD_MAX_ITER, it = 0;
+  double T = T0, gap = 0.0;
+  const int max_iter = 200;
+  for (it = 0; it <= max_iter; ++it) {
+    const int nr = nrows;
+    T = td_assemble(w, i0, &gap);
+    double rmax = 0.0;
+    for (int k = i0 + 1; k < K; ++k) { double v = fabs(w->rd[k]) * w->b[k]; if (v > rmax) rmax = v; }
+#ifdef TD_DEBUG
+    fprintf(stderr, "it %d T %.12g gap %.3e rmax %.3e\n", it, T, gap, rmax);
+#endif
+    /* T − T* <= gap + Σ |rd_k| b_k (convexity): both small against T */
+    const double rsum = rmax * (K - i0);
+    if (gap <= 1e-11 * T && rsum <= 1e-9 * T) { status = TD_OPTIMAL; break; }
+    const int near = gap <= 1e-9 * T && rsum <= 1e-7 * T; /* rounding may stop progress here */
+    if (it == max_iter || td_factor(w, i0)) { if (near) status = TD_OPTIMAL; break; }
+    double mu = gap / nr, ap, ad;
+    td_direction(w, i0, 0.0, 0, &ap, &ad);
+    double mua = td_mu_aff(w, i0, ap, ad) / nr;
+    double sig = mua / mu; sig = sig * sig * sig;
+    if (sig > 1.0) sig = 1.0;
+#ifdef TD_DEBUG
+    fprintf(stderr, "   ap_aff %.3f ad_aff %.3f sig %.3e mu %.3e\n", ap, ad, sig, mu);
+#endif
+    /* corrector: the step into the predictor's arrays' partners (dd reused after: rebuilt) */
+    /* corrector (reads the predictor's step of each slot before overwriting it) */
+    td_direction(w, i0, sig * mu, 1, &ap, &ad);
+    for (int k = i0 + 1; k < K; ++k) {
+      w->b[k] += ap * w->dx[k];
+      w->lml[k] += ad * w->dlla[k];
+      w->lmu[k] += ad * w->dlua[k];
+    }
+    for (int q = w->ro[i0]; q < w->ro[K]; ++q) w->lam[q] += ad * w->dla[q];
+  }
+  w->b[i0] = b0; w->b[K] = 0.0;
+  if (status != TD_OPTIMAL && warm && w->have_prev) {
+    /* a warm start that did not converge: the cold start decides */
+    int it_warm = it;
+    status = opvc_topp_tridiag_solve(wv, i0, b0, 0, b_out, info);
+    info[1] += it_warm;
+    return status;
+  }
+  info[0] = T; info[1] = it; info[4] = gap; info[5] = nrows;
+  memcpy(b_out, w->b, sizeof(double) * (size_t)(K + 1));
+  if (status == TD_OPTIMAL) {
+    memcpy(w->bprev, w->b, sizeof(double) * (size_t)(K + 1));
+    w->have_prev = 1;
+  }
+  return status;
+}
