@@ -46,8 +46,29 @@ class ToppraPath(AbstractGeometricPath):
 def toppra_T(robot, joint_path, K: int = 1000,
              scheme=toppra.constraint.DiscretizationType.Collocation) -> tuple[float, float]:
     """(T, wall time in s) of toppra with torque (3), velocity (4), acceleration (5) limits."""
-    lim = robot.limits
     t0 = time.perf_counter()
+    inst, grid = _instance(robot, joint_path, K, scheme)
+    T = _solve(inst, grid)
+    return T, time.perf_counter() - t0
+
+
+def toppra_times(robot, joint_path, K: int = 1000, repeats: int = 1,
+                 scheme=toppra.constraint.DiscretizationType.Collocation) -> dict[str, float]:
+    """toppra's T, its set-up (constraint parameters on the grid: RNEA per point) and its solve
+    alone (the two passes; median of ``repeats`` on the same instance), in seconds."""
+    t0 = time.perf_counter()
+    inst, grid = _instance(robot, joint_path, K, scheme)
+    setup = time.perf_counter() - t0
+    times = []
+    for _ in range(max(1, repeats)):
+        t1 = time.perf_counter()
+        T = _solve(inst, grid)
+        times.append(time.perf_counter() - t1)
+    return {"T": T, "setup_s": setup, "solve_s": float(np.median(times))}
+
+
+def _instance(robot, joint_path, K, scheme):
+    lim = robot.limits
     cs = [
         toppra.constraint.JointVelocityConstraint(lim.dq_max),
         toppra.constraint.JointAccelerationConstraint(lim.ddq_max, discretization_scheme=scheme),
@@ -58,8 +79,11 @@ def toppra_T(robot, joint_path, K: int = 1000,
     grid = np.linspace(joint_path.s[0], joint_path.s[-1], K + 1)
     inst = toppra.algorithm.TOPPRA(cs, ToppraPath(joint_path), gridpoints=grid,
                                    solver_wrapper="seidel")
+    return inst, grid
+
+
+def _solve(inst, grid) -> float:
     _, sd, _ = inst.compute_parameterization(0, 0)
     if sd is None:
         raise OpvcError("toppra found no feasible parameterization")
-    T = float(np.sum(2 * np.diff(grid) / (sd[:-1] + sd[1:])))
-    return T, time.perf_counter() - t0
+    return float(np.sum(2 * np.diff(grid) / (sd[:-1] + sd[1:])))

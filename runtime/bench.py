@@ -591,7 +591,8 @@ def bench_all(n: int = 20000, N: int = 5, topp: bool = True, step: bool = True) 
             from opvc_codegen.errors import OpvcError
 
             try:
-                out["topp"] = bench_topp(repeats=repeats, offline=off)
+                out["topp"] = bench_topp(repeats=repeats, offline=off,
+                                         fast_repeats=None if full else 3)
             except OpvcError as exc:
                 out["topp"] = {"error": str(exc)}
     return out
@@ -655,7 +656,27 @@ def format_bench(result: dict) -> str:
     if topp is not None:
         lines.append("TOPP")
         for k, v in topp.items():
-            lines.append(f"  {k:28s} {_fmt(v)}")
+            if not isinstance(v, (dict, list)):
+                lines.append(f"  {k:28s} {_fmt(v)}")
+        be = topp.get("backends")
+        if be:
+            lines.append(f"  cylinder, K = {topp['K']}: {'cold ms':>10s} {'warm ms':>10s} "
+                         f"{'end-to-end ms':>14s} {'iterations':>11s} {'T':>14s}")
+
+            def ms(x):
+                return "-" if x is None else f"{1e3 * x:.3f}"
+
+            for name, v in be.items():
+                it = "-" if v.get("iterations") is None else str(v["iterations"])
+                lines.append(f"  {name:20s} {ms(v['cold_s']):>10s} {ms(v['warm_s']):>10s} "
+                             f"{ms(v['end_to_end_s']):>14s} {it:>11s} {v['T']:14.9f}")
+        sc = topp.get("scaling")
+        if sc:
+            lines.append(f"  scaling (cold solve): {'K':>6s} {'ms':>10s} {'us per interval':>16s} "
+                         f"{'iterations':>11s}")
+            for r in sc:
+                lines.append(f"  {r['backend']:20s} {r['K']:6d} {1e3 * r['cold_s']:10.3f} "
+                             f"{1e6 * r['cold_s'] / r['K']:16.3f} {r['iterations']:11d}")
     return "\n".join(lines)
 
 

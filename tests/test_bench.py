@@ -71,6 +71,16 @@ def test_bench_topp_keys(bench_cli):
         assert key in out and np.isfinite(out[key])
     assert out["T_generated"] == pytest.approx(out["T_reference"], rel=1e-6)
     assert out["T_generated"] == pytest.approx(out["T_toppra"], rel=1e-3)
+    be = out["backends"]
+    assert set(be) == {"generated", "fatrop", "tridiag", "toppra"}
+    for name, v in be.items():
+        assert v["cold_s"] > 0 and v["end_to_end_s"] > 0 and np.isfinite(v["T"]), name
+        assert v["T"] == pytest.approx(out["T_reference"], rel=1e-6 if name != "toppra" else 1e-3)
+    assert be["tridiag"]["warm_s"] > 0 and be["tridiag"]["iterations"] > 0
+    assert be["toppra"]["warm_s"] is None and be["fatrop"]["warm_s"] is None
+    sc = out["scaling"]
+    assert [r["K"] for r in sc] == [250, 500, 1000, 2000, 4000, 8000]
+    assert all(r["backend"] == "tridiag" and r["cold_s"] > 0 and r["iterations"] > 0 for r in sc)
 
 
 @pytest.mark.xdist_group("bench")

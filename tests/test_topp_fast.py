@@ -140,17 +140,20 @@ def test_stage_function_matches_casadi_derivatives():
 
 @pytest.mark.parametrize("name", BUILTINS)
 def test_builtin_scenarios_match_reference(name):
-    """T within 1e-6 and b within 1e-5 of its scale of the pipeline's in-process IPOPT profile,
-    for the nominal and the true-model TOPP of every built-in scenario."""
+    """The nominal and the true-model TOPP of every built-in scenario: T within 1e-6 and b within
+    1e-5 of its scale of the in-process fatrop reference on the same grid, T within 1e-6 of the
+    pipeline's IPOPT profile (whose b is the least accurate of the three: its T is the highest)."""
     from opvc_runtime.simulate import build_offline
 
     off = build_offline(name)
     for prof in (off.profile, off.profile_true):
         grid = prof.grid
         res, status = topp.toppsolver(grid.K, "tridiag", grid.n).solve(grid)
-        assert status == "optimal", res.message()
+        ref, ref_status = topp.toppsolver(grid.K, "fatrop", grid.n).solve(grid)
+        assert status == ref_status == "optimal", res.message()
+        assert res.T == pytest.approx(ref.T, rel=1e-6)
         assert res.T == pytest.approx(prof.T, rel=1e-6)
-        assert np.max(np.abs(res.b - prof.b)) <= 1e-5 * np.max(prof.b)
+        assert np.max(np.abs(res.b - ref.b)) <= 1e-5 * np.max(ref.b)
         assert res.max_violation <= topp.VIOLATION_TOL
 
 
