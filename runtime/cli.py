@@ -190,8 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--plot", metavar="FILE.png", help="save a figure like the paper's Fig. 1")
     tp.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                     help="override a scenario key, validated like the TOML (repeatable)")
-    tp.add_argument("--solver", choices=("ipopt", "fatrop", "generated"), default="ipopt",
-                    help="in-process IPOPT (default) or fatrop, or the generated C solver (K = 1000)")
+    tp.add_argument("--solver", choices=("ipopt", "fatrop", "generated", "tridiag"), default="ipopt",
+                    help="in-process IPOPT (default) or fatrop, the generated C fatrop solver "
+                         "(K = 1000), or the generated tridiagonal interior point (any K)")
     tp.set_defaults(func=cmd_topp)
 
     cg = sub.add_parser("codegen", help="regenerate the C sources in generated/ (or --check them)")

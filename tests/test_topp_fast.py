@@ -269,3 +269,23 @@ def test_bad_input_is_one_line(cylinder_offline):
         s.solve_from(0, -1.0)
     for err in (ScenarioError, InputShapeError):
         assert issubclass(err, OpvcError)
+
+
+def test_cli_topp_solver_tridiag(capsys, cylinder_offline, tmp_path):
+    import json
+
+    from opvc_runtime.cli import main
+
+    assert main(["topp", "cylinder", "--solver", "tridiag", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["solver"] == "tridiag"
+    assert out["T_nominal"] == pytest.approx(cylinder_offline.profile.T, rel=1e-6)
+    assert out["T_true"] == pytest.approx(cylinder_offline.profile_true.T, rel=1e-6)
+    # any K (the library is not sized by K); a bad name is one line, exit 2
+    f = tmp_path / "k200.toml"
+    f.write_text('[path]\nbuiltin = "cylinder"\n[grid]\ntopp_intervals = 200\n')
+    assert main(["topp", str(f), "--solver", "tridiag", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["grid_points"] == 201
+    with pytest.raises(SystemExit) as exc:
+        main(["topp", "cylinder", "--solver", "nope"])
+    assert exc.value.code == 2
