@@ -154,3 +154,24 @@ def test_python_loop_is_the_python_loop(monkeypatch):
     for k in ("s", "sd", "u", "tau_cmd", "tau_applied", "q", "tip_error"):
         assert np.array_equal(getattr(py, k), getattr(c, k)), k
     assert py.saturated_steps == c.saturated_steps and py.sensor_faults == c.sensor_faults
+
+
+@pytest.mark.xdist_group("bench")
+def test_topp_scaling_example_writes_plot_and_record(bench_cli, tmp_path):
+    """examples/topp_scaling.py on the session's bench output: the record (command, commit, the
+    bench's TOPP section) and the scaling figure."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    src = tmp_path / "bench.json"
+    src.write_text(bench_cli["stdout"])
+    script = Path(__file__).resolve().parents[1] / "examples" / "topp_scaling.py"
+    out = subprocess.run([sys.executable, str(script), str(src), str(tmp_path / "docs")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    rec = json.loads((tmp_path / "docs" / "results" / "topp_bench.json").read_text())
+    assert rec["command"] == "opvc bench --json" and len(rec["commit"]) == 40
+    assert rec["topp"] == json.loads(bench_cli["stdout"])["topp"]
+    assert (tmp_path / "docs" / "topp_scaling.png").stat().st_size > 10000
