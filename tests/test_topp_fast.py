@@ -129,12 +129,12 @@ def test_stage_function_matches_casadi_derivatives():
     fx, fy = ca.jacobian(f, x), ca.jacobian(f, y)
     ref = ca.Function("r", [x, y, ds], [f, fx, fy, ca.jacobian(fx, x), ca.jacobian(fx, y),
                                         ca.jacobian(fy, y)])
-    for pt in ((1.0, 2.0, 1e-3), (0.01, 30.0, 0.5), (4.0, 4.0, 1.0)):
-        got = np.array([float(v) for v in stage(*pt)])
-        want = np.array([float(v) for v in ref(*pt)])
+    for (xx, yy, h) in ((1.0, 2.0, 1e-3), (0.01, 30.0, 0.5), (4.0, 4.0, 1.0)):
+        got = np.array([float(v) for v in stage(np.sqrt(xx), np.sqrt(yy), h)])
+        want = np.array([float(v) for v in ref(xx, yy, h)])
         np.testing.assert_allclose(got, want, rtol=1e-12)
     # y = 0 (b_K): the x terms stay finite
-    got = [float(v) for v in stage(2.0, 0.0, 0.1)]
+    got = [float(v) for v in stage(np.sqrt(2.0), 0.0, 0.1)]
     assert np.isfinite([got[0], got[1], got[3]]).all()
 
 
