@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash adb31eaf6b19f60554256184cf49cdc328493047dc75b3d0a5b08aa07e6fa770 (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash 19bf318dddc462f0121f6d954da5415f66dd20f45ad05fcab6d487e74c204ae1 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -182,28 +182,24 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_rows_work_bytes(casadi_int *sz_arg, c
   return 0;
 }
 
-/* opvc_topp_tridiag_stage:(x,y,ds)->(f,fx,fy,fxx,fxy,fyy) */
+/* opvc_topp_tridiag_stage:(u,v,ds)->(f,fx,fy,fxx,fxy,fyy) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8;
   a0=arg[2]? arg[2][0] : 0;
   a1=(2.*a0);
   a2=arg[0]? arg[0][0] : 0;
-  a3=sqrt(a2);
-  a4=arg[1]? arg[1][0] : 0;
-  a5=sqrt(a4);
-  a3=(a3+a5);
-  a1=(a1/a3);
+  a3=arg[1]? arg[1][0] : 0;
+  a4=(a2+a3);
+  a1=(a1/a4);
   if (res[0]!=0) res[0][0]=a1;
-  a1=(1./a3);
+  a1=(1./a4);
   a5=casadi_sq(a1);
   a6=(a0*a5);
-  a2=sqrt(a2);
   a6=(a6/a2);
   a6=(-a6);
   if (res[1]!=0) res[1][0]=a6;
   a6=(a0*a5);
-  a4=sqrt(a4);
-  a6=(a6/a4);
+  a6=(a6/a3);
   a6=(-a6);
   if (res[2]!=0) res[2][0]=a6;
   a6=(a0*a5);
@@ -215,14 +211,14 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a6=(a6*a8);
   if (res[3]!=0) res[3][0]=a6;
   a6=(a0*a5);
-  a6=(a6/a3);
-  a6=(a6/a2);
   a6=(a6/a4);
+  a6=(a6/a2);
+  a6=(a6/a3);
   if (res[4]!=0) res[4][0]=a6;
   a0=(a0*a5);
-  a0=(a0/a4);
-  a0=(a0/a4);
-  a7=(a7/a4);
+  a0=(a0/a3);
+  a0=(a0/a3);
+  a7=(a7/a3);
   a1=(a1+a7);
   a0=(a0*a1);
   if (res[5]!=0) res[5][0]=a0;
@@ -258,8 +254,8 @@ CASADI_SYMBOL_EXPORT casadi_real opvc_topp_tridiag_stage_default_in(casadi_int i
 
 CASADI_SYMBOL_EXPORT const char* opvc_topp_tridiag_stage_name_in(casadi_int i) {
   switch (i) {
-    case 0: return "x";
-    case 1: return "y";
+    case 0: return "u";
+    case 1: return "v";
     case 2: return "ds";
     default: return 0;
   }
@@ -339,7 +335,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdlib.h>
 #include <string.h>
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "adb31eaf6b19f60554256184cf49cdc328493047dc75b3d0a5b08aa07e6fa770"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "19bf318dddc462f0121f6d954da5415f66dd20f45ad05fcab6d487e74c204ae1"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -348,6 +344,9 @@ const char* opvc_topp_tridiag_formulation_hash(void) { return "adb31eaf6b19f6055
 #define TD_BAD_INPUT 4
 #ifndef TD_RHO
 #define TD_RHO 0.9
+#endif
+#ifndef TD_GAP_TOL
+#define TD_GAP_TOL 1e-10
 #endif
 #ifndef TD_WARM_THETA
 #define TD_WARM_THETA 5e-2
@@ -366,6 +365,7 @@ typedef struct {
   double *A, *B, *C;           /* K*m row coefficients (row r of interval k at k*m + r) */
   double *Cr;                  /* K*m right-hand sides after folding fixed nodes / relaxing */
   double *Aa, *Ab;             /* K*m the same rows in (a, b̄) coordinates (screening) */
+  double *iB, *iAa;            /* K*m 1/B and 1/Aa (0 where B, Aa = 0) */
   double *Aw, *Bw;             /* the active rows of the current solve, compacted, and Cr */
   int *ro;                     /* K+1 the active rows of interval k are ro[k] .. ro[k+1]-1 */
   double *L, *U, *up;          /* K+1 controllable sets, upper box */
@@ -374,6 +374,7 @@ typedef struct {
   /* K+1 bounds 0 <= b_k <= up_k: duals, slacks, 1/slacks, steps */
   double *lml, *lmu, *sll, *slu, *isll, *islu, *dll, *dlu, *dsla, *dsua, *dlla, *dlua;
   double *dg, *of, *rd, *rhs, *dx, *gr, *ldl_d, *ldl_l;  /* K+1 tridiagonal system */
+  double *sqb;                 /* K+1 √b */
   double info_T, info_gap;
   int info_iter;
 } opvc_topp_tridiag_ws;
@@ -387,11 +388,11 @@ static double* td_alloc(size_t n, int* ok) {
 void opvc_topp_tridiag_free(void* wv) {
   opvc_topp_tridiag_ws* w = (opvc_topp_tridiag_ws*)wv;
   if (!w) return;
-  double** ps[] = {&w->s, &w->ds, &w->bmax, &w->A, &w->B, &w->C, &w->Cr, &w->Aa, &w->Ab, &w->Aw, &w->Bw, &w->L,
+  double** ps[] = {&w->s, &w->ds, &w->bmax, &w->A, &w->B, &w->C, &w->Cr, &w->Aa, &w->Ab, &w->iB, &w->iAa, &w->Aw, &w->Bw, &w->L,
                    &w->U, &w->up, &w->b, &w->bprev, &w->lam, &w->sl, &w->dd, &w->dsa, &w->dla,
                    &w->isl, &w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
                    &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs, &w->dx,
-                   &w->gr, &w->ldl_d, &w->ldl_l};
+                   &w->gr, &w->ldl_d, &w->ldl_l, &w->sqb};
   for (size_t i = 0; i < sizeof(ps) / sizeof(ps[0]); ++i) free(*ps[i]);
   free(w->ro);
   free(w);
@@ -409,13 +410,14 @@ void* opvc_topp_tridiag_create(int K, int n) {
   w->A = td_alloc(Km, &ok); w->B = td_alloc(Km, &ok); w->C = td_alloc(Km, &ok);
   w->Cr = td_alloc(Km, &ok); w->Aa = td_alloc(Km, &ok); w->Ab = td_alloc(Km, &ok);
   w->Aw = td_alloc(Km, &ok); w->Bw = td_alloc(Km, &ok);
+  w->iB = td_alloc(Km, &ok); w->iAa = td_alloc(Km, &ok);
   w->L = td_alloc(K1, &ok); w->U = td_alloc(K1, &ok); w->up = td_alloc(K1, &ok);
   w->b = td_alloc(K1, &ok); w->bprev = td_alloc(K1, &ok);
   w->lam = td_alloc(Km, &ok); w->sl = td_alloc(Km, &ok); w->dd = td_alloc(Km, &ok);
   w->dsa = td_alloc(Km, &ok); w->dla = td_alloc(Km, &ok); w->isl = td_alloc(Km, &ok);
   double** nodes[] = {&w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
                       &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs,
-                      &w->dx, &w->gr, &w->ldl_d, &w->ldl_l};
+                      &w->dx, &w->gr, &w->ldl_d, &w->ldl_l, &w->sqb};
   for (size_t i = 0; i < sizeof(nodes) / sizeof(nodes[0]); ++i) *nodes[i] = td_alloc(K1, &ok);
   w->ro = (int*)calloc(K1, sizeof(int));
   if (!w->ro) ok = 0;
@@ -471,6 +473,10 @@ int opvc_topp_tridiag_set_grid(void* wv, const double* s, const double* m, const
         /* (a, b̄) coordinates: A x + B y = (B - A) Δs a + (A + B) b̄ */
         w->Aa[r0] = (res_[1] - res_[0]) * ds; w->Ab[r0] = res_[0] + res_[1];
         w->Aa[r0 + 1] = (res_[4] - res_[3]) * ds; w->Ab[r0 + 1] = res_[3] + res_[4];
+        for (size_t q = r0; q < r0 + 2; ++q) {
+          w->iB[q] = w->B[q] != 0.0 ? 1.0 / w->B[q] : 0.0;
+          w->iAa[q] = w->Aa[q] != 0.0 ? 1.0 / w->Aa[q] : 0.0;
+        }
       }
     }
   }
@@ -537,13 +543,13 @@ static int td_lp2(int m, const double* A, const double* B, const double* C, doub
 }
 
 /* y-range of interval k's rows at b_k = x (intersected with [yl, yu]); 0 if nonempty. */
-static int td_yrange(const double* A, const double* B, const double* C, int m, double x, double* yl,
-                     double* yu) {
+static int td_yrange(const double* A, const double* B, const double* iB, const double* C, int m,
+                     double x, double* yl, double* yu) {
   double lo = *yl, hi = *yu;
   for (int r = 0; r < m; ++r) {
     double rhs = C[r] - A[r] * x, b = B[r];
-    if (b > 0) { double v = rhs / b; if (v < hi) hi = v; }
-    else if (b < 0) { double v = rhs / b; if (v > lo) lo = v; }
+    if (b > 0) { double v = rhs * iB[r]; if (v < hi) hi = v; }
+    else if (b < 0) { double v = rhs * iB[r]; if (v > lo) lo = v; }
     else if (rhs < -td_tol(A[r], x, 0, 0, C[r])) { *yl = lo; *yu = lo - 1.0; return 1; }
   }
   *yl = lo; *yu = hi;
@@ -561,7 +567,7 @@ static int td_backward(opvc_topp_tridiag_ws* w, int i0) {
     if (td_lp2(M, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], 1.0, 0.0, &xo, &yo)) return k;
     w->U[k] = xo;
     double yl = w->L[k + 1], yu = w->U[k + 1];
-    if (!td_yrange(A, B, C, M, 0.0, &yl, &yu)) w->L[k] = 0.0;
+    if (!td_yrange(A, B, w->iB + (size_t)k * M, C, M, 0.0, &yl, &yu)) w->L[k] = 0.0;
     else {
       if (td_lp2(M, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], -1.0, 0.0, &xo, &yo)) return k;
       w->L[k] = xo;
@@ -588,9 +594,9 @@ static void td_brake(opvc_topp_tridiag_ws* w, int i0, double b0) {
   }
 }
 
-/* Stage term 2Δs/(√x + √y) and its derivatives (CasADi opvc_topp_tridiag_stage). */
-static void td_stage(double x, double y, double ds, double* out) {
-  const casadi_real* arg[3] = {&x, &y, &ds};
+/* Stage term 2Δs/(√x + √y) and its derivatives in x, y from u = √x, v = √y (CasADi opvc_topp_tridiag_stage). */
+static void td_stage(double u, double v, double ds, double* out) {
+  const casadi_real* arg[3] = {&u, &v, &ds};
   casadi_real* res[6] = {out, out + 1, out + 2, out + 3, out + 4, out + 5};
   casadi_real wk[9 + 1];
   casadi_int iw[0 + 1];
@@ -606,30 +612,33 @@ static double td_assemble(opvc_topp_tridiag_ws* w, int i0, double* gap) {
   const double *lml = w->lml, *lmu = w->lmu;
   double *sl = w->sl, *isl = w->isl, *dd = w->dd, *dg = w->dg, *of = w->of, *rd = w->rd;
   double T = 0.0, gp = 0.0, out[6];
-  for (int k = i0; k <= K; ++k) { dg[k] = 0.0; of[k] = 0.0; rd[k] = 0.0; }
+  double* gr = w->gr;
+  for (int k = i0; k <= K; ++k) { dg[k] = 0.0; of[k] = 0.0; rd[k] = 0.0; gr[k] = 0.0; }
+  double* sq = w->sqb;
+  for (int k = i0; k <= K; ++k) sq[k] = sqrt(b[k]);
   for (int k = i0; k < K; ++k) {
     const double x = b[k], y = b[k + 1];
-    td_stage(x, y, w->ds[k], out);
+    td_stage(sq[k], sq[k + 1], w->ds[k], out);
     T += out[0];
     double g0 = 0.0, g1 = 0.0, h00 = 0.0, h01 = 0.0, h11 = 0.0;
     if (k > i0) { g0 = out[1]; h00 = out[3]; }
     if (k + 1 < K) { g1 = out[2]; h11 = out[5]; }
     if (k > i0 && k + 1 < K) h01 = out[4];
+    const double fg0 = g0, fg1 = g1;
     for (int p = ro[k]; p < ro[k + 1]; ++p) {
       const double a = Aw[p], bb = Bw[p], l = lam[p];
-      const double sr = Cr[p] - a * x - bb * y, is = 1.0 / sr, d = l * is;
-      sl[p] = sr; isl[p] = is; dd[p] = d;
+      const double sr = sl[p], is = 1.0 / sr, d = l * is;
+      isl[p] = is; dd[p] = d;
       gp += sr * l;
       g0 += a * l; g1 += bb * l;
       h00 += a * a * d; h01 += a * bb * d; h11 += bb * bb * d;
     }
     rd[k] += g0; rd[k + 1] += g1;
     dg[k] += h00; dg[k + 1] += h11; of[k] = h01;
+    gr[k] += fg0; gr[k + 1] += fg1;
   }
   double *sll = w->sll, *slu = w->slu, *isll = w->isll, *islu = w->islu;
   for (int k = i0 + 1; k < K; ++k) {
-    const double x = b[k];
-    sll[k] = x; slu[k] = up[k] - x;
     isll[k] = 1.0 / sll[k]; islu[k] = 1.0 / slu[k];
     gp += sll[k] * lml[k] + slu[k] * lmu[k];
     rd[k] += lmu[k] - lml[k];
@@ -653,8 +662,9 @@ static int td_factor(opvc_topp_tridiag_ws* w, int i0) {
       return 1;
     }
     if (d < 1e-13 * w->dg[k]) d = 1e-13 * w->dg[k];
-    w->ldl_d[k] = d;
-    double l = (k + 1 < K) ? w->of[k] / d : 0.0;
+    const double id = 1.0 / d;
+    w->ldl_d[k] = id; /* the inverse pivot */
+    double l = (k + 1 < K) ? w->of[k] * id : 0.0;
     w->ldl_l[k] = l;
     dprev = d; lprev = l;
   }
@@ -665,55 +675,93 @@ static void td_solve_tri(opvc_topp_tridiag_ws* w, int i0) {
   const int K = w->K;
   double* x = w->dx;
   for (int k = i0 + 1; k < K; ++k) x[k] = w->rhs[k] - (k > i0 + 1 ? w->ldl_l[k - 1] * x[k - 1] : 0.0);
-  for (int k = i0 + 1; k < K; ++k) x[k] /= w->ldl_d[k];
+  for (int k = i0 + 1; k < K; ++k) x[k] *= w->ldl_d[k];
   for (int k = K - 2; k > i0; --k) x[k] -= w->ldl_l[k] * x[k + 1];
   x[i0] = 0.0; x[K] = 0.0;
 }
 
-/* rhs = -rd + Aᵀ(λ - t/s) with t the complementarity target per row (t = σμ - Δs_aff Δλ_aff when
- * corr, else σμ), then Δx, Δs = -A Δx, Δλ = t/s - λ - (λ/s) Δs into (dsa, dla, dsla, dsua, dlla,
- * dlua) (the corrector reads the predictor's step of a slot before overwriting it); the fraction
- * to the boundary of the primal (*ap) and dual (*ad) step. */
-static void td_direction(opvc_topp_tridiag_ws* w, int i0, double smu, int corr, double* ap, double* ad) {
+/* Predictor (affine) step: rhs = -∇f (the rows' λ terms cancel for the target t = 0), Δx,
+ * Δs = -A Δx, Δλ = -λ - (λ/s) Δs; the fraction to the boundary (*ap, *ad), the sums for μ_aff
+ * (*s1 = Σ s Δλ, *s2 = Σ Δs λ, *s3 = Σ Δs Δλ) and, for the corrector's right-hand side,
+ * c1 = Aᵀ(1/s) and c2 = Aᵀ(Δs Δλ / s) (bounds included). */
+static void td_predict(opvc_topp_tridiag_ws* w, int i0, double* ap, double* ad, double* s1, double* s2,
+                       double* s3) {
+  const int K = w->K;
+  const int* ro = w->ro;
+  const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl, *dd = w->dd, *sl = w->sl;
+  const double *lml = w->lml, *lmu = w->lmu, *isll = w->isll, *islu = w->islu;
+  const double *sll = w->sll, *slu = w->slu;
+  double *dsa = w->dsa, *dla = w->dla, *rhs = w->rhs, *dx = w->dx, *c1 = w->dll, *c2 = w->dlu;
+  double *dsla = w->dsla, *dsua = w->dsua, *dlla = w->dlla, *dlua = w->dlua;
+  for (int k = i0; k <= K; ++k) { rhs[k] = -w->gr[k]; c1[k] = 0.0; c2[k] = 0.0; }
+  td_solve_tri(w, i0);
+  double amp = 0.0, amd = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0;
+  for (int k = i0; k < K; ++k) {
+    const double dx0 = dx[k], dx1 = dx[k + 1];
+    double u0 = 0.0, u1 = 0.0, v0 = 0.0, v1 = 0.0;
+    for (int p = ro[k]; p < ro[k + 1]; ++p) {
+      const double A = Aw[p], B = Bw[p], is = isl[p], l = lam[p];
+      const double dsv = -(A * dx0 + B * dx1);
+      const double dlv = -l - dd[p] * dsv;
+      dsa[p] = dsv; dla[p] = dlv;
+      const double q = -dsv * is;
+      if (q > amp) amp = q;
+      if (dlv < 0.0) { const double qd = -dlv / l; if (qd > amd) amd = qd; }
+      a1 += sl[p] * dlv; a2 += dsv * l; a3 += dsv * dlv;
+      const double e = dsv * dlv * is;
+      u0 += A * is; u1 += B * is; v0 += A * e; v1 += B * e;
+    }
+    c1[k] += u0; c1[k + 1] += u1; c2[k] += v0; c2[k + 1] += v1;
+  }
+  for (int k = i0 + 1; k < K; ++k) {
+    const double dl = dx[k], du = -dx[k];
+    const double vl = -lml[k] - lml[k] * isll[k] * dl;
+    const double vu = -lmu[k] - lmu[k] * islu[k] * du;
+    dsla[k] = dl; dsua[k] = du; dlla[k] = vl; dlua[k] = vu;
+    double q = -dl * isll[k]; if (q > amp) amp = q;
+    q = -du * islu[k]; if (q > amp) amp = q;
+    if (vl < 0.0) { q = -vl / lml[k]; if (q > amd) amd = q; }
+    if (vu < 0.0) { q = -vu / lmu[k]; if (q > amd) amd = q; }
+    a1 += sll[k] * vl + slu[k] * vu; a2 += dl * lml[k] + du * lmu[k]; a3 += dl * vl + du * vu;
+    /* lower row -b <= 0 (coefficient -1), upper b <= up (+1) */
+    c1[k] += -isll[k] + islu[k];
+    c2[k] += -dl * vl * isll[k] + du * vu * islu[k];
+  }
+  *ap = amp > 1.0 ? 1.0 / amp : 1.0; /* the largest affine step */
+  *ad = amd > 1.0 ? 1.0 / amd : 1.0;
+  *s1 = a1; *s2 = a2; *s3 = a3;
+}
+
+/* Corrector step for the target t = σμ - Δs_aff Δλ_aff per row: rhs = -∇f - σμ c1 + c2, Δx,
+ * Δs = -A Δx, Δλ = t/s - λ - (λ/s) Δs (over the predictor's arrays, each slot read first); the
+ * fraction to the boundary of the primal (*ap) and dual (*ad) step. */
+static void td_correct(opvc_topp_tridiag_ws* w, int i0, double smu, double* ap, double* ad) {
   const int K = w->K;
   const int* ro = w->ro;
   const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl, *dd = w->dd;
   const double *lml = w->lml, *lmu = w->lmu, *isll = w->isll, *islu = w->islu;
+  const double *c1 = w->dll, *c2 = w->dlu;
   double *dsa = w->dsa, *dla = w->dla, *rhs = w->rhs, *dx = w->dx;
   double *dsla = w->dsla, *dsua = w->dsua, *dlla = w->dlla, *dlua = w->dlua;
-  for (int k = i0; k <= K; ++k) rhs[k] = -w->rd[k];
-  for (int k = i0; k < K; ++k) {
-    double r0 = 0.0, r1 = 0.0;
-    for (int p = ro[k]; p < ro[k + 1]; ++p) {
-      const double t = corr ? smu - dsa[p] * dla[p] : smu;
-      const double v = lam[p] - t * isl[p];
-      r0 += Aw[p] * v; r1 += Bw[p] * v;
-    }
-    rhs[k] += r0; rhs[k + 1] += r1;
-  }
-  for (int k = i0 + 1; k < K; ++k) {
-    const double tl = corr ? smu - dsla[k] * dlla[k] : smu;
-    const double tu = corr ? smu - dsua[k] * dlua[k] : smu;
-    /* lower row -b <= 0 (coefficient -1), upper b <= up (+1) */
-    rhs[k] += -(lml[k] - tl * isll[k]) + (lmu[k] - tu * islu[k]);
-  }
+  for (int k = i0; k <= K; ++k) rhs[k] = -w->gr[k] - smu * c1[k] + c2[k];
   td_solve_tri(w, i0);
   double amp = 0.0, amd = 0.0; /* max of -Δs/s, -Δλ/λ */
   for (int k = i0; k < K; ++k) {
     const double dx0 = dx[k], dx1 = dx[k + 1];
     for (int p = ro[k]; p < ro[k + 1]; ++p) {
-      const double t = corr ? smu - dsa[p] * dla[p] : smu;
+      const double is = isl[p], l = lam[p];
+      const double t = smu - dsa[p] * dla[p];
       const double dsv = -(Aw[p] * dx0 + Bw[p] * dx1);
-      const double dlv = t * isl[p] - lam[p] - dd[p] * dsv;
+      const double dlv = t * is - l - dd[p] * dsv;
       dsa[p] = dsv; dla[p] = dlv;
-      const double q = -dsv * isl[p];
+      const double q = -dsv * is;
       if (q > amp) amp = q;
-      if (dlv < 0.0) { const double qd = -dlv / lam[p]; if (qd > amd) amd = qd; }
+      if (dlv < 0.0) { const double qd = -dlv / l; if (qd > amd) amd = qd; }
     }
   }
   for (int k = i0 + 1; k < K; ++k) {
-    const double tl = corr ? smu - dsla[k] * dlla[k] : smu;
-    const double tu = corr ? smu - dsua[k] * dlua[k] : smu;
+    const double tl = smu - dsla[k] * dlla[k];
+    const double tu = smu - dsua[k] * dlua[k];
     const double dl = dx[k], du = -dx[k];
     const double vl = tl * isll[k] - lml[k] - lml[k] * isll[k] * dl;
     const double vu = tu * islu[k] - lmu[k] - lmu[k] * islu[k] * du;
@@ -725,18 +773,6 @@ static void td_direction(opvc_topp_tridiag_ws* w, int i0, double smu, int corr, 
   }
   *ap = amp > 0.99 ? 0.99 / amp : 1.0; /* fraction to the boundary */
   *ad = amd > 0.99 ? 0.99 / amd : 1.0;
-}
-
-/* Σ (s + α Δs)(λ + α Δλ) over the affine step. */
-static double td_mu_aff(opvc_topp_tridiag_ws* w, int i0, double ap, double ad) {
-  const int K = w->K;
-  const double *sl = w->sl, *dsa = w->dsa, *lam = w->lam, *dla = w->dla;
-  double sum = 0.0;
-  for (int p = w->ro[i0]; p < w->ro[K]; ++p) sum += (sl[p] + ap * dsa[p]) * (lam[p] + ad * dla[p]);
-  for (int k = i0 + 1; k < K; ++k)
-    sum += (w->sll[k] + ap * w->dsla[k]) * (w->lml[k] + ad * w->dlla[k]) +
-           (w->slu[k] + ap * w->dsua[k]) * (w->lmu[k] + ad * w->dlua[k]);
-  return sum;
 }
 
 /* Screening: rows of interval k that hold with margin on the whole box
@@ -756,8 +792,9 @@ static void td_screen(opvc_topp_tridiag_ws* w, int i0) {
     double alo = (yl - xu) / (2 * ds), ahi = (yu - xl) / (2 * ds);
     for (int r = 0; r < M; ++r) { /* Aa a + Ab b̄ <= C: a bound from each row over b̄ ∈ [0, bh] */
       const double aa = w->Aa[o + r], ab = w->Ab[o + r], c = w->C[o + r];
-      if (aa > 0) { double v = (c - (ab < 0 ? ab * bh : 0.0)) / aa; if (v < ahi) ahi = v; }
-      else if (aa < 0) { double v = (c - (ab < 0 ? ab * bh : 0.0)) / aa; if (v > alo) alo = v; }
+      const double ia = w->iAa[o + r];
+      if (aa > 0) { double v = (c - (ab < 0 ? ab * bh : 0.0)) * ia; if (v < ahi) ahi = v; }
+      else if (aa < 0) { double v = (c - (ab < 0 ? ab * bh : 0.0)) * ia; if (v > alo) alo = v; }
     }
     w->ro[k] = p;
     for (int r = 0; r < M; ++r) {
@@ -816,13 +853,13 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
   for (int k = i0; k < K - 1; ++k) {
     const size_t o = (size_t)k * M;
     double yl = w->L[k + 1], yu = w->U[k + 1];
-    td_yrange(w->A + o, w->B + o, w->C + o, M, w->b[k], &yl, &yu);
+    td_yrange(w->A + o, w->B + o, w->iB + o, w->C + o, M, w->b[k], &yl, &yu);
     if (yu < yl) yu = yl;
     double y = yl + 0.5 * (yu - yl);
     if (!(y > 0)) y = 1e-12 * (w->U[k + 1] + 1e-12);
     w->b[k + 1] = y;
     double gl = w->L[k + 1], gu = w->U[k + 1];
-    td_yrange(w->A + o, w->B + o, w->C + o, M, xg, &gl, &gu);
+    td_yrange(w->A + o, w->B + o, w->iB + o, w->C + o, M, xg, &gl, &gu);
     xg = gu >= gl ? gu : gl;
     w->dx[k + 1] = xg;
   }
@@ -875,15 +912,17 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
   for (int k = i0; k < K; ++k) {
     for (int q = w->ro[k]; q < w->ro[k + 1]; ++q) {
       double sr = w->Cr[q] - w->Aw[q] * w->b[k] - w->Bw[q] * w->b[k + 1];
+      w->sl[q] = sr; /* slacks are iterated themselves (no cancellation in C - A b near 0) */
       w->lam[q] = mu0 / sr;
     }
   }
   for (int k = i0 + 1; k < K; ++k) {
-    w->lml[k] = mu0 / w->b[k];
-    w->lmu[k] = mu0 / (w->up[k] - w->b[k]);
+    w->sll[k] = w->b[k]; w->slu[k] = w->up[k] - w->b[k];
+    w->lml[k] = mu0 / w->sll[k];
+    w->lmu[k] = mu0 / w->slu[k];
   }
   int status = TD_MAX_ITER, it = 0;
-  double T = T0, gap = 0.0;
+  double T = T0, gap = 0.0, rsum_prev = INFINITY;
   const int max_iter = 200;
   for (it = 0; it <= max_iter; ++it) {
     const int nr = nrows;
@@ -895,26 +934,34 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
 #endif
     /* T − T* <= gap + Σ |rd_k| b_k (convexity): both small against T */
     const double rsum = rmax * (K - i0);
-    if (gap <= 1e-11 * T && rsum <= 1e-9 * T) { status = TD_OPTIMAL; break; }
-    const int near = gap <= 1e-9 * T && rsum <= 1e-7 * T; /* rounding may stop progress here */
+    if (gap <= TD_GAP_TOL * T && rsum <= 1e-9 * T) { status = TD_OPTIMAL; break; }
+    /* near the optimum rounding in ∇f + Aᵀλ (large λ of degenerate active rows) can stall the
+     * dual residual: accepted once it stops falling */
+    const int near = gap <= 1e-9 * T && rsum <= 1e-7 * T;
+    if (near && gap <= TD_GAP_TOL * T && rsum > 0.5 * rsum_prev) { status = TD_OPTIMAL; break; }
+    rsum_prev = rsum;
     if (it == max_iter || td_factor(w, i0)) { if (near) status = TD_OPTIMAL; break; }
     double mu = gap / nr, ap, ad;
-    td_direction(w, i0, 0.0, 0, &ap, &ad);
-    double mua = td_mu_aff(w, i0, ap, ad) / nr;
+    double s1, s2, s3;
+    td_predict(w, i0, &ap, &ad, &s1, &s2, &s3);
+    double mua = (gap + ad * s1 + ap * s2 + ap * ad * s3) / nr;
     double sig = mua / mu; sig = sig * sig * sig;
     if (sig > 1.0) sig = 1.0;
 #ifdef TD_DEBUG
     fprintf(stderr, "   ap_aff %.3f ad_aff %.3f sig %.3e mu %.3e\n", ap, ad, sig, mu);
 #endif
-    /* corrector: the step into the predictor's arrays' partners (dd reused after: rebuilt) */
-    /* corrector (reads the predictor's step of each slot before overwriting it) */
-    td_direction(w, i0, sig * mu, 1, &ap, &ad);
+    td_correct(w, i0, sig * mu, &ap, &ad);
     for (int k = i0 + 1; k < K; ++k) {
       w->b[k] += ap * w->dx[k];
+      w->sll[k] += ap * w->dsla[k];
+      w->slu[k] += ap * w->dsua[k];
       w->lml[k] += ad * w->dlla[k];
       w->lmu[k] += ad * w->dlua[k];
     }
-    for (int q = w->ro[i0]; q < w->ro[K]; ++q) w->lam[q] += ad * w->dla[q];
+    for (int q = w->ro[i0]; q < w->ro[K]; ++q) {
+      w->sl[q] += ap * w->dsa[q];
+      w->lam[q] += ad * w->dla[q];
+    }
   }
   w->b[i0] = b0; w->b[K] = 0.0;
   if (status != TD_OPTIMAL && warm && w->have_prev) {
