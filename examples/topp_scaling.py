@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -68,6 +69,10 @@ def main(argv: list[str]) -> int:
     ax2.set_ylabel("time per interval [µs]")
     ax2.set_title(f"max/min = {max(per) / min(per):.2f}", fontsize=10)
     ax2.grid(True, which="both", alpha=0.3)
+    for ax in (ax1, ax2):
+        ax.set_xticks(K)
+        ax.set_xticklabels([str(k) for k in K])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     fig.suptitle("TOPP on the cylinder: the tridiag backend against K (opvc bench)", fontsize=11)
     fig.tight_layout()
     fig.savefig(out / "topp_scaling.png", dpi=110)
