@@ -289,3 +289,20 @@ def test_cli_topp_solver_tridiag(capsys, cylinder_offline, tmp_path):
     with pytest.raises(SystemExit) as exc:
         main(["topp", "cylinder", "--solver", "nope"])
     assert exc.value.code == 2
+
+
+@pytest.mark.parametrize("i0", [1, 333, 900, 999])
+def test_replanning_on_the_same_model_keeps_the_remaining_optimum(cylinder_offline, i0):
+    """Principle of optimality: from a state on the optimal profile (node i0, ṡ there) the
+    remaining path's optimum is the rest of that profile (T to 1e-9, b to 1e-6 of its scale),
+    cold and warm."""
+    grid = cylinder_offline.profile.grid
+    s = _solver(grid.K)
+    s.set_grid(grid)
+    full = s.solve_from(0, 0.0)
+    tail = topp.traversal_time(grid.s[i0:], full.b[i0:])
+    for warm in (False, True):
+        r = s.solve_from(i0, float(np.sqrt(full.b[i0])), warm=warm)
+        assert r.status == "optimal"
+        assert r.T == pytest.approx(tail, rel=1e-9)
+        assert np.max(np.abs(r.b[i0:] - full.b[i0:])) <= 1e-6 * np.max(full.b)
