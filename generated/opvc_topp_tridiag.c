@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash 19bf318dddc462f0121f6d954da5415f66dd20f45ad05fcab6d487e74c204ae1 (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash dc4e433dfe474e1f3ca96aa8328496f9e126a8cf1a42a99b22da8b8f0014e637 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -335,7 +335,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdlib.h>
 #include <string.h>
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "19bf318dddc462f0121f6d954da5415f66dd20f45ad05fcab6d487e74c204ae1"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "dc4e433dfe474e1f3ca96aa8328496f9e126a8cf1a42a99b22da8b8f0014e637"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -344,6 +344,9 @@ const char* opvc_topp_tridiag_formulation_hash(void) { return "19bf318dddc462f01
 #define TD_BAD_INPUT 4
 #ifndef TD_RHO
 #define TD_RHO 0.9
+#endif
+#ifndef TD_NSUB
+#define TD_NSUB 1
 #endif
 #ifndef TD_GAP_TOL
 #define TD_GAP_TOL 1e-10
@@ -368,13 +371,13 @@ typedef struct {
   double *iB, *iAa;            /* K*m 1/B and 1/Aa (0 where B, Aa = 0) */
   double *Aw, *Bw;             /* the active rows of the current solve, compacted, and Cr */
   int *ro;                     /* K+1 the active rows of interval k are ro[k] .. ro[k+1]-1 */
+  unsigned char* keep;         /* m screening flags of one interval */
   double *L, *U, *up;          /* K+1 controllable sets, upper box */
   double *b, *bprev;           /* K+1 iterate, previous solution */
-  double *lam, *sl, *dd, *dsa, *dla, *isl;      /* active rows: duals, slacks, λ/s, steps, 1/s */
+  double *lam, *sl, *dsa, *dla, *isl;      /* active rows: duals, slacks, steps, 1/s */
   /* K+1 bounds 0 <= b_k <= up_k: duals, slacks, 1/slacks, steps */
   double *lml, *lmu, *sll, *slu, *isll, *islu, *dll, *dlu, *dsla, *dsua, *dlla, *dlua;
   double *dg, *of, *rd, *rhs, *dx, *gr, *ldl_d, *ldl_l;  /* K+1 tridiagonal system */
-  double *sqb;                 /* K+1 √b */
   double info_T, info_gap;
   int info_iter;
 } opvc_topp_tridiag_ws;
@@ -389,12 +392,13 @@ void opvc_topp_tridiag_free(void* wv) {
   opvc_topp_tridiag_ws* w = (opvc_topp_tridiag_ws*)wv;
   if (!w) return;
   double** ps[] = {&w->s, &w->ds, &w->bmax, &w->A, &w->B, &w->C, &w->Cr, &w->Aa, &w->Ab, &w->iB, &w->iAa, &w->Aw, &w->Bw, &w->L,
-                   &w->U, &w->up, &w->b, &w->bprev, &w->lam, &w->sl, &w->dd, &w->dsa, &w->dla,
+                   &w->U, &w->up, &w->b, &w->bprev, &w->lam, &w->sl, &w->dsa, &w->dla,
                    &w->isl, &w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
                    &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs, &w->dx,
-                   &w->gr, &w->ldl_d, &w->ldl_l, &w->sqb};
+                   &w->gr, &w->ldl_d, &w->ldl_l};
   for (size_t i = 0; i < sizeof(ps) / sizeof(ps[0]); ++i) free(*ps[i]);
   free(w->ro);
+  free(w->keep);
   free(w);
 }
 
@@ -413,14 +417,15 @@ void* opvc_topp_tridiag_create(int K, int n) {
   w->iB = td_alloc(Km, &ok); w->iAa = td_alloc(Km, &ok);
   w->L = td_alloc(K1, &ok); w->U = td_alloc(K1, &ok); w->up = td_alloc(K1, &ok);
   w->b = td_alloc(K1, &ok); w->bprev = td_alloc(K1, &ok);
-  w->lam = td_alloc(Km, &ok); w->sl = td_alloc(Km, &ok); w->dd = td_alloc(Km, &ok);
+  w->lam = td_alloc(Km, &ok); w->sl = td_alloc(Km, &ok);
   w->dsa = td_alloc(Km, &ok); w->dla = td_alloc(Km, &ok); w->isl = td_alloc(Km, &ok);
   double** nodes[] = {&w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
                       &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs,
-                      &w->dx, &w->gr, &w->ldl_d, &w->ldl_l, &w->sqb};
+                      &w->dx, &w->gr, &w->ldl_d, &w->ldl_l};
   for (size_t i = 0; i < sizeof(nodes) / sizeof(nodes[0]); ++i) *nodes[i] = td_alloc(K1, &ok);
   w->ro = (int*)calloc(K1, sizeof(int));
-  if (!w->ro) ok = 0;
+  w->keep = (unsigned char*)calloc((size_t)w->m, 1);
+  if (!w->ro || !w->keep) ok = 0;
   if (!ok) { opvc_topp_tridiag_free(w); return NULL; }
   return w;
 }
@@ -603,41 +608,48 @@ static void td_stage(double u, double v, double ds, double* out) {
   opvc_topp_tridiag_stage(arg, res, iw, wk, 0);
 }
 
-/* Slacks, 1/s, λ/s of every active row and bound; the dual residual rd = ∇f + Aᵀλ and the
- * matrix H + Aᵀ D A (dg diagonal, of off-diagonal); returns T, sets *gap = Σ sλ. */
-static double td_assemble(opvc_topp_tridiag_ws* w, int i0, double* gap) {
+/* With upd, first the step of the last iteration (primal ap, dual ad: b, slacks, duals); then
+ * 1/s of every active row and bound, the dual residual rd = ∇f + Aᵀλ, the objective gradient gr
+ * and the matrix H + Aᵀ D A, D = λ/s (dg diagonal, of off-diagonal); returns T, sets *gap = Σ sλ. */
+static double td_assemble(opvc_topp_tridiag_ws* w, int i0, int upd, double ap, double ad, double* gap) {
   const int K = w->K;
   const int* ro = w->ro;
-  const double *Aw = w->Aw, *Bw = w->Bw, *Cr = w->Cr, *lam = w->lam, *b = w->b, *up = w->up;
-  const double *lml = w->lml, *lmu = w->lmu;
-  double *sl = w->sl, *isl = w->isl, *dd = w->dd, *dg = w->dg, *of = w->of, *rd = w->rd;
+  const double *Aw = w->Aw, *Bw = w->Bw, *dsa = w->dsa, *dla = w->dla;
+  double *b = w->b, *lam = w->lam, *sl = w->sl, *isl = w->isl;
+  double *lml = w->lml, *lmu = w->lmu, *sll = w->sll, *slu = w->slu;
+  double *dg = w->dg, *of = w->of, *rd = w->rd, *gr = w->gr;
   double T = 0.0, gp = 0.0, out[6];
-  double* gr = w->gr;
-  for (int k = i0; k <= K; ++k) { dg[k] = 0.0; of[k] = 0.0; rd[k] = 0.0; gr[k] = 0.0; }
-  double* sq = w->sqb;
-  for (int k = i0; k <= K; ++k) sq[k] = sqrt(b[k]);
+  if (upd)
+    for (int k = i0 + 1; k < K; ++k) {
+      b[k] += ap * w->dx[k];
+      sll[k] += ap * w->dsla[k]; slu[k] += ap * w->dsua[k];
+      lml[k] += ad * w->dlla[k]; lmu[k] += ad * w->dlua[k];
+    }
+  for (int k = i0; k <= K; ++k) { dg[k] = 0.0; rd[k] = 0.0; gr[k] = 0.0; }
+  double sq0 = sqrt(b[i0]);
   for (int k = i0; k < K; ++k) {
-    const double x = b[k], y = b[k + 1];
-    td_stage(sq[k], sq[k + 1], w->ds[k], out);
+    const double sq1 = sqrt(b[k + 1]);
+    td_stage(sq0, sq1, w->ds[k], out);
+    sq0 = sq1;
     T += out[0];
     double g0 = 0.0, g1 = 0.0, h00 = 0.0, h01 = 0.0, h11 = 0.0;
     if (k > i0) { g0 = out[1]; h00 = out[3]; }
     if (k + 1 < K) { g1 = out[2]; h11 = out[5]; }
     if (k > i0 && k + 1 < K) h01 = out[4];
-    const double fg0 = g0, fg1 = g1;
+    gr[k] += g0; gr[k + 1] += g1;
     for (int p = ro[k]; p < ro[k + 1]; ++p) {
+      if (upd) { sl[p] += ap * dsa[p]; lam[p] += ad * dla[p]; }
       const double a = Aw[p], bb = Bw[p], l = lam[p];
       const double sr = sl[p], is = 1.0 / sr, d = l * is;
-      isl[p] = is; dd[p] = d;
+      isl[p] = is;
       gp += sr * l;
       g0 += a * l; g1 += bb * l;
       h00 += a * a * d; h01 += a * bb * d; h11 += bb * bb * d;
     }
     rd[k] += g0; rd[k + 1] += g1;
     dg[k] += h00; dg[k + 1] += h11; of[k] = h01;
-    gr[k] += fg0; gr[k + 1] += fg1;
   }
-  double *sll = w->sll, *slu = w->slu, *isll = w->isll, *islu = w->islu;
+  double *isll = w->isll, *islu = w->islu;
   for (int k = i0 + 1; k < K; ++k) {
     isll[k] = 1.0 / sll[k]; islu[k] = 1.0 / slu[k];
     gp += sll[k] * lml[k] + slu[k] * lmu[k];
@@ -688,7 +700,7 @@ static void td_predict(opvc_topp_tridiag_ws* w, int i0, double* ap, double* ad, 
                        double* s3) {
   const int K = w->K;
   const int* ro = w->ro;
-  const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl, *dd = w->dd, *sl = w->sl;
+  const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl, *sl = w->sl;
   const double *lml = w->lml, *lmu = w->lmu, *isll = w->isll, *islu = w->islu;
   const double *sll = w->sll, *slu = w->slu;
   double *dsa = w->dsa, *dla = w->dla, *rhs = w->rhs, *dx = w->dx, *c1 = w->dll, *c2 = w->dlu;
@@ -702,7 +714,7 @@ static void td_predict(opvc_topp_tridiag_ws* w, int i0, double* ap, double* ad, 
     for (int p = ro[k]; p < ro[k + 1]; ++p) {
       const double A = Aw[p], B = Bw[p], is = isl[p], l = lam[p];
       const double dsv = -(A * dx0 + B * dx1);
-      const double dlv = -l - dd[p] * dsv;
+      const double dlv = -l - l * is * dsv;
       dsa[p] = dsv; dla[p] = dlv;
       const double q = -dsv * is;
       if (q > amp) amp = q;
@@ -738,7 +750,7 @@ static void td_predict(opvc_topp_tridiag_ws* w, int i0, double* ap, double* ad, 
 static void td_correct(opvc_topp_tridiag_ws* w, int i0, double smu, double* ap, double* ad) {
   const int K = w->K;
   const int* ro = w->ro;
-  const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl, *dd = w->dd;
+  const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl;
   const double *lml = w->lml, *lmu = w->lmu, *isll = w->isll, *islu = w->islu;
   const double *c1 = w->dll, *c2 = w->dlu;
   double *dsa = w->dsa, *dla = w->dla, *rhs = w->rhs, *dx = w->dx;
@@ -752,7 +764,7 @@ static void td_correct(opvc_topp_tridiag_ws* w, int i0, double smu, double* ap, 
       const double is = isl[p], l = lam[p];
       const double t = smu - dsa[p] * dla[p];
       const double dsv = -(Aw[p] * dx0 + Bw[p] * dx1);
-      const double dlv = t * is - l - dd[p] * dsv;
+      const double dlv = t * is - l - l * is * dsv;
       dsa[p] = dsv; dla[p] = dlv;
       const double q = -dsv * is;
       if (q > amp) amp = q;
@@ -775,33 +787,43 @@ static void td_correct(opvc_topp_tridiag_ws* w, int i0, double smu, double* ap, 
   *ad = amd > 0.99 ? 0.99 / amd : 1.0;
 }
 
-/* Screening: rows of interval k that hold with margin on the whole box
- * a ∈ [a_lo, a_hi], b̄ ∈ [0, b̄_hi] of the upper box cannot be active: dropped (every iterate
- * stays in the box, and a's bounds come from rows that are kept: a row defining a bound is never
- * dropped). The kept rows go compacted into Aw, Bw, Cr with their ranges in ro. */
+/* Screening: a row of interval k that holds with margin on every box a ∈ [a_lo, a_hi],
+ * b̄ ∈ [b̄_j, b̄_j+1] (TD_NSUB slices of [0, b̄_hi], b̄_hi from the upper box) cannot be active:
+ * dropped. Every iterate stays in the upper box, and a's bounds on a slice come from rows that are
+ * kept (the row defining a bound reaches its own bound there). The kept rows go compacted into
+ * Aw, Bw, Cr with their ranges in ro. */
 static void td_screen(opvc_topp_tridiag_ws* w, int i0) {
   const int K = w->K, M = w->m;
   int p = 0;
   for (int k = 0; k <= i0; ++k) w->ro[k] = 0;
+  unsigned char* keep = w->keep;
   for (int k = i0; k < K; ++k) {
     const size_t o = (size_t)k * M;
     const double ds = w->ds[k];
     const double bh = 0.5 * (w->up[k] + w->up[k + 1]);
     const double xl = (k == i0) ? w->up[i0] : 0.0, xu = w->up[k];
     const double yl = 0.0, yu = w->up[k + 1];
-    double alo = (yl - xu) / (2 * ds), ahi = (yu - xl) / (2 * ds);
-    for (int r = 0; r < M; ++r) { /* Aa a + Ab b̄ <= C: a bound from each row over b̄ ∈ [0, bh] */
-      const double aa = w->Aa[o + r], ab = w->Ab[o + r], c = w->C[o + r];
-      const double ia = w->iAa[o + r];
-      if (aa > 0) { double v = (c - (ab < 0 ? ab * bh : 0.0)) * ia; if (v < ahi) ahi = v; }
-      else if (aa < 0) { double v = (c - (ab < 0 ? ab * bh : 0.0)) * ia; if (v > alo) alo = v; }
+    for (int r = 0; r < M; ++r) keep[r] = 0;
+    for (int j = 0; j < TD_NSUB; ++j) {
+      const double b0 = bh * j / TD_NSUB, b1 = bh * (j + 1) / TD_NSUB;
+      double alo = (yl - xu) / (2 * ds), ahi = (yu - xl) / (2 * ds);
+      for (int r = 0; r < M; ++r) { /* Aa a + Ab b̄ <= C: a bound from each row on the slice */
+        const double aa = w->Aa[o + r], ab = w->Ab[o + r], c = w->C[o + r];
+        const double ia = w->iAa[o + r], worst = ab < 0 ? ab * b1 : ab * b0;
+        if (aa > 0) { double v = (c - worst) * ia; if (v < ahi) ahi = v; }
+        else if (aa < 0) { double v = (c - worst) * ia; if (v > alo) alo = v; }
+      }
+      if (alo > ahi) continue; /* the slice holds no feasible point */
+      for (int r = 0; r < M; ++r) {
+        const double aa = w->Aa[o + r], ab = w->Ab[o + r], cc = w->C[o + r];
+        const double mx = (aa > 0 ? aa * ahi : aa * alo) + (ab > 0 ? ab * b1 : ab * b0);
+        if (mx >= cc - 1e-6 * (fabs(cc) + 1.0)) keep[r] = 1;
+      }
     }
     w->ro[k] = p;
     for (int r = 0; r < M; ++r) {
-      const double aa = w->Aa[o + r], ab = w->Ab[o + r], cc = w->C[o + r];
-      const double mx = (aa > 0 ? aa * ahi : aa * alo) + (ab > 0 ? ab * bh : 0.0);
-      if (mx < cc - 1e-6 * (fabs(cc) + 1.0)) continue; /* inactive on the box */
-      w->Aw[p] = w->A[o + r]; w->Bw[p] = w->B[o + r]; w->Cr[p] = cc;
+      if (!keep[r]) continue;
+      w->Aw[p] = w->A[o + r]; w->Bw[p] = w->B[o + r]; w->Cr[p] = w->C[o + r];
       ++p;
     }
   }
@@ -922,11 +944,11 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
     w->lmu[k] = mu0 / w->slu[k];
   }
   int status = TD_MAX_ITER, it = 0;
-  double T = T0, gap = 0.0, rsum_prev = INFINITY;
+  double T = T0, gap = 0.0, rsum_prev = INFINITY, ap = 0.0, ad = 0.0;
   const int max_iter = 200;
   for (it = 0; it <= max_iter; ++it) {
     const int nr = nrows;
-    T = td_assemble(w, i0, &gap);
+    T = td_assemble(w, i0, it > 0, ap, ad, &gap);
     double rmax = 0.0;
     for (int k = i0 + 1; k < K; ++k) { double v = fabs(w->rd[k]) * w->b[k]; if (v > rmax) rmax = v; }
 #ifdef TD_DEBUG
@@ -941,7 +963,7 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
     if (near && gap <= TD_GAP_TOL * T && rsum > 0.5 * rsum_prev) { status = TD_OPTIMAL; break; }
     rsum_prev = rsum;
     if (it == max_iter || td_factor(w, i0)) { if (near) status = TD_OPTIMAL; break; }
-    double mu = gap / nr, ap, ad;
+    double mu = gap / nr;
     double s1, s2, s3;
     td_predict(w, i0, &ap, &ad, &s1, &s2, &s3);
     double mua = (gap + ad * s1 + ap * s2 + ap * ad * s3) / nr;
@@ -950,18 +972,7 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
 #ifdef TD_DEBUG
     fprintf(stderr, "   ap_aff %.3f ad_aff %.3f sig %.3e mu %.3e\n", ap, ad, sig, mu);
 #endif
-    td_correct(w, i0, sig * mu, &ap, &ad);
-    for (int k = i0 + 1; k < K; ++k) {
-      w->b[k] += ap * w->dx[k];
-      w->sll[k] += ap * w->dsla[k];
-      w->slu[k] += ap * w->dsua[k];
-      w->lml[k] += ad * w->dlla[k];
-      w->lmu[k] += ad * w->dlua[k];
-    }
-    for (int q = w->ro[i0]; q < w->ro[K]; ++q) {
-      w->sl[q] += ap * w->dsa[q];
-      w->lam[q] += ad * w->dla[q];
-    }
+    td_correct(w, i0, sig * mu, &ap, &ad); /* the step is taken by the next td_assemble */
   }
   w->b[i0] = b0; w->b[K] = 0.0;
   if (status != TD_OPTIMAL && warm && w->have_prev) {
