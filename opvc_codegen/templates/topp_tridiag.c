@@ -30,7 +30,7 @@ const char* @NAME@_formulation_hash(void) { return "@HASH@"; }
 #define TD_MAX_ITER 3
 #define TD_BAD_INPUT 4
 #ifndef TD_RHO
-#define TD_RHO 0.9
+#define TD_RHO 0.85
 #endif
 #ifndef TD_NSUB
 #define TD_NSUB 1
@@ -45,7 +45,7 @@ const char* @NAME@_formulation_hash(void) { return "@HASH@"; }
 #define TD_WARM_MU0 1e-5
 #endif
 #ifndef TD_MU0
-#define TD_MU0 1e-1
+#define TD_MU0 3e-1
 #endif
 
 typedef struct {
