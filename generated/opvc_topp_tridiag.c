@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash dc4e433dfe474e1f3ca96aa8328496f9e126a8cf1a42a99b22da8b8f0014e637 (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash c5d5114d79b9cf8befc0a00af994a351f7ea6213a552fe9f7fbdd7b5ecc39d22 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -335,7 +335,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdlib.h>
 #include <string.h>
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "dc4e433dfe474e1f3ca96aa8328496f9e126a8cf1a42a99b22da8b8f0014e637"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "c5d5114d79b9cf8befc0a00af994a351f7ea6213a552fe9f7fbdd7b5ecc39d22"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -343,7 +343,7 @@ const char* opvc_topp_tridiag_formulation_hash(void) { return "dc4e433dfe474e1f3
 #define TD_MAX_ITER 3
 #define TD_BAD_INPUT 4
 #ifndef TD_RHO
-#define TD_RHO 0.9
+#define TD_RHO 0.85
 #endif
 #ifndef TD_NSUB
 #define TD_NSUB 1
@@ -358,7 +358,7 @@ const char* opvc_topp_tridiag_formulation_hash(void) { return "dc4e433dfe474e1f3
 #define TD_WARM_MU0 1e-5
 #endif
 #ifndef TD_MU0
-#define TD_MU0 1e-1
+#define TD_MU0 3e-1
 #endif
 
 typedef struct {
