@@ -248,6 +248,20 @@ static int td_yrange(const double* A, const double* B, const double* iB, const d
   return !(lo <= hi + 1e-12 * (fabs(lo) + fabs(hi)) + 1e-14);
 }
 
+/* td_yrange at two points x1, x2 in one pass over the rows (the forward pass's two profiles). */
+static void td_yrange2(const double* A, const double* B, const double* iB, const double* C, int m,
+                       double x1, double x2, double* l1, double* u1, double* l2, double* u2) {
+  double lo1 = *l1, hi1 = *u1, lo2 = *l2, hi2 = *u2;
+  for (int r = 0; r < m; ++r) {
+    const double b = B[r];
+    if (b == 0.0) continue; /* a row on b_k alone: the sets already hold it */
+    const double v1 = (C[r] - A[r] * x1) * iB[r], v2 = (C[r] - A[r] * x2) * iB[r];
+    if (b > 0) { if (v1 < hi1) hi1 = v1; if (v2 < hi2) hi2 = v2; }
+    else { if (v1 > lo1) lo1 = v1; if (v2 > lo2) lo2 = v2; }
+  }
+  *l1 = lo1; *u1 = hi1; *l2 = lo2; *u2 = hi2;
+}
+
 /* Backward pass: controllable sets C_k = [L_k, U_k] for k = K .. i0; returns the first (largest)
  * k whose set is empty, or -1. */
 static int td_backward(@NAME@_ws* w, int i0) {
@@ -286,9 +300,10 @@ static void td_brake(@NAME@_ws* w, int i0, double b0) {
   }
 }
 
-/* Stage term 2Δs/(√x + √y) and its derivatives in x, y from u = √x, v = √y (CasADi @STAGE@). */
-static void td_stage(double u, double v, double ds, double* out) {
-  const casadi_real* arg[3] = {&u, &v, &ds};
+/* Stage term 2Δs/(√x + √y) and its derivatives in x, y from u = √x, v = √y, 1/u, 1/v (CasADi
+ * @STAGE@). */
+static void td_stage(double u, double v, double iu, double iv, double ds, double* out) {
+  const casadi_real* arg[5] = {&u, &v, &iu, &iv, &ds};
   casadi_real* res[6] = {out, out + 1, out + 2, out + 3, out + 4, out + 5};
   casadi_real wk[@STAGE_SZW@ + 1];
   casadi_int iw[@STAGE_SZIW@ + 1];
@@ -313,11 +328,11 @@ static double td_assemble(@NAME@_ws* w, int i0, int upd, double ap, double ad, d
       lml[k] += ad * w->dlla[k]; lmu[k] += ad * w->dlua[k];
     }
   for (int k = i0; k <= K; ++k) { dg[k] = 0.0; rd[k] = 0.0; gr[k] = 0.0; }
-  double sq0 = sqrt(b[i0]);
+  double *sq = w->rhs, *isq = w->dx; /* (free until td_predict) */
+  for (int k = i0; k <= K; ++k) sq[k] = sqrt(b[k]);
+  for (int k = i0; k <= K; ++k) isq[k] = 1.0 / sq[k];
   for (int k = i0; k < K; ++k) {
-    const double sq1 = sqrt(b[k + 1]);
-    td_stage(sq0, sq1, w->ds[k], out);
-    sq0 = sq1;
+    td_stage(sq[k], sq[k + 1], isq[k], isq[k + 1], w->ds[k], out);
     T += out[0];
     double g0 = 0.0, g1 = 0.0, h00 = 0.0, h01 = 0.0, h11 = 0.0;
     if (k > i0) { g0 = out[1]; h00 = out[3]; }
@@ -561,14 +576,12 @@ int @NAME@_solve(void* wv, int i0, double b0, int warm, double* b_out, double* i
   double xg = b0;
   for (int k = i0; k < K - 1; ++k) {
     const size_t o = (size_t)k * M;
-    double yl = w->L[k + 1], yu = w->U[k + 1];
-    td_yrange(w->A + o, w->B + o, w->iB + o, w->C + o, M, w->b[k], &yl, &yu);
+    double yl = w->L[k + 1], yu = w->U[k + 1], gl = yl, gu = yu;
+    td_yrange2(w->A + o, w->B + o, w->iB + o, w->C + o, M, w->b[k], xg, &yl, &yu, &gl, &gu);
     if (yu < yl) yu = yl;
     double y = yl + 0.5 * (yu - yl);
     if (!(y > 0)) y = 1e-12 * (w->U[k + 1] + 1e-12);
     w->b[k + 1] = y;
-    double gl = w->L[k + 1], gu = w->U[k + 1];
-    td_yrange(w->A + o, w->B + o, w->iB + o, w->C + o, M, xg, &gl, &gu);
     xg = gu >= gl ? gu : gl;
     w->dx[k + 1] = xg;
   }
