@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash c5d5114d79b9cf8befc0a00af994a351f7ea6213a552fe9f7fbdd7b5ecc39d22 (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash 5ad4232ee1763087cdf6e5d2ada6f12ccb66ab679911875a4516c88b6a7d6f54 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -182,43 +182,45 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_rows_work_bytes(casadi_int *sz_arg, c
   return 0;
 }
 
-/* opvc_topp_tridiag_stage:(u,v,ds)->(f,fx,fy,fxx,fxy,fyy) */
+/* opvc_topp_tridiag_stage:(u,v,iu,iv,ds)->(f,fx,fy,fxx,fxy,fyy) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8;
-  a0=arg[2]? arg[2][0] : 0;
+  a0=arg[4]? arg[4][0] : 0;
   a1=(2.*a0);
   a2=arg[0]? arg[0][0] : 0;
   a3=arg[1]? arg[1][0] : 0;
-  a4=(a2+a3);
-  a1=(a1/a4);
+  a2=(a2+a3);
+  a1=(a1/a2);
   if (res[0]!=0) res[0][0]=a1;
-  a1=(1./a4);
-  a5=casadi_sq(a1);
-  a6=(a0*a5);
-  a6=(a6/a2);
-  a6=(-a6);
-  if (res[1]!=0) res[1][0]=a6;
-  a6=(a0*a5);
-  a6=(a6/a3);
-  a6=(-a6);
-  if (res[2]!=0) res[2][0]=a6;
-  a6=(a0*a5);
-  a6=(a6/a2);
-  a6=(a6/a2);
+  a1=(1./a2);
+  a3=casadi_sq(a1);
+  a4=(a0*a3);
+  a5=arg[2]? arg[2][0] : 0;
+  a4=(a4*a5);
+  a4=(-a4);
+  if (res[1]!=0) res[1][0]=a4;
+  a4=(a0*a3);
+  a6=arg[3]? arg[3][0] : 0;
+  a4=(a4*a6);
+  a4=(-a4);
+  if (res[2]!=0) res[2][0]=a4;
+  a4=(a0*a3);
+  a4=(a4*a5);
+  a4=(a4*a5);
   a7=5.0000000000000000e-01;
-  a8=(a7/a2);
+  a8=(a7*a5);
   a8=(a1+a8);
-  a6=(a6*a8);
-  if (res[3]!=0) res[3][0]=a6;
-  a6=(a0*a5);
-  a6=(a6/a4);
-  a6=(a6/a2);
-  a6=(a6/a3);
-  if (res[4]!=0) res[4][0]=a6;
-  a0=(a0*a5);
-  a0=(a0/a3);
-  a0=(a0/a3);
-  a7=(a7/a3);
+  a4=(a4*a8);
+  if (res[3]!=0) res[3][0]=a4;
+  a4=(a0*a3);
+  a4=(a4/a2);
+  a4=(a4*a5);
+  a4=(a4*a6);
+  if (res[4]!=0) res[4][0]=a4;
+  a0=(a0*a3);
+  a0=(a0*a6);
+  a0=(a0*a6);
+  a7=(a7*a6);
   a1=(a1+a7);
   a0=(a0*a1);
   if (res[5]!=0) res[5][0]=a0;
@@ -242,7 +244,7 @@ CASADI_SYMBOL_EXPORT void opvc_topp_tridiag_stage_incref(void) {
 CASADI_SYMBOL_EXPORT void opvc_topp_tridiag_stage_decref(void) {
 }
 
-CASADI_SYMBOL_EXPORT casadi_int opvc_topp_tridiag_stage_n_in(void) { return 3;}
+CASADI_SYMBOL_EXPORT casadi_int opvc_topp_tridiag_stage_n_in(void) { return 5;}
 
 CASADI_SYMBOL_EXPORT casadi_int opvc_topp_tridiag_stage_n_out(void) { return 6;}
 
@@ -256,7 +258,9 @@ CASADI_SYMBOL_EXPORT const char* opvc_topp_tridiag_stage_name_in(casadi_int i) {
   switch (i) {
     case 0: return "u";
     case 1: return "v";
-    case 2: return "ds";
+    case 2: return "iu";
+    case 3: return "iv";
+    case 4: return "ds";
     default: return 0;
   }
 }
@@ -278,6 +282,8 @@ CASADI_SYMBOL_EXPORT const casadi_int* opvc_topp_tridiag_stage_sparsity_in(casad
     case 0: return casadi_s0;
     case 1: return casadi_s0;
     case 2: return casadi_s0;
+    case 3: return casadi_s0;
+    case 4: return casadi_s0;
     default: return 0;
   }
 }
@@ -295,7 +301,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* opvc_topp_tridiag_stage_sparsity_out(casa
 }
 
 CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 3;
+  if (sz_arg) *sz_arg = 5;
   if (sz_res) *sz_res = 6;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -303,7 +309,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work(casadi_int *sz_arg, casadi
 }
 
 CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 6*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
@@ -335,7 +341,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdlib.h>
 #include <string.h>
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "c5d5114d79b9cf8befc0a00af994a351f7ea6213a552fe9f7fbdd7b5ecc39d22"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "5ad4232ee1763087cdf6e5d2ada6f12ccb66ab679911875a4516c88b6a7d6f54"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -561,6 +567,20 @@ static int td_yrange(const double* A, const double* B, const double* iB, const d
   return !(lo <= hi + 1e-12 * (fabs(lo) + fabs(hi)) + 1e-14);
 }
 
+/* td_yrange at two points x1, x2 in one pass over the rows (the forward pass's two profiles). */
+static void td_yrange2(const double* A, const double* B, const double* iB, const double* C, int m,
+                       double x1, double x2, double* l1, double* u1, double* l2, double* u2) {
+  double lo1 = *l1, hi1 = *u1, lo2 = *l2, hi2 = *u2;
+  for (int r = 0; r < m; ++r) {
+    const double b = B[r];
+    if (b == 0.0) continue; /* a row on b_k alone: the sets already hold it */
+    const double v1 = (C[r] - A[r] * x1) * iB[r], v2 = (C[r] - A[r] * x2) * iB[r];
+    if (b > 0) { if (v1 < hi1) hi1 = v1; if (v2 < hi2) hi2 = v2; }
+    else { if (v1 > lo1) lo1 = v1; if (v2 > lo2) lo2 = v2; }
+  }
+  *l1 = lo1; *u1 = hi1; *l2 = lo2; *u2 = hi2;
+}
+
 /* Backward pass: controllable sets C_k = [L_k, U_k] for k = K .. i0; returns the first (largest)
  * k whose set is empty, or -1. */
 static int td_backward(opvc_topp_tridiag_ws* w, int i0) {
@@ -599,9 +619,10 @@ static void td_brake(opvc_topp_tridiag_ws* w, int i0, double b0) {
   }
 }
 
-/* Stage term 2Δs/(√x + √y) and its derivatives in x, y from u = √x, v = √y (CasADi opvc_topp_tridiag_stage). */
-static void td_stage(double u, double v, double ds, double* out) {
-  const casadi_real* arg[3] = {&u, &v, &ds};
+/* Stage term 2Δs/(√x + √y) and its derivatives in x, y from u = √x, v = √y, 1/u, 1/v (CasADi
+ * opvc_topp_tridiag_stage). */
+static void td_stage(double u, double v, double iu, double iv, double ds, double* out) {
+  const casadi_real* arg[5] = {&u, &v, &iu, &iv, &ds};
   casadi_real* res[6] = {out, out + 1, out + 2, out + 3, out + 4, out + 5};
   casadi_real wk[9 + 1];
   casadi_int iw[0 + 1];
@@ -626,11 +647,11 @@ static double td_assemble(opvc_topp_tridiag_ws* w, int i0, int upd, double ap, d
       lml[k] += ad * w->dlla[k]; lmu[k] += ad * w->dlua[k];
     }
   for (int k = i0; k <= K; ++k) { dg[k] = 0.0; rd[k] = 0.0; gr[k] = 0.0; }
-  double sq0 = sqrt(b[i0]);
+  double *sq = w->rhs, *isq = w->dx; /* (free until td_predict) */
+  for (int k = i0; k <= K; ++k) sq[k] = sqrt(b[k]);
+  for (int k = i0; k <= K; ++k) isq[k] = 1.0 / sq[k];
   for (int k = i0; k < K; ++k) {
-    const double sq1 = sqrt(b[k + 1]);
-    td_stage(sq0, sq1, w->ds[k], out);
-    sq0 = sq1;
+    td_stage(sq[k], sq[k + 1], isq[k], isq[k + 1], w->ds[k], out);
     T += out[0];
     double g0 = 0.0, g1 = 0.0, h00 = 0.0, h01 = 0.0, h11 = 0.0;
     if (k > i0) { g0 = out[1]; h00 = out[3]; }
@@ -874,14 +895,12 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
   double xg = b0;
   for (int k = i0; k < K - 1; ++k) {
     const size_t o = (size_t)k * M;
-    double yl = w->L[k + 1], yu = w->U[k + 1];
-    td_yrange(w->A + o, w->B + o, w->iB + o, w->C + o, M, w->b[k], &yl, &yu);
+    double yl = w->L[k + 1], yu = w->U[k + 1], gl = yl, gu = yu;
+    td_yrange2(w->A + o, w->B + o, w->iB + o, w->C + o, M, w->b[k], xg, &yl, &yu, &gl, &gu);
     if (yu < yl) yu = yl;
     double y = yl + 0.5 * (yu - yl);
     if (!(y > 0)) y = 1e-12 * (w->U[k + 1] + 1e-12);
     w->b[k + 1] = y;
-    double gl = w->L[k + 1], gu = w->U[k + 1];
-    td_yrange(w->A + o, w->B + o, w->iB + o, w->C + o, M, xg, &gl, &gu);
     xg = gu >= gl ? gu : gl;
     w->dx[k + 1] = xg;
   }
