@@ -388,9 +388,12 @@ static int td_factor(@NAME@_ws* w, int i0) {
 static void td_solve_tri(@NAME@_ws* w, int i0) {
   const int K = w->K;
   double* x = w->dx;
-  for (int k = i0 + 1; k < K; ++k) x[k] = w->rhs[k] - (k > i0 + 1 ? w->ldl_l[k - 1] * x[k - 1] : 0.0);
-  for (int k = i0 + 1; k < K; ++k) x[k] *= w->ldl_d[k];
-  for (int k = K - 2; k > i0; --k) x[k] -= w->ldl_l[k] * x[k + 1];
+  const double *l = w->ldl_l, *id = w->ldl_d, *r = w->rhs;
+  if (K - 1 <= i0) { x[i0] = 0.0; x[K] = 0.0; return; }
+  x[i0 + 1] = r[i0 + 1];
+  for (int k = i0 + 2; k < K; ++k) x[k] = r[k] - l[k - 1] * x[k - 1];  /* L y = rhs */
+  x[K - 1] *= id[K - 1];
+  for (int k = K - 2; k > i0; --k) x[k] = x[k] * id[k] - l[k] * x[k + 1];  /* D Lᵀ x = y */
   x[i0] = 0.0; x[K] = 0.0;
 }
 
