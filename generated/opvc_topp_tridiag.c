@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash 5ad4232ee1763087cdf6e5d2ada6f12ccb66ab679911875a4516c88b6a7d6f54 (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash a6f0a2732d0ecef720d5c0fa814cb99ace353a1de323f93a553ca62116dbba3e (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -341,7 +341,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdlib.h>
 #include <string.h>
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "5ad4232ee1763087cdf6e5d2ada6f12ccb66ab679911875a4516c88b6a7d6f54"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "a6f0a2732d0ecef720d5c0fa814cb99ace353a1de323f93a553ca62116dbba3e"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -707,9 +707,12 @@ static int td_factor(opvc_topp_tridiag_ws* w, int i0) {
 static void td_solve_tri(opvc_topp_tridiag_ws* w, int i0) {
   const int K = w->K;
   double* x = w->dx;
-  for (int k = i0 + 1; k < K; ++k) x[k] = w->rhs[k] - (k > i0 + 1 ? w->ldl_l[k - 1] * x[k - 1] : 0.0);
-  for (int k = i0 + 1; k < K; ++k) x[k] *= w->ldl_d[k];
-  for (int k = K - 2; k > i0; --k) x[k] -= w->ldl_l[k] * x[k + 1];
+  const double *l = w->ldl_l, *id = w->ldl_d, *r = w->rhs;
+  if (K - 1 <= i0) { x[i0] = 0.0; x[K] = 0.0; return; }
+  x[i0 + 1] = r[i0 + 1];
+  for (int k = i0 + 2; k < K; ++k) x[k] = r[k] - l[k - 1] * x[k - 1];  /* L y = rhs */
+  x[K - 1] *= id[K - 1];
+  for (int k = K - 2; k > i0; --k) x[k] = x[k] * id[k] - l[k] * x[k + 1];  /* D Lᵀ x = y */
   x[i0] = 0.0; x[K] = 0.0;
 }
 
