@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash a6f0a2732d0ecef720d5c0fa814cb99ace353a1de323f93a553ca62116dbba3e (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash 069d088412ad139fd45f874268a0552143a871080ceb86e7e60c4f6a453f115d (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -341,7 +341,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdlib.h>
 #include <string.h>
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "a6f0a2732d0ecef720d5c0fa814cb99ace353a1de323f93a553ca62116dbba3e"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "069d088412ad139fd45f874268a0552143a871080ceb86e7e60c4f6a453f115d"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -351,8 +351,8 @@ const char* opvc_topp_tridiag_formulation_hash(void) { return "a6f0a2732d0ecef72
 #ifndef TD_RHO
 #define TD_RHO 0.85
 #endif
-#ifndef TD_NSUB
-#define TD_NSUB 1
+#ifndef TD_RES_TOL
+#define TD_RES_TOL 1e-9
 #endif
 #ifndef TD_GAP_TOL
 #define TD_GAP_TOL 1e-10
@@ -377,7 +377,6 @@ typedef struct {
   double *iB, *iAa;            /* K*m 1/B and 1/Aa (0 where B, Aa = 0) */
   double *Aw, *Bw;             /* the active rows of the current solve, compacted, and Cr */
   int *ro;                     /* K+1 the active rows of interval k are ro[k] .. ro[k+1]-1 */
-  unsigned char* keep;         /* m screening flags of one interval */
   double *L, *U, *up;          /* K+1 controllable sets, upper box */
   double *b, *bprev;           /* K+1 iterate, previous solution */
   double *lam, *sl, *dsa, *dla, *isl;      /* active rows: duals, slacks, steps, 1/s */
@@ -404,7 +403,6 @@ void opvc_topp_tridiag_free(void* wv) {
                    &w->gr, &w->ldl_d, &w->ldl_l};
   for (size_t i = 0; i < sizeof(ps) / sizeof(ps[0]); ++i) free(*ps[i]);
   free(w->ro);
-  free(w->keep);
   free(w);
 }
 
@@ -430,8 +428,7 @@ void* opvc_topp_tridiag_create(int K, int n) {
                       &w->dx, &w->gr, &w->ldl_d, &w->ldl_l};
   for (size_t i = 0; i < sizeof(nodes) / sizeof(nodes[0]); ++i) *nodes[i] = td_alloc(K1, &ok);
   w->ro = (int*)calloc(K1, sizeof(int));
-  w->keep = (unsigned char*)calloc((size_t)w->m, 1);
-  if (!w->ro || !w->keep) ok = 0;
+  if (!w->ro) ok = 0;
   if (!ok) { opvc_topp_tridiag_free(w); return NULL; }
   return w;
 }
@@ -811,43 +808,32 @@ static void td_correct(opvc_topp_tridiag_ws* w, int i0, double smu, double* ap, 
   *ad = amd > 0.99 ? 0.99 / amd : 1.0;
 }
 
-/* Screening: a row of interval k that holds with margin on every box a ∈ [a_lo, a_hi],
- * b̄ ∈ [b̄_j, b̄_j+1] (TD_NSUB slices of [0, b̄_hi], b̄_hi from the upper box) cannot be active:
- * dropped. Every iterate stays in the upper box, and a's bounds on a slice come from rows that are
- * kept (the row defining a bound reaches its own bound there). The kept rows go compacted into
- * Aw, Bw, Cr with their ranges in ro. */
+/* Screening: a row of interval k that holds with margin on the whole box a ∈ [a_lo, a_hi],
+ * b̄ ∈ [0, b̄_hi] (b̄_hi from the upper box) cannot be active: dropped. Every iterate stays in the
+ * upper box, and a's bounds come from rows that are kept (the row defining a bound reaches its own
+ * bound on the box). The kept rows go compacted into Aw, Bw, Cr with their ranges in ro. (Finer
+ * boxes, slices of b̄, drop a sixth more rows on the cylinder and cost more than they save.) */
 static void td_screen(opvc_topp_tridiag_ws* w, int i0) {
   const int K = w->K, M = w->m;
   int p = 0;
   for (int k = 0; k <= i0; ++k) w->ro[k] = 0;
-  unsigned char* keep = w->keep;
   for (int k = i0; k < K; ++k) {
     const size_t o = (size_t)k * M;
+    const double *Aa = w->Aa + o, *Ab = w->Ab + o, *C = w->C + o, *iAa = w->iAa + o;
     const double ds = w->ds[k];
     const double bh = 0.5 * (w->up[k] + w->up[k + 1]);
-    const double xl = (k == i0) ? w->up[i0] : 0.0, xu = w->up[k];
-    const double yl = 0.0, yu = w->up[k + 1];
-    for (int r = 0; r < M; ++r) keep[r] = 0;
-    for (int j = 0; j < TD_NSUB; ++j) {
-      const double b0 = bh * j / TD_NSUB, b1 = bh * (j + 1) / TD_NSUB;
-      double alo = (yl - xu) / (2 * ds), ahi = (yu - xl) / (2 * ds);
-      for (int r = 0; r < M; ++r) { /* Aa a + Ab b̄ <= C: a bound from each row on the slice */
-        const double aa = w->Aa[o + r], ab = w->Ab[o + r], c = w->C[o + r];
-        const double ia = w->iAa[o + r], worst = ab < 0 ? ab * b1 : ab * b0;
-        if (aa > 0) { double v = (c - worst) * ia; if (v < ahi) ahi = v; }
-        else if (aa < 0) { double v = (c - worst) * ia; if (v > alo) alo = v; }
-      }
-      if (alo > ahi) continue; /* the slice holds no feasible point */
-      for (int r = 0; r < M; ++r) {
-        const double aa = w->Aa[o + r], ab = w->Ab[o + r], cc = w->C[o + r];
-        const double mx = (aa > 0 ? aa * ahi : aa * alo) + (ab > 0 ? ab * b1 : ab * b0);
-        if (mx >= cc - 1e-6 * (fabs(cc) + 1.0)) keep[r] = 1;
-      }
+    const double xl = (k == i0) ? w->up[i0] : 0.0, xu = w->up[k], yu = w->up[k + 1];
+    double alo = -xu / (2 * ds), ahi = (yu - xl) / (2 * ds);
+    for (int r = 0; r < M; ++r) { /* Aa a + Ab b̄ <= C: a bound from each row over b̄ ∈ [0, bh] */
+      const double v = (C[r] - (Ab[r] < 0 ? Ab[r] * bh : 0.0)) * iAa[r];
+      if (Aa[r] > 0) { if (v < ahi) ahi = v; }
+      else if (Aa[r] < 0) { if (v > alo) alo = v; }
     }
     w->ro[k] = p;
     for (int r = 0; r < M; ++r) {
-      if (!keep[r]) continue;
-      w->Aw[p] = w->A[o + r]; w->Bw[p] = w->B[o + r]; w->Cr[p] = w->C[o + r];
+      const double mx = (Aa[r] > 0 ? Aa[r] * ahi : Aa[r] * alo) + (Ab[r] > 0 ? Ab[r] * bh : 0.0);
+      if (mx < C[r] - 1e-6 * (fabs(C[r]) + 1.0)) continue; /* inactive on the box */
+      w->Aw[p] = w->A[o + r]; w->Bw[p] = w->B[o + r]; w->Cr[p] = C[r];
       ++p;
     }
   }
@@ -978,7 +964,7 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
 #endif
     /* T − T* <= gap + Σ |rd_k| b_k (convexity): both small against T */
     const double rsum = rmax * (K - i0);
-    if (gap <= TD_GAP_TOL * T && rsum <= 1e-9 * T) { status = TD_OPTIMAL; break; }
+    if (gap <= TD_GAP_TOL * T && rsum <= TD_RES_TOL * T) { status = TD_OPTIMAL; break; }
     /* near the optimum rounding in ∇f + Aᵀλ (large λ of degenerate active rows) can stall the
      * dual residual: accepted once it stops falling */
     const int near = gap <= 1e-9 * T && rsum <= 1e-7 * T;
