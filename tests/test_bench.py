@@ -71,6 +71,16 @@ def test_bench_topp_keys(bench_cli):
         assert key in out and np.isfinite(out[key])
     assert out["T_generated"] == pytest.approx(out["T_reference"], rel=1e-6)
     assert out["T_generated"] == pytest.approx(out["T_toppra"], rel=1e-3)
+    be = out["backends"]
+    assert set(be) == {"generated", "fatrop", "tridiag", "toppra"}
+    for name, v in be.items():
+        assert v["cold_s"] > 0 and v["end_to_end_s"] > 0 and np.isfinite(v["T"]), name
+        assert v["T"] == pytest.approx(out["T_reference"], rel=1e-6 if name != "toppra" else 1e-3)
+    assert be["tridiag"]["warm_s"] > 0 and be["tridiag"]["iterations"] > 0
+    assert be["toppra"]["warm_s"] is None and be["fatrop"]["warm_s"] is None
+    sc = out["scaling"]
+    assert [r["K"] for r in sc] == [250, 500, 1000, 2000, 4000, 8000]
+    assert all(r["backend"] == "tridiag" and r["cold_s"] > 0 and r["iterations"] > 0 for r in sc)
 
 
 @pytest.mark.xdist_group("bench")
@@ -103,3 +113,24 @@ def test_bench_experiment_section(bench_cli):
     assert finished >= 3  # pvc (least violation), adaptive and opvc_robust reach s = 1 here
     text = format_bench({"experiment": ex})
     assert "cylinder_experiment" in text and all(f"  {label} " in text for label in STEP_BENCH_METHODS)
+
+
+@pytest.mark.xdist_group("bench")
+def test_topp_scaling_example_writes_plot_and_record(bench_cli, tmp_path):
+    """examples/topp_scaling.py on the session's bench output: the record (command, commit, the
+    bench's TOPP section) and the scaling figure."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    src = tmp_path / "bench.json"
+    src.write_text(bench_cli["stdout"])
+    script = Path(__file__).resolve().parents[1] / "examples" / "topp_scaling.py"
+    out = subprocess.run([sys.executable, str(script), str(src), str(tmp_path / "docs")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    rec = json.loads((tmp_path / "docs" / "results" / "topp_bench.json").read_text())
+    assert rec["command"] == "opvc bench --json" and len(rec["commit"]) == 40
+    assert rec["topp"] == json.loads(bench_cli["stdout"])["topp"]
+    assert (tmp_path / "docs" / "topp_scaling.png").stat().st_size > 10000
