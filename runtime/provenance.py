@@ -16,8 +16,11 @@ def command_line(argv: list[str] | None = None) -> str:
     """The command as a user would type it again: ``opvc ARGS`` for the console script, else the
     interpreter's arguments."""
     argv = list(sys.argv if argv is None else argv)
-    if argv and Path(argv[0]).name == "opvc":
+    name = Path(argv[0]).name if argv else ""
+    if name == "opvc":
         return shlex.join(["opvc", *argv[1:]])
+    if name.startswith("python"):  # an interpreter's own command line
+        return shlex.join(["python", *argv[1:]])
     return shlex.join(["python", *argv])
 
 

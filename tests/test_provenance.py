@@ -16,6 +16,7 @@ def test_header_names_the_command_and_this_checkouts_commit():
     if sha:  # a git checkout (an sdist has none: "unknown")
         assert f"at commit {sha}" in head
     assert provenance.command_line(["examples/calibrations.py", "--quick"]) == "python examples/calibrations.py --quick"
+    assert provenance.command_line(["/usr/bin/python3", "examples/calibrations.py"]) == "python examples/calibrations.py"
 
 
 def test_sweep_summary_markdown_is_a_table_of_every_cell_and_method():
