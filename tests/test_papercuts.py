@@ -204,16 +204,32 @@ def test_progress_is_tqdm_on_a_tty_and_lines_in_a_log(caplog, capsys):
     assert b"3/3" in p.stdout and b"step 2" in p.stdout and b"\r" in p.stdout, p.stdout
 
 
-def test_readme_statuses_are_the_run_statuses():
-    """The README's reproduce table uses the statuses the runs report (it once said "diverges"
-    for a PVC run that did not finish)."""
+def _md_rows(text: str) -> list[list[str]]:
+    """The cells of the first markdown table in ``text`` (header first, the rule left out)."""
+    start = text.index("\n|") + 1
+    lines = []
+    for ln in text[start:].splitlines():
+        if not ln.startswith("|"):
+            break
+        lines.append([c.strip() for c in ln.strip().strip("|").split("|")])
+    return [lines[0]] + lines[2:]
+
+
+def test_readme_table_is_the_stored_reproduce_result():
+    """The README's reproduce table is a column subset of docs/results/reproduce_cylinder.md, cell
+    for cell (every number in it traceable to the stored result), and uses the run statuses."""
     from pathlib import Path
 
     from opvc_codegen.status import RunStatus
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    table = readme[readme.index("| row | status |"):readme.index("Statuses (one vocabulary")]
-    cells = [ln.split("|")[2].strip().split(" ")[0] for ln in table.splitlines()[2:] if ln.startswith("|")]
-    used = {c for c in cells if c}
-    assert used and used <= {str(x) for x in RunStatus}, used
-    assert "diverges" not in table
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    shown = _md_rows(readme[readme.index("## What it reproduces"):])
+    stored = _md_rows((root / "docs" / "results" / "reproduce_cylinder.md").read_text())
+    head, rows = stored[0], {r[0]: r for r in stored[1:]}
+    cols = [head.index(c) for c in shown[0][1:]]
+    assert len(shown) == len(stored) and shown[0][0] == "row"
+    for r in shown[1:]:
+        assert r[1:] == [rows[r[0]][i] for i in cols], r[0]
+    statuses = {r[1] for r in shown[1:]} - {"-"}
+    assert statuses and statuses <= {str(x) for x in RunStatus}, statuses
