@@ -6,6 +6,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
+import contract
+
 from opvc_codegen import topp, topp_fast as tf
 from opvc_codegen.errors import InputShapeError, OpvcError, ScenarioError
 from opvc_codegen.model import load_panda
@@ -132,7 +134,7 @@ def test_stage_function_matches_casadi_derivatives():
         got = np.array([float(v) for v in stage(np.sqrt(xx), np.sqrt(yy), 1 / np.sqrt(xx),
                                                 1 / np.sqrt(yy), h)])
         want = np.array([float(v) for v in ref(xx, yy, h)])
-        np.testing.assert_allclose(got, want, rtol=1e-9)  # closed forms vs AD: rounding only
+        np.testing.assert_allclose(got, want, rtol=contract.FORMULA_TOL)  # closed forms vs AD: rounding only
     # y = 0 (b_K): the x terms stay finite
     with np.errstate(divide="ignore"):
         got = [float(v) for v in stage(np.sqrt(2.0), 0.0, 1 / np.sqrt(2.0), 1 / np.float64(0.0), 0.1)]
@@ -191,7 +193,7 @@ def test_random_cases_match_references(random_cases):
         feas = lp_feasible(grid, model, i0, b0)
         if not feas:
             assert res.status == "infeasible", (i0, frac)
-            assert res.b[i0] == pytest.approx(b0, rel=1e-9)
+            assert res.b[i0] == pytest.approx(b0, rel=contract.FORMULA_TOL)
             assert "maximum-braking" in res.worst["message"]
             n_inf += 1
             continue
