@@ -181,7 +181,7 @@ def generate_on_first_use(art: Artifact, out: Path, what: str) -> Path:
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{art.name}-") as td:
         files = expected_files({art.name: art})
         for fn, text in files.items():
-            _write_atomic(Path(td, fn), text)
+            write_atomic(Path(td, fn), text)
         try:
             os.replace(td, out)
         except OSError:  # another process finished first: its files are the same
@@ -259,7 +259,8 @@ def expected_files(artifacts: dict[str, Artifact] | None = None) -> dict[str, st
     return out
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def write_atomic(path: Path, text: str) -> None:
+    """Write `text` to `path` through a temporary file in the same folder: readers never see half a file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".")
     try:
@@ -282,7 +283,7 @@ def generate(out_dir: str | os.PathLike | None = None) -> list[str]:
         p = out / fn
         if p.exists() and p.read_bytes() == text.encode("utf-8"):
             continue
-        _write_atomic(p, text)
+        write_atomic(p, text)
         written.append(fn)
     return written
 

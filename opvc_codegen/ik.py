@@ -419,8 +419,8 @@ def solve_ik(robot, path: CartesianPath, n_points: int = 2001, limit_margin: flo
     if np.any(q_max - q_min <= 2 * limit_margin):
         raise InputShapeError(f"limit_margin {limit_margin} rad leaves an empty joint range")
     s_grid = np.linspace(0.0, 1.0, n_points)
-    for key, what in (("p", "p(s)"), ("dp", "p'(s)"), ("ddp", "p''(s)")):
-        vals = path._eval(key, s_grid)
+    for fn, what in ((path.p, "p(s)"), (path.dp, "p'(s)"), (path.ddp, "p''(s)")):
+        vals = fn(s_grid)
         bad = ~np.all(np.isfinite(vals), axis=1)
         if bad.any():
             s_bad = s_grid[int(np.argmax(bad))]

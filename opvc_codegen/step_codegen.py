@@ -1477,11 +1477,11 @@ def write(out_dir=None, artifacts=STEP_ARTIFACTS) -> list[str]:
         for fn, text in step_files(art).items():
             p = out / fn
             if not (p.exists() and p.read_bytes() == text.encode("utf-8")):
-                codegen._write_atomic(p, text)
+                codegen.write_atomic(p, text)
                 written.append(fn)
         man.setdefault("artifacts", {})[art] = codegen.ARTIFACTS[art].manifest_entry(ca.__version__)
     text = json.dumps(man, indent=2, sort_keys=True) + "\n"
     if man_p.read_text() != text:
-        codegen._write_atomic(man_p, text)
+        codegen.write_atomic(man_p, text)
         written.append(codegen.MANIFEST)
     return written
