@@ -743,6 +743,33 @@ def toppsolver(K: int = DEFAULT_K, backend: str = "ipopt", n: int = N_JOINTS):
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True, eq=False)
+class ProfileTables:
+    """The dynamics tables of a :class:`ToppProfile` and the facts of its node grid.
+
+    ``s`` (2K+1,): the table points, the profile's nodes and interval midpoints; ``Gamma1``,
+    ``Gamma2``, ``G`` (2K+1, n) and ``B`` (2K+1, n, n): Γ1, Γ2, Ĝ, B̂ there; ``dGamma1``,
+    ``dGamma2``, ``dG``, ``dB``: their differences per table interval (value at i + w · slope,
+    the linear interpolation every profile query uses). ``s0``, ``s1``: the first and last
+    node; ``uniform``: equal node spacing h (to 1e-12 relative), ``inv_h`` = 1/h of the first
+    interval (on a uniform grid :meth:`ToppProfile.locate` finds s by arithmetic with it).
+    """
+
+    s: np.ndarray
+    Gamma1: np.ndarray
+    Gamma2: np.ndarray
+    G: np.ndarray
+    B: np.ndarray
+    dGamma1: np.ndarray
+    dGamma2: np.ndarray
+    dG: np.ndarray
+    dB: np.ndarray
+    s0: float
+    s1: float
+    uniform: bool
+    inv_h: float
+
+
 @dataclass
 class ToppProfile:
     """Solution of (23)-(27) with Δv = 0 and cheap vectorised queries (tables on the grid).
@@ -798,14 +825,26 @@ class ToppProfile:
             self._d_G2 = np.diff(d.Gamma2, axis=0)
             self._d_G = np.diff(d.G, axis=0)
             self._d_B = np.diff(d.B, axis=0)
+            self._tables = ProfileTables(tab_s, d.Gamma1, d.Gamma2, d.G, d.B, self._d_G1, self._d_G2,
+                                         self._d_G, self._d_B, self._s0, self._s1, self._uniform,
+                                         self._inv_h)
+        else:
+            self._tables = None
 
     # -- locating s ----------------------------------------------------------------------
     @property
     def K(self) -> int:
         return self.s.size - 1
 
-    def _locate(self, s):
-        """(clamped s, profile interval k, table interval i, table weight w)."""
+    @property
+    def tables(self) -> ProfileTables | None:
+        """The dynamics tables (None for a profile made without ``robot`` and ``joint_path``)."""
+        return self._tables
+
+    def locate(self, s):
+        """(clamped s, profile interval k, table interval i, table weight w) of the points ``s``:
+        s_k <= s < s_k+1 on the nodes, tables.s[i] <= s < tables.s[i+1] with the weight w of
+        tables.s[i+1] (every query interpolates ``value[i] + w · slope[i]``)."""
         ss = np.minimum(np.maximum(np.asarray(s, float), self._s0), self._s1)
         K = self.s.size - 1
         if self._uniform:
@@ -823,7 +862,7 @@ class ToppProfile:
         return ss, k, i, w
 
     def _interval(self, s):
-        ss, k, _, _ = self._locate(s)
+        ss, k, _, _ = self.locate(s)
         return ss, k
 
     # -- profile queries ------------------------------------------------------------------
@@ -877,26 +916,26 @@ class ToppProfile:
         return tab[i] + ww * dtab[i]
 
     def gamma1(self, s) -> np.ndarray:
-        _, _, i, w = self._locate(s)
+        _, _, i, w = self.locate(s)
         return self._lerp(self._tab_G1, self._d_G1, i, w)
 
     def gamma2(self, s) -> np.ndarray:
-        _, _, i, w = self._locate(s)
+        _, _, i, w = self.locate(s)
         return self._lerp(self._tab_G2, self._d_G2, i, w)
 
     def gravity(self, s) -> np.ndarray:
         """Ĝ(s) (…, 7)."""
-        _, _, i, w = self._locate(s)
+        _, _, i, w = self.locate(s)
         return self._lerp(self._tab_G, self._d_G, i, w)
 
     def mass_matrix(self, s) -> np.ndarray:
         """B̂(s) (…, 7, 7)."""
-        _, _, i, w = self._locate(s)
+        _, _, i, w = self.locate(s)
         return self._lerp(self._tab_B, self._d_B, i, w)
 
     def scalable_torque(self, s) -> np.ndarray:
         """Γ1 s̈_r + Γ2 ṡ_r² (eq. 28 with γ = 1), shape (..., 7)."""
-        ss, k, i, w = self._locate(s)
+        ss, k, i, w = self.locate(s)
         a = self.a[k]
         b = np.maximum(self.b[k] + 2 * a * (ss - self.s[k]), 0.0)
         ww = w[..., None]
@@ -906,12 +945,12 @@ class ToppProfile:
 
     def tau(self, s) -> np.ndarray:
         """Nominal torque along the profile, Γ1 s̈_r + Γ2 ṡ_r² + G (tabulated)."""
-        _, _, i, w = self._locate(s)
+        _, _, i, w = self.locate(s)
         return self.scalable_torque(s) + self._tab_G[i] + w[..., None] * self._d_G[i]
 
     def qp_data(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(scalable torque (…,7), Ĝ (…,7), B̂ (…,7,7)) at s in one call — what (34) needs."""
-        ss, k, i, w = self._locate(s)
+        ss, k, i, w = self.locate(s)
         a = self.a[k]
         b = np.maximum(self.b[k] + 2 * a * (ss - self.s[k]), 0.0)
         ww = w[..., None]
@@ -921,7 +960,7 @@ class ToppProfile:
         B = self._tab_B[i] + ww[..., None] * self._d_B[i]
         return sc, G, B
 
-    def _horizon_tables(self) -> None:
+    def _build_horizon_tables(self) -> None:
         """Per-cell polynomial tables on the nodes + midpoints (the cells of the dynamics tables).
 
         Γ1, Γ2, Ĝ, B̂ are linear on every cell [t_j, t_j+1]; every cell lies in one profile
@@ -945,6 +984,14 @@ class ToppProfile:
         self._horizon = (P, Bt, h.size, uniform, float(tab_s[0]), 1.0 / float(h[0]))
         self._tab_s_list = tab_s.tolist()  # horizon_data's scalar cell location
 
+    def horizon_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """(P, Bt): per cell j of ``tables.s``, P[j] = (A0, A1, A2, Ĝ, dĜ) (5, n) with the scalable
+        torque A0 + A1 w + A2 w² and Ĝ + w dĜ, and Bt[j] = (B̂, dB̂) (2, n, n), w the cell
+        coordinate (built on first use, then shared with :meth:`horizon_data`)."""
+        if self._horizon is None:
+            self._build_horizon_tables()
+        return self._horizon[0], self._horizon[1]
+
     def horizon_data(self, sk: np.ndarray, dv: np.ndarray | None = None
                      ) -> tuple[np.ndarray, np.ndarray]:
         """a_k = Γ1 s̈_r + Γ2 ṡ_r² and c_k = Ĝ + B̂ Δv at the points ``sk`` (N,) — the data of (34),
@@ -953,7 +1000,7 @@ class ToppProfile:
         ``dv = None`` means Δv = 0 (law (37), opvc_robust): c_k = Ĝ without the product B̂ · 0.
         On a uniform grid the cells are located in Python floats (the N points of one step)."""
         if self._horizon is None:
-            self._horizon_tables()
+            self._build_horizon_tables()
         P_all, Bt, ncell, uniform, t0_, inv_h = self._horizon
         if uniform and sk.ndim == 1:
             tl = self._tab_s_list
@@ -990,7 +1037,7 @@ class ToppProfile:
     def horizon_data_reference(self, sk: np.ndarray, dv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`horizon_data` in array operations (the reference form; any grid and ``sk``)."""
         if self._horizon is None:
-            self._horizon_tables()
+            self._build_horizon_tables()
         P_all, Bt, ncell, uniform, t0_, inv_h = self._horizon
         ts = self._tab_s
         if uniform:

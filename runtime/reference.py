@@ -445,6 +445,11 @@ class OPVC(ReferenceGenerator):
         self.x_prev = 1.0
         self.gamma_hat = 1.0
 
+    @property
+    def horizon_offsets(self) -> np.ndarray:
+        """(N,) the offsets k Δs/(N−1), k = 0..N−1, of the horizon points s_k from s (34)."""
+        return self._ks
+
     def horizon(self, s: float) -> np.ndarray:
         """s_k = min(s + k Δs/(N−1), 1)."""
         return np.minimum(s + self._ks, 1.0)
@@ -594,6 +599,22 @@ class OPVCRobust(OPVC):
         self._wmask = (j >= self._wlo[:, None]) & (j < self._whi[:, None])  # (N, M+1) windows
         self.warmup_steps = 3.0 * p.theta_time / dt
 
+    @property
+    def brake_offsets(self) -> np.ndarray:
+        """(M+1,) the offsets j L/M of the braking look-ahead's grid s_j from s (class docstring)."""
+        return self._kf
+
+    @property
+    def brake_step(self) -> float:
+        """L/M, the spacing of the braking look-ahead's grid."""
+        return self._step
+
+    @property
+    def window_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi), (N,) each: the online w of horizon point k looks at the grid points
+        lo[k] <= j < hi[k], the window [k'−1, k'+2] around its grid index k' (class docstring)."""
+        return self._wlo, self._whi
+
     def reset(self) -> None:
         super().reset()
         n = self.model.nv
@@ -666,14 +687,15 @@ class OPVCRobust(OPVC):
         replaces five; the rows are held joint-major, (7, M+1), so that the minima and maxima
         over the joints are reductions over the outer axis (order-free: the same values)."""
         fp = self.fprof
-        if not (fp._uniform and s >= fp._s0 and fp._s1 >= 1.0):
+        tb = fp.tables
+        if not (tb.uniform and s >= tb.s0 and tb.s1 >= 1.0):
             return self.braking_bound_reference(s)
         if self._btab_of is not fp:
             self._btab = self._braking_table(fp)
             self._btab_of = fp
         sk = np.minimum(s + self._kf, 1.0)
         g1 = (1.0 + self.theta)[:, None]
-        x2 = 2.0 * ((sk - fp._s0) * fp._inv_h)  # ToppProfile._locate, uniform grid
+        x2 = 2.0 * ((sk - tb.s0) * tb.inv_h)  # ToppProfile.locate, uniform grid
         i = x2.astype(np.intp)
         np.minimum(i, self._btab.shape[2] - 1, out=i)
         w = x2 - i
@@ -705,10 +727,11 @@ class OPVCRobust(OPVC):
     def _braking_table(fp) -> np.ndarray:
         """Per table interval i of ``fp``: Γ1, Γ2, Ĝ, their slopes, a_k, 2a_k, b_k, s_k (k = i // 2;
         the scalars repeated per joint), joint-major (10, n, 2K), for :meth:`braking_bound`."""
-        k = np.arange(fp._d_G.shape[0]) // 2
-        one = np.ones(fp._d_G.shape[1])
-        tab = np.stack([fp._tab_G1[:-1], fp._tab_G2[:-1], fp._tab_G[:-1], fp._d_G1, fp._d_G2,
-                        fp._d_G, fp.a[k][:, None] * one, (2 * fp.a[k])[:, None] * one,
+        tb = fp.tables
+        k = np.arange(tb.dG.shape[0]) // 2
+        one = np.ones(tb.dG.shape[1])
+        tab = np.stack([tb.Gamma1[:-1], tb.Gamma2[:-1], tb.G[:-1], tb.dGamma1, tb.dGamma2,
+                        tb.dG, fp.a[k][:, None] * one, (2 * fp.a[k])[:, None] * one,
                         fp.b[k][:, None] * one, fp.s[k][:, None] * one])
         return np.ascontiguousarray(tab.transpose(0, 2, 1))
 
@@ -718,11 +741,12 @@ class OPVCRobust(OPVC):
         sk = np.minimum(s + self._kf, 1.0)
         g1 = 1.0 + self.theta
         # one table location for the whole grid; the same expressions as ToppProfile.s_dot_sq,
-        # scalable_torque, gravity, gamma1, gamma2 (same bits, one _locate instead of five)
-        ss, k, i, w = fp._locate(sk)
+        # scalable_torque, gravity, gamma1, gamma2 (same bits, one locate instead of five)
+        ss, k, i, w = fp.locate(sk)
         if self._gtab_of is not fp:  # per profile: Γ1, Γ2, Ĝ and their slopes, one gather per step
-            self._gtab = np.stack([fp._tab_G1[:-1], fp._d_G1, fp._tab_G2[:-1], fp._d_G2,
-                                   fp._tab_G[:-1], fp._d_G], axis=1)
+            tb = fp.tables
+            self._gtab = np.stack([tb.Gamma1[:-1], tb.dGamma1, tb.Gamma2[:-1], tb.dGamma2,
+                                   tb.G[:-1], tb.dG], axis=1)
             self._gtab_of = fp
         T = self._gtab[i]
         ak = fp.a[k]

@@ -276,17 +276,16 @@ class CompiledStep:
         keep["prof_s"] = np.ascontiguousarray(prof.s, float)
         keep["prof_b"] = np.ascontiguousarray(prof.b, float)
         keep["prof_a"] = np.ascontiguousarray(prof.a, float)
-        if prof._horizon is None:
-            prof._horizon_tables()
-        P_all, Bt = prof._horizon[0], prof._horizon[1]
-        keep["cell_s"] = np.ascontiguousarray(prof._tab_s, float)
+        tb = prof.tables
+        P_all, Bt = prof.horizon_tables()
+        keep["cell_s"] = np.ascontiguousarray(tb.s, float)
         keep["cell_P"] = np.ascontiguousarray(P_all, float)
         keep["cell_B"] = np.ascontiguousarray(Bt, float)
         keep["regions"] = np.ascontiguousarray(weight_intervals(offline))
         if robust:  # the look-ahead's cell table (Γ1, dΓ1, Γ2, dΓ2) and the online-w window
             keep["cell_L"] = np.ascontiguousarray(np.stack(
-                [prof._tab_G1[:-1], prof._d_G1, prof._tab_G2[:-1], prof._d_G2], axis=1), float)
-            keep["mask"] = np.ascontiguousarray(sc.robust_window_mask(gen._wlo, gen._whi, sc.ROBUST_M).ravel())
+                [tb.Gamma1[:-1], tb.dGamma1, tb.Gamma2[:-1], tb.dGamma2], axis=1), float)
+            keep["mask"] = np.ascontiguousarray(sc.robust_window_mask(*gen.window_bounds, sc.ROBUST_M).ravel())
         par = np.zeros(lay.NPAR)
         vals = {
             "armature": np.asarray(offline.robot.model.armature, float),
@@ -327,12 +326,12 @@ class CompiledStep:
         d.regions = _ptr(keep["regions"])
         if N:
             d.w_low, d.w_high = float(gen.params.w_low), float(gen.params.w_high)
-            d.delta_step = float(gen._ks[1])
+            d.delta_step = float(gen.horizon_offsets[1])
         d.par = _ptr(par)
         if robust:
             d.cell_L, d.mask = _ptr(keep["cell_L"]), _ptr(keep["mask"])
-            d.prof_uniform, d.prof_inv_h = int(bool(prof._uniform)), float(prof._inv_h)
-            d.look_step = float(gen._step)
+            d.prof_uniform, d.prof_inv_h = int(bool(tb.uniform)), float(tb.inv_h)
+            d.look_step = float(gen.brake_step)
         self.data = d
         self.state = np.zeros(lay.NSTATE)
         self.meas = np.zeros(lay.NMEAS)
@@ -391,7 +390,7 @@ def robust_rpar(gen) -> dict:
     v = {"lam": gen.lam, "reg2": gen.reg2, "lam_r": gen.lam_r or 0.0, "has_r": gen.lam_r is not None,
          "theta_min": p.theta_min, "theta_max": p.theta_max, "huber": p.huber, "margin_sigma": p.margin_sigma,
          "margin_headroom": p.margin_headroom, "brake_kappa": p.brake_kappa, "warmup_steps": gen.warmup_steps,
-         "step": gen._step, "w_low": p.w_low, "w_high": p.w_high, "braking": p.braking,
+         "step": gen.brake_step, "w_low": p.w_low, "w_high": p.w_high, "braking": p.braking,
          "brake_state": p.brake_state, "terminal_stop": gen.terminal_stop,
          "denoised_bounds": p.denoised_bounds,
          "online": p.weighting == "online", "half_alpha": gen.half_alpha, "s_guard": gen.s_guard,

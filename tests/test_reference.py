@@ -316,7 +316,7 @@ def test_fast_paths_equal_their_reference_forms(robot):
     prof = ToppProfile(s=base.s, b=16.0 * base.b, a=16.0 * base.a, T=float("nan"), solve_time_s=0.0,
                        status="test", robot=robot, joint_path=jp)
     rng = np.random.default_rng(5)
-    ts = prof._tab_s
+    ts = prof.tables.s
     s_all = np.concatenate([rng.uniform(0.0, 1.0, 300), ts, np.nextafter(ts, -1.0)[1:],
                             np.nextafter(ts, 2.0)[:-1], [1.0]])
     ks = np.arange(5) * (0.04 / 4)

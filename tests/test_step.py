@@ -419,7 +419,7 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
     den = sc.robust_denoised_bounds_function()
     core = sc.robust_core_function(params.N, params.brake_N)
     fp = gen.fprof
-    mask = sc.robust_window_mask(gen._wlo, gen._whi, params.brake_N).ravel()
+    mask = sc.robust_window_mask(*gen.window_bounds, params.brake_N).ravel()
     rpar = _robust_rpar(gen)
     qs = {"optimal": 0, "infeasible": 1, "invalid_input": 2}
     # spies (the real methods run): the online w and the QP inputs of the step
@@ -488,14 +488,14 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
                                     gen.d, gen.tau_ff)):
                 got = np.asarray(got).ravel()
                 assert all(_close(a, b) for a, b in zip(got, ref)), (i, got, ref)
-            sk = np.minimum(s + gen._kf, 1.0)
+            sk = np.minimum(s + gen.brake_offsets, 1.0)
             grid = (sk, fp.s_dot_sq(sk), fp.scalable_torque(sk).ravel(), fp.gravity(sk).ravel(),
                     fp.gamma1(sk).ravel(), fp.gamma2(sk).ravel())
             x_b, B0, X = brk(*grid, gen.theta, gen.r_hat, gen.margin, gen.tau_min, gen.tau_max,
                              p.margin_headroom, p.brake_kappa)
             assert _close(x_b, gen.x_b) and _close(B0, gen.B0), (i, float(x_b), gen.x_b, float(B0), gen.B0)
             assert all(_close(a, b) for a, b in zip(np.asarray(X).ravel(), gen.X_grid)), i
-            w, se_next = wts(gen.X_grid, gen._kf, mask, s, gen.n, gen.warmup_steps, gen._step, p.w_low,
+            w, se_next = wts(gen.X_grid, gen.brake_offsets, mask, s, gen.n, gen.warmup_steps, gen.brake_step, p.w_low,
                              p.w_high, 0.0 if start_end is None else start_end, start_end is not None)
             assert np.array_equal(np.asarray(w).ravel(), gen.online_weights_last), i
             assert _close(se_next, gen.start_end), (i, float(se_next), gen.start_end)
