@@ -95,6 +95,12 @@ class JointPath:
     def n_joints(self) -> int:
         return self.q.shape[1]
 
+    @property
+    def monomial_coefficients(self) -> np.ndarray:
+        """(M-1, 6, n): on interval i, f(s) = Σ_p C[i, p] t^p with t = (s - s_i) / (s_i+1 - s_i),
+        the quintic Hermite interpolant of (q, f', f'') at its two nodes (scalar :meth:`eval` uses it)."""
+        return self._C
+
     def eval(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """f(s), f'(s), f''(s) for scalar s (shape (n,)) or an array (shape (len, n)); s is clamped.
 

@@ -272,7 +272,7 @@ class CompiledStep:
         jp, prof = offline.joint_path, offline.profile
         keep = {}
         keep["path_s"] = np.ascontiguousarray(jp.s, float)
-        keep["path_coef"] = np.ascontiguousarray(jp._C, float)  # JointPath's own monomial tables
+        keep["path_coef"] = np.ascontiguousarray(jp.monomial_coefficients, float)
         keep["prof_s"] = np.ascontiguousarray(prof.s, float)
         keep["prof_b"] = np.ascontiguousarray(prof.b, float)
         keep["prof_a"] = np.ascontiguousarray(prof.a, float)
