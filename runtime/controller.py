@@ -282,6 +282,11 @@ class ExperimentLaw(ControlLaw):
     def D_q(self) -> np.ndarray:
         return np.diag(self.kd)
 
+    @property
+    def compensates_friction(self) -> bool:
+        """True when the law adds F̂ (a friction model with a compensation factor c > 0)."""
+        return self._has_friction
+
     def feedback(self, q, dq, q_r, dq_r) -> np.ndarray:
         """The feedback torque K_q Δq + D_q Δq̇ (N m)."""
         return self.kq * (q_r - q) + self.kd * (dq_r - dq)

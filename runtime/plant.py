@@ -506,6 +506,26 @@ class RobotPlant:
     def skeleton(self) -> dart.dynamics.Skeleton:
         return self._skel
 
+    @property
+    def world(self) -> dart.simulation.World:
+        """The DART world that holds :attr:`skeleton` (its time step is dt / substeps)."""
+        return self._world
+
+    @property
+    def has_joint_dynamics(self) -> bool:
+        """True when joint friction or armature act: :meth:`step` adds them to the motor torque."""
+        return self._friction or self._armature
+
+    def sync_after_stepping(self, q, dq, tau_applied, steps: int, saturated: int) -> None:
+        """Take over state and counters after a caller stepped :attr:`skeleton` and :attr:`world`
+        itself (the compiled loop's ideal-plant fast path): q, q̇ now, the clipped torque of the
+        last step, and ``steps`` more steps of which ``saturated`` were clipped."""
+        self._q = np.array(q, float)
+        self._dq = np.array(dq, float)
+        self._tau[:] = tau_applied
+        self.steps += steps
+        self.saturated_steps += saturated
+
     # ------------------------------------------------------------------ dynamics
     def step(self, tau_cmd, tau_robot=None) -> bool:
         """Clip ``tau_cmd`` to ±tau_max, apply it for one ``dt`` step; True if any joint saturated.

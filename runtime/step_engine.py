@@ -230,7 +230,7 @@ def _law_par(law, nj: int) -> dict:
     return {"kq": np.asarray(law.kq, float), "kd": np.asarray(law.kd, float),
             "fric_v": np.asarray(fr.viscous, float), "fric_c": np.asarray(fr.coulomb, float),
             "fric_vs": np.asarray(fr.coulomb_velocity, float),
-            "fric_comp": float(law.friction_compensation), "fric_on": float(law._has_friction)}
+            "fric_comp": float(law.friction_compensation), "fric_on": float(law.compensates_friction)}
 
 
 class CompiledStep:
@@ -449,17 +449,8 @@ def _fast_plant(plant, sensor) -> bool:
     from .plant import RobotPlant
 
     return (isinstance(plant, RobotPlant) and type(plant).step is RobotPlant.step
-            and not plant._friction and not plant._armature and not plant.delay_steps
+            and not plant.has_joint_dynamics and not plant.delay_steps
             and not plant.needs_python_step and (sensor is None or not sensor.active))
-
-
-def _sync_plant(plant, q, dq, tau_applied, steps: int, saturated: int) -> None:
-    """After a fast-path run: the plant's cached state and counters as if it had stepped itself."""
-    plant._q = np.array(q, float)
-    plant._dq = np.array(dq, float)
-    plant._tau[:] = tau_applied
-    plant.steps += steps
-    plant.saturated_steps += saturated
 
 
 def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None) -> dict:
@@ -505,7 +496,7 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None) -> dict:
     n = 0
     try:
         if _fast_plant(plant, sensor):
-            skel, world = plant.skeleton, plant._world
+            skel, world = plant.skeleton, plant.world
             h = float(world.getTimeStep())
             set_forces, fwd = skel.setForces, skel.computeForwardDynamics
             int_v, int_q = skel.integrateVelocities, skel.integratePositions
@@ -528,8 +519,8 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None) -> dict:
                 for _ in range(n):  # World.step's own clock (mTime += dt)
                     t_world += h
                 world.setTime(t_world)
-                _sync_plant(plant, qv, dqv, trace[n - 1, o_app:o_app + nj], n,
-                            int(trace[:n, o_sat].sum()))
+                plant.sync_after_stepping(qv, dqv, trace[n - 1, o_app:o_app + nj], n,
+                                          int(trace[:n, o_sat].sum()))
                 if not (np.isfinite(qv).all() and np.isfinite(dqv).all()):
                     raise SimulationError(f"simulation diverged at t = {plant.time:.3f} s: q = {qv}, "
                                           f"dq = {dqv}")
