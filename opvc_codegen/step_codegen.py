@@ -408,13 +408,14 @@ def kernel_names(artifact: str = ARTIFACT) -> list[tuple[str, str, str, int]]:
     law = next(k for k, v in LAWS.items() if v == tag)
     out = []
     for m in STEP_METHODS.values():
-        for N in (_qp_horizons() if m.horizon else (0,)):
+        for N in (qp_horizons() if m.horizon else (0,)):
             if library_kind(m.name, law, N) == kind:
                 out.append((kernel_name(m.name, law, N, robot), m.name, law, N))
     return out
 
 
-def _qp_horizons():
+def qp_horizons():
+    """The horizons N of the compiled OPVC steps (:data:`opvc_codegen.codegen.QP_HORIZONS`)."""
     from .codegen import QP_HORIZONS
 
     return QP_HORIZONS

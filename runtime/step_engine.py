@@ -204,8 +204,8 @@ def compiled_support(offline, method: str, params=None, solver=None) -> str | No
     N = 0
     if sc.STEP_METHODS[method].horizon:
         N = int(getattr(params, "N", 5))
-        if N not in sc._qp_horizons():
-            return f"no compiled OPVC step for N = {N} (generated: {', '.join(map(str, sc._qp_horizons()))})"
+        if N not in sc.qp_horizons():
+            return f"no compiled OPVC step for N = {N} (generated: {', '.join(map(str, sc.qp_horizons()))})"
         if not _weighting_matches(offline, float(params.w_low), float(params.w_high)):
             return "the offline weighting w(s) is not the dilated-regions rule the compiled step tabulates"
     ok, why = supports(offline, sc.artifact_of(method, law, robot, N))
@@ -256,9 +256,9 @@ class CompiledStep:
         elif method not in sc.STEP_METHODS:
             raise CodegenError(f"no compiled step for method {method!r}; use engine='python'")
         N = int(getattr(gen, "N", 0)) if robust or sc.STEP_METHODS[method].horizon else 0
-        if N and not robust and N not in sc._qp_horizons():
+        if N and not robust and N not in sc.qp_horizons():
             raise CodegenError(f"no compiled OPVC step for N = {N} (generated: "
-                               f"{', '.join(map(str, sc._qp_horizons()))}); use engine='python'")
+                               f"{', '.join(map(str, sc.qp_horizons()))}); use engine='python'")
         self.lib = library or load_library(sc.artifact_of(method, law.law, robot, N))
         self.lay = lay = self.lib.lay
         self.nj = lay.nj
