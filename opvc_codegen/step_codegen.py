@@ -408,13 +408,14 @@ def kernel_names(artifact: str = ARTIFACT) -> list[tuple[str, str, str, int]]:
     law = next(k for k, v in LAWS.items() if v == tag)
     out = []
     for m in STEP_METHODS.values():
-        for N in (_qp_horizons() if m.horizon else (0,)):
+        for N in (qp_horizons() if m.horizon else (0,)):
             if library_kind(m.name, law, N) == kind:
                 out.append((kernel_name(m.name, law, N, robot), m.name, law, N))
     return out
 
 
-def _qp_horizons():
+def qp_horizons():
+    """The horizons N of the compiled OPVC steps (:data:`opvc_codegen.codegen.QP_HORIZONS`)."""
     from .codegen import QP_HORIZONS
 
     return QP_HORIZONS
@@ -1477,11 +1478,11 @@ def write(out_dir=None, artifacts=STEP_ARTIFACTS) -> list[str]:
         for fn, text in step_files(art).items():
             p = out / fn
             if not (p.exists() and p.read_bytes() == text.encode("utf-8")):
-                codegen._write_atomic(p, text)
+                codegen.write_atomic(p, text)
                 written.append(fn)
         man.setdefault("artifacts", {})[art] = codegen.ARTIFACTS[art].manifest_entry(ca.__version__)
     text = json.dumps(man, indent=2, sort_keys=True) + "\n"
     if man_p.read_text() != text:
-        codegen._write_atomic(man_p, text)
+        codegen.write_atomic(man_p, text)
         written.append(codegen.MANIFEST)
     return written

@@ -204,8 +204,8 @@ def compiled_support(offline, method: str, params=None, solver=None) -> str | No
     N = 0
     if sc.STEP_METHODS[method].horizon:
         N = int(getattr(params, "N", 5))
-        if N not in sc._qp_horizons():
-            return f"no compiled OPVC step for N = {N} (generated: {', '.join(map(str, sc._qp_horizons()))})"
+        if N not in sc.qp_horizons():
+            return f"no compiled OPVC step for N = {N} (generated: {', '.join(map(str, sc.qp_horizons()))})"
         if not _weighting_matches(offline, float(params.w_low), float(params.w_high)):
             return "the offline weighting w(s) is not the dilated-regions rule the compiled step tabulates"
     ok, why = supports(offline, sc.artifact_of(method, law, robot, N))
@@ -230,7 +230,7 @@ def _law_par(law, nj: int) -> dict:
     return {"kq": np.asarray(law.kq, float), "kd": np.asarray(law.kd, float),
             "fric_v": np.asarray(fr.viscous, float), "fric_c": np.asarray(fr.coulomb, float),
             "fric_vs": np.asarray(fr.coulomb_velocity, float),
-            "fric_comp": float(law.friction_compensation), "fric_on": float(law._has_friction)}
+            "fric_comp": float(law.friction_compensation), "fric_on": float(law.compensates_friction)}
 
 
 class CompiledStep:
@@ -256,9 +256,9 @@ class CompiledStep:
         elif method not in sc.STEP_METHODS:
             raise CodegenError(f"no compiled step for method {method!r}; use engine='python'")
         N = int(getattr(gen, "N", 0)) if robust or sc.STEP_METHODS[method].horizon else 0
-        if N and not robust and N not in sc._qp_horizons():
+        if N and not robust and N not in sc.qp_horizons():
             raise CodegenError(f"no compiled OPVC step for N = {N} (generated: "
-                               f"{', '.join(map(str, sc._qp_horizons()))}); use engine='python'")
+                               f"{', '.join(map(str, sc.qp_horizons()))}); use engine='python'")
         self.lib = library or load_library(sc.artifact_of(method, law.law, robot, N))
         self.lay = lay = self.lib.lay
         self.nj = lay.nj
@@ -272,21 +272,20 @@ class CompiledStep:
         jp, prof = offline.joint_path, offline.profile
         keep = {}
         keep["path_s"] = np.ascontiguousarray(jp.s, float)
-        keep["path_coef"] = np.ascontiguousarray(jp._C, float)  # JointPath's own monomial tables
+        keep["path_coef"] = np.ascontiguousarray(jp.monomial_coefficients, float)
         keep["prof_s"] = np.ascontiguousarray(prof.s, float)
         keep["prof_b"] = np.ascontiguousarray(prof.b, float)
         keep["prof_a"] = np.ascontiguousarray(prof.a, float)
-        if prof._horizon is None:
-            prof._horizon_tables()
-        P_all, Bt = prof._horizon[0], prof._horizon[1]
-        keep["cell_s"] = np.ascontiguousarray(prof._tab_s, float)
+        tb = prof.tables
+        P_all, Bt = prof.horizon_tables()
+        keep["cell_s"] = np.ascontiguousarray(tb.s, float)
         keep["cell_P"] = np.ascontiguousarray(P_all, float)
         keep["cell_B"] = np.ascontiguousarray(Bt, float)
         keep["regions"] = np.ascontiguousarray(weight_intervals(offline))
         if robust:  # the look-ahead's cell table (Γ1, dΓ1, Γ2, dΓ2) and the online-w window
             keep["cell_L"] = np.ascontiguousarray(np.stack(
-                [prof._tab_G1[:-1], prof._d_G1, prof._tab_G2[:-1], prof._d_G2], axis=1), float)
-            keep["mask"] = np.ascontiguousarray(sc.robust_window_mask(gen._wlo, gen._whi, sc.ROBUST_M).ravel())
+                [tb.Gamma1[:-1], tb.dGamma1, tb.Gamma2[:-1], tb.dGamma2], axis=1), float)
+            keep["mask"] = np.ascontiguousarray(sc.robust_window_mask(*gen.window_bounds, sc.ROBUST_M).ravel())
         par = np.zeros(lay.NPAR)
         vals = {
             "armature": np.asarray(offline.robot.model.armature, float),
@@ -327,12 +326,12 @@ class CompiledStep:
         d.regions = _ptr(keep["regions"])
         if N:
             d.w_low, d.w_high = float(gen.params.w_low), float(gen.params.w_high)
-            d.delta_step = float(gen._ks[1])
+            d.delta_step = float(gen.horizon_offsets[1])
         d.par = _ptr(par)
         if robust:
             d.cell_L, d.mask = _ptr(keep["cell_L"]), _ptr(keep["mask"])
-            d.prof_uniform, d.prof_inv_h = int(bool(prof._uniform)), float(prof._inv_h)
-            d.look_step = float(gen._step)
+            d.prof_uniform, d.prof_inv_h = int(bool(tb.uniform)), float(tb.inv_h)
+            d.look_step = float(gen.brake_step)
         self.data = d
         self.state = np.zeros(lay.NSTATE)
         self.meas = np.zeros(lay.NMEAS)
@@ -391,7 +390,7 @@ def robust_rpar(gen) -> dict:
     v = {"lam": gen.lam, "reg2": gen.reg2, "lam_r": gen.lam_r or 0.0, "has_r": gen.lam_r is not None,
          "theta_min": p.theta_min, "theta_max": p.theta_max, "huber": p.huber, "margin_sigma": p.margin_sigma,
          "margin_headroom": p.margin_headroom, "brake_kappa": p.brake_kappa, "warmup_steps": gen.warmup_steps,
-         "step": gen._step, "w_low": p.w_low, "w_high": p.w_high, "braking": p.braking,
+         "step": gen.brake_step, "w_low": p.w_low, "w_high": p.w_high, "braking": p.braking,
          "brake_state": p.brake_state, "terminal_stop": gen.terminal_stop,
          "denoised_bounds": p.denoised_bounds,
          "online": p.weighting == "online", "half_alpha": gen.half_alpha, "s_guard": gen.s_guard,
@@ -450,17 +449,8 @@ def _fast_plant(plant, sensor) -> bool:
     from .plant import RobotPlant
 
     return (isinstance(plant, RobotPlant) and type(plant).step is RobotPlant.step
-            and not plant._friction and not plant._armature and not plant.delay_steps
+            and not plant.has_joint_dynamics and not plant.delay_steps
             and not plant.needs_python_step and (sensor is None or not sensor.active))
-
-
-def _sync_plant(plant, q, dq, tau_applied, steps: int, saturated: int) -> None:
-    """After a fast-path run: the plant's cached state and counters as if it had stepped itself."""
-    plant._q = np.array(q, float)
-    plant._dq = np.array(dq, float)
-    plant._tau[:] = tau_applied
-    plant.steps += steps
-    plant.saturated_steps += saturated
 
 
 def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None) -> dict:
@@ -506,7 +496,7 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None) -> dict:
     n = 0
     try:
         if _fast_plant(plant, sensor):
-            skel, world = plant.skeleton, plant._world
+            skel, world = plant.skeleton, plant.world
             h = float(world.getTimeStep())
             set_forces, fwd = skel.setForces, skel.computeForwardDynamics
             int_v, int_q = skel.integrateVelocities, skel.integratePositions
@@ -529,8 +519,8 @@ def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None) -> dict:
                 for _ in range(n):  # World.step's own clock (mTime += dt)
                     t_world += h
                 world.setTime(t_world)
-                _sync_plant(plant, qv, dqv, trace[n - 1, o_app:o_app + nj], n,
-                            int(trace[:n, o_sat].sum()))
+                plant.sync_after_stepping(qv, dqv, trace[n - 1, o_app:o_app + nj], n,
+                                          int(trace[:n, o_sat].sum()))
                 if not (np.isfinite(qv).all() and np.isfinite(dqv).all()):
                     raise SimulationError(f"simulation diverged at t = {plant.time:.3f} s: q = {qv}, "
                                           f"dq = {dqv}")
