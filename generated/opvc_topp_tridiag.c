@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash 069d088412ad139fd45f874268a0552143a871080ceb86e7e60c4f6a453f115d (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash 71ffdfd65dbd079a4df1dc101a69348358ecd0bd1db58034fb7fbb4d56760150 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -341,7 +341,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdlib.h>
 #include <string.h>
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "069d088412ad139fd45f874268a0552143a871080ceb86e7e60c4f6a453f115d"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "71ffdfd65dbd079a4df1dc101a69348358ecd0bd1db58034fb7fbb4d56760150"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -358,10 +358,16 @@ const char* opvc_topp_tridiag_formulation_hash(void) { return "069d088412ad139fd
 #define TD_GAP_TOL 1e-10
 #endif
 #ifndef TD_WARM_THETA
-#define TD_WARM_THETA 5e-2
+#define TD_WARM_THETA 2e-2
 #endif
 #ifndef TD_WARM_MU0
-#define TD_WARM_MU0 1e-5
+#define TD_WARM_MU0 1e-6
+#endif
+#ifndef TD_TAU_MIN
+#define TD_TAU_MIN 0.99
+#endif
+#ifndef TD_TAU_MAX
+#define TD_TAU_MAX 0.9999
 #endif
 #ifndef TD_MU0
 #define TD_MU0 3e-1
@@ -369,7 +375,7 @@ const char* opvc_topp_tridiag_formulation_hash(void) { return "069d088412ad139fd
 
 typedef struct {
   int K, n, m;                 /* intervals, joints, rows per interval (4n) */
-  int have_grid, have_prev;
+  int have_grid, have_prev, prev_i0; /* prev_i0: the start node of the previous solution */
   double *s, *ds, *bmax;       /* K+1, K, K+1 */
   double *A, *B, *C;           /* K*m row coefficients (row r of interval k at k*m + r) */
   double *Cr;                  /* K*m right-hand sides after folding fixed nodes / relaxing */
@@ -377,6 +383,8 @@ typedef struct {
   double *iB, *iAa;            /* K*m 1/B and 1/Aa (0 where B, Aa = 0) */
   double *Aw, *Bw;             /* the active rows of the current solve, compacted, and Cr */
   int *ro;                     /* K+1 the active rows of interval k are ro[k] .. ro[k+1]-1 */
+  int *ri;                     /* K*m the row (k*m + r) of each active row */
+  double *lamp, *lmlp, *lmup;  /* the previous solution's duals: K*m rows (0 if screened), K+1 bounds */
   double *L, *U, *up;          /* K+1 controllable sets, upper box */
   double *b, *bprev;           /* K+1 iterate, previous solution */
   double *lam, *sl, *dsa, *dla, *isl;      /* active rows: duals, slacks, steps, 1/s */
@@ -400,9 +408,9 @@ void opvc_topp_tridiag_free(void* wv) {
                    &w->U, &w->up, &w->b, &w->bprev, &w->lam, &w->sl, &w->dsa, &w->dla,
                    &w->isl, &w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
                    &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs, &w->dx,
-                   &w->gr, &w->ldl_d, &w->ldl_l};
+                   &w->gr, &w->ldl_d, &w->ldl_l, &w->lamp, &w->lmlp, &w->lmup};
   for (size_t i = 0; i < sizeof(ps) / sizeof(ps[0]); ++i) free(*ps[i]);
-  free(w->ro);
+  free(w->ro); free(w->ri);
   free(w);
 }
 
@@ -423,12 +431,14 @@ void* opvc_topp_tridiag_create(int K, int n) {
   w->b = td_alloc(K1, &ok); w->bprev = td_alloc(K1, &ok);
   w->lam = td_alloc(Km, &ok); w->sl = td_alloc(Km, &ok);
   w->dsa = td_alloc(Km, &ok); w->dla = td_alloc(Km, &ok); w->isl = td_alloc(Km, &ok);
+  w->lamp = td_alloc(Km, &ok); w->lmlp = td_alloc(K1, &ok); w->lmup = td_alloc(K1, &ok);
   double** nodes[] = {&w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
                       &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs,
                       &w->dx, &w->gr, &w->ldl_d, &w->ldl_l};
   for (size_t i = 0; i < sizeof(nodes) / sizeof(nodes[0]); ++i) *nodes[i] = td_alloc(K1, &ok);
   w->ro = (int*)calloc(K1, sizeof(int));
-  if (!w->ro) ok = 0;
+  w->ri = (int*)calloc(Km, sizeof(int));
+  if (!w->ro || !w->ri) ok = 0;
   if (!ok) { opvc_topp_tridiag_free(w); return NULL; }
   return w;
 }
@@ -768,7 +778,7 @@ static void td_predict(opvc_topp_tridiag_ws* w, int i0, double* ap, double* ad, 
 /* Corrector step for the target t = σμ - Δs_aff Δλ_aff per row: rhs = -∇f - σμ c1 + c2, Δx,
  * Δs = -A Δx, Δλ = t/s - λ - (λ/s) Δs (over the predictor's arrays, each slot read first); the
  * fraction to the boundary of the primal (*ap) and dual (*ad) step. */
-static void td_correct(opvc_topp_tridiag_ws* w, int i0, double smu, double* ap, double* ad) {
+static void td_correct(opvc_topp_tridiag_ws* w, int i0, double smu, double tau, double* ap, double* ad) {
   const int K = w->K;
   const int* ro = w->ro;
   const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl;
@@ -804,8 +814,8 @@ static void td_correct(opvc_topp_tridiag_ws* w, int i0, double smu, double* ap, 
     if (vl < 0.0) { q = -vl / lml[k]; if (q > amd) amd = q; }
     if (vu < 0.0) { q = -vu / lmu[k]; if (q > amd) amd = q; }
   }
-  *ap = amp > 0.99 ? 0.99 / amp : 1.0; /* fraction to the boundary */
-  *ad = amd > 0.99 ? 0.99 / amd : 1.0;
+  *ap = amp > tau ? tau / amp : 1.0; /* fraction tau to the boundary */
+  *ad = amd > tau ? tau / amd : 1.0;
 }
 
 /* Screening: a row of interval k that holds with margin on the whole box a ∈ [a_lo, a_hi],
@@ -834,6 +844,7 @@ static void td_screen(opvc_topp_tridiag_ws* w, int i0) {
       const double mx = (Aa[r] > 0 ? Aa[r] * ahi : Aa[r] * alo) + (Ab[r] > 0 ? Ab[r] * bh : 0.0);
       if (mx < C[r] - 1e-6 * (fabs(C[r]) + 1.0)) continue; /* inactive on the box */
       w->Aw[p] = w->A[o + r]; w->Bw[p] = w->B[o + r]; w->Cr[p] = C[r];
+      w->ri[p] = (int)(o + r);
       ++p;
     }
   }
@@ -841,13 +852,14 @@ static void td_screen(opvc_topp_tridiag_ws* w, int i0) {
 }
 
 /* Solve from node i0 (0 <= i0 < K) with b_{i0} = b0 (= ṡ0²). warm != 0 starts from the previous
- * solution (when there is one). b_out (K+1): the solution (nodes before i0: the previous solution,
+ * solution (when there is one: its b, and its duals if it started at i0 or before); tau_max caps
+ * the fraction to the boundary. b_out (K+1): the solution (nodes before i0: the previous solution,
  * or 0), or the maximum-braking profile when infeasible. info (8): T, iterations, U_{i0} (largest
  * feasible b0), L_{i0}, final gap, row count, first empty-set node (or -1), relaxation.
  * Returns TD_OPTIMAL, TD_INFEASIBLE_START (b0 outside [L_{i0}, U_{i0}]), TD_INFEASIBLE_PATH (no
  * feasible profile from any start: a set is empty), TD_MAX_ITER or TD_BAD_INPUT. */
-int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out, double* info) {
-  opvc_topp_tridiag_ws* w = (opvc_topp_tridiag_ws*)wv;
+static int td_solve(opvc_topp_tridiag_ws* w, int i0, double b0, int warm, double tau_max, double* b_out,
+                    double* info) {
   const int K = w->K, M = w->m;
   for (int i = 0; i < 8; ++i) info[i] = 0.0;
   if (!w->have_grid || i0 < 0 || i0 >= K || !isfinite(b0) || b0 < 0) return TD_BAD_INPUT;
@@ -931,7 +943,10 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
     }
   }
   info[7] = relax;
-  /* initial duals: λ = μ0/s */
+  /* initial duals: λ = μ0/s, plus (warm, from the same or a later start node) the previous
+   * solution's duals of the same rows: near the new optimum's, which a small change of the model
+   * moves little (the primal start alone leaves Aᵀλ far from -∇f) */
+  const int wdual = warm && w->have_prev && i0 >= w->prev_i0;
   double T0 = 0.0;
   for (int k = i0; k < K; ++k) {
     double sq = sqrt(w->b[k]) + sqrt(w->b[k + 1]);
@@ -943,13 +958,13 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
     for (int q = w->ro[k]; q < w->ro[k + 1]; ++q) {
       double sr = w->Cr[q] - w->Aw[q] * w->b[k] - w->Bw[q] * w->b[k + 1];
       w->sl[q] = sr; /* slacks are iterated themselves (no cancellation in C - A b near 0) */
-      w->lam[q] = mu0 / sr;
+      w->lam[q] = mu0 / sr + (wdual ? w->lamp[w->ri[q]] : 0.0);
     }
   }
   for (int k = i0 + 1; k < K; ++k) {
     w->sll[k] = w->b[k]; w->slu[k] = w->up[k] - w->b[k];
-    w->lml[k] = mu0 / w->sll[k];
-    w->lmu[k] = mu0 / w->slu[k];
+    w->lml[k] = mu0 / w->sll[k] + (wdual ? w->lmlp[k] : 0.0);
+    w->lmu[k] = mu0 / w->slu[k] + (wdual ? w->lmup[k] : 0.0);
   }
   int status = TD_MAX_ITER, it = 0;
   double T = T0, gap = 0.0, rsum_prev = INFINITY, ap = 0.0, ad = 0.0;
@@ -957,13 +972,12 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
   for (it = 0; it <= max_iter; ++it) {
     const int nr = nrows;
     T = td_assemble(w, i0, it > 0, ap, ad, &gap);
-    double rmax = 0.0;
-    for (int k = i0 + 1; k < K; ++k) { double v = fabs(w->rd[k]) * w->b[k]; if (v > rmax) rmax = v; }
+    double rsum = 0.0;
+    for (int k = i0 + 1; k < K; ++k) rsum += fabs(w->rd[k]) * w->b[k];
 #ifdef TD_DEBUG
-    fprintf(stderr, "it %d T %.12g gap %.3e rmax %.3e\n", it, T, gap, rmax);
+    fprintf(stderr, "it %d T %.12g gap %.3e rsum %.3e\n", it, T, gap, rsum);
 #endif
     /* T − T* <= gap + Σ |rd_k| b_k (convexity): both small against T */
-    const double rsum = rmax * (K - i0);
     if (gap <= TD_GAP_TOL * T && rsum <= TD_RES_TOL * T) { status = TD_OPTIMAL; break; }
     /* near the optimum rounding in ∇f + Aᵀλ (large λ of degenerate active rows) can stall the
      * dual residual: accepted once it stops falling */
@@ -980,13 +994,17 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
 #ifdef TD_DEBUG
     fprintf(stderr, "   ap_aff %.3f ad_aff %.3f sig %.3e mu %.3e\n", ap, ad, sig, mu);
 #endif
-    td_correct(w, i0, sig * mu, &ap, &ad); /* the step is taken by the next td_assemble */
+    /* fraction to the boundary -> 1 as the gap closes, once the affine step is nearly full
+     * (superlinear steps near the optimum; earlier it can strand iterates on the boundary) */
+    const double tau = (ap > 0.9 && ad > 0.9) ? fmin(tau_max, fmax(TD_TAU_MIN, 1.0 - gap / T))
+                                              : TD_TAU_MIN;
+    td_correct(w, i0, sig * mu, tau, &ap, &ad); /* the step is taken by the next td_assemble */
   }
   w->b[i0] = b0; w->b[K] = 0.0;
   if (status != TD_OPTIMAL && warm && w->have_prev) {
     /* a warm start that did not converge: the cold start decides */
     int it_warm = it;
-    status = opvc_topp_tridiag_solve(wv, i0, b0, 0, b_out, info);
+    status = td_solve(w, i0, b0, 0, tau_max, b_out, info);
     info[1] += it_warm;
     return status;
   }
@@ -994,7 +1012,22 @@ int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out
   memcpy(b_out, w->b, sizeof(double) * (size_t)(K + 1));
   if (status == TD_OPTIMAL) {
     memcpy(w->bprev, w->b, sizeof(double) * (size_t)(K + 1));
-    w->have_prev = 1;
+    memset(w->lamp + (size_t)i0 * M, 0, sizeof(double) * (size_t)(K - i0) * M);
+    for (int q = w->ro[i0]; q < w->ro[K]; ++q) w->lamp[w->ri[q]] = w->lam[q];
+    for (int k = i0 + 1; k < K; ++k) { w->lmlp[k] = w->lml[k]; w->lmup[k] = w->lmu[k]; }
+    w->have_prev = 1; w->prev_i0 = i0;
+  }
+  return status;
+}
+
+int opvc_topp_tridiag_solve(void* wv, int i0, double b0, int warm, double* b_out, double* info) {
+  opvc_topp_tridiag_ws* w = (opvc_topp_tridiag_ws*)wv;
+  int status = td_solve(w, i0, b0, warm, TD_TAU_MAX, b_out, info);
+  if (status == TD_MAX_ITER) {
+    /* the long steps stranded an iterate (a pivot broke down): the fixed fraction decides */
+    const double it = info[1];
+    status = td_solve(w, i0, b0, 0, TD_TAU_MIN, b_out, info);
+    info[1] += it;
   }
   return status;
 }
