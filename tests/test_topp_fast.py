@@ -237,6 +237,44 @@ def test_warm_resolve_matches_cold(cylinder_offline):
     assert warm.T == pytest.approx(ref.T, rel=1e-8)
     assert np.max(np.abs(warm.b[i0:] - ref.b[i0:])) <= 1e-6 * np.max(ref.b)
     np.testing.assert_array_equal(warm.b[:i0], first.b[:i0])  # the travelled part: as before
+    # the previous duals start it near the new optimum: fewer iterations than from scratch
+    assert warm.iterations < ref.iterations
+
+
+def test_warm_resolve_random_cases_match_cold(random_cases):
+    """Warm after a 1 % change of the torque model equals a fresh cold solve (status; T within
+    1e-6, b within 1e-5 of its scale) on the seeded cases, including starts that the change makes
+    infeasible (then the braking profile) and starts before the previous one (primal warm start)."""
+    n_inf = n_opt = 0
+    for grid, model, i0, frac in random_cases[:60]:
+        s = _solver(grid.K)
+        s.set_grid(grid, model)
+        if s.solve_from(i0, 0.0).status != "optimal":
+            continue
+        b0 = min(frac, 0.999) * s._info[2]
+        first = s.solve_from(i0, np.sqrt(b0))
+        if first.status != "optimal":
+            continue
+        changed = tuple(x * 1.01 for x in model)
+        for j0 in (i0, max(i0 - 3, 0)):
+            s.set_grid(grid, model)
+            s.solve_from(i0, np.sqrt(b0))
+            s.set_grid(grid, changed)
+            b0j = first.b[j0] if j0 < i0 else b0 * 1.02  # 2 % faster: near (or past) the edge
+            warm = s.solve_from(j0, np.sqrt(b0j), warm=True)
+            fresh = _solver(grid.K)
+            fresh.set_grid(grid, changed)
+            cold = fresh.solve_from(j0, np.sqrt(b0j))
+            assert warm.status == cold.status, (i0, j0, frac)
+            if cold.status != "optimal":
+                assert "maximum-braking" in warm.worst["message"]
+                np.testing.assert_allclose(warm.b[j0:], cold.b[j0:], rtol=1e-8, atol=0.0)
+                n_inf += 1
+                continue
+            assert warm.T == pytest.approx(cold.T, rel=1e-6), (i0, j0, frac)
+            assert np.max(np.abs(warm.b[j0:] - cold.b[j0:])) <= 1e-5 * np.max(cold.b), (i0, j0)
+            n_opt += 1
+    assert n_opt >= 30 and n_inf >= 1
 
 
 def test_cold_solve_does_not_depend_on_history(cylinder_offline):
