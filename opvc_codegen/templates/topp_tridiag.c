@@ -430,7 +430,7 @@ static void td_predict(@NAME@_ws* w, int i0, double* ap, double* ad, double* s1,
       dsa[p] = dsv; dla[p] = dlv;
       const double q = -dsv * is;
       if (q > amp) amp = q;
-      if (dlv < 0.0) { const double qd = -dlv / l; if (qd > amd) amd = qd; }
+      if (-dlv > amd * l) amd = -dlv / l; /* λ > 0: divides only when the max grows */
       a1 += sl[p] * dlv; a2 += dsv * l; a3 += dsv * dlv;
       const double e = dsv * dlv * is;
       u0 += A * is; u1 += B * is; v0 += A * e; v1 += B * e;
@@ -444,8 +444,8 @@ static void td_predict(@NAME@_ws* w, int i0, double* ap, double* ad, double* s1,
     dsla[k] = dl; dsua[k] = du; dlla[k] = vl; dlua[k] = vu;
     double q = -dl * isll[k]; if (q > amp) amp = q;
     q = -du * islu[k]; if (q > amp) amp = q;
-    if (vl < 0.0) { q = -vl / lml[k]; if (q > amd) amd = q; }
-    if (vu < 0.0) { q = -vu / lmu[k]; if (q > amd) amd = q; }
+    if (-vl > amd * lml[k]) amd = -vl / lml[k];
+    if (-vu > amd * lmu[k]) amd = -vu / lmu[k];
     a1 += sll[k] * vl + slu[k] * vu; a2 += dl * lml[k] + du * lmu[k]; a3 += dl * vl + du * vu;
     /* lower row -b <= 0 (coefficient -1), upper b <= up (+1) */
     c1[k] += -isll[k] + islu[k];
@@ -480,7 +480,7 @@ static void td_correct(@NAME@_ws* w, int i0, double smu, double tau, double* ap,
       dsa[p] = dsv; dla[p] = dlv;
       const double q = -dsv * is;
       if (q > amp) amp = q;
-      if (dlv < 0.0) { const double qd = -dlv / l; if (qd > amd) amd = qd; }
+      if (-dlv > amd * l) amd = -dlv / l; /* λ > 0: divides only when the max grows */
     }
   }
   for (int k = i0 + 1; k < K; ++k) {
@@ -492,8 +492,8 @@ static void td_correct(@NAME@_ws* w, int i0, double smu, double tau, double* ap,
     dsla[k] = dl; dsua[k] = du; dlla[k] = vl; dlua[k] = vu;
     double q = -dl * isll[k]; if (q > amp) amp = q;
     q = -du * islu[k]; if (q > amp) amp = q;
-    if (vl < 0.0) { q = -vl / lml[k]; if (q > amd) amd = q; }
-    if (vu < 0.0) { q = -vu / lmu[k]; if (q > amd) amd = q; }
+    if (-vl > amd * lml[k]) amd = -vl / lml[k];
+    if (-vu > amd * lmu[k]) amd = -vu / lmu[k];
   }
   *ap = amp > tau ? tau / amp : 1.0; /* fraction tau to the boundary */
   *ad = amd > tau ? tau / amd : 1.0;
