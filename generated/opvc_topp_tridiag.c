@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash 71ffdfd65dbd079a4df1dc101a69348358ecd0bd1db58034fb7fbb4d56760150 (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash 0eb2a403f856ca82a4b7337e941134c003de5f55d9b98c41fc286ba3ddf3ca74 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -341,7 +341,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdlib.h>
 #include <string.h>
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "71ffdfd65dbd079a4df1dc101a69348358ecd0bd1db58034fb7fbb4d56760150"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "0eb2a403f856ca82a4b7337e941134c003de5f55d9b98c41fc286ba3ddf3ca74"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -749,7 +749,7 @@ static void td_predict(opvc_topp_tridiag_ws* w, int i0, double* ap, double* ad, 
       dsa[p] = dsv; dla[p] = dlv;
       const double q = -dsv * is;
       if (q > amp) amp = q;
-      if (dlv < 0.0) { const double qd = -dlv / l; if (qd > amd) amd = qd; }
+      if (-dlv > amd * l) amd = -dlv / l; /* λ > 0: divides only when the max grows */
       a1 += sl[p] * dlv; a2 += dsv * l; a3 += dsv * dlv;
       const double e = dsv * dlv * is;
       u0 += A * is; u1 += B * is; v0 += A * e; v1 += B * e;
@@ -763,8 +763,8 @@ static void td_predict(opvc_topp_tridiag_ws* w, int i0, double* ap, double* ad, 
     dsla[k] = dl; dsua[k] = du; dlla[k] = vl; dlua[k] = vu;
     double q = -dl * isll[k]; if (q > amp) amp = q;
     q = -du * islu[k]; if (q > amp) amp = q;
-    if (vl < 0.0) { q = -vl / lml[k]; if (q > amd) amd = q; }
-    if (vu < 0.0) { q = -vu / lmu[k]; if (q > amd) amd = q; }
+    if (-vl > amd * lml[k]) amd = -vl / lml[k];
+    if (-vu > amd * lmu[k]) amd = -vu / lmu[k];
     a1 += sll[k] * vl + slu[k] * vu; a2 += dl * lml[k] + du * lmu[k]; a3 += dl * vl + du * vu;
     /* lower row -b <= 0 (coefficient -1), upper b <= up (+1) */
     c1[k] += -isll[k] + islu[k];
@@ -799,7 +799,7 @@ static void td_correct(opvc_topp_tridiag_ws* w, int i0, double smu, double tau, 
       dsa[p] = dsv; dla[p] = dlv;
       const double q = -dsv * is;
       if (q > amp) amp = q;
-      if (dlv < 0.0) { const double qd = -dlv / l; if (qd > amd) amd = qd; }
+      if (-dlv > amd * l) amd = -dlv / l; /* λ > 0: divides only when the max grows */
     }
   }
   for (int k = i0 + 1; k < K; ++k) {
@@ -811,8 +811,8 @@ static void td_correct(opvc_topp_tridiag_ws* w, int i0, double smu, double tau, 
     dsla[k] = dl; dsua[k] = du; dlla[k] = vl; dlua[k] = vu;
     double q = -dl * isll[k]; if (q > amp) amp = q;
     q = -du * islu[k]; if (q > amp) amp = q;
-    if (vl < 0.0) { q = -vl / lml[k]; if (q > amd) amd = q; }
-    if (vu < 0.0) { q = -vu / lmu[k]; if (q > amd) amd = q; }
+    if (-vl > amd * lml[k]) amd = -vl / lml[k];
+    if (-vu > amd * lmu[k]) amd = -vu / lmu[k];
   }
   *ap = amp > tau ? tau / amp : 1.0; /* fraction tau to the boundary */
   *ad = amd > tau ? tau / amd : 1.0;
