@@ -48,7 +48,7 @@ def stage_functions() -> tuple[ca.Function, ca.Function]:
 
     ``rows(ds, p, q, r, lo, hi)`` → the two normalised rows α b_k + β b_{k+1} <= γ of one limit
     lo <= p a + q b̄ + r <= hi (torque: m, c, g; acceleration: f', f'', 0), upper then lower:
-    (α_u, β_u, γ_u, α_l, β_l, γ_l). ``stage(√x, √y, 1/√x, 1/√y, ds)`` → (f, f_x, f_y, f_xx, f_xy, f_yy) of
+    (α_u, β_u, γ_u, α_l, β_l, γ_l). ``stage(1/(√x + √y), 1/√x, 1/√y, ds)`` → (f, f_x, f_y, f_xx, f_xy, f_yy) of
     f = 2Δs/(√x + √y) (eq. 23 on one interval), derivatives in x = b_k, y = b_{k+1}.
     """
     ds, p, q, r, lo, hi, x, y = (ca.SX.sym(nm) for nm in ("ds", "p", "q", "r", "lo", "hi", "x", "y"))
@@ -61,17 +61,16 @@ def stage_functions() -> tuple[ca.Function, ca.Function]:
     rows = ca.Function(f"{NAME}_rows", [ds, p, q, r, lo, hi],
                        [al, be, 1 - g0, -al, -be, 1 + g0],
                        ["ds", "p", "q", "r", "lo", "hi"], ["a_u", "b_u", "c_u", "a_l", "b_l", "c_l"])
-    # in u = √x, v = √y and their reciprocals (the solver takes them once per node), S = u + v:
-    # closed forms with one division (tests/test_topp_fast.py checks them against CasADi's
-    # derivatives of 2Δs/(√x + √y)); with y = 0 fixed (b_K) the y terms are unused
-    u, v, iu, iv = (ca.SX.sym(nm) for nm in ("u", "v", "iu", "iv"))
-    iS = 1 / (u + v)
+    # in iS = 1/(√x + √y), iu = 1/√x, iv = 1/√y (the solver takes 1/√b once per node and iS once
+    # per interval): closed forms without division (tests/test_topp_fast.py checks them against
+    # CasADi's derivatives of 2Δs/(√x + √y)); with y = 0 fixed (b_K) the y terms are unused
+    iS, iu, iv = (ca.SX.sym(nm) for nm in ("iS", "iu", "iv"))
     iS2 = iS * iS
-    stage = ca.Function(f"{NAME}_stage", [u, v, iu, iv, ds],
+    stage = ca.Function(f"{NAME}_stage", [iS, iu, iv, ds],
                         [2 * ds * iS, -ds * iS2 * iu, -ds * iS2 * iv,
                          ds * iS2 * iu * iu * (iS + 0.5 * iu), ds * iS2 * iS * iu * iv,
                          ds * iS2 * iv * iv * (iS + 0.5 * iv)],
-                        ["u", "v", "iu", "iv", "ds"], ["f", "fx", "fy", "fxx", "fxy", "fyy"])
+                        ["iS", "iu", "iv", "ds"], ["f", "fx", "fy", "fxx", "fxy", "fyy"])
     return rows, stage
 
 

@@ -129,13 +129,13 @@ def test_stage_function_matches_casadi_derivatives():
     ref = ca.Function("r", [x, y, ds], [f, fx, fy, ca.jacobian(fx, x), ca.jacobian(fx, y),
                                         ca.jacobian(fy, y)])
     for (xx, yy, h) in ((1.0, 2.0, 1e-3), (0.01, 30.0, 0.5), (4.0, 4.0, 1.0)):
-        got = np.array([float(v) for v in stage(np.sqrt(xx), np.sqrt(yy), 1 / np.sqrt(xx),
+        got = np.array([float(v) for v in stage(1 / (np.sqrt(xx) + np.sqrt(yy)), 1 / np.sqrt(xx),
                                                 1 / np.sqrt(yy), h)])
         want = np.array([float(v) for v in ref(xx, yy, h)])
         np.testing.assert_allclose(got, want, rtol=1e-9)  # closed forms vs AD: rounding only
     # y = 0 (b_K): the x terms stay finite
     with np.errstate(divide="ignore"):
-        got = [float(v) for v in stage(np.sqrt(2.0), 0.0, 1 / np.sqrt(2.0), 1 / np.float64(0.0), 0.1)]
+        got = [float(v) for v in stage(1 / np.sqrt(2.0), 1 / np.sqrt(2.0), 1 / np.float64(0.0), 0.1)]
     assert np.isfinite([got[0], got[1], got[3]]).all()
 
 

@@ -307,10 +307,10 @@ static void td_brake(@NAME@_ws* w, int i0, double b0) {
   }
 }
 
-/* Stage term 2Δs/(√x + √y) and its derivatives in x, y from u = √x, v = √y, 1/u, 1/v (CasADi
- * @STAGE@). */
-static void td_stage(double u, double v, double iu, double iv, double ds, double* out) {
-  const casadi_real* arg[5] = {&u, &v, &iu, &iv, &ds};
+/* Stage term 2Δs/(√x + √y) and its derivatives in x, y from 1/(√x + √y), 1/√x, 1/√y (CasADi
+ * @STAGE@: no division of its own). */
+static void td_stage(double iS, double iu, double iv, double ds, double* out) {
+  const casadi_real* arg[4] = {&iS, &iu, &iv, &ds};
   casadi_real* res[6] = {out, out + 1, out + 2, out + 3, out + 4, out + 5};
   casadi_real wk[@STAGE_SZW@ + 1];
   casadi_int iw[@STAGE_SZIW@ + 1];
@@ -339,7 +339,7 @@ static double td_assemble(@NAME@_ws* w, int i0, int upd, double ap, double ad, d
   for (int k = i0; k <= K; ++k) sq[k] = sqrt(b[k]);
   for (int k = i0; k <= K; ++k) isq[k] = 1.0 / sq[k];
   for (int k = i0; k < K; ++k) {
-    td_stage(sq[k], sq[k + 1], isq[k], isq[k + 1], w->ds[k], out);
+    td_stage(1.0 / (sq[k] + sq[k + 1]), isq[k], isq[k + 1], w->ds[k], out);
     T += out[0];
     double g0 = 0.0, g1 = 0.0, h00 = 0.0, h01 = 0.0, h11 = 0.0;
     if (k > i0) { g0 = out[1]; h00 = out[3]; }
@@ -360,7 +360,8 @@ static double td_assemble(@NAME@_ws* w, int i0, int upd, double ap, double ad, d
   }
   double *isll = w->isll, *islu = w->islu;
   for (int k = i0 + 1; k < K; ++k) {
-    isll[k] = 1.0 / sll[k]; islu[k] = 1.0 / slu[k];
+    const double ip = 1.0 / (sll[k] * slu[k]); /* both reciprocals from one division */
+    isll[k] = slu[k] * ip; islu[k] = sll[k] * ip;
     gp += sll[k] * lml[k] + slu[k] * lmu[k];
     rd[k] += lmu[k] - lml[k];
     dg[k] += lml[k] * isll[k] + lmu[k] * islu[k];
