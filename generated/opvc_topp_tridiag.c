@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash 0eb2a403f856ca82a4b7337e941134c003de5f55d9b98c41fc286ba3ddf3ca74 (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash 4628be3aff4c3fb964b805e93a3bf79d616421c8c869d73582062e307b3ceeac (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -182,47 +182,44 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_rows_work_bytes(casadi_int *sz_arg, c
   return 0;
 }
 
-/* opvc_topp_tridiag_stage:(u,v,iu,iv,ds)->(f,fx,fy,fxx,fxy,fyy) */
+/* opvc_topp_tridiag_stage:(iS,iu,iv,ds)->(f,fx,fy,fxx,fxy,fyy) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8;
-  a0=arg[4]? arg[4][0] : 0;
+  casadi_real a0, a1, a2, a3, a4, a5, a6, a7;
+  a0=arg[3]? arg[3][0] : 0;
   a1=(2.*a0);
   a2=arg[0]? arg[0][0] : 0;
-  a3=arg[1]? arg[1][0] : 0;
-  a2=(a2+a3);
-  a1=(a1/a2);
+  a1=(a1*a2);
   if (res[0]!=0) res[0][0]=a1;
-  a1=(1./a2);
-  a3=casadi_sq(a1);
-  a4=(a0*a3);
+  a1=casadi_sq(a2);
+  a3=(a0*a1);
+  a4=arg[1]? arg[1][0] : 0;
+  a3=(a3*a4);
+  a3=(-a3);
+  if (res[1]!=0) res[1][0]=a3;
+  a3=(a0*a1);
   a5=arg[2]? arg[2][0] : 0;
-  a4=(a4*a5);
-  a4=(-a4);
-  if (res[1]!=0) res[1][0]=a4;
-  a4=(a0*a3);
-  a6=arg[3]? arg[3][0] : 0;
-  a4=(a4*a6);
-  a4=(-a4);
-  if (res[2]!=0) res[2][0]=a4;
-  a4=(a0*a3);
-  a4=(a4*a5);
-  a4=(a4*a5);
-  a7=5.0000000000000000e-01;
-  a8=(a7*a5);
-  a8=(a1+a8);
-  a4=(a4*a8);
-  if (res[3]!=0) res[3][0]=a4;
-  a4=(a0*a3);
-  a4=(a4/a2);
-  a4=(a4*a5);
-  a4=(a4*a6);
-  if (res[4]!=0) res[4][0]=a4;
-  a0=(a0*a3);
-  a0=(a0*a6);
-  a0=(a0*a6);
-  a7=(a7*a6);
-  a1=(a1+a7);
+  a3=(a3*a5);
+  a3=(-a3);
+  if (res[2]!=0) res[2][0]=a3;
+  a3=(a0*a1);
+  a3=(a3*a4);
+  a3=(a3*a4);
+  a6=5.0000000000000000e-01;
+  a7=(a6*a4);
+  a7=(a2+a7);
+  a3=(a3*a7);
+  if (res[3]!=0) res[3][0]=a3;
+  a3=(a0*a1);
+  a3=(a3*a2);
+  a3=(a3*a4);
+  a3=(a3*a5);
+  if (res[4]!=0) res[4][0]=a3;
   a0=(a0*a1);
+  a0=(a0*a5);
+  a0=(a0*a5);
+  a6=(a6*a5);
+  a2=(a2+a6);
+  a0=(a0*a2);
   if (res[5]!=0) res[5][0]=a0;
   return 0;
 }
@@ -244,7 +241,7 @@ CASADI_SYMBOL_EXPORT void opvc_topp_tridiag_stage_incref(void) {
 CASADI_SYMBOL_EXPORT void opvc_topp_tridiag_stage_decref(void) {
 }
 
-CASADI_SYMBOL_EXPORT casadi_int opvc_topp_tridiag_stage_n_in(void) { return 5;}
+CASADI_SYMBOL_EXPORT casadi_int opvc_topp_tridiag_stage_n_in(void) { return 4;}
 
 CASADI_SYMBOL_EXPORT casadi_int opvc_topp_tridiag_stage_n_out(void) { return 6;}
 
@@ -256,11 +253,10 @@ CASADI_SYMBOL_EXPORT casadi_real opvc_topp_tridiag_stage_default_in(casadi_int i
 
 CASADI_SYMBOL_EXPORT const char* opvc_topp_tridiag_stage_name_in(casadi_int i) {
   switch (i) {
-    case 0: return "u";
-    case 1: return "v";
-    case 2: return "iu";
-    case 3: return "iv";
-    case 4: return "ds";
+    case 0: return "iS";
+    case 1: return "iu";
+    case 2: return "iv";
+    case 3: return "ds";
     default: return 0;
   }
 }
@@ -283,7 +279,6 @@ CASADI_SYMBOL_EXPORT const casadi_int* opvc_topp_tridiag_stage_sparsity_in(casad
     case 1: return casadi_s0;
     case 2: return casadi_s0;
     case 3: return casadi_s0;
-    case 4: return casadi_s0;
     default: return 0;
   }
 }
@@ -301,7 +296,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* opvc_topp_tridiag_stage_sparsity_out(casa
 }
 
 CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5;
+  if (sz_arg) *sz_arg = 4;
   if (sz_res) *sz_res = 6;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -309,7 +304,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work(casadi_int *sz_arg, casadi
 }
 
 CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 6*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
@@ -341,7 +336,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdlib.h>
 #include <string.h>
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "0eb2a403f856ca82a4b7337e941134c003de5f55d9b98c41fc286ba3ddf3ca74"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "4628be3aff4c3fb964b805e93a3bf79d616421c8c869d73582062e307b3ceeac"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -626,12 +621,12 @@ static void td_brake(opvc_topp_tridiag_ws* w, int i0, double b0) {
   }
 }
 
-/* Stage term 2Δs/(√x + √y) and its derivatives in x, y from u = √x, v = √y, 1/u, 1/v (CasADi
- * opvc_topp_tridiag_stage). */
-static void td_stage(double u, double v, double iu, double iv, double ds, double* out) {
-  const casadi_real* arg[5] = {&u, &v, &iu, &iv, &ds};
+/* Stage term 2Δs/(√x + √y) and its derivatives in x, y from 1/(√x + √y), 1/√x, 1/√y (CasADi
+ * opvc_topp_tridiag_stage: no division of its own). */
+static void td_stage(double iS, double iu, double iv, double ds, double* out) {
+  const casadi_real* arg[4] = {&iS, &iu, &iv, &ds};
   casadi_real* res[6] = {out, out + 1, out + 2, out + 3, out + 4, out + 5};
-  casadi_real wk[9 + 1];
+  casadi_real wk[8 + 1];
   casadi_int iw[0 + 1];
   opvc_topp_tridiag_stage(arg, res, iw, wk, 0);
 }
@@ -658,7 +653,7 @@ static double td_assemble(opvc_topp_tridiag_ws* w, int i0, int upd, double ap, d
   for (int k = i0; k <= K; ++k) sq[k] = sqrt(b[k]);
   for (int k = i0; k <= K; ++k) isq[k] = 1.0 / sq[k];
   for (int k = i0; k < K; ++k) {
-    td_stage(sq[k], sq[k + 1], isq[k], isq[k + 1], w->ds[k], out);
+    td_stage(1.0 / (sq[k] + sq[k + 1]), isq[k], isq[k + 1], w->ds[k], out);
     T += out[0];
     double g0 = 0.0, g1 = 0.0, h00 = 0.0, h01 = 0.0, h11 = 0.0;
     if (k > i0) { g0 = out[1]; h00 = out[3]; }
@@ -679,7 +674,8 @@ static double td_assemble(opvc_topp_tridiag_ws* w, int i0, int upd, double ap, d
   }
   double *isll = w->isll, *islu = w->islu;
   for (int k = i0 + 1; k < K; ++k) {
-    isll[k] = 1.0 / sll[k]; islu[k] = 1.0 / slu[k];
+    const double ip = 1.0 / (sll[k] * slu[k]); /* both reciprocals from one division */
+    isll[k] = slu[k] * ip; islu[k] = sll[k] * ip;
     gp += sll[k] * lml[k] + slu[k] * lmu[k];
     rd[k] += lmu[k] - lml[k];
     dg[k] += lml[k] * isll[k] + lmu[k] * islu[k];
