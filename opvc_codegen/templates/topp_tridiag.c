@@ -197,7 +197,8 @@ static int td_lp2(int m, const double* A, const double* B, const double* C, doub
   double x = cx >= 0 ? xu : xl, y = cy >= 0 ? yu : yl;
   for (int i = 0; i < m; ++i) {
     double a = A[i], b = B[i], c = C[i];
-    if (a * x + b * y <= c + td_tol(a, x, b, y, c)) continue;
+    const double ex = a * x + b * y - c; /* the tolerance only for the rows that fail exactly */
+    if (ex <= 0.0 || ex <= td_tol(a, x, b, y, c)) continue;
     /* the optimum of the first i+1 rows lies on row i's line */
     int byx = fabs(b) >= fabs(a); /* parameter t = x (y on the line), else t = y */
     if (fabs(a) + fabs(b) == 0.0) return 1; /* 0 <= c < 0 */
