@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash 4628be3aff4c3fb964b805e93a3bf79d616421c8c869d73582062e307b3ceeac (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash f2c39cb2ffdcb6f060b7077573e7da659fd2a409f823586fc37aee72e58f19b5 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -336,7 +336,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdlib.h>
 #include <string.h>
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "4628be3aff4c3fb964b805e93a3bf79d616421c8c869d73582062e307b3ceeac"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "f2c39cb2ffdcb6f060b7077573e7da659fd2a409f823586fc37aee72e58f19b5"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -511,7 +511,8 @@ static int td_lp2(int m, const double* A, const double* B, const double* C, doub
   double x = cx >= 0 ? xu : xl, y = cy >= 0 ? yu : yl;
   for (int i = 0; i < m; ++i) {
     double a = A[i], b = B[i], c = C[i];
-    if (a * x + b * y <= c + td_tol(a, x, b, y, c)) continue;
+    const double ex = a * x + b * y - c; /* the tolerance only for the rows that fail exactly */
+    if (ex <= 0.0 || ex <= td_tol(a, x, b, y, c)) continue;
     /* the optimum of the first i+1 rows lies on row i's line */
     int byx = fabs(b) >= fabs(a); /* parameter t = x (y on the line), else t = y */
     if (fabs(a) + fabs(b) == 0.0) return 1; /* 0 <= c < 0 */
