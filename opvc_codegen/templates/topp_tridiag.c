@@ -21,6 +21,9 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#ifdef TD_DEBUG
+#include <stdio.h>
+#endif
 
 const char* @NAME@_formulation_hash(void) { return "@HASH@"; }
 
@@ -681,7 +684,10 @@ static int td_solve(@NAME@_ws* w, int i0, double b0, int warm, double tau_max, d
      * (superlinear steps near the optimum; earlier it can strand iterates on the boundary) */
     const double tau = (ap > 0.9 && ad > 0.9) ? fmin(tau_max, fmax(TD_TAU_MIN, 1.0 - gap / T))
                                               : TD_TAU_MIN;
-    td_correct(w, i0, sig * mu, tau, &ap, &ad); /* the step is taken by the next td_assemble */
+    /* the centring target never below a tenth of the gap tolerance's: the slacks of active rows
+     * need not (and in rounding must not) go to 0 faster than the residual does */
+    const double smu = fmax(sig * mu, 0.1 * TD_GAP_TOL * T / nr);
+    td_correct(w, i0, smu, tau, &ap, &ad); /* the step is taken by the next td_assemble */
   }
   w->b[i0] = b0; w->b[K] = 0.0;
   if (status != TD_OPTIMAL && warm && w->have_prev) {
