@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash f2c39cb2ffdcb6f060b7077573e7da659fd2a409f823586fc37aee72e58f19b5 (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash 9081526d89424a70b8952fa2d482f0d8adc6bbc407ab264ceec69ae5fb4f657a (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -335,8 +335,11 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#ifdef TD_DEBUG
+#include <stdio.h>
+#endif
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "f2c39cb2ffdcb6f060b7077573e7da659fd2a409f823586fc37aee72e58f19b5"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "9081526d89424a70b8952fa2d482f0d8adc6bbc407ab264ceec69ae5fb4f657a"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -995,7 +998,10 @@ static int td_solve(opvc_topp_tridiag_ws* w, int i0, double b0, int warm, double
      * (superlinear steps near the optimum; earlier it can strand iterates on the boundary) */
     const double tau = (ap > 0.9 && ad > 0.9) ? fmin(tau_max, fmax(TD_TAU_MIN, 1.0 - gap / T))
                                               : TD_TAU_MIN;
-    td_correct(w, i0, sig * mu, tau, &ap, &ad); /* the step is taken by the next td_assemble */
+    /* the centring target never below a tenth of the gap tolerance's: the slacks of active rows
+     * need not (and in rounding must not) go to 0 faster than the residual does */
+    const double smu = fmax(sig * mu, 0.1 * TD_GAP_TOL * T / nr);
+    td_correct(w, i0, smu, tau, &ap, &ad); /* the step is taken by the next td_assemble */
   }
   w->b[i0] = b0; w->b[K] = 0.0;
   if (status != TD_OPTIMAL && warm && w->have_prev) {
