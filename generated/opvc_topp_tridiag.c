@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash 9081526d89424a70b8952fa2d482f0d8adc6bbc407ab264ceec69ae5fb4f657a (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash bee573f11871e5d75f0b1a062134737876a7d670314b8d64ffe729d0e7228506 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -339,7 +339,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdio.h>
 #endif
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "9081526d89424a70b8952fa2d482f0d8adc6bbc407ab264ceec69ae5fb4f657a"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "bee573f11871e5d75f0b1a062134737876a7d670314b8d64ffe729d0e7228506"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -724,21 +724,20 @@ static void td_solve_tri(opvc_topp_tridiag_ws* w, int i0) {
 }
 
 /* Predictor (affine) step: rhs = -∇f (the rows' λ terms cancel for the target t = 0), Δx,
- * Δs = -A Δx, Δλ = -λ - (λ/s) Δs; the fraction to the boundary (*ap, *ad), the sums for μ_aff
- * (*s1 = Σ s Δλ, *s2 = Σ Δs λ, *s3 = Σ Δs Δλ) and, for the corrector's right-hand side,
- * c1 = Aᵀ(1/s) and c2 = Aᵀ(Δs Δλ / s) (bounds included). */
-static void td_predict(opvc_topp_tridiag_ws* w, int i0, double* ap, double* ad, double* s1, double* s2,
-                       double* s3) {
+ * Δs = -A Δx, Δλ = -λ - (λ/s) Δs (of the rows: Δs Δλ only, in dsa); the fraction to the boundary
+ * (*ap, *ad), the sums for μ_aff (*s1 = Σ s Δλ, *s2 = Σ Δs λ, *s3 = Σ Δs Δλ; gap = Σ s λ) and, for
+ * the corrector's right-hand side, c1 = Aᵀ(1/s) and c2 = Aᵀ(Δs Δλ / s) (bounds included). */
+static void td_predict(opvc_topp_tridiag_ws* w, int i0, double gap, double* ap, double* ad, double* s1,
+                       double* s2, double* s3) {
   const int K = w->K;
   const int* ro = w->ro;
-  const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl, *sl = w->sl;
+  const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl;
   const double *lml = w->lml, *lmu = w->lmu, *isll = w->isll, *islu = w->islu;
-  const double *sll = w->sll, *slu = w->slu;
-  double *dsa = w->dsa, *dla = w->dla, *rhs = w->rhs, *dx = w->dx, *c1 = w->dll, *c2 = w->dlu;
+  double *dsa = w->dsa, *rhs = w->rhs, *dx = w->dx, *c1 = w->dll, *c2 = w->dlu;
   double *dsla = w->dsla, *dsua = w->dsua, *dlla = w->dlla, *dlua = w->dlua;
   for (int k = i0; k <= K; ++k) { rhs[k] = -w->gr[k]; c1[k] = 0.0; c2[k] = 0.0; }
   td_solve_tri(w, i0);
-  double amp = 0.0, amd = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0;
+  double amp = 0.0, amd = 0.0, a2 = 0.0, a3 = 0.0;
   for (int k = i0; k < K; ++k) {
     const double dx0 = dx[k], dx1 = dx[k + 1];
     double u0 = 0.0, u1 = 0.0, v0 = 0.0, v1 = 0.0;
@@ -746,12 +745,13 @@ static void td_predict(opvc_topp_tridiag_ws* w, int i0, double* ap, double* ad, 
       const double A = Aw[p], B = Bw[p], is = isl[p], l = lam[p];
       const double dsv = -(A * dx0 + B * dx1);
       const double dlv = -l - l * is * dsv;
-      dsa[p] = dsv; dla[p] = dlv;
+      const double pr = dsv * dlv;
+      dsa[p] = pr; /* the corrector needs the product only */
       const double q = -dsv * is;
       if (q > amp) amp = q;
       if (-dlv > amd * l) amd = -dlv / l; /* λ > 0: divides only when the max grows */
-      a1 += sl[p] * dlv; a2 += dsv * l; a3 += dsv * dlv;
-      const double e = dsv * dlv * is;
+      a2 += dsv * l; a3 += pr;
+      const double e = pr * is;
       u0 += A * is; u1 += B * is; v0 += A * e; v1 += B * e;
     }
     c1[k] += u0; c1[k + 1] += u1; c2[k] += v0; c2[k + 1] += v1;
@@ -765,14 +765,14 @@ static void td_predict(opvc_topp_tridiag_ws* w, int i0, double* ap, double* ad, 
     q = -du * islu[k]; if (q > amp) amp = q;
     if (-vl > amd * lml[k]) amd = -vl / lml[k];
     if (-vu > amd * lmu[k]) amd = -vu / lmu[k];
-    a1 += sll[k] * vl + slu[k] * vu; a2 += dl * lml[k] + du * lmu[k]; a3 += dl * vl + du * vu;
+    a2 += dl * lml[k] + du * lmu[k]; a3 += dl * vl + du * vu;
     /* lower row -b <= 0 (coefficient -1), upper b <= up (+1) */
     c1[k] += -isll[k] + islu[k];
     c2[k] += -dl * vl * isll[k] + du * vu * islu[k];
   }
   *ap = amp > 1.0 ? 1.0 / amp : 1.0; /* the largest affine step */
   *ad = amd > 1.0 ? 1.0 / amd : 1.0;
-  *s1 = a1; *s2 = a2; *s3 = a3;
+  *s1 = -gap - a2; *s2 = a2; *s3 = a3; /* s Δλ + λ Δs = -s λ per row: Σ s Δλ = -gap - Σ Δs λ */
 }
 
 /* Corrector step for the target t = σμ - Δs_aff Δλ_aff per row: rhs = -∇f - σμ c1 + c2, Δx,
@@ -793,7 +793,7 @@ static void td_correct(opvc_topp_tridiag_ws* w, int i0, double smu, double tau, 
     const double dx0 = dx[k], dx1 = dx[k + 1];
     for (int p = ro[k]; p < ro[k + 1]; ++p) {
       const double is = isl[p], l = lam[p];
-      const double t = smu - dsa[p] * dla[p];
+      const double t = smu - dsa[p]; /* the predictor's Δs Δλ */
       const double dsv = -(Aw[p] * dx0 + Bw[p] * dx1);
       const double dlv = t * is - l - l * is * dsv;
       dsa[p] = dsv; dla[p] = dlv;
@@ -987,7 +987,7 @@ static int td_solve(opvc_topp_tridiag_ws* w, int i0, double b0, int warm, double
     if (it == max_iter || td_factor(w, i0)) { if (near) status = TD_OPTIMAL; break; }
     double mu = gap / nr;
     double s1, s2, s3;
-    td_predict(w, i0, &ap, &ad, &s1, &s2, &s3);
+    td_predict(w, i0, gap, &ap, &ad, &s1, &s2, &s3);
     double mua = (gap + ad * s1 + ap * s2 + ap * ad * s3) / nr;
     double sig = mua / mu; sig = sig * sig * sig;
     if (sig > 1.0) sig = 1.0;
