@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash bee573f11871e5d75f0b1a062134737876a7d670314b8d64ffe729d0e7228506 (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash 0596ed484d0557b983123df69eb2695cb4bd764f42150b382963fe840cb28607 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -339,7 +339,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdio.h>
 #endif
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "bee573f11871e5d75f0b1a062134737876a7d670314b8d64ffe729d0e7228506"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "0596ed484d0557b983123df69eb2695cb4bd764f42150b382963fe840cb28607"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -376,8 +376,11 @@ typedef struct {
   int have_grid, have_prev, prev_i0; /* prev_i0: the start node of the previous solution */
   double *s, *ds, *bmax;       /* K+1, K, K+1 */
   double *A, *B, *C;           /* K*m row coefficients (row r of interval k at k*m + r) */
+  int *mk, *rid;               /* K, K*m: the rows that can be active in the velocity box, their
+                                * number and row indices (at k*m + 0 .. mk[k]-1 of the next six) */
+  double *As, *Bs, *Cs;        /* K*m those rows' coefficients */
   double *Cr;                  /* K*m right-hand sides after folding fixed nodes / relaxing */
-  double *Aa, *Ab;             /* K*m the same rows in (a, b̄) coordinates (screening) */
+  double *Aa, *Ab;             /* K*m those rows in (a, b̄) coordinates (screening) */
   double *iB, *iAa;            /* K*m 1/B and 1/Aa (0 where B, Aa = 0) */
   double *Aw, *Bw;             /* the active rows of the current solve, compacted, and Cr */
   int *ro;                     /* K+1 the active rows of interval k are ro[k] .. ro[k+1]-1 */
@@ -406,9 +409,9 @@ void opvc_topp_tridiag_free(void* wv) {
                    &w->U, &w->up, &w->b, &w->bprev, &w->lam, &w->sl, &w->dsa, &w->dla,
                    &w->isl, &w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
                    &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs, &w->dx,
-                   &w->gr, &w->ldl_d, &w->ldl_l, &w->lamp, &w->lmlp, &w->lmup};
+                   &w->gr, &w->ldl_d, &w->ldl_l, &w->lamp, &w->lmlp, &w->lmup, &w->As, &w->Bs, &w->Cs};
   for (size_t i = 0; i < sizeof(ps) / sizeof(ps[0]); ++i) free(*ps[i]);
-  free(w->ro); free(w->ri);
+  free(w->ro); free(w->ri); free(w->mk); free(w->rid);
   free(w);
 }
 
@@ -436,7 +439,10 @@ void* opvc_topp_tridiag_create(int K, int n) {
   for (size_t i = 0; i < sizeof(nodes) / sizeof(nodes[0]); ++i) *nodes[i] = td_alloc(K1, &ok);
   w->ro = (int*)calloc(K1, sizeof(int));
   w->ri = (int*)calloc(Km, sizeof(int));
-  if (!w->ro || !w->ri) ok = 0;
+  w->mk = (int*)calloc((size_t)K, sizeof(int));
+  w->rid = (int*)calloc(Km, sizeof(int));
+  w->As = td_alloc(Km, &ok); w->Bs = td_alloc(Km, &ok); w->Cs = td_alloc(Km, &ok);
+  if (!w->ro || !w->ri || !w->mk || !w->rid) ok = 0;
   if (!ok) { opvc_topp_tridiag_free(w); return NULL; }
   return w;
 }
@@ -445,6 +451,27 @@ int opvc_topp_tridiag_sizes(void* wv, int* K, int* n) {
   opvc_topp_tridiag_ws* w = (opvc_topp_tridiag_ws*)wv;
   *K = w->K; *n = w->n;
   return 0;
+}
+
+/* The range [*alo, *ahi] of a = (b_{k+1} - b_k)/(2Δs) on the box b_k ∈ [xl, xu], b_{k+1} ∈ [0, yu],
+ * tightened by the rows Aa a + Ab b̄ <= C (each over b̄ ∈ [0, bh], bh = (xu + yu)/2). */
+static void td_arange(const double* Aa, const double* Ab, const double* C, const double* iAa, int m,
+                      double ds, double xl, double xu, double yu, double* alo, double* ahi) {
+  const double bh = 0.5 * (xu + yu);
+  double lo = -xu / (2 * ds), hi = (yu - xl) / (2 * ds);
+  for (int r = 0; r < m; ++r) {
+    const double v = (C[r] - (Ab[r] < 0 ? Ab[r] * bh : 0.0)) * iAa[r];
+    if (Aa[r] > 0) { if (v < hi) hi = v; }
+    else if (Aa[r] < 0) { if (v > lo) lo = v; }
+  }
+  *alo = lo; *ahi = hi;
+}
+
+/* A row that holds with margin on the whole box (a ∈ [alo, ahi], b̄ ∈ [0, bh]) cannot be active
+ * in it. (The row defining a bound of a reaches that bound on the box: it is never dropped.) */
+static int td_inactive(double Aa, double Ab, double C, double alo, double ahi, double bh) {
+  const double mx = (Aa > 0 ? Aa * ahi : Aa * alo) + (Ab > 0 ? Ab * bh : 0.0);
+  return mx < C - 1e-6 * (fabs(C) + 1.0);
 }
 
 /* Grid and torque model: s (K+1) nodes, per interval midpoint (K x n, row-major) the torque
@@ -495,6 +522,22 @@ int opvc_topp_tridiag_set_grid(void* wv, const double* s, const double* m, const
         }
       }
     }
+    /* every profile stays in the velocity box 0 <= b <= bmax: the rows that cannot be active in
+     * it are left out of every pass but the braking profile's (on the cylinder 85 % of them) */
+    const size_t o = (size_t)k * M;
+    double alo, ahi;
+    td_arange(w->Aa + o, w->Ab + o, w->C + o, w->iAa + o, M, ds, 0.0, bmax[k], bmax[k + 1], &alo,
+              &ahi);
+    const double bh = 0.5 * (bmax[k] + bmax[k + 1]);
+    int q = 0;
+    for (int r = 0; r < M; ++r) {
+      const size_t i = o + r, j = o + q; /* j <= i: compacted in place */
+      if (td_inactive(w->Aa[i], w->Ab[i], w->C[i], alo, ahi, bh)) continue;
+      w->As[j] = w->A[i]; w->Bs[j] = w->B[i]; w->Cs[j] = w->C[i]; w->rid[j] = r;
+      w->Aa[j] = w->Aa[i]; w->Ab[j] = w->Ab[i]; w->iB[j] = w->iB[i]; w->iAa[j] = w->iAa[i];
+      ++q;
+    }
+    w->mk[k] = q;
   }
   w->have_grid = 1; /* the previous solution stays: a warm start blends it with an interior point */
   return 0;
@@ -593,14 +636,16 @@ static int td_backward(opvc_topp_tridiag_ws* w, int i0) {
   const int K = w->K, M = w->m;
   w->L[K] = 0.0; w->U[K] = 0.0;
   for (int k = K - 1; k >= i0; --k) {
-    const double *A = w->A + (size_t)k * M, *B = w->B + (size_t)k * M, *C = w->C + (size_t)k * M;
+    const size_t o = (size_t)k * M;
+    const double *A = w->As + o, *B = w->Bs + o, *C = w->Cs + o;
+    const int m = w->mk[k];
     double xo, yo, cap = w->bmax[k];
-    if (td_lp2(M, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], 1.0, 0.0, &xo, &yo)) return k;
+    if (td_lp2(m, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], 1.0, 0.0, &xo, &yo)) return k;
     w->U[k] = xo;
     double yl = w->L[k + 1], yu = w->U[k + 1];
-    if (!td_yrange(A, B, w->iB + (size_t)k * M, C, M, 0.0, &yl, &yu)) w->L[k] = 0.0;
+    if (!td_yrange(A, B, w->iB + o, C, m, 0.0, &yl, &yu)) w->L[k] = 0.0;
     else {
-      if (td_lp2(M, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], -1.0, 0.0, &xo, &yo)) return k;
+      if (td_lp2(m, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], -1.0, 0.0, &xo, &yo)) return k;
       w->L[k] = xo;
     }
   }
@@ -829,22 +874,17 @@ static void td_screen(opvc_topp_tridiag_ws* w, int i0) {
   for (int k = 0; k <= i0; ++k) w->ro[k] = 0;
   for (int k = i0; k < K; ++k) {
     const size_t o = (size_t)k * M;
-    const double *Aa = w->Aa + o, *Ab = w->Ab + o, *C = w->C + o, *iAa = w->iAa + o;
-    const double ds = w->ds[k];
-    const double bh = 0.5 * (w->up[k] + w->up[k + 1]);
+    const double *Aa = w->Aa + o, *Ab = w->Ab + o, *C = w->Cs + o;
+    const int m = w->mk[k];
     const double xl = (k == i0) ? w->up[i0] : 0.0, xu = w->up[k], yu = w->up[k + 1];
-    double alo = -xu / (2 * ds), ahi = (yu - xl) / (2 * ds);
-    for (int r = 0; r < M; ++r) { /* Aa a + Ab b̄ <= C: a bound from each row over b̄ ∈ [0, bh] */
-      const double v = (C[r] - (Ab[r] < 0 ? Ab[r] * bh : 0.0)) * iAa[r];
-      if (Aa[r] > 0) { if (v < ahi) ahi = v; }
-      else if (Aa[r] < 0) { if (v > alo) alo = v; }
-    }
+    const double bh = 0.5 * (xu + yu);
+    double alo, ahi;
+    td_arange(Aa, Ab, C, w->iAa + o, m, w->ds[k], xl, xu, yu, &alo, &ahi);
     w->ro[k] = p;
-    for (int r = 0; r < M; ++r) {
-      const double mx = (Aa[r] > 0 ? Aa[r] * ahi : Aa[r] * alo) + (Ab[r] > 0 ? Ab[r] * bh : 0.0);
-      if (mx < C[r] - 1e-6 * (fabs(C[r]) + 1.0)) continue; /* inactive on the box */
-      w->Aw[p] = w->A[o + r]; w->Bw[p] = w->B[o + r]; w->Cr[p] = C[r];
-      w->ri[p] = (int)(o + r);
+    for (int r = 0; r < m; ++r) {
+      if (td_inactive(Aa[r], Ab[r], C[r], alo, ahi, bh)) continue;
+      w->Aw[p] = w->As[o + r]; w->Bw[p] = w->Bs[o + r]; w->Cr[p] = C[r];
+      w->ri[p] = (int)o + w->rid[o + r];
       ++p;
     }
   }
@@ -897,7 +937,8 @@ static int td_solve(opvc_topp_tridiag_ws* w, int i0, double b0, int warm, double
   for (int k = i0; k < K - 1; ++k) {
     const size_t o = (size_t)k * M;
     double yl = w->L[k + 1], yu = w->U[k + 1], gl = yl, gu = yu;
-    td_yrange2(w->A + o, w->B + o, w->iB + o, w->C + o, M, w->b[k], xg, &yl, &yu, &gl, &gu);
+    td_yrange2(w->As + o, w->Bs + o, w->iB + o, w->Cs + o, w->mk[k], w->b[k], xg, &yl, &yu, &gl,
+               &gu);
     if (yu < yl) yu = yl;
     double y = yl + 0.5 * (yu - yl);
     if (!(y > 0)) y = 1e-12 * (w->U[k + 1] + 1e-12);
@@ -914,9 +955,9 @@ static int td_solve(opvc_topp_tridiag_ws* w, int i0, double b0, int warm, double
       const size_t o = (size_t)k * M;
       double x1 = w->b[k], y1 = w->b[k + 1];
       double x0 = (k == i0) ? b0 : w->bprev[k], y0 = (k + 1 == K) ? 0.0 : w->bprev[k + 1];
-      for (int r = 0; r < M; ++r) {
-        double si = w->C[o + r] - w->A[o + r] * x1 - w->B[o + r] * y1;
-        double sp = w->C[o + r] - w->A[o + r] * x0 - w->B[o + r] * y0;
+      for (int r = 0; r < w->mk[k]; ++r) {
+        double si = w->Cs[o + r] - w->As[o + r] * x1 - w->Bs[o + r] * y1;
+        double sp = w->Cs[o + r] - w->As[o + r] * x0 - w->Bs[o + r] * y0;
         if (sp < 0) { double t = -sp / (0.9 * si - sp); if (t > th) th = t; }
       }
       if (k > i0) {
