@@ -160,7 +160,9 @@ class TridiagToppSolver:
 
     ``set_grid`` copies the grid data and the torque model into the workspace; ``solve_from``
     solves from node i0 (s_{i0}) with ṡ = ``s_dot0`` there and ṡ = 0 at s_K; ``warm=True`` starts
-    from the previous optimal solution. No allocation in the C solve.
+    from the previous optimal solution: its b and, when that solve started at i0 or earlier, its
+    duals (a small change of the torque model: 2-4 iterations; a cold solve decides if it fails).
+    No allocation in the C solve.
     """
 
     backend = BACKEND
