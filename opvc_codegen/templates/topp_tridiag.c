@@ -21,6 +21,9 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#ifdef TD_DEBUG
+#include <stdio.h>
+#endif
 
 const char* @NAME@_formulation_hash(void) { return "@HASH@"; }
 
@@ -39,10 +42,16 @@ const char* @NAME@_formulation_hash(void) { return "@HASH@"; }
 #define TD_GAP_TOL 1e-10
 #endif
 #ifndef TD_WARM_THETA
-#define TD_WARM_THETA 5e-2
+#define TD_WARM_THETA 2e-2
 #endif
 #ifndef TD_WARM_MU0
-#define TD_WARM_MU0 1e-5
+#define TD_WARM_MU0 1e-6
+#endif
+#ifndef TD_TAU_MIN
+#define TD_TAU_MIN 0.99
+#endif
+#ifndef TD_TAU_MAX
+#define TD_TAU_MAX 0.9999
 #endif
 #ifndef TD_MU0
 #define TD_MU0 3e-1
@@ -50,14 +59,19 @@ const char* @NAME@_formulation_hash(void) { return "@HASH@"; }
 
 typedef struct {
   int K, n, m;                 /* intervals, joints, rows per interval (4n) */
-  int have_grid, have_prev;
+  int have_grid, have_prev, prev_i0; /* prev_i0: the start node of the previous solution */
   double *s, *ds, *bmax;       /* K+1, K, K+1 */
   double *A, *B, *C;           /* K*m row coefficients (row r of interval k at k*m + r) */
+  int *mk, *rid;               /* K, K*m: the rows that can be active in the velocity box, their
+                                * number and row indices (at k*m + 0 .. mk[k]-1 of the next six) */
+  double *As, *Bs, *Cs;        /* K*m those rows' coefficients */
   double *Cr;                  /* K*m right-hand sides after folding fixed nodes / relaxing */
-  double *Aa, *Ab;             /* K*m the same rows in (a, b̄) coordinates (screening) */
+  double *Aa, *Ab;             /* K*m those rows in (a, b̄) coordinates (screening) */
   double *iB, *iAa;            /* K*m 1/B and 1/Aa (0 where B, Aa = 0) */
   double *Aw, *Bw;             /* the active rows of the current solve, compacted, and Cr */
   int *ro;                     /* K+1 the active rows of interval k are ro[k] .. ro[k+1]-1 */
+  int *ri;                     /* K*m the row (k*m + r) of each active row */
+  double *lamp, *lmlp, *lmup;  /* the previous solution's duals: K*m rows (0 if screened), K+1 bounds */
   double *L, *U, *up;          /* K+1 controllable sets, upper box */
   double *b, *bprev;           /* K+1 iterate, previous solution */
   double *lam, *sl, *dsa, *dla, *isl;      /* active rows: duals, slacks, steps, 1/s */
@@ -81,9 +95,9 @@ void @NAME@_free(void* wv) {
                    &w->U, &w->up, &w->b, &w->bprev, &w->lam, &w->sl, &w->dsa, &w->dla,
                    &w->isl, &w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
                    &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs, &w->dx,
-                   &w->gr, &w->ldl_d, &w->ldl_l};
+                   &w->gr, &w->ldl_d, &w->ldl_l, &w->lamp, &w->lmlp, &w->lmup, &w->As, &w->Bs, &w->Cs};
   for (size_t i = 0; i < sizeof(ps) / sizeof(ps[0]); ++i) free(*ps[i]);
-  free(w->ro);
+  free(w->ro); free(w->ri); free(w->mk); free(w->rid);
   free(w);
 }
 
@@ -104,12 +118,17 @@ void* @NAME@_create(int K, int n) {
   w->b = td_alloc(K1, &ok); w->bprev = td_alloc(K1, &ok);
   w->lam = td_alloc(Km, &ok); w->sl = td_alloc(Km, &ok);
   w->dsa = td_alloc(Km, &ok); w->dla = td_alloc(Km, &ok); w->isl = td_alloc(Km, &ok);
+  w->lamp = td_alloc(Km, &ok); w->lmlp = td_alloc(K1, &ok); w->lmup = td_alloc(K1, &ok);
   double** nodes[] = {&w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
                       &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs,
                       &w->dx, &w->gr, &w->ldl_d, &w->ldl_l};
   for (size_t i = 0; i < sizeof(nodes) / sizeof(nodes[0]); ++i) *nodes[i] = td_alloc(K1, &ok);
   w->ro = (int*)calloc(K1, sizeof(int));
-  if (!w->ro) ok = 0;
+  w->ri = (int*)calloc(Km, sizeof(int));
+  w->mk = (int*)calloc((size_t)K, sizeof(int));
+  w->rid = (int*)calloc(Km, sizeof(int));
+  w->As = td_alloc(Km, &ok); w->Bs = td_alloc(Km, &ok); w->Cs = td_alloc(Km, &ok);
+  if (!w->ro || !w->ri || !w->mk || !w->rid) ok = 0;
   if (!ok) { @NAME@_free(w); return NULL; }
   return w;
 }
@@ -118,6 +137,27 @@ int @NAME@_sizes(void* wv, int* K, int* n) {
   @NAME@_ws* w = (@NAME@_ws*)wv;
   *K = w->K; *n = w->n;
   return 0;
+}
+
+/* The range [*alo, *ahi] of a = (b_{k+1} - b_k)/(2Δs) on the box b_k ∈ [xl, xu], b_{k+1} ∈ [0, yu],
+ * tightened by the rows Aa a + Ab b̄ <= C (each over b̄ ∈ [0, bh], bh = (xu + yu)/2). */
+static void td_arange(const double* Aa, const double* Ab, const double* C, const double* iAa, int m,
+                      double ds, double xl, double xu, double yu, double* alo, double* ahi) {
+  const double bh = 0.5 * (xu + yu);
+  double lo = -xu / (2 * ds), hi = (yu - xl) / (2 * ds);
+  for (int r = 0; r < m; ++r) {
+    const double v = (C[r] - (Ab[r] < 0 ? Ab[r] * bh : 0.0)) * iAa[r];
+    if (Aa[r] > 0) { if (v < hi) hi = v; }
+    else if (Aa[r] < 0) { if (v > lo) lo = v; }
+  }
+  *alo = lo; *ahi = hi;
+}
+
+/* A row that holds with margin on the whole box (a ∈ [alo, ahi], b̄ ∈ [0, bh]) cannot be active
+ * in it. (The row defining a bound of a reaches that bound on the box: it is never dropped.) */
+static int td_inactive(double Aa, double Ab, double C, double alo, double ahi, double bh) {
+  const double mx = (Aa > 0 ? Aa * ahi : Aa * alo) + (Ab > 0 ? Ab * bh : 0.0);
+  return mx < C - 1e-6 * (fabs(C) + 1.0);
 }
 
 /* Grid and torque model: s (K+1) nodes, per interval midpoint (K x n, row-major) the torque
@@ -168,6 +208,22 @@ int @NAME@_set_grid(void* wv, const double* s, const double* m, const double* c,
         }
       }
     }
+    /* every profile stays in the velocity box 0 <= b <= bmax: the rows that cannot be active in
+     * it are left out of every pass but the braking profile's (on the cylinder 85 % of them) */
+    const size_t o = (size_t)k * M;
+    double alo, ahi;
+    td_arange(w->Aa + o, w->Ab + o, w->C + o, w->iAa + o, M, ds, 0.0, bmax[k], bmax[k + 1], &alo,
+              &ahi);
+    const double bh = 0.5 * (bmax[k] + bmax[k + 1]);
+    int q = 0;
+    for (int r = 0; r < M; ++r) {
+      const size_t i = o + r, j = o + q; /* j <= i: compacted in place */
+      if (td_inactive(w->Aa[i], w->Ab[i], w->C[i], alo, ahi, bh)) continue;
+      w->As[j] = w->A[i]; w->Bs[j] = w->B[i]; w->Cs[j] = w->C[i]; w->rid[j] = r;
+      w->Aa[j] = w->Aa[i]; w->Ab[j] = w->Ab[i]; w->iB[j] = w->iB[i]; w->iAa[j] = w->iAa[i];
+      ++q;
+    }
+    w->mk[k] = q;
   }
   w->have_grid = 1; /* the previous solution stays: a warm start blends it with an interior point */
   return 0;
@@ -187,7 +243,8 @@ static int td_lp2(int m, const double* A, const double* B, const double* C, doub
   double x = cx >= 0 ? xu : xl, y = cy >= 0 ? yu : yl;
   for (int i = 0; i < m; ++i) {
     double a = A[i], b = B[i], c = C[i];
-    if (a * x + b * y <= c + td_tol(a, x, b, y, c)) continue;
+    const double ex = a * x + b * y - c; /* the tolerance only for the rows that fail exactly */
+    if (ex <= 0.0 || ex <= td_tol(a, x, b, y, c)) continue;
     /* the optimum of the first i+1 rows lies on row i's line */
     int byx = fabs(b) >= fabs(a); /* parameter t = x (y on the line), else t = y */
     if (fabs(a) + fabs(b) == 0.0) return 1; /* 0 <= c < 0 */
@@ -265,14 +322,16 @@ static int td_backward(@NAME@_ws* w, int i0) {
   const int K = w->K, M = w->m;
   w->L[K] = 0.0; w->U[K] = 0.0;
   for (int k = K - 1; k >= i0; --k) {
-    const double *A = w->A + (size_t)k * M, *B = w->B + (size_t)k * M, *C = w->C + (size_t)k * M;
+    const size_t o = (size_t)k * M;
+    const double *A = w->As + o, *B = w->Bs + o, *C = w->Cs + o;
+    const int m = w->mk[k];
     double xo, yo, cap = w->bmax[k];
-    if (td_lp2(M, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], 1.0, 0.0, &xo, &yo)) return k;
+    if (td_lp2(m, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], 1.0, 0.0, &xo, &yo)) return k;
     w->U[k] = xo;
     double yl = w->L[k + 1], yu = w->U[k + 1];
-    if (!td_yrange(A, B, w->iB + (size_t)k * M, C, M, 0.0, &yl, &yu)) w->L[k] = 0.0;
+    if (!td_yrange(A, B, w->iB + o, C, m, 0.0, &yl, &yu)) w->L[k] = 0.0;
     else {
-      if (td_lp2(M, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], -1.0, 0.0, &xo, &yo)) return k;
+      if (td_lp2(m, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], -1.0, 0.0, &xo, &yo)) return k;
       w->L[k] = xo;
     }
   }
@@ -297,10 +356,10 @@ static void td_brake(@NAME@_ws* w, int i0, double b0) {
   }
 }
 
-/* Stage term 2Δs/(√x + √y) and its derivatives in x, y from u = √x, v = √y, 1/u, 1/v (CasADi
- * @STAGE@). */
-static void td_stage(double u, double v, double iu, double iv, double ds, double* out) {
-  const casadi_real* arg[5] = {&u, &v, &iu, &iv, &ds};
+/* Stage term 2Δs/(√x + √y) and its derivatives in x, y from 1/(√x + √y), 1/√x, 1/√y (CasADi
+ * @STAGE@: no division of its own). */
+static void td_stage(double iS, double iu, double iv, double ds, double* out) {
+  const casadi_real* arg[4] = {&iS, &iu, &iv, &ds};
   casadi_real* res[6] = {out, out + 1, out + 2, out + 3, out + 4, out + 5};
   casadi_real wk[@STAGE_SZW@ + 1];
   casadi_int iw[@STAGE_SZIW@ + 1];
@@ -329,7 +388,7 @@ static double td_assemble(@NAME@_ws* w, int i0, int upd, double ap, double ad, d
   for (int k = i0; k <= K; ++k) sq[k] = sqrt(b[k]);
   for (int k = i0; k <= K; ++k) isq[k] = 1.0 / sq[k];
   for (int k = i0; k < K; ++k) {
-    td_stage(sq[k], sq[k + 1], isq[k], isq[k + 1], w->ds[k], out);
+    td_stage(1.0 / (sq[k] + sq[k + 1]), isq[k], isq[k + 1], w->ds[k], out);
     T += out[0];
     double g0 = 0.0, g1 = 0.0, h00 = 0.0, h01 = 0.0, h11 = 0.0;
     if (k > i0) { g0 = out[1]; h00 = out[3]; }
@@ -350,7 +409,8 @@ static double td_assemble(@NAME@_ws* w, int i0, int upd, double ap, double ad, d
   }
   double *isll = w->isll, *islu = w->islu;
   for (int k = i0 + 1; k < K; ++k) {
-    isll[k] = 1.0 / sll[k]; islu[k] = 1.0 / slu[k];
+    const double ip = 1.0 / (sll[k] * slu[k]); /* both reciprocals from one division */
+    isll[k] = slu[k] * ip; islu[k] = sll[k] * ip;
     gp += sll[k] * lml[k] + slu[k] * lmu[k];
     rd[k] += lmu[k] - lml[k];
     dg[k] += lml[k] * isll[k] + lmu[k] * islu[k];
@@ -395,21 +455,20 @@ static void td_solve_tri(@NAME@_ws* w, int i0) {
 }
 
 /* Predictor (affine) step: rhs = -∇f (the rows' λ terms cancel for the target t = 0), Δx,
- * Δs = -A Δx, Δλ = -λ - (λ/s) Δs; the fraction to the boundary (*ap, *ad), the sums for μ_aff
- * (*s1 = Σ s Δλ, *s2 = Σ Δs λ, *s3 = Σ Δs Δλ) and, for the corrector's right-hand side,
- * c1 = Aᵀ(1/s) and c2 = Aᵀ(Δs Δλ / s) (bounds included). */
-static void td_predict(@NAME@_ws* w, int i0, double* ap, double* ad, double* s1, double* s2,
-                       double* s3) {
+ * Δs = -A Δx, Δλ = -λ - (λ/s) Δs (of the rows: Δs Δλ only, in dsa); the fraction to the boundary
+ * (*ap, *ad), the sums for μ_aff (*s1 = Σ s Δλ, *s2 = Σ Δs λ, *s3 = Σ Δs Δλ; gap = Σ s λ) and, for
+ * the corrector's right-hand side, c1 = Aᵀ(1/s) and c2 = Aᵀ(Δs Δλ / s) (bounds included). */
+static void td_predict(@NAME@_ws* w, int i0, double gap, double* ap, double* ad, double* s1,
+                       double* s2, double* s3) {
   const int K = w->K;
   const int* ro = w->ro;
-  const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl, *sl = w->sl;
+  const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl;
   const double *lml = w->lml, *lmu = w->lmu, *isll = w->isll, *islu = w->islu;
-  const double *sll = w->sll, *slu = w->slu;
-  double *dsa = w->dsa, *dla = w->dla, *rhs = w->rhs, *dx = w->dx, *c1 = w->dll, *c2 = w->dlu;
+  double *dsa = w->dsa, *rhs = w->rhs, *dx = w->dx, *c1 = w->dll, *c2 = w->dlu;
   double *dsla = w->dsla, *dsua = w->dsua, *dlla = w->dlla, *dlua = w->dlua;
   for (int k = i0; k <= K; ++k) { rhs[k] = -w->gr[k]; c1[k] = 0.0; c2[k] = 0.0; }
   td_solve_tri(w, i0);
-  double amp = 0.0, amd = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0;
+  double amp = 0.0, amd = 0.0, a2 = 0.0, a3 = 0.0;
   for (int k = i0; k < K; ++k) {
     const double dx0 = dx[k], dx1 = dx[k + 1];
     double u0 = 0.0, u1 = 0.0, v0 = 0.0, v1 = 0.0;
@@ -417,12 +476,13 @@ static void td_predict(@NAME@_ws* w, int i0, double* ap, double* ad, double* s1,
       const double A = Aw[p], B = Bw[p], is = isl[p], l = lam[p];
       const double dsv = -(A * dx0 + B * dx1);
       const double dlv = -l - l * is * dsv;
-      dsa[p] = dsv; dla[p] = dlv;
+      const double pr = dsv * dlv;
+      dsa[p] = pr; /* the corrector needs the product only */
       const double q = -dsv * is;
       if (q > amp) amp = q;
-      if (dlv < 0.0) { const double qd = -dlv / l; if (qd > amd) amd = qd; }
-      a1 += sl[p] * dlv; a2 += dsv * l; a3 += dsv * dlv;
-      const double e = dsv * dlv * is;
+      if (-dlv > amd * l) amd = -dlv / l; /* λ > 0: divides only when the max grows */
+      a2 += dsv * l; a3 += pr;
+      const double e = pr * is;
       u0 += A * is; u1 += B * is; v0 += A * e; v1 += B * e;
     }
     c1[k] += u0; c1[k + 1] += u1; c2[k] += v0; c2[k + 1] += v1;
@@ -434,22 +494,22 @@ static void td_predict(@NAME@_ws* w, int i0, double* ap, double* ad, double* s1,
     dsla[k] = dl; dsua[k] = du; dlla[k] = vl; dlua[k] = vu;
     double q = -dl * isll[k]; if (q > amp) amp = q;
     q = -du * islu[k]; if (q > amp) amp = q;
-    if (vl < 0.0) { q = -vl / lml[k]; if (q > amd) amd = q; }
-    if (vu < 0.0) { q = -vu / lmu[k]; if (q > amd) amd = q; }
-    a1 += sll[k] * vl + slu[k] * vu; a2 += dl * lml[k] + du * lmu[k]; a3 += dl * vl + du * vu;
+    if (-vl > amd * lml[k]) amd = -vl / lml[k];
+    if (-vu > amd * lmu[k]) amd = -vu / lmu[k];
+    a2 += dl * lml[k] + du * lmu[k]; a3 += dl * vl + du * vu;
     /* lower row -b <= 0 (coefficient -1), upper b <= up (+1) */
     c1[k] += -isll[k] + islu[k];
     c2[k] += -dl * vl * isll[k] + du * vu * islu[k];
   }
   *ap = amp > 1.0 ? 1.0 / amp : 1.0; /* the largest affine step */
   *ad = amd > 1.0 ? 1.0 / amd : 1.0;
-  *s1 = a1; *s2 = a2; *s3 = a3;
+  *s1 = -gap - a2; *s2 = a2; *s3 = a3; /* s Δλ + λ Δs = -s λ per row: Σ s Δλ = -gap - Σ Δs λ */
 }
 
 /* Corrector step for the target t = σμ - Δs_aff Δλ_aff per row: rhs = -∇f - σμ c1 + c2, Δx,
  * Δs = -A Δx, Δλ = t/s - λ - (λ/s) Δs (over the predictor's arrays, each slot read first); the
  * fraction to the boundary of the primal (*ap) and dual (*ad) step. */
-static void td_correct(@NAME@_ws* w, int i0, double smu, double* ap, double* ad) {
+static void td_correct(@NAME@_ws* w, int i0, double smu, double tau, double* ap, double* ad) {
   const int K = w->K;
   const int* ro = w->ro;
   const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl;
@@ -464,13 +524,13 @@ static void td_correct(@NAME@_ws* w, int i0, double smu, double* ap, double* ad)
     const double dx0 = dx[k], dx1 = dx[k + 1];
     for (int p = ro[k]; p < ro[k + 1]; ++p) {
       const double is = isl[p], l = lam[p];
-      const double t = smu - dsa[p] * dla[p];
+      const double t = smu - dsa[p]; /* the predictor's Δs Δλ */
       const double dsv = -(Aw[p] * dx0 + Bw[p] * dx1);
       const double dlv = t * is - l - l * is * dsv;
       dsa[p] = dsv; dla[p] = dlv;
       const double q = -dsv * is;
       if (q > amp) amp = q;
-      if (dlv < 0.0) { const double qd = -dlv / l; if (qd > amd) amd = qd; }
+      if (-dlv > amd * l) amd = -dlv / l; /* λ > 0: divides only when the max grows */
     }
   }
   for (int k = i0 + 1; k < K; ++k) {
@@ -482,11 +542,11 @@ static void td_correct(@NAME@_ws* w, int i0, double smu, double* ap, double* ad)
     dsla[k] = dl; dsua[k] = du; dlla[k] = vl; dlua[k] = vu;
     double q = -dl * isll[k]; if (q > amp) amp = q;
     q = -du * islu[k]; if (q > amp) amp = q;
-    if (vl < 0.0) { q = -vl / lml[k]; if (q > amd) amd = q; }
-    if (vu < 0.0) { q = -vu / lmu[k]; if (q > amd) amd = q; }
+    if (-vl > amd * lml[k]) amd = -vl / lml[k];
+    if (-vu > amd * lmu[k]) amd = -vu / lmu[k];
   }
-  *ap = amp > 0.99 ? 0.99 / amp : 1.0; /* fraction to the boundary */
-  *ad = amd > 0.99 ? 0.99 / amd : 1.0;
+  *ap = amp > tau ? tau / amp : 1.0; /* fraction tau to the boundary */
+  *ad = amd > tau ? tau / amd : 1.0;
 }
 
 /* Screening: a row of interval k that holds with margin on the whole box a ∈ [a_lo, a_hi],
@@ -500,21 +560,17 @@ static void td_screen(@NAME@_ws* w, int i0) {
   for (int k = 0; k <= i0; ++k) w->ro[k] = 0;
   for (int k = i0; k < K; ++k) {
     const size_t o = (size_t)k * M;
-    const double *Aa = w->Aa + o, *Ab = w->Ab + o, *C = w->C + o, *iAa = w->iAa + o;
-    const double ds = w->ds[k];
-    const double bh = 0.5 * (w->up[k] + w->up[k + 1]);
+    const double *Aa = w->Aa + o, *Ab = w->Ab + o, *C = w->Cs + o;
+    const int m = w->mk[k];
     const double xl = (k == i0) ? w->up[i0] : 0.0, xu = w->up[k], yu = w->up[k + 1];
-    double alo = -xu / (2 * ds), ahi = (yu - xl) / (2 * ds);
-    for (int r = 0; r < M; ++r) { /* Aa a + Ab b̄ <= C: a bound from each row over b̄ ∈ [0, bh] */
-      const double v = (C[r] - (Ab[r] < 0 ? Ab[r] * bh : 0.0)) * iAa[r];
-      if (Aa[r] > 0) { if (v < ahi) ahi = v; }
-      else if (Aa[r] < 0) { if (v > alo) alo = v; }
-    }
+    const double bh = 0.5 * (xu + yu);
+    double alo, ahi;
+    td_arange(Aa, Ab, C, w->iAa + o, m, w->ds[k], xl, xu, yu, &alo, &ahi);
     w->ro[k] = p;
-    for (int r = 0; r < M; ++r) {
-      const double mx = (Aa[r] > 0 ? Aa[r] * ahi : Aa[r] * alo) + (Ab[r] > 0 ? Ab[r] * bh : 0.0);
-      if (mx < C[r] - 1e-6 * (fabs(C[r]) + 1.0)) continue; /* inactive on the box */
-      w->Aw[p] = w->A[o + r]; w->Bw[p] = w->B[o + r]; w->Cr[p] = C[r];
+    for (int r = 0; r < m; ++r) {
+      if (td_inactive(Aa[r], Ab[r], C[r], alo, ahi, bh)) continue;
+      w->Aw[p] = w->As[o + r]; w->Bw[p] = w->Bs[o + r]; w->Cr[p] = C[r];
+      w->ri[p] = (int)o + w->rid[o + r];
       ++p;
     }
   }
@@ -522,13 +578,14 @@ static void td_screen(@NAME@_ws* w, int i0) {
 }
 
 /* Solve from node i0 (0 <= i0 < K) with b_{i0} = b0 (= ṡ0²). warm != 0 starts from the previous
- * solution (when there is one). b_out (K+1): the solution (nodes before i0: the previous solution,
+ * solution (when there is one: its b, and its duals if it started at i0 or before); tau_max caps
+ * the fraction to the boundary. b_out (K+1): the solution (nodes before i0: the previous solution,
  * or 0), or the maximum-braking profile when infeasible. info (8): T, iterations, U_{i0} (largest
  * feasible b0), L_{i0}, final gap, row count, first empty-set node (or -1), relaxation.
  * Returns TD_OPTIMAL, TD_INFEASIBLE_START (b0 outside [L_{i0}, U_{i0}]), TD_INFEASIBLE_PATH (no
  * feasible profile from any start: a set is empty), TD_MAX_ITER or TD_BAD_INPUT. */
-int @NAME@_solve(void* wv, int i0, double b0, int warm, double* b_out, double* info) {
-  @NAME@_ws* w = (@NAME@_ws*)wv;
+static int td_solve(@NAME@_ws* w, int i0, double b0, int warm, double tau_max, double* b_out,
+                    double* info) {
   const int K = w->K, M = w->m;
   for (int i = 0; i < 8; ++i) info[i] = 0.0;
   if (!w->have_grid || i0 < 0 || i0 >= K || !isfinite(b0) || b0 < 0) return TD_BAD_INPUT;
@@ -566,7 +623,8 @@ int @NAME@_solve(void* wv, int i0, double b0, int warm, double* b_out, double* i
   for (int k = i0; k < K - 1; ++k) {
     const size_t o = (size_t)k * M;
     double yl = w->L[k + 1], yu = w->U[k + 1], gl = yl, gu = yu;
-    td_yrange2(w->A + o, w->B + o, w->iB + o, w->C + o, M, w->b[k], xg, &yl, &yu, &gl, &gu);
+    td_yrange2(w->As + o, w->Bs + o, w->iB + o, w->Cs + o, w->mk[k], w->b[k], xg, &yl, &yu, &gl,
+               &gu);
     if (yu < yl) yu = yl;
     double y = yl + 0.5 * (yu - yl);
     if (!(y > 0)) y = 1e-12 * (w->U[k + 1] + 1e-12);
@@ -583,9 +641,9 @@ int @NAME@_solve(void* wv, int i0, double b0, int warm, double* b_out, double* i
       const size_t o = (size_t)k * M;
       double x1 = w->b[k], y1 = w->b[k + 1];
       double x0 = (k == i0) ? b0 : w->bprev[k], y0 = (k + 1 == K) ? 0.0 : w->bprev[k + 1];
-      for (int r = 0; r < M; ++r) {
-        double si = w->C[o + r] - w->A[o + r] * x1 - w->B[o + r] * y1;
-        double sp = w->C[o + r] - w->A[o + r] * x0 - w->B[o + r] * y0;
+      for (int r = 0; r < w->mk[k]; ++r) {
+        double si = w->Cs[o + r] - w->As[o + r] * x1 - w->Bs[o + r] * y1;
+        double sp = w->Cs[o + r] - w->As[o + r] * x0 - w->Bs[o + r] * y0;
         if (sp < 0) { double t = -sp / (0.9 * si - sp); if (t > th) th = t; }
       }
       if (k > i0) {
@@ -612,7 +670,10 @@ int @NAME@_solve(void* wv, int i0, double b0, int warm, double* b_out, double* i
     }
   }
   info[7] = relax;
-  /* initial duals: λ = μ0/s */
+  /* initial duals: λ = μ0/s, plus (warm, from the same or a later start node) the previous
+   * solution's duals of the same rows: near the new optimum's, which a small change of the model
+   * moves little (the primal start alone leaves Aᵀλ far from -∇f) */
+  const int wdual = warm && w->have_prev && i0 >= w->prev_i0;
   double T0 = 0.0;
   for (int k = i0; k < K; ++k) {
     double sq = sqrt(w->b[k]) + sqrt(w->b[k + 1]);
@@ -624,13 +685,13 @@ int @NAME@_solve(void* wv, int i0, double b0, int warm, double* b_out, double* i
     for (int q = w->ro[k]; q < w->ro[k + 1]; ++q) {
       double sr = w->Cr[q] - w->Aw[q] * w->b[k] - w->Bw[q] * w->b[k + 1];
       w->sl[q] = sr; /* slacks are iterated themselves (no cancellation in C - A b near 0) */
-      w->lam[q] = mu0 / sr;
+      w->lam[q] = mu0 / sr + (wdual ? w->lamp[w->ri[q]] : 0.0);
     }
   }
   for (int k = i0 + 1; k < K; ++k) {
     w->sll[k] = w->b[k]; w->slu[k] = w->up[k] - w->b[k];
-    w->lml[k] = mu0 / w->sll[k];
-    w->lmu[k] = mu0 / w->slu[k];
+    w->lml[k] = mu0 / w->sll[k] + (wdual ? w->lmlp[k] : 0.0);
+    w->lmu[k] = mu0 / w->slu[k] + (wdual ? w->lmup[k] : 0.0);
   }
   int status = TD_MAX_ITER, it = 0;
   double T = T0, gap = 0.0, rsum_prev = INFINITY, ap = 0.0, ad = 0.0;
@@ -638,13 +699,12 @@ int @NAME@_solve(void* wv, int i0, double b0, int warm, double* b_out, double* i
   for (it = 0; it <= max_iter; ++it) {
     const int nr = nrows;
     T = td_assemble(w, i0, it > 0, ap, ad, &gap);
-    double rmax = 0.0;
-    for (int k = i0 + 1; k < K; ++k) { double v = fabs(w->rd[k]) * w->b[k]; if (v > rmax) rmax = v; }
+    double rsum = 0.0;
+    for (int k = i0 + 1; k < K; ++k) rsum += fabs(w->rd[k]) * w->b[k];
 #ifdef TD_DEBUG
-    fprintf(stderr, "it %d T %.12g gap %.3e rmax %.3e\n", it, T, gap, rmax);
+    fprintf(stderr, "it %d T %.12g gap %.3e rsum %.3e\n", it, T, gap, rsum);
 #endif
     /* T − T* <= gap + Σ |rd_k| b_k (convexity): both small against T */
-    const double rsum = rmax * (K - i0);
     if (gap <= TD_GAP_TOL * T && rsum <= TD_RES_TOL * T) { status = TD_OPTIMAL; break; }
     /* near the optimum rounding in ∇f + Aᵀλ (large λ of degenerate active rows) can stall the
      * dual residual: accepted once it stops falling */
@@ -654,20 +714,27 @@ int @NAME@_solve(void* wv, int i0, double b0, int warm, double* b_out, double* i
     if (it == max_iter || td_factor(w, i0)) { if (near) status = TD_OPTIMAL; break; }
     double mu = gap / nr;
     double s1, s2, s3;
-    td_predict(w, i0, &ap, &ad, &s1, &s2, &s3);
+    td_predict(w, i0, gap, &ap, &ad, &s1, &s2, &s3);
     double mua = (gap + ad * s1 + ap * s2 + ap * ad * s3) / nr;
     double sig = mua / mu; sig = sig * sig * sig;
     if (sig > 1.0) sig = 1.0;
 #ifdef TD_DEBUG
     fprintf(stderr, "   ap_aff %.3f ad_aff %.3f sig %.3e mu %.3e\n", ap, ad, sig, mu);
 #endif
-    td_correct(w, i0, sig * mu, &ap, &ad); /* the step is taken by the next td_assemble */
+    /* fraction to the boundary -> 1 as the gap closes, once the affine step is nearly full
+     * (superlinear steps near the optimum; earlier it can strand iterates on the boundary) */
+    const double tau = (ap > 0.9 && ad > 0.9) ? fmin(tau_max, fmax(TD_TAU_MIN, 1.0 - gap / T))
+                                              : TD_TAU_MIN;
+    /* the centring target never below a tenth of the gap tolerance's: the slacks of active rows
+     * need not (and in rounding must not) go to 0 faster than the residual does */
+    const double smu = fmax(sig * mu, 0.1 * TD_GAP_TOL * T / nr);
+    td_correct(w, i0, smu, tau, &ap, &ad); /* the step is taken by the next td_assemble */
   }
   w->b[i0] = b0; w->b[K] = 0.0;
   if (status != TD_OPTIMAL && warm && w->have_prev) {
     /* a warm start that did not converge: the cold start decides */
     int it_warm = it;
-    status = @NAME@_solve(wv, i0, b0, 0, b_out, info);
+    status = td_solve(w, i0, b0, 0, tau_max, b_out, info);
     info[1] += it_warm;
     return status;
   }
@@ -675,7 +742,22 @@ int @NAME@_solve(void* wv, int i0, double b0, int warm, double* b_out, double* i
   memcpy(b_out, w->b, sizeof(double) * (size_t)(K + 1));
   if (status == TD_OPTIMAL) {
     memcpy(w->bprev, w->b, sizeof(double) * (size_t)(K + 1));
-    w->have_prev = 1;
+    memset(w->lamp + (size_t)i0 * M, 0, sizeof(double) * (size_t)(K - i0) * M);
+    for (int q = w->ro[i0]; q < w->ro[K]; ++q) w->lamp[w->ri[q]] = w->lam[q];
+    for (int k = i0 + 1; k < K; ++k) { w->lmlp[k] = w->lml[k]; w->lmup[k] = w->lmu[k]; }
+    w->have_prev = 1; w->prev_i0 = i0;
+  }
+  return status;
+}
+
+int @NAME@_solve(void* wv, int i0, double b0, int warm, double* b_out, double* info) {
+  @NAME@_ws* w = (@NAME@_ws*)wv;
+  int status = td_solve(w, i0, b0, warm, TD_TAU_MAX, b_out, info);
+  if (status == TD_MAX_ITER) {
+    /* the long steps stranded an iterate (a pivot broke down): the fixed fraction decides */
+    const double it = info[1];
+    status = td_solve(w, i0, b0, 0, TD_TAU_MIN, b_out, info);
+    info[1] += it;
   }
   return status;
 }
