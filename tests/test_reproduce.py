@@ -198,6 +198,11 @@ def test_reproduce_zigzag_experiment_prints_table_iv(capsys, tmp_path, monkeypat
     from opvc_runtime import commands
 
     monkeypatch.setattr(commands, "reproduce", functools.partial(commands.reproduce, figures=False))
+    # the k_γ search over three candidates, not nineteen (the whole search: the session's cylinder
+    # reproduce, tests/test_reproduce.py::test_adaptive_min_k_gamma)
+    search = commands.adaptive_min_k_gamma_row
+    monkeypatch.setattr(commands, "adaptive_min_k_gamma_row",
+                        lambda *a, **k: search(*a, **{**k, "candidates": (0.0, 50.0, 200.0)}))
     assert main(["reproduce", "zigzag_experiment", "--out", str(tmp_path), "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "Table IV (experiment, in simulation): zigzag_experiment" in out

@@ -167,6 +167,8 @@ def both_engines(cylinder_offline, cylinder_run, bench_run):
         off = _offline(cylinder_offline, law)
         plant = make_plant(off)
         for label, method, over in ROWS:
+            if (label, law) not in WHOLE_RUNS:
+                continue
             p = _params(off, method, over)
             py = (bench_run["python_runs"].get((method, validate_params(method, p)))
                   if off is cylinder_offline else None)
@@ -176,9 +178,16 @@ def both_engines(cylinder_offline, cylinder_run, bench_run):
     return out
 
 
+#: the whole runs compared across engines: every row under (18), whose Python-engine runs the
+#: session's bench already made; under (37) (the general path: the plant's friction and armature,
+#: F̂, RobotPlant.step per step) the paper's OPVC, the row that exercises the most of the step —
+#: the other rows' (37) steps are held to the Python reference state by state
+#: (test_step_agrees_with_python_per_step), which costs a fraction of a whole Python-engine run
+WHOLE_RUNS = [(r[0], "computed_torque") for r in ROWS] + [("opvc", "experiment")]
+
+
 @pytest.mark.xdist_group("bench")  # one worker builds both_engines, beside the bench it reads
-@pytest.mark.parametrize("law", list(LAWS))
-@pytest.mark.parametrize("label", [r[0] for r in ROWS])
+@pytest.mark.parametrize("label, law", WHOLE_RUNS)
 def test_whole_runs_agree(both_engines, label, law):
     py, c = both_engines[label, law]
     _whole_runs_agree(py, c)
