@@ -25,8 +25,8 @@ def command_line(argv: list[str] | None = None) -> str:
 
 
 def commit() -> str:
-    """``git describe``-like: the checkout's commit, ``+dirty`` when tracked files differ from it;
-    ``unknown`` outside a git checkout (an installed wheel)."""
+    """``git describe``-like: the checkout's commit, ``+dirty`` when tracked files other than the
+    stored results differ from it; ``unknown`` outside a git checkout (an installed wheel)."""
     def git(*args: str) -> str | None:
         try:
             proc = subprocess.run(["git", "-C", str(_REPO), *args], capture_output=True, text=True,
@@ -38,7 +38,9 @@ def commit() -> str:
     sha = git("rev-parse", "--short=12", "HEAD")
     if not sha:
         return "unknown"
-    dirty = git("status", "--porcelain", "--untracked-files=no")
+    # the stored results themselves (docs/results/, the figures beside them) are outputs, not code
+    dirty = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)docs/results",
+                ":(exclude)docs/*.png")
     return sha + ("+dirty" if dirty else "")
 
 
