@@ -9,7 +9,7 @@ by ``dataclasses.replace``). The offline results are those of
 :func:`opvc_codegen.pipeline.cached_offline`, the cache the CLI's in-process commands use, so
 ``main(["simulate", "cylinder", ...])`` in a test reuses the same offline result.
 
-With pytest-xdist (``-n 2`` in pyproject.toml) a session fixture is built by every worker that
+With pytest-xdist (``--numprocesses 2`` in pyproject.toml) a session fixture is built by every worker that
 needs it; the costly ones are therefore made once per session across workers (``shared``: a
 file lock and a file in the session's common base directory; every offline case likewise), and
 tests that read one module fixture carry an ``xdist_group`` (``--dist loadgroup``) so that one
@@ -29,6 +29,18 @@ import json  # noqa: E402
 import os  # noqa: E402
 
 import pytest  # noqa: E402
+
+
+def pytest_addoption(parser, pluginmanager):
+    """pytest-xdist is optional: without it (not installed, or ``-p no:xdist``) pyproject's
+    ``--numprocesses 2 --dist loadgroup`` are accepted and ignored, and the suite runs in one
+    process (slower, same tests)."""
+    if pluginmanager.hasplugin("xdist"):
+        return
+    group = parser.getgroup("xdist", "pytest-xdist is not loaded: these options do nothing")
+    group.addoption("--numprocesses", dest="numprocesses", default=None, metavar="N",
+                    help="ignored (pytest-xdist is not loaded)")
+    group.addoption("--dist", dest="dist", default="no", help="ignored (pytest-xdist is not loaded)")
 
 
 def _session_root(tmp_path_factory):
