@@ -62,8 +62,9 @@ typedef struct {
   int have_grid, have_prev, prev_i0; /* prev_i0: the start node of the previous solution */
   double *s, *ds, *bmax;       /* K+1, K, K+1 */
   double *A, *B, *C;           /* K*m row coefficients (row r of interval k at k*m + r) */
-  int *mk, *rid;               /* K, K*m: the rows that can be active in the velocity box, their
-                                * number and row indices (at k*m + 0 .. mk[k]-1 of the next six) */
+  int *mk, *rid;               /* K+1, K*m: the rows that can be active in the velocity box, those
+                                * of interval k at mk[k] .. mk[k+1]-1 of rid (their row r) and the
+                                * next seven, contiguous (the passes of a solve stream them) */
   double *As, *Bs, *Cs;        /* K*m those rows' coefficients */
   double *Cr;                  /* K*m right-hand sides after folding fixed nodes / relaxing */
   double *Aa, *Ab;             /* K*m those rows in (a, b̄) coordinates (screening) */
@@ -124,7 +125,7 @@ void* @NAME@_create(int K, int n) {
   for (size_t i = 0; i < sizeof(nodes) / sizeof(nodes[0]); ++i) *nodes[i] = td_alloc(K1, &ok);
   w->ro = (int*)calloc(K1, sizeof(int));
   w->ri = (int*)calloc(Km, sizeof(int));
-  w->mk = (int*)calloc((size_t)K, sizeof(int));
+  w->mk = (int*)calloc(K1, sizeof(int));
   w->rid = (int*)calloc(Km, sizeof(int));
   w->As = td_alloc(Km, &ok); w->Bs = td_alloc(Km, &ok); w->Cs = td_alloc(Km, &ok);
   if (!w->ro || !w->ri || !w->mk || !w->rid) ok = 0;
@@ -183,6 +184,7 @@ int @NAME@_set_grid(void* wv, const double* s, const double* m, const double* c,
   casadi_real wk[@ROWS_SZW@ + 1];
   casadi_int iw[@ROWS_SZIW@ + 1];
   for (int i = 0; i < 6; ++i) res[i] = res_ + i;
+  size_t pk = 0; /* the kept rows so far (<= k*M: compacted in place) */
   for (int k = 0; k < K; ++k) {
     double ds = s[k + 1] - s[k];
     w->ds[k] = ds;
@@ -216,14 +218,16 @@ int @NAME@_set_grid(void* wv, const double* s, const double* m, const double* c,
     const double bh = 0.5 * (bmax[k] + bmax[k + 1]);
     int q = 0;
     for (int r = 0; r < M; ++r) {
-      const size_t i = o + r, j = o + q; /* j <= i: compacted in place */
+      const size_t i = o + r, j = pk + q; /* j <= i: compacted in place */
       if (td_inactive(w->Aa[i], w->Ab[i], w->C[i], alo, ahi, bh)) continue;
       w->As[j] = w->A[i]; w->Bs[j] = w->B[i]; w->Cs[j] = w->C[i]; w->rid[j] = r;
       w->Aa[j] = w->Aa[i]; w->Ab[j] = w->Ab[i]; w->iB[j] = w->iB[i]; w->iAa[j] = w->iAa[i];
       ++q;
     }
-    w->mk[k] = q;
+    w->mk[k] = (int)pk;
+    pk += q;
   }
+  w->mk[K] = (int)pk;
   w->have_grid = 1; /* the previous solution stays: a warm start blends it with an interior point */
   return 0;
 }
@@ -318,12 +322,12 @@ static void td_yrange2(const double* A, const double* B, const double* iB, const
 /* Backward pass: controllable sets C_k = [L_k, U_k] for k = K .. i0; returns the first (largest)
  * k whose set is empty, or -1. */
 static int td_backward(@NAME@_ws* w, int i0) {
-  const int K = w->K, M = w->m;
+  const int K = w->K;
   w->L[K] = 0.0; w->U[K] = 0.0;
   for (int k = K - 1; k >= i0; --k) {
-    const size_t o = (size_t)k * M;
+    const size_t o = (size_t)w->mk[k];
     const double *A = w->As + o, *B = w->Bs + o, *C = w->Cs + o;
-    const int m = w->mk[k];
+    const int m = w->mk[k + 1] - w->mk[k];
     double xo, yo, cap = w->bmax[k];
     if (td_lp2(m, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], 1.0, 0.0, &xo, &yo)) return k;
     w->U[k] = xo;
@@ -562,9 +566,9 @@ static void td_screen(@NAME@_ws* w, int i0) {
   int p = 0;
   for (int k = 0; k <= i0; ++k) w->ro[k] = 0;
   for (int k = i0; k < K; ++k) {
-    const size_t o = (size_t)k * M;
+    const size_t o = (size_t)w->mk[k];
     const double *Aa = w->Aa + o, *Ab = w->Ab + o, *C = w->Cs + o;
-    const int m = w->mk[k];
+    const int m = w->mk[k + 1] - w->mk[k];
     const double xl = (k == i0) ? w->up[i0] : 0.0, xu = w->up[k], yu = w->up[k + 1];
     const double bh = 0.5 * (xu + yu);
     double alo, ahi;
@@ -573,7 +577,7 @@ static void td_screen(@NAME@_ws* w, int i0) {
     for (int r = 0; r < m; ++r) {
       if (td_inactive(Aa[r], Ab[r], C[r], alo, ahi, bh)) continue;
       w->Aw[p] = w->As[o + r]; w->Bw[p] = w->Bs[o + r]; w->Cr[p] = C[r];
-      w->ri[p] = (int)o + w->rid[o + r];
+      w->ri[p] = k * M + w->rid[o + r];
       ++p;
     }
   }
@@ -624,10 +628,10 @@ static int td_solve(@NAME@_ws* w, int i0, double b0, int warm, double tau_max, d
   w->b[i0] = b0;
   double xg = b0;
   for (int k = i0; k < K - 1; ++k) {
-    const size_t o = (size_t)k * M;
+    const size_t o = (size_t)w->mk[k];
     double yl = w->L[k + 1], yu = w->U[k + 1], gl = yl, gu = yu;
-    td_yrange2(w->As + o, w->Bs + o, w->iB + o, w->Cs + o, w->mk[k], w->b[k], xg, &yl, &yu, &gl,
-               &gu);
+    td_yrange2(w->As + o, w->Bs + o, w->iB + o, w->Cs + o, w->mk[k + 1] - w->mk[k], w->b[k], xg,
+               &yl, &yu, &gl, &gu);
     if (yu < yl) yu = yl;
     double y = yl + 0.5 * (yu - yl);
     if (!(y > 0)) y = 1e-12 * (w->U[k + 1] + 1e-12);
@@ -641,10 +645,10 @@ static int td_solve(@NAME@_ws* w, int i0, double b0, int warm, double tau_max, d
     /* blend towards the previous solution as far as the rows allow (θ of the interior start) */
     double th = TD_WARM_THETA;
     for (int k = i0; k < K; ++k) {
-      const size_t o = (size_t)k * M;
+      const size_t o = (size_t)w->mk[k];
       double x1 = w->b[k], y1 = w->b[k + 1];
       double x0 = (k == i0) ? b0 : w->bprev[k], y0 = (k + 1 == K) ? 0.0 : w->bprev[k + 1];
-      for (int r = 0; r < w->mk[k]; ++r) {
+      for (int r = 0; r < w->mk[k + 1] - w->mk[k]; ++r) {
         double si = w->Cs[o + r] - w->As[o + r] * x1 - w->Bs[o + r] * y1;
         double sp = w->Cs[o + r] - w->As[o + r] * x0 - w->Bs[o + r] * y0;
         if (sp < 0) { double t = -sp / (0.9 * si - sp); if (t > th) th = t; }
