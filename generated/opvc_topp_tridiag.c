@@ -1,4 +1,4 @@
-/* opvc_topp_tridiag: opvc formulation hash 0596ed484d0557b983123df69eb2695cb4bd764f42150b382963fe840cb28607 (regenerate with `opvc codegen`) */
+/* opvc_topp_tridiag: opvc formulation hash fc2aa36269d5b52f05d792075c38a067a4e1c52b796ed79d2bb92a9eb0d2c913 (regenerate with `opvc codegen`) */
 /* How to prefix internal symbols */
 #ifdef CASADI_CODEGEN_PREFIX
   #define CASADI_NAMESPACE_CONCAT(NS, ID) _CASADI_NAMESPACE_CONCAT(NS, ID)
@@ -339,7 +339,7 @@ CASADI_SYMBOL_EXPORT int opvc_topp_tridiag_stage_work_bytes(casadi_int *sz_arg, 
 #include <stdio.h>
 #endif
 
-const char* opvc_topp_tridiag_formulation_hash(void) { return "0596ed484d0557b983123df69eb2695cb4bd764f42150b382963fe840cb28607"; }
+const char* opvc_topp_tridiag_formulation_hash(void) { return "fc2aa36269d5b52f05d792075c38a067a4e1c52b796ed79d2bb92a9eb0d2c913"; }
 
 #define TD_OPTIMAL 0
 #define TD_INFEASIBLE_START 1
@@ -376,8 +376,9 @@ typedef struct {
   int have_grid, have_prev, prev_i0; /* prev_i0: the start node of the previous solution */
   double *s, *ds, *bmax;       /* K+1, K, K+1 */
   double *A, *B, *C;           /* K*m row coefficients (row r of interval k at k*m + r) */
-  int *mk, *rid;               /* K, K*m: the rows that can be active in the velocity box, their
-                                * number and row indices (at k*m + 0 .. mk[k]-1 of the next six) */
+  int *mk, *rid;               /* K+1, K*m: the rows that can be active in the velocity box, those
+                                * of interval k at mk[k] .. mk[k+1]-1 of rid (their row r) and the
+                                * next seven, contiguous (the passes of a solve stream them) */
   double *As, *Bs, *Cs;        /* K*m those rows' coefficients */
   double *Cr;                  /* K*m right-hand sides after folding fixed nodes / relaxing */
   double *Aa, *Ab;             /* K*m those rows in (a, b̄) coordinates (screening) */
@@ -391,7 +392,7 @@ typedef struct {
   double *lam, *sl, *dsa, *dla, *isl;      /* active rows: duals, slacks, steps, 1/s */
   /* K+1 bounds 0 <= b_k <= up_k: duals, slacks, 1/slacks, steps */
   double *lml, *lmu, *sll, *slu, *isll, *islu, *dll, *dlu, *dsla, *dsua, *dlla, *dlua;
-  double *dg, *of, *rd, *rhs, *dx, *gr, *ldl_d, *ldl_l;  /* K+1 tridiagonal system */
+  double *dx, *gr, *ldl_d, *ldl_l;  /* K+1 tridiagonal system */
   double info_T, info_gap;
   int info_iter;
 } opvc_topp_tridiag_ws;
@@ -408,7 +409,7 @@ void opvc_topp_tridiag_free(void* wv) {
   double** ps[] = {&w->s, &w->ds, &w->bmax, &w->A, &w->B, &w->C, &w->Cr, &w->Aa, &w->Ab, &w->iB, &w->iAa, &w->Aw, &w->Bw, &w->L,
                    &w->U, &w->up, &w->b, &w->bprev, &w->lam, &w->sl, &w->dsa, &w->dla,
                    &w->isl, &w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
-                   &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs, &w->dx,
+                   &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dx,
                    &w->gr, &w->ldl_d, &w->ldl_l, &w->lamp, &w->lmlp, &w->lmup, &w->As, &w->Bs, &w->Cs};
   for (size_t i = 0; i < sizeof(ps) / sizeof(ps[0]); ++i) free(*ps[i]);
   free(w->ro); free(w->ri); free(w->mk); free(w->rid);
@@ -434,12 +435,11 @@ void* opvc_topp_tridiag_create(int K, int n) {
   w->dsa = td_alloc(Km, &ok); w->dla = td_alloc(Km, &ok); w->isl = td_alloc(Km, &ok);
   w->lamp = td_alloc(Km, &ok); w->lmlp = td_alloc(K1, &ok); w->lmup = td_alloc(K1, &ok);
   double** nodes[] = {&w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
-                      &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dg, &w->of, &w->rd, &w->rhs,
-                      &w->dx, &w->gr, &w->ldl_d, &w->ldl_l};
+                      &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dx, &w->gr, &w->ldl_d, &w->ldl_l};
   for (size_t i = 0; i < sizeof(nodes) / sizeof(nodes[0]); ++i) *nodes[i] = td_alloc(K1, &ok);
   w->ro = (int*)calloc(K1, sizeof(int));
   w->ri = (int*)calloc(Km, sizeof(int));
-  w->mk = (int*)calloc((size_t)K, sizeof(int));
+  w->mk = (int*)calloc(K1, sizeof(int));
   w->rid = (int*)calloc(Km, sizeof(int));
   w->As = td_alloc(Km, &ok); w->Bs = td_alloc(Km, &ok); w->Cs = td_alloc(Km, &ok);
   if (!w->ro || !w->ri || !w->mk || !w->rid) ok = 0;
@@ -498,6 +498,7 @@ int opvc_topp_tridiag_set_grid(void* wv, const double* s, const double* m, const
   casadi_real wk[8 + 1];
   casadi_int iw[0 + 1];
   for (int i = 0; i < 6; ++i) res[i] = res_ + i;
+  size_t pk = 0; /* the kept rows so far (<= k*M: compacted in place) */
   for (int k = 0; k < K; ++k) {
     double ds = s[k + 1] - s[k];
     w->ds[k] = ds;
@@ -531,14 +532,16 @@ int opvc_topp_tridiag_set_grid(void* wv, const double* s, const double* m, const
     const double bh = 0.5 * (bmax[k] + bmax[k + 1]);
     int q = 0;
     for (int r = 0; r < M; ++r) {
-      const size_t i = o + r, j = o + q; /* j <= i: compacted in place */
+      const size_t i = o + r, j = pk + q; /* j <= i: compacted in place */
       if (td_inactive(w->Aa[i], w->Ab[i], w->C[i], alo, ahi, bh)) continue;
       w->As[j] = w->A[i]; w->Bs[j] = w->B[i]; w->Cs[j] = w->C[i]; w->rid[j] = r;
       w->Aa[j] = w->Aa[i]; w->Ab[j] = w->Ab[i]; w->iB[j] = w->iB[i]; w->iAa[j] = w->iAa[i];
       ++q;
     }
-    w->mk[k] = q;
+    w->mk[k] = (int)pk;
+    pk += q;
   }
+  w->mk[K] = (int)pk;
   w->have_grid = 1; /* the previous solution stays: a warm start blends it with an interior point */
   return 0;
 }
@@ -633,12 +636,12 @@ static void td_yrange2(const double* A, const double* B, const double* iB, const
 /* Backward pass: controllable sets C_k = [L_k, U_k] for k = K .. i0; returns the first (largest)
  * k whose set is empty, or -1. */
 static int td_backward(opvc_topp_tridiag_ws* w, int i0) {
-  const int K = w->K, M = w->m;
+  const int K = w->K;
   w->L[K] = 0.0; w->U[K] = 0.0;
   for (int k = K - 1; k >= i0; --k) {
-    const size_t o = (size_t)k * M;
+    const size_t o = (size_t)w->mk[k];
     const double *A = w->As + o, *B = w->Bs + o, *C = w->Cs + o;
-    const int m = w->mk[k];
+    const int m = w->mk[k + 1] - w->mk[k];
     double xo, yo, cap = w->bmax[k];
     if (td_lp2(m, A, B, C, 0.0, cap, w->L[k + 1], w->U[k + 1], 1.0, 0.0, &xo, &yo)) return k;
     w->U[k] = xo;
@@ -680,36 +683,44 @@ static void td_stage(double iS, double iu, double iv, double ds, double* out) {
   opvc_topp_tridiag_stage(arg, res, iw, wk, 0);
 }
 
-/* With upd, first the step of the last iteration (primal ap, dual ad: b, slacks, duals); then
- * 1/s of every active row and bound, the dual residual rd = ∇f + Aᵀλ, the objective gradient gr
- * and the matrix H + Aᵀ D A, D = λ/s (dg diagonal, of off-diagonal); returns T, sets *gap = Σ sλ. */
-static double td_assemble(opvc_topp_tridiag_ws* w, int i0, int upd, double ap, double ad, double* gap) {
+/* One pass over the intervals: with upd, first the step of the last iteration (primal ap, dual
+ * ad: b, slacks, duals; the bounds' slack steps are ±Δb); then 1/s of every active row and bound,
+ * the objective gradient gr, the matrix H + Aᵀ D A, D = λ/s, factored as it is formed (LDLᵀ on
+ * nodes i0+1 .. K-1: inverse pivots ldl_d, multipliers ldl_l; *bad = 0 if positive definite),
+ * the predictor's forward sweep L y = -gr (into dx), *rsum = Σ |rd_k| b_k of the dual residual
+ * rd = ∇f + Aᵀλ and *gap = Σ sλ; returns T. */
+static double td_assemble(opvc_topp_tridiag_ws* w, int i0, int upd, double ap, double ad, double* gap,
+                          double* rsum, int* bad) {
   const int K = w->K;
   const int* ro = w->ro;
-  const double *Aw = w->Aw, *Bw = w->Bw, *dsa = w->dsa, *dla = w->dla;
-  double *b = w->b, *lam = w->lam, *sl = w->sl, *isl = w->isl;
+  const double *Aw = w->Aw, *Bw = w->Bw, *dsa = w->dsa, *dla = w->dla, *ds = w->ds;
+  const double *dlla = w->dlla, *dlua = w->dlua;
+  double *b = w->b, *lam = w->lam, *sl = w->sl, *isl = w->isl, *dx = w->dx;
   double *lml = w->lml, *lmu = w->lmu, *sll = w->sll, *slu = w->slu;
-  double *dg = w->dg, *of = w->of, *rd = w->rd, *gr = w->gr;
-  double T = 0.0, gp = 0.0, out[6];
-  if (upd)
-    for (int k = i0 + 1; k < K; ++k) {
-      b[k] += ap * w->dx[k];
-      sll[k] += ap * w->dsla[k]; slu[k] += ap * w->dsua[k];
-      lml[k] += ad * w->dlla[k]; lmu[k] += ad * w->dlua[k];
-    }
-  for (int k = i0; k <= K; ++k) { dg[k] = 0.0; rd[k] = 0.0; gr[k] = 0.0; }
-  double *sq = w->rhs, *isq = w->dx; /* (free until td_predict) */
-  for (int k = i0; k <= K; ++k) sq[k] = sqrt(b[k]);
-  for (int k = i0; k <= K; ++k) isq[k] = 1.0 / sq[k];
+  double *isll = w->isll, *islu = w->islu, *gr = w->gr, *ldd = w->ldl_d, *ldl = w->ldl_l;
+  double T = 0.0, gp = 0.0, rs = 0.0, out[6];
+  double sq0 = sqrt(b[i0]), isq0 = 1.0 / sq0;
+  double grc = 0.0, rdc = 0.0, dgc = 0.0; /* node k's terms from interval k-1 */
+  double dprev = 0.0, lprev = 0.0, yprev = 0.0;
+  int fail = 0;
   for (int k = i0; k < K; ++k) {
-    td_stage(1.0 / (sq[k] + sq[k + 1]), isq[k], isq[k + 1], w->ds[k], out);
+    const int k1 = k + 1;
+    if (upd && k1 < K) {
+      const double d = ap * dx[k1];
+      b[k1] += d; sll[k1] += d; slu[k1] -= d;
+      lml[k1] += ad * dlla[k1]; lmu[k1] += ad * dlua[k1];
+    }
+    const double sq1 = sqrt(b[k1]), isq1 = 1.0 / sq1;
+    td_stage(1.0 / (sq0 + sq1), isq0, isq1, ds[k], out);
+    sq0 = sq1; isq0 = isq1;
     T += out[0];
     double g0 = 0.0, g1 = 0.0, h00 = 0.0, h01 = 0.0, h11 = 0.0;
     if (k > i0) { g0 = out[1]; h00 = out[3]; }
-    if (k + 1 < K) { g1 = out[2]; h11 = out[5]; }
-    if (k > i0 && k + 1 < K) h01 = out[4];
-    gr[k] += g0; gr[k + 1] += g1;
-    for (int p = ro[k]; p < ro[k + 1]; ++p) {
+    if (k1 < K) { g1 = out[2]; h11 = out[5]; }
+    if (k > i0 && k1 < K) h01 = out[4];
+    const double grk = grc + g0;
+    gr[k] = grk; grc = g1;
+    for (int p = ro[k]; p < ro[k1]; ++p) {
       if (upd) { sl[p] += ap * dsa[p]; lam[p] += ad * dla[p]; }
       const double a = Aw[p], bb = Bw[p], l = lam[p];
       const double sr = sl[p], is = 1.0 / sr, d = l * is;
@@ -718,71 +729,59 @@ static double td_assemble(opvc_topp_tridiag_ws* w, int i0, int upd, double ap, d
       g0 += a * l; g1 += bb * l;
       h00 += a * a * d; h01 += a * bb * d; h11 += bb * bb * d;
     }
-    rd[k] += g0; rd[k + 1] += g1;
-    dg[k] += h00; dg[k + 1] += h11; of[k] = h01;
+    double rdk = rdc + g0, dgk = dgc + h00;
+    rdc = g1; dgc = h11;
+    if (k > i0) {
+      const double ip = 1.0 / (sll[k] * slu[k]); /* both reciprocals from one division */
+      const double il = slu[k] * ip, iu = sll[k] * ip;
+      isll[k] = il; islu[k] = iu;
+      gp += sll[k] * lml[k] + slu[k] * lmu[k];
+      rdk += lmu[k] - lml[k];
+      dgk += lml[k] * il + lmu[k] * iu;
+      rs += fabs(rdk) * b[k];
+      double dd = dgk - (k > i0 + 1 ? lprev * lprev * dprev : 0.0);
+      /* cancellation when neighbouring rows are nearly active together: floor the pivot */
+      if (!(dgk > 0.0) || !isfinite(dd)) fail = 1;
+      if (dd < 1e-13 * dgk) dd = 1e-13 * dgk;
+      const double id = 1.0 / dd;
+      const double lk = k1 < K ? h01 * id : 0.0;
+      ldd[k] = id; ldl[k] = lk;
+      const double y = -grk - (k > i0 + 1 ? lprev * yprev : 0.0);
+      dx[k] = y; yprev = y;
+      dprev = dd; lprev = lk;
+    }
   }
-  double *isll = w->isll, *islu = w->islu;
-  for (int k = i0 + 1; k < K; ++k) {
-    const double ip = 1.0 / (sll[k] * slu[k]); /* both reciprocals from one division */
-    isll[k] = slu[k] * ip; islu[k] = sll[k] * ip;
-    gp += sll[k] * lml[k] + slu[k] * lmu[k];
-    rd[k] += lmu[k] - lml[k];
-    dg[k] += lml[k] * isll[k] + lmu[k] * islu[k];
-  }
-  *gap = gp;
+  gr[K] = grc;
+  *gap = gp; *rsum = rs; *bad = fail;
   return T;
 }
 
-/* LDLᵀ of the tridiagonal matrix on nodes i0+1 .. K-1; 0 if positive definite. */
-static int td_factor(opvc_topp_tridiag_ws* w, int i0) {
-  const int K = w->K;
-  double dprev = 0.0, lprev = 0.0;
-  for (int k = i0 + 1; k < K; ++k) {
-    double d = w->dg[k] - (k > i0 + 1 ? lprev * lprev * dprev : 0.0);
-    /* cancellation when neighbouring rows are nearly active together: floor the pivot */
-    if (!(w->dg[k] > 0.0) || !isfinite(d)) {
-#ifdef TD_DEBUG
-      fprintf(stderr, "factor fails at %d: dg %g d %g of %g b %g up %g\n", k, w->dg[k], d, w->of[k], w->b[k], w->up[k]);
-#endif
-      return 1;
-    }
-    if (d < 1e-13 * w->dg[k]) d = 1e-13 * w->dg[k];
-    const double id = 1.0 / d;
-    w->ldl_d[k] = id; /* the inverse pivot */
-    double l = (k + 1 < K) ? w->of[k] * id : 0.0;
-    w->ldl_l[k] = l;
-    dprev = d; lprev = l;
-  }
-  return 0;
-}
-
-static void td_solve_tri(opvc_topp_tridiag_ws* w, int i0) {
+/* The backward sweep D Lᵀ x = y of the tridiagonal solve (y in dx, x over it). */
+static void td_back(opvc_topp_tridiag_ws* w, int i0) {
   const int K = w->K;
   double* x = w->dx;
-  const double *l = w->ldl_l, *id = w->ldl_d, *r = w->rhs;
-  if (K - 1 <= i0) { x[i0] = 0.0; x[K] = 0.0; return; }
-  x[i0 + 1] = r[i0 + 1];
-  for (int k = i0 + 2; k < K; ++k) x[k] = r[k] - l[k - 1] * x[k - 1];  /* L y = rhs */
-  x[K - 1] *= id[K - 1];
-  for (int k = K - 2; k > i0; --k) x[k] = x[k] * id[k] - l[k] * x[k + 1];  /* D Lᵀ x = y */
+  const double *l = w->ldl_l, *id = w->ldl_d;
   x[i0] = 0.0; x[K] = 0.0;
+  if (K - 1 <= i0) return;
+  x[K - 1] *= id[K - 1];
+  for (int k = K - 2; k > i0; --k) x[k] = x[k] * id[k] - l[k] * x[k + 1];
 }
 
-/* Predictor (affine) step: rhs = -∇f (the rows' λ terms cancel for the target t = 0), Δx,
- * Δs = -A Δx, Δλ = -λ - (λ/s) Δs (of the rows: Δs Δλ only, in dsa); the fraction to the boundary
- * (*ap, *ad), the sums for μ_aff (*s1 = Σ s Δλ, *s2 = Σ Δs λ, *s3 = Σ Δs Δλ; gap = Σ s λ) and, for
- * the corrector's right-hand side, c1 = Aᵀ(1/s) and c2 = Aᵀ(Δs Δλ / s) (bounds included). */
+/* Predictor (affine) step: rhs = -∇f (the rows' λ terms cancel for the target t = 0; its forward
+ * sweep done by td_assemble), Δx, Δs = -A Δx, Δλ = -λ - (λ/s) Δs (Δs Δλ only: dsa for the rows,
+ * dsla/dsua for the bounds); the fraction to the boundary (*ap, *ad), the sums for μ_aff
+ * (*s1 = Σ s Δλ, *s2 = Σ Δs λ, *s3 = Σ Δs Δλ; gap = Σ s λ) and, for the corrector's right-hand
+ * side, c1 = Aᵀ(1/s) and c2 = Aᵀ(Δs Δλ / s) (bounds included). */
 static void td_predict(opvc_topp_tridiag_ws* w, int i0, double gap, double* ap, double* ad, double* s1,
                        double* s2, double* s3) {
   const int K = w->K;
   const int* ro = w->ro;
   const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl;
   const double *lml = w->lml, *lmu = w->lmu, *isll = w->isll, *islu = w->islu;
-  double *dsa = w->dsa, *rhs = w->rhs, *dx = w->dx, *c1 = w->dll, *c2 = w->dlu;
-  double *dsla = w->dsla, *dsua = w->dsua, *dlla = w->dlla, *dlua = w->dlua;
-  for (int k = i0; k <= K; ++k) { rhs[k] = -w->gr[k]; c1[k] = 0.0; c2[k] = 0.0; }
-  td_solve_tri(w, i0);
-  double amp = 0.0, amd = 0.0, a2 = 0.0, a3 = 0.0;
+  double *dsa = w->dsa, *dx = w->dx, *c1 = w->dll, *c2 = w->dlu;
+  double *dsla = w->dsla, *dsua = w->dsua;
+  td_back(w, i0);
+  double amp = 0.0, amd = 0.0, a2 = 0.0, a3 = 0.0, cu = 0.0, cv = 0.0;
   for (int k = i0; k < K; ++k) {
     const double dx0 = dx[k], dx1 = dx[k + 1];
     double u0 = 0.0, u1 = 0.0, v0 = 0.0, v1 = 0.0;
@@ -799,65 +798,73 @@ static void td_predict(opvc_topp_tridiag_ws* w, int i0, double gap, double* ap, 
       const double e = pr * is;
       u0 += A * is; u1 += B * is; v0 += A * e; v1 += B * e;
     }
-    c1[k] += u0; c1[k + 1] += u1; c2[k] += v0; c2[k + 1] += v1;
+    u0 += cu; v0 += cv; cu = u1; cv = v1;
+    if (k > i0) {
+      const double dl = dx0, du = -dx0, il = isll[k], iu = islu[k], ll = lml[k], lu = lmu[k];
+      const double vl = -ll - ll * il * dl;
+      const double vu = -lu - lu * iu * du;
+      const double pl = dl * vl, pu = du * vu;
+      dsla[k] = pl; dsua[k] = pu;
+      double q = -dl * il; if (q > amp) amp = q;
+      q = -du * iu; if (q > amp) amp = q;
+      if (-vl > amd * ll) amd = -vl / ll;
+      if (-vu > amd * lu) amd = -vu / lu;
+      a2 += dl * ll + du * lu; a3 += pl + pu;
+      /* lower row -b <= 0 (coefficient -1), upper b <= up (+1) */
+      u0 += -il + iu;
+      v0 += -pl * il + pu * iu;
+    }
+    c1[k] = u0; c2[k] = v0;
   }
-  for (int k = i0 + 1; k < K; ++k) {
-    const double dl = dx[k], du = -dx[k];
-    const double vl = -lml[k] - lml[k] * isll[k] * dl;
-    const double vu = -lmu[k] - lmu[k] * islu[k] * du;
-    dsla[k] = dl; dsua[k] = du; dlla[k] = vl; dlua[k] = vu;
-    double q = -dl * isll[k]; if (q > amp) amp = q;
-    q = -du * islu[k]; if (q > amp) amp = q;
-    if (-vl > amd * lml[k]) amd = -vl / lml[k];
-    if (-vu > amd * lmu[k]) amd = -vu / lmu[k];
-    a2 += dl * lml[k] + du * lmu[k]; a3 += dl * vl + du * vu;
-    /* lower row -b <= 0 (coefficient -1), upper b <= up (+1) */
-    c1[k] += -isll[k] + islu[k];
-    c2[k] += -dl * vl * isll[k] + du * vu * islu[k];
-  }
+  c1[K] = cu; c2[K] = cv;
   *ap = amp > 1.0 ? 1.0 / amp : 1.0; /* the largest affine step */
   *ad = amd > 1.0 ? 1.0 / amd : 1.0;
   *s1 = -gap - a2; *s2 = a2; *s3 = a3; /* s Δλ + λ Δs = -s λ per row: Σ s Δλ = -gap - Σ Δs λ */
 }
 
 /* Corrector step for the target t = σμ - Δs_aff Δλ_aff per row: rhs = -∇f - σμ c1 + c2, Δx,
- * Δs = -A Δx, Δλ = t/s - λ - (λ/s) Δs (over the predictor's arrays, each slot read first); the
- * fraction to the boundary of the primal (*ap) and dual (*ad) step. */
+ * Δs = -A Δx, Δλ = t/s - λ - (λ/s) Δs (over the predictor's arrays, each slot read first; the
+ * bounds' Δs = ±Δx not stored); the fraction to the boundary of the primal (*ap) and dual (*ad)
+ * step. */
 static void td_correct(opvc_topp_tridiag_ws* w, int i0, double smu, double tau, double* ap, double* ad) {
   const int K = w->K;
   const int* ro = w->ro;
   const double *Aw = w->Aw, *Bw = w->Bw, *lam = w->lam, *isl = w->isl;
   const double *lml = w->lml, *lmu = w->lmu, *isll = w->isll, *islu = w->islu;
-  const double *c1 = w->dll, *c2 = w->dlu;
-  double *dsa = w->dsa, *dla = w->dla, *rhs = w->rhs, *dx = w->dx;
-  double *dsla = w->dsla, *dsua = w->dsua, *dlla = w->dlla, *dlua = w->dlua;
-  for (int k = i0; k <= K; ++k) rhs[k] = -w->gr[k] - smu * c1[k] + c2[k];
-  td_solve_tri(w, i0);
+  const double *c1 = w->dll, *c2 = w->dlu, *gr = w->gr, *l = w->ldl_l;
+  const double *dsla = w->dsla, *dsua = w->dsua;
+  double *dsa = w->dsa, *dla = w->dla, *dx = w->dx;
+  double *dlla = w->dlla, *dlua = w->dlua;
+  if (K - 1 > i0) { /* L y = rhs */
+    dx[i0 + 1] = -gr[i0 + 1] - smu * c1[i0 + 1] + c2[i0 + 1];
+    for (int k = i0 + 2; k < K; ++k) dx[k] = -gr[k] - smu * c1[k] + c2[k] - l[k - 1] * dx[k - 1];
+  }
+  td_back(w, i0);
   double amp = 0.0, amd = 0.0; /* max of -Δs/s, -Δλ/λ */
   for (int k = i0; k < K; ++k) {
     const double dx0 = dx[k], dx1 = dx[k + 1];
     for (int p = ro[k]; p < ro[k + 1]; ++p) {
-      const double is = isl[p], l = lam[p];
+      const double is = isl[p], lp = lam[p];
       const double t = smu - dsa[p]; /* the predictor's Δs Δλ */
       const double dsv = -(Aw[p] * dx0 + Bw[p] * dx1);
-      const double dlv = t * is - l - l * is * dsv;
+      const double dlv = t * is - lp - lp * is * dsv;
       dsa[p] = dsv; dla[p] = dlv;
       const double q = -dsv * is;
       if (q > amp) amp = q;
-      if (-dlv > amd * l) amd = -dlv / l; /* λ > 0: divides only when the max grows */
+      if (-dlv > amd * lp) amd = -dlv / lp; /* λ > 0: divides only when the max grows */
     }
-  }
-  for (int k = i0 + 1; k < K; ++k) {
-    const double tl = smu - dsla[k] * dlla[k];
-    const double tu = smu - dsua[k] * dlua[k];
-    const double dl = dx[k], du = -dx[k];
-    const double vl = tl * isll[k] - lml[k] - lml[k] * isll[k] * dl;
-    const double vu = tu * islu[k] - lmu[k] - lmu[k] * islu[k] * du;
-    dsla[k] = dl; dsua[k] = du; dlla[k] = vl; dlua[k] = vu;
-    double q = -dl * isll[k]; if (q > amp) amp = q;
-    q = -du * islu[k]; if (q > amp) amp = q;
-    if (-vl > amd * lml[k]) amd = -vl / lml[k];
-    if (-vu > amd * lmu[k]) amd = -vu / lmu[k];
+    if (k > i0) {
+      const double il = isll[k], iu = islu[k], ll = lml[k], lu = lmu[k];
+      const double tl = smu - dsla[k], tu = smu - dsua[k];
+      const double dl = dx0, du = -dx0;
+      const double vl = tl * il - ll - ll * il * dl;
+      const double vu = tu * iu - lu - lu * iu * du;
+      dlla[k] = vl; dlua[k] = vu;
+      double q = -dl * il; if (q > amp) amp = q;
+      q = -du * iu; if (q > amp) amp = q;
+      if (-vl > amd * ll) amd = -vl / ll;
+      if (-vu > amd * lu) amd = -vu / lu;
+    }
   }
   *ap = amp > tau ? tau / amp : 1.0; /* fraction tau to the boundary */
   *ad = amd > tau ? tau / amd : 1.0;
@@ -873,9 +880,9 @@ static void td_screen(opvc_topp_tridiag_ws* w, int i0) {
   int p = 0;
   for (int k = 0; k <= i0; ++k) w->ro[k] = 0;
   for (int k = i0; k < K; ++k) {
-    const size_t o = (size_t)k * M;
+    const size_t o = (size_t)w->mk[k];
     const double *Aa = w->Aa + o, *Ab = w->Ab + o, *C = w->Cs + o;
-    const int m = w->mk[k];
+    const int m = w->mk[k + 1] - w->mk[k];
     const double xl = (k == i0) ? w->up[i0] : 0.0, xu = w->up[k], yu = w->up[k + 1];
     const double bh = 0.5 * (xu + yu);
     double alo, ahi;
@@ -884,7 +891,7 @@ static void td_screen(opvc_topp_tridiag_ws* w, int i0) {
     for (int r = 0; r < m; ++r) {
       if (td_inactive(Aa[r], Ab[r], C[r], alo, ahi, bh)) continue;
       w->Aw[p] = w->As[o + r]; w->Bw[p] = w->Bs[o + r]; w->Cr[p] = C[r];
-      w->ri[p] = (int)o + w->rid[o + r];
+      w->ri[p] = k * M + w->rid[o + r];
       ++p;
     }
   }
@@ -935,10 +942,10 @@ static int td_solve(opvc_topp_tridiag_ws* w, int i0, double b0, int warm, double
   w->b[i0] = b0;
   double xg = b0;
   for (int k = i0; k < K - 1; ++k) {
-    const size_t o = (size_t)k * M;
+    const size_t o = (size_t)w->mk[k];
     double yl = w->L[k + 1], yu = w->U[k + 1], gl = yl, gu = yu;
-    td_yrange2(w->As + o, w->Bs + o, w->iB + o, w->Cs + o, w->mk[k], w->b[k], xg, &yl, &yu, &gl,
-               &gu);
+    td_yrange2(w->As + o, w->Bs + o, w->iB + o, w->Cs + o, w->mk[k + 1] - w->mk[k], w->b[k], xg,
+               &yl, &yu, &gl, &gu);
     if (yu < yl) yu = yl;
     double y = yl + 0.5 * (yu - yl);
     if (!(y > 0)) y = 1e-12 * (w->U[k + 1] + 1e-12);
@@ -952,10 +959,10 @@ static int td_solve(opvc_topp_tridiag_ws* w, int i0, double b0, int warm, double
     /* blend towards the previous solution as far as the rows allow (θ of the interior start) */
     double th = TD_WARM_THETA;
     for (int k = i0; k < K; ++k) {
-      const size_t o = (size_t)k * M;
+      const size_t o = (size_t)w->mk[k];
       double x1 = w->b[k], y1 = w->b[k + 1];
       double x0 = (k == i0) ? b0 : w->bprev[k], y0 = (k + 1 == K) ? 0.0 : w->bprev[k + 1];
-      for (int r = 0; r < w->mk[k]; ++r) {
+      for (int r = 0; r < w->mk[k + 1] - w->mk[k]; ++r) {
         double si = w->Cs[o + r] - w->As[o + r] * x1 - w->Bs[o + r] * y1;
         double sp = w->Cs[o + r] - w->As[o + r] * x0 - w->Bs[o + r] * y0;
         if (sp < 0) { double t = -sp / (0.9 * si - sp); if (t > th) th = t; }
@@ -1012,9 +1019,9 @@ static int td_solve(opvc_topp_tridiag_ws* w, int i0, double b0, int warm, double
   const int max_iter = 200;
   for (it = 0; it <= max_iter; ++it) {
     const int nr = nrows;
-    T = td_assemble(w, i0, it > 0, ap, ad, &gap);
-    double rsum = 0.0;
-    for (int k = i0 + 1; k < K; ++k) rsum += fabs(w->rd[k]) * w->b[k];
+    double rsum;
+    int bad;
+    T = td_assemble(w, i0, it > 0, ap, ad, &gap, &rsum, &bad);
 #ifdef TD_DEBUG
     fprintf(stderr, "it %d T %.12g gap %.3e rsum %.3e\n", it, T, gap, rsum);
 #endif
@@ -1025,7 +1032,7 @@ static int td_solve(opvc_topp_tridiag_ws* w, int i0, double b0, int warm, double
     const int near = gap <= 1e-9 * T && rsum <= 1e-7 * T;
     if (near && gap <= TD_GAP_TOL * T && rsum > 0.5 * rsum_prev) { status = TD_OPTIMAL; break; }
     rsum_prev = rsum;
-    if (it == max_iter || td_factor(w, i0)) { if (near) status = TD_OPTIMAL; break; }
+    if (it == max_iter || bad) { if (near) status = TD_OPTIMAL; break; }
     double mu = gap / nr;
     double s1, s2, s3;
     td_predict(w, i0, gap, &ap, &ad, &s1, &s2, &s3);
