@@ -145,8 +145,9 @@ def joint_potential(q: ca.SX, q_min: np.ndarray, q_max: np.ndarray,
     """Joint-centring potential Σ w_i [½ d_i² - log(1 - d_i²)], d_i the offset from the middle
     of joint i's range in half-ranges (log barrier at the limits); picks q(0)."""
     finite = np.isfinite(q_min) & np.isfinite(q_max)
-    c = np.where(finite, 0.5 * (q_min + q_max), 0.0)
-    half = np.where(finite, 0.5 * (q_max - q_min), 1.0)
+    lo, hi = np.where(finite, q_min, 0.0), np.where(finite, q_max, 0.0)  # an unlimited joint: no term
+    c = np.where(finite, 0.5 * (lo + hi), 0.0)
+    half = np.where(finite, 0.5 * (hi - lo), 1.0)
     w = finite.astype(float) * np.broadcast_to(np.asarray(weights, float), c.shape)
     d = (q - ca.DM(c)) / ca.DM(half)
     return ca.dot(ca.DM(w), 0.5 * d**2 - ca.log(1 - d**2))

@@ -11,7 +11,7 @@ import contract
 from opvc_codegen import topp, topp_fast as tf
 from opvc_codegen.errors import InputShapeError, OpvcError, ScenarioError
 from opvc_codegen.model import load_panda
-from synthetic import TIGHT, synthetic_path, with_limits
+from synthetic import TIGHT, with_limits
 from _fixtures_h4 import cylinder_toppra_1000  # noqa: F401
 
 pytestmark = [pytest.mark.codegen, pytest.mark.xdist_group("topp_fast")]
@@ -48,6 +48,8 @@ def lp_feasible(grid, model, i0, b0) -> bool:
     """Is there a b with b_{i0} = b0, b_K = 0, 0 <= b <= bmax and every row (HiGHS)?"""
     from scipy.optimize import linprog
 
+    if b0 > grid.b_max_nodes[i0]:  # the start itself above the joint-velocity box
+        return False
     A, lo, hi = rows_of(grid, model, i0)
     K = grid.K
     bounds = [(0.0, 0.0)] * (K + 1)
@@ -91,22 +93,41 @@ def panda_tight():
     return with_limits(load_panda("cylindrical"), TIGHT)
 
 
+def random_cartesian_path(robot, rng, tries: int = 8):
+    """The joint path of a random smooth tip curve: an arc of a circle (centre in a box in front
+    of the robot, radius 5-15 cm, 1-3 rad of it, a random start angle) with a drift and a
+    ripple in z, tool down; a draw the IK cannot follow (out of reach, a joint limit) is drawn
+    again."""
+    from opvc_codegen import ik, path
+    from opvc_codegen.errors import OpvcError
+
+    for _ in range(tries):
+        cx, cy, cz = rng.uniform([0.35, -0.15, 0.25], [0.55, 0.15, 0.45])
+        r, a0, da = rng.uniform(0.05, 0.15), rng.uniform(0.0, 2 * np.pi), rng.uniform(1.0, 3.0)
+        dz, ripple = rng.uniform(-0.1, 0.1), rng.uniform(0.0, 0.02)
+        curve = path.parametric(f"{cx} + {r}*cos({a0} + {da}*s)", f"{cy} + {r}*sin({a0} + {da}*s)",
+                                f"{cz} + {dz}*s + {ripple}*sin(6.283185307179586*s)", name="random")
+        try:
+            return ik.solve_ik(robot, curve, n_points=101)
+        except OpvcError:
+            continue
+    raise AssertionError(f"no reachable random curve in {tries} draws")
+
+
 @pytest.fixture(scope="module")
 def random_cases(panda_tight):
-    """N_RANDOM seeded cases at K ≤ 200: a random smooth joint path, a random torque-model
-    correction (1 + θ)⊙(m a + c b̄ + g) + r and a random start (node, speed: a fraction of the
-    largest feasible start speed, some above it)."""
+    """N_RANDOM seeded cases at K ≤ 200 on ten random smooth Cartesian curves in the Panda's
+    workspace (:func:`random_cartesian_path`, solved by the project's IK), each with a random
+    torque-model correction (1 + θ)⊙(m a + c b̄ + g) + r and a random start (node, speed: a
+    fraction of the largest feasible start speed, some above it)."""
     rng = np.random.default_rng(20261222)
     cases = []
     grids = {}
     for i in range(N_RANDOM):
         path_id = i % 10
         if path_id not in grids:
-            q0 = rng.uniform(-1.0, 1.0, 7) * [1.5, 0.8, 1.5, 0.5, 1.5, 0.8, 1.5] + [0, 0, 0, -2, 0, 1.6, 0.8]
-            q1 = q0 + rng.uniform(-0.8, 0.8, 7)
             K = int(rng.choice([20, 50, 120, 200]))
-            jp = synthetic_path(q0, q1, m=401, wiggle=float(rng.uniform(0.0, 0.3)))
-            grids[path_id] = topp.make_grid(panda_tight, jp, K)
+            grids[path_id] = topp.make_grid(panda_tight, random_cartesian_path(panda_tight, rng), K)
         grid = grids[path_id]
         theta = rng.uniform(-0.1, 0.1, 7)
         r = rng.uniform(-0.5, 0.5, 7)
