@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 from opvc_codegen import mvc
 from opvc_codegen.pipeline import OfflineResult, run_offline
 from opvc_codegen.scenario import apply_overrides, load_scenario
-from opvc_runtime.simulate import simulate
+from opvc_runtime.simulation.simulate import simulate
 
 
 @dataclass

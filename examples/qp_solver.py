@@ -5,7 +5,8 @@
 
 import numpy as np
 
-from opvc_runtime import OpvcSolver, ReferenceOpvcSolver
+from opvc_runtime import OpvcSolver
+from opvc_runtime import ReferenceOpvcSolver
 
 N = 5
 rng = np.random.default_rng(0)

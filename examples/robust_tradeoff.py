@@ -194,8 +194,8 @@ def plot_kappa(grid_path, others_path, brake_paths: dict[str, str], filename, no
 
 
 def plot_noise(margin_path, others_path, filename) -> Path:
-    """The figure ``noise`` of the module docstring (:func:`opvc_runtime.figures.plot_tradeoff`)."""
-    from opvc_runtime.figures import plot_tradeoff_from_sweeps
+    """The figure ``noise`` of the module docstring (:func:`opvc_runtime.app.figures.plot_tradeoff`)."""
+    from opvc_runtime.app.figures import plot_tradeoff_from_sweeps
 
     return plot_tradeoff_from_sweeps(
         [margin_path, others_path], MARGIN, filename,
@@ -207,7 +207,7 @@ def time_lost(scenario: str, kappas, seed: int, edges=(0, 0.1, 0.2, 0.3, 0.4, 0.
     """Where opvc_robust loses its time: per stretch of s, the time of the run minus that of the
     true-model TOPP, in % of T_true, for each brake_kappa (defaults otherwise, sensors.seed =
     ``seed``). Two closed-loop runs per κ_b value on the engine ``simulate`` picks."""
-    from opvc_runtime.simulate import build_offline, simulate
+    from opvc_runtime.simulation.simulate import build_offline, simulate
 
     edges = np.asarray(edges, dtype=float)
     lines = []

@@ -6,7 +6,7 @@ Runs PVC+adaptive and OPVC on the same offline data and compares them like Table
 """
 
 from opvc_codegen.scenario import OpvcParams
-from opvc_runtime.simulate import build_offline, simulate
+from opvc_runtime.simulation.simulate import build_offline, simulate
 
 offline = build_offline("cylinder")          # IK, nominal and ×1.1 TOPP, critical regions
 print(f"T_nominal = {offline.T_nominal:.3f} s, T_true = {offline.T_true:.3f} s")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from opvc_codegen.pipeline import run_offline
 from opvc_codegen.scenario import load_scenario
-from opvc_runtime.simulate import simulate
+from opvc_runtime.simulation.simulate import simulate
 
 scenario_file = sys.argv[1] if len(sys.argv) > 1 else Path(__file__).with_name("vertical_circle.toml")
 scenario = load_scenario(scenario_file)

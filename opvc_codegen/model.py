@@ -62,7 +62,7 @@ from .errors import (
 )
 
 #: The Panda's joint count. Nothing in this module sizes by it (sizes come from the model); it is
-#: kept for callers that still default to the Panda (``runtime/sensors.py``).
+#: kept for callers that still default to the Panda (``runtime/simulation/sensors.py``).
 N_JOINTS = 7
 TIP_FRAME = "panda_hand_tcp"
 FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")

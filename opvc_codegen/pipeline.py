@@ -28,7 +28,7 @@ class OfflineResult:
     """Nominal and true models, the joint path, both TOPP profiles and the critical regions.
 
     Everything the online controllers need, computed once before the 1 kHz loop; the online side
-    uses this type as it is (``opvc_runtime.simulate.build_offline`` returns one).
+    uses this type as it is (``opvc_runtime.simulation.simulate.build_offline`` returns one).
     """
 
     scenario: Scenario
@@ -43,7 +43,7 @@ class OfflineResult:
     infeasible_regions: list[list[float]]
     timings: dict[str, float] = field(default_factory=dict)
 
-    # -- what the online side reads (opvc_runtime.simulate): one type for both sides
+    # -- what the online side reads (opvc_runtime.simulation.simulate): one type for both sides
     @property
     def tau_max(self) -> np.ndarray:
         """Torque limits of Table I (N m), symmetric: τ_min = −τ_max."""
@@ -171,7 +171,7 @@ def run_offline(scenario: Scenario, solve: ToppSolve | None = None) -> OfflineRe
 
     ``solve(robot, joint_path, K) -> ToppProfile`` solves (23)-(27); default the in-process
     IPOPT solve :func:`opvc_codegen.topp.solve_topp` (the online side offers the generated C
-    solver, ``opvc_runtime.topp_solver.solve_profile``, with the same signature).
+    solver, ``opvc_runtime.backend.topp_solver.solve_profile``, with the same signature).
     """
     return _run_offline(scenario, solve)
 

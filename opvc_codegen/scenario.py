@@ -61,7 +61,7 @@ Sections and keys (every key optional except the path; unknown keys are errors):
     [pvc]        alpha = 100 (eq. 13), inversion_policy = "saturate" | "least_violation"
                  (the base of every method: [adaptive] and [opvc] inherit them unless they set them),
                  terminal_stop = true (the end-of-path rule of every method, [opvc_robust] included,
-                 set here only: opvc_runtime.reference; false = the paper's law (13) with the guard)
+                 set here only: opvc_runtime.control.reference; false = the paper's law (13) with the guard)
     [adaptive]   the fields of AdaptiveParams (k_gamma = 5, smallest inversion-free on this setup),
                  k_gamma_paper = 1900
     [opvc]       the fields of OpvcParams (k_gamma = 200, w_high = 1500, w_low = 50, delta_s = 0.04,
@@ -102,7 +102,7 @@ BUILTIN_SCENARIOS = ("cylinder", "zigzag", "cylinder_experiment", "zigzag_experi
 #: ``[controller] law`` values: computed torque (18) and the experiment's law (37).
 CONTROL_LAWS = ("computed_torque", "experiment")
 #: Gains of the experiment's law (37), Sec. V of the paper (N m/rad, N m s/rad): the defaults of
-#: ``[controller] kq``, ``kd`` (opvc_runtime.controller uses these, one definition).
+#: ``[controller] kq``, ``kd`` (opvc_runtime.control.controller uses these, one definition).
 EXPERIMENT_KQ = (800.0, 800.0, 800.0, 800.0, 250.0, 150.0, 50.0)
 EXPERIMENT_KD = (60.0, 60.0, 60.0, 60.0, 30.0, 25.0, 15.0)
 #: The controller's own friction model F̂ of (37) (FCI's internal compensation; the paper gives no
@@ -151,13 +151,13 @@ def _number(cls_name: str, name: str, value: Any, *, integer: bool = False) -> f
 class PvcParams:
     """PVC, eqs. (12)-(13); also the base of the scaling methods.
 
-    alpha: α of eq. (13) (> 0; why 100: :mod:`opvc_runtime.reference`).
+    alpha: α of eq. (13) (> 0; why 100: :mod:`opvc_runtime.control.reference`).
     inversion_policy: what sat(·) does when the online bounds invert (eq. 11): ``saturate``
     (the paper's sat taken literally) or ``least_violation``.
     terminal_stop: beyond the paper, the same for every method: within 1/α of the end (s > 1 − 1/α,
     ṡ > 0) u = −ṡ²/(2(1 − s)), the constant deceleration that stops exactly at s = 1, before
     the method's saturation; ``False``: the paper's u of (13)/(14), only raised to at least that
-    value (the terminal guard of :mod:`opvc_runtime.reference`). In a scenario only ``[pvc]``
+    value (the terminal guard of :mod:`opvc_runtime.control.reference`). In a scenario only ``[pvc]``
     sets it, for every method at once. (With α <= 1 the zone is the whole path.)
     """
 
@@ -249,7 +249,7 @@ ROBUST_PREDICTIONS = ("theta", "paper")
 
 @dataclass(frozen=True)
 class OpvcRobustParams(OpvcParams):
-    """Robust OPVC (``opvc_robust``, beyond the paper; design in opvc_runtime.reference.OPVCRobust).
+    """Robust OPVC (``opvc_robust``, beyond the paper; design in opvc_runtime.control.reference.OPVCRobust).
 
     The OPVC fields (the paper's QP (33)-(36), filter, horizon) are OpvcParams' — the Python
     class shares their definitions and checks — but the TOML section is ``[opvc_robust]`` only:
@@ -587,7 +587,7 @@ KEY_RANGES: dict[str, KeyRange] = {
                                                  "2 is twice over-compensated"),
     "controller.delay_steps": KeyRange(0, 20, "steps of 1 ms", "20 ms is 20x the experiment's "
                                        "1 ms, and the laws here are unstable far below it (beyond "
-                                       "4 steps for (18) at omega0 = 40 pi; opvc_runtime.stability, "
+                                       "4 steps for (18) at omega0 = 40 pi; opvc_runtime.simulation.stability, "
                                        "whose loop matrix has n(d + 2) rows)", integer=True),
     "critical.eps": KeyRange(0, 1, "", "a relative torque margin of the critical-region criterion",
                              lo_open=True),

@@ -22,14 +22,14 @@ class ToppStatus(StrEnum):
 
 
 class RunStatus(StrEnum):
-    """How a closed-loop run ended (:mod:`opvc_runtime.simulate`)."""
+    """How a closed-loop run ended (:mod:`opvc_runtime.simulation.simulate`)."""
 
     FINISHED = "finished"          # reached s = 1 with end_speed <= END_SPEED_TOL
     OVERRAN_END = "overran_end"    # reached s = 1 still moving (end_speed > END_SPEED_TOL)
     DID_NOT_FINISH = "did_not_finish"  # t_max reached or stalled before s = 1
     DIVERGED = "diverged"          # non-finite state, torque or s̈ (path, settle window, any run)
     REJECTED = "rejected"          # not run: the law's sampled feedback loop is unstable on this
-                                   # plant (opvc_runtime.stability), named before any simulation
+                                   # plant (opvc_runtime.simulation.stability), named before any simulation
 
 
 #: ṡ (1/s) at s = 1 up to which a run counts as having stopped at the end of the path.

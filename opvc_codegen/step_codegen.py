@@ -14,8 +14,8 @@ loader refuses another model. The path and profile tables are data too: a small 
 and hands the kernel pointers into the caller's tables (no copy), which is why the tables are not
 embedded — one compiled library serves every path, and a path change needs no code generation.
 
-What one kernel computes, in the order of the Python reference (``runtime/simulate.py``,
-``runtime/reference.py``, ``runtime/controller.py``, ``runtime/sensors.py``), operation for
+What one kernel computes, in the order of the Python reference (``runtime/simulation/simulate.py``,
+``runtime/control/reference.py``, ``runtime/control/controller.py``, ``runtime/simulation/sensors.py``), operation for
 operation so that both agree to rounding:
 
 1. hold last valid: the measurement (q_m, q̇_m) if every entry is finite, else the held (q, q̇)
@@ -97,7 +97,7 @@ EVENT_PLANT = 6        # non-finite plant state given to the step (template chec
 EVENT_NAMES = {EVENT_NONE: "none", EVENT_END: "end", EVENT_REST: "rest", EVENT_STALL: "stall",
                EVENT_DIVERGED: "diverged", EVENT_STATE: "state", EVENT_PLANT: "plant"}
 
-_BETA_EPS = 1e-12  # = opvc_runtime.reference._BETA_EPS (a joint with |β1| <= eps does not bound s̈)
+_BETA_EPS = 1e-12  # = opvc_runtime.control.reference._BETA_EPS (a joint with |β1| <= eps does not bound s̈)
 
 
 def _layout(fields):
@@ -198,7 +198,7 @@ def _split(v, layout):
 
 
 # --------------------------------------------------------------------------- small exact helpers
-# Python's max/min/sat semantics (runtime/reference.py): max(a, b) is b only if b > a, etc.
+# Python's max/min/sat semantics (runtime/control/reference.py): max(a, b) is b only if b > a, etc.
 
 def _pmax(a, b):
     return ca.if_else(b > a, b, a)
@@ -214,7 +214,7 @@ def _sat(u, lo, hi):
 
 
 def _end_rule(u, s, sd, s_guard, terminal_stop):
-    """ReferenceGenerator.end_rule (runtime/reference.py): within 1/α of the end (s > s_guard,
+    """ReferenceGenerator.end_rule (runtime/control/reference.py): within 1/α of the end (s > s_guard,
     ṡ > 0) u_stop = −ṡ²/(2(1 − s)) itself when ``terminal_stop`` > 0, else u raised to u_stop
     (the guard); outside, u. (1 − s is replaced by 1 where the rule is off: no division by 0.)"""
     zone = ca.logic_and(s > s_guard, sd > 0.0)
@@ -235,7 +235,7 @@ def _select(c, a, b):
 
 
 class _Law:
-    """The two laws on CasADi symbols, mirroring runtime/controller.py operation for operation."""
+    """The two laws on CasADi symbols, mirroring runtime/control/controller.py operation for operation."""
 
     def __init__(self, d: SymbolicDynamics, law: str):
         self.d = d
@@ -493,7 +493,7 @@ def robust_denoised_bounds_function(name: str = "opvc_step_robust_bounds", n: in
 # --------------------------------------------------------------------------- opvc_robust pieces
 # Building blocks of the opvc_robust kernel (not yet in the generated library: compiled_support
 # still sends opvc_robust to the Python reference). Each mirrors OPVCRobust in
-# runtime/reference.py operation for operation; tests/test_step.py checks them against it to 1e-10
+# runtime/control/reference.py operation for operation; tests/test_step.py checks them against it to 1e-10
 # on states of a cylinder run.
 
 
@@ -1160,7 +1160,7 @@ def _par_mx(mp, key: str, lay: StepLayout):
 
 def build_robust_kernel(law: str, N: int | None = None, M: int | None = None, name: str | None = None,
                         robot: str = "panda") -> ca.Function:
-    """The ``opvc_robust`` step kernel under ``law`` (OPVCRobust.step, runtime/reference.py): the
+    """The ``opvc_robust`` step kernel under ``law`` (OPVCRobust.step, runtime/control/reference.py): the
     stages of :func:`build_kernel` (hold last valid, the law's feedback; τ, clipping, integration,
     events) around :func:`robust_core_function` (estimate, raw and de-noised bounds (6),
     look-ahead, online w, the rows QP, the filter, the end rule, brake now, the inversion policy).

@@ -14,8 +14,8 @@ library is built and loaded by ``opvc_codegen.artifacts``)
 
 # Imported on first use (PEP 562): `opvc scenario show` and the CLI's one-line errors start
 # without loading CasADi and pinocchio.
-_LAZY = {"OpvcSolver": "qp_solver", "ReferenceOpvcSolver": "qp_solver",
-         "GeneratedToppSolver": "topp_solver", "ReferenceToppSolver": "topp_solver"}
+_LAZY = {"OpvcSolver": "backend.qp_solver", "ReferenceOpvcSolver": "backend.qp_solver",
+         "GeneratedToppSolver": "backend.topp_solver", "ReferenceToppSolver": "backend.topp_solver"}
 
 __all__ = ["GeneratedToppSolver", "OpvcSolver", "ReferenceOpvcSolver", "ReferenceToppSolver"]
 

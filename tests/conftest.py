@@ -143,8 +143,8 @@ def bench_run(shared):
     "bench" (test_shared_fixtures)."""
 
     def run():
-        from opvc_runtime import simulate as sim
-        from opvc_runtime.cli import main
+        from opvc_runtime.simulation import simulate as sim
+        from opvc_runtime.app.cli import main
 
         real, runs = sim.simulate, {}
 
@@ -179,7 +179,7 @@ def cylinder_offline():
     """The built-in cylinder scenario's offline result (IK, nominal and true TOPP, regions), built
     once per test session; tests that change online keys use ``dataclasses.replace(offline,
     scenario=apply_overrides(...))`` on it and never mutate it."""
-    from opvc_runtime.simulate import build_offline
+    from opvc_runtime.simulation.simulate import build_offline
 
     return build_offline("cylinder")
 
@@ -187,7 +187,7 @@ def cylinder_offline():
 @pytest.fixture(scope="session")
 def zigzag_offline():
     """The built-in zig-zag scenario's offline result, once per session (as ``cylinder_offline``)."""
-    from opvc_runtime.simulate import build_offline
+    from opvc_runtime.simulation.simulate import build_offline
 
     return build_offline("zigzag")
 
@@ -196,9 +196,9 @@ def zigzag_offline():
 def cylinder_reproduce(tmp_path_factory, shared):
     """``opvc reproduce cylinder`` (every Table II row, results.json, table.md, figures) run once
     per session (across xdist workers: ``shared``): (output directory, the dict
-    :func:`opvc_runtime.commands.reproduce` returns). Tests read its rows and its SimResults
+    :func:`opvc_runtime.app.commands.reproduce` returns). Tests read its rows and its SimResults
     (``res["results"]``, labelled by row) and never write into the directory."""
-    from opvc_runtime.commands import reproduce
+    from opvc_runtime.app.commands import reproduce
 
     out = _session_root(tmp_path_factory) / "reproduce_cylinder"
     return out, shared("reproduce_cylinder", lambda: reproduce("cylinder", out, progress=False,
@@ -208,7 +208,7 @@ def cylinder_reproduce(tmp_path_factory, shared):
 @pytest.fixture(scope="session")
 def zigzag_reproduce(shared):
     """``opvc reproduce zigzag`` without output files, once per session (as above)."""
-    from opvc_runtime.commands import reproduce
+    from opvc_runtime.app.commands import reproduce
 
     return shared("reproduce_zigzag", lambda: reproduce("zigzag", None, progress=False, figures=False),
                   pickled=True)
@@ -218,9 +218,9 @@ def zigzag_reproduce(shared):
 def circle_reproduce_of(tmp_path_factory, shared):
     """``get(name)``: ``opvc reproduce <name>`` (``ur5_circle``, ``xarm7_circle``; results.json and
     table.md, no figures) run once per session across xdist workers: (output directory, the dict
-    :func:`opvc_runtime.commands.reproduce` returns). test_any_arm checks its rows; test_step's
+    :func:`opvc_runtime.app.commands.reproduce` returns). test_any_arm checks its rows; test_step's
     other-arm tests take its compiled PVC and OPVC runs."""
-    from opvc_runtime.commands import reproduce
+    from opvc_runtime.app.commands import reproduce
 
     def get(name):
         out = _session_root(tmp_path_factory) / f"reproduce_{name}"
@@ -236,7 +236,7 @@ def cylinder_run(cylinder_offline, cylinder_reproduce):
     on the scenario's plant, once per session. A run ``opvc reproduce cylinder`` made with the
     same method and parameters *is* that run (same call, same numbers; its label is the row's);
     any other is simulated on first use and kept. Never mutate a result."""
-    from opvc_runtime.simulate import make_plant, simulate, validate_params
+    from opvc_runtime.simulation.simulate import make_plant, simulate, validate_params
 
     _, res = cylinder_reproduce
     memo = {(r.method, r.params): r for r in res["results"]}

@@ -194,8 +194,8 @@ def perturbation_spread(offline, method, params=None, delta: float = PERTURBATIO
     ``simulate``). Returns {"T", "emax_mm", "settle_emax_mm", "gamma_min"}: the largest relative
     difference to the unperturbed run (inf when one of them has no value), and "runs": the three
     SimResults."""
-    from opvc_runtime.plant import RobotPlant
-    from opvc_runtime.simulate import make_plant, simulate
+    from opvc_runtime.simulation.plant import RobotPlant
+    from opvc_runtime.simulation.simulate import make_plant, simulate
 
     runs = []
     for sign in (0.0, 1.0, -1.0):

@@ -16,9 +16,9 @@ from opvc_codegen.errors import ScenarioError
 from opvc_codegen.model import urdf_path
 from opvc_codegen.qp import ReferenceOpvcSolver
 from opvc_codegen.scenario import apply_overrides, load_scenario, parse_scenario
-from opvc_runtime.cli import main
-from opvc_runtime.qp_rows_solver import OpvcRowsSolver
-from opvc_runtime.qp_solver import OpvcSolver
+from opvc_runtime.app.cli import main
+from opvc_runtime.backend.qp_rows_solver import OpvcRowsSolver
+from opvc_runtime.backend.qp_solver import OpvcSolver
 
 UR5_JOINTS = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
               "wrist_2_joint", "wrist_3_joint"]
@@ -207,7 +207,7 @@ def circle_reproduce(request, circle_reproduce_of):
 def test_reproduce_circles_table_ii_layout_and_acceptance(circle_reproduce):
     """Issue 11's acceptance: OPVC has no inversion where PVC has some and beats the adaptive
     law (smallest inversion-free k_γ, else the largest tried) on Δp_true."""
-    from opvc_runtime.commands import ROWS
+    from opvc_runtime.app.commands import ROWS
 
     name, out, res = circle_reproduce
     rows = {r["label"]: r for r in json.loads((out / "results.json").read_text())}

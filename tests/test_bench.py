@@ -16,7 +16,7 @@ def test_bench_smoke(bench_cli):
     """The QP section of the session's `opvc bench --json -n 200` (conftest.bench_cli)."""
     import json
 
-    from opvc_runtime.bench import format_bench
+    from opvc_runtime.app.bench import format_bench
 
     r = json.loads(bench_cli["stdout"])["qp"]
     text = format_bench({"qp": r})
@@ -33,8 +33,8 @@ def test_bench_c_program_solves_the_ctypes_problems(bench_cli):
     OpvcSolver's (ctypes) solves, and so does the infeasible count."""
     import json
 
-    from opvc_runtime.bench import _split, make_instances
-    from opvc_runtime.qp_solver import OpvcSolver
+    from opvc_runtime.app.bench import _split, make_instances
+    from opvc_runtime.backend.qp_solver import OpvcSolver
 
     r = json.loads(bench_cli["stdout"])["qp"]
     assert r["n"] == 200
@@ -93,7 +93,7 @@ def test_bench_experiment_section(bench_cli):
     per method."""
     import json
 
-    from opvc_runtime.bench import (EXPERIMENT_SCENARIO, EXPERIMENT_SHORT_PYTHON_METHODS, STEP_BENCH_METHODS,
+    from opvc_runtime.app.bench import (EXPERIMENT_SCENARIO, EXPERIMENT_SHORT_PYTHON_METHODS, STEP_BENCH_METHODS,
                                     format_bench)
 
     ex = json.loads(bench_cli["stdout"])["experiment"]

@@ -1,4 +1,4 @@
-"""OPVCRobust's braking look-ahead recursion (runtime/reference.py): the fast form (speculation on
+"""OPVCRobust's braking look-ahead recursion (runtime/control/reference.py): the fast form (speculation on
 capped grid steps + a Python-float walk, ``_brake_backward``) against the numpy reference form
 (``_brake_backward_np``) under the tolerance contract (tests/contract.py ``close_lists``), on rows like the look-ahead's (7 joints, 46 grid points),
 with capped and uncapped stretches and joints that do not constrain s̈ (−inf / +inf, 0)."""
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import contract
-from opvc_runtime.reference import _brake_backward, _brake_backward_np
+from opvc_runtime.control.reference import _brake_backward, _brake_backward_np
 
 
 def _rows(rng, n_pts=46, nj=7, free=0.0):

@@ -2,7 +2,7 @@
 
 import pytest
 
-from opvc_runtime.cli import main
+from opvc_runtime.app.cli import main
 
 from _fixtures_h2 import regenerated  # noqa: F401
 
@@ -74,7 +74,7 @@ def test_build_compiles_into_a_fresh_cache_then_reports_cached(tmp_path, monkeyp
 
 def test_build_lists_every_committed_library():
     from opvc_codegen import artifacts
-    from opvc_runtime.build import committed_libraries
+    from opvc_runtime.backend.build import committed_libraries
 
     names = committed_libraries()
     assert names == sorted(artifacts.read_manifest()["artifacts"])

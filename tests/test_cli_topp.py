@@ -11,7 +11,7 @@ import pytest
 from opvc_codegen import mvc
 from opvc_codegen.pipeline import cached_offline, run_offline
 from opvc_codegen.scenario import apply_overrides, load_scenario
-from opvc_runtime.cli import main
+from opvc_runtime.app.cli import main
 from _fixtures_h4 import cylinder_toppra_fine  # noqa: F401
 
 

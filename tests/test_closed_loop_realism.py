@@ -13,9 +13,9 @@ import pinocchio as pin
 import pytest
 
 from opvc_codegen.scenario import apply_overrides, method_params
-from opvc_runtime.controller import ComputedTorque, ExperimentLaw
-from opvc_runtime.reference import make_generator
-from opvc_runtime.simulate import make_law, make_plant, simulate
+from opvc_runtime.control.controller import ComputedTorque, ExperimentLaw
+from opvc_runtime.control.reference import make_generator
+from opvc_runtime.simulation.simulate import make_law, make_plant, simulate
 import contract
 
 pytestmark = pytest.mark.dart

@@ -14,8 +14,9 @@ import pytest
 
 from opvc_codegen import artifacts, codegen
 from opvc_codegen.errors import CodegenError
-from opvc_runtime import OpvcSolver, ReferenceOpvcSolver
-from opvc_runtime import build as rbuild
+from opvc_runtime import OpvcSolver
+from opvc_runtime import ReferenceOpvcSolver
+from opvc_runtime.backend import build as rbuild
 
 from _fixtures_h2 import regenerated, two_processes_another_casadi  # noqa: F401
 

@@ -7,8 +7,8 @@ import pytest
 
 from opvc_codegen.errors import InputShapeError, ScenarioError
 from opvc_codegen.model import load_panda
-from opvc_runtime.controller import ComputedTorque
-from opvc_runtime.plant import PandaPlant
+from opvc_runtime.control.controller import ComputedTorque
+from opvc_runtime.simulation.plant import PandaPlant
 import contract
 
 pytestmark = pytest.mark.dart

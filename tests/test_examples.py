@@ -63,7 +63,7 @@ def test_user_path_example_runs_opvc_without_inversion(capsys, monkeypatch):
 
 @pytest.mark.parametrize("scenario", ["vertical_circle.toml"])
 def test_example_scenario_works_with_the_cli(capsys, scenario):
-    from opvc_runtime.cli import main
+    from opvc_runtime.app.cli import main
 
     assert main(["topp", str(EXAMPLES / scenario)]) == 0
     assert "critical regions" in capsys.readouterr().out

@@ -18,8 +18,8 @@ import contract
 import numpy as np
 
 from opvc_codegen.status import END_SPEED_TOL, RunStatus
-from opvc_runtime.commands import ROWS, reproduce
-from opvc_runtime.table import row_flags
+from opvc_runtime.app.commands import ROWS, reproduce
+from opvc_runtime.app.table import row_flags
 
 # one xdist worker runs this module's tests: its reproduce (the s_curve fixture) is made once
 pytestmark = [pytest.mark.dart, pytest.mark.slow, pytest.mark.xdist_group("s_curve")]

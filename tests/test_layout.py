@@ -24,12 +24,12 @@ def test_cli_starts_without_the_numerical_stack():
     """`opvc scenario show` and the one-line usage errors load neither CasADi, pinocchio, scipy nor
     DART (opvc_runtime's names are imported on first use): a fresh process, as a user starts it."""
     code = ("import sys\n"
-            "from opvc_runtime.cli import main\n"
+            "from opvc_runtime.app.cli import main\n"
             "import opvc_runtime\n"
             "assert main(['scenario', 'show', 'cylinder']) == 0\n"
             "heavy = ('casadi', 'pinocchio', 'scipy', 'dartpy', 'matplotlib')\n"
             "print(','.join(sorted(k for k in sys.modules if k.split('.')[0] in heavy)), file=sys.stderr)\n"
-            "assert opvc_runtime.OpvcSolver.__module__ == 'opvc_runtime.qp_solver'\n")
+            "assert opvc_runtime.OpvcSolver.__module__ == 'opvc_runtime.backend.qp_solver'\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "[path]" in out.stdout

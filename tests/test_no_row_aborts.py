@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from opvc_codegen.errors import SimulationError
-from opvc_runtime.cli import main
-from opvc_runtime.commands import ROWS, reproduce, row_method
-from opvc_runtime.simulate import build_offline, simulate
+from opvc_runtime.app.cli import main
+from opvc_runtime.app.commands import ROWS, reproduce, row_method
+from opvc_runtime.simulation.simulate import build_offline, simulate
 
 pytestmark = [pytest.mark.dart]
 
@@ -62,7 +62,7 @@ def test_reproduce_writes_every_row_when_runs_diverge(tmp_path, capsys):
     assert [r["label"] for r in rows] == list(ROWS)
     assert all(r["status"] == "diverged" and "settle window" in r["message"] for r in rows), rows
     assert len(res["rows"]) == len(ROWS)
-    from opvc_runtime.table import row_flags
+    from opvc_runtime.app.table import row_flags
 
     assert all("T < T_true" not in row_flags(r) for r in rows)  # a diverged row's T is not a time
     table = (tmp_path / "yes" / "table.md").read_text()
@@ -73,7 +73,7 @@ def test_reproduce_writes_every_row_when_runs_diverge(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_a_diverging_sweep_cell_is_diverged_rows_and_the_other_cell_runs(tmp_path):
-    from opvc_runtime.sweep import sweep
+    from opvc_runtime.app.sweep import sweep
 
     res = sweep(SCENARIO, [("true_model.mass_scale", [1.1, 0.128])], 2,
                 ["pvc_least_violation", "opvc"], tmp_path, workers=1, progress=False,

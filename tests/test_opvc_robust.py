@@ -18,7 +18,7 @@ DATA = Path(__file__).resolve().parent / "data"
 
 
 def _run(offline, sets=None):
-    from opvc_runtime.simulate import simulate
+    from opvc_runtime.simulation.simulate import simulate
 
     off = offline if not sets else dataclasses.replace(offline, scenario=apply_overrides(offline.scenario, sets))
     return simulate(off, "opvc_robust", off.scenario.opvc_robust)
@@ -49,8 +49,8 @@ def test_model_error_signal_follows_the_law_in_force(cylinder_offline, law_name)
     the τ_c of (37)'s OPVC prediction — and τ̂_ff = rnea(q, q̇, f' s̈_prev + f''ṡ²) under both."""
     import pinocchio as pin
 
-    from opvc_runtime.controller import make_control_law
-    from opvc_runtime.simulate import make_reference
+    from opvc_runtime.control.controller import make_control_law
+    from opvc_runtime.simulation.simulate import make_reference
 
     off = cylinder_offline
     law = make_control_law(off.robot, law_name)
@@ -92,7 +92,7 @@ def test_noisy_cylinder_one_seed(cylinder_offline):
 def test_braking_critical_paths(scenario):
     """Paths where the paper's 4 % horizon fails (vertical circle: runs away; brake1: 67
     inversions; brake3: overran_end at ṡ = 0.18): opvc_robust finishes, no inversion, <= 10 %."""
-    from opvc_runtime.simulate import build_offline
+    from opvc_runtime.simulation.simulate import build_offline
 
     off = build_offline(str(scenario))
     assert off.scenario.opvc.delta_s == 0.04  # the paper's horizon (no override in the file)
@@ -107,7 +107,7 @@ def test_brake_kappa_default_below_where_braking_paths_fail(scenario, kappa, fai
     """Why brake_kappa is 0.85 and not the 1.0 that `cylinder_experiment`'s half-of-adaptive
     line would need (README, Robust OPVC: the κ_b × κ_σ trade-off): a look-ahead that trusts all
     of its deceleration capability brakes too late on these paths."""
-    from opvc_runtime.simulate import build_offline
+    from opvc_runtime.simulation.simulate import build_offline
 
     assert OpvcRobustParams().brake_kappa < kappa
     m = _run(build_offline(str(DATA / scenario)), {"opvc_robust.brake_kappa": kappa}).metrics()
@@ -153,7 +153,7 @@ def test_bad_parameters_one_line(body, words):
 
 def test_cli_bad_set_exit_2(capsys):
     # in process (the console script's own exit status: test_scenario.test_console_script_exit_status)
-    from opvc_runtime.cli import main
+    from opvc_runtime.app.cli import main
 
     assert main(["simulate", "cylinder", "--method", "opvc_robust", "--set", "opvc_robust.weighting=bogus"]) == 2
     err = capsys.readouterr().err
@@ -163,8 +163,8 @@ def test_cli_bad_set_exit_2(capsys):
 def test_table_and_tradeoff_figure(tmp_path):
     """table.md shows opvc_robust's own inversions beside those of (6); the trade-off figure is
     written from sweep rows (robust over margin_sigma, adaptive and OPVC on the same axes)."""
-    from opvc_runtime.figures import plot_tradeoff
-    from opvc_runtime.table import PAPER_TABLE_II, markdown_table
+    from opvc_runtime.app.figures import plot_tradeoff
+    from opvc_runtime.app.table import PAPER_TABLE_II, markdown_table
 
     row = {"label": "opvc_robust", "status": "finished", "bound_inversions": 3, "own_inversions": 0,
            "T": 6.2, "dp_true": 0.08, "emax_mm": 0.07, "params": {"margin_sigma": 0.75}}

@@ -16,9 +16,9 @@ import pytest
 from opvc_codegen import path as path_mod
 from opvc_codegen.errors import DegeneratePathError
 from opvc_codegen.scenario import apply_overrides, load_scenario
-from opvc_runtime.cli import main
-from opvc_runtime.commands import Progress, _print_rows, adaptive_min_k_gamma_row
-from opvc_runtime.table import K_GAMMA_NONE, PAPER_TABLE_II, markdown_table
+from opvc_runtime.app.cli import main
+from opvc_runtime.app.commands import Progress, _print_rows, adaptive_min_k_gamma_row
+from opvc_runtime.app.table import K_GAMMA_NONE, PAPER_TABLE_II, markdown_table
 
 ZERO = ["--set", "path.x=0.5", "--set", "path.y=0", "--set", "path.z=0.3"]
 # x stands still for s < 0.5: |p'(s)| = 0 on an interval
@@ -102,7 +102,7 @@ def test_broken_dartpy_is_one_line_before_the_offline_pipeline(tmp_path):
     """A dartpy that does not import (here: a real module on the path that fails to load)."""
     (tmp_path / "dartpy.py").write_text("raise ImportError('libdart.so.6.13: cannot open shared object')\n")
     env = {"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"}
-    code = "import sys; from opvc_runtime.cli import main; sys.exit(main(sys.argv[1:]))"
+    code = "import sys; from opvc_runtime.app.cli import main; sys.exit(main(sys.argv[1:]))"
     p = subprocess.run([sys.executable, "-c", code, "reproduce", "cylinder", "--out", str(tmp_path / "o")],
                        capture_output=True, text=True, env=env, timeout=120)
     assert p.returncode == 2, p.stderr
@@ -147,7 +147,7 @@ def test_table_md_blanks_unfinished_runs():
 
 @pytest.mark.dart
 def test_k_gamma_search_without_inversion_free_candidate(capsys):
-    from opvc_runtime.simulate import build_offline
+    from opvc_runtime.simulation.simulate import build_offline
 
     sc = load_scenario("cylinder")
     off = build_offline(sc)
@@ -181,7 +181,7 @@ def test_progress_is_tqdm_on_a_tty_and_lines_in_a_log(caplog, capsys):
         pid, fd = pty.fork()
         if pid == 0:
             fcntl.ioctl(2, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))  # 100 columns
-            from opvc_runtime.commands import Progress
+            from opvc_runtime.app.commands import Progress
             b = Progress(total=3)
             for i in range(3):
                 b.update(f"step {i}", advance=True)

@@ -1,4 +1,4 @@
-"""DART plant (runtime/plant.py) against the pinocchio model: real DART, real pinocchio."""
+"""DART plant (runtime/simulation/plant.py) against the pinocchio model: real DART, real pinocchio."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 
 from opvc_codegen.errors import InputShapeError, OpvcError, ScenarioError, SimulationError
 from opvc_codegen.model import FINGER_JOINTS, TORQUE_LIMIT_SETS, load_panda
-from opvc_runtime.plant import ARM_JOINTS, PandaPlant
+from opvc_runtime.simulation.plant import ARM_JOINTS, PandaPlant
 import contract
 
 pytestmark = pytest.mark.dart

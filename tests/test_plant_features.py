@@ -1,5 +1,5 @@
 """Issue 16 items 6-7: the controller's own friction model, the plant's friction shape and error,
-libfranka's torque rate limit and the plant's sub-steps (runtime/plant.py, runtime/controller.py)."""
+libfranka's torque rate limit and the plant's sub-steps (runtime/simulation/plant.py, runtime/control/controller.py)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import contract
 from opvc_codegen.errors import ScenarioError
 from opvc_codegen.model import JointFriction
 from opvc_codegen.scenario import PANDA_CONTROLLER_FRICTION, apply_overrides, load_scenario
-from opvc_runtime.plant import RobotPlant
-from opvc_runtime.sensors import GAZ2019_FRICTION
-from opvc_runtime.simulate import make_law, make_plant, simulate
+from opvc_runtime.simulation.plant import RobotPlant
+from opvc_runtime.simulation.sensors import GAZ2019_FRICTION
+from opvc_runtime.simulation.simulate import make_law, make_plant, simulate
 
 pytestmark = pytest.mark.dart
 
@@ -31,7 +31,7 @@ def _with(offline, overrides):
 def test_the_law_never_reads_the_plants_friction(cylinder_offline):
     """(37)'s F̂ is the controller's model: the default (Gaz et al.'s, rounded, no φ3) or its own
     [controller] keys, whatever the plant's friction; the compiled step gets the same numbers."""
-    from opvc_runtime.step_engine import _law_par
+    from opvc_runtime.control.step_engine import _law_par
 
     exp = {"controller.law": "experiment", "controller.friction_compensation": 0.9}
     plants = ({}, {"true_model.coulomb_friction": [2.0] * 7, "true_model.coulomb_velocity": [0.05] * 7,

@@ -4,7 +4,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from opvc_runtime import provenance, sweep
+from opvc_runtime.app import provenance
+from opvc_runtime.app import sweep
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -493,7 +493,7 @@ def test_wrong_n_errors(gen):
 
 @pytest.fixture(scope="module")
 def gen_rows():
-    from opvc_runtime.qp_rows_solver import OpvcRowsSolver
+    from opvc_runtime.backend.qp_rows_solver import OpvcRowsSolver
 
     return OpvcRowsSolver(N)
 

@@ -14,15 +14,15 @@ import pytest
 
 from opvc_codegen.errors import InputShapeError, ScenarioError, SimulationError
 from opvc_codegen.model import PERTURBED_BODIES, LinkPerturbation, load_panda
-from opvc_runtime.controller import (
+from opvc_runtime.control.controller import (
     EXPERIMENT_KD,
     EXPERIMENT_KQ,
     ComputedTorque,
     ExperimentLaw,
     make_control_law,
 )
-from opvc_runtime.plant import PandaPlant
-from opvc_runtime.sensors import EXPERIMENT_LEVELS, HoldLastValid, SensorModel
+from opvc_runtime.simulation.plant import PandaPlant
+from opvc_runtime.simulation.sensors import EXPERIMENT_LEVELS, HoldLastValid, SensorModel
 import contract
 
 pytestmark = pytest.mark.dart

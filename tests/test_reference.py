@@ -14,8 +14,8 @@ from opvc_codegen.joint_path import JointPath
 from opvc_codegen.scenario import AdaptiveParams, OpvcParams
 from opvc_codegen.model import load_panda
 from opvc_codegen.topp import ToppProfile
-from opvc_runtime import reference as ref
-from opvc_runtime.controller import ComputedTorque
+from opvc_runtime.control import reference as ref
+from opvc_runtime.control.controller import ComputedTorque
 import contract
 
 
@@ -287,7 +287,7 @@ def test_generators_step_interface(robot):
 
 
 def test_opvc_needs_weighting_and_uses_generated_solver(robot):
-    from opvc_runtime.qp_solver import OpvcSolver
+    from opvc_runtime.backend.qp_solver import OpvcSolver
 
     jp, prof = _joint_path(), _profile()
     with pytest.raises(ScenarioError, match="weighting"):
@@ -309,7 +309,7 @@ def test_fast_paths_equal_their_reference_forms(robot):
     tolerance contract (``contract.close_lists``): ToppProfile.horizon_data (Python-float cell location; Δv = None
     skips B̂·0), OPVCRobust.braking_bound (joint-major table gather), JointPath.eval(float),
     HoldLastValid's finiteness test."""
-    from opvc_runtime.sensors import HoldLastValid
+    from opvc_runtime.simulation.sensors import HoldLastValid
 
     jp = _joint_path()
     base = _profile(60)

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from opvc_runtime.cli import main
-from opvc_runtime.commands import ROWS
+from opvc_runtime.app.cli import main
+from opvc_runtime.app.commands import ROWS
 
 pytestmark = [pytest.mark.dart, pytest.mark.slow]
 
@@ -163,7 +163,7 @@ def test_payload_scenario_end_to_end(tmp_path, cylinder_offline):
     """A true robot with nominal link masses and an unmodelled 0.5 kg tool payload. (Its nominal
     TOPP is the cylinder's problem: with the session's cylinder offline result in this process,
     pipeline.cached_offline solves only the payload's true-model TOPP.)"""
-    from opvc_runtime.simulate import build_offline, simulate
+    from opvc_runtime.simulation.simulate import build_offline, simulate
 
     f = tmp_path / "payload.toml"
     f.write_text('[path]\nbuiltin = "cylinder"\n[true_model]\nmass_scale = 1.0\npayload_kg = 0.5\n')
@@ -175,7 +175,7 @@ def test_payload_scenario_end_to_end(tmp_path, cylinder_offline):
 
 def test_experiment_scenarios_use_the_table_iii_iv_layout():
     from opvc_codegen.scenario import load_scenario
-    from opvc_runtime.table import (COLUMNS, EXPERIMENT_COLUMNS, PAPER_TABLE_II, PAPER_TABLE_III,
+    from opvc_runtime.app.table import (COLUMNS, EXPERIMENT_COLUMNS, PAPER_TABLE_II, PAPER_TABLE_III,
                                     PAPER_TABLE_IV, paper_table)
 
     assert paper_table(load_scenario("cylinder"))[1:] == (PAPER_TABLE_II, COLUMNS)
@@ -195,7 +195,7 @@ def test_reproduce_zigzag_experiment_prints_table_iv(capsys, tmp_path, monkeypat
     the session's zig-zag offline result in this process it is not solved again.)"""
     import functools
 
-    from opvc_runtime import commands
+    from opvc_runtime.app import commands
 
     monkeypatch.setattr(commands, "reproduce", functools.partial(commands.reproduce, figures=False))
     # the k_γ search over three candidates, not nineteen (the whole search: the session's cylinder

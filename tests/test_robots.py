@@ -187,7 +187,7 @@ def test_tool_rpy_reaches_the_ik():
 # --------------------------------------------------------------------------- dynamics agreement
 @pytest.mark.parametrize("name", ["ur5", "xarm7"])
 def test_dart_inverse_dynamics_equals_pinocchio(name):
-    from opvc_runtime.plant import RobotPlant
+    from opvc_runtime.simulation.plant import RobotPlant
 
     spec = scenario_spec(name)
     kw = dict(mass_scale=1.1, link_mass_error=0.1, link_seed=4, payload_kg=0.3,
@@ -239,7 +239,7 @@ def user_spec(path, **kw) -> RobotSpec:
 
 
 def test_user_urdf_by_path_is_the_same_robot(user_urdf):
-    from opvc_runtime.plant import RobotPlant
+    from opvc_runtime.simulation.plant import RobotPlant
 
     mine, builtin = load_robot(user_spec(user_urdf)), load_robot(RobotSpec("ur5", acceleration_limits=(4.0,) * 6))
     assert mine.description.name == "my_arm" and mine.joint_names == UR5_JOINTS
@@ -257,7 +257,7 @@ def test_user_urdf_by_path_is_the_same_robot(user_urdf):
 
 def test_user_urdf_locks_the_joints_left_out(user_urdf):
     """wrist_3 left out: locked at 0, 5 DOF, same dynamics as the full arm at q6 = 0."""
-    from opvc_runtime.plant import RobotPlant
+    from opvc_runtime.simulation.plant import RobotPlant
 
     spec = user_spec(user_urdf, joints=UR5_JOINTS[:5], acceleration_limits=(4.0,) * 5)
     five, six = load_robot(spec), load_robot(user_spec(user_urdf))
@@ -371,7 +371,7 @@ def test_missing_limits_say_which_key(user_urdf):
 def test_prismatic_joint_in_the_chain(user_urdf):
     """The UR5 on a vertical slide (world_joint made prismatic): 7 DOF, FK, DART and CasADi agree
     with pinocchio, and the redundant IK follows the circle."""
-    from opvc_runtime.plant import RobotPlant
+    from opvc_runtime.simulation.plant import RobotPlant
 
     text = user_urdf.read_text().replace(
         '<joint name="world_joint" type="fixed">',

@@ -18,7 +18,7 @@ from opvc_codegen.scenario import (
     parse_scenario,
     parse_set,
 )
-from opvc_runtime.cli import main
+from opvc_runtime.app.cli import main
 
 
 @pytest.mark.parametrize("name", [n for n in BUILTIN_SCENARIOS if not n.endswith("_circle")])  # Panda's
@@ -113,7 +113,7 @@ def test_cli_scenario_show_and_errors(capsys, tmp_path):
 
 def test_console_script_exit_status():
     out = subprocess.run(
-        [sys.executable, "-m", "opvc_runtime.cli", "scenario", "show", "nope"],
+        [sys.executable, "-m", "opvc_runtime.app.cli", "scenario", "show", "nope"],
         capture_output=True, text=True,
     )
     assert out.returncode == 2
@@ -224,7 +224,7 @@ def test_realism_keys_parse():
 
 def test_experiment_gains_have_one_definition():
     from opvc_codegen.scenario import CONTROL_LAWS, EXPERIMENT_KD, EXPERIMENT_KQ
-    from opvc_runtime import controller
+    from opvc_runtime.control import controller
 
     assert controller.CONTROL_LAWS is CONTROL_LAWS
     assert tuple(controller.EXPERIMENT_KQ) == EXPERIMENT_KQ == (800, 800, 800, 800, 250, 150, 50)
@@ -287,7 +287,7 @@ def test_cli_bad_realism_set_exits_2(capsys, set_arg, fragment):
 def test_experiment_scenarios_use_the_stated_levels(name):
     """The built-in experiment scenarios carry exactly sensors.EXPERIMENT_LEVELS, law (37) with
     the paper's gains and the Tables III/IV method parameters."""
-    from opvc_runtime.sensors import EXPERIMENT_LEVELS as L
+    from opvc_runtime.simulation.sensors import EXPERIMENT_LEVELS as L
 
     sc = load_scenario(name)
     assert (sc.q_noise_std, sc.dq_noise_std, sc.dropout) == (L["q_noise_std"], L["dq_noise_std"],

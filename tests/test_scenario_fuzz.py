@@ -96,7 +96,7 @@ def _draw(sec: str, key: str, rnd) -> object:
 def _build(sc, base_plant_key, cache):
     """The scenario's path (for a path draw), its models, plant and law; plants are cached by
     the fields they read."""
-    from opvc_runtime.simulate import scenario_law, scenario_plant
+    from opvc_runtime.simulation.simulate import scenario_law, scenario_plant
 
     robot, _robot_true = build_robots(sc)
     key = (sc.robot_spec, sc.mass_scale, sc.payload_kg, sc.payload_com, sc.link_mass_error,
@@ -146,8 +146,8 @@ def test_a_few_validated_online_draws_simulate_a_short_stretch(cylinder_offline)
     loop's stability and run for 50 ms with PVC: a run ends with a status (diverged included), a
     rejected loop is one line; never a traceback."""
     from opvc_codegen.errors import UnstableLoopError
-    from opvc_runtime.simulate import make_plant, simulate
-    from opvc_runtime.stability import require_stable_loop
+    from opvc_runtime.simulation.simulate import make_plant, simulate
+    from opvc_runtime.simulation.stability import require_stable_loop
 
     base = load_scenario("cylinder")
     picked = []
@@ -184,7 +184,7 @@ def test_a_few_validated_online_draws_simulate_a_short_stretch(cylinder_offline)
 
 def test_the_issue_key_value_is_one_line_and_exit_2(capsys):
     """A 52 GiB ring buffer was a numpy traceback; now it is the key's range, before any work."""
-    from opvc_runtime.cli import main
+    from opvc_runtime.app.cli import main
 
     assert main(["simulate", "cylinder", "--method", "opvc", "--set",
                  "controller.delay_steps=1000000000"]) == 2
@@ -193,7 +193,7 @@ def test_the_issue_key_value_is_one_line_and_exit_2(capsys):
 
 
 def test_scenario_keys_lists_every_key_with_its_range(capsys):
-    from opvc_runtime.cli import main
+    from opvc_runtime.app.cli import main
 
     assert main(["scenario", "keys"]) == 0
     out = capsys.readouterr().out

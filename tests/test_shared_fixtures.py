@@ -25,7 +25,7 @@ def test_shared_makes_a_value_once(shared):
 def test_pickled_offline_runs_bit_for_bit(cylinder_offline):
     """An offline result after the round trip another worker sees: the same arrays, the same
     dynamics, the same closed loop to the last bit (compiled and Python engine)."""
-    from opvc_runtime.simulate import simulate
+    from opvc_runtime.simulation.simulate import simulate
 
     off = cylinder_offline
     copy = _loads(_dumps(off))

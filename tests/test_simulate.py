@@ -10,7 +10,7 @@ import pytest
 
 from opvc_codegen.errors import ScenarioError, SimulationError
 from opvc_codegen.status import END_SPEED_TOL, RunStatus
-from opvc_runtime.simulate import OfflineResult, make_reference, simulate
+from opvc_runtime.simulation.simulate import OfflineResult, make_reference, simulate
 import contract
 
 pytestmark = pytest.mark.dart
@@ -26,7 +26,7 @@ def offline(cylinder_offline) -> OfflineResult:
 
 @pytest.fixture(scope="module")
 def plant(offline):
-    from opvc_runtime.simulate import make_plant
+    from opvc_runtime.simulation.simulate import make_plant
 
     return make_plant(offline)
 
@@ -66,7 +66,7 @@ def test_opvc_paper_parameters(runs):
 
 
 def test_opvc_uses_generated_solver(offline):
-    from opvc_runtime.qp_solver import OpvcSolver
+    from opvc_runtime.backend.qp_solver import OpvcSolver
 
     gen = make_reference(offline, "opvc")
     from opvc_codegen.qp import ReferenceOpvcSolver

@@ -1,5 +1,5 @@
 """The law's sampled feedback loop is checked on the true plant before any run
-(opvc_runtime.stability): its prediction agrees with the closed loop itself, an unstable pair is one
+(opvc_runtime.simulation.stability): its prediction agrees with the closed loop itself, an unstable pair is one
 line before any simulation (simulate, reproduce) and a ``rejected`` row in a sweep."""
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import pytest
 
 from opvc_codegen.errors import UnstableLoopError
 from opvc_codegen.scenario import apply_overrides, load_scenario
-from opvc_runtime.cli import main
-from opvc_runtime.simulate import make_law, make_plant, simulate
-from opvc_runtime.stability import MAX_RADIUS, check_loop, require_stable_loop
+from opvc_runtime.app.cli import main
+from opvc_runtime.simulation.simulate import make_law, make_plant, simulate
+from opvc_runtime.simulation.stability import MAX_RADIUS, check_loop, require_stable_loop
 
 pytestmark = [pytest.mark.dart]
 
@@ -79,7 +79,7 @@ def test_every_builtin_loop_is_stable(cylinder_offline):
 
 
 def test_unstable_pair_is_one_line_before_any_simulation(capsys, monkeypatch, tmp_path, cylinder_offline):
-    import opvc_runtime.simulate as sim
+    import opvc_runtime.simulation.simulate as sim
 
     def tripwire(*a, **k):
         raise AssertionError("a simulation ran")
@@ -98,7 +98,7 @@ def test_unstable_pair_is_one_line_before_any_simulation(capsys, monkeypatch, tm
 def test_unstable_sweep_cell_is_rejected_and_the_sweep_goes_on(tmp_path):
     """A cell with law (37) and no armature: every row ``rejected`` with the line (the k_γ search's
     held seeds too); the other cell runs (settle_diverge's line on the x1.1 plant: stable)."""
-    from opvc_runtime.sweep import sweep
+    from opvc_runtime.app.sweep import sweep
 
     scen = Path(__file__).parent / "data" / "settle_diverge.toml"  # a 1 cm line: runs of 0.12 s
     res = sweep(str(scen), [("controller.law", ["computed_torque", "experiment"])], 2,

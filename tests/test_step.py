@@ -20,9 +20,9 @@ import pytest
 
 from opvc_codegen import step_codegen as sc
 from opvc_codegen.scenario import apply_overrides, method_params
-from opvc_runtime import step_engine as se
-from opvc_runtime.sensors import HoldLastValid
-from opvc_runtime.simulate import make_law, make_plant, make_reference, simulate
+from opvc_runtime.control import step_engine as se
+from opvc_runtime.simulation.sensors import HoldLastValid
+from opvc_runtime.simulation.simulate import make_law, make_plant, make_reference, simulate
 import contract
 
 #: (label, method, parameter overrides): the reproduce rows, adaptive at the cylinder's k_γ = 5
@@ -32,7 +32,7 @@ ROWS = (("pvc", "pvc", {"inversion_policy": "saturate"}),
         ("opvc", "opvc", {}))
 #: the two laws; (37) with plant friction, its own F̂ model (default F_c, v_s; a viscous term) and
 #: 90 % compensation, so F̂ is exercised, and the
-#: motor inertia its wrist damping needs at 1 kHz (runtime/plant.py); the plant then takes the
+#: motor inertia its wrist damping needs at 1 kHz (runtime/simulation/plant.py); the plant then takes the
 #: general path (RobotPlant.step per step)
 LAWS = {"computed_torque": {},
         "experiment": {"controller.law": "experiment", "controller.friction_compensation": 0.9,
@@ -160,7 +160,7 @@ def both_engines(cylinder_offline, cylinder_run, bench_run):
     law are the session's (conftest.cylinder_run: the same call, same numbers), and so are its
     Python-engine runs that `opvc bench` makes (conftest.bench_run: the same simulate call on the
     cylinder, same numbers)."""
-    from opvc_runtime.simulate import validate_params
+    from opvc_runtime.simulation.simulate import validate_params
 
     out = {}
     for law in LAWS:
@@ -345,7 +345,7 @@ def test_engine_switch_and_fallback(cylinder_offline):
     where the compiled step cannot run (a QP solver object, a controller model other than the
     compiled one) the Python implementation runs and says why; an unknown engine is an error."""
     from opvc_codegen.errors import ScenarioError
-    from opvc_runtime.qp_solver import OpvcSolver
+    from opvc_runtime.backend.qp_solver import OpvcSolver
 
     off = cylinder_offline
     t_max = 0.3  # a short prefix is enough to see which engine ran
@@ -370,7 +370,7 @@ def test_bench_step_keys(bench_cli):
     (the session's `opvc bench --json -n 200`, conftest.bench_cli)."""
     import json
 
-    from opvc_runtime.bench import PYTHON_RUN_METHODS, STEP_BENCH_METHODS
+    from opvc_runtime.app.bench import PYTHON_RUN_METHODS, STEP_BENCH_METHODS
 
     out = json.loads(bench_cli["stdout"])
     assert {"pvc", "adaptive", "opvc"} <= set(PYTHON_RUN_METHODS) <= set(STEP_BENCH_METHODS)
@@ -386,7 +386,7 @@ def test_bench_step_keys(bench_cli):
             assert sim["python_T"] is None and sim["python_realtime_factor"] is None, label
         assert sim["status"] in ("finished", "overran_end"), label
     # a method without compiled kernel: the Python timing only, the reason, and the engine that ran
-    from opvc_runtime.bench import PYTHON_ONLY_BENCH_METHODS, format_bench
+    from opvc_runtime.app.bench import PYTHON_ONLY_BENCH_METHODS, format_bench
 
     for label in PYTHON_ONLY_BENCH_METHODS:
         st, sim = out["step"][label], out["sim"][label]
@@ -572,7 +572,7 @@ def test_robust_whole_run_braking_path():
     the defaults and with inverted bounds under the least-violation policy."""
     from pathlib import Path
 
-    from opvc_runtime.simulate import build_offline
+    from opvc_runtime.simulation.simulate import build_offline
 
     off = build_offline(str(Path(__file__).parent / "data" / "brake1.toml"))
     p = _params(off, "opvc_robust", {})
@@ -592,7 +592,7 @@ def test_robust_whole_run_braking_path():
 
 @pytest.fixture(scope="module", params=["ur5_circle", "xarm7_circle"])
 def arm_offline(request):
-    from opvc_runtime.simulate import build_offline
+    from opvc_runtime.simulation.simulate import build_offline
 
     return build_offline(request.param)
 
@@ -601,7 +601,7 @@ def _reproduced_run(res, offline, method, params=None):
     """The SimResult of ``simulate(offline, method, params)`` (compiled engine, a fresh plant of the
     scenario): the row of the reproduce result ``res`` made with the same method and parameters
     (same call, same numbers), else simulated now."""
-    from opvc_runtime.simulate import simulate, validate_params
+    from opvc_runtime.simulation.simulate import simulate, validate_params
 
     params = validate_params(method, params)
     for r in res["results"]:
@@ -679,7 +679,7 @@ def test_user_urdf_step_source_generated_on_first_use(tmp_path, monkeypatch, cap
 def test_user_urdf_runs_on_its_generated_library(tmp_path):
     """simulate on that user URDF runs the compiled step (its library generated and compiled on
     first use into the session's build cache) and equals the Python engine."""
-    from opvc_runtime.simulate import build_offline
+    from opvc_runtime.simulation.simulate import build_offline
 
     off = build_offline(str(_user_arm(tmp_path, 0.1)))
     p = _params(off, "opvc", {})
@@ -708,9 +708,9 @@ def test_python_engine_fast_paths_equal_their_reference_forms(cylinder_offline):
     horizon of a fine grid (and at the interval ends), and (37)'s F̂ against
     c · ``JointFriction.torque`` for tanh, sign and mixed joints."""
     from opvc_codegen.model import JointFriction
-    from opvc_runtime import reference as ref
-    from opvc_runtime.controller import ExperimentLaw
-    from opvc_runtime.simulate import horizon_weighting
+    from opvc_runtime.control import reference as ref
+    from opvc_runtime.control.controller import ExperimentLaw
+    from opvc_runtime.simulation.simulate import horizon_weighting
 
     rng = np.random.default_rng(11)
     lim = rng.uniform(5, 90, 7)

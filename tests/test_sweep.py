@@ -13,8 +13,8 @@ import json
 import pytest
 
 from opvc_codegen.scenario import apply_overrides, load_scenario
-from opvc_runtime.cli import main
-from opvc_runtime.sweep import offline_key, split_values, sweep
+from opvc_runtime.app.cli import main
+from opvc_runtime.app.sweep import offline_key, split_values, sweep
 import contract
 
 pytestmark = [pytest.mark.dart, pytest.mark.slow]
@@ -94,8 +94,8 @@ def test_offline_pipeline_once_per_offline_case(local, scen):
 def test_row_equals_a_direct_run(local, scen):
     """A sweep row is the run `opvc reproduce` would make with sensors.seed = the row's seed
     (the offline result shipped by pickle, bit for bit)."""
-    from opvc_runtime.commands import row_method
-    from opvc_runtime.simulate import build_offline, simulate
+    from opvc_runtime.app.commands import row_method
+    from opvc_runtime.simulation.simulate import build_offline, simulate
 
     res, _ = local
     assert res["seed_key"] == "sensors.seed"  # the [sensors] section exists: --seeds set it
@@ -150,7 +150,7 @@ def test_pool_workers_fork_from_the_server_with_the_parents_environment(local, m
     pool starts, as spawned workers would."""
     import os
 
-    from opvc_runtime import sweep as sw
+    from opvc_runtime.app import sweep as sw
 
     assert sw.pool_context().get_start_method() == "forkserver"
     monkeypatch.setenv("OPVC_SWEEP_PROBE", "42")
@@ -204,7 +204,7 @@ def test_counts_split_by_status_and_inversions_apart(scen, tmp_path):
     turn under the paper's law (13) (``terminal_stop = false``) PVC finishes with inversions, the
     paper's adaptive k_γ reaches s = 1 still moving without any, and masses ×1.3 make the offline
     pipeline fail (error rows)."""
-    from opvc_runtime.sweep import STATUS_GROUPS
+    from opvc_runtime.app.sweep import STATUS_GROUPS
 
     literal = tmp_path / "one_turn_literal.toml"
     literal.write_text(scen.read_text() + "[pvc]\nterminal_stop = false\n")

@@ -1,4 +1,4 @@
-"""The end-of-path rule shared by every method (``[pvc] terminal_stop``, opvc_runtime.reference).
+"""The end-of-path rule shared by every method (``[pvc] terminal_stop``, opvc_runtime.control.reference).
 
 Default on: within 1/α of the end u = −ṡ²/(2(1 − s)), then the method's saturation, so every
 cylinder row whose bounds allow that deceleration is ``finished``; off: the paper's law (13)
@@ -56,7 +56,7 @@ def test_bad_key_is_one_line(text, words):
 
 
 def test_bad_value_in_python_and_on_the_command_line(capsys):
-    from opvc_runtime.cli import main
+    from opvc_runtime.app.cli import main
 
     with pytest.raises(ParameterError, match="terminal_stop must be true or false"):
         method_params("pvc", {"terminal_stop": 1})
@@ -68,7 +68,7 @@ def test_bad_value_in_python_and_on_the_command_line(capsys):
 def test_a_step_that_stops_at_s1_to_rounding_ends_at_its_stopping_time():
     """The terminal stop aims the stop at s = 1, so ṡ² + 2 s̈ (1 − s) is 0 up to rounding on the
     last step; when it rounds below 0 the crossing time is the stopping time ṡ/|s̈|, not dt."""
-    from opvc_runtime.simulate import end_of_path
+    from opvc_runtime.simulation.simulate import end_of_path
 
     t, s, sd, dt = 1.0, 1.0 - 1.6e-7, 1.6e-3, 1e-3
     sdd = -sd * sd / (2.0 * (1.0 - s)) * (1.0 + 1e-12)
@@ -145,8 +145,8 @@ def _close(a, b, rel=1e-8):
 def test_compiled_step_agrees_with_python_in_the_zone(cylinder_offline, method, over, terminal_stop):
     """Every step inside the zone: the compiled kernel and the Python loop body at the same state
     and measurement give the same u, bounds, γ and s̈ (1e-8 relative, scaled by max(1, |x|))."""
-    from opvc_runtime import step_engine as se
-    from opvc_runtime.sensors import HoldLastValid
+    from opvc_runtime.control import step_engine as se
+    from opvc_runtime.simulation.sensors import HoldLastValid
 
     off = cylinder_offline
     p = method_params(method, off.scenario.params(method), terminal_stop=terminal_stop, **over)
@@ -191,7 +191,7 @@ def test_compiled_step_agrees_with_python_in_the_zone(cylinder_offline, method, 
 def test_robust_key_off_runs_agree(cylinder_offline, cylinder_run):
     """opvc_robust with terminal_stop = false: the compiled kernel (the key read from the shared
     ``par``) and the Python engine end alike, at the guard's end speed."""
-    from opvc_runtime.simulate import simulate
+    from opvc_runtime.simulation.simulate import simulate
 
     p = method_params("opvc_robust", cylinder_offline.scenario.params("opvc_robust"), terminal_stop=False)
     c = cylinder_run("opvc_robust", p)

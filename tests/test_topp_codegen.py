@@ -9,7 +9,7 @@ import pytest
 from opvc_codegen import artifacts, topp, topp_codegen as tc
 from opvc_codegen.errors import CodegenError, InputShapeError, ToppInfeasibleError
 from opvc_codegen.model import Limits, RobotModel
-from opvc_runtime import topp_solver as ts
+from opvc_runtime.backend import topp_solver as ts
 from synthetic import TIGHT
 from _fixtures_h4 import cylinder_toppra_1000  # noqa: F401
 import contract

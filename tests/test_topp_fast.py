@@ -167,7 +167,7 @@ def test_builtin_scenarios_match_reference(name):
     """The nominal and the true-model TOPP of every built-in scenario: T within 1e-6 and b within
     1e-5 of its scale of the in-process fatrop reference on the same grid, T within 1e-6 of the
     pipeline's IPOPT profile (whose b is the least accurate of the three: its T is the highest)."""
-    from opvc_runtime.simulate import build_offline
+    from opvc_runtime.simulation.simulate import build_offline
 
     off = build_offline(name)
     for prof in (off.profile, off.profile_true):
@@ -336,7 +336,7 @@ def test_bad_input_is_one_line(cylinder_offline):
 def test_cli_topp_solver_tridiag(capsys, cylinder_offline, tmp_path):
     import json
 
-    from opvc_runtime.cli import main
+    from opvc_runtime.app.cli import main
 
     assert main(["topp", "cylinder", "--solver", "tridiag", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)

@@ -1,7 +1,7 @@
 """``opvc bench``: the generated OPVC QP solver timed in C, through ctypes, and against the reference
 (:func:`bench_qp`); the compiled 1 kHz step against the Python step, and whole simulations
 (:func:`bench_step`); whole runs on the realistic plant, the loop in C against the Python loop and
-the Python engine (:func:`bench_experiment`); the TOPP solvers (:mod:`opvc_runtime.topp_solver`).
+the Python engine (:func:`bench_experiment`); the TOPP solvers (:mod:`opvc_runtime.backend.topp_solver`).
 
 QP:
 
@@ -33,7 +33,7 @@ from opvc_codegen.errors import CodegenError
 from opvc_codegen.qp import N_JOINTS, ReferenceOpvcSolver
 
 from opvc_codegen.artifacts import CFLAGS, build, describe, find_compiler, sources
-from .qp_solver import OpvcSolver
+from opvc_runtime.backend.qp_solver import OpvcSolver
 
 #: timer and sort of both C benchmark programs
 _BENCH_C_COMMON = r"""
@@ -277,7 +277,7 @@ def _record_states(offline, method, params, cap: int = 8000):
     C and Python timings' inputs."""
     from opvc_codegen import step_codegen as sc
 
-    from . import step_engine as se
+    from opvc_runtime.control import step_engine as se
 
     plant, law, gen, cs = se.start_run(offline, method, params, meas_is_true=False)
     S, M = [], []
@@ -317,7 +317,7 @@ def _step_bench_exe(cs, td: str, exes: dict) -> Path:
 
 
 def _c_bench_step(cs, S: np.ndarray, M: np.ndarray, n: int, td: str, exes: dict) -> dict:
-    from . import step_engine as se
+    from opvc_runtime.control import step_engine as se
 
     exe = _step_bench_exe(cs, td, exes)
     tables = Path(td, "tables.bin")
@@ -336,8 +336,8 @@ def _python_bench_step(gen, law, S: np.ndarray, M: np.ndarray, n: int) -> np.nda
     states: the generator's state is set before each call, outside the timed region."""
     from opvc_codegen import step_codegen as sc
 
-    from . import step_engine as se
-    from .sensors import HoldLastValid
+    from opvc_runtime.control import step_engine as se
+    from opvc_runtime.simulation.sensors import HoldLastValid
 
     qs = {-1: "", 0: "optimal", 1: "infeasible", 2: "invalid_input"}
     st = {k: (o, m) for k, (o, m) in sc.STATE.items()}
@@ -369,7 +369,7 @@ def _median_compiled_run(off, method, params, plant, repeats: int):
     """(realtime factor, wall s, simulated s, SimResult) of the median of ``repeats`` (at least
     one) ``simulate_compiled`` calls on ``plant``: simulated = path steps plus the 0.5 s settle
     window when the run has one; wall = the whole call's."""
-    from . import step_engine as se
+    from opvc_runtime.control import step_engine as se
 
     runs = []
     for _ in range(max(1, repeats)):
@@ -398,8 +398,8 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
     """
     from opvc_codegen.scenario import method_params
 
-    from . import step_engine as se
-    from .simulate import build_offline, make_plant, simulate
+    from opvc_runtime.control import step_engine as se
+    from opvc_runtime.simulation.simulate import build_offline, make_plant, simulate
 
     off = build_offline("cylinder") if offline is None else offline
     step, sim = {}, {}
@@ -459,10 +459,10 @@ def _python_run_step_times(offline, method, params, n: int) -> tuple[np.ndarray,
     state cannot be set from a compiled state vector): the first ``n`` steps of the run, the plant
     step and the path-state integration (simulate's, eq. 7) outside the timed region; also the
     number of steps timed."""
-    from .sensors import HoldLastValid
-    from .simulate import make_law, make_plant, make_reference
+    from opvc_runtime.simulation.sensors import HoldLastValid
+    from opvc_runtime.simulation.simulate import make_law, make_plant, make_reference
 
-    from . import step_engine as se
+    from opvc_runtime.control import step_engine as se
 
     plant = make_plant(offline)
     law = make_law(offline)
@@ -521,7 +521,7 @@ def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_B
     agreement is judged by the tests, under their tolerance contract)."""
     from opvc_codegen.scenario import method_params
 
-    from .simulate import build_offline, make_plant, simulate
+    from opvc_runtime.simulation.simulate import build_offline, make_plant, simulate
 
     off = build_offline(EXPERIMENT_SCENARIO) if offline is None else offline
     out = {}
@@ -550,7 +550,7 @@ def bench_all(n: int = 20000, N: int = 5, topp: bool = True, step: bool = True) 
     there is reported as ``{"error": message}``; ``step``/``sim`` from :func:`bench_step` on the
     cylinder, ``experiment`` from :func:`bench_experiment`; below :data:`EXPERIMENT_FULL_N` a short
     bench: every whole run and TOPP solve timed once, the experiment section short)."""
-    from .simulate import build_offline
+    from opvc_runtime.simulation.simulate import build_offline
 
     out = {"qp": bench_qp(N=N, n=n)}
     off = None
@@ -565,7 +565,7 @@ def bench_all(n: int = 20000, N: int = 5, topp: bool = True, step: bool = True) 
             tuple(STEP_BENCH_METHODS) if full else EXPERIMENT_SHORT_PYTHON_METHODS))
     if topp:
         try:
-            from .topp_solver import bench_topp
+            from opvc_runtime.backend.topp_solver import bench_topp
         except ImportError:
             bench_topp = None
         if bench_topp is not None:

@@ -7,10 +7,10 @@ forms q_r = f(s), q̇_r = f' ṡ, measures Δv = K_q Δq + D_q Δq̇ and asks th
 (:meth:`ReferenceGenerator.step`); then q̈_r = f' s̈ + f'' ṡ² goes to the computed-torque controller
 and (s, ṡ) is integrated with s̈ held constant over the step.
 
-Online dynamic bounds (6), for the control law in force (:mod:`opvc_runtime.controller`,
+Online dynamic bounds (6), for the control law in force (:mod:`opvc_runtime.control.controller`,
 ``[controller] law``). Every law used here is affine in the reference acceleration
 q̈_r = f' s̈ + f'' ṡ² once its feedback input fb is fixed (fb is measured before s̈ is chosen), so
-the command is τ = β1 s̈ + β2 and :meth:`ControlLaw.beta <opvc_runtime.controller.ControlLaw.beta>`
+the command is τ = β1 s̈ + β2 and :meth:`ControlLaw.beta <opvc_runtime.control.controller.ControlLaw.beta>`
 gives (β1, β2) at the measured state:
 
 * computed torque (18), fb = Δv = K_q Δq + D_q Δq̇:
@@ -48,7 +48,7 @@ at ṡ = 0; α = 20 meets 517 inversions in the final braking (s ∈ [0.9915, 0.
 two above the smallest value that worked. The same rate explains the end speed of the paper's law:
 ṡ_r² falls to 0 over the last TOPP interval (Δs = 1e-3, α Δs = 0.1), so (13) alone reaches s = 1
 at a small ṡ > 0 (0.005-0.055 1/s on the built-in scenarios: ``overran_end``,
-:mod:`opvc_runtime.simulate`).
+:mod:`opvc_runtime.simulation.simulate`).
 
 End of the path (beyond the paper; one rule for every method, :meth:`ReferenceGenerator.end_rule`,
 the key ``[pvc] terminal_stop``). With u_stop = −ṡ²/(2(1 − s)), the constant deceleration that
@@ -76,7 +76,7 @@ OPVC. Every step the QP (33)-(36) over s_k = min(s + k Δs/(N−1), 1), k = 0..N
 compiled generated library (``OpvcSolver``, no Python-side QP solver in the loop) with
 a_k = Γ1 s̈_r + Γ2 ṡ_r² at s_k (``ToppProfile.scalable_torque``), c_k = Ĝ(s_k) + B̂(s_k) dv_k + τ_c
 from the nominal tables, with (dv_k, τ_c) = :meth:`ControlLaw.opvc_terms
-<opvc_runtime.controller.ControlLaw.opvc_terms>` of the law in force: (Δv, 0) for (18), the paper's
+<opvc_runtime.control.controller.ControlLaw.opvc_terms>` of the law in force: (Δv, 0) for (18), the paper's
 c_k = Ĝ_k + B̂_k Δv; (0, K_q Δq + D_q Δq̇ − Ĉ(q, q̇)) for (37) (the measured residual of (37)
 against τ_ff, held constant over the horizon; see the controller module), w_k = w(s_k) (eq. 33: w_high inside the critical regions, w_low elsewhere) and x_prev the
 previous optimum (1.0 at the start). γ̂_opt = √x*, then the low-pass filter dγ/ds = k_γ(γ̂_opt − γ)
@@ -97,7 +97,7 @@ import pinocchio as pin
 from opvc_codegen.errors import ScenarioError
 from opvc_codegen.scenario import INVERSION_POLICIES, METHODS, PvcParams, method_params
 
-from .controller import ComputedTorque, ControlLaw
+from opvc_runtime.control.controller import ComputedTorque, ControlLaw
 
 _BETA_EPS = 1e-12
 _TAU_MARGIN = 1e-9
@@ -263,7 +263,7 @@ class ReferenceGenerator:
     ``gamma_hat``, ``u`` and, for OPVC, ``x_opt`` and ``qp_status``; every inversion is appended to
     ``inversions`` as ``(t, s)``.
 
-    ``law``: the :class:`~opvc_runtime.controller.ControlLaw` in force (default computed torque
+    ``law``: the :class:`~opvc_runtime.control.controller.ControlLaw` in force (default computed torque
     (18) on ``robot``); the bounds (6) and the OPVC prediction (34) follow from it (module
     docstring). ``fb`` below is that law's feedback input (Δv for (18), a torque for (37)).
     """
@@ -433,7 +433,7 @@ class OPVC(ReferenceGenerator):
             weighting = region_weighting(critical_regions, p.w_low, p.w_high)
         self.weighting = weighting
         if solver is None:
-            from .qp_solver import OpvcSolver
+            from opvc_runtime.backend.qp_solver import OpvcSolver
 
             solver = OpvcSolver(self.N, n=robot.model.nv)  # rows as wide as the robot
         self.solver = solver
@@ -581,7 +581,7 @@ class OPVCRobust(OPVC):
                                     'pass weighting=... or critical_regions=[...]')
             critical_regions = []
         if solver is None:
-            from .qp_rows_solver import OpvcRowsSolver
+            from opvc_runtime.backend.qp_rows_solver import OpvcRowsSolver
 
             solver = OpvcRowsSolver(p.N, n=robot.model.nv)
         super().__init__(robot, joint_path, profile, p, tau_min, tau_max, solver=solver,

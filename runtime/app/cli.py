@@ -73,7 +73,7 @@ def topp_summary(off) -> dict:
 def cmd_topp(args: argparse.Namespace) -> int:
     from opvc_codegen.errors import ScenarioError
     from opvc_codegen.pipeline import cached_offline
-    from opvc_runtime.commands import load_with_overrides, writable_file
+    from opvc_runtime.app.commands import load_with_overrides, writable_file
 
     sc = load_with_overrides(args.scenario, args.set)
     if args.plot:
@@ -124,7 +124,7 @@ def cmd_codegen(args: argparse.Namespace) -> int:
         return code
     from opvc_codegen import topp
     from opvc_codegen.step_codegen import ARTIFACT
-    from opvc_runtime.build import build_all, qp_artifact_name
+    from opvc_runtime.backend.build import build_all, qp_artifact_name
 
     # the QPs, the TOPP and the cylinder's compiled step (simulate's default engine) through the
     # one build step; `opvc build` compiles every committed library
@@ -141,7 +141,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     import time
 
     from opvc_codegen.artifacts import cache_root
-    from opvc_runtime.build import build_all
+    from opvc_runtime.backend.build import build_all
 
     def cpu() -> float:  # the compilers' CPU seconds (children of this process)
         ru = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -160,7 +160,7 @@ def cmd_build(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from opvc_runtime.bench import bench_all, format_bench
+    from opvc_runtime.app.bench import bench_all, format_bench
 
     result = bench_all(n=args.n)
     if args.json:
@@ -221,10 +221,10 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("-n", type=int, default=20000, help="QP instances (default 20000)")
     bn.set_defaults(func=cmd_bench)
 
-    from opvc_runtime.commands import add_online_commands
+    from opvc_runtime.app.commands import add_online_commands
 
     add_online_commands(sub)
-    __import__("opvc_runtime.sweep").sweep.add_sweep_command(sub)  # opvc sweep
+    __import__("opvc_runtime.app.sweep").app.sweep.add_sweep_command(sub)  # opvc sweep
     return p
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from opvc_codegen.mvc import compute_mvc
 
-from .table import ROW_NAMES
+from opvc_runtime.app.table import ROW_NAMES
 
 
 def _plt():

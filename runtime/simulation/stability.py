@@ -5,13 +5,13 @@ first steps (the reference generators cannot help: the instability is the joint 
 commands check, before any simulation, the loop linearised at the start pose q0 = f(0) at rest
 with the reference held there (q_r = q0, q̇_r = q̈_r = 0), in deviations e = q − q0, v = q̇:
 
-* plant (the true robot, DART's semi-implicit Euler at dt = 1 ms, :mod:`opvc_runtime.plant`):
+* plant (the true robot, DART's semi-implicit Euler at dt = 1 ms, :mod:`opvc_runtime.simulation.plant`):
   M a_k = τ_k − G_q e_k − F v_k,  v_{k+1} = v_k + dt a_k,  e_{k+1} = e_k + dt v_{k+1},
   with M = B(q0) + J (``plant.mass_matrix``: the true bodies and the armature), G_q = ∂G/∂q of
   the true gravity (central differences of ``plant.inverse_dynamics(q, 0, 0)``), F the friction's
   slope at q̇ = 0 (F_v + F_c/v_s where the Coulomb term is tanh-smoothed; a sign(q̇) term has no
   slope and is left out);
-* law, linearised the same way (:mod:`opvc_runtime.controller`), τ_cmd,k = L_e e_k + L_v v_k:
+* law, linearised the same way (:mod:`opvc_runtime.control.controller`), τ_cmd,k = L_e e_k + L_v v_k:
   (18) τ = B̂(q)(q̈_r + Δv) + Ĉ + Ĝ(q) → L_e = −B̂(q0) ω0² + Ĝ_q, L_v = −B̂(q0) 2ω0;
   (37) τ = B̂ q̈_r + Ĝ(q) + F̂ + K_qΔq + D_qΔq̇ → L_e = −K_q + Ĝ_q, L_v = −D_q + c F;
 * actuation delay d (``[controller] delay_steps``): τ_k = τ_cmd,k−d, so the state is
@@ -42,7 +42,7 @@ import numpy as np
 
 from opvc_codegen.errors import UnstableLoopError
 
-#: Loop time step (s), the 1 kHz of the closed loop (opvc_runtime.simulate.DT).
+#: Loop time step (s), the 1 kHz of the closed loop (opvc_runtime.simulation.simulate.DT).
 DT = 1e-3
 #: Largest accepted spectral radius of the sampled loop: exp(−dt / 100 s), i.e. every mode must
 #: decay at least with a 100 s time constant. A mode slower than that (or a marginal one, ρ = 1:
@@ -144,8 +144,8 @@ def _friction_slope(friction) -> np.ndarray:
 
 
 def loop_model(offline, plant, law, dt: float = DT) -> LoopModel:
-    """The linearised loop of ``law`` (a :class:`~opvc_runtime.controller.ControlLaw`) on
-    ``plant`` (a :class:`~opvc_runtime.plant.RobotPlant`) at the start pose of ``offline``."""
+    """The linearised loop of ``law`` (a :class:`~opvc_runtime.control.controller.ControlLaw`) on
+    ``plant`` (a :class:`~opvc_runtime.simulation.plant.RobotPlant`) at the start pose of ``offline``."""
     q0 = np.asarray(offline.joint_path.eval(0.0)[0], float).reshape(-1)
     n = q0.shape[0]
     zero = np.zeros(n)
@@ -227,9 +227,9 @@ def check_loop(offline, plant, law, dt: float = DT) -> LoopStability:
 def require_stable_loop(offline, plant, law=None, dt: float = DT) -> LoopStability:
     """:func:`check_loop`, raising :class:`~opvc_codegen.errors.UnstableLoopError` (one line, exit
     status 2) when the loop is not stable; ``law`` defaults to the scenario's
-    (:func:`opvc_runtime.simulate.make_law`)."""
+    (:func:`opvc_runtime.simulation.simulate.make_law`)."""
     if law is None:
-        from .simulate import make_law
+        from opvc_runtime.simulation.simulate import make_law
 
         law = make_law(offline)
     res = check_loop(offline, plant, law, dt)

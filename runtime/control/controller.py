@@ -37,7 +37,7 @@ Common interface (the 1 kHz loop's order: feedback first, then s̈, then τ):
 * ``law.feedback_torque(q, fb)``: the feedback torque actually in the command (B̂(q)Δv for (18));
 * ``law.robot_torque(q, q̇)``: the part of the command a Panda adds itself (libfranka's torque
   command is "without gravity and friction"): Ĝ(q) + F̂ for (37), Ĝ(q) for (18) (a user of FCI
-  sends τ − Ĝ). The plant's torque rate limit acts on the rest (:mod:`opvc_runtime.plant`).
+  sends τ − Ĝ). The plant's torque rate limit acts on the rest (:mod:`opvc_runtime.simulation.plant`).
 
 OPVC prediction (34) under each law. Sec. III writes the controller near the reference as
 τ ≈ τ_ff(q_r, q̇_r, q̈_r) + τ_fb with τ_ff = Γ1 s̈ + Γ2 ṡ² + Ĝ (21) and Γ2 = B̂ f'' + Ĉ(f, f'), the

@@ -6,13 +6,13 @@ Definitions (Sec. IV):
   against the Cartesian path at the *current* path coordinate s(t), sampled every 1 ms control step
   (the sample before each plant step, plus the final state);
 * ``rmse_mm`` = √(mean over samples of e²) and ``emax_mm`` = max e, in millimetres;
-* ``T``: the task time (end criterion in :mod:`opvc_runtime.simulate`), ``None`` if the run did not
+* ``T``: the task time (end criterion in :mod:`opvc_runtime.simulation.simulate`), ``None`` if the run did not
   finish;
 * ``dp_nom`` = (T − T_nom)/T_nom, ``dp_true`` = (T − T_true)/T_true (fractions, not per cent);
 * ``gamma_mean`` = ∫₀¹ γ ds (trapezoid over the s samples; 1 for ``pvc``). For a run that did not
   reach s = 1 it is the mean over the part covered, ∫₀^{s_end} γ ds / s_end;
 * ``rmse_pre_end_mm``, ``emax_pre_end_mm``, ``gamma_mean_pre_end``: the same over the samples with
-  s <= 1 − 1/α only, before the end-of-path rule of :mod:`opvc_runtime.reference` can act (so the
+  s <= 1 − 1/α only, before the end-of-path rule of :mod:`opvc_runtime.control.reference` can act (so the
   rule's setting, ``[pvc] terminal_stop``, leaves them unchanged);
 * ``bound_inversions``: number of control steps with s̈_min > s̈_max (eq. 11);
 * ``saturated_steps``: plant steps on which some commanded torque exceeded Table I and was clipped;
@@ -158,7 +158,7 @@ class SimResult:
 
     @property
     def s_end_rule(self) -> float:
-        """1 − 1/α: beyond it the end-of-path rule acts (opvc_runtime.reference)."""
+        """1 − 1/α: beyond it the end-of-path rule acts (opvc_runtime.control.reference)."""
         return 1.0 - 1.0 / float(self.params.alpha)
 
     def _pre_end(self) -> np.ndarray:
@@ -235,7 +235,7 @@ class SimResult:
             "sensor_faults": int(self.sensor_faults),
             "rate_limited_steps": int(self.rate_limited_steps),
             "wall_time_s": _f(self.wall_time_s),
-            # the k_γ search of the adaptive_min_k_gamma row (opvc_runtime.commands); opvc_robust's
+            # the k_γ search of the adaptive_min_k_gamma row (opvc_runtime.app.commands); opvc_robust's
             # inversions of its own de-noised bounds (ReferenceGenerator.result_extra)
             **{k: _jsonable(self.extra[k]) for k in ("k_gamma_search", "k_gamma_tried", "own_inversions")
                if k in self.extra},

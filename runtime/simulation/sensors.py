@@ -16,7 +16,7 @@ on (or changing σ_q) leaves the realisation of the other streams unchanged. Wit
 with any non-finite entry never reaches the torque command; the last valid (q, q̇) is used for that
 step instead and the step is counted in :attr:`HoldLastValid.sensor_faults`.
 
-Loop use (as :func:`opvc_runtime.simulate.simulate` wires it; there a held step also keeps the
+Loop use (as :func:`opvc_runtime.simulation.simulate.simulate` wires it; there a held step also keeps the
 last valid step's feedback input, see that module)::
 
     sensor = SensorModel(q_noise_std, dq_noise_std, seed, dropout)
@@ -205,7 +205,7 @@ EXPERIMENT_LEVELS: dict[str, object] = {
     # Assumption: reflected motor inertia 0.1 kg m² per joint, the order of a ~1e-5 kg m² rotor
     # behind a ~100:1 harmonic drive, and the value MuJoCo Menagerie's Panda uses
     # (google-deepmind/mujoco_menagerie, franka_emika_panda/panda.xml, armature="0.1"). Needed:
-    # without it (37)'s D_q on joints 5 and 7 is unstable at 1 kHz on this URDF (runtime/plant.py).
+    # without it (37)'s D_q on joints 5 and 7 is unstable at 1 kHz on this URDF (runtime/simulation/plant.py).
     "armature": [0.1] * 7,
     # Assumption: one 1 ms control interval between the state FCI sends and the torque it applies.
     "delay_steps": 1,

@@ -68,7 +68,7 @@ Torque rate limit (``torque_rate_limit``, N m/s per joint): libfranka's ``limitR
 ``kMaxTorqueRate`` = 1000 N m/s, which a real Panda's interface applies to the torque the *user*
 sends (franka::Torques: "without gravity and friction", which the robot adds itself). :meth:`step`
 gets the whole command τ and ``tau_robot``, the part the robot adds (the control law's
-:meth:`~opvc_runtime.controller.ControlLaw.robot_torque`: Ĝ(q) + F̂ for (37), Ĝ(q) for (18), at the
+:meth:`~opvc_runtime.control.controller.ControlLaw.robot_torque`: Ĝ(q) + F̂ for (37), Ĝ(q) for (18), at the
 measurement the law used); the user torque u = τ − tau_robot may change by at most rate·dt per
 step against the last u sent (libfranka: last + clip((u − last)/dt, ±rate)·dt; here a joint within
 the bound keeps its u exactly), then τ = u + tau_robot goes on (delay, clipping). Steps on which any

@@ -4,8 +4,8 @@
 picks the library of the run's controller model (:func:`robot_of`), loads it through the one
 artifact pipeline (:func:`opvc_codegen.artifacts.load`), binds it to an
 offline result (tables by pointer, no copy) and runs the simulation of
-:func:`opvc_runtime.simulate.simulate` with it (``engine="c"``): same semantics, the Python
-implementation (:mod:`opvc_runtime.reference`, :mod:`opvc_runtime.controller`) stays the reference.
+:func:`opvc_runtime.simulation.simulate.simulate` with it (``engine="c"``): same semantics, the Python
+implementation (:mod:`opvc_runtime.control.reference`, :mod:`opvc_runtime.control.controller`) stays the reference.
 
 Speed (the loop is Python around DART, whose public dartpy calls cost most of a step): every
 buffer (state, measurement block, the trace of all steps, the ctypes data structure) is allocated
@@ -19,7 +19,7 @@ forward kinematics (the plant's geometry is the nominal model's: mass errors and
 frame), not per step.
 
 Parameters are read from the Python generator and law objects of the same run
-(:func:`opvc_runtime.simulate.make_reference`, :class:`~opvc_runtime.controller.ControlLaw`), so
+(:func:`opvc_runtime.simulation.simulate.make_reference`, :class:`~opvc_runtime.control.controller.ControlLaw`), so
 both engines use the same numbers (α/2, 1 − 1/α, the bound limits with their 1e-9 margin, ...).
 """
 
@@ -237,7 +237,7 @@ class CompiledStep:
     """The compiled step of ``method`` bound to one run: tables, parameters, state and buffers.
 
     ``gen``: the Python reference generator of the same run (:func:`simulate.make_reference`),
-    read for its parameters only; ``law``: the :class:`~opvc_runtime.controller.ControlLaw`;
+    read for its parameters only; ``law``: the :class:`~opvc_runtime.control.controller.ControlLaw`;
     ``tau_plant``: the plant's clipping limits. ``include_friction``: F̂ in the bounds (6) and the
     OPVC rows (law (37) only; the controller's ``include_friction``).
     """
@@ -385,7 +385,7 @@ class CompiledStep:
 
 def robust_rpar(gen) -> dict:
     """The run-time parameters of the opvc_robust kernel (:data:`~opvc_codegen.step_codegen.
-    ROBUST_PAR`) from an :class:`~opvc_runtime.reference.OPVCRobust` generator."""
+    ROBUST_PAR`) from an :class:`~opvc_runtime.control.reference.OPVCRobust` generator."""
     p = gen.params
     v = {"lam": gen.lam, "reg2": gen.reg2, "lam_r": gen.lam_r or 0.0, "has_r": gen.lam_r is not None,
          "theta_min": p.theta_min, "theta_max": p.theta_max, "huber": p.huber, "margin_sigma": p.margin_sigma,
@@ -419,7 +419,7 @@ def start_run(offline, method: str, params=None, plant=None, *, meas_is_true: bo
     """(plant, law, gen, cstep) of one run at rest at the start of the path: the plant (new, or
     the given one) reset to q = f(0), the scenario's law, the Python generator (read for its
     parameters) and the compiled step bound to them and reset. ``kw`` go to :class:`CompiledStep`."""
-    from .simulate import make_law, make_plant, make_reference
+    from opvc_runtime.simulation.simulate import make_law, make_plant, make_reference
 
     if plant is None:
         plant = make_plant(offline)
@@ -443,10 +443,10 @@ def unpack(row: np.ndarray, lay: sc.StepLayout = sc.layout(sc.NJ)) -> dict:
 
 
 def _fast_plant(plant, sensor) -> bool:
-    """The plant can be stepped through dartpy by :func:`run` itself: a :class:`~opvc_runtime.plant.RobotPlant`
+    """The plant can be stepped through dartpy by :func:`run` itself: a :class:`~opvc_runtime.simulation.plant.RobotPlant`
     itself (not a wrapper or subclass with its own ``step``) without friction, armature or delay,
     and an exact measurement."""
-    from .plant import RobotPlant
+    from opvc_runtime.simulation.plant import RobotPlant
 
     return (isinstance(plant, RobotPlant) and type(plant).step is RobotPlant.step
             and not plant.has_joint_dynamics and not plant.delay_steps
@@ -568,17 +568,17 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
                       mass_scale: float | None = None, t_max: float | None = None,
                       stall_time: float = 0.5, end_tol: float = 1e-5, settle_time: float = 0.5,
                       raise_on_divergence: bool = False, dt: float = 1e-3):
-    """:func:`opvc_runtime.simulate.simulate` with the compiled step (``engine="c"``): the same
+    """:func:`opvc_runtime.simulation.simulate.simulate` with the compiled step (``engine="c"``): the same
     arguments, semantics (start, end criterion, honest end and settle window, stall, divergence)
-    and :class:`~opvc_runtime.metrics.SimResult`; ``extra["engine"] = "c"``."""
+    and :class:`~opvc_runtime.simulation.metrics.SimResult`; ``extra["engine"] = "c"``."""
     import time
 
     from opvc_codegen.errors import SimulationError
     from opvc_codegen.status import RunStatus
 
-    from . import simulate as sim
-    from .metrics import SimResult
-    from .reference import validate_params
+    from opvc_runtime.simulation import simulate as sim
+    from opvc_runtime.simulation.metrics import SimResult
+    from opvc_runtime.control.reference import validate_params
     params = validate_params(method, params)
     tau_max = np.asarray(offline.tau_max, float)
     if plant is None:
@@ -669,7 +669,7 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
 
 def settle(cstep: CompiledStep, plant, offline, settle_time: float, dt: float,
            sensor=None) -> tuple[float, int]:
-    """The settle window of :func:`opvc_runtime.simulate._settle` with the compiled step
+    """The settle window of :func:`opvc_runtime.simulation.simulate._settle` with the compiled step
     (``par[settle] = 1``: q_r = f(1), q̇_r = q̈_r = 0): (largest tip error against p(1) in mm,
     lost measurements). The tips come from the joint trace by forward kinematics."""
     from opvc_codegen.errors import SimulationError
@@ -724,7 +724,7 @@ def trace_columns(trace: np.ndarray, n: int, lay: sc.StepLayout = sc.layout(sc.N
 
 
 def reference_step(gen, law, guard, s: float, sd: float, q_m, dq_m, fb_held, t: float = 0.0):
-    """One step of the Python reference (the body of :func:`opvc_runtime.simulate.simulate`'s loop
+    """One step of the Python reference (the body of :func:`opvc_runtime.simulation.simulate.simulate`'s loop
     without the plant): (s̈, τ, fb) from the path state, the measurement and the held feedback;
     ``gen`` and ``guard`` advance their state. For the agreement tests and ``opvc bench``."""
     q, dq = guard(q_m, dq_m)

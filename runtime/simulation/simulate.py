@@ -2,20 +2,20 @@
 
 One control step i (t = i·dt, dt = 1 ms), from the path state (s, ṡ) and the plant's true (q, q̇):
 
-0. measurement (``[sensors]``, :class:`~opvc_runtime.sensors.SensorModel`): (q_m, q̇_m) = true
-   state + white noise, all-NaN on a lost step; then :class:`~opvc_runtime.sensors.HoldLastValid`:
+0. measurement (``[sensors]``, :class:`~opvc_runtime.simulation.sensors.SensorModel`): (q_m, q̇_m) = true
+   state + white noise, all-NaN on a lost step; then :class:`~opvc_runtime.simulation.sensors.HoldLastValid`:
    a measurement with a non-finite entry is replaced by the last valid one (the start state
    before the first) and counted in ``sensor_faults``, so a NaN never reaches s̈ or τ. Everything
    below uses (q_m, q̇_m) — with the default (no noise, no dropout) the true state itself;
 1. f, f', f'' at s; q_r = f(s), q̇_r = f' ṡ; the feedback input fb = ``law.feedback(q_m, q̇_m,
-   q_r, q̇_r)`` of the law in force (``[controller] law``, :mod:`opvc_runtime.controller`):
+   q_r, q̇_r)`` of the law in force (``[controller] law``, :mod:`opvc_runtime.control.controller`):
    Δv = K_q Δq + D_q Δq̇ for (18), the torque K_q Δq + D_q Δq̇ for (37); independent of s̈, so it
    is known before s̈ is chosen. On a held (lost) step fb is the last valid step's: the held q
    is one step old, and comparing it with the advanced q_r would inject a spurious spike
    K_q q̇ dt (≈ 16 rad/s² in Δv at ω0 = 40π) that OPVC's prediction (34) holds over its whole
    horizon (measured: dropout 0.01 made OPVC 14 % slower on the cylinder with the spike, within
    0.5 % without it; tests/test_closed_loop_realism.py);
-2. s̈ from the reference generator (:mod:`opvc_runtime.reference`), which sees (s, ṡ), (q_m, q̇_m)
+2. s̈ from the reference generator (:mod:`opvc_runtime.control.reference`), which sees (s, ṡ), (q_m, q̇_m)
    and fb; its bounds (6) and OPVC's prediction (34) are those of the same law;
 3. q̈_r = f' s̈ + f'' ṡ², τ = ``law.torque_from_feedback(q_m, q̇_m, q̈_r, fb)`` (nominal model;
    (37) adds its friction compensation F̂ at q̇_m);
@@ -42,7 +42,7 @@ ends on the step at which
   1 − s⁺ <= ``end_tol``: T = t + (stopping time within the step). This is the creeping approach:
   ṡ_r → 0 as s → 1, and when ṡ² approaches ṡ_r² from below ṡ reaches 0 a hair before s = 1, after
   which (13) would hold it there (u < 0 at ṡ = 0 within 1/α of the end). The generators'
-  end-of-path rule (:mod:`opvc_runtime.reference`: within 1/α of the end u = −ṡ²/(2(1 − s)), the
+  end-of-path rule (:mod:`opvc_runtime.control.reference`: within 1/α of the end u = −ṡ²/(2(1 − s)), the
   terminal stop, or with ``[pvc] terminal_stop = false`` the guard that never brakes harder than
   that) makes this case rare; the tolerance catches what the online bounds still cause.
 
@@ -85,11 +85,11 @@ from opvc_codegen.pipeline import OfflineResult
 from opvc_codegen.scenario import AdaptiveParams, PvcParams
 from opvc_codegen.status import END_SPEED_TOL, QpStatus, RunStatus
 
-from .metrics import SimResult
-from .reference import make_generator, validate_params
+from opvc_runtime.simulation.metrics import SimResult
+from opvc_runtime.control.reference import make_generator, validate_params
 
 DT = 1e-3
-#: ``engine`` of :func:`simulate`: the compiled step (opvc_runtime.step_engine, generated C) or this
+#: ``engine`` of :func:`simulate`: the compiled step (opvc_runtime.control.step_engine, generated C) or this
 #: module's Python implementation, the reference
 ENGINES = ("c", "python")
 
@@ -114,7 +114,7 @@ def make_plant(offline: OfflineResult, mass_scale: float | None = None):
 def scenario_plant(scenario, robot, mass_scale: float | None = None):
     """:func:`make_plant` from a :class:`~opvc_codegen.scenario.Scenario` and its nominal
     :class:`~opvc_codegen.model.RobotModel` (``pipeline.build_robots``), before any offline work."""
-    from .plant import RobotPlant
+    from opvc_runtime.simulation.plant import RobotPlant
 
     sc = scenario
     desc = getattr(robot, "description", None)
@@ -151,7 +151,7 @@ def scenario_law(scenario, robot):
     :class:`~opvc_codegen.model.RobotModel`, before any offline work."""
     from opvc_codegen.scenario import controller_friction
 
-    from .controller import make_control_law
+    from opvc_runtime.control.controller import make_control_law
 
     sc = scenario
     fv, fc, vs = controller_friction(sc)
@@ -162,7 +162,7 @@ def scenario_law(scenario, robot):
 
 def make_sensors(offline: OfflineResult):
     """The ``[sensors]`` measurement model (seeded; restarted per run)."""
-    from .sensors import SensorModel
+    from opvc_runtime.simulation.sensors import SensorModel
 
     sc = offline.scenario
     return SensorModel(sc.q_noise_std, sc.dq_noise_std, sc.sensor_seed, sc.dropout,
@@ -273,14 +273,14 @@ def simulate(
 
     ``params``: the method's :class:`~opvc_codegen.scenario.PvcParams` (or a mapping of its
     fields, overlaid on the defaults);
-    ``plant`` may be an existing :class:`~opvc_runtime.plant.PandaPlant` to reuse (it is reset);
+    ``plant`` may be an existing :class:`~opvc_runtime.simulation.plant.PandaPlant` to reuse (it is reset);
     ``mass_scale`` overrides the offline data's plant mass scale when a new plant is built.
     The law, sensors and plant come from ``offline.scenario`` (:func:`make_law`,
     :func:`make_sensors`, :func:`make_plant`).
 
-    ``engine``: ``"c"`` (default) runs the compiled step (:func:`opvc_runtime.step_engine.
+    ``engine``: ``"c"`` (default) runs the compiled step (:func:`opvc_runtime.control.step_engine.
     simulate_compiled`: the same semantics and result, agreement tested in tests/test_step.py);
-    where it cannot (:func:`~opvc_runtime.step_engine.compiled_support`: a method without
+    where it cannot (:func:`~opvc_runtime.control.step_engine.compiled_support`: a method without
     compiled kernel, a controller model other than the compiled Panda, a ``solver`` object) this
     Python implementation runs and ``extra["engine_note"]`` says why. ``"python"``: always this implementation, the reference.
     ``extra["engine"]`` records which ran.
@@ -289,7 +289,7 @@ def simulate(
         raise ScenarioError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
     note = None
     if engine == "c":
-        from .step_engine import compiled_support, simulate_compiled
+        from opvc_runtime.control.step_engine import compiled_support, simulate_compiled
 
         note = compiled_support(offline, method, validate_params(method, params), solver)
         if note is None:
@@ -297,7 +297,7 @@ def simulate(
                                      mass_scale=mass_scale, t_max=t_max, stall_time=stall_time,
                                      end_tol=end_tol, settle_time=settle_time,
                                      raise_on_divergence=raise_on_divergence, dt=dt)
-    from .sensors import HoldLastValid
+    from opvc_runtime.simulation.sensors import HoldLastValid
 
     params = validate_params(method, params)
     tau_max = np.asarray(offline.tau_max, float)
@@ -458,7 +458,7 @@ def simulate(
 
 def _rate_limited(plant) -> bool:
     """The plant rate-limits the user's torque: give it the part the robot adds itself
-    (``law.robot_torque`` at the measurement the law used; :mod:`opvc_runtime.plant`)."""
+    (``law.robot_torque`` at the measurement the law used; :mod:`opvc_runtime.simulation.plant`)."""
     return getattr(plant, "torque_rate_limit", None) is not None
 
 

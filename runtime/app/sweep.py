@@ -4,9 +4,9 @@ One *cell* is one combination of the ``--vary`` values (the scenario with those 
 validated like its TOML); one *run* is (cell, method label, seed i), with ``sensors.seed = i``,
 i = 0…N−1 (when the scenario schema knows ``sensors.seed``; ``true_model.link_seed`` stays the
 scenario's unless varied). The method labels are the rows of ``opvc reproduce``
-(:data:`opvc_runtime.commands.ROWS`, :func:`~opvc_runtime.commands.row_method`);
+(:data:`opvc_runtime.app.commands.ROWS`, :func:`~opvc_runtime.app.commands.row_method`);
 ``adaptive_min_k_gamma`` is searched once per cell on seed 0
-(:func:`~opvc_runtime.commands.adaptive_min_k_gamma_row`, exactly reproduce's row) and that k_γ of
+(:func:`~opvc_runtime.app.commands.adaptive_min_k_gamma_row`, exactly reproduce's row) and that k_γ of
 (17) is held fixed for the other seeds.
 
 Offline cases. The offline pipeline (IK, nominal and true TOPP (23)-(27), critical regions) depends
@@ -18,7 +18,7 @@ ships the bytes once per worker process (process-pool initializer; Dask: ``scatt
 where they are unpickled once and cached. Measured on the built-in cylinder (K = 1000, 2001 IK
 nodes; 2 busy cores): the pipeline takes 2.3-4.3 s, pickling 0.02 s (6.8 MB), unpickling 0.012 s;
 so shipping beats letting every worker rebuild the case by two orders of magnitude per worker. Each run
-then builds its :class:`~opvc_runtime.simulate.OfflineData` from the cached result and the run's own
+then builds its :class:`~opvc_runtime.simulation.simulate.OfflineData` from the cached result and the run's own
 scenario, so the online settings (controller law, noise, seed …) are the run's.
 
 Runs go to a local process pool (workers forked from a fork server that has done the imports,
@@ -26,7 +26,7 @@ Runs go to a local process pool (workers forked from a fork server that has done
 either way and in a fixed order (cell, method, seed), so the same arguments give the same numbers
 (wall times aside). No run aborts the sweep: a run that diverges (on the path, in the settle
 window, in the k_γ search) is a row ``diverged`` with its message; a cell whose law is unstable
-on its plant (:mod:`opvc_runtime.stability`) has rows ``rejected`` with that line; any other
+on its plant (:mod:`opvc_runtime.simulation.stability`) has rows ``rejected`` with that line; any other
 exception is a row ``error``; a run that does not finish is a row with its status.
 """
 
@@ -51,8 +51,8 @@ from typing import Any, Sequence
 
 from opvc_codegen.errors import OpvcError, ScenarioError
 
-from . import provenance
-from .commands import ROWS, Progress, require_simulation, writable_dir
+from opvc_runtime.app import provenance
+from opvc_runtime.app.commands import ROWS, Progress, require_simulation, writable_dir
 
 #: The label whose k_γ is searched once per cell (seed 0) and then held fixed.
 SEARCH_LABEL = "adaptive_min_k_gamma"
@@ -290,7 +290,7 @@ def _offline_result(key: str, blob: bytes | None):
 def _plant(data, run_key: str):
     """A DART plant for this thread, rebuilt when the run's scenario differs from the last one
     (``simulate`` resets a reused plant, as ``opvc reproduce`` relies on)."""
-    from .simulate import make_plant
+    from opvc_runtime.simulation.simulate import make_plant
 
     if getattr(_LOCAL, "key", None) != run_key:
         _LOCAL.plant, _LOCAL.key = make_plant(data), run_key
@@ -300,10 +300,10 @@ def _plant(data, run_key: str):
 def _simulate_row(off, scenario, label: str, k_gamma: float | None,
                   allow_unstable: bool = False) -> tuple[dict[str, Any], float | None]:
     """The one place that calls the online side: (results.json row, k_γ found by the search)."""
-    from .commands import adaptive_min_k_gamma_row, row_method
-    from .simulate import simulate
+    from opvc_runtime.app.commands import adaptive_min_k_gamma_row, row_method
+    from opvc_runtime.simulation.simulate import simulate
 
-    from .stability import require_stable_loop
+    from opvc_runtime.simulation.stability import require_stable_loop
 
     run_off = dataclasses.replace(off, scenario=scenario)  # the run's online settings
     plant = _plant(run_off, scenario.source)
@@ -349,8 +349,8 @@ def _error_row(label: str, message: str, status: str = "error") -> dict[str, Any
 
 #: What every local-pool worker imports for its runs (the offline result's classes, the online
 #: side): imported once, in the fork server, instead of once per spawned worker.
-WORKER_MODULES = ("opvc_codegen.pipeline", "opvc_runtime.simulate", "opvc_runtime.commands",
-                  "opvc_runtime.plant", "opvc_runtime.step_engine", "opvc_runtime.sweep")
+WORKER_MODULES = ("opvc_codegen.pipeline", "opvc_runtime.simulation.simulate", "opvc_runtime.app.commands",
+                  "opvc_runtime.simulation.plant", "opvc_runtime.control.step_engine", "opvc_runtime.app.sweep")
 
 
 def pool_context():

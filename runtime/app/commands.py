@@ -17,7 +17,7 @@ from typing import Any, Sequence
 
 from opvc_codegen.errors import DependencyError, OutputPathError, ParameterError, ScenarioError
 
-from . import provenance
+from opvc_runtime.app import provenance
 
 log = logging.getLogger("opvc")
 
@@ -143,8 +143,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.plot:
         writable_file(args.plot)
     preflight(sc)  # fail fast, before the offline pipeline runs (and before its imports)
-    from .figures import plot_run
-    from .simulate import simulate
+    from opvc_runtime.app.figures import plot_run
+    from opvc_runtime.simulation.simulate import simulate
 
     off = _offline(sc)
     plant = stable_plant(off, args.mass_scale, args.allow_unstable)  # unstable: one line, exit 2
@@ -166,16 +166,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def stable_plant(offline, mass_scale: float | None = None, allow_unstable: bool = False):
-    """The run's plant (:func:`~opvc_runtime.simulate.make_plant`), after checking that the law's
+    """The run's plant (:func:`~opvc_runtime.simulation.simulate.make_plant`), after checking that the law's
     sampled feedback loop is stable on it at the start pose
-    (:func:`~opvc_runtime.stability.require_stable_loop`: else one line naming the joint and the
+    (:func:`~opvc_runtime.simulation.stability.require_stable_loop`: else one line naming the joint and the
     fix, :class:`~opvc_codegen.errors.UnstableLoopError`, before any simulation). With
     ``allow_unstable`` (``--allow-unstable``) that line is logged as a warning and the runs go
     ahead (to watch an unstable loop diverge)."""
     from opvc_codegen.errors import UnstableLoopError
 
-    from .simulate import make_plant
-    from .stability import require_stable_loop
+    from opvc_runtime.simulation.simulate import make_plant
+    from opvc_runtime.simulation.stability import require_stable_loop
 
     plant = make_plant(offline, mass_scale)
     try:
@@ -195,7 +195,7 @@ def guarded_run(run, data, method: str, params, label: str):
 
     from opvc_codegen.errors import SimulationError
 
-    from .simulate import failed_result
+    from opvc_runtime.simulation.simulate import failed_result
 
     try:
         return run()
@@ -205,7 +205,7 @@ def guarded_run(run, data, method: str, params, label: str):
 
 def _print_rows(rows) -> None:
     """The text table; metrics of a run that did not reach s = 1 are blanked (see table.row_flags)."""
-    from .table import row_flags, shown_metrics
+    from opvc_runtime.app.table import row_flags, shown_metrics
 
     cols = [("RMSE mm", "rmse_mm", "8.3f"), ("e_max mm", "emax_mm", "9.3f"), ("T s", "T", "7.3f"),
             ("Δp_nom", "dp_nom", "7.1%"), ("Δp_true", "dp_true", "8.1%"), ("γ mean", "gamma_mean", "6.3f"),
@@ -251,17 +251,17 @@ def row_method(scenario, label: str) -> tuple[str, dict[str, Any]]:
 
 def adaptive_min_k_gamma_row(data, scenario, plant=None, progress=None, candidates=None, engine="c"):
     """The row ``adaptive_min_k_gamma``: the run at the smallest inversion-free k_γ of (17)
-    (:func:`~opvc_runtime.simulate.min_inversion_free_k_gamma`), or the largest candidate tried
+    (:func:`~opvc_runtime.simulation.simulate.min_inversion_free_k_gamma`), or the largest candidate tried
     when none is; ``extra["k_gamma_search"]`` says which ("inversion-free" or
     "none inversion-free") and ``extra["k_gamma_tried"]`` lists [k_γ, inversions, status] of
     every run (both become keys of the row, :meth:`SimResult.metrics`)."""
-    from .simulate import min_inversion_free_k_gamma
+    from opvc_runtime.simulation.simulate import min_inversion_free_k_gamma
 
     kw = {} if candidates is None else {"candidates": candidates}
     k_min, tried = min_inversion_free_k_gamma(
         data, params=row_method(scenario, "adaptive_min_k_gamma")[1], plant=plant, progress=progress,
         engine=engine, **kw)
-    from .table import K_GAMMA_NONE
+    from opvc_runtime.app.table import K_GAMMA_NONE
 
     best = tried[-1][1]
     if k_min is None:
@@ -277,8 +277,8 @@ def _load_row_libraries(data, sc, plant) -> None:
     """Load every library the rows' compiled runs use (on a cold build cache: compile it, the
     work of ``opvc build``) before the closed-loop clock starts, so that ``wall_s["rows"]`` is
     the closed loop alone and the one-time build is reported apart (``wall_s["build"]``)."""
-    from .reference import validate_params
-    from .step_engine import compiled_support, start_run
+    from opvc_runtime.control.reference import validate_params
+    from opvc_runtime.control.step_engine import compiled_support, start_run
 
     for label in ROWS:
         method, params = row_method(sc, label)
@@ -297,7 +297,7 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     Returns {"offline": {...}, "rows": [row dicts], "results": [SimResult], "wall_s": {"rows":
     seconds of every closed-loop run after the offline step, "build": seconds loading (and on first
     use compiling) the libraries before them, "figures": ...}}; ``engine`` is
-    :func:`~opvc_runtime.simulate.simulate`'s. An unstable law/plant pair is one line before any
+    :func:`~opvc_runtime.simulation.simulate.simulate`'s. An unstable law/plant pair is one line before any
     run (:func:`stable_plant`; ``allow_unstable``: a warning, and the rows run). No row aborts
     the job: a run that diverges anywhere (path, settle window, the k_γ search) is its row
     ``diverged`` with the message, and every other row is written.
@@ -307,9 +307,9 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     sc = load_with_overrides(scenario, sets)
     out = writable_dir(out_dir) if out_dir is not None else None
     preflight(sc)  # fail fast, before the offline pipeline runs (and before its imports)
-    from .figures import MvcCurves, plot_run, plot_tip_paths
-    from .simulate import simulate
-    from .table import markdown_table, paper_table
+    from opvc_runtime.app.figures import MvcCurves, plot_run, plot_tip_paths
+    from opvc_runtime.simulation.simulate import simulate
+    from opvc_runtime.app.table import markdown_table, paper_table
 
     bar = Progress(total=len(ROWS) + 1, enabled=progress)
     bar.update("offline: IK, nominal and true TOPP")
@@ -403,7 +403,7 @@ def tune(scenario, w_lows=TUNE_W_LOW, w_highs=TUNE_W_HIGH, progress: bool = True
     sc = load_with_overrides(scenario, sets)
     base = method_params(sc, "opvc")
     preflight(sc)  # fail fast, before the offline pipeline runs (and before its imports)
-    from .simulate import simulate
+    from opvc_runtime.simulation.simulate import simulate
 
     off = data = _offline(sc)
     plant = stable_plant(data)

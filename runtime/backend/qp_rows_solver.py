@@ -6,7 +6,7 @@ The problem (:func:`opvc_codegen.qp.formulation` with ``row_bounds=True, x_bound
     s.t.      lb_kj <= a_kj x + c_kj <= ub_kj,   0 <= x <= max(0, min(1, x_b))   (34)-(36)
 
 with the semantics of :mod:`opvc_codegen.qp` (``optimal`` / ``infeasible`` = least violation over
-the box / ``invalid_input``). Buffers are allocated once, as in :class:`~opvc_runtime.qp_solver.
+the box / ``invalid_input``). Buffers are allocated once, as in :class:`~opvc_runtime.backend.qp_solver.
 OpvcSolver`; one instance per thread.
 """
 

@@ -1,0 +1,1 @@
+"""The application: CLI, reproduce/sweep/bench commands, tables, figures, provenance."""
