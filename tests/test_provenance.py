@@ -45,7 +45,7 @@ def test_the_stored_results_do_not_make_the_checkout_dirty(tmp_path):
             "m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m); print(m.commit())")
 
     def commit_of():
-        return subprocess.run([sys.executable, "-c", load, str(clone / "runtime" / "provenance.py")],
+        return subprocess.run([sys.executable, "-c", load, str(clone / "runtime" / "app" / "provenance.py")],
                               capture_output=True, text=True, check=True).stdout.strip()
 
     assert not commit_of().endswith("+dirty")
