@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 from opvc_runtime.app import provenance
-from opvc_runtime.app import sweep
+from opvc_runtime.app import sweep_report
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -27,7 +27,7 @@ def test_sweep_summary_markdown_is_a_table_of_every_cell_and_method():
              "emax_mm": None, "bound_inversions": {"median": 0, "min": 0, "max": 2, "n": 3},
              "finished": 2, "overran_end": 0, "failed": 1, "inverted": 1,
              "statuses": {"finished": 2, "diverged": 1}}
-    md = sweep.format_summary_markdown([entry, {**entry, "label": "pvc"}])
+    md = sweep_report.format_summary_markdown([entry, {**entry, "label": "pvc"}])
     lines = md.splitlines()
     assert len(lines) == 4 and all(line.startswith("|") and line.endswith("|") for line in lines)
     assert lines[0].count("|") == lines[1].count("|") == lines[2].count("|")

@@ -204,7 +204,7 @@ def test_counts_split_by_status_and_inversions_apart(scen, tmp_path):
     turn under the paper's law (13) (``terminal_stop = false``) PVC finishes with inversions, the
     paper's adaptive k_γ reaches s = 1 still moving without any, and masses ×1.3 make the offline
     pipeline fail (error rows)."""
-    from opvc_runtime.app.sweep import STATUS_GROUPS
+    from opvc_runtime.app.sweep_report import STATUS_GROUPS
 
     literal = tmp_path / "one_turn_literal.toml"
     literal.write_text(scen.read_text() + "[pvc]\nterminal_stop = false\n")
