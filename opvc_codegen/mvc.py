@@ -20,7 +20,7 @@ import numpy as np
 
 from .dynamics import path_dynamics
 from .errors import ScenarioError
-from .topp import velocity_bound_b
+from .topp_grid import velocity_bound_b
 
 # --------------------------------------------------------------------------------------------
 # rows and the closed-form LP

@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import ik, mvc, path, topp
+from . import ik, mvc, path, topp, topp_grid
 from .joint_path import JointPath
 from .kinematics import tool_rotation
 from .model import RobotModel, load_robot
@@ -335,17 +335,17 @@ _TOPP_MEMO: dict[tuple[str, int, str], ToppProfile] = {}
 _TOPP_MEMO_SIZE = 64
 
 
-def _topp_grid(robot: RobotModel, jp: JointPath, K: int) -> topp.ToppGrid | None:
-    """:func:`~opvc_codegen.topp.make_grid`, None if it raises (solve_topp raises it again, with
+def _topp_grid(robot: RobotModel, jp: JointPath, K: int) -> topp_grid.ToppGrid | None:
+    """:func:`~opvc_codegen.topp_grid.make_grid`, None if it raises (solve_topp raises it again, with
     its own message)."""
     try:
-        return topp.make_grid(robot, jp, K)
+        return topp_grid.make_grid(robot, jp, K)
     except Exception:
         return None
 
 
-def _topp_key(grid: topp.ToppGrid | None, K: int, backend: str) -> tuple[str, int, str] | None:
-    """sha256 of the problem's :class:`~opvc_codegen.topp.ToppGrid` (every array, bit for bit),
+def _topp_key(grid: topp_grid.ToppGrid | None, K: int, backend: str) -> tuple[str, int, str] | None:
+    """sha256 of the problem's :class:`~opvc_codegen.topp_grid.ToppGrid` (every array, bit for bit),
     K and the backend; None without a grid."""
     if grid is None:
         return None

@@ -1,4 +1,4 @@
-"""Code generation of the convex TOPP solver (23)-(27): the NLP of :mod:`opvc_codegen.topp`
+"""Code generation of the convex TOPP solver (23)-(27): the NLP of :mod:`opvc_codegen.topp_nlp`
 (stage-wise, fatrop) as C, registered as an artifact of :mod:`opvc_codegen.codegen`.
 
 Generated files: ``opvc_topp_K<K>.c`` (CasADi's code for the fatrop ``nlpsol`` plus the wrapper
@@ -7,7 +7,7 @@ of ``templates/topp_wrapper.c``: ``opvc_topp_K<K>_solve``, ``_sizes``, ``_formul
 includes casadi's fatrop headers and links the casadi wheel's ``libfatrop``/``libblasfeo``: it
 needs exactly the casadi version it was generated with (recorded in the manifest; pyproject.toml
 pins it). Like every generated ipopt/fatrop solver it returns 0 even when the problem is
-infeasible: :class:`opvc_codegen.topp.ToppSolver` checks the residual and names the worst
+infeasible: :class:`opvc_codegen.topp_solvers.ToppSolver` checks the residual and names the worst
 constraint.
 """
 
@@ -18,7 +18,9 @@ from functools import lru_cache
 import casadi as ca
 
 from .artifacts import Artifact, fill, sha256_text, template
-from .topp import DEFAULT_K, N_JOINTS, artifact_name, check_K, make_nlpsol, solver_options, topp_layout, topp_nlp
+from .topp_grid import DEFAULT_K, N_JOINTS, check_K
+from .topp_nlp import artifact_name, topp_layout, topp_nlp
+from .topp_solvers import make_nlpsol, solver_options
 
 GENERATOR_VERSION = "topp_codegen/3"
 TEMPLATES = ("topp_wrapper.c", "topp.h")

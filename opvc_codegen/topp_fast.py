@@ -1,4 +1,4 @@
-"""The TOPP (23)-(27), Δv = 0, of :mod:`opvc_codegen.topp` solved by a generated tridiagonal
+"""The TOPP (23)-(27), Δv = 0, of :mod:`opvc_codegen.topp_grid` solved by a generated tridiagonal
 interior-point method (backend ``"tridiag"``), from any start state, on any torque model.
 
 In b = ṡ² every torque and joint-acceleration row of interval k is linear in (b_k, b_{k+1})
@@ -14,7 +14,7 @@ allocated once per (K, n) by :class:`TridiagToppSolver`, a solve allocates nothi
 ``solver = TridiagToppSolver(K, n)``; ``solver.set_grid(grid, model=None)`` (``model``: the torque
 coefficients (m, c, g) per interval midpoint, e.g. :func:`corrected_model`); ``solver.solve_from(i0,
 s_dot0, warm=True)`` → :class:`ToppSolveResult` (status ``"optimal"`` or ``"infeasible"``, with the
-maximum-braking profile then). ``solver.solve(grid)`` is the :class:`opvc_codegen.topp.ToppSolver`
+maximum-braking profile then). ``solver.solve(grid)`` is the :class:`opvc_codegen.topp_solvers.ToppSolver`
 interface (from rest at s_0).
 """
 
@@ -30,7 +30,8 @@ import numpy as np
 
 from .artifacts import Artifact, fill, sha256_text, template
 from .errors import InputShapeError, ScenarioError
-from .topp import N_JOINTS, VIOLATION_TOL, ToppGrid, ToppSolveResult, check_K, traversal_time
+from .topp_grid import N_JOINTS, VIOLATION_TOL, ToppGrid, ToppSolveResult, check_K, traversal_time
+from .topp_nlp import topp_layout
 
 NAME = "opvc_topp_tridiag"
 BACKEND = "tridiag"
@@ -280,7 +281,7 @@ class TridiagToppSolver:
 
     def residual(self, g: ToppGrid, i0: int, b: np.ndarray) -> tuple[float, dict]:
         """Largest relative violation of the torque (on this model), joint-acceleration and
-        velocity limits by b (nodes i0..K) and the worst constraint (cf. topp.residuals)."""
+        velocity limits by b (nodes i0..K) and the worst constraint (cf. topp_grid.residuals)."""
         m, c, gg = (x[i0:] for x in self.model)
         ds = g.ds[i0:]
         a = np.diff(b) / (2 * ds)
@@ -307,8 +308,6 @@ class TridiagToppSolver:
     # -- the ToppSolver interface ----------------------------------------------------------
     @property
     def layout(self):
-        from .topp import topp_layout
-
         return topp_layout(self.K, self.n)
 
     def solve(self, grid, z0=None, precheck: bool = True) -> tuple[ToppSolveResult, str]:

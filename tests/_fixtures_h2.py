@@ -76,7 +76,7 @@ def boom(*a, **k):
 
 qp.formulation = boom                      # loading must not touch the formulation
 qp.build_explicit_solver = boom
-from opvc_codegen import artifacts, codegen, topp
+from opvc_codegen import artifacts, codegen, topp_solvers
 from opvc_runtime import OpvcSolver
 
 out = {}
@@ -86,7 +86,7 @@ out["qp"] = list(s.solve(a, np.zeros((5, 6)), np.zeros(5), 0.5, -np.ones(6), np.
 out["qp_infeasible"] = list(s.solve(a, np.full((5, 6), 5.0), np.ones(5), 0.5, -np.ones(6), np.ones(6)))
 out["qp_library_in_cache"] = str(s.library_path).startswith(sys.argv[2])
 try:
-    topp.ToppSolver(1000, "generated")
+    topp_solvers.ToppSolver(1000, "generated")
     out["topp"] = "loaded"
 except artifacts.CasadiVersionError as e:
     out["topp"] = str(e)

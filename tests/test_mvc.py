@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from opvc_codegen import mvc, topp
+from opvc_codegen import mvc, topp, topp_grid
 from opvc_codegen.model import load_panda
 from synthetic import TIGHT, with_limits
 import contract
@@ -172,7 +172,7 @@ def test_cylinder_profile_below_mvc(cylinder):
                      ddq_max=lim.ddq_max)
     assert np.all(prof.s_dot_sq(sm) <= b_ta * (1 + 1e-7) + 1e-9)
     # ... joint-velocity bound at the nodes
-    bv = topp.velocity_bound_b(jp.eval(prof.s)[1], lim.dq_max)
+    bv = topp_grid.velocity_bound_b(jp.eval(prof.s)[1], lim.dq_max)
     assert np.all(prof.b <= bv * (1 + 1e-7))
     # in between, the combined MVC up to the discretisation: ≤ 1 % at the nodes next to the
     # sharp kinks of the acceleration-limited MVC (|f''| reaches ~400 near s = 0.49 on this path)

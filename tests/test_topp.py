@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import toppra.constraint
 
-from opvc_codegen import topp
+from opvc_codegen import topp, topp_feasibility, topp_grid, topp_nlp, topp_solvers
 from opvc_codegen.errors import ScenarioError, ToppInfeasibleError
 from opvc_codegen.model import load_panda
 from opvc_codegen.toppra_ref import toppra_T
@@ -70,14 +70,14 @@ def test_deterministic(setup):
 
 
 def test_single_thread_blas_gives_the_same_solution(setup):
-    """topp.single_thread_casadi_blas: once the IPOPT plugin is loaded, CasADi's OpenBLAS runs on
+    """topp_solvers.single_thread_casadi_blas: once the IPOPT plugin is loaded, CasADi's OpenBLAS runs on
     one thread; a solve on two threads gives the same numbers bit for bit (speed only)."""
     import ctypes
 
     robot, jp, _ = setup
-    solver = topp.toppsolver(200, "ipopt")  # the plugin loaded, its BLAS set to one thread
-    assert topp.single_thread_casadi_blas() and topp._BLAS_SET
-    libs = [ctypes.CDLL(p) for p in sorted(topp._BLAS_SET)]
+    solver = topp_solvers.toppsolver(200, "ipopt")  # the plugin loaded, its BLAS set to one thread
+    assert topp_solvers.single_thread_casadi_blas() and topp_solvers._BLAS_SET
+    libs = [ctypes.CDLL(p) for p in sorted(topp_solvers._BLAS_SET)]
     assert [lib.openblas_get_num_threads() for lib in libs] == [1] * len(libs)
     one = topp.solve_topp(robot, jp, K=200, backend=solver)
     for lib in libs:
@@ -129,14 +129,14 @@ def test_parametric_nlp_serves_other_paths(setup):
     """One symbolic NLP (grid data as parameters) solves any path with the same K."""
     robot, _, _ = setup
     K = 60
-    nlp, lay = topp.topp_nlp(K), topp.topp_layout(K)
+    nlp, lay = topp_nlp.topp_nlp(K), topp_nlp.topp_layout(K)
     assert nlp.z.shape == (lay.nz, 1) and nlp.g.shape[0] == lay.ng == lay.ubg.size
     assert ca.depends_on(nlp.g, nlp.p) and ca.depends_on(nlp.f, nlp.p)
-    solver = ca.nlpsol("t", "ipopt", nlp.as_dict(), dict(topp.IPOPT_OPTIONS))
+    solver = ca.nlpsol("t", "ipopt", nlp.as_dict(), dict(topp_solvers.IPOPT_OPTIONS))
     for q1 in (Q1, Q1 - 0.2):
         jp = synthetic_path(q1=q1)
-        grid = topp.make_grid(robot, jp, K)
-        sol = solver(x0=lay.pack(topp.initial_guess(grid)), p=topp.pack_parameters(grid),
+        grid = topp_grid.make_grid(robot, jp, K)
+        sol = solver(x0=lay.pack(topp_feasibility.initial_guess(grid)), p=topp_nlp.pack_parameters(grid),
                      lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
         ref = topp.solve_topp(robot, jp, K=K)
         np.testing.assert_allclose(lay.unpack(sol["x"]), ref.b, atol=1e-7)

@@ -6,8 +6,8 @@ import shutil
 import numpy as np
 import pytest
 
-from opvc_codegen import artifacts, topp, topp_codegen as tc
-from opvc_codegen.errors import CodegenError, InputShapeError, ToppInfeasibleError
+from opvc_codegen import artifacts, topp, topp_codegen as tc, topp_feasibility, topp_grid, topp_nlp, topp_solvers
+from opvc_codegen.errors import CodegenError, InputShapeError, ScenarioError, ToppInfeasibleError
 from opvc_codegen.model import Limits, RobotModel
 from opvc_runtime.backend import topp_solver as ts
 from synthetic import TIGHT
@@ -42,7 +42,7 @@ def ref():
 @pytest.fixture(scope="module")
 def fatrop_profile(cylinder):
     """topp.solve_topp(robot, jp, K, backend="fatrop") on the cylinder: the in-process fatrop
-    reference (topp.ToppSolver(K, "fatrop"), the NLP and nlpsol ReferenceToppSolver(K) solves) on
+    reference (topp_solvers.ToppSolver(K, "fatrop"), the NLP and nlpsol ReferenceToppSolver(K) solves) on
     this grid. test_solve_topp_backends_agree[fatrop] checks the profile; cyl_solutions compares
     the generated solver with it."""
     robot, jp, _ = cylinder
@@ -67,7 +67,7 @@ def test_generated_matches_reference_on_cylinder(cylinder, cyl_solutions):
     assert rg.b.shape == (K + 1,) and rg.a.shape == (K,)
     assert rg.b[0] == rg.b[-1] == 0.0 and np.all(rg.b[1:-1] > 0)
     np.testing.assert_allclose(np.diff(rg.b), 2 * rg.a * grid.ds, atol=contract.FORMULA_TOL)
-    assert rg.max_violation <= topp.VIOLATION_TOL
+    assert rg.max_violation <= topp_grid.VIOLATION_TOL
     assert rg.solve_time_s > 0 and np.isfinite(rg.T)
     # time-optimal: some limit binds (the profile is on the boundary of the feasible set)
     assert max(_load(grid, rg.b).values()) > 1 - 1e-5
@@ -87,7 +87,7 @@ def _load(grid, b):
 def test_same_optimum_as_topp_py_and_ipopt(cylinder, cyl_solutions, cylinder_offline):
     """The generated solver's optimum is topp.py's IPOPT one. That IPOPT solve is the session
     cylinder's own: the pipeline's solve_topp(robot, jp, K=1000) ran ReferenceToppSolver(K,
-    plugin="ipopt")'s solver (topp.ToppSolver(K, "ipopt"), topp.make_nlpsol) on this very grid
+    plugin="ipopt")'s solver (topp_solvers.ToppSolver(K, "ipopt"), topp_solvers.make_nlpsol) on this very grid
     and passed the residual check (solve_topp raises otherwise): it is not solved again here."""
     _, _, grid = cylinder
     (rg, _), _ = cyl_solutions
@@ -95,8 +95,8 @@ def test_same_optimum_as_topp_py_and_ipopt(cylinder, cyl_solutions, cylinder_off
     assert cylinder_offline.scenario.topp_intervals == K
     assert rg.T == pytest.approx(prof.T, rel=1e-6)
     np.testing.assert_allclose(rg.b, prof.b, rtol=1e-4, atol=1e-6)
-    ri = ts.ReferenceToppSolver(K, plugin="ipopt")  # topp.ToppSolver(K, "ipopt"): solve_topp's default
-    assert ri.backend == ri.plugin == "ipopt" and ri.tol == topp.VIOLATION_TOL and ri.K == K
+    ri = ts.ReferenceToppSolver(K, plugin="ipopt")  # topp_solvers.ToppSolver(K, "ipopt"): solve_topp's default
+    assert ri.backend == ri.plugin == "ipopt" and ri.tol == topp_grid.VIOLATION_TOL and ri.K == K
     for f in dataclasses.fields(grid):  # the pipeline solved this grid, bit for bit
         assert np.array_equal(getattr(prof.grid, f.name), getattr(grid, f.name)), f.name
     assert prof.status == "Solve_Succeeded" and prof.max_violation <= ri.tol
@@ -116,7 +116,7 @@ def test_one_generated_solver_serves_other_paths_and_limits(gen, ref, synthetic_
     session's synthetic_topp: the Panda with TIGHT torque limits, its IPOPT solve at K=1000)."""
     robot, jp, prof = synthetic_topp
     assert np.array_equal(robot.limits.tau_max, TIGHT)
-    grid = topp.make_grid(robot, jp, K)
+    grid = topp_grid.make_grid(robot, jp, K)
     (rg, sg), (rr, sr) = gen.solve(grid), ref.solve(grid)
     assert sg == sr == "optimal"
     assert rg.T == pytest.approx(rr.T, rel=1e-6)
@@ -141,7 +141,7 @@ def test_residual_check_flags_infeasible_solution(cylinder, gen, cyl_solutions):
     """The generated code returns 0 for any outcome: the status comes from the residual."""
     _, _, grid = cylinder
     (rg, _), _ = cyl_solutions
-    lay = topp.topp_layout(K)
+    lay = topp_nlp.topp_layout(K)
     res, status = gen.finish(grid, lay.pack(1.3 * rg.b))
     assert status == "infeasible"
     assert res.worst["kind"] in ("torque", "acceleration", "velocity")
@@ -154,7 +154,7 @@ def test_pointwise_feasible_but_too_small_limits_via_solver(cylinder, gen, ref):
     """Limits just above gravity: pointwise feasible, solvable; status from the residual."""
     _, _, grid = cylinder
     g2 = dataclasses.replace(grid, tau_max=0.92 * grid.tau_max, tau_min=0.92 * grid.tau_min)
-    if topp.pointwise_infeasibility(g2) is not None:
+    if topp_feasibility.pointwise_infeasibility(g2) is not None:
         pytest.skip("0.92 τ already pointwise infeasible on this path")
     (rg, sg), (rr, sr) = gen.solve(g2), ref.solve(g2)
     assert sg == sr
@@ -179,7 +179,7 @@ def test_grid_shape_errors(gen, cylinder):
 
 
 def test_missing_and_stale_generated_sources(tmp_path):
-    name = topp.artifact_name(K)
+    name = topp_nlp.artifact_name(K)
     with pytest.raises(CodegenError, match="missing.*opvc codegen"):
         ts.GeneratedToppSolver(K, source_dir=tmp_path)
     src = ts.generated_dir()
@@ -199,7 +199,7 @@ def test_generated_files_up_to_date_and_deterministic():
     for fn, text in files.items():
         assert (d / fn).read_text() == text, f"{fn} is stale: run `opvc codegen`"
         assert "/work/" not in text and "/tmp/" not in text and "/root/" not in text
-    h = files[f"{topp.artifact_name(K)}.h"]
+    h = files[f"{topp_nlp.artifact_name(K)}.h"]
     assert tc.topp_formulation_hash(K) in h and "_solve(" in h
 
 
@@ -219,7 +219,7 @@ def test_header_matches_library(gen, tmp_path):
     """A C program that includes the generated header links against the built library."""
     import subprocess
 
-    name = topp.artifact_name(K)
+    name = topp_nlp.artifact_name(K)
     cflags, ldflags = artifacts.describe(name).flags()
     prog = tmp_path / "main.c"
     prog.write_text(f"""#include <stdio.h>
@@ -240,7 +240,7 @@ int main(void) {{
            f"-L{lib.parent}", f"-l:{lib.name}", f"-Wl,-rpath,{lib.parent}", *ldflags]
     subprocess.run(cmd, check=True, capture_output=True)
     out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout.split()
-    lay = topp.topp_layout(K)
+    lay = topp_nlp.topp_layout(K)
     assert out == [str(K), str(lay.nz), str(lay.ng)]
 
 
@@ -252,7 +252,7 @@ def test_missing_compiler_says_how_to_install(monkeypatch, tmp_path):
         ts.GeneratedToppSolver(K)
 
 
-@pytest.mark.parametrize("backend", topp.BACKENDS)
+@pytest.mark.parametrize("backend", topp_solvers.BACKENDS)
 def test_solve_topp_backends_agree(cylinder, cylinder_offline, fatrop_profile, backend):
     """solve_topp(..., backend=...) gives the same ToppProfile type and T from every backend
     (ipopt, the default: the session's cylinder offline made exactly this call; generated: the
@@ -274,11 +274,11 @@ def test_solve_topp_backends_agree(cylinder, cylinder_offline, fatrop_profile, b
         prof = fatrop_profile  # solve_topp(robot, jp, K, backend="fatrop")
     assert isinstance(prof, topp.ToppProfile)
     assert prof.T == pytest.approx(5.5764, abs=1e-4)  # the cylinder's nominal T (README, Table II)
-    assert prof.max_violation <= topp.VIOLATION_TOL
+    assert prof.max_violation <= topp_grid.VIOLATION_TOL
     assert prof.status == ("Solve_Succeeded" if backend == "ipopt" else "optimal")
 
 
 def test_unknown_backend_is_one_line_error(cylinder):
     robot, jp, _ = cylinder
-    with pytest.raises(topp.ScenarioError, match="backend must be one of ipopt, fatrop, generated"):
+    with pytest.raises(ScenarioError, match="backend must be one of ipopt, fatrop, generated"):
         topp.solve_topp(robot, jp, K, backend="cplex")

@@ -8,7 +8,7 @@ import pytest
 
 import contract
 
-from opvc_codegen import topp, topp_fast as tf
+from opvc_codegen import topp, topp_fast as tf, topp_grid, topp_solvers
 from opvc_codegen.errors import InputShapeError, OpvcError, ScenarioError
 from opvc_codegen.model import load_panda
 from synthetic import TIGHT, with_limits
@@ -78,8 +78,8 @@ def ipopt_reference(grid, model, i0, b0) -> tuple[float, np.ndarray]:
     start.set_grid(grid, model)
     x0 = 0.5 * start.solve_from(i0, np.sqrt(b0)).b[i0 + 1:K]
     solver = ca.nlpsol("ref", "ipopt", {"x": x, "f": f, "g": g},
-                       {**topp.IPOPT_OPTIONS, "ipopt.max_iter": 1000,  # the pipeline's settings,
-                        "ipopt.tol": topp.IPOPT_OPTIONS["ipopt.tol"] / 100})  # 100x tighter
+                       {**topp_solvers.IPOPT_OPTIONS, "ipopt.max_iter": 1000,  # the pipeline's settings,
+                        "ipopt.tol": topp_solvers.IPOPT_OPTIONS["ipopt.tol"] / 100})  # 100x tighter
     sol = solver(x0=x0, lbx=np.zeros(nv), ubx=grid.b_max_nodes[i0 + 1:K], lbg=lo, ubg=hi)
     assert solver.stats()["success"], solver.stats()["return_status"]
     bb = np.concatenate([[b0], np.asarray(sol["x"]).ravel(), [0.0]])
@@ -127,7 +127,7 @@ def random_cases(panda_tight):
         path_id = i % 10
         if path_id not in grids:
             K = int(rng.choice([20, 50, 120, 200]))
-            grids[path_id] = topp.make_grid(panda_tight, random_cartesian_path(panda_tight, rng), K)
+            grids[path_id] = topp_grid.make_grid(panda_tight, random_cartesian_path(panda_tight, rng), K)
         grid = grids[path_id]
         theta = rng.uniform(-0.1, 0.1, 7)
         r = rng.uniform(-0.5, 0.5, 7)
@@ -172,13 +172,13 @@ def test_builtin_scenarios_match_reference(name):
     off = build_offline(name)
     for prof in (off.profile, off.profile_true):
         grid = prof.grid
-        res, status = topp.toppsolver(grid.K, "tridiag", grid.n).solve(grid)
-        ref, ref_status = topp.toppsolver(grid.K, "fatrop", grid.n).solve(grid)
+        res, status = topp_solvers.toppsolver(grid.K, "tridiag", grid.n).solve(grid)
+        ref, ref_status = topp_solvers.toppsolver(grid.K, "fatrop", grid.n).solve(grid)
         assert status == ref_status == "optimal", res.message()
         assert res.T == pytest.approx(ref.T, rel=1e-6)
         assert res.T == pytest.approx(prof.T, rel=1e-6)
         assert np.max(np.abs(res.b - ref.b)) <= 1e-5 * np.max(ref.b)
-        assert res.max_violation <= topp.VIOLATION_TOL
+        assert res.max_violation <= topp_grid.VIOLATION_TOL
 
 
 def test_solve_topp_tridiag_backend(cylinder_offline):
@@ -190,7 +190,7 @@ def test_solve_topp_tridiag_backend(cylinder_offline):
 
 def test_against_toppra(cylinder_offline, cylinder_toppra_1000):
     grid = cylinder_offline.profile.grid
-    res, status = topp.toppsolver(grid.K, "tridiag", grid.n).solve(grid)
+    res, status = topp_solvers.toppsolver(grid.K, "tridiag", grid.n).solve(grid)
     assert status == "optimal"
     T_toppra = cylinder_toppra_1000("nominal")[0]
     assert res.T == pytest.approx(T_toppra, rel=1e-3)
@@ -362,7 +362,7 @@ def test_replanning_on_the_same_model_keeps_the_remaining_optimum(cylinder_offli
     s = _solver(grid.K)
     s.set_grid(grid)
     full = s.solve_from(0, 0.0)
-    tail = topp.traversal_time(grid.s[i0:], full.b[i0:])
+    tail = topp_grid.traversal_time(grid.s[i0:], full.b[i0:])
     for warm in (False, True):
         r = s.solve_from(i0, float(np.sqrt(full.b[i0])), warm=warm)
         assert r.status == "optimal"

@@ -122,13 +122,14 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     code = main_codegen(check=args.check)
     if code != 0 or args.check:
         return code
-    from opvc_codegen import topp
     from opvc_codegen.step_codegen import ARTIFACT
+    from opvc_codegen.topp_grid import DEFAULT_K
+    from opvc_codegen.topp_nlp import artifact_name
     from opvc_runtime.backend.build import build_all, qp_artifact_name
 
     # the QPs, the TOPP and the cylinder's compiled step (simulate's default engine) through the
     # one build step; `opvc build` compiles every committed library
-    only = ",".join([*(qp_artifact_name(N) for N in QP_HORIZONS), topp.artifact_name(topp.DEFAULT_K), ARTIFACT])
+    only = ",".join([*(qp_artifact_name(N) for N in QP_HORIZONS), artifact_name(DEFAULT_K), ARTIFACT])
     for b in build_all(only=only):
         print(f"built {b.path}" + (" (cached)" if b.cached else f" ({b.compile_s:.1f} s)"))
     return 0

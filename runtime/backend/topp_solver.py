@@ -1,12 +1,12 @@
-"""The TOPP solvers on the online side: the backends of :mod:`opvc_codegen.topp` under their
+"""The TOPP solvers on the online side: the backends of :mod:`opvc_codegen.topp_solvers` under their
 runtime names, and :func:`bench_topp`.
 
-``GeneratedToppSolver(K=1000)`` is ``topp.ToppSolver(K, "generated")``: the C library generated
+``GeneratedToppSolver(K=1000)`` is ``topp_solvers.ToppSolver(K, "generated")``: the C library generated
 from the one TOPP formulation (:mod:`opvc_codegen.topp_codegen`), built and loaded by
 :mod:`opvc_codegen.artifacts`. ``ReferenceToppSolver(K=1000, plugin="fatrop"|"ipopt")`` solves the
 same NLP in-process. Both: ``result, status = solver.solve(grid)`` with ``grid`` a
-``topp.ToppGrid`` (or a mapping with its fields); ``status`` is ``"optimal"`` or ``"infeasible"``
-(pre-check and residual check of :mod:`opvc_codegen.topp`; ``result.worst`` names the culprit).
+``topp_grid.ToppGrid`` (or a mapping with its fields); ``status`` is ``"optimal"`` or ``"infeasible"``
+(pre-check and residual check of :mod:`opvc_codegen.topp_feasibility`, :mod:`opvc_codegen.topp_grid`; ``result.worst`` names the culprit).
 """
 
 from __future__ import annotations
@@ -14,29 +14,30 @@ from __future__ import annotations
 import numpy as np
 
 from opvc_codegen import topp as tp
+from opvc_codegen import topp_grid, topp_nlp, topp_solvers
 from opvc_codegen.artifacts import build, generated_dir  # noqa: F401
 from opvc_codegen.errors import OpvcError
-from opvc_codegen.topp import DEFAULT_K, ToppSolveResult  # noqa: F401
+from opvc_codegen.topp_grid import DEFAULT_K
 
 
-class GeneratedToppSolver(tp.ToppSolver):
+class GeneratedToppSolver(topp_solvers.ToppSolver):
     """The generated C TOPP solver (fatrop) for grids of K intervals, loaded with ctypes."""
 
-    def __init__(self, K: int = DEFAULT_K, tol: float = tp.VIOLATION_TOL, source_dir=None):
+    def __init__(self, K: int = DEFAULT_K, tol: float = topp_grid.VIOLATION_TOL, source_dir=None):
         super().__init__(K, "generated", tol=tol, source_dir=source_dir)
 
 
-class ReferenceToppSolver(tp.ToppSolver):
+class ReferenceToppSolver(topp_solvers.ToppSolver):
     """The same NLP solved in-process with ``casadi.nlpsol`` (``plugin`` fatrop or ipopt)."""
 
-    def __init__(self, K: int = DEFAULT_K, plugin: str = "fatrop", tol: float = tp.VIOLATION_TOL):
+    def __init__(self, K: int = DEFAULT_K, plugin: str = "fatrop", tol: float = topp_grid.VIOLATION_TOL):
         super().__init__(K, plugin, tol=tol)
         self.plugin = plugin
 
 
 def build_topp_library(K: int = DEFAULT_K, source_dir=None):
     """(library path, compile seconds or 0 when cached) of the generated TOPP solver."""
-    return build(tp.artifact_name(K), source_dir)
+    return build(topp_nlp.artifact_name(K), source_dir)
 
 
 def solve_profile(robot, joint_path, K: int = DEFAULT_K, solver=None):
@@ -57,13 +58,13 @@ def cylinder_setup(K: int = DEFAULT_K, offline=None):
     ``offline``, an offline result of the built-in cylinder (``build_offline("cylinder")``), its
     nominal robot and joint path: the same model and IK, bit for bit, without solving the IK again."""
     if offline is not None:
-        return offline.robot, offline.joint_path, tp.make_grid(offline.robot, offline.joint_path, K)
+        return offline.robot, offline.joint_path, topp_grid.make_grid(offline.robot, offline.joint_path, K)
     from opvc_codegen import ik, path
     from opvc_codegen.model import load_panda
 
     robot = load_panda("cylindrical")
     jp = ik.solve_ik(robot, path.builtin_path("cylinder"))
-    return robot, jp, tp.make_grid(robot, jp, K)
+    return robot, jp, topp_grid.make_grid(robot, jp, K)
 
 
 #: grid sizes of the scaling run (tridiag backend, cold solve per K)
@@ -118,8 +119,8 @@ def bench_topp(K: int = DEFAULT_K, repeats: int = 3, offline=None, fast_repeats:
 
     fast_repeats = FAST_REPEATS if fast_repeats is None else int(fast_repeats)
     robot, jp, grid = cylinder_setup(K, offline)
-    gen = tp.toppsolver(K, "generated")
-    ref = tp.toppsolver(K, "fatrop")
+    gen = topp_solvers.toppsolver(K, "generated")
+    ref = topp_solvers.toppsolver(K, "fatrop")
     out: dict = {"K": K, "compile_s": gen.compile_time_s}
     backends: dict = {}
     for key, name, solver in (("generated", "generated", gen), ("reference", "fatrop", ref)):
@@ -163,7 +164,7 @@ def bench_topp(K: int = DEFAULT_K, repeats: int = 3, offline=None, fast_repeats:
     out["backends"] = backends
     scaling = []
     for k in scaling_K:
-        g = grid if k == K else tp.make_grid(robot, jp, k)
+        g = grid if k == K else topp_grid.make_grid(robot, jp, k)
         f = _tridiag_times(g, fast_repeats) if k != K else fast
         scaling.append({"K": int(k), "backend": "tridiag", "cold_s": f["cold_s"],
                         "iterations": f["iterations"], "per_interval_s": f["cold_s"] / k,

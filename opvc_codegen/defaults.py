@@ -1,0 +1,14 @@
+"""The toolchain's defaults, each in one place (no dependencies: every layer may import it).
+
+Scenario keys default to these (:mod:`opvc_codegen.scenario`), and so do the library sizes and the
+solvers' signatures that do not take them from a scenario.
+"""
+
+#: joint count of the default robot, the Panda (Sec. IV); sizes otherwise come from the model
+N_JOINTS = 7
+#: OPVC horizon N (eq. 31-36; N = 5: Table II)
+OPVC_N = 5
+#: nodes of robust OPVC's braking look-ahead (``[opvc_robust] brake_N``; docs/robust.md)
+BRAKE_N = 45
+#: TOPP grid intervals K (eq. 23-27; the scenarios' default)
+TOPP_K = 1000
