@@ -13,7 +13,7 @@ Sections and keys (every key optional except the path; unknown keys are errors):
                  acceleration_limits = [n numbers, rad/s²] (required but for the Panda: a URDF
                  has none), q_home = [n numbers, rad] (the IK's initial guess at s = 0).
                  n is the robot's joint count; every per-joint list below has n entries.
-                 (opvc_codegen.model.RobotSpec / describe_robot: the checks and their errors.)
+                 (opvc_codegen.robot_description.RobotSpec / describe_robot: the checks and their errors.)
     [path]       exactly one of: builtin = "cylinder" | "zigzag"
                                  x, y, z = expressions in s (numbers, s, pi, e, elementary functions)
                                  waypoints = [[x, y, z], ...]   (a smooth C2 path is fitted)
@@ -419,9 +419,9 @@ class Scenario:
 
     @property
     def robot_spec(self):
-        """The ``[robot]`` table as an :class:`opvc_codegen.model.RobotSpec` (``load_robot``,
+        """The ``[robot]`` table as an :class:`opvc_codegen.robot_description.RobotSpec` (``load_robot``,
         ``RobotPlant(robot=...)``)."""
-        from .model import RobotSpec
+        from .robot_description import RobotSpec
 
         return RobotSpec(model=self.robot_model, urdf=self.urdf, joints=self.joints,
                          tip_frame=self.tip_frame, torque_limits=self.torque_limits,
@@ -755,7 +755,7 @@ def parse_scenario(text: str, origin: str = "<scenario>", *, name: str | None = 
 def _robot(rob: Mapping[str, Any], origin: str, base_dir: str | Path | None) -> dict[str, Any]:
     """The [robot] table as Scenario fields, checked against its URDF (model.describe_robot: the
     chain, the joint types, the limits and their lengths; errors prefixed with the origin)."""
-    from .model import RobotSpec, describe_robot
+    from .robot_description import RobotSpec, describe_robot
 
     if "model" in rob and "urdf" in rob:
         raise ScenarioError(f"{origin}: [robot] give either model (a built-in robot) or urdf "
@@ -823,7 +823,7 @@ def _section_params(cls: type[PvcParams], body: Mapping[str, Any], base: Mapping
 
 def _joint_list(origin: str, section: str, key: str, value: Any, n: int) -> tuple[float, ...]:
     """n finite numbers >= 0 (``model.validate_friction``, one definition), prefixed errors."""
-    from .model import validate_friction
+    from .model_error import validate_friction
 
     try:
         return tuple(float(v) for v in validate_friction(key, value, n))
@@ -834,7 +834,7 @@ def _joint_list(origin: str, section: str, key: str, value: Any, n: int) -> tupl
 def _realism(data: dict[str, Any], origin: str, n: int, robot: str = "panda") -> dict[str, Any]:
     """The issue-8 keys of [true_model], [sensors] and [controller] as Scenario fields, validated
     (defaults: the Scenario field defaults, which reproduce the idealised setup bit for bit)."""
-    from .model import validate_link_mass_error, validate_link_seed
+    from .model_error import validate_link_mass_error, validate_link_seed
 
     tm, sen, ctl = data.get("true_model", {}), data.get("sensors", {}), data.get("controller", {})
     D = _DEFAULT
@@ -899,7 +899,7 @@ def _plant_keys(tm: Mapping[str, Any], origin: str, n: int, friction: Mapping[st
     torque_rate_limit and substeps as Scenario fields, validated (model.JointFriction's checks,
     one definition); the defaults (tanh, no offset, no error, no rate limit, 1 sub-step) are
     today's plant."""
-    from .model import JointFriction, validate_friction_error
+    from .model_error import JointFriction, validate_friction_error
 
     D = _DEFAULT
     out: dict[str, Any] = {}

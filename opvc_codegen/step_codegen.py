@@ -869,7 +869,8 @@ def step_robot(key: str = "panda") -> StepRobot:
         if key not in BUILTIN_STEP_ROBOTS:
             raise KeyError(f"no step robot {key!r} (built in: {', '.join(BUILTIN_STEP_ROBOTS)}; a user "
                            "model is registered by robot_key)")
-        from .model import BUILTIN_ROBOTS, RobotSpec, describe_robot, load_robot
+        from .model import load_robot
+        from .robot_description import BUILTIN_ROBOTS, RobotSpec, describe_robot
 
         # limits do not enter the compiled dynamics; a robot without default accelerations gets ones
         spec = RobotSpec(key) if BUILTIN_ROBOTS[key].acceleration_limits else RobotSpec(

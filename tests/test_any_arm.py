@@ -13,7 +13,7 @@ import pytest
 
 from opvc_codegen import codegen
 from opvc_codegen.errors import ScenarioError
-from opvc_codegen.model import urdf_path
+from opvc_codegen.robot_description import urdf_path
 from opvc_codegen.qp import ReferenceOpvcSolver
 from opvc_codegen.scenario import apply_overrides, load_scenario, parse_scenario
 from opvc_runtime.app.cli import main

@@ -17,7 +17,8 @@ import pytest
 from opvc_codegen import casadi_dynamics as cd
 from opvc_codegen.artifacts import find_compiler
 from opvc_codegen.errors import InputShapeError
-from opvc_codegen.model import load_panda, urdf_path
+from opvc_codegen.model import load_panda
+from opvc_codegen.robot_description import urdf_path
 import contract
 
 N_STATES = 50

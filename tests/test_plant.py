@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from opvc_codegen.errors import InputShapeError, OpvcError, ScenarioError, SimulationError
-from opvc_codegen.model import FINGER_JOINTS, TORQUE_LIMIT_SETS, load_panda
+from opvc_codegen.model import load_panda
+from opvc_codegen.robot_description import FINGER_JOINTS, TORQUE_LIMIT_SETS
 from opvc_runtime.simulation.plant import ARM_JOINTS, PandaPlant
 import contract
 

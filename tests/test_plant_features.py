@@ -11,7 +11,7 @@ import pytest
 import contract
 
 from opvc_codegen.errors import ScenarioError
-from opvc_codegen.model import JointFriction
+from opvc_codegen.model_error import JointFriction
 from opvc_codegen.scenario import PANDA_CONTROLLER_FRICTION, apply_overrides, load_scenario
 from opvc_runtime.simulation.plant import RobotPlant
 from opvc_runtime.simulation.sensors import GAZ2019_FRICTION

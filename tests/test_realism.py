@@ -13,7 +13,8 @@ import pinocchio as pin
 import pytest
 
 from opvc_codegen.errors import InputShapeError, ScenarioError, SimulationError
-from opvc_codegen.model import PERTURBED_BODIES, LinkPerturbation, load_panda
+from opvc_codegen.model import load_panda
+from opvc_codegen.model_error import PERTURBED_BODIES, LinkPerturbation
 from opvc_runtime.control.controller import (
     EXPERIMENT_KD,
     EXPERIMENT_KQ,

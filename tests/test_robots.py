@@ -26,14 +26,9 @@ from opvc_codegen.errors import (
     UnsupportedJointError,
 )
 from opvc_codegen.kinematics import robot_tip_kinematics, tip_kinematics, tool_rotation
-from opvc_codegen.model import (
-    PERTURBED_BODIES,
-    RobotSpec,
-    describe_robot,
-    load_panda,
-    load_robot,
-    urdf_path,
-)
+from opvc_codegen.model import load_panda, load_robot
+from opvc_codegen.model_error import PERTURBED_BODIES
+from opvc_codegen.robot_description import RobotSpec, describe_robot, urdf_path
 from opvc_codegen.toppra_ref import toppra_T
 import contract
 

@@ -707,7 +707,7 @@ def test_python_engine_fast_paths_equal_their_reference_forms(cylinder_offline):
     included), OPVC's w(s) (``simulate.horizon_weighting``) against ``offline.weighting`` on every
     horizon of a fine grid (and at the interval ends), and (37)'s F̂ against
     c · ``JointFriction.torque`` for tanh, sign and mixed joints."""
-    from opvc_codegen.model import JointFriction
+    from opvc_codegen.model_error import JointFriction
     from opvc_runtime.control import reference as ref
     from opvc_runtime.control.controller import ExperimentLaw
     from opvc_runtime.simulation.simulate import horizon_weighting

@@ -17,7 +17,7 @@ The experiment's law, eq. (37) (Sec. IV-B, FCI on the real Panda):
 no Coriolis term and no B̂ on the feedback. F̂ is FCI's internal friction compensation; here
 F̂ = c (F_v q̇ + F_c tanh(q̇/v_s)) (sign(q̇) where v_s = 0) at the *measured* q̇, c =
 ``friction_compensation`` times the controller's *own* friction model
-(:class:`opvc_codegen.model.JointFriction`; ``[controller] friction_viscous/coulomb/velocity``,
+(:class:`opvc_codegen.model_error.JointFriction`; ``[controller] friction_viscous/coulomb/velocity``,
 default the identified values :func:`opvc_codegen.scenario.controller_friction`), never the
 plant's: like FCI, the controller knows only its model of the friction. The paper does not use F̂ in the
 limits (6) because FCI does not expose it; :meth:`ControlLaw.beta` and :meth:`ControlLaw.opvc_terms`
@@ -61,7 +61,8 @@ import numpy as np
 import pinocchio as pin
 
 from opvc_codegen.errors import InputShapeError, ScenarioError
-from opvc_codegen.model import JointFriction, RobotModel, validate_friction
+from opvc_codegen.model import RobotModel
+from opvc_codegen.model_error import JointFriction, validate_friction
 from opvc_codegen.scenario import CONTROL_LAWS
 from opvc_codegen.scenario import EXPERIMENT_KD as _KD
 from opvc_codegen.scenario import EXPERIMENT_KQ as _KQ

@@ -116,7 +116,7 @@ def robot_of(offline) -> tuple[str | None, str]:
     (else the Python engine: another model than the compiled one); a user's URDF gets its own
     libraries (:func:`opvc_codegen.step_codegen.robot_key`: those of a built-in with the same
     dynamics, else generated on first use)."""
-    from opvc_codegen.model import urdf_path
+    from opvc_codegen.robot_description import urdf_path
 
     desc = getattr(offline.robot, "description", None)
     name = "panda" if desc is None else desc.name

@@ -1,8 +1,8 @@
 """The simulated "true" robot of the paper's Sec. IV (the Panda, or any arm of
-:func:`opvc_codegen.model.describe_robot`), integrated by DART.
+:func:`opvc_codegen.robot_description.describe_robot`), integrated by DART.
 
 The plant is the same URDF text the nominal pinocchio model (``opvc_codegen.model``) is built from
-(:attr:`RobotDescription.text <opvc_codegen.model.RobotDescription>`: continuous joints already
+(:attr:`RobotDescription.text <opvc_codegen.robot_description.RobotDescription>`: continuous joints already
 rewritten as revolute), loaded into DART with:
 
 * a fixed base (the URDF root is welded to the world);
@@ -22,12 +22,12 @@ rewritten as revolute), loaded into DART with:
   ``load_robot(spec, mass_scale=m, payload_kg=p, payload_com=c)`` have the same inverse dynamics.
 
 * optional per-link model error ``link_mass_error`` / ``link_seed``
-  (:class:`opvc_codegen.model.LinkPerturbation`): the skeleton is parsed from the *same*
+  (:class:`opvc_codegen.model_error.LinkPerturbation`): the skeleton is parsed from the *same*
   perturbed URDF text as ``load_robot(spec, link_mass_error=e, link_seed=k)``, so plant and pinocchio
   model have identical inertial parameters (mass_scale and payload act on top, as above);
 * optional joint friction (issue 8), ``viscous_friction`` F_v (N m s/rad) and
   ``coulomb_friction`` F_c (N m), per joint, and optionally ``coulomb_velocity`` v_s (rad/s) that
-  smooths sign(q̇) into tanh(q̇/v_s) (:class:`opvc_codegen.model.JointFriction`).
+  smooths sign(q̇) into tanh(q̇/v_s) (:class:`opvc_codegen.model_error.JointFriction`).
 
 Friction is applied as an explicit joint torque τ_f = −F_v q̇_k − F_c sign(q̇_k) from the state at
 the start of each step, added to the (clipped) motor torque and held over the step like it. DART's
@@ -103,18 +103,9 @@ import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
 from opvc_codegen.errors import InputShapeError, ScenarioError, SimulationError
-from opvc_codegen.model import (
-    N_JOINTS,
-    TIP_FRAME,
-    JointFriction,
-    LinkPerturbation,
-    RobotDescription,
-    RobotSpec,
-    describe_robot,
-    package_dir,
-    perturbed_urdf_text,
-    validate_friction,
-)
+from opvc_codegen.defaults import N_JOINTS
+from opvc_codegen.model_error import JointFriction, LinkPerturbation, perturbed_urdf_text, validate_friction
+from opvc_codegen.robot_description import TIP_FRAME, RobotDescription, RobotSpec, describe_robot, package_dir
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 #: The Panda's actuated joints (DOF order of its plant).
@@ -245,7 +236,7 @@ class RobotPlant:
     Parameters
     ----------
     robot:
-        Keyword only: a :class:`~opvc_codegen.model.RobotSpec`, built-in name, description or
+        Keyword only: a :class:`~opvc_codegen.robot_description.RobotSpec`, built-in name, description or
         :class:`~opvc_codegen.model.RobotModel` (default the Panda). n below is its joint count.
     mass_scale:
         Factor on every body's mass and rotational inertia (1.1 = the paper's true robot).
@@ -256,7 +247,7 @@ class RobotPlant:
     dt:
         Integration step (s).
     link_mass_error, link_seed:
-        Per-link model error e in [0, 1) and its seed (:class:`~opvc_codegen.model.LinkPerturbation`).
+        Per-link model error e in [0, 1) and its seed (:class:`~opvc_codegen.model_error.LinkPerturbation`).
     viscous_friction, coulomb_friction, coulomb_velocity:
         F_v (N m s/rad), F_c (N m) and v_s (rad/s; 0 = ideal sign), n numbers >= 0 each, or None
         for zeros.
@@ -266,10 +257,10 @@ class RobotPlant:
         Reflected motor inertia J (kg m²) per joint, n numbers >= 0, or None for none.
     friction_model, friction_offset:
         The Coulomb term's shape, ``"tanh"`` (default) or ``"gaz"`` with the offsets φ3 (rad/s)
-        (:class:`~opvc_codegen.model.JointFriction`).
+        (:class:`~opvc_codegen.model_error.JointFriction`).
     friction_error, friction_seed:
         Per-joint error e in [0, 1) on F_v, F_c and v_s (:meth:`JointFriction.scaled
-        <opvc_codegen.model.JointFriction.scaled>`) and its seed.
+        <opvc_codegen.model_error.JointFriction.scaled>`) and its seed.
     torque_rate_limit:
         libfranka's ``limitRate`` (N m/s per joint, a number or n numbers >= 0; 0 on a joint: no
         limit there; None: off) on the torque the user sends (module docstring).

@@ -136,7 +136,7 @@ def _jacobian(fun, q: np.ndarray, h: float = GRAVITY_STEP) -> np.ndarray:
 
 
 def _friction_slope(friction) -> np.ndarray:
-    """dτ_f/dq̇ at q̇ = 0 of :class:`opvc_codegen.model.JointFriction` (tanh-smoothed Coulomb:
+    """dτ_f/dq̇ at q̇ = 0 of :class:`opvc_codegen.model_error.JointFriction` (tanh-smoothed Coulomb:
     F_c/v_s; a sign(q̇) Coulomb term has no slope)."""
     vs = np.asarray(friction.coulomb_velocity, float)
     slope = np.where(vs > 0, np.asarray(friction.coulomb, float) / np.where(vs > 0, vs, 1.0), 0.0)
