@@ -214,7 +214,7 @@ def locate_qp(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> tuple[str, P
 
 #: modules of this package that define further artifacts through a ``register()`` function (called
 #: lazily by generate/check so that importing this module stays cheap; missing modules are skipped)
-OPTIONAL_ARTIFACT_MODULES = ("topp_codegen", "topp_fast", "step_codegen")
+OPTIONAL_ARTIFACT_MODULES = ("topp_codegen", "topp_fast", "step")
 
 
 def load_artifacts() -> dict[str, Artifact]:

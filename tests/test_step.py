@@ -18,7 +18,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from opvc_codegen import step_codegen as sc
+from opvc_codegen import step as sc
 from opvc_codegen.scenario import apply_overrides, method_params
 from opvc_runtime.control import step_engine as se
 from opvc_runtime.simulation.sensors import HoldLastValid

@@ -275,7 +275,7 @@ def _record_states(offline, method, params, cap: int = 8000):
     """(states (m, NSTATE), measurements (m, NMEAS), the CompiledStep, generator, law): every
     step of a run of the compiled step on the plant (a Python loop), up to ``cap`` steps, as the
     C and Python timings' inputs."""
-    from opvc_codegen import step_codegen as sc
+    from opvc_codegen import step as sc
 
     from opvc_runtime.control import step_engine as se
 
@@ -334,7 +334,7 @@ def _c_bench_step(cs, S: np.ndarray, M: np.ndarray, n: int, td: str, exes: dict)
 def _python_bench_step(gen, law, S: np.ndarray, M: np.ndarray, n: int) -> np.ndarray:
     """Per-call times (ns) of the Python reference step (step_engine.reference_step) on the same
     states: the generator's state is set before each call, outside the timed region."""
-    from opvc_codegen import step_codegen as sc
+    from opvc_codegen import step as sc
 
     from opvc_runtime.control import step_engine as se
     from opvc_runtime.simulation.sensors import HoldLastValid

@@ -123,7 +123,7 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     if code != 0 or args.check:
         return code
     from opvc_codegen import topp
-    from opvc_codegen.step_codegen import ARTIFACT
+    from opvc_codegen.step import ARTIFACT
     from opvc_runtime.backend.build import build_all, qp_artifact_name
 
     # the QPs, the TOPP and the cylinder's compiled step (simulate's default engine) through the

@@ -1,6 +1,6 @@
 """The compiled 1 kHz step (generated C, ``opvc_generated/opvc_step_<robot>_<kind>.c``) in the closed loop.
 
-:mod:`opvc_codegen.step_codegen` generates one C function per (method, law, robot); this module
+:mod:`opvc_codegen.step` generates one C function per (method, law, robot); this module
 picks the library of the run's controller model (:func:`robot_of`), loads it through the one
 artifact pipeline (:func:`opvc_codegen.artifacts.load`), binds it to an
 offline result (tables by pointer, no copy) and runs the simulation of
@@ -33,7 +33,7 @@ from functools import lru_cache
 import numpy as np
 
 from opvc_codegen import artifacts
-from opvc_codegen import step_codegen as sc
+from opvc_codegen import step as sc
 from opvc_codegen.errors import CodegenError
 
 NJ = sc.NJ  # the Panda's; a library's own joint count is StepLibrary.lay.nj
@@ -90,9 +90,9 @@ class StepLoop(ctypes.Structure):
 
 @lru_cache(maxsize=16)
 def load_library(artifact: str = sc.ARTIFACT, source_dir: str | None = None) -> StepLibrary:
-    """Build (or find in the cache) and load a step library (:func:`opvc_codegen.step_codegen.
+    """Build (or find in the cache) and load a step library (:func:`opvc_codegen.step.
     artifact_name`: default the Panda's law-(18) library); a user robot's (registered by
-    :func:`robot_of`) is generated on first use (:func:`opvc_codegen.step_codegen.source_dir`).
+    :func:`robot_of`) is generated on first use (:func:`opvc_codegen.step.source_dir`).
     Checks the layout sizes."""
     robot, _ = sc.parse_artifact(artifact)
     lay_ = sc.layout(sc.step_robot(robot).nj)
@@ -114,7 +114,7 @@ def robot_of(offline) -> tuple[str | None, str]:
     """(step-library robot key, "") of ``offline``'s controller model, or (None, why not): a
     built-in robot runs its committed libraries when the controller model is its nominal one
     (else the Python engine: another model than the compiled one); a user's URDF gets its own
-    libraries (:func:`opvc_codegen.step_codegen.robot_key`: those of a built-in with the same
+    libraries (:func:`opvc_codegen.step.robot_key`: those of a built-in with the same
     dynamics, else generated on first use)."""
     from opvc_codegen.model import urdf_path
 
@@ -384,7 +384,7 @@ class CompiledStep:
 
 
 def robust_rpar(gen) -> dict:
-    """The run-time parameters of the opvc_robust kernel (:data:`~opvc_codegen.step_codegen.
+    """The run-time parameters of the opvc_robust kernel (:data:`~opvc_codegen.step.
     ROBUST_PAR`) from an :class:`~opvc_runtime.control.reference.OPVCRobust` generator."""
     p = gen.params
     v = {"lam": gen.lam, "reg2": gen.reg2, "lam_r": gen.lam_r or 0.0, "has_r": gen.lam_r is not None,
