@@ -122,7 +122,7 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     code = main_codegen(check=args.check)
     if code != 0 or args.check:
         return code
-    from opvc_codegen.step_codegen import ARTIFACT
+    from opvc_codegen.step import ARTIFACT
     from opvc_codegen.topp_grid import DEFAULT_K
     from opvc_codegen.topp_nlp import artifact_name
     from opvc_runtime.backend.build import build_all, qp_artifact_name
