@@ -1,7 +1,7 @@
 """The compiled 1 kHz step (issue 10): generated C against the Python reference.
 
 Under the tolerance contract (tests/contract.py, DESIGN.md). Per step: the C kernel and the
-Python loop body (``step_engine.reference_step``: sensors' hold-last-valid, the law's feedback,
+Python loop body (``backends.reference_step``: sensors' hold-last-valid, the law's feedback,
 the reference generator, the law's torque) get the same state and measurement, sampled from a
 cylinder run of every method under both laws (inverted steps and lost measurements included), and
 agree to ``contract.STEP_RTOL`` against the magnitudes involved (a torque against the largest
@@ -21,8 +21,10 @@ import pytest
 from opvc_codegen import step as sc
 from opvc_codegen.scenario import apply_overrides, method_params
 from opvc_runtime.control import step_engine as se
+from opvc_runtime.simulation import loop
+from opvc_runtime.simulation.backends import CompiledBackend, reference_step
 from opvc_runtime.simulation.sensors import HoldLastValid
-from opvc_runtime.simulation.simulate import make_law, make_plant, make_reference, simulate
+from opvc_runtime.simulation.simulate import make_law, make_plant, make_reference, simulate, start_run
 import contract
 
 #: (label, method, parameter overrides): the reproduce rows, adaptive at the cylinder's k_γ = 5
@@ -58,7 +60,7 @@ def _params(offline, method, over):
 def _sampled_states(offline, method, params, every=173, n_faults=12):
     """Drive the plant with the compiled step (a Python loop) and keep (state, q, q̇, q_m, q̇_m)
     of every ``every``-th step, of the first inverted steps and of lost measurements (NaN)."""
-    plant, law, gen, cs = se.start_run(offline, method, params, meas_is_true=False)
+    plant, law, gen, cs = start_run(offline, method, params, meas_is_true=False)
     out, inverted, faults = [], 0, 0
     rng = np.random.default_rng(7)
     nj = cs.nj
@@ -123,7 +125,7 @@ def _per_step_agreement(off, method, params, label, every=173):
             gen.x_prev = S["x_prev"]
         guard = HoldLastValid(S["q_hold"], S["dq_hold"])
         s, sd = S["s"], S["sd"]
-        sdd, tau, fb = se.reference_step(gen, lw, guard, s, sd, qm, dqm, S["fb_held"].copy(), t=i * dt)
+        sdd, tau, fb = reference_step(gen, lw, guard, s, sd, qm, dqm, S["fb_held"].copy(), t=i * dt)
         # C at the same state
         cs.state[:] = state
         row = cs.step(q, dq, qm, dqm)
@@ -210,15 +212,17 @@ def test_sensor_runs_agree(cylinder_offline, sensors):
     off = dataclasses.replace(cylinder_offline, scenario=apply_overrides(cylinder_offline.scenario, sensors))
     p = _params(off, "opvc", {})
     py = simulate(off, "opvc", p, engine="python")
-    c = se.simulate_compiled(off, "opvc", p)
+    c = simulate(off, "opvc", p, engine="c")
     assert c.sensor_faults == py.sensor_faults and (py.sensor_faults > 0) == ("sensors.dropout" in sensors)
     assert contract.well_conditioned(c, py) == ("sensors.dropout" in sensors)
     _whole_runs_agree(py, c)
 
 
-class _Wrapped:
-    """A plant seen through a wrapper (not a RobotPlant itself): step_engine.run takes its
-    general path, RobotPlant.step per step."""
+class _General:
+    """A plant that says it is not ideal: the loop steps it through RobotPlant.step (World.step
+    under the unclipped command) instead of step_ideal."""
+
+    ideal = False
 
     def __init__(self, plant):
         self._plant = plant
@@ -227,17 +231,25 @@ class _Wrapped:
         return getattr(self._plant, name)
 
 
-def test_fast_path_agrees_with_plant_step(cylinder_offline):
-    """The fast path (run's own setForces / forward dynamics / integration / getPositions /
+def _started(off, method, plant):
+    """The compiled step of ``method`` on ``plant``, both at rest at the start of the path."""
+    plant, law, gen, cs = start_run(off, method, plant=plant)
+    backend = CompiledBackend(cs, gen, law, off.robot)
+    backend.start(plant.q, plant.dq, measured=False)
+    return backend
+
+
+def test_ideal_step_agrees_with_plant_step(cylinder_offline):
+    """The ideal plant's step (setForces / forward dynamics / integration / getPositions /
     getVelocities with the C step's clipped torque, without World.step's constraint solver)
-    against the general path (RobotPlant.step: World.step under the unclipped command) for the
-    same compiled step: traces, final state, clock, saturation and step counts."""
+    against RobotPlant.step (World.step under the unclipped command) for the same compiled step
+    through the loop's one segment runner: traces, final state, clock, saturation and step counts."""
     off = cylinder_offline
     runs = []
-    for plant in (make_plant(off), _Wrapped(make_plant(off))):
-        _, _, _, cs = se.start_run(off, "opvc", plant=plant)
-        r = se.run(cs, plant, 1500)
-        runs.append((r["trace"][:r["n"]], plant.q, plant.saturated_steps, plant.steps, plant.time))
+    for plant in (make_plant(off), _General(make_plant(off))):
+        seg = loop.run_segment(_started(off, "opvc", plant), plant, None, 1500)
+        assert seg.diverged is None and seg.event == 0
+        runs.append((seg.trace[:seg.n], plant.q, plant.saturated_steps, plant.steps, plant.time))
     (ta, qa, sa, na, tma), (tb, qb, sb, nb, tmb) = runs
     assert ta.shape == tb.shape == (1500, sc.NOUT)
     for k in ("q", "tau", "tau_applied", "s", "sd", "gamma"):
@@ -248,19 +260,19 @@ def test_fast_path_agrees_with_plant_step(cylinder_offline):
     assert (sa, na) == (sb, nb) == (0, 1500) and _close(tma, tmb)
 
 
-def test_run_reports_a_plant_that_diverges(cylinder_offline):
-    """A plant whose DART state is made infinite behind its back: both paths of step_engine.run
-    end the run after its first plant step (the general path: RobotPlant.step's divergence
-    error; the fast path: the kernel's non-finite-state event), without a traceback."""
+def test_loop_reports_a_plant_that_diverges(cylinder_offline):
+    """A plant whose DART state is made infinite behind its back: with either plant step the
+    segment ends after its first plant step (RobotPlant.step's divergence error; the ideal step:
+    the compiled step's non-finite-state event on the next step), with a message, no traceback."""
     off = cylinder_offline
-    for wrap in (False, True):
+    for general in (False, True):
         plant = make_plant(off)
-        plant = _Wrapped(plant) if wrap else plant
-        _, _, _, cs = se.start_run(off, "pvc", plant=plant)
+        plant = _General(plant) if general else plant
+        backend = _started(off, "pvc", plant)
         plant.skeleton.setVelocities(np.full(7, np.inf))
-        r = se.run(cs, plant, 50)
-        assert r["diverged"] is not None, wrap
-        assert r["n"] == 1, (wrap, r["n"])  # the plant's step that diverged, then no other
+        seg = loop.run_segment(backend, plant, None, 50)
+        assert seg.diverged is not None, general
+        assert seg.n == 1, (general, seg.n)  # the plant's step that diverged, then no other
 
 
 def test_compiled_runs_are_deterministic(cylinder_offline):
@@ -269,7 +281,7 @@ def test_compiled_runs_are_deterministic(cylinder_offline):
     off = dataclasses.replace(cylinder_offline, scenario=apply_overrides(
         cylinder_offline.scenario, {"sensors.q_noise_std": 1e-5, "sensors.dq_noise_std": 1e-3,
                                     "sensors.dropout": 0.01}))
-    a, b = (se.simulate_compiled(off, "opvc", t_max=0.4) for _ in range(2))
+    a, b = (simulate(off, "opvc", t_max=0.4, engine="c") for _ in range(2))
     for k in ("s", "sd", "tau_cmd", "tau_applied", "q", "gamma", "tip_error"):
         assert np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True), k
     assert a.sensor_faults == b.sensor_faults > 0 and a.status == b.status
@@ -469,7 +481,7 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
             sdd_prev, start_end, n_inv = gen.sdd_prev, gen.start_end, len(gen.inversions)
             rs = np.concatenate([*st, [sdd_prev, gen.n, 0.0 if start_end is None else start_end,
                                        start_end is not None, gen.gamma, gen.x_prev]])
-        sdd, tau, fb = se.reference_step(gen, law, guard, s, sd, qm, dqm, fb, t=i * 1e-3)
+        sdd, tau, fb = reference_step(gen, law, guard, s, sd, qm, dqm, fb, t=i * 1e-3)
         if c_keep:
             row = cs.step(q_true, dq_true, qm, dqm)
             ctx = (law_name, noise, i)

@@ -68,7 +68,7 @@ def test_bad_value_in_python_and_on_the_command_line(capsys):
 def test_a_step_that_stops_at_s1_to_rounding_ends_at_its_stopping_time():
     """The terminal stop aims the stop at s = 1, so ṡ² + 2 s̈ (1 − s) is 0 up to rounding on the
     last step; when it rounds below 0 the crossing time is the stopping time ṡ/|s̈|, not dt."""
-    from opvc_runtime.simulation.simulate import end_of_path
+    from opvc_runtime.simulation.loop import end_of_path
 
     t, s, sd, dt = 1.0, 1.0 - 1.6e-7, 1.6e-3, 1e-3
     sdd = -sd * sd / (2.0 * (1.0 - s)) * (1.0 + 1e-12)
@@ -146,11 +146,13 @@ def test_compiled_step_agrees_with_python_in_the_zone(cylinder_offline, method, 
     """Every step inside the zone: the compiled kernel and the Python loop body at the same state
     and measurement give the same u, bounds, γ and s̈ (1e-8 relative, scaled by max(1, |x|))."""
     from opvc_runtime.control import step_engine as se
+    from opvc_runtime.simulation.backends import reference_step
     from opvc_runtime.simulation.sensors import HoldLastValid
+    from opvc_runtime.simulation.simulate import start_run
 
     off = cylinder_offline
     p = method_params(method, off.scenario.params(method), terminal_stop=terminal_stop, **over)
-    plant, law, gen, cs = se.start_run(off, method, p)
+    plant, law, gen, cs = start_run(off, method, p)
     lay, nj = cs.lay, cs.nj
     qs = {-1: "", 0: "optimal", 1: "infeasible", 2: "invalid_input"}
     (o_ev, _), (o_tau, _) = lay.OUT["event"], lay.OUT["tau"]
@@ -169,7 +171,7 @@ def test_compiled_step_agrees_with_python_in_the_zone(cylinder_offline, method, 
                 gen.x_prev = S["x_prev"]
             guard = HoldLastValid(S["q_hold"], S["dq_hold"])
             s, sd = S["s"], S["sd"]
-            sdd, _, _ = se.reference_step(gen, law, guard, s, sd, q, dq, S["fb_held"].copy(), t=i * 1e-3)
+            sdd, _, _ = reference_step(gen, law, guard, s, sd, q, dq, S["fb_held"].copy(), t=i * 1e-3)
             for name, a, b in (("sdd", row["sdd"], sdd), ("u", row["u"], gen.u), ("lo", row["lo"], gen.lo),
                                ("hi", row["hi"], gen.hi), ("gamma", row["gamma"], gen.gamma)):
                 assert _close(a, b), (i, name, a, b)

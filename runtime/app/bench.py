@@ -277,9 +277,9 @@ def _record_states(offline, method, params, cap: int = 8000):
     C and Python timings' inputs."""
     from opvc_codegen import step as sc
 
-    from opvc_runtime.control import step_engine as se
+    from opvc_runtime.simulation.simulate import start_run
 
-    plant, law, gen, cs = se.start_run(offline, method, params, meas_is_true=False)
+    plant, law, gen, cs = start_run(offline, method, params, meas_is_true=False)
     S, M = [], []
     for _ in range(cap):
         q, dq = plant.q, plant.dq
@@ -332,11 +332,11 @@ def _c_bench_step(cs, S: np.ndarray, M: np.ndarray, n: int, td: str, exes: dict)
 
 
 def _python_bench_step(gen, law, S: np.ndarray, M: np.ndarray, n: int) -> np.ndarray:
-    """Per-call times (ns) of the Python reference step (step_engine.reference_step) on the same
+    """Per-call times (ns) of the Python reference step (backends.reference_step) on the same
     states: the generator's state is set before each call, outside the timed region."""
     from opvc_codegen import step as sc
 
-    from opvc_runtime.control import step_engine as se
+    from opvc_runtime.simulation.backends import reference_step
     from opvc_runtime.simulation.sensors import HoldLastValid
 
     qs = {-1: "", 0: "optimal", 1: "infeasible", 2: "invalid_input"}
@@ -360,21 +360,21 @@ def _python_bench_step(gen, law, S: np.ndarray, M: np.ndarray, n: int) -> np.nda
         qm, dqm = mm[2 * nj:3 * nj], mm[3 * nj:4 * nj]
         fb = x[st["fb_held"][0]:st["fb_held"][0] + nj]
         t0 = pc()
-        se.reference_step(gen, law, guard, s, sd, qm, dqm, fb)
+        reference_step(gen, law, guard, s, sd, qm, dqm, fb)
         out[i] = pc() - t0
     return out
 
 
 def _median_compiled_run(off, method, params, plant, repeats: int):
     """(realtime factor, wall s, simulated s, SimResult) of the median of ``repeats`` (at least
-    one) ``simulate_compiled`` calls on ``plant``: simulated = path steps plus the 0.5 s settle
-    window when the run has one; wall = the whole call's."""
-    from opvc_runtime.control import step_engine as se
+    one) ``simulate(..., engine="c")`` calls on ``plant``: simulated = path steps plus the 0.5 s
+    settle window when the run has one; wall = the whole call's."""
+    from opvc_runtime.simulation.simulate import simulate
 
     runs = []
     for _ in range(max(1, repeats)):
         t0 = time.perf_counter()
-        r = se.simulate_compiled(off, method, params, plant=plant)
+        r = simulate(off, method, params, plant=plant, engine="c")
         wall = time.perf_counter() - t0
         simulated = (r.extra["steps"] + (500 if r.settle_emax_mm is not None else 0)) * 1e-3
         runs.append((simulated / wall, wall, simulated, r))
@@ -454,15 +454,14 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
 
 
 def _python_run_step_times(offline, method, params, n: int) -> tuple[np.ndarray, int]:
-    """Per-call times (ns) of the Python reference step (step_engine.reference_step) along the
+    """Per-call times (ns) of the Python reference step (backends.reference_step) along the
     method's own closed-loop cylinder run (for a method without compiled step, whose internal
     state cannot be set from a compiled state vector): the first ``n`` steps of the run, the plant
     step and the path-state integration (simulate's, eq. 7) outside the timed region; also the
     number of steps timed."""
+    from opvc_runtime.simulation.backends import advance_path, reference_step
     from opvc_runtime.simulation.sensors import HoldLastValid
     from opvc_runtime.simulation.simulate import make_law, make_plant, make_reference
-
-    from opvc_runtime.control import step_engine as se
 
     plant = make_plant(offline)
     law = make_law(offline)
@@ -478,14 +477,10 @@ def _python_run_step_times(offline, method, params, n: int) -> tuple[np.ndarray,
     k = 0
     for k in range(n):
         t0 = pc()
-        sdd, tau, fb = se.reference_step(gen, law, guard, s, sd, plant.q, plant.dq, fb, t=k * dt)
+        sdd, tau, fb = reference_step(gen, law, guard, s, sd, plant.q, plant.dq, fb, t=k * dt)
         out[k] = pc() - t0
         plant.step(tau)
-        sd_new = sd + sdd * dt
-        if sd_new < 0.0:
-            s, sd = s + 0.5 * sd * (sd / -sdd), 0.0
-        else:
-            s, sd = s + sd * dt + 0.5 * sdd * dt * dt, sd_new
+        s, sd, _ = advance_path(s, sd, sdd, dt)
         if s >= 1.0:
             k += 1
             break
@@ -509,8 +504,8 @@ def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_B
     """Whole runs of :data:`EXPERIMENT_SCENARIO` (the realistic plant: friction, armature, delay,
     encoder noise) per :data:`STEP_BENCH_METHODS` label, two engines side by side:
 
-    * ``c``: the compiled step (``simulate_compiled``: ``SensorModel.measure``, the kernel through
-      ctypes, ``RobotPlant.step``);
+    * ``c``: the compiled step (``simulate(..., engine="c")``: ``SensorModel.measure``, the kernel
+      through ctypes, ``RobotPlant.step``);
     * ``python``: the Python engine (``simulate(..., engine="python")``), for ``python_methods``
       only (else None).
 

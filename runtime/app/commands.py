@@ -278,7 +278,8 @@ def _load_row_libraries(data, sc, plant) -> None:
     work of ``opvc build``) before the closed-loop clock starts, so that ``wall_s["rows"]`` is
     the closed loop alone and the one-time build is reported apart (``wall_s["build"]``)."""
     from opvc_runtime.control.reference import validate_params
-    from opvc_runtime.control.step_engine import compiled_support, start_run
+    from opvc_runtime.control.step_engine import compiled_support
+    from opvc_runtime.simulation.simulate import start_run
 
     for label in ROWS:
         method, params = row_method(sc, label)

@@ -1,22 +1,14 @@
-"""The compiled 1 kHz step (generated C, ``opvc_generated/opvc_step_<robot>_<kind>.c``) in the closed loop.
+"""The compiled 1 kHz step (generated C, ``opvc_generated/opvc_step_<robot>_<kind>.c``): its binding.
 
 :mod:`opvc_codegen.step` generates one C function per (method, law, robot); this module
 picks the library of the run's controller model (:func:`robot_of`), loads it through the one
-artifact pipeline (:func:`opvc_codegen.artifacts.load`), binds it to an
-offline result (tables by pointer, no copy) and runs the simulation of
-:func:`opvc_runtime.simulation.simulate.simulate` with it (``engine="c"``): same semantics, the Python
-implementation (:mod:`opvc_runtime.control.reference`, :mod:`opvc_runtime.control.controller`) stays the reference.
-
-Speed (the loop is Python around DART, whose public dartpy calls cost most of a step): every
-buffer (state, measurement block, the trace of all steps, the ctypes data structure) is allocated
-once; one foreign call per step writes its output row straight into the preallocated trace
-(pointer = base + i·row) and the command; the methods are bound once. For an ideal plant with an
-exact measurement the loop steps DART's skeleton itself (``setForces``, forward dynamics, velocity
-and position integration, ``getPositions``/``getVelocities``; clipping and the saturation flag are computed in the C step as
-:meth:`RobotPlant.step` does); otherwise it measures with the sensor model and calls
-:meth:`RobotPlant.step` per step. The tip error is computed after the run from the joint trace by
-forward kinematics (the plant's geometry is the nominal model's: mass errors and payload change no
-frame), not per step.
+artifact pipeline (:func:`opvc_codegen.artifacts.load`) and binds it to an offline result
+(:class:`CompiledStep`: tables by pointer, no copy; parameters, state and buffers allocated once).
+The closed loop that runs it (one foreign call per step that writes its output row straight into
+the preallocated trace, ``<kernel>_row`` through :class:`StepLoop`) is
+:mod:`opvc_runtime.simulation.loop`, with :class:`opvc_runtime.simulation.backends.CompiledBackend`;
+this module does not import the simulation. :func:`tip_positions` is the forward kinematics of
+the joint trace after a run (in C).
 
 Parameters are read from the Python generator and law objects of the same run
 (:func:`opvc_runtime.simulation.simulate.make_reference`, :class:`~opvc_runtime.control.controller.ControlLaw`), so
@@ -26,7 +18,6 @@ both engines use the same numbers (α/2, 1 − 1/α, the bound limits with their
 from __future__ import annotations
 
 import ctypes
-import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -366,7 +357,7 @@ class CompiledStep:
     def step(self, q, dq, q_m=None, dq_m=None) -> dict:
         """One step from the plant state (q, q̇) and the measurement (default: exact); returns the
         output row as a dict (fresh arrays) and advances the state. For tests and examples; the
-        loop of :func:`run` calls the kernel directly."""
+        closed loop calls the row kernel directly."""
         return unpack(self.step_row(q, dq, q_m, dq_m), self.lay)
 
     def step_row(self, q, dq, q_m=None, dq_m=None) -> np.ndarray:
@@ -414,282 +405,12 @@ def robust_extra(cstep: "CompiledStep", gen, trace: np.ndarray, n: int) -> dict:
     return {"own_inversions": own, "theta": theta.tolist()}
 
 
-def start_run(offline, method: str, params=None, plant=None, *, meas_is_true: bool = True,
-              dt: float = 1e-3, **kw):
-    """(plant, law, gen, cstep) of one run at rest at the start of the path: the plant (new, or
-    the given one) reset to q = f(0), the scenario's law, the Python generator (read for its
-    parameters) and the compiled step bound to them and reset. ``kw`` go to :class:`CompiledStep`."""
-    from opvc_runtime.simulation.simulate import make_law, make_plant, make_reference
-
-    if plant is None:
-        plant = make_plant(offline)
-    law = make_law(offline)
-    gen = make_reference(offline, method, params, law=law, dt=dt)
-    cs = CompiledStep(offline, method, gen, law, tau_plant=plant.tau_max, meas_is_true=meas_is_true, **kw)
-    plant.reset(np.asarray(gen.path(0.0)[0], float).copy())
-    cs.reset(gen, law, plant.q, plant.dq)
-    return plant, law, gen, cs
-
-
 def unpack(row: np.ndarray, lay: sc.StepLayout = sc.layout(sc.NJ)) -> dict:
     """An output row as {field: float or array} (``lay``: the library's layout)."""
     out = {}
     for k, (o, n) in lay.OUT.items():
         out[k] = row[o:o + n].copy() if n > 1 else float(row[o])
     return out
-
-
-# ------------------------------------------------------------------------------------------ run
-
-
-def _fast_plant(plant, sensor) -> bool:
-    """The plant can be stepped through dartpy by :func:`run` itself: a :class:`~opvc_runtime.simulation.plant.RobotPlant`
-    itself (not a wrapper or subclass with its own ``step``) without friction, armature or delay,
-    and an exact measurement."""
-    from opvc_runtime.simulation.plant import RobotPlant
-
-    return (isinstance(plant, RobotPlant) and type(plant).step is RobotPlant.step
-            and not plant.has_joint_dynamics and not plant.delay_steps
-            and not plant.needs_python_step and (sensor is None or not sensor.active))
-
-
-def run(cstep: CompiledStep, plant, n_max: int, *, sensor=None) -> dict:
-    """The closed loop with the compiled step: at most ``n_max`` steps from the plant's state.
-
-    Returns {"trace": (n_max + 1, NOUT) output rows (row n is left for the final sample), "n"
-    (steps taken, plant included), "i" (index of the last step attempted), "event", "diverged"
-    (message or None), "q_final", "dq_final"}. ``cstep`` must have been reset
-    (:meth:`CompiledStep.reset`); ``sensor`` (SensorModel) is applied per step when active.
-
-    One foreign call per step (the kernel writes its row of the trace and the command), then the
-    plant through dartpy's public API. Fast path (:func:`_fast_plant`: an ideal plant, exact
-    measurement): ``setForces`` with the C step's clipped torque, ``computeForwardDynamics``,
-    ``integrateVelocities``, ``integratePositions``, ``getPositions``/``getVelocities`` — the
-    steps of ``World.step`` for this world (one skeleton, no contacts, no enforced limits: its
-    constraint solver has nothing to do, and skipping it saves ~20 % of the DART time), without
-    :meth:`RobotPlant.step`'s per-step validation (the kernel flags a non-finite state); the
-    world's clock is advanced after the loop. General path
-    (friction, armature, delay or an active sensor): the sensor's measurement, the kernel,
-    :meth:`RobotPlant.step` under the kernel's unclipped command (its own delay, clipping and
-    saturation count).
-    """
-    from opvc_codegen.errors import SimulationError
-
-    lay, nj = cstep.lay, cstep.nj
-    trace = np.zeros((n_max + 1, lay.NOUT))
-    cmd = np.zeros(nj)
-    meas = cstep.meas
-    loop = StepLoop(cstep.dptr, cstep.sptr, cstep.mptr, trace.ctypes.data, cmd.ctypes.data)
-    lptr = ctypes.addressof(loop)
-    fn = cstep.fn_row
-    qv, dqv = meas[0:nj], meas[nj:2 * nj]
-    qv[:] = plant.q
-    dqv[:] = plant.dq
-    o_tau = lay.OUT["tau"][0]
-    o_app = lay.OUT["tau_applied"][0]
-    o_sat = lay.OUT["saturated"][0]
-    tau_cmd = trace[:, o_tau:o_tau + nj]
-    stop_now = (sc.EVENT_DIVERGED, sc.EVENT_PLANT)  # before the plant step, like simulate
-    ev = 0
-    i = -1
-    diverged = None
-    n = 0
-    try:
-        if _fast_plant(plant, sensor):
-            skel, world = plant.skeleton, plant.world
-            h = float(world.getTimeStep())
-            set_forces, fwd = skel.setForces, skel.computeForwardDynamics
-            int_v, int_q = skel.integrateVelocities, skel.integratePositions
-            get_q, get_dq = skel.getPositions, skel.getVelocities
-            for i in range(n_max):
-                ev = fn(lptr, i)
-                if ev and ev in stop_now:
-                    break
-                set_forces(cmd)
-                fwd()
-                int_v(h)
-                int_q(h)
-                qv[:] = get_q()
-                dqv[:] = get_dq()
-                n = i + 1
-                if ev:
-                    break
-            if n:
-                t_world = world.getTime()
-                for _ in range(n):  # World.step's own clock (mTime += dt)
-                    t_world += h
-                world.setTime(t_world)
-                plant.sync_after_stepping(qv, dqv, trace[n - 1, o_app:o_app + nj], n,
-                                          int(trace[:n, o_sat].sum()))
-                if not (np.isfinite(qv).all() and np.isfinite(dqv).all()):
-                    raise SimulationError(f"simulation diverged at t = {plant.time:.3f} s: q = {qv}, "
-                                          f"dq = {dqv}")
-        else:
-            qm, dqm = meas[2 * nj:3 * nj], meas[3 * nj:4 * nj]
-            active = sensor is not None and sensor.active
-            # the rate limit's split: what the robot adds, at the measurement the kernel's law used
-            # (the held q, q̇ of the state it returns)
-            split = getattr(plant, "torque_rate_limit", None) is not None
-            st = cstep.state
-            (oqh, _), (odqh, _) = lay.STATE["q_hold"], lay.STATE["dq_hold"]
-            robot_torque = cstep.law.robot_torque
-            measure, plant_step = (sensor.measure if active else None), plant.step
-            for i in range(n_max):
-                if active:
-                    a, b = measure(qv, dqv)
-                    qm[:] = a
-                    dqm[:] = b
-                ev = fn(lptr, i)
-                if ev and ev in stop_now:
-                    break
-                n = i + 1  # the row is a sample even if the plant step fails (like simulate)
-                trace[i, o_app:o_app + nj] = 0.0
-                trace[i, o_sat] = (plant_step(tau_cmd[i], robot_torque(st[oqh:oqh + nj], st[odqh:odqh + nj]))
-                                   if split else plant_step(tau_cmd[i]))
-                trace[i, o_app:o_app + nj] = plant.tau_applied
-                qv[:] = plant.q
-                dqv[:] = plant.dq
-                if ev:
-                    break
-    except SimulationError as exc:
-        diverged = str(exc)
-    if diverged is None and ev in stop_now:
-        diverged = ("non-finite path acceleration or torque" if ev == sc.EVENT_DIVERGED
-                    else "non-finite plant state")
-    elif diverged is None and ev == sc.EVENT_STATE:
-        row = trace[i]
-        diverged = (f"non-finite path state s = {row[lay.OUT['s_next'][0]]}, "
-                    f"ṡ = {row[lay.OUT['sd_next'][0]]}")
-    return {"trace": trace, "n": n, "i": i, "event": ev, "diverged": diverged,
-            "q_final": qv.copy(), "dq_final": dqv.copy()}
-
-
-def simulate_compiled(offline, method: str, params=None, *, label: str | None = None, plant=None,
-                      mass_scale: float | None = None, t_max: float | None = None,
-                      stall_time: float = 0.5, end_tol: float = 1e-5, settle_time: float = 0.5,
-                      raise_on_divergence: bool = False, dt: float = 1e-3):
-    """:func:`opvc_runtime.simulation.simulate.simulate` with the compiled step (``engine="c"``): the same
-    arguments, semantics (start, end criterion, honest end and settle window, stall, divergence)
-    and :class:`~opvc_runtime.simulation.metrics.SimResult`; ``extra["engine"] = "c"``."""
-    import time
-
-    from opvc_codegen.errors import SimulationError
-    from opvc_codegen.status import RunStatus
-
-    from opvc_runtime.simulation import simulate as sim
-    from opvc_runtime.simulation.metrics import SimResult
-    from opvc_runtime.control.reference import validate_params
-    params = validate_params(method, params)
-    tau_max = np.asarray(offline.tau_max, float)
-    if plant is None:
-        plant = sim.make_plant(offline, mass_scale)
-    sensor = sim.make_sensors(offline)
-    if t_max is None:
-        t_max = 5.0 * float(offline.T_nominal) + 10.0
-    n_max = int(math.ceil(t_max / dt))
-    n_stall = max(1, int(round(stall_time / dt)))
-    plant, law, gen, cstep = start_run(offline, method, params, plant, meas_is_true=not sensor.active,
-                                       dt=dt, end_tol=end_tol, n_stall=n_stall)
-    wall0 = time.perf_counter()
-    r = run(cstep, plant, n_max, sensor=sensor)
-    wall = time.perf_counter() - wall0
-    tr, n, i, ev = r["trace"], r["n"], r["i"], r["event"]
-    lay = cstep.lay
-    col = trace_columns(tr, max(n, i + 1, 1), lay)
-    T = end_speed = None
-    status = RunStatus.DID_NOT_FINISH
-    message = f"did not reach s = 1 within t_max = {t_max:.2f} s"
-    if r["diverged"] is not None:
-        status = RunStatus.DIVERGED
-        s_i = float(col["s"][i]) if i >= 0 else 0.0
-        message = f"diverged at t = {i * dt:.3f} s, s = {s_i:.4f}: {r['diverged']}"
-        if raise_on_divergence:
-            raise SimulationError(message)
-    elif n:
-        k = n - 1
-        t = k * dt
-        s, sd, sdd = float(col["s"][k]), float(col["sd"][k]), float(col["sdd"][k])
-        s_f, sd_f = float(col["s_next"][k]), float(col["sd_next"][k])
-        if ev == sc.EVENT_END:
-            T, end_speed, status, message = sim.end_of_path(t, s, sd, sdd, dt)
-            s_f, sd_f = 1.0, 0.0
-        elif ev == sc.EVENT_REST:
-            T = t + float(col["t_stop"][k])
-            end_speed = 0.0
-            status = RunStatus.FINISHED
-            message = f"came to rest {1.0 - s_f:.2e} before s = 1 (within end_tol)"
-            s_f, sd_f = 1.0, 0.0
-        elif ev == sc.EVENT_STALL:
-            message = (f"stalled: ṡ = 0 for {stall_time:.2f} s at s = {s_f:.4f} "
-                       f"(t = {t + dt:.3f} s)")
-        # final sample: the state after the last step (the trace row n repeats row n - 1)
-        tr[n] = tr[n - 1]
-        tr[n, lay.OUT["s"][0]] = s_f
-        tr[n, lay.OUT["sd"][0]] = sd_f
-        tr[n, lay.OUT["q"][0]:lay.OUT["q"][0] + cstep.nj] = r["q_final"]
-        n += 1
-    col = trace_columns(tr, n, lay)
-    t_tr = np.arange(n) * dt
-    if n and status != RunStatus.DIVERGED:
-        t_tr[n - 1] = T if T is not None else (n - 1) * dt
-    sensor_faults = int(col["fault"][:r["n"]].sum())
-    saturated_steps, steps = int(plant.saturated_steps), int(plant.steps)
-    rate_limited_steps = int(getattr(plant, "rate_limited_steps", 0))
-    # the method's extras from the state after the path (the settle window below advances it)
-    extra = (robust_extra(cstep, gen, tr, r["n"]) if method == sc.ROBUST_METHOD
-             else gen.result_extra() if hasattr(gen, "result_extra") else {})
-    settle_emax_mm = None
-    if end_speed is not None:  # the reference reached s = 1: hold q_r = f(1) and watch the tip
-        try:
-            settle_emax_mm, faults = settle(cstep, plant, offline, settle_time, dt, sensor)
-            sensor_faults += faults
-        except SimulationError as exc:  # a diverged row, like simulate's (sim.settle_divergence)
-            status, message = sim.settle_divergence(message, plant.time, exc)
-            if raise_on_divergence:
-                raise SimulationError(message) from None
-    q_tr = col["q"].copy()
-    tip = tip_positions(offline.robot, q_tr, cstep.lib) if n else np.zeros((0, 3))
-    s_tr = col["s"].copy()
-    p_ref, err = sim.path_errors(offline, s_tr, tip, status == RunStatus.DIVERGED)
-    inv = col["inverted"] > 0  # the bounds sat(·) used; the inversions are the raw bounds' (eq. 11)
-    inversions = [(float(k * dt), float(s_tr[k])) for k in np.flatnonzero(col["inverted_raw"][:r["n"]] > 0)]
-    return SimResult(
-        label=label or method, method=method, params=params, status=status, message=message, T=T,
-        T_nominal=float(offline.T_nominal), T_true=float(offline.T_true), wall_time_s=wall,
-        inversions=inversions, saturated_steps=saturated_steps,
-        t=t_tr, s=s_tr, sd=col["sd"].copy(), sdd=col["sdd"].copy(), u=col["u"].copy(),
-        gamma=col["gamma"].copy(), gamma_hat=col["gamma_hat"].copy(), x_opt=col["x_opt"].copy(),
-        qp_status=col["qp_status"].astype(np.int8), lo=col["lo"].copy(), hi=col["hi"].copy(),
-        inverted=inv.copy(), tau_cmd=col["tau"].copy(), tau_applied=col["tau_applied"].copy(),
-        saturated=col["saturated"] > 0, q=q_tr, tip=tip, p_ref=p_ref, tip_error=err,
-        tau_max=tau_max.copy(), end_speed=end_speed, settle_emax_mm=settle_emax_mm,
-        sensor_faults=sensor_faults, rate_limited_steps=rate_limited_steps,
-        extra={"steps": steps, **extra, "engine": "c"})
-
-
-def settle(cstep: CompiledStep, plant, offline, settle_time: float, dt: float,
-           sensor=None) -> tuple[float, int]:
-    """The settle window of :func:`opvc_runtime.simulation.simulate._settle` with the compiled step
-    (``par[settle] = 1``: q_r = f(1), q̇_r = q̈_r = 0): (largest tip error against p(1) in mm,
-    lost measurements). The tips come from the joint trace by forward kinematics."""
-    from opvc_codegen.errors import SimulationError
-
-    cstep.set_state({"s": 1.0, "sd": 0.0})
-    lay = cstep.lay
-    o = lay.PAR["settle"][0]
-    cstep.par[o] = 1.0
-    try:
-        r = run(cstep, plant, int(round(settle_time / dt)), sensor=sensor)
-    finally:
-        cstep.par[o] = 0.0
-    if r["diverged"] is not None:
-        raise SimulationError(f"settle window after the end: {r['diverged']}")
-    n = r["n"]
-    oq = lay.OUT["q"][0]
-    qs = np.vstack([r["trace"][:n, oq:oq + cstep.nj], r["q_final"][None, :]])
-    p_end = np.asarray(offline.path.p(np.array([1.0])), float).reshape(3)
-    err = np.linalg.norm(tip_positions(offline.robot, qs, cstep.lib) - p_end, axis=1)
-    return float(err.max()) * 1e3, int(r["trace"][:n, lay.OUT["fault"][0]].sum())
 
 
 def tip_positions(robot, q: np.ndarray, library: StepLibrary | None = None) -> np.ndarray:
@@ -721,20 +442,6 @@ def trace_columns(trace: np.ndarray, n: int, lay: sc.StepLayout = sc.layout(sc.N
     """Columns of the first ``n`` rows of a trace (views; ``lay``: the library's layout)."""
     return {k: (trace[:n, o:o + m] if m > 1 else trace[:n, o]) for k, (o, m) in lay.OUT.items()}
 
-
-
-def reference_step(gen, law, guard, s: float, sd: float, q_m, dq_m, fb_held, t: float = 0.0):
-    """One step of the Python reference (the body of :func:`opvc_runtime.simulation.simulate.simulate`'s loop
-    without the plant): (s̈, τ, fb) from the path state, the measurement and the held feedback;
-    ``gen`` and ``guard`` advance their state. For the agreement tests and ``opvc bench``."""
-    q, dq = guard(q_m, dq_m)
-    f, f1, f2 = gen.path(s)
-    dq_r = f1 * sd
-    fb = fb_held if guard.fault else law.feedback(q, dq, f, dq_r)
-    sdd = gen.step(t, s, sd, q, dq, fb, f1, f2)
-    ddq_r = f1 * sdd + f2 * (sd * sd)
-    tau = law.torque_from_feedback(q, dq, ddq_r, fb)
-    return sdd, tau, fb
 
 
 #: magic of the table file written by :func:`export_tables` (read by generated/example/)

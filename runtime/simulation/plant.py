@@ -91,12 +91,7 @@ Non-finite inputs or states raise :class:`~opvc_codegen.errors.InputShapeError` 
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import re
-import sys
-import tempfile
 
 import dartpy as dart
 import numpy as np
@@ -105,7 +100,9 @@ from scipy.linalg.lapack import dposv as _dposv
 from opvc_codegen.errors import InputShapeError, ScenarioError, SimulationError
 from opvc_codegen.defaults import N_JOINTS
 from opvc_codegen.model_error import JointFriction, LinkPerturbation, perturbed_urdf_text, validate_friction
-from opvc_codegen.robot_description import TIP_FRAME, RobotDescription, RobotSpec, describe_robot, package_dir
+from opvc_codegen.robot_description import RobotDescription, RobotSpec, describe_robot
+
+from opvc_runtime.simulation.dart_model import add_point_mass, dart_load_messages, load_skeleton
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 #: The Panda's actuated joints (DOF order of its plant).
@@ -161,73 +158,6 @@ def _rate_limit(value, n: int) -> np.ndarray | None:
         return None
     arr.setflags(write=False)
     return arr
-
-
-def _plant_urdf_text(text: str | None = None, description: RobotDescription | None = None) -> str:
-    """The robot's URDF text (or ``text``) with its locked joints fixed (the Panda's fingers), no
-    mimic tag, no geometry."""
-    desc = describe_robot("panda") if description is None else description
-    text = desc.text if text is None else text
-    text = re.sub(r"<visual\b.*?</visual>", "", text, flags=re.S)
-    text = re.sub(r"<collision\b.*?</collision>", "", text, flags=re.S)
-    text = re.sub(r"<mimic\b[^>]*/>", "", text)
-    # A link without <inertial> is massless for pinocchio, but DART gives it 1 kg: say 0 (the
-    # xArm7's link_eef, the UR5's world; the Panda has none).
-    zero = ('<inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0"/>'
-            '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial>')
-    text = re.sub(r"<link\b([^>]*?)/>", lambda m: f"<link{m.group(1)}>{zero}</link>", text)
-    text = re.sub(r"(<link\b[^>]*>)((?:(?!</link>).)*?)(</link>)",
-                  lambda m: m.group(0) if "<inertial" in m.group(2)
-                  else m.group(1) + zero + m.group(2) + m.group(3), text, flags=re.S)
-    for name in desc.locked:
-        tag = re.compile(rf'<joint\b[^>]*\bname="{re.escape(name)}"[^>]*>')
-        m = tag.search(text)
-        if m is None:
-            raise ScenarioError(f"locked joint {name!r} not found in {desc.urdf_path}")
-        new = re.sub(r'\btype="[^"]*"', 'type="fixed"', m.group(0), count=1)
-        text = text[:m.start()] + new + text[m.end():]
-    return text
-
-
-@contextlib.contextmanager
-def _dart_load_messages(massless=("panda_link8", TIP_FRAME)):
-    """Drop DART's warnings about the URDF's massless frames (the Panda's panda_link8 and
-    panda_hand_tcp), which DART prints to the C stderr on every load; anything else is passed
-    through."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile(mode="w+b") as tmp:
-        os.dup2(tmp.fileno(), 2)
-        try:
-            yield
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            tmp.seek(0)
-            for line in tmp.read().decode(errors="replace").splitlines(keepends=True):
-                if "negative or zero mass [0]" in line and any(f"[{n}]" in line for n in massless):
-                    continue
-                sys.stderr.write(line)
-            sys.stderr.flush()
-
-
-def _load_skeleton(urdf_text: str | None = None,
-                   description: RobotDescription | None = None) -> dart.dynamics.Skeleton:
-    desc = describe_robot("panda") if description is None else description
-    loader = dart.utils.DartLoader()
-    # package://example-robot-data/... URIs; no mesh is loaded (geometry is stripped), but keep
-    # the loader able to resolve them.
-    loader.addPackageDirectory("example-robot-data", str(package_dir() / "example-robot-data"))
-    options = dart.utils.DartLoader.Options()
-    options.mDefaultRootJointType = dart.utils.DartLoader.RootJointType.FIXED
-    loader.setOptions(options)
-    path = desc.urdf_path
-    with _dart_load_messages(desc.massless):
-        skel = loader.parseSkeletonString(_plant_urdf_text(urdf_text, desc),
-                                          dart.common.Uri.createFromPath(str(path)))
-    if skel is None:
-        raise SimulationError(f"DART could not parse the URDF {path}")
-    return skel
 
 
 class RobotPlant:
@@ -293,20 +223,51 @@ class RobotPlant:
     ) -> None:
         desc = _description(robot)
         self.description = desc
-        n = self.n = desc.n_joints
+        self.n = desc.n_joints
+        self._set_parameters(desc, mass_scale, payload_kg, payload_com, tau_max, dt, delay_steps,
+                             torque_rate_limit, substeps)
+        self._set_joint_dynamics(viscous_friction, coulomb_friction, coulomb_velocity, armature,
+                                 friction_model, friction_offset, friction_error, friction_seed)
+        self.perturbation = LinkPerturbation.draw(link_mass_error, link_seed, len(desc.bodies))
+        self.link_mass_error = 0.0 if self.perturbation is None else self.perturbation.link_mass_error
+        self.link_seed = int(link_seed)
+        self._skel, self._tip = self._build_skeleton(desc)
+        self._build_world(desc)
+        self._allocate()
+        self.reset(np.zeros(self.n))
+
+    # ------------------------------------------------------------------ construction
+    def _set_parameters(self, desc, mass_scale, payload_kg, payload_com, tau_max, dt, delay_steps,
+                        torque_rate_limit, substeps) -> None:
+        """Validate and store the scalar and per-joint parameters (one clear error each)."""
+        n = self.n
         if not (isinstance(mass_scale, (int, float)) and math.isfinite(mass_scale) and mass_scale > 0):
             raise ScenarioError(f"mass_scale must be a positive number, got {mass_scale!r}")
         if not (isinstance(payload_kg, (int, float)) and math.isfinite(payload_kg) and payload_kg >= 0):
             raise ScenarioError(f"payload mass must be >= 0 kg, got {payload_kg!r}")
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ScenarioError(f"dt must be a positive number of seconds, got {dt!r}")
-        if tau_max is None:
-            tau_max = desc.tau_max
-        tau_max = _vector("tau_max", tau_max, n)
+        tau_max = _vector("tau_max", desc.tau_max if tau_max is None else tau_max, n)
         if np.any(tau_max <= 0):
             raise ScenarioError(f"tau_max must be positive for every joint, got {tau_max}")
-        com = np.zeros(3) if payload_com is None else _vector("payload_com", payload_com, 3)
-        pert = LinkPerturbation.draw(link_mass_error, link_seed, len(desc.bodies))
+        if isinstance(delay_steps, bool) or not isinstance(delay_steps, (int, np.integer)) or delay_steps < 0:
+            raise ScenarioError(f"delay_steps must be an integer >= 0 (steps of dt), got {delay_steps!r}")
+        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or not 1 <= substeps <= 100:
+            raise ScenarioError(f"substeps must be an integer in [1, 100] (DART steps per control step), "
+                                f"got {substeps!r}")
+        self.mass_scale = float(mass_scale)
+        self.payload_kg = float(payload_kg)
+        self.payload_com = np.zeros(3) if payload_com is None else _vector("payload_com", payload_com, 3).copy()
+        self.tau_max = tau_max.copy()
+        self.dt = float(dt)
+        self.delay_steps = int(delay_steps)
+        self.torque_rate_limit = _rate_limit(torque_rate_limit, n)
+        self.substeps = int(substeps)
+
+    def _set_joint_dynamics(self, viscous_friction, coulomb_friction, coulomb_velocity, armature,
+                            friction_model, friction_offset, friction_error, friction_seed) -> None:
+        """The plant's joint friction (with its shape and error) and motor inertia."""
+        n = self.n
         self.friction = JointFriction.make(viscous_friction, coulomb_friction, coulomb_velocity, n,
                                            model=friction_model,
                                            offset=friction_offset).scaled(friction_error, friction_seed)
@@ -316,25 +277,13 @@ class RobotPlant:
         self.armature = validate_friction("armature", armature, n)
         self.armature.setflags(write=False)
         self._armature = bool(self.armature.any())
-        if isinstance(delay_steps, bool) or not isinstance(delay_steps, (int, np.integer)) or delay_steps < 0:
-            raise ScenarioError(f"delay_steps must be an integer >= 0 (steps of dt), got {delay_steps!r}")
-        self.delay_steps = int(delay_steps)
-        self.torque_rate_limit = _rate_limit(torque_rate_limit, n)
-        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or not 1 <= substeps <= 100:
-            raise ScenarioError(f"substeps must be an integer in [1, 100] (DART steps per control step), "
-                                f"got {substeps!r}")
-        self.substeps = int(substeps)
-        self.link_mass_error = 0.0 if pert is None else pert.link_mass_error
-        self.link_seed = int(link_seed)
-        self.perturbation = pert
 
-        self.mass_scale = float(mass_scale)
-        self.payload_kg = float(payload_kg)
-        self.payload_com = com.copy()
-        self.tau_max = tau_max.copy()
-        self.dt = float(dt)
-
-        skel = _load_skeleton(None if pert is None else perturbed_urdf_text(pert, desc.text, desc), desc)
+    def _build_skeleton(self, desc):
+        """The DART skeleton (module docstring: locked joints fixed, no damping, spring or
+        Coulomb term, no limit enforcement, masses scaled, payload at the tip) and its tip body."""
+        pert = self.perturbation
+        skel = load_skeleton(None if pert is None else perturbed_urdf_text(pert, desc.text, desc), desc)
+        n = self.n
         if skel.getNumDofs() != n:
             raise SimulationError(f"DART {desc.name} has {skel.getNumDofs()} DOF, expected {n}")
         for i in range(skel.getNumJoints()):
@@ -353,47 +302,41 @@ class RobotPlant:
                 inertia = body.getInertia()
                 if inertia.getMass() == 0.0:  # massless frames (link8, tcp): nothing to scale
                     continue
-                body.setInertia(
-                    dart.dynamics.Inertia(
-                        self.mass_scale * inertia.getMass(),
-                        inertia.getLocalCOM(),
-                        self.mass_scale * inertia.getMoment(),
-                    )
-                )
+                body.setInertia(dart.dynamics.Inertia(self.mass_scale * inertia.getMass(),
+                                                      inertia.getLocalCOM(),
+                                                      self.mass_scale * inertia.getMoment()))
         tip = skel.getBodyNode(desc.tip_frame)
         if tip is None:
             raise SimulationError(f"tip body {desc.tip_frame!r} is not in the DART {desc.name}")
         if self.payload_kg > 0:
-            # The Panda's tcp body carries no mass in the URDF; give it the point payload (combined with
-            # whatever it had, via the parallel-axis theorem, in case that ever changes).
-            old = tip.getInertia()
-            m0, c0, I0 = old.getMass(), old.getLocalCOM(), old.getMoment()
-            m = m0 + self.payload_kg
-            c = (m0 * c0 + self.payload_kg * com) / m
-            d0, d1 = c0 - c, com - c
-            I = (I0 + m0 * (d0 @ d0 * np.eye(3) - np.outer(d0, d0))
-                 + self.payload_kg * (d1 @ d1 * np.eye(3) - np.outer(d1, d1)))
-            tip.setInertia(dart.dynamics.Inertia(m, c, I))
-        self._skel = skel
-        self._tip = tip
+            add_point_mass(tip, self.payload_kg, self.payload_com)
+        return skel, tip
 
+    def _build_world(self, desc) -> None:
+        """The world (gravity, time step dt / substeps) and a clone of the skeleton for the
+        dynamics queries, so that they never disturb the simulated state."""
         world = dart.simulation.World()
         world.setGravity(GRAVITY)
         world.setTimeStep(self.dt / self.substeps)
-        world.addSkeleton(skel)
+        world.addSkeleton(self._skel)
         self._world = world
-
-        # Separate copy for inverse_dynamics(), so queries never disturb the simulated state.
-        with _dart_load_messages(desc.massless):
-            self._id_skel = skel.clone()
+        with dart_load_messages(desc.massless):
+            self._id_skel = self._skel.clone()
         self._id_skel.setGravity(GRAVITY)
+        # the ideal step's public calls, bound once (step_ideal)
+        skel = self._skel
+        self._h = float(world.getTimeStep())
+        self._ideal_calls = (skel.setForces, skel.computeForwardDynamics, skel.integrateVelocities,
+                             skel.integratePositions, skel.getPositions, skel.getVelocities)
 
+    def _allocate(self) -> None:
+        """Buffers of the step (allocated once)."""
+        n = self.n
         self._tau = np.zeros(n)                 # clipped torque of the last step
         self._tau_f = np.zeros(n)               # friction torque of the last step
         self._fifo = np.zeros((self.delay_steps, n))  # ring buffer of delayed commands
         self._fifo_state = np.zeros(3, np.int64)  # [position, primed, tau_hold given]
         self._tau_hold = np.zeros(n)
-        self._count = np.zeros(2, np.int64)     # [steps, saturated_steps]
         self._abs = np.zeros(n)                 # scratch
         self._force = np.zeros(n)               # motor + friction torque (scratch)
         self._diag = np.diag_indices(n)         # B + J: J on the diagonal
@@ -403,11 +346,11 @@ class RobotPlant:
         self._rate_step = (None if self.torque_rate_limit is None else
                            np.where(self.torque_rate_limit > 0, self.torque_rate_limit * self.dt, np.inf))
         self._user_last = np.zeros(n)           # the user torque sent last (rate limit)
-        self.reset(np.zeros(n))
 
     # ------------------------------------------------------------------ state
     def reset(self, q0, dq0=None, tau_hold=None) -> None:
-        """Set the state (q0, dq0 default 0), time 0, and the saturation and rate-limit counters to 0.
+        """Set the state (q0, dq0 default 0), :attr:`time` 0 and the counters :attr:`steps`,
+        :attr:`saturated_steps` (steps whose command was clipped) and :attr:`rate_limited_steps` to 0.
 
         ``tau_hold`` (n,): with ``delay_steps`` d > 0, the torque applied during the first d steps
         (default: the first command given to :meth:`step`). The delay FIFO is emptied. With
@@ -421,6 +364,7 @@ class RobotPlant:
                 raise SimulationError(f"non-finite initial state at t = 0.000 s: {name} = {v}")
         self._world.reset()
         self._world.setTime(0.0)
+        self.time = 0.0  # the plant's clock (s), summed as World.step sums it
         self._skel.setPositions(q0)
         self._skel.setVelocities(dq0)
         self._skel.resetAccelerations()
@@ -438,28 +382,10 @@ class RobotPlant:
         self.steps = 0
 
     @property
-    def steps(self) -> int:
-        """Steps taken since the last :meth:`reset`."""
-        return int(self._count[0])
-
-    @steps.setter
-    def steps(self, value: int) -> None:
-        self._count[0] = value
-
-    @property
-    def saturated_steps(self) -> int:
-        """Steps since the last :meth:`reset` in which the command was clipped."""
-        return int(self._count[1])
-
-    @saturated_steps.setter
-    def saturated_steps(self, value: int) -> None:
-        self._count[1] = value
-
-    @property
     def needs_python_step(self) -> bool:
         """True when a feature only :meth:`step` (Python, dartpy) implements is on: the torque
         rate limit, sub-steps or the ``"gaz"`` friction shape; the compiled loop's ideal-plant fast
-        path (``step_engine._fast_plant``) declines then."""
+        path (:attr:`ideal`) declines then."""
         return (self.torque_rate_limit is not None or self.substeps > 1
                 or self.friction.model != "tanh")
 
@@ -470,10 +396,6 @@ class RobotPlant:
     @property
     def dq(self) -> np.ndarray:
         return self._dq.copy()
-
-    @property
-    def time(self) -> float:
-        return self._world.getTime()
 
     @property
     def tau_applied(self) -> np.ndarray:
@@ -507,15 +429,11 @@ class RobotPlant:
         """True when joint friction or armature act: :meth:`step` adds them to the motor torque."""
         return self._friction or self._armature
 
-    def sync_after_stepping(self, q, dq, tau_applied, steps: int, saturated: int) -> None:
-        """Take over state and counters after a caller stepped :attr:`skeleton` and :attr:`world`
-        itself (the compiled loop's ideal-plant fast path): q, q̇ now, the clipped torque of the
-        last step, and ``steps`` more steps of which ``saturated`` were clipped."""
-        self._q = np.array(q, float)
-        self._dq = np.array(dq, float)
-        self._tau[:] = tau_applied
-        self.steps += steps
-        self.saturated_steps += saturated
+    @property
+    def ideal(self) -> bool:
+        """True when :meth:`step_ideal` is this plant's step: no friction, armature, delay, rate
+        limit, sub-steps or friction shape other than tanh (all of which only :meth:`step` has)."""
+        return not (self.has_joint_dynamics or self.delay_steps or self.needs_python_step)
 
     # ------------------------------------------------------------------ dynamics
     def step(self, tau_cmd, tau_robot=None) -> bool:
@@ -578,6 +496,7 @@ class RobotPlant:
                 force = force - self.armature * ddq
             skel.setForces(force)
             self._world.step()
+            self.time += self._h
             q = skel.getPositions()
             dq = skel.getVelocities()
         self.steps += 1
@@ -588,6 +507,30 @@ class RobotPlant:
         self._q = q
         self._dq = dq
         return saturated
+
+    def step_ideal(self, tau) -> tuple[np.ndarray, np.ndarray]:
+        """One ``dt`` step of an :attr:`ideal` plant under a torque already within ±tau_max (the
+        compiled step clips and flags saturation itself): returns the new (q, q̇), this plant's
+        own arrays (do not modify them).
+
+        The steps of ``World.step`` for this world through dartpy's public API (``setForces``,
+        forward dynamics, velocity then position integration, ``getPositions``/``getVelocities``):
+        one skeleton, no contacts and no enforced limits leave its constraint solver nothing to
+        do, and skipping it saves ~20 % of the DART time. No per-step validation: the caller
+        counts saturated steps (:attr:`saturated_steps`) and checks the state for finiteness
+        (the compiled step flags a non-finite state it is given).
+        """
+        set_forces, fwd, int_v, int_q, get_q, get_dq = self._ideal_calls
+        h = self._h
+        set_forces(tau)
+        fwd()
+        int_v(h)
+        int_q(h)
+        self.time += h  # World.step's own clock (mTime += dt)
+        self.steps += 1
+        q = self._q = get_q()
+        dq = self._dq = get_dq()
+        return q, dq
 
     def _rate_limited(self, tau: np.ndarray, tau_robot) -> np.ndarray:
         """libfranka's ``limitRate`` on the user torque u = ``tau`` − ``tau_robot``: where
