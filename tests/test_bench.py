@@ -93,8 +93,8 @@ def test_bench_experiment_section(bench_cli):
     per method."""
     import json
 
-    from opvc_runtime.app.bench import (EXPERIMENT_SCENARIO, EXPERIMENT_SHORT_PYTHON_METHODS, STEP_BENCH_METHODS,
-                                    format_bench)
+    from opvc_runtime.app.bench import format_bench
+    from opvc_runtime.app.bench_loop import EXPERIMENT_SCENARIO, EXPERIMENT_SHORT_PYTHON_METHODS, STEP_BENCH_METHODS
 
     ex = json.loads(bench_cli["stdout"])["experiment"]
     assert ex["scenario"] == EXPERIMENT_SCENARIO == "cylinder_experiment" and ex["repeats"] == 1

@@ -382,7 +382,7 @@ def test_bench_step_keys(bench_cli):
     (the session's `opvc bench --json -n 200`, conftest.bench_cli)."""
     import json
 
-    from opvc_runtime.app.bench import PYTHON_RUN_METHODS, STEP_BENCH_METHODS
+    from opvc_runtime.app.bench_loop import PYTHON_RUN_METHODS, STEP_BENCH_METHODS
 
     out = json.loads(bench_cli["stdout"])
     assert {"pvc", "adaptive", "opvc"} <= set(PYTHON_RUN_METHODS) <= set(STEP_BENCH_METHODS)
@@ -398,7 +398,8 @@ def test_bench_step_keys(bench_cli):
             assert sim["python_T"] is None and sim["python_realtime_factor"] is None, label
         assert sim["status"] in ("finished", "overran_end"), label
     # a method without compiled kernel: the Python timing only, the reason, and the engine that ran
-    from opvc_runtime.app.bench import PYTHON_ONLY_BENCH_METHODS, format_bench
+    from opvc_runtime.app.bench import format_bench
+    from opvc_runtime.app.bench_loop import PYTHON_ONLY_BENCH_METHODS
 
     for label in PYTHON_ONLY_BENCH_METHODS:
         st, sim = out["step"][label], out["sim"][label]
