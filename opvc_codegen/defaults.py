@@ -12,3 +12,13 @@ OPVC_N = 5
 BRAKE_N = 45
 #: TOPP grid intervals K (eq. 23-27; the scenarios' default)
 TOPP_K = 1000
+
+# the closed loop (runtime/simulation/loop.py says what each means)
+#: control period dt (s): the 1 kHz loop of Sec. IV
+CONTROL_DT = 1e-3
+#: a stall: ṡ = 0 for this long (s) of consecutive steps away from the end
+STALL_TIME = 0.5
+#: the reference at rest this close to s = 1 has arrived
+END_TOL = 1e-5
+#: the window (s) after the end in which the tip's overshoot is watched
+SETTLE_TIME = 0.5

@@ -147,7 +147,8 @@ def test_nominal_plant_opvc_finishes_near_T_nominal(offline):
 
 def test_divergence_reported_with_time_and_s(offline, plant):
     class Exploding:
-        """Wraps the real plant and fails like a diverged DART state after 200 steps."""
+        """Wraps the real plant and fails like a diverged DART state after 200 steps (of either
+        plant step)."""
 
         def __init__(self, inner):
             self.inner = inner
@@ -160,11 +161,18 @@ def test_divergence_reported_with_time_and_s(offline, plant):
             self.n = 0
             self.inner.reset(q0, dq0)
 
-        def step(self, tau):
+        def _count(self):
             self.n += 1
             if self.n > 200:
                 raise SimulationError("simulation diverged (test)")
+
+        def step(self, tau):
+            self._count()
             return self.inner.step(tau)
+
+        def step_ideal(self, tau):  # the loop's step of an ideal plant (this one is)
+            self._count()
+            return self.inner.step_ideal(tau)
 
     r = simulate(offline, "pvc", plant=Exploding(plant))
     assert r.status == "diverged"

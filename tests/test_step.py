@@ -391,6 +391,9 @@ def test_bench_step_keys(bench_cli):
         for k in ("c_median_us", "c_p99_us", "python_median_us"):
             assert st[k] > 0, (label, k)
         assert sim["realtime_factor"] > 0, label
+        b = sim["per_step"]  # the cylinder's plant is ideal: the breakdown replays the run's rows
+        assert b["replayed"] and b["dart_us"] > 0 and b["step_call_us"] > 0, (label, b)
+        assert b["loop_us"] == pytest.approx(b["dart_us"] + b["step_call_us"] + b["loop_overhead_us"]), label
         if label in PYTHON_RUN_METHODS:  # both engines on the same run (their agreement: test_whole_runs_agree)
             assert sim["python_status"] == sim["status"] and sim["python_realtime_factor"] > 0, label
             assert (sim["python_T"] is None) == (sim["T"] is None), label
@@ -409,6 +412,7 @@ def test_bench_step_keys(bench_cli):
         assert sim["realtime_factor"] > 0 and sim["status"] == "finished", label
     text = format_bench(out)
     assert all(label in text for label in (*STEP_BENCH_METHODS, *PYTHON_ONLY_BENCH_METHODS))
+    assert text.count("loop overhead") == len(STEP_BENCH_METHODS)
 
 
 def _robust_rpar(gen) -> list[float]:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from opvc_codegen.defaults import CONTROL_DT, SETTLE_TIME
 from opvc_codegen.errors import CodegenError
 
 from opvc_codegen.artifacts import CFLAGS, find_compiler
@@ -176,6 +177,11 @@ def _python_bench_step(gen, law, S: np.ndarray, M: np.ndarray, n: int) -> np.nda
     return out
 
 
+def simulated_time(r) -> float:
+    """Simulated seconds of a run: its path steps plus the settle window when it has one."""
+    return (r.extra["steps"] + (round(SETTLE_TIME / CONTROL_DT) if r.settle_emax_mm is not None else 0)) * CONTROL_DT
+
+
 def _median_compiled_run(off, method, params, plant, repeats: int):
     """(realtime factor, wall s, simulated s, SimResult) of the median of ``repeats`` (at least
     one) ``simulate(..., engine="c")`` calls on ``plant``: simulated = path steps plus the 0.5 s
@@ -187,7 +193,7 @@ def _median_compiled_run(off, method, params, plant, repeats: int):
         t0 = time.perf_counter()
         r = simulate(off, method, params, plant=plant, engine="c")
         wall = time.perf_counter() - t0
-        simulated = (r.extra["steps"] + (500 if r.settle_emax_mm is not None else 0)) * 1e-3
+        simulated = simulated_time(r)
         runs.append((simulated / wall, wall, simulated, r))
     runs.sort(key=lambda x: x[0])
     return runs[len(runs) // 2]
@@ -277,7 +283,7 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
             rf, wall, simulated, r = _median_compiled_run(off, method, params, plant, sim_repeats)
             sim[label] = {"realtime_factor": rf, "wall_s": wall, "simulated_s": simulated,
                           "per_step": loop_breakdown(off, method, params, plant, r),
-                          "loop_realtime_factor": r.extra["steps"] * 1e-3 / r.wall_time_s,
+                          "loop_realtime_factor": r.extra["steps"] * CONTROL_DT / r.wall_time_s,
                           "status": str(r.status), "T": r.T,
                           "python_realtime_factor": None, "python_wall_s": None, "python_T": None,
                           "python_status": None}
@@ -301,7 +307,7 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
         t0 = time.perf_counter()
         r = simulate(off, method, params, plant=plant)  # engine "c" requested: falls back (``why``)
         wall = time.perf_counter() - t0
-        simulated = (r.extra["steps"] + (500 if r.settle_emax_mm is not None else 0)) * 1e-3
+        simulated = simulated_time(r)
         sim[label] = {"realtime_factor": simulated / wall, "engine": r.extra["engine"],
                       "engine_note": r.extra.get("engine_note", ""), "wall_s": wall,
                       "simulated_s": simulated, "status": str(r.status), "T": r.T}
@@ -320,13 +326,13 @@ def _python_run_step_times(offline, method, params, n: int) -> tuple[np.ndarray,
 
     plant = make_plant(offline)
     law = make_law(offline)
-    gen = make_reference(offline, method, params, law=law, dt=1e-3)
+    gen = make_reference(offline, method, params, law=law, dt=CONTROL_DT)
     f0 = np.asarray(gen.path(0.0)[0], float).copy()
     plant.reset(f0)
     guard = HoldLastValid(plant.q, plant.dq, n=f0.size)
     fb = law.feedback(plant.q, plant.dq, f0, np.zeros(f0.size))
     s = sd = 0.0
-    dt = 1e-3
+    dt = CONTROL_DT
     out = np.empty(n)
     pc = time.perf_counter_ns
     k = 0
@@ -380,7 +386,7 @@ def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_B
         plant = make_plant(off)
         rf, wall, simulated, r = _median_compiled_run(off, method, params, plant, repeats)
         e = {"c_realtime_factor": rf, "c_wall_s": wall,
-             "c_loop_realtime_factor": r.extra["steps"] * 1e-3 / r.wall_time_s,
+             "c_loop_realtime_factor": r.extra["steps"] * CONTROL_DT / r.wall_time_s,
              "c_T": r.T, "c_status": str(r.status), "simulated_s": simulated,
              "python_realtime_factor": None, "python_wall_s": None, "python_T": None, "python_status": None,
              "c_over_python": None}

@@ -25,6 +25,7 @@ import numpy as np
 
 from opvc_codegen import artifacts
 from opvc_codegen import step as sc
+from opvc_codegen.defaults import CONTROL_DT, END_TOL, STALL_TIME
 from opvc_codegen.errors import CodegenError
 
 NJ = sc.NJ  # the Panda's; a library's own joint count is StepLibrary.lay.nj
@@ -233,9 +234,9 @@ class CompiledStep:
     OPVC rows (law (37) only; the controller's ``include_friction``).
     """
 
-    def __init__(self, offline, method: str, gen, law, *, tau_plant=None, end_tol: float = 1e-5,
-                 n_stall: int = 500, meas_is_true: bool = True, include_friction: bool = False,
-                 library: StepLibrary | None = None) -> None:
+    def __init__(self, offline, method: str, gen, law, *, tau_plant=None, end_tol: float = END_TOL,
+                 n_stall: int = round(STALL_TIME / CONTROL_DT), meas_is_true: bool = True,
+                 include_friction: bool = False, library: StepLibrary | None = None) -> None:
         robust = method == sc.ROBUST_METHOD
         robot, why = robot_of(offline)
         if robot is None:

@@ -64,19 +64,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from opvc_codegen import step as sc
+from opvc_codegen.defaults import CONTROL_DT, SETTLE_TIME, STALL_TIME
 from opvc_codegen.errors import InputShapeError, SimulationError
 from opvc_codegen.status import END_SPEED_TOL, RunStatus
 
 from opvc_runtime.control import step_engine as se
 from opvc_runtime.simulation.metrics import SimResult
 
-DT = 1e-3
-#: a stall: ṡ = 0 for this long (s) of consecutive steps away from the end
-STALL_TIME = 0.5
-#: the reference at rest this close to s = 1 has arrived
-END_TOL = 1e-5
-#: the window (s) after the end in which the tip's overshoot is watched
-SETTLE_TIME = 0.5
 #: the exceptions of a step or the plant that mean the run diverged
 DIVERGENCE_ERRORS = (SimulationError, InputShapeError, FloatingPointError, np.linalg.LinAlgError)
 #: events of a step that stop the run before its plant step
@@ -88,7 +82,7 @@ def default_t_max(T_nominal: float) -> float:
     return 5.0 * float(T_nominal) + 10.0
 
 
-def stall_steps(stall_time: float, dt: float = DT) -> int:
+def stall_steps(stall_time: float, dt: float = CONTROL_DT) -> int:
     """The stall time in steps (at least one)."""
     return max(1, int(round(stall_time / dt)))
 
@@ -242,7 +236,7 @@ def _settle(backend, plant, sensor, offline, settle_time: float, dt: float) -> t
 
 def closed_loop(offline, backend, plant, sensor, *, method: str, params, label: str | None = None,
                 t_max: float | None = None, stall_time: float = STALL_TIME, settle_time: float = SETTLE_TIME,
-                raise_on_divergence: bool = False, dt: float = DT, extra: dict | None = None) -> SimResult:
+                raise_on_divergence: bool = False, dt: float = CONTROL_DT, extra: dict | None = None) -> SimResult:
     """One closed-loop run of ``backend`` on ``plant`` (module docstring): start, path, end or
     stall or divergence, final sample, settle window, the :class:`SimResult`. The back-end's end
     tolerance and stall steps are its own (it classifies the events); ``stall_time`` is for the

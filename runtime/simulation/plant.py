@@ -98,7 +98,7 @@ import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
 from opvc_codegen.errors import InputShapeError, ScenarioError, SimulationError
-from opvc_codegen.defaults import N_JOINTS
+from opvc_codegen.defaults import CONTROL_DT, N_JOINTS
 from opvc_codegen.model_error import JointFriction, LinkPerturbation, perturbed_urdf_text, validate_friction
 from opvc_codegen.robot_description import RobotDescription, RobotSpec, describe_robot
 
@@ -204,7 +204,7 @@ class RobotPlant:
         payload_kg: float = 0.0,
         payload_com=None,
         tau_max: np.ndarray | None = None,
-        dt: float = 1e-3,
+        dt: float = CONTROL_DT,
         link_mass_error: float = 0.0,
         link_seed: int = 0,
         viscous_friction=None,

@@ -13,6 +13,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from opvc_codegen.defaults import CONTROL_DT, END_TOL, SETTLE_TIME, STALL_TIME
 from opvc_codegen.errors import ScenarioError
 from opvc_codegen.pipeline import OfflineResult
 from opvc_codegen.scenario import AdaptiveParams, PvcParams
@@ -103,7 +104,7 @@ def make_sensors(offline: OfflineResult):
 
 
 def make_reference(offline: OfflineResult, method: str, params: PvcParams | Mapping[str, Any] | None = None,
-                   *, solver=None, dt: float = loop.DT, law=None):
+                   *, solver=None, dt: float = CONTROL_DT, law=None):
     """The reference generator of ``method`` wired to ``offline`` (profile, limits, w(s)) and to
     the control law in force (``law``, default :func:`make_law`)."""
     params = validate_params(method, params)
@@ -154,11 +155,11 @@ def simulate(
     mass_scale: float | None = None,
     solver=None,
     t_max: float | None = None,
-    stall_time: float = loop.STALL_TIME,
-    end_tol: float = loop.END_TOL,
-    settle_time: float = loop.SETTLE_TIME,
+    stall_time: float = STALL_TIME,
+    end_tol: float = END_TOL,
+    settle_time: float = SETTLE_TIME,
     raise_on_divergence: bool = False,
-    dt: float = loop.DT,
+    dt: float = CONTROL_DT,
     engine: str = "c",
 ) -> SimResult:
     """Run one closed-loop simulation (:mod:`opvc_runtime.simulation.loop` for the semantics).
@@ -201,7 +202,7 @@ def simulate(
 
 
 def start_run(offline, method: str, params=None, plant=None, *, meas_is_true: bool = True,
-              dt: float = loop.DT, **kw):
+              dt: float = CONTROL_DT, **kw):
     """(plant, law, gen, cstep) of one compiled run at rest at the start of the path, for
     driving the compiled step by hand (tests, the bench): the plant (new, or the given one)
     reset to q = f(0), the scenario's law, the Python generator and the

@@ -40,10 +40,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from opvc_codegen.defaults import CONTROL_DT
 from opvc_codegen.errors import UnstableLoopError
 
-#: Loop time step (s), the 1 kHz of the closed loop (opvc_runtime.simulation.simulate.DT).
-DT = 1e-3
+#: Loop time step (s), the 1 kHz of the closed loop
+DT = CONTROL_DT
 #: Largest accepted spectral radius of the sampled loop: exp(−dt / 100 s), i.e. every mode must
 #: decay at least with a 100 s time constant. A mode slower than that (or a marginal one, ρ = 1:
 #: no damping at all) does not hold the arm on a task of seconds; a real instability is far above
