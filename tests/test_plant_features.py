@@ -173,11 +173,14 @@ def test_one_substep_is_todays_plant():
 @pytest.mark.parametrize("kw, python_only", [
     ({}, False), ({"coulomb_friction": [0.3] * 7, "coulomb_velocity": [0.2] * 7, "friction_error": 0.2}, False),
     ({"coulomb_friction": [0.3] * 7, "coulomb_velocity": [0.2] * 7, "friction_model": "gaz"}, True),
-    ({"torque_rate_limit": 1000.0}, True), ({"substeps": 2}, True)])
+    ({"torque_rate_limit": 1000.0}, True), ({"substeps": 2}, True), ({"delay_steps": 1}, False),
+    ({"armature": [0.1] * 7}, False)])
 def test_features_only_the_python_step_has_are_flagged(kw, python_only):
-    """needs_python_step: the ideal-plant fast path, which bypasses RobotPlant.step, declines on it."""
+    """needs_python_step: a feature only RobotPlant.step has; ideal: step_ideal is the plant's
+    step (the loop takes it then), only without any of these features."""
     plant = RobotPlant(1.0, **kw)
     assert plant.needs_python_step is python_only
+    assert plant.ideal is (kw == {})
 
 
 def test_explicit_defaults_reproduce_the_cylinder(cylinder_run, cylinder_offline):

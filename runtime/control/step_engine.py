@@ -18,6 +18,7 @@ both engines use the same numbers (α/2, 1 − 1/α, the bound limits with their
 from __future__ import annotations
 
 import ctypes
+import weakref
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -102,6 +103,23 @@ def load_library(artifact: str = sc.ARTIFACT, source_dir: str | None = None) -> 
     return StepLibrary(lib, loaded.path, fp().decode(), artifact, lay_)
 
 
+#: model_fingerprint per controller model object (id -> (weak reference, fingerprint)): a run
+#: asks up to four times (which library, does it hold this model), each ~2 ms; a RobotModel is
+#: not changed after it is built
+_FINGERPRINTS: dict[int, tuple[weakref.ref, str]] = {}
+
+
+def controller_fingerprint(robot) -> str:
+    """:func:`opvc_codegen.step.model_fingerprint` of a RobotModel's dynamics, once per object."""
+    key = id(robot)
+    hit = _FINGERPRINTS.get(key)
+    if hit is not None and hit[0]() is robot:
+        return hit[1]
+    fp = sc.model_fingerprint(robot.model)
+    _FINGERPRINTS[key] = (weakref.ref(robot, lambda _, k=key: _FINGERPRINTS.pop(k, None)), fp)
+    return fp
+
+
 def robot_of(offline) -> tuple[str | None, str]:
     """(step-library robot key, "") of ``offline``'s controller model, or (None, why not): a
     built-in robot runs its committed libraries when the controller model is its nominal one
@@ -115,7 +133,7 @@ def robot_of(offline) -> tuple[str | None, str]:
     builtin = desc is None or (name in sc.BUILTIN_STEP_ROBOTS and desc.urdf_path == urdf_path(name))
     if not builtin:
         return sc.robot_key(offline.robot), ""
-    if sc.model_fingerprint(offline.robot.model) != sc.step_robot(name).fingerprint:
+    if controller_fingerprint(offline.robot) != sc.step_robot(name).fingerprint:
         return None, (f"the compiled step holds the nominal {name}'s dynamics; this scenario's "
                       "controller model differs")
     return name, ""
@@ -125,7 +143,7 @@ def supports(offline, artifact: str = sc.ARTIFACT) -> tuple[bool, str]:
     """(True, "") if the compiled step ``artifact`` can run ``offline``'s controller model, else
     (False, why)."""
     lib = load_library(artifact)
-    if sc.model_fingerprint(offline.robot.model) != lib.fingerprint:
+    if controller_fingerprint(offline.robot) != lib.fingerprint:
         robot, _ = sc.parse_artifact(artifact)
         return False, (f"the compiled step {artifact} holds the nominal {robot}'s dynamics; this "
                        "scenario's controller model differs")
