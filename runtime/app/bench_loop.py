@@ -199,46 +199,58 @@ def _median_compiled_run(off, method, params, plant, repeats: int):
     return runs[len(runs) // 2]
 
 
-def loop_breakdown(off, method, params, plant, run) -> dict | None:
+def loop_breakdown(off, method, params, plant, run, repeats: int = 3) -> dict | None:
     """Where a step of the compiled ``run`` (a :class:`SimResult` of ``method`` on the ideal
     ``plant``) goes, in µs per path step: ``dart_us`` (the plant's step, ``RobotPlant.step_ideal``:
     setForces, forward dynamics, integration, getPositions, getVelocities), ``step_call_us`` (the
-    compiled step through ctypes, writing its row) and ``loop_overhead_us`` (the rest of the
-    loop's wall time per step: copies, event tests). Both parts are replayed from the run's own
-    trace (the plant under its applied torques, then the step at the replayed states), each timed
-    as a whole; ``replayed`` says the replay reproduced the run's rows. None for a plant that is
-    not ideal (:attr:`RobotPlant.ideal`) or a run without steps."""
+    compiled step through ctypes, writing its row), ``loop_overhead_us`` (the rest: copies, event
+    tests) and their sum ``loop_us``. Measured on a replay of the run's steps in the loop's order
+    (:func:`opvc_runtime.simulation.loop.run_segment`, ideal plant) with a clock read around each
+    part, the clock's own cost taken out of the overhead; each the least of ``repeats`` replays
+    (the machine's other load only adds). ``replayed``: the replay gave the run's torques. None
+    for a plant that is not ideal (:attr:`RobotPlant.ideal`) or a run without steps."""
     from opvc_runtime.simulation.backends import CompiledBackend
     from opvc_runtime.simulation.simulate import start_run
 
     n = int(run.extra["steps"])
     if not plant.ideal or n == 0:
         return None
-    plant, law, gen, cs = start_run(off, method, params, plant)
-    backend = CompiledBackend(cs, gen, law, off.robot)
-    backend.start(plant.q, plant.dq, measured=False)
-    tau = np.ascontiguousarray(run.tau_applied[:n])
-    states = [(plant.q, plant.dq)]
-    step_ideal, keep = plant.step_ideal, states.append
-    t0 = time.perf_counter()
-    for i in range(n):
-        keep(step_ideal(tau[i]))
-    dart = time.perf_counter() - t0
-    trace = np.zeros((n + 1, cs.lay.NOUT))
-    step = backend.bind(trace)
-    qv, dqv = backend.q, backend.dq
-    pc, spent = time.perf_counter, 0.0
-    for i in range(n):
-        qv[:], dqv[:] = states[i]
-        t0 = pc()
-        step(i)
-        spent += pc() - t0
+    pc = time.perf_counter
+    t0 = pc()
+    for _ in range(n):
+        pc(), pc(), pc()
+    clock = (pc() - t0) / n  # three clock reads per step
+    best = None
+    for _ in range(max(1, repeats)):
+        plant, law, gen, cs = start_run(off, method, params, plant)
+        backend = CompiledBackend(cs, gen, law, off.robot)
+        backend.start(plant.q, plant.dq, measured=False)
+        trace = np.zeros((n + 1, cs.lay.NOUT))
+        step, step_ideal, cmd = backend.bind(trace), plant.step_ideal, backend.cmd
+        qv, dqv = backend.q, backend.dq
+        qv[:] = plant.q
+        dqv[:] = plant.dq
+        t_step = t_dart = 0.0
+        start = pc()
+        for i in range(n):
+            a = pc()
+            step(i)
+            b = pc()
+            q, dq = step_ideal(cmd)
+            c = pc()
+            qv[:] = q
+            dqv[:] = dq
+            t_step += b - a
+            t_dart += c - b
+        total = pc() - start - clock * n
+        parts = (total, t_dart, t_step)
+        best = parts if best is None else tuple(map(min, best, parts))
     o, nj = cs.lay.OUT["tau_applied"][0], cs.lay.nj
     us = 1e6 / n
-    loop_us = run.wall_time_s * us
-    return {"dart_us": dart * us, "step_call_us": spent * us,
-            "loop_overhead_us": loop_us - (dart + spent) * us, "loop_us": loop_us,
-            "replayed": bool(np.array_equal(trace[:n, o:o + nj], tau))}
+    total, t_dart, t_step = best
+    return {"dart_us": t_dart * us, "step_call_us": t_step * us,
+            "loop_overhead_us": max(total - t_dart - t_step, 0.0) * us, "loop_us": total * us,
+            "replayed": bool(np.array_equal(trace[:n, o:o + nj], run.tau_applied[:n]))}
 
 
 def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: int = 3) -> dict:
