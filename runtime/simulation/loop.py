@@ -60,6 +60,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -69,12 +70,42 @@ from opvc_codegen.errors import InputShapeError, SimulationError
 from opvc_codegen.status import END_SPEED_TOL, RunStatus
 
 from opvc_runtime.control import step_engine as se
+from opvc_runtime.simulation.backends import StepBackend
 from opvc_runtime.simulation.metrics import SimResult
+from opvc_runtime.simulation.sensors import SensorModel
 
 #: the exceptions of a step or the plant that mean the run diverged
 DIVERGENCE_ERRORS = (SimulationError, InputShapeError, FloatingPointError, np.linalg.LinAlgError)
 #: events of a step that stop the run before its plant step
 _STOP_BEFORE_PLANT = (sc.EVENT_DIVERGED, sc.EVENT_PLANT)
+
+
+class Plant(Protocol):
+    """What the closed loop needs of a plant (:class:`~opvc_runtime.simulation.plant.RobotPlant`)."""
+
+    ideal: bool                     #: :meth:`step_ideal` is its step (no joint dynamics, delay ...)
+    torque_rate_limit: np.ndarray | None  #: set: :meth:`step` also takes what the robot adds
+    time: float                     #: its clock (s)
+    steps: int                      #: steps since :meth:`reset`
+    saturated_steps: int            #: of those, steps whose command was clipped
+    rate_limited_steps: int         #: of those, steps the rate limit changed
+
+    @property
+    def q(self) -> np.ndarray: ...
+
+    @property
+    def dq(self) -> np.ndarray: ...
+
+    @property
+    def tau_applied(self) -> np.ndarray: ...
+
+    def reset(self, q0, dq0=None) -> None: ...
+
+    def step(self, tau_cmd, tau_robot=None) -> bool:
+        """Clip, apply for one dt; True if saturated."""
+
+    def step_ideal(self, tau) -> tuple[np.ndarray, np.ndarray]:
+        """One dt under a torque already within the limits: the new (q, q̇)."""
 
 
 def default_t_max(T_nominal: float) -> float:
@@ -110,7 +141,7 @@ def _event_message(ev: int, row: np.ndarray, lay) -> str | None:
     return None
 
 
-def run_segment(backend, plant, sensor, n_max: int) -> Segment:
+def run_segment(backend: StepBackend, plant: Plant, sensor: SensorModel | None, n_max: int) -> Segment:
     """At most ``n_max`` steps of ``backend`` on ``plant`` from its state (module docstring);
     stops on the first event. ``sensor``: the measurement model (None or inactive: exact)."""
     lay, nj = backend.lay, backend.lay.nj
@@ -215,7 +246,8 @@ def path_errors(offline, s_tr: np.ndarray, tip: np.ndarray, diverged: bool):
     return p_ref, err
 
 
-def _settle(backend, plant, sensor, offline, settle_time: float, dt: float) -> tuple[float, int, str | None]:
+def _settle(backend: StepBackend, plant: Plant, sensor: SensorModel | None, offline, settle_time: float,
+            dt: float) -> tuple[float, int, str | None]:
     """(largest tip error against p(1) in mm, lost measurements, divergence message or None) of
     the settle window: q_r = f(1), q̇_r = q̈_r = 0 for ``settle_time`` from the plant's state at
     the end of the path; the error is the true tip's, from the joint trace."""
@@ -234,9 +266,10 @@ def _settle(backend, plant, sensor, offline, settle_time: float, dt: float) -> t
     return float(err.max()) * 1e3, faults, None
 
 
-def closed_loop(offline, backend, plant, sensor, *, method: str, params, label: str | None = None,
-                t_max: float | None = None, stall_time: float = STALL_TIME, settle_time: float = SETTLE_TIME,
-                raise_on_divergence: bool = False, dt: float = CONTROL_DT, extra: dict | None = None) -> SimResult:
+def closed_loop(offline, backend: StepBackend, plant: Plant, sensor: SensorModel | None, *, method: str,
+                params, label: str | None = None, t_max: float | None = None, stall_time: float = STALL_TIME,
+                settle_time: float = SETTLE_TIME, raise_on_divergence: bool = False, dt: float = CONTROL_DT,
+                extra: dict | None = None) -> SimResult:
     """One closed-loop run of ``backend`` on ``plant`` (module docstring): start, path, end or
     stall or divergence, final sample, settle window, the :class:`SimResult`. The back-end's end
     tolerance and stall steps are its own (it classifies the events); ``stall_time`` is for the
