@@ -1,19 +1,16 @@
-"""Test-suite settings and the expensive shared fixtures.
+"""Test-suite settings and the expensive results several test modules read.
 
 Hypothesis runs derandomized so that every run sees the same examples (the project promises the
 same numbers run after run; a failing example reproduces exactly).
 
-Session fixtures hold what several modules need and is costly to make (an offline pipeline, a
-whole ``opvc reproduce``, the bench): built once per session, never mutated by a test (variants
-by ``dataclasses.replace``). The offline results are those of
-:func:`opvc_codegen.pipeline.cached_offline`, the cache the CLI's in-process commands use, so
-``main(["simulate", "cylinder", ...])`` in a test reuses the same offline result.
+Each fixture here is an ordinary session fixture: built on first use in this process, never
+mutated by a test (variants by ``dataclasses.replace``). The offline results are those of
+:func:`opvc_codegen.pipeline.cached_offline` (per process), the cache the CLI's in-process
+commands use, so ``main(["simulate", "cylinder", ...])`` in a test reuses the same offline result.
 
-With pytest-xdist (``--numprocesses 2`` in pyproject.toml) a session fixture is built by every worker that
-needs it; the costly ones are therefore made once per session across workers (``shared``: a
-file lock and a file in the session's common base directory; every offline case likewise), and
-tests that read one module fixture carry an ``xdist_group`` (``--dist loadgroup``) so that one
-worker builds it.
+pytest-xdist is optional. With it (the README's ``-n 2 --dist loadgroup``) every worker builds what
+its own tests read; a test that reads one of the costly fixtures of :data:`ONE_WORKER` joins that
+fixture's ``xdist_group`` here, so one worker builds it.
 """
 
 from hypothesis import settings
@@ -23,162 +20,49 @@ settings.load_profile("opvc")
 
 
 import contextlib  # noqa: E402
-import fcntl  # noqa: E402
 import io  # noqa: E402
 import json  # noqa: E402
 import os  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
 
 import pytest  # noqa: E402
 
 
-def pytest_addoption(parser, pluginmanager):
-    """pytest-xdist is optional: without it (not installed, or ``-p no:xdist``) pyproject's
-    ``--numprocesses 2 --dist loadgroup`` are accepted and ignored, and the suite runs in one
-    process (slower, same tests)."""
-    if pluginmanager.hasplugin("xdist"):
-        return
-    group = parser.getgroup("xdist", "pytest-xdist is not loaded: these options do nothing")
-    group.addoption("--numprocesses", dest="numprocesses", default=None, metavar="N",
-                    help="ignored (pytest-xdist is not loaded)")
-    group.addoption("--dist", dest="dist", default="no", help="ignored (pytest-xdist is not loaded)")
+#: The costly session fixtures below and their xdist group: a test that reads one (directly or
+#: through another fixture) and carries no xdist_group marker of its own joins the group of the
+#: first it reads in this order, so under ``--dist loadgroup`` one worker builds the fixture.
+ONE_WORKER = {
+    "regenerated": "codegen",
+    "two_processes_another_casadi": "codegen",
+    "cylinder_reproduce": "cylinder_reproduce",
+    "bench_cli": "bench",
+    "circle_reproduce_of": "arm_reproduce",
+    "zigzag_offline": "zigzag",
+    "cylinder_toppra_fine": "cylinder_toppra",
+    "cylinder_toppra_1000": "cylinder_toppra",
+}
 
 
-def _session_root(tmp_path_factory):
-    """The directory common to every xdist worker of this session (.../pytest-N; a worker's own
-    basetemp is .../pytest-N/popen-gwK), or the basetemp without xdist."""
-    root = tmp_path_factory.getbasetemp()
-    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if item.get_closest_marker("xdist_group"):
+            continue
+        read = getattr(item, "fixturenames", ())
+        group = next((g for f, g in ONE_WORKER.items() if f in read), None)
+        if group:
+            item.add_marker(pytest.mark.xdist_group(group))
 
 
-def _dumps(value) -> bytes:
-    import pickle
-
-    import casadi as ca
-
-    with ca.global_pickle_context():  # CasADi expressions by CasADi's own serialisation
-        return pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
-
-
-def _loads(data: bytes):
-    import pickle
-
-    import casadi as ca
-
-    with ca.global_unpickle_context():
-        return pickle.loads(data)
-
-
-def _once(path, make, dumps, loads):
-    """``make()`` stored at ``path`` by the first process that gets the file lock beside it; every
-    process returns ``loads`` of the stored bytes, or the value it made itself."""
-    with open(path.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        if path.is_file():
-            return loads(path.read_bytes())
-        value = make()
-        tmp = path.with_suffix(".tmp")
-        tmp.write_bytes(dumps(value))
-        os.replace(tmp, path)
-        return value
-
-
-@pytest.fixture(scope="session")
-def shared(tmp_path_factory):
-    """``shared(name, make, pickled=False)``: ``make()`` computed once per test session across all
-    pytest-xdist workers - the first worker that asks computes it under a file lock in the
-    session's common base directory, the others read the file (the xdist recipe); a JSON value,
-    or with ``pickled`` any picklable one (CasADi and pinocchio objects included, bit for bit).
-    Without xdist it is simply computed once."""
-    root = _session_root(tmp_path_factory)
-    memo = {}
-
-    def get(name, make, pickled=False):
-        if name not in memo:
-            codec = (_dumps, _loads) if pickled else (lambda v: json.dumps(v).encode(), json.loads)
-            memo[name] = _once(root / f"shared-{name}.{'pickle' if pickled else 'json'}", make, *codec)
-        return memo[name]
-
-    return get
-
-
-@pytest.fixture(scope="session", autouse=True)
-def offline_shared_across_workers(tmp_path_factory):
-    """Every offline case (:func:`opvc_codegen.pipeline.cached_offline`, once per process) also
-    once per session: the first xdist worker that needs a case computes it and pickles it under a
-    file lock per case in the session's common base directory; another worker unpickles it
-    (bit for bit the same result: CasADi expressions by CasADi's own serialisation, pinocchio
-    models by theirs, arrays exactly). The key is the case's Scenario (online fields reset, as
-    cached_offline keys it), the TOPP backend and the bytes of a URDF file it names."""
-    import hashlib
-
-    from opvc_codegen import pipeline
-
-    if not os.environ.get("PYTEST_XDIST_WORKER"):
-        yield
-        return
-    root = _session_root(tmp_path_factory) / "offline"
-    root.mkdir(exist_ok=True)
-    compute = pipeline._offline_with
-
-    def offline_with(scenario, backend):
-        h = hashlib.sha256(f"{scenario!r}\0{backend}".encode())
-        if scenario.urdf and os.path.isfile(scenario.urdf):  # (a missing one: the pipeline's error)
-            with open(scenario.urdf, "rb") as fh:
-                h.update(fh.read())
-        return _once(root / f"{h.hexdigest()[:32]}.pickle", lambda: compute(scenario, backend),
-                     _dumps, _loads)
-
-    pipeline._offline_with = offline_with
-    yield
-    pipeline._offline_with = compute
-
-
-@pytest.fixture(scope="session")
-def bench_run(shared):
-    """``opvc bench --json -n 200`` (QP, compiled step and whole runs, TOPP) run once per test
-    session (across xdist workers: ``shared``): ``{"rc": exit status, "stdout": its output,
-    "python_runs": {(method, params): SimResult}}``. ``python_runs``: the bench's Python-engine
-    whole cylinder runs (``simulate(cylinder, method, params, plant=..., engine="python")``),
-    recorded by a spy that returns the real results unchanged. Its readers are in xdist group
-    "bench" (test_shared_fixtures)."""
-
-    def run():
-        from opvc_runtime.simulation import simulate as sim
-        from opvc_runtime.app.cli import main
-
-        real, runs = sim.simulate, {}
-
-        def recording(offline, method, params=None, **kw):
-            r = real(offline, method, params, **kw)
-            if kw.get("engine") == "python" and offline.scenario.name == "cylinder":
-                runs[method, r.params] = r
-            return r
-
-        buf = io.StringIO()
-        sim.simulate = recording  # bench_step looks it up in its module at call time
-        try:
-            with contextlib.redirect_stdout(buf):
-                rc = main(["bench", "--json", "-n", "200"])
-        finally:
-            sim.simulate = real
-        return {"rc": rc, "stdout": buf.getvalue(), "python_runs": runs}
-
-    return shared("bench_run", run, pickled=True)
-
-
-@pytest.fixture(scope="session")
-def bench_cli(bench_run):
-    """``opvc bench --json -n 200`` run once per test session (``bench_run``): ``{"rc": exit
-    status, "stdout": its output}``. The bench tests (CLI keys, step/sim sections, QP and TOPP
-    sections) all read this one run."""
-    return {"rc": bench_run["rc"], "stdout": bench_run["stdout"]}
+# ----------------------------------------------------------------------------- offline results
 
 
 @pytest.fixture(scope="session")
 def cylinder_offline():
-    """The built-in cylinder scenario's offline result (IK, nominal and true TOPP, regions), built
-    once per test session; tests that change online keys use ``dataclasses.replace(offline,
-    scenario=apply_overrides(...))`` on it and never mutate it."""
+    """The built-in cylinder scenario's offline result (IK, nominal and true TOPP, regions); tests
+    that change online keys use ``dataclasses.replace(offline, scenario=apply_overrides(...))`` on
+    it and never mutate it."""
     from opvc_runtime.simulation.simulate import build_offline
 
     return build_offline("cylinder")
@@ -186,60 +70,64 @@ def cylinder_offline():
 
 @pytest.fixture(scope="session")
 def zigzag_offline():
-    """The built-in zig-zag scenario's offline result, once per session (as ``cylinder_offline``)."""
+    """The built-in zig-zag scenario's offline result (as ``cylinder_offline``)."""
     from opvc_runtime.simulation.simulate import build_offline
 
     return build_offline("zigzag")
 
 
 @pytest.fixture(scope="session")
-def cylinder_reproduce(tmp_path_factory, shared):
-    """``opvc reproduce cylinder`` (every Table II row, results.json, table.md, figures) run once
-    per session (across xdist workers: ``shared``): (output directory, the dict
-    :func:`opvc_runtime.app.commands.reproduce` returns). Tests read its rows and its SimResults
-    (``res["results"]``, labelled by row) and never write into the directory."""
-    from opvc_runtime.app.commands import reproduce
+def synthetic_topp():
+    """(robot with the TIGHT torque limits, the synthetic joint path, solve_topp(robot, jp,
+    K=1000)) of tests/synthetic.py."""
+    from opvc_codegen import topp
+    from opvc_codegen.model import load_panda
+    from synthetic import TIGHT, synthetic_path, with_limits
 
-    out = _session_root(tmp_path_factory) / "reproduce_cylinder"
-    return out, shared("reproduce_cylinder", lambda: reproduce("cylinder", out, progress=False,
-                                                                figures=True), pickled=True)
-
-
-@pytest.fixture(scope="session")
-def zigzag_reproduce(shared):
-    """``opvc reproduce zigzag`` without output files, once per session (as above)."""
-    from opvc_runtime.app.commands import reproduce
-
-    return shared("reproduce_zigzag", lambda: reproduce("zigzag", None, progress=False, figures=False),
-                  pickled=True)
+    robot = with_limits(load_panda(), TIGHT)
+    jp = synthetic_path()
+    return robot, jp, topp.solve_topp(robot, jp, K=1000)
 
 
 @pytest.fixture(scope="session")
-def circle_reproduce_of(tmp_path_factory, shared):
-    """``get(name)``: ``opvc reproduce <name>`` (``ur5_circle``, ``xarm7_circle``; results.json and
-    table.md, no figures) run once per session across xdist workers: (output directory, the dict
-    :func:`opvc_runtime.app.commands.reproduce` returns). test_any_arm checks its rows; test_step's
-    other-arm tests take its compiled PVC and OPVC runs."""
-    from opvc_runtime.app.commands import reproduce
+def cylinder_toppra_fine(cylinder_offline):
+    """{"nominal": T, "true": T}: toppra (collocation) on the built-in cylinder's joint path and the
+    nominal / true model's limits, refined to K = 4000 (:func:`opvc_codegen.toppra_ref.toppra_T`)."""
+    from opvc_codegen.toppra_ref import toppra_T
 
-    def get(name):
-        out = _session_root(tmp_path_factory) / f"reproduce_{name}"
-        return out, shared(f"reproduce_{name}", lambda: reproduce(name, out, progress=False, figures=False),
-                           pickled=True)
+    off = cylinder_offline
+    return {"nominal": toppra_T(off.robot, off.joint_path, 4000)[0],
+            "true": toppra_T(off.robot_true, off.joint_path, 4000)[0]}
+
+
+@pytest.fixture(scope="session")
+def cylinder_toppra_1000(cylinder_offline):
+    """``get(which)``: (T, wall s) of toppra (collocation) on the built-in cylinder's joint path at
+    K = 1000 (:func:`opvc_codegen.toppra_ref.toppra_T`, the call ``topp_solver.toppra_solve``
+    makes) with the ``"nominal"`` or ``"true"`` model's limits, solved on first use."""
+    from opvc_codegen.toppra_ref import toppra_T
+
+    memo = {}
+
+    def get(which):
+        if which not in memo:
+            robot = {"nominal": cylinder_offline.robot, "true": cylinder_offline.robot_true}[which]
+            memo[which] = tuple(toppra_T(robot, cylinder_offline.joint_path, 1000))
+        return memo[which]
 
     return get
 
 
+# ----------------------------------------------------------------------------- closed-loop runs
+
+
 @pytest.fixture(scope="session")
-def cylinder_run(cylinder_offline, cylinder_reproduce):
+def cylinder_run(cylinder_offline):
     """``run(method, params=None)``: the SimResult of ``simulate(cylinder_offline, method, params)``
-    on the scenario's plant, once per session. A run ``opvc reproduce cylinder`` made with the
-    same method and parameters *is* that run (same call, same numbers; its label is the row's);
-    any other is simulated on first use and kept. Never mutate a result."""
+    on the scenario's plant, simulated on first use and kept. Never mutate a result."""
     from opvc_runtime.simulation.simulate import make_plant, simulate, validate_params
 
-    _, res = cylinder_reproduce
-    memo = {(r.method, r.params): r for r in res["results"]}
+    memo = {}
     plant = []
 
     def run(method, params=None):
@@ -254,17 +142,124 @@ def cylinder_run(cylinder_offline, cylinder_reproduce):
 
 
 @pytest.fixture(scope="session")
-def synthetic_topp(shared):
-    """(robot with the TIGHT torque limits, the synthetic joint path, solve_topp(robot, jp,
-    K=1000)) of tests/synthetic.py, solved once per session (across xdist workers: ``shared``)."""
+def cylinder_reproduce(tmp_path_factory):
+    """``opvc reproduce cylinder`` (every Table II row, results.json, table.md, figures): (output
+    directory, the dict :func:`opvc_runtime.app.commands.reproduce` returns). Tests read its rows and
+    its SimResults (``res["results"]``, labelled by row) and never write into the directory."""
+    from opvc_runtime.app.commands import reproduce
 
-    def make():
-        from opvc_codegen import topp
-        from opvc_codegen.model import load_panda
-        from synthetic import TIGHT, synthetic_path, with_limits
+    out = tmp_path_factory.mktemp("reproduce_cylinder")
+    return out, reproduce("cylinder", out, progress=False, figures=True)
 
-        robot = with_limits(load_panda(), TIGHT)
-        jp = synthetic_path()
-        return robot, jp, topp.solve_topp(robot, jp, K=1000)
 
-    return shared("synthetic_topp", make, pickled=True)
+@pytest.fixture(scope="session")
+def zigzag_reproduce(zigzag_offline):
+    """``opvc reproduce zigzag`` without output files (its offline result is ``zigzag_offline``)."""
+    from opvc_runtime.app.commands import reproduce
+
+    return reproduce("zigzag", None, progress=False, figures=False)
+
+
+@pytest.fixture(scope="session")
+def circle_reproduce_of(tmp_path_factory):
+    """``get(name)``: ``opvc reproduce <name>`` (``ur5_circle``, ``xarm7_circle``; results.json and
+    table.md, no figures), run on first use: (output directory, the dict
+    :func:`opvc_runtime.app.commands.reproduce` returns). test_any_arm checks its rows; test_step's
+    other-arm tests take its compiled PVC and OPVC runs."""
+    from opvc_runtime.app.commands import reproduce
+
+    memo = {}
+
+    def get(name):
+        if name not in memo:
+            out = tmp_path_factory.mktemp(f"reproduce_{name}")
+            memo[name] = out, reproduce(name, out, progress=False, figures=False)
+        return memo[name]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def bench_cli():
+    """``opvc bench --json -n 200`` (QP, compiled step and whole runs, TOPP): ``{"rc": exit
+    status, "stdout": its output}``."""
+    from opvc_runtime.app.cli import main
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["bench", "--json", "-n", "200"])
+    return {"rc": rc, "stdout": buf.getvalue()}
+
+
+# ----------------------------------------------------------------------------- code generation
+
+
+@pytest.fixture(scope="session")
+def regenerated(tmp_path_factory):
+    """The folder into which a fresh Python process wrote every artifact and the manifest
+    (``codegen.generate``: no hidden state, timestamps, dict order, ...);
+    test_regeneration_is_byte_identical compares it with the committed generated/
+    byte for byte."""
+    out = tmp_path_factory.mktemp("fresh_regeneration")
+    subprocess.run([sys.executable, "-c", f"from opvc_codegen.codegen import generate; generate({str(out)!r})"],
+                   check=True, timeout=600)
+    return out
+
+
+#: the casadi version the processes of :func:`two_processes_another_casadi` pretend is installed
+OTHER_CASADI = "3.9.7"
+
+_ANOTHER_CASADI_SCRIPT = r"""
+import json, sys
+import casadi
+casadi.__version__ = sys.argv[1]            # "another casadi is installed"
+import numpy as np
+import opvc_codegen.qp as qp
+
+def boom(*a, **k):
+    raise AssertionError("the symbolic QP formulation was rebuilt at load")
+
+qp.formulation = boom                      # loading must not touch the formulation
+qp.build_explicit_solver = boom
+from opvc_codegen import artifacts, codegen, topp_solvers
+from opvc_runtime import OpvcSolver
+
+out = {}
+s = OpvcSolver(5, n=6)                     # the smallest committed QP (the cold compile: about 1 s)
+a = np.ones((5, 6))
+out["qp"] = list(s.solve(a, np.zeros((5, 6)), np.zeros(5), 0.5, -np.ones(6), np.ones(6)))
+out["qp_infeasible"] = list(s.solve(a, np.full((5, 6), 5.0), np.ones(5), 0.5, -np.ones(6), np.ones(6)))
+out["qp_library_in_cache"] = str(s.library_path).startswith(sys.argv[2])
+try:
+    topp_solvers.ToppSolver(1000, "generated")
+    out["topp"] = "loaded"
+except artifacts.CasadiVersionError as e:
+    out["topp"] = str(e)
+warnings = []
+out["check_problems"] = codegen.check(warnings=warnings)
+out["check_warnings"] = warnings
+print(json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="session")
+def two_processes_another_casadi(tmp_path_factory):
+    """Two fresh processes started together on one cold build cache (``OPVC_CACHE_DIR``), each
+    with ``casadi.__version__`` patched to :data:`OTHER_CASADI` and the symbolic QP formulation
+    booby-trapped before opvc is imported, each building, loading and solving the smallest QP
+    (n = 6, N = 5), trying the casadi-linked TOPP and running ``codegen.check``: the
+    concurrent-build test (one compiles, the other waits on the folder's lock) and the
+    casadi-version tests read the same two runs. ``{"returncodes",
+    "stderr", "outputs": [each one's JSON], "libraries": the cache's .so files, "leftovers": its
+    .build-* folders}``, listed after both ended."""
+    cache = tmp_path_factory.mktemp("cold_cache")
+    env = {**os.environ, "OPVC_CACHE_DIR": str(cache)}
+    procs = [subprocess.Popen([sys.executable, "-c", _ANOTHER_CASADI_SCRIPT, OTHER_CASADI, str(cache)],
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    return {"returncodes": [p.returncode for p in procs], "stderr": [e for _, e in outs],
+            "outputs": [json.loads(o.strip().splitlines()[-1]) if p.returncode == 0 else None
+                        for p, (o, _) in zip(procs, outs)],
+            "libraries": sorted(str(p.relative_to(cache)) for p in cache.rglob("*.so")),
+            "leftovers": sorted(str(p.relative_to(cache)) for p in cache.rglob(".build-*"))}

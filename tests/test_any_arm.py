@@ -203,7 +203,6 @@ def circle_reproduce(request, circle_reproduce_of):
 
 @pytest.mark.slow
 @pytest.mark.dart
-@pytest.mark.xdist_group("arm_reproduce")  # one worker: the arm offline cases and the reproduce
 def test_reproduce_circles_table_ii_layout_and_acceptance(circle_reproduce):
     """Issue 11's acceptance: OPVC has no inversion where PVC has some and beats the adaptive
     law (smallest inversion-free k_γ, else the largest tried) on Δp_true."""

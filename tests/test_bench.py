@@ -1,9 +1,4 @@
-"""`opvc bench`'s QP and TOPP sections (the session's one bench run, conftest.bench_cli).
-
-Here rather than in tests/test_codegen.py and tests/test_topp_codegen.py: pytest-xdist joins every xdist_group marker of a test,
-so inside those modules (groups codegen, topp_codegen) these tests would form a group of its own and could wait on
-the other worker for the bench run.
-"""
+"""`opvc bench`'s QP and TOPP sections (the session's one bench run, conftest.bench_cli)."""
 
 import numpy as np
 import pytest
@@ -11,7 +6,6 @@ import pytest
 pytestmark = [pytest.mark.codegen, pytest.mark.dart, pytest.mark.slow]
 
 
-@pytest.mark.xdist_group("bench")
 def test_bench_smoke(bench_cli):
     """The QP section of the session's `opvc bench --json -n 200` (conftest.bench_cli)."""
     import json
@@ -26,7 +20,6 @@ def test_bench_smoke(bench_cli):
         assert r[k] > 0, k
 
 
-@pytest.mark.xdist_group("bench")
 def test_bench_c_program_solves_the_ctypes_problems(bench_cli):
     """The C timing program of the session's bench run links the library the controller loads:
     its sum of x over the n = 200 timed instances equals, bit for bit, the same sum of
@@ -48,7 +41,6 @@ def test_bench_c_program_solves_the_ctypes_problems(bench_cli):
     assert r["infeasible_fraction"] == infeasible / r["n"] and infeasible > 0
 
 
-@pytest.mark.xdist_group("bench")
 def test_bench_step_records_the_states_it_times(bench_cli):
     """Each step entry of the session's bench (n = 200, so n_python = 200 too) times the first
     200 states of the method's compiled cylinder run (a run is thousands of steps long)."""
@@ -60,7 +52,6 @@ def test_bench_step_records_the_states_it_times(bench_cli):
         assert out["sim"][label]["simulated_s"] > 1.0, label
 
 
-@pytest.mark.xdist_group("bench")
 def test_bench_topp_keys(bench_cli):
     """The TOPP section of the session's `opvc bench --json -n 200` (conftest.bench_cli)."""
     import json
@@ -83,7 +74,6 @@ def test_bench_topp_keys(bench_cli):
     assert all(r["backend"] == "tridiag" and r["cold_s"] > 0 and r["iterations"] > 0 for r in sc)
 
 
-@pytest.mark.xdist_group("bench")
 def test_bench_experiment_section(bench_cli):
     """The experiment section of the session's `opvc bench --json -n 200` (a short bench: one
     repeat, the Python engine on EXPERIMENT_SHORT_PYTHON_METHODS only): per method, the compiled
@@ -115,7 +105,6 @@ def test_bench_experiment_section(bench_cli):
     assert "cylinder_experiment" in text and all(f"  {label} " in text for label in STEP_BENCH_METHODS)
 
 
-@pytest.mark.xdist_group("bench")
 def test_topp_scaling_example_writes_plot_and_record(bench_cli, tmp_path):
     """examples/topp_scaling.py on the session's bench output: the record (command, commit, the
     bench's TOPP section) and the scaling figure."""

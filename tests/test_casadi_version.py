@@ -1,7 +1,7 @@
 """Generated code must not break when casadi moves (issue 7 item 3).
 
 Two fresh processes pretend another casadi is installed (``casadi.__version__`` patched before opvc
-is imported; tests/_fixtures_h2.py ``two_processes_another_casadi``, started together on one cold
+is imported; conftest.py ``two_processes_another_casadi``, started together on one cold
 build cache, the runs test_codegen.py's concurrent-build test reads too). The self-contained QP must
 still compile (cold cache), load and solve without any symbolic work; the casadi-linked TOPP library
 must refuse with a one-line error naming the version it needs; ``opvc codegen --check`` must warn,
@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from _fixtures_h2 import OTHER_CASADI as OTHER
-from _fixtures_h2 import two_processes_another_casadi  # noqa: F401
+from conftest import OTHER_CASADI as OTHER
 from opvc_codegen import artifacts, codegen
 
 pytestmark = pytest.mark.codegen

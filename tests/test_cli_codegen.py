@@ -4,16 +4,13 @@ import pytest
 
 from opvc_runtime.app.cli import main
 
-from _fixtures_h2 import regenerated  # noqa: F401
-
 pytestmark = pytest.mark.codegen
 
 
-@pytest.mark.xdist_group("codegen")  # beside tests/test_codegen.py, which reads the same regeneration
-def test_codegen_rebuilds_libraries_into_the_cache(capsys, regenerated):
+@pytest.mark.xdist_group("codegen")  # beside tests/test_codegen.py: every artifact's text, made once per process
+def test_codegen_rebuilds_libraries_into_the_cache(capsys):
     """Into the session's build cache (the one every other test loads from): the TOPP library is
-    compiled cold once per cache, not once more here; each library lands where load() finds it.
-    The regenerated texts are the session's fresh-process regeneration's (`regenerated`)."""
+    compiled cold once per cache, not once more here; each library lands where load() finds it."""
     from pathlib import Path
 
     from opvc_codegen import artifacts
@@ -33,7 +30,6 @@ def test_codegen_rebuilds_libraries_into_the_cache(capsys, regenerated):
 
 @pytest.mark.slow
 @pytest.mark.dart
-@pytest.mark.xdist_group("bench")
 def test_bench_json_has_the_issue_keys(bench_cli):
     import json
 

@@ -12,7 +12,6 @@ from opvc_codegen import mvc
 from opvc_codegen.pipeline import cached_offline, run_offline
 from opvc_codegen.scenario import apply_overrides, load_scenario
 from opvc_runtime.app.cli import main
-from _fixtures_h4 import cylinder_toppra_fine  # noqa: F401
 
 
 def run_json(capsys, *args) -> dict:

@@ -18,10 +18,8 @@ from opvc_runtime import OpvcSolver
 from opvc_runtime import ReferenceOpvcSolver
 from opvc_runtime.backend import build as rbuild
 
-from _fixtures_h2 import regenerated, two_processes_another_casadi  # noqa: F401
-
-# one worker: the tests that read every artifact's text (check, generate, the manifest's hashes)
-# take it from the session's one fresh-process regeneration (_fixtures_h2.regenerated)
+# one worker: every artifact's text (check, generate, the manifest's hashes) is made once per
+# process, the fresh-process regeneration (conftest.regenerated) once per session
 pytestmark = [pytest.mark.codegen, pytest.mark.xdist_group("codegen")]
 
 GEN = codegen.default_out_dir()
@@ -37,7 +35,7 @@ def _copy_generated(dst: Path) -> Path:
     return dst
 
 
-def test_committed_generated_is_up_to_date(regenerated):
+def test_committed_generated_is_up_to_date():
     assert codegen.check() == []
     assert codegen.check(GEN, deep=False) == []
 
@@ -57,7 +55,7 @@ def test_regeneration_is_byte_identical(tmp_path, regenerated):
     assert codegen.generate(tmp_path) == []  # second run: nothing to write
 
 
-def test_manifest_content(regenerated):
+def test_manifest_content():
     m = codegen.read_manifest()
     assert m["regenerate"] == "opvc codegen"
     for name, art in codegen.ARTIFACTS.items():
@@ -68,7 +66,7 @@ def test_manifest_content(regenerated):
     assert {"opvc_qp_N5", "opvc_qp_N10"} <= set(m["artifacts"])
 
 
-def test_tampered_and_missing_files_are_reported(tmp_path, capsys, regenerated):
+def test_tampered_and_missing_files_are_reported(tmp_path, capsys):
     d = _copy_generated(tmp_path / "g")
     assert codegen.check(d) == []
     c = d / "opvc_qp_N5.c"
@@ -88,7 +86,7 @@ def test_tampered_and_missing_files_are_reported(tmp_path, capsys, regenerated):
     assert codegen.main_codegen(check=True, out_dir=d) == 0
 
 
-def test_stale_manifest_formulation_hash(tmp_path, regenerated):
+def test_stale_manifest_formulation_hash(tmp_path):
     d = _copy_generated(tmp_path / "g")
     m = json.loads((d / "manifest.json").read_text())
     m["artifacts"]["opvc_qp_N5"]["formulation_hash"] = "0" * 64
@@ -138,7 +136,7 @@ def test_missing_compiler_message(tmp_path, monkeypatch):
 def test_concurrent_builds_are_atomic(two_processes_another_casadi):
     """Two processes started together want the same library on a fresh cache (the smallest QP,
     n = 6): one compiles, the other waits on the folder's lock and reuses it; both solve; one
-    library, no leftovers. The two are _fixtures_h2.two_processes_another_casadi (they also pretend
+    library, no leftovers. The two are conftest.two_processes_another_casadi (they also pretend
     another casadi is installed, which a self-contained QP's build ignores: test_casadi_version.py)."""
     runs = two_processes_another_casadi
     assert runs["returncodes"] == [0, 0], runs["stderr"]
@@ -250,7 +248,7 @@ def test_wrapper_templates_are_files():
     assert "@NAME@_formulation_hash" in artifacts.template("qp_wrapper.c")
 
 
-def test_register_artifact_is_generic(tmp_path, regenerated):
+def test_register_artifact_is_generic(tmp_path):
     art = codegen.Artifact("dummy_test", c_file="dummy.txt", exports=(),
                            produce=lambda: {"dummy.txt": "hello\n"},
                            formulation=lambda: codegen.sha256_text("dummy"))

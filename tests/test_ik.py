@@ -121,7 +121,6 @@ def solved(robot, cylinder_offline, zigzag_offline):
     return out
 
 
-@pytest.mark.xdist_group("ik_solved")  # one worker builds `solved`
 @pytest.mark.parametrize("name", list(PATHS))
 def test_ik_tracks_path_at_and_between_nodes(robot, solved, name):
     path, jp = solved[name]
@@ -135,7 +134,6 @@ def test_ik_tracks_path_at_and_between_nodes(robot, solved, name):
     assert ep.max() <= 1e-6 and eo.max() <= 1e-6
 
 
-@pytest.mark.xdist_group("ik_solved")  # one worker builds `solved`
 @pytest.mark.parametrize("name", list(PATHS))
 def test_ik_respects_joint_limits_with_margin(robot, solved, name):
     _, jp = solved[name]
@@ -147,7 +145,6 @@ def test_ik_respects_joint_limits_with_margin(robot, solved, name):
     assert np.all(jp.q[0] <= robot.limits.q_max - MARGIN + 1e-9)
 
 
-@pytest.mark.xdist_group("ik_solved")  # one worker builds `solved`
 def test_cylinder_keeps_joint_4_off_its_lower_limit(robot, solved):
     """Minimum-motion IK takes joint 4 below -3.0718 near s = 0.5; the optimised posture must not."""
     _, jp = solved["cylinder"]
@@ -172,7 +169,6 @@ def test_cylinder_keeps_joint_4_off_its_lower_limit(robot, solved):
     assert np.abs(q_opt - Q0[:10]).max() < 0.2
 
 
-@pytest.mark.xdist_group("ik_solved")  # one worker builds `solved`
 @pytest.mark.parametrize("name", list(PATHS))
 def test_ik_derivatives_match_finite_differences(solved, name):
     _, jp = solved[name]
@@ -187,7 +183,6 @@ def test_ik_derivatives_match_finite_differences(solved, name):
     assert np.abs((d_p - d_m) / (2 * h) - dd).max() <= 1e-5 * scale2
 
 
-@pytest.mark.xdist_group("ik_solved")  # one worker builds `solved`
 @pytest.mark.parametrize("name", list(PATHS))
 def test_ik_node_derivatives_are_the_ode_solution(solved, name):
     """f' at the nodes equals the slope of the integrated q (not just of the interpolant)."""
@@ -200,7 +195,6 @@ def test_ik_node_derivatives_are_the_ode_solution(solved, name):
     assert np.abs(fd2 - jp.ddq[2:-2]).max() <= 1e-3 * np.abs(jp.ddq).max()
 
 
-@pytest.mark.xdist_group("ik_solved")  # one worker builds `solved`
 @pytest.mark.parametrize("name", ["cylinder", "zigzag"])
 def test_dynamics_consistency_with_time_law(robot, solved, name):
     """τ from pinocchio on q(t) = f(s(t)) equals Γ1 s̈ + Γ2 ṡ² + G (eq. 21) with Γ from f', f''."""
@@ -229,17 +223,14 @@ def test_dynamics_consistency_with_time_law(robot, solved, name):
     assert max(errs) <= 1e-5
 
 
-@pytest.mark.xdist_group("ik_solved")  # one worker builds `solved`
 def test_ik_is_deterministic(robot, solved):
-    """A fresh solve equals the session's (``solved``: the zig-zag's offline result, which under
-    xdist may come from another worker's process) bit for bit."""
+    """A fresh solve equals the session's (``solved``: the zig-zag's offline result) bit for bit."""
     path, jp = solved["zigzag"]
     again = ik.solve_ik(robot, path, n_points=jp.q.shape[0], limit_margin=MARGIN)
     for f in ("q", "dq", "ddq"):
         assert np.array_equal(getattr(again, f), getattr(jp, f)), f
 
 
-@pytest.mark.xdist_group("ik_solved")  # one worker builds `solved`
 def test_ik_converges_with_the_grid(robot, solved):
     """The nodes sample one ODE solution: a coarser grid gives the same f at shared s."""
     _, fine = solved["cylinder"]

@@ -116,7 +116,6 @@ def test_tool_rpy_gives_R0():
 
 
 # --------------------------------------------------------------------------- IK, TOPP, critical region
-@pytest.mark.xdist_group("robots_arm")  # one worker builds each `arm`
 def test_ik_follows_the_circle_within_the_limits(arm):
     name, robot, jp = arm
     ep, eo = ik.tracking_errors(robot, circle(name), jp, np.linspace(0, 1, 4001))
@@ -129,7 +128,6 @@ def test_ik_follows_the_circle_within_the_limits(arm):
     assert ik.manipulability(kin, jp.q).min() >= 5 * ik.IkSettings().manipulability_min
 
 
-@pytest.mark.xdist_group("robots_arm")  # one worker builds each `arm`
 def test_topp_matches_toppra_and_the_circle_has_a_critical_region(arm):
     name, robot, jp = arm
     # the formulation on another arm, not the NLP solver: the in-process fatrop backend (a third of

@@ -155,13 +155,9 @@ def _per_step_agreement(off, method, params, label, every=173):
 
 
 @pytest.fixture(scope="module")
-def both_engines(cylinder_offline, cylinder_run, bench_run):
+def both_engines(cylinder_offline, cylinder_run):
     """(Python-engine run, compiled run) per row and law; the compiled runs of the cylinder's own
-    law are the session's (conftest.cylinder_run: the same call, same numbers), and so are its
-    Python-engine runs that `opvc bench` makes (conftest.bench_run: the same simulate call on the
-    cylinder, same numbers)."""
-    from opvc_runtime.simulation.simulate import validate_params
-
+    law are the session's (conftest.cylinder_run: the same call, same numbers)."""
     out = {}
     for law in LAWS:
         off = _offline(cylinder_offline, law)
@@ -170,23 +166,21 @@ def both_engines(cylinder_offline, cylinder_run, bench_run):
             if (label, law) not in WHOLE_RUNS:
                 continue
             p = _params(off, method, over)
-            py = (bench_run["python_runs"].get((method, validate_params(method, p)))
-                  if off is cylinder_offline else None)
-            out[label, law] = (simulate(off, method, p, plant=plant, engine="python") if py is None else py,
+            out[label, law] = (simulate(off, method, p, plant=plant, engine="python"),
                                cylinder_run(method, p) if off is cylinder_offline
                                else simulate(off, method, p, plant=plant))
     return out
 
 
-#: the whole runs compared across engines: every row under (18), whose Python-engine runs the
-#: session's bench already made; under (37) (the general path: the plant's friction and armature,
-#: F̂, RobotPlant.step per step) the paper's OPVC, the row that exercises the most of the step —
+#: the whole runs compared across engines: every row under (18); under (37) (the general path: the
+#: plant's friction and armature, F̂, RobotPlant.step per step) the paper's OPVC, the row that
+#: exercises the most of the step —
 #: the other rows' (37) steps are held to the Python reference state by state
 #: (test_step_agrees_with_python_per_step), which costs a fraction of a whole Python-engine run
 WHOLE_RUNS = [(r[0], "computed_torque") for r in ROWS] + [("opvc", "experiment")]
 
 
-@pytest.mark.xdist_group("bench")  # one worker builds both_engines, beside the bench it reads
+@pytest.mark.xdist_group("both_engines")  # one worker builds both_engines
 @pytest.mark.parametrize("label, law", WHOLE_RUNS)
 def test_whole_runs_agree(both_engines, label, law):
     py, c = both_engines[label, law]
@@ -364,7 +358,6 @@ def test_engine_switch_and_fallback(cylinder_offline):
         simulate(off, "pvc", engine="fortran")
 
 
-@pytest.mark.xdist_group("bench")
 def test_bench_step_keys(bench_cli):
     """opvc bench's step/sim sections: every method, every key, both engines on the same run
     (the session's `opvc bench --json -n 200`, conftest.bench_cli)."""
@@ -611,7 +604,6 @@ def _reproduced_run(res, offline, method, params=None):
 
 
 @pytest.mark.dart
-@pytest.mark.xdist_group("arm_reproduce")  # the worker that runs test_any_arm's reproduce of the arm
 def test_other_arms_run_their_own_libraries(arm_offline, circle_reproduce_of):
     """The UR5 (6 joints) and the xArm7: their committed step libraries (their nominal dynamics,
     layouts sized by the joint count); OPVC per step under the contract (lost measurements

@@ -17,7 +17,8 @@ from opvc_runtime.app.cli import main
 from opvc_runtime.app.sweep import offline_key, split_values, sweep
 import contract
 
-pytestmark = [pytest.mark.dart, pytest.mark.slow]
+# one worker: the `local` sweep starts the fork server the other sweeps here reuse
+pytestmark = [pytest.mark.dart, pytest.mark.slow, pytest.mark.xdist_group("sweep")]
 
 ONE_TURN = ('[scenario]\nname = "one_turn"\n[path]\nx = "0.484 + 0.2*cos(2*pi*s)"\n'
             'y = "0.2*sin(2*pi*s)"\nz = "0.25*s/3"\n[grid]\ntopp_intervals = 200\nik_points = 401\n')
@@ -43,7 +44,6 @@ def local(scen, tmp_path_factory):
     return sweep(str(scen), VARY, 2, ["opvc"], out, workers=2, progress=False), out
 
 
-@pytest.mark.xdist_group("sweep_local")  # one worker runs the local sweep
 def test_local_pool_writes_rows_csv_and_figures(local):
     res, out = local
     runs = json.loads((out / "sweep.json").read_text())["runs"]
@@ -72,7 +72,6 @@ def test_local_pool_writes_rows_csv_and_figures(local):
     assert [e["label"] for e in res["summary"]] == ["opvc"] * 4
 
 
-@pytest.mark.xdist_group("sweep_local")  # one worker runs the local sweep
 def test_offline_pipeline_once_per_offline_case(local, scen):
     res, _ = local
     cases = res["offline_cases"]
@@ -90,7 +89,6 @@ def test_offline_pipeline_once_per_offline_case(local, scen):
     assert offline_key(apply_overrides(sc, {"grid.ik_points": 601})) != offline_key(sc)
 
 
-@pytest.mark.xdist_group("sweep_local")  # one worker runs the local sweep
 def test_row_equals_a_direct_run(local, scen):
     """A sweep row is the run `opvc reproduce` would make with sensors.seed = the row's seed
     (the offline result shipped by pickle, bit for bit)."""
@@ -108,7 +106,6 @@ def test_row_equals_a_direct_run(local, scen):
     assert {k: row[k] for k in direct if k != "wall_time_s"} == _numbers(direct)
 
 
-@pytest.mark.xdist_group("sweep_local")  # one worker runs the local sweep
 def test_dask_cluster_gives_the_local_pool_numbers(local, scen, tmp_path):
     """Same numbers on a Dask cluster; the k_γ search held fixed; a failing cell is rows, not a crash."""
     distributed = pytest.importorskip("distributed")
@@ -142,7 +139,6 @@ def test_dask_cluster_gives_the_local_pool_numbers(local, scen, tmp_path):
     assert [e["errors"] for e in dres["summary"]] == [0, 0, 2, 2]
 
 
-@pytest.mark.xdist_group("sweep_local")  # the local sweep's fork server
 def test_pool_workers_fork_from_the_server_with_the_parents_environment(local, monkeypatch, tmp_path):
     """Local-pool workers come from the fork server (started by the `local` sweep in this
     process, before this test changed anything), not from this process, which holds CasADi and
@@ -197,7 +193,6 @@ def test_unwritable_out_is_one_line_and_exit_2(scen, tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "--out" in err and "writable" in err
 
 
-@pytest.mark.xdist_group("sweep_local")  # the local sweep's fork server starts its one worker
 def test_counts_split_by_status_and_inversions_apart(scen, tmp_path):
     """finished / overran_end / failed (did_not_finish, diverged, error) are separate counts in
     the summary, its table and the figure, and runs with inversions are counted apart: on one
@@ -230,7 +225,6 @@ def test_counts_split_by_status_and_inversions_apart(scen, tmp_path):
     assert (tmp_path / "sweep_true_model.mass_scale.png").stat().st_size > 10_000
 
 
-@pytest.mark.xdist_group("sweep_local")  # the local sweep's fork server starts its one worker
 def test_cases_sharing_a_nominal_model_solve_its_topp_once(tmp_path, monkeypatch):
     """The sweep's offline cases go through pipeline.cached_offline: two payloads on one nominal
     model are two offline cases but three TOPP solves (one nominal, two true), and the case that

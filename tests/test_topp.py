@@ -10,7 +10,6 @@ from opvc_codegen.errors import ScenarioError, ToppInfeasibleError
 from opvc_codegen.model import load_panda
 from opvc_codegen.toppra_ref import toppra_T
 from synthetic import Q1, TIGHT, synthetic_path, with_limits
-from _fixtures_h4 import cylinder_toppra_1000, cylinder_toppra_fine  # noqa: F401
 import contract
 
 

@@ -11,7 +11,6 @@ from opvc_codegen.errors import CodegenError, InputShapeError, ScenarioError, To
 from opvc_codegen.model import Limits, RobotModel
 from opvc_runtime.backend import topp_solver as ts
 from synthetic import TIGHT
-from _fixtures_h4 import cylinder_toppra_1000  # noqa: F401
 import contract
 
 # one worker: the module's fixtures solve the cylinder TOPP with both solvers

@@ -12,7 +12,6 @@ from opvc_codegen import topp, topp_fast as tf, topp_grid, topp_solvers
 from opvc_codegen.errors import InputShapeError, OpvcError, ScenarioError
 from opvc_codegen.model import load_panda
 from synthetic import TIGHT, with_limits
-from _fixtures_h4 import cylinder_toppra_1000  # noqa: F401
 
 pytestmark = [pytest.mark.codegen, pytest.mark.xdist_group("topp_fast")]
 
