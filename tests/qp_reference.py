@@ -101,7 +101,7 @@ class BatchReference:
             self._memo[m] = (lp, qp, sp1, sp2, t_data)
         return self._memo[m]
 
-    def _solve_chunk(self, cases) -> list[tuple[float, str]]:
+    def solve_chunk(self, cases) -> list[tuple[float, str]]:
         """One chunk of valid cases through both stages (the batch's own path)."""
         return self._solve_block(self._stack(cases), cases)
 
@@ -134,7 +134,7 @@ class BatchReference:
         through the batch again (the failure is normally one instance's), a failing piece one
         instance at a time."""
         if len(cases) <= _PIECE:
-            return self._one_by_one(cases)
+            return self.one_by_one(cases)
         out = []
         for k in range(0, len(cases), _PIECE):
             sl = slice(k, k + _PIECE)
@@ -143,6 +143,6 @@ class BatchReference:
             out += self._solve_block(block, piece)
         return out
 
-    def _one_by_one(self, cases) -> list[tuple[float, str]]:
+    def one_by_one(self, cases) -> list[tuple[float, str]]:
         self.n_fallback += 1
         return [self.single.solve(*p) for p in cases]

@@ -26,7 +26,7 @@ CIRCLE = '[path]\nx = "0.4 + 0.15*cos(4*pi*s)"\ny = "0.15*sin(4*pi*s)"\nz = "0.2
 SMALL = "[grid]\ntopp_intervals = 200\nik_points = 401\n"
 
 
-def _user_scenario(folder, robot_extra: str = "", rest: str = "") -> str:
+def user_scenario(folder, robot_extra: str = "", rest: str = "") -> str:
     """A scenario naming ``my_arm.urdf`` (the UR5's URDF, copied without geometry) relatively."""
     text = re.sub(r"<(visual|collision)\b.*?</\1>", "", urdf_path("ur5").read_text(), flags=re.S)
     (folder / "robots").mkdir(exist_ok=True)
@@ -52,7 +52,7 @@ def test_builtin_circles_parse_sized_by_their_robot():
 def test_relative_urdf_is_resolved_against_the_scenario_folder(tmp_path, monkeypatch):
     (tmp_path / "exp").mkdir()
     f = tmp_path / "exp" / "mine.toml"
-    f.write_text(_user_scenario(tmp_path / "exp", "acceleration_limits = [4, 4, 4, 4, 4, 4]\n"))
+    f.write_text(user_scenario(tmp_path / "exp", "acceleration_limits = [4, 4, 4, 4, 4, 4]\n"))
     monkeypatch.chdir(tmp_path)  # not the scenario's folder
     sc = load_scenario(str(f))
     assert sc.urdf == str(tmp_path / "exp" / "robots" / "my_arm.urdf")
@@ -90,7 +90,7 @@ def test_tool_rpy_sets_R0_of_the_path():
     ("acceleration_limits = [4, 4, 4, 4, 4, 4]\nmodel = \"ur5\"\n", "", "either model"),
 ])
 def test_bad_robot_input_is_one_line_exit_2(tmp_path, capsys, extra, rest, fragment):
-    text = _user_scenario(tmp_path, extra, "")
+    text = user_scenario(tmp_path, extra, "")
     # [true_model] armature belongs in the existing [true_model] table
     text = text.replace("mass_scale = 1.1\n", "mass_scale = 1.1\n" + rest) if rest.startswith("armature") else text + rest
     f = tmp_path / "bad.toml"
@@ -115,7 +115,7 @@ def test_missing_urdf_and_tool_rpy_errors(tmp_path):
 @pytest.mark.dart
 def test_user_urdf_by_relative_path_runs_topp_and_simulate(tmp_path, capsys, monkeypatch):
     f = tmp_path / "mine.toml"
-    f.write_text(_user_scenario(tmp_path, "acceleration_limits = [4, 4, 4, 4, 4, 4]\n"))
+    f.write_text(user_scenario(tmp_path, "acceleration_limits = [4, 4, 4, 4, 4, 4]\n"))
     monkeypatch.chdir(tmp_path / "robots")  # the path is the scenario's, not the working directory's
     assert main(["topp", str(f), "--json"]) == 0
     topp = json.loads(capsys.readouterr().out)

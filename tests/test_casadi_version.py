@@ -64,6 +64,7 @@ def test_qp_formulation_hash_ignores_the_casadi_version(monkeypatch):
 
     want = codegen.read_manifest()["artifacts"]["opvc_qp_N5"]["formulation_hash"]
     monkeypatch.setattr(casadi, "__version__", OTHER)
-    codegen._qp._explicit_solver.cache_clear()  # the explicit solver, too, built under the other version
-    assert codegen._qp_hash(5) == want
+    # (the fresh processes build the explicit solver under the other version too: their
+    # codegen.check finds no stale formulation, test_codegen_check_warns_instead_of_failing)
+    assert codegen.qp_artifact(5).formulation() == want
     assert artifacts.describe("opvc_qp_N5").casadi is None  # no casadi requirement recorded

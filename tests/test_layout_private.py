@@ -1,6 +1,6 @@
 """Layers talk through public interfaces: no module reads another module's private names.
 
-The rule, checked on the AST of every .py file of the product, opvc_codegen/ and runtime/:
+The rule, checked on the AST of every .py file of opvc_codegen/, runtime/, examples/ and tests/:
 
 - `X._name` (one leading underscore, not a dunder) is allowed in file F iff `_name` is one of F's own
   names: assigned as `self._name`/`cls._name`, a class attribute or method of a class in F, or a
@@ -8,24 +8,58 @@ The rule, checked on the AST of every .py file of the product, opvc_codegen/ and
   class owning `_field` is fine; `module._helper`, `profile._tab_x` or `numpy._internal` from anywhere
   else is not. `self._name`/`cls._name` are always allowed (a subclass's own state).
 - `from M import _name` is rejected in every file (a private name does not cross a module boundary).
+- The same holds for a private name given as a string: `getattr(x, "_name")`, `setattr`,
+  `hasattr`, `delattr`, `monkeypatch.setattr(x, "_name", ...)` and `monkeypatch.setattr("m._name", ...)`.
 - The only underscore names of other code that are public by contract are namedtuple's
   (`_replace`, `_asdict`, `_fields`, `_make`): they are allowed.
 
-tests/ is not checked: a test may call a module's private helper to hold it to its reference form
-(``_brake_backward`` against ``_brake_backward_np``, the QP's fast and exact paths), which is the
-point of a white-box test; the product's layers talk through public names only.
+A test holds the product to its public names too: a private helper that a test needs (a fast
+form held to its reference form) is a public name of its module.
 """
 
 import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CHECKED = ("opvc_codegen", "runtime")
+CHECKED = ("opvc_codegen", "runtime", "examples", "tests")
 NAMEDTUPLE_API = frozenset({"_replace", "_asdict", "_fields", "_make", "_field_defaults"})
+BY_NAME = frozenset({"getattr", "setattr", "hasattr", "delattr"})
+
+#: (file, access) pairs the rule rejects that stay until the product names them publicly: private
+#: helpers that tests hold to a reference form or drive directly, grouped by the module that is to
+#: export them. Every entry must still occur; the list is to become empty.
+ALLOWED = frozenset({
+    # runtime/control/reference.py: the braking look-ahead and the bound vector, fast vs numpy form
+    ("tests/test_brake_backward.py", "from opvc_runtime.control.reference import _brake_backward"),
+    ("tests/test_brake_backward.py", "from opvc_runtime.control.reference import _brake_backward_np"),
+    ("tests/test_step.py", "ref._bounds_vec"),
+    ("tests/test_step.py", "ref._bounds_vec_np"),
+    # runtime/control/step_engine.py: the law parameters the compiled step receives
+    ("tests/test_plant_features.py", "from opvc_runtime.control.step_engine import _law_par"),
+    # runtime/app: the bench's instance split, the text table, the local sweep pool
+    ("tests/test_bench.py", "from opvc_runtime.app.bench import _split"),
+    ("tests/test_papercuts.py", "from opvc_runtime.app.commands import _print_rows"),
+    ("tests/test_sweep.py", "sw._LocalPool"),
+    # opvc_codegen/ik.py: the minimum-motion pass (step 2) and the branch check
+    ("tests/test_ik.py", "ik._build"),
+    ("tests/test_ik.py", "ik._integrate"),
+    ("tests/test_robots.py", "ik._check_branch"),
+    # opvc_codegen/mvc.py: the LP rows of the MVC
+    ("tests/test_mvc.py", "mvc._rows"),
+    # opvc_codegen/qp.py: the fast path and the exact solver of the explicit QP
+    ("tests/test_qp.py", "qp._derived"),
+    ("tests/test_qp.py", "qp._fast_decision"),
+    ("tests/test_qp.py", "qp._fast_rows"),
+    ("tests/test_qp.py", "qp._exact_solver"),
+    # opvc_codegen/scenario.py: the schema of the scenario sections
+    ("tests/test_scenario.py", "from opvc_codegen.scenario import _SCHEMA"),
+    # opvc_codegen/topp_fast.py: the largest feasible start speed of the last solve
+    ("tests/test_topp_fast.py", "s._info"),
+})
 
 
 def _is_private(name):
-    return name.startswith("_") and not name.startswith("__") and name != "_"
+    return isinstance(name, str) and name.startswith("_") and not name.startswith("__") and name != "_"
 
 
 def own_names(tree):
@@ -51,32 +85,59 @@ def own_names(tree):
     return {n for n in own if _is_private(n)}
 
 
+def _on_self(node):
+    return isinstance(node, ast.Name) and node.id in ("self", "cls")
+
+
+def _by_name(node):
+    """The private name a getattr/setattr/hasattr/delattr or monkeypatch.setattr/delattr call
+    names as a string literal, else None."""
+    f = node.func
+    name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
+    if name not in BY_NAME or not node.args:
+        return None
+    first = node.args[0]
+    if isinstance(first, ast.Constant) and isinstance(first.value, str) and isinstance(f, ast.Attribute):
+        last = first.value.rsplit(".", 1)[-1]  # monkeypatch.setattr("pkg.mod._name", value)
+        return last if "." in first.value and _is_private(last) else None
+    if len(node.args) >= 2 and not _on_self(first) and isinstance(node.args[1], ast.Constant) \
+            and _is_private(node.args[1].value):
+        return node.args[1].value
+    return None
+
+
 def violations(source, filename="<snippet>"):
-    """The private accesses of `source` that the rule rejects, as 'file:line: text' strings."""
+    """The private accesses of `source` that the rule rejects, as (file, line, text)."""
     tree = ast.parse(source, filename=filename)
-    own = own_names(tree)
+    own = own_names(tree) | NAMEDTUPLE_API
     bad = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute) and _is_private(node.attr):
-            if isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"):
-                continue
-            if node.attr in own or node.attr in NAMEDTUPLE_API:
-                continue
-            bad.append(f"{filename}:{node.lineno}: {ast.unparse(node)}")
+            if not _on_self(node.value) and node.attr not in own:
+                bad.append((node.lineno, node.col_offset, ast.unparse(node)))
+        elif isinstance(node, ast.Call):
+            name = _by_name(node)
+            if name is not None and name not in own:
+                bad.append((node.lineno, node.col_offset, ast.unparse(node)))
         elif isinstance(node, ast.ImportFrom):
             for alias in node.names:
                 if _is_private(alias.name):
-                    bad.append(f"{filename}:{node.lineno}: from {node.module} import {alias.name}")
-    return sorted(bad, key=lambda v: int(v.split(":")[1]))
+                    bad.append((node.lineno, node.col_offset, f"from {node.module} import {alias.name}"))
+    return [(filename, line, text) for line, _, text in sorted(bad)]
+
+
+def checked_files():
+    return [p for d in CHECKED for p in sorted((ROOT / d).rglob("*.py"))]
 
 
 def test_no_private_state_read_across_modules():
-    bad = []
-    files = [p for d in CHECKED for p in sorted((ROOT / d).rglob("*.py"))]
-    assert len(files) > 30
-    for path in files:
-        bad += violations(path.read_text(), str(path.relative_to(ROOT)))
+    files = checked_files()
+    assert len(files) > 80
+    found = [v for p in files for v in violations(p.read_text(), p.relative_to(ROOT).as_posix())]
+    bad = [f"{f}:{line}: {text}" for f, line, text in found if (f, text) not in ALLOWED]
     assert not bad, "private names read across modules:\n" + "\n".join(bad)
+    stale = ALLOWED - {(f, text) for f, _, text in found}
+    assert not stale, f"allowed but no longer there (drop them from ALLOWED): {sorted(stale)}"
 
 
 def test_the_rule_rejects_and_allows_what_it_says():
@@ -86,10 +147,14 @@ def test_the_rule_rejects_and_allows_what_it_says():
            "    def __init__(self):\n"
            "        self._x = 0\n"
            "    def _helper(self):\n"
-           "        return self._y\n"
+           "        return self._y, getattr(self, '_z', None)\n"
            "def _f(a, b, t):\n"
-           "    return a._x + a._k + b._helper() + t._replace(x=1).__class__\n"
-           "def g(prof, mod):\n"
-           "    return prof._tab_s + mod._f + prof.tables\n")
-    assert [v.split(": ", 1)[1] for v in violations(src)] == [
-        "from m import _hidden", "prof._tab_s"]
+           "    return a._x + a._k + b._helper() + t._replace(x=1).__class__ + getattr(a, '_x')\n"
+           "def g(prof, mod, monkeypatch):\n"
+           "    monkeypatch.setattr(mod, '_MEMO', {})\n"
+           "    monkeypatch.setattr('pkg.mod._MEMO', {})\n"
+           "    monkeypatch.setattr(mod, 'public', 1)\n"
+           "    return prof._tab_s + mod._f + prof.tables + getattr(prof, '__dict__') + hasattr(mod, '_c')\n")
+    assert [text for _, _, text in violations(src)] == [
+        "from m import _hidden", "monkeypatch.setattr(mod, '_MEMO', {})",
+        "monkeypatch.setattr('pkg.mod._MEMO', {})", "prof._tab_s", "hasattr(mod, '_c')"]

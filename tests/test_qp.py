@@ -180,7 +180,7 @@ def test_batch_reference_equals_the_one_instance_reference():
             xr, sr = batch.single.solve(*p)  # ReferenceOpvcSolver(N, rows, rows)
             assert sb == sr and abs(xb - xr) <= 1e-9, (p, xb, sb, xr, sr)
         valid = [p for p, (_, st) in zip(cases, got) if st != "invalid_input"][:16]
-        one, block = batch._one_by_one(valid), batch._solve_chunk(valid)
+        one, block = batch.one_by_one(valid), batch.solve_chunk(valid)
         assert all(sa == sb and abs(xa - xb) <= 1e-9 for (xa, sa), (xb, sb) in zip(one, block))
 
 

@@ -630,10 +630,10 @@ def _user_arm(folder, extra_mass: float):
     (0: the UR5's dynamics)."""
     import re
 
-    from test_any_arm import _user_scenario
+    from test_any_arm import user_scenario
 
     folder.mkdir(parents=True, exist_ok=True)
-    text = _user_scenario(folder, "acceleration_limits = [4, 4, 4, 4, 4, 4]\n")
+    text = user_scenario(folder, "acceleration_limits = [4, 4, 4, 4, 4, 4]\n")
     f = folder / "robots" / "my_arm.urdf"
     urdf = f.read_text()
     if extra_mass:

@@ -229,15 +229,13 @@ def test_cases_sharing_a_nominal_model_solve_its_topp_once(tmp_path, monkeypatch
     """The sweep's offline cases go through pipeline.cached_offline: two payloads on one nominal
     model are two offline cases but three TOPP solves (one nominal, two true), and the case that
     reuses the nominal solve has the numbers of an uncached run_offline."""
-    from opvc_codegen import pipeline, topp
+    from opvc_codegen import topp
     from opvc_codegen.pipeline import run_offline
 
-    # an empty per-process TOPP memo: test_cli_topp's memo test poses the same nominal problem
-    # and may have run in this worker (then the nominal solve would already be remembered)
-    monkeypatch.setattr(pipeline, "_TOPP_MEMO", {})
     f = tmp_path / "memo_sweep.toml"
+    # (z = 0.36: a nominal TOPP problem no other test poses, so none is remembered yet)
     f.write_text('[scenario]\nname = "sweep memo arc"\n[path]\nx = "0.5 + 0.05*cos(pi*s)"\n'
-                 'y = "0.05*sin(pi*s)"\nz = "0.37"\n[grid]\ntopp_intervals = 40\nik_points = 81\n')
+                 'y = "0.05*sin(pi*s)"\nz = "0.36"\n[grid]\ntopp_intervals = 40\nik_points = 81\n')
     calls = []
     solve = topp.solve_topp
     monkeypatch.setattr(topp, "solve_topp", lambda *a, **k: calls.append(a[0]) or solve(*a, **k))

@@ -75,8 +75,12 @@ def test_single_thread_blas_gives_the_same_solution(setup):
 
     robot, jp, _ = setup
     solver = topp_solvers.toppsolver(200, "ipopt")  # the plugin loaded, its BLAS set to one thread
-    assert topp_solvers.single_thread_casadi_blas() and topp_solvers._BLAS_SET
-    libs = [ctypes.CDLL(p) for p in sorted(topp_solvers._BLAS_SET)]
+    assert topp_solvers.single_thread_casadi_blas()
+    with open("/proc/self/maps") as fh:  # every copy of CasADi's OpenBLAS loaded in this process
+        paths = {ln.split(None, 5)[5].strip() for ln in fh
+                 if "libcasadi-tp-openblas" in ln and len(ln.split(None, 5)) == 6}
+    libs = [ctypes.CDLL(p) for p in sorted(paths)]
+    assert libs
     assert [lib.openblas_get_num_threads() for lib in libs] == [1] * len(libs)
     one = topp.solve_topp(robot, jp, K=200, backend=solver)
     for lib in libs:
