@@ -42,18 +42,6 @@ def test_qp_solver_example_generated_equals_reference():
 
 
 def test_user_path_example_runs_opvc_without_inversion(capsys, monkeypatch):
-    # The example's run_offline(scenario) (default solve: IPOPT) answered by pipeline.cached_offline,
-    # the same computation (run_offline with the same IPOPT solve, profiles bit for bit): the
-    # vertical circle's offline case is then made once per session, shared with `opvc topp` below
-    # and tests/test_opvc_robust.py's braking paths, instead of once more here.
-    from opvc_codegen import pipeline
-
-    run_offline = pipeline.run_offline
-
-    def cached(scenario, solve=None):
-        return run_offline(scenario, solve) if solve is not None else pipeline.cached_offline(scenario)
-
-    monkeypatch.setattr(pipeline, "run_offline", cached)
     out = run_here(capsys, monkeypatch, "user_path_opvc.py")
     # the paper's 4 % horizon runs away on the vertical circle; the robust OPVC finishes
     assert re.search(r"OPVC robust: finished, .* bound inversions = 0\n", out), out
