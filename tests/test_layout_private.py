@@ -51,8 +51,6 @@ ALLOWED = frozenset({
     ("tests/test_qp.py", "qp._fast_decision"),
     ("tests/test_qp.py", "qp._fast_rows"),
     ("tests/test_qp.py", "qp._exact_solver"),
-    # opvc_codegen/scenario.py: the schema of the scenario sections
-    ("tests/test_scenario.py", "from opvc_codegen.scenario import _SCHEMA"),
     # opvc_codegen/topp_fast.py: the largest feasible start speed of the last solve
     ("tests/test_topp_fast.py", "s._info"),
 })
