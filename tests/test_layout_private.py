@@ -44,15 +44,11 @@ ALLOWED = frozenset({
     ("tests/test_ik.py", "ik._build"),
     ("tests/test_ik.py", "ik._integrate"),
     ("tests/test_robots.py", "ik._check_branch"),
-    # opvc_codegen/mvc.py: the LP rows of the MVC
-    ("tests/test_mvc.py", "mvc._rows"),
     # opvc_codegen/qp.py: the fast path and the exact solver of the explicit QP
     ("tests/test_qp.py", "qp._derived"),
     ("tests/test_qp.py", "qp._fast_decision"),
     ("tests/test_qp.py", "qp._fast_rows"),
     ("tests/test_qp.py", "qp._exact_solver"),
-    # opvc_codegen/topp_fast.py: the largest feasible start speed of the last solve
-    ("tests/test_topp_fast.py", "s._info"),
 })
 
 

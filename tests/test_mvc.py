@@ -30,6 +30,21 @@ def _linprog_bmax(P, Q, H):
     return res.x[1]
 
 
+def _lp_rows(G1, G2, G, tmax, dq=None, ddq=None, ddq_max=None, b_vel=None):
+    """The constraints of (9) as rows P a + Q b ≤ H (a = s̈, b = ṡ²), written out here:
+    |Γ1 a + Γ2 b + G| ≤ τ_max per joint (21); with ``dq`` also |f' a + f'' b| ≤ q̈_max per joint
+    and b ≤ b_vel."""
+    P, Q, H = [G1, -G1], [G2, -G2], [tmax - G, tmax + G]
+    if dq is not None:
+        P += [dq, -dq]
+        Q += [ddq, -ddq]
+        H += [np.broadcast_to(ddq_max, dq.shape)] * 2
+        P.append(np.zeros((len(b_vel), 1)))
+        Q.append(np.ones((len(b_vel), 1)))
+        H.append(b_vel[:, None])
+    return np.hstack(P), np.hstack(Q), np.hstack(H)
+
+
 @pytest.mark.parametrize("combined", [False, True])
 def test_closed_form_lp_matches_linprog(combined):
     rng = np.random.default_rng(1 if combined else 2)
@@ -43,8 +58,7 @@ def test_closed_form_lp_matches_linprog(combined):
         kw = dict(dq=rng.normal(size=(n, 7)), ddq=rng.normal(size=(n, 7)), ddq_max=np.full(7, 2.0),
                   b_vel=rng.uniform(0.5, 5.0, size=n))
     b = mvc.mvc_b(G1, G2, G, -tmax, tmax, **kw)
-    P, Q, H, _ = mvc._rows(G1, G2, G, -tmax, tmax, kw.get("dq"), kw.get("ddq"), None,
-                            kw.get("ddq_max"), kw.get("b_vel"))
+    P, Q, H = _lp_rows(G1, G2, G, tmax, **kw)
     n_inf = n_nan = 0
     for i in range(n):
         ref = _linprog_bmax(P[i], Q[i], H[i])

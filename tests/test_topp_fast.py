@@ -141,6 +141,14 @@ def _solver(K, n=7):
     return tf.TridiagToppSolver(K, n)
 
 
+def b_max_start(solver, i0):
+    """The largest ṡ0² at node ``i0`` from which the path can be braked to rest in time: the bound
+    the solver reports (``worst["b_max_start"]``) for a start far above it."""
+    res = solver.solve_from(i0, 1e4)
+    assert res.status == "infeasible" and res.worst["kind"] == "start"
+    return res.worst["b_max_start"]
+
+
 # ------------------------------------------------------------------------------ tests
 
 def test_stage_function_matches_casadi_derivatives():
@@ -202,13 +210,12 @@ def test_random_cases_match_references(random_cases):
     for grid, model, i0, frac in random_cases:
         s = _solver(grid.K)
         s.set_grid(grid, model)
-        probe = s.solve_from(i0, 0.0)  # from rest: the largest feasible start speed in b_max_start
-        u = s._info[2]
+        probe = s.solve_from(i0, 0.0)
         if probe.status != "optimal":  # the corrected model leaves no feasible profile at all
             assert not lp_feasible(grid, model, i0, 0.0)
             n_inf += 1
             continue
-        b0 = frac * u
+        b0 = frac * b_max_start(s, i0)
         res = s.solve_from(i0, np.sqrt(b0))
         feas = lp_feasible(grid, model, i0, b0)
         if not feas:
@@ -230,8 +237,7 @@ def test_infeasible_start_gives_braking_profile(cylinder_offline):
     s = _solver(grid.K)
     s.set_grid(grid)
     i0 = 500
-    s.solve_from(i0, 0.0)
-    u = s._info[2]
+    u = b_max_start(s, i0)
     res = s.solve_from(i0, 1.2 * np.sqrt(u))
     assert res.status == "infeasible" and res.status != "optimal"
     assert res.b[i0] == pytest.approx(1.2 * 1.2 * u)
@@ -273,7 +279,7 @@ def test_warm_resolve_random_cases_match_cold(random_cases):
         s.set_grid(grid, model)
         if s.solve_from(i0, 0.0).status != "optimal":
             continue
-        b0 = min(frac, 0.999) * s._info[2]
+        b0 = min(frac, 0.999) * b_max_start(s, i0)
         first = s.solve_from(i0, np.sqrt(b0))
         if first.status != "optimal":
             continue
