@@ -35,7 +35,7 @@ def _acceptance(r, dp_max, emax_mm=1.0):
 
 
 def test_clean_cylinder_acceptance_and_theta_law18(cylinder_offline, cylinder_run):
-    # _run(cylinder_offline), once per session: `opvc reproduce cylinder`'s opvc_robust row (conftest.py)
+    # the run of `opvc reproduce cylinder`'s opvc_robust row, once per session (conftest.cylinder_run)
     r = cylinder_run("opvc_robust", cylinder_offline.scenario.opvc_robust)
     _acceptance(r, 0.025)
     # θ: the true robot is the model × 1.1, so d = B̂Δv ≈ 0.1 τ̂_ff on every loaded joint

@@ -33,8 +33,8 @@ def plant(offline):
 
 @pytest.fixture(scope="module")
 def runs(cylinder_run):
-    """simulate(offline, method, params, plant=plant) of each, once per session (conftest.py:
-    `opvc reproduce cylinder` makes these runs too)."""
+    """simulate(offline, method, params, plant=plant) of each, once per session
+    (conftest.cylinder_run)."""
     return {"opvc": cylinder_run("opvc"), "pvc": cylinder_run("pvc"),
             "adaptive": cylinder_run("adaptive", {"k_gamma": 5.0})}
 
@@ -210,7 +210,7 @@ def test_creeping_end_finishes(offline, plant):
 
 def test_adaptive_paper_gain_is_much_slower(offline, cylinder_run, runs):
     """k_γ = 1900 (Table II) reacts to the start-up lag and scales the whole path down (the
-    21 s-long run, once per session: reproduce's adaptive_paper_k_gamma row)."""
+    21 s-long run of reproduce's adaptive_paper_k_gamma row)."""
     r = cylinder_run("adaptive", {"k_gamma": offline.scenario.k_gamma_paper})
     m = r.metrics()
     assert m["status"] in REACHED, r.message
