@@ -183,24 +183,30 @@ def _synthetic(n_samples: int, seed: int):
 
 
 def test_rls_on_noise_free_data_recovers_the_identifiable_parameters():
-    """RLS equals the batch posterior mean (closed form by SVD, FORMULA_TOL in whitened units;
-    measured 1.7e-15), and the learned model predicts held-out random states to within the prior's
+    """RLS equals the batch posterior mean (closed form by SVD): its torques on the data to
+    FORMULA_TOL, its whitened parameters z = (π − π0)/σ to a Cholesky solve's backward error
+    κ ε |z|, κ = 1 + s_max² the condition of the whitened information I + AᵀA (measured 4.0e-6
+    against 6.4e-5). The learned model predicts held-out random states to within the prior's
     remaining pull on the identifiable directions, ‖z‖ / (1 + s_min²) (s_min: the smallest
-    singular value of the whitened regressor above its numerical rank threshold; measured 3e-11
-    relative against a 9.2e-2 nominal error)."""
+    singular value of A above its numerical rank threshold; measured 3.0e-11 relative against a
+    9.2e-2 nominal error)."""
     nominal = load_panda()
     ident = JointTorqueIdentifier(nominal, IdentificationParams(torque_std=1e-3))
     pi_true, train = _synthetic(300, seed=0)
     for q, v, a, _, tau in train:
         ident.update(q, v, a, tau)
     W = np.vstack([x[3] for x in train])
+    y = np.concatenate([x[4] for x in train])
     sigma = prior_std(ident.pi0, 7, ident.params.prior_rel)
     A = W * sigma / ident.params.torque_std
     z = (pi_true - ident.pi0) / sigma
     _, S, Vt = np.linalg.svd(A, full_matrices=False)
     z_batch = Vt.T @ (S**2 / (1 + S**2) * (Vt @ z))
-    contract.assert_close_scaled((ident.pi - ident.pi0) / sigma, z_batch, 1.0, contract.FORMULA_TOL,
-                                 "RLS vs batch")
+    z_hat = (ident.pi - ident.pi0) / sigma
+    contract.assert_close_scaled(W @ ident.pi, W @ (ident.pi0 + sigma * z_batch), float(np.abs(y).max()),
+                                 contract.FORMULA_TOL, "RLS vs batch torques")
+    kappa = 1 + S.max() ** 2
+    assert np.linalg.norm(z_hat - z_batch) <= kappa * np.finfo(float).eps * np.linalg.norm(z)
     s_min = S[S > S.max() * max(A.shape) * np.finfo(float).eps].min()
     _, test = _synthetic(100, seed=1)
     Wt = np.vstack([x[3] for x in test])

@@ -26,7 +26,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import block_diag
+from scipy.linalg import block_diag, cho_factor, cho_solve
 from scipy.optimize import least_squares
 
 from opvc_codegen.errors import InputShapeError, ParameterError
@@ -40,6 +40,11 @@ from opvc_codegen.regressor import (LINK_PARAMETERS, dynamic_parameters, is_phys
 #: small, so it decides only along directions neither the data nor the prior fix (those that lead
 #: to a singular pseudo-inertia).
 THETA_WEIGHT = 1e-6
+#: ftol = xtol of that least-squares problem: its cost counts posterior σ², so stopping once a
+#: step gains < 1e-4 of it leaves π within a small fraction of one σ of the optimum (cylinder,
+#: 1.5 s of data: 18 evaluations, cost 7.0e-5 against 6.9e-5 after 125 at 1e-10; Γ1, Γ2, G the same
+#: to 2 digits)
+CONSISTENT_TOL = 1e-4
 
 
 @dataclass(frozen=True)
@@ -84,36 +89,46 @@ def prior_std(pi0: np.ndarray, n: int, rel: float) -> np.ndarray:
 
 class RecursiveLeastSquares:
     """π̂ of the linear model y = Y π + e, e ~ N(0, r² I), from vector samples (Y (m, p), y (m,)),
-    started from the prior (π0, P0 = diag σ²):
+    started from the prior (π0, P0 = diag σ²), in information form (the posterior Λ = P⁻¹ and
+    η = Σ Yᵀ(y − Y π0)/r², each sample a rank-m update of (p, m) work, no inverse per sample):
 
-        K = P Yᵀ (λ r² I + Y P Yᵀ)⁻¹,   π̂ ← π̂ + K (y − Y π̂),   P ← (P − K Y P) / λ,
+        Λ ← λ Λ + Yᵀ Y / r²,   η ← λ η + Yᵀ (y − Y π0) / r²,   π̂ = π0 + Λ⁻¹ η,
 
-    and the information Λ = P⁻¹ ← λ Λ + Yᵀ Y / r² beside it (its form without an inverse: the
-    metric of :meth:`JointTorqueIdentifier.consistent_pi`). With λ = 1 π̂ is the batch posterior
-    mean, π0 + (P0⁻¹ + Σ YᵀY/r²)⁻¹ Σ Yᵀ(y − Y π0)/r².
+    π̂ solved when asked (Cholesky of Λ scaled by σ, whose prior part is then the identity). With
+    λ = 1 π̂ is the batch posterior mean π0 + (P0⁻¹ + Σ YᵀY/r²)⁻¹ Σ Yᵀ(y − Y π0)/r²; with λ < 1
+    old samples and the prior fade by λ per sample.
     """
 
     def __init__(self, pi0, sigma, noise_std: float, forgetting: float = 1.0) -> None:
-        self.pi = np.array(pi0, float)
-        sigma = np.asarray(sigma, float)
-        if self.pi.ndim != 1 or sigma.shape != self.pi.shape or not (sigma > 0).all():
-            raise InputShapeError(f"RLS: the prior σ must be positive with the shape of π0 {self.pi.shape}, "
-                                  f"got {sigma.shape}")
-        self.P = np.diag(sigma ** 2)
-        self.information = np.diag(sigma ** -2.0)
-        self.r2 = float(noise_std) ** 2
+        self.pi0 = np.array(pi0, float)
+        self.sigma = np.array(sigma, float)
+        if self.pi0.ndim != 1 or self.sigma.shape != self.pi0.shape or not (self.sigma > 0).all():
+            raise InputShapeError(f"RLS: the prior σ must be positive with the shape of π0 {self.pi0.shape}, "
+                                  f"got {self.sigma.shape}")
+        self.information = np.diag(self.sigma ** -2.0)
+        self.eta = np.zeros_like(self.pi0)
+        self.weight = float(noise_std) ** -2.0
         self.lam = float(forgetting)
         self.samples = 0
+        self._pi = self.pi0.copy()
 
     def update(self, Y: np.ndarray, y: np.ndarray) -> None:
-        PYt = self.P @ Y.T
-        S = self.lam * self.r2 * np.eye(Y.shape[0]) + Y @ PYt
-        K = np.linalg.solve(S, PYt.T).T
-        self.pi += K @ (y - Y @ self.pi)
-        P = self.P - K @ PYt.T
-        self.P = (0.5 / self.lam) * (P + P.T)  # symmetric against rounding
-        self.information = self.lam * self.information + (Y.T @ Y) / self.r2
+        if self.lam != 1.0:
+            self.information *= self.lam
+            self.eta *= self.lam
+        self.information += self.weight * (Y.T @ Y)
+        self.eta += self.weight * (Y.T @ (y - Y @ self.pi0))
+        self._pi = None
         self.samples += 1
+
+    @property
+    def pi(self) -> np.ndarray:
+        """π̂ (the posterior mean; computed once per batch of samples)."""
+        if self._pi is None:
+            d = self.sigma
+            factor = cho_factor(d[:, None] * self.information * d[None, :])
+            self._pi = self.pi0 + d * cho_solve(factor, d * self.eta)
+        return self._pi
 
 
 class JointTorqueIdentifier:
@@ -168,8 +183,8 @@ class JointTorqueIdentifier:
         armatures >= 0: the posterior restricted to real robots, which moves π̂ least along the
         directions the data fixed. The small μ (:data:`THETA_WEIGHT`) keeps the result off the
         set's boundary (a link on it has a singular pseudo-inertia: all its mass on a plane).
-        Solved by scipy's trust-region reflective least squares from θ0 (~150 evaluations,
-        0.3-0.8 s on this machine)."""
+        Solved by scipy's trust-region reflective least squares from θ0 to
+        :data:`CONSISTENT_TOL`."""
         pi_hat = self.rls.pi
         if is_physically_consistent(self.model, pi_hat):
             return pi_hat.copy()
@@ -190,7 +205,8 @@ class JointTorqueIdentifier:
 
         x0 = np.concatenate([theta0, np.maximum(pi_hat[L * n:], 0.0)])
         lower = np.concatenate([np.full(L * n, -np.inf), np.zeros(n)])
-        sol = least_squares(residual, x0, jac=jacobian, bounds=(lower, np.inf), xtol=1e-10, ftol=1e-10)
+        sol = least_squares(residual, x0, jac=jacobian, bounds=(lower, np.inf), xtol=CONSISTENT_TOL,
+                            ftol=CONSISTENT_TOL)
         links, _ = link_of_log_cholesky(sol.x[:L * n].reshape(n, L))
         return np.concatenate([links.ravel(), sol.x[L * n:]])
 
