@@ -122,6 +122,8 @@ def identified(cylinder_offline):
             "clipped": clipped}
 
 
+@pytest.mark.dart
+@pytest.mark.xdist_group("identify")  # one worker runs the closed loop of ``identified``
 def test_learned_torque_on_the_data_within_the_prior_bound(identified, cylinder_offline):
     """On noise-free data the posterior mean's residual obeys ‖W (π̂ − π)‖ <= (r/2) ‖P0^-½ (π − π0)‖
     (whitened, A = W P0^½ / r: ‖A (I + AᵀA)⁻¹ z‖ <= max s/(1 + s²) ‖z‖ = ‖z‖/2), plus rounding of
@@ -136,6 +138,8 @@ def test_learned_torque_on_the_data_within_the_prior_bound(identified, cylinder_
     assert err / np.linalg.norm(y) < 1e-3 * _rel(W @ ident.pi0, y)
 
 
+@pytest.mark.dart
+@pytest.mark.xdist_group("identify")  # one worker runs the closed loop of ``identified``
 def test_learned_path_dynamics_match_the_true_model(identified, cylinder_offline):
     """Γ1, Γ2, G of the learned model against the true model's (21), on the stretch the 1.5 s
     covered and on the rest of the path, for π̂ and its physically consistent projection (which
