@@ -119,7 +119,7 @@ def identified(cylinder_offline):
         W.append(ident.regressor(q, v, a))
         y.append(tau)
     return {"ident": ident, "W": np.vstack(W), "y": np.concatenate(y), "s_end": s,
-            "clipped": clipped}
+            "clipped": clipped, "pi_c": ident.consistent_pi()}
 
 
 @pytest.mark.dart
@@ -149,7 +149,7 @@ def test_learned_path_dynamics_match_the_true_model(identified, cylinder_offline
     assert 0.2 < s_end < 0.5
     pi_hat = ident.pi
     assert not is_physically_consistent(off.robot.model, pi_hat)  # the case consistent_pi is for
-    pi_c = ident.consistent_pi()
+    pi_c = identified["pi_c"]
     assert is_physically_consistent(off.robot.model, pi_c)
     for lo, hi in ((0.0, s_end), (s_end, 1.0)):
         s = np.linspace(lo, hi, 60)
@@ -169,6 +169,23 @@ def test_learned_path_dynamics_match_the_true_model(identified, cylinder_offline
     for g, w in zip(got, (ref.Gamma1, ref.Gamma2, ref.G)):
         contract.assert_close_scaled(g, w, float(np.abs(w).max()), contract.FORMULA_TOL, "learned model")
     assert min(np.linalg.eigvalsh(B)[0] for B in ref.B) > 0.0
+
+
+@pytest.mark.dart
+@pytest.mark.xdist_group("identify")
+def test_topp_on_the_learned_model_takes_the_true_time(identified, cylinder_offline):
+    """The TOPP (23)-(27) on the learned (consistent) model against the true model's, K = 200 both:
+    T within GAMMA_RTOL (measured 1.5e-7; the nominal model's T is 7.9 % short)."""
+    from opvc_codegen.topp import solve_topp
+
+    off = cylinder_offline
+    learned = RobotModel(model=with_parameters(off.robot.model, identified["pi_c"]),
+                         limits=off.robot.limits, tip_frame=off.robot.tip_frame,
+                         description=off.robot.description)
+    T = {name: solve_topp(robot, off.joint_path, 200).T
+         for name, robot in (("learned", learned), ("true", off.robot_true), ("nominal", off.robot))}
+    assert abs(T["learned"] / T["true"] - 1) < GAMMA_RTOL, T
+    assert T["nominal"] / T["true"] < 0.95, T
 
 
 def _synthetic(n_samples: int, seed: int):
