@@ -16,6 +16,14 @@ used as a robot (a mass matrix that must stay positive definite, the TOPP's mode
 :meth:`JointTorqueIdentifier.consistent_pi` gives the most probable physically consistent π
 (:func:`opvc_codegen.regressor.is_physically_consistent`).
 
+Measurement noise is not handled yet: the finite-difference q̈ carries the velocity noise /dt, and
+the feedback puts the same noise into the applied torque, so least squares is biased (closed-loop
+errors in variables). Measured on the cylinder, 1.5 s, true masses ×1.1 (relative errors of Γ1, Γ2,
+G; the nominal model's 9.1e-2): noise-free 1.5e-6..2.9e-6; σ_q 1e-5, σ_q̇ 1e-3 under law (18)
+4.1e-1, 8.1e-1, 1.8e-1. The same first-order low-pass on both sides of τ = Y π (exact for a
+linear model) brings that to 4.7e-2, 1.1e-1, 1.9e-2 (pole 0.9 per step); instruments from the
+reference's regressor Y(q_r, q̇_r, q̈_r) to 1.3e-2, 2.8e-2, 9.5e-4 (r = 1).
+
 Nothing here reads the simulated plant or the true model: the tests compare the learned model with
 the true one from outside.
 """
