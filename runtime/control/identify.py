@@ -16,7 +16,7 @@ used as a robot (a mass matrix that must stay positive definite, the TOPP's mode
 :meth:`JointTorqueIdentifier.consistent_pi` gives the most probable physically consistent π
 (:func:`opvc_codegen.regressor.is_physically_consistent`).
 
-Measurement noise is not handled yet: the finite-difference q̈ carries the velocity noise /dt, and
+Measurement noise is not handled here: the finite-difference q̈ carries the velocity noise /dt, and
 the feedback puts the same noise into the applied torque, so least squares is biased (closed-loop
 errors in variables). Measured on the cylinder, 1.5 s, true masses ×1.1 (relative errors of Γ1, Γ2,
 G; the nominal model's 9.1e-2): noise-free 1.5e-6..2.9e-6; σ_q 1e-5, σ_q̇ 1e-3 under law (18)
