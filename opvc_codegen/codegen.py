@@ -121,15 +121,9 @@ def _qp_files(N: int, rows: bool = False, n: int = _qp.N_JOINTS, art: Artifact |
     return {name + ".c": c_text, name + ".h": h_text}
 
 
-def qp_artifact_name(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> str:
-    """``opvc_qp_N<N>`` (the paper's QP (33)-(36)) or, ``rows=True``, ``opvc_qp_rows_N<N>`` (the
-    robust OPVC's: per-row bounds and x <= x_b), for n = 7 joints; ``..._n<n>_N<N>`` otherwise."""
-    return _qp.qp_name(N, rows, rows, n)
-
-
 def qp_artifact(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> Artifact:
     """The :class:`Artifact` of the QP for horizon N and n joints (not registered)."""
-    name = qp_artifact_name(N, rows, n)
+    name = _qp.qp_name(N, rows, rows, n)
     holder: dict[str, Artifact] = {}
     joints = "" if n == _qp.N_JOINTS else f", n = {n} joints"
     art = Artifact(
@@ -154,7 +148,7 @@ def qp_source_dir(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> Path | N
     is registered, else a folder of the build cache holding its generated sources and their
     manifest, written on first use (a progress line on stderr; a few seconds of code generation)
     and keyed by its formulation hash, so a changed formulation regenerates."""
-    if qp_artifact_name(N, rows, n) in ARTIFACTS:
+    if _qp.qp_name(N, rows, rows, n) in ARTIFACTS:
         return None
     from .artifacts import cache_root
 
@@ -164,7 +158,7 @@ def qp_source_dir(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> Path | N
 @lru_cache(maxsize=None)
 def _cached_qp_source_dir(N: int, rows: bool, n: int, root: str) -> Path:
     """:func:`qp_source_dir` once per process and cache root (the hash needs the symbolic solver)."""
-    name = qp_artifact_name(N, rows, n)
+    name = _qp.qp_name(N, rows, rows, n)
     art = qp_artifact(N, rows, n)
     out = Path(root) / "generated" / f"{name}-{art.hash()[:16]}"
     if (out / MANIFEST).is_file():
@@ -195,10 +189,10 @@ def locate_qp(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> tuple[str, P
     """(artifact name, source folder) of the QP for horizon N and n joints: a committed one
     (folder ``None``: ``generated/``) for the joint counts of :data:`QP_JOINT_COUNTS`, a one-line
     :class:`CodegenError` when that N is not committed, else generated on first use
-    (:func:`qp_source_dir`)."""
+    (:func:`qp_source_dir`). The one resolver of a QP's name: :func:`load_qp` loads through it."""
     from .errors import CodegenError
 
-    name = qp_artifact_name(N, rows, n)
+    name = _qp.qp_name(N, rows, rows, n)
     if n not in QP_JOINT_COUNTS:
         return name, qp_source_dir(N, rows, n)
     if name not in ARTIFACTS:
@@ -208,6 +202,16 @@ def locate_qp(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> tuple[str, P
                            f"{', '.join(map(str, hs))}); add N to {key} in opvc_codegen/codegen.py "
                            "and run `opvc codegen`")
     return name, None
+
+
+def load_qp(N: int, rows: bool = False, n: int = _qp.N_JOINTS, library: str | os.PathLike | None = None):
+    """The QP for horizon N and n joints (:func:`locate_qp`) built and loaded by
+    :func:`opvc_codegen.artifacts.load` (``library``: a given shared library instead): an
+    :class:`~opvc_codegen.artifacts.Loaded`, whose ``function()`` is the solver's CasADi function."""
+    from .artifacts import load
+
+    name, source_dir = locate_qp(N, rows, n)
+    return load(name, source_dir, library=library)
 
 
 # --------------------------------------------------------------------------- other artifacts

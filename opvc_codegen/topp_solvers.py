@@ -16,7 +16,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .errors import CodegenError, InputShapeError, ScenarioError
+from .errors import InputShapeError, ScenarioError
 from .topp_fast import TridiagToppSolver
 from .topp_feasibility import initial_guess, pointwise_infeasibility
 from .topp_grid import DEFAULT_K, N_JOINTS, VIOLATION_TOL, ToppGrid, ToppSolveResult, check_K, residuals, traversal_time
@@ -82,13 +82,15 @@ def single_thread_casadi_blas() -> bool:
 
 
 @lru_cache(maxsize=4)
+def nlpsol_name(K: int) -> str:
+    """Name of the NLP's nlpsol: the CasADi function the generated library exports."""
+    return f"opvc_topp_solver_K{int(K)}"
+
+
 def make_nlpsol(K: int = DEFAULT_K, plugin: str = "fatrop", n: int = N_JOINTS) -> ca.Function:
     """The CasADi nlpsol of the NLP (the in-process backends and the code generator)."""
-    return ca.nlpsol(f"opvc_topp_solver_K{K}", plugin, topp_nlp(K, n).as_dict(),
+    return ca.nlpsol(nlpsol_name(K), plugin, topp_nlp(K, n).as_dict(),
                      solver_options(K, plugin, n))
-
-
-_dbl_p = ctypes.POINTER(ctypes.c_double)
 
 
 class ToppSolver:
@@ -116,44 +118,34 @@ class ToppSolver:
         else:
             self.label = f"casadi {backend}"
             self._nlpsol = (make_nlpsol(self.K, backend, n) if not options else
-                            ca.nlpsol(f"opvc_topp_solver_K{self.K}", backend, topp_nlp(self.K, n).as_dict(),
+                            ca.nlpsol(nlpsol_name(self.K), backend, topp_nlp(self.K, n).as_dict(),
                                       {**solver_options(self.K, backend, n), **options}))
             single_thread_casadi_blas()  # after the plugin (and its BLAS) is loaded
 
     def _load(self, source_dir) -> None:
+        """The library's nlpsol through the one CasADi binding, with a fresh solver memory per
+        call (as the library's own ``_solve`` entry point for C users does)."""
         from . import artifacts
 
-        name = artifact_name(self.K)
-        loaded = artifacts.load(name, source_dir)
-        self.library_path, self.compile_time_s, lib = loaded.path, loaded.compile_time_s, loaded.lib
-        sizes = getattr(lib, f"{name}_sizes")
-        ll = ctypes.c_longlong
-        sizes.argtypes = [ctypes.POINTER(ll)] * 5
-        vals = [ll() for _ in range(5)]
-        sizes(*[ctypes.byref(v) for v in vals])
+        loaded = artifacts.load(artifact_name(self.K), source_dir)
+        self.library_path, self.compile_time_s = loaded.path, loaded.compile_time_s
+        f = loaded.function(nlpsol_name(self.K), per_call_memory=True)
         lay = self.layout
-        got = tuple(v.value for v in vals)
-        if got != (self.K, lay.n, lay.nz, lay.n_p, lay.ng):
-            raise CodegenError(f"TOPP library {self.library_path} has sizes {got}, expected K={self.K} "
-                               f"{(lay.n, lay.nz, lay.n_p, lay.ng)}: run `opvc codegen`")
-        self._csolve = getattr(lib, f"{name}_solve")
-        self._csolve.argtypes = [_dbl_p] * 5
-        self._csolve.restype = ctypes.c_int
-        self._lib = lib
+        # (x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0): a library of another K or joint count fails
+        f.check_inputs((lay.nz, lay.n_p, lay.nz, lay.nz, lay.ng, lay.ng, lay.nz, lay.ng))
+        x0, p, lbx, ubx, lbg, ubg, _, _ = f.inputs
+        lbx[:], ubx[:], lbg[:], ubg[:] = lay.lbx, lay.ubx, lay.lbg, lay.ubg  # constants of the NLP
+        self._nlp_c, self._x0, self._p = f, x0, p
 
     def _run(self, p: np.ndarray, z0: np.ndarray) -> tuple[np.ndarray, str, int, float]:
         """(z, solver status, iterations, seconds) of one backend call."""
         lay = self.layout
         if self.backend == "generated":
-            p = np.ascontiguousarray(p, dtype=np.float64)
-            z0 = np.ascontiguousarray(z0, dtype=np.float64)
-            z, f, gg = np.empty(lay.nz), np.empty(1), np.empty(lay.ng)
+            self._p[:], self._x0[:] = p, z0
             t0 = time.perf_counter()
-            flag = self._csolve(*(x.ctypes.data_as(_dbl_p) for x in (p, z0, z, f, gg)))
+            flag = self._nlp_c()
             dt = time.perf_counter() - t0
-            if flag == -1:
-                raise MemoryError(f"{artifact_name(self.K)}_solve could not allocate its work arrays")
-            return z, str(flag), 0, dt
+            return self._nlp_c.outputs[0].copy(), str(flag), 0, dt
         t0 = time.perf_counter()
         sol = self._nlpsol(x0=z0, p=p, lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
         dt = time.perf_counter() - t0

@@ -149,7 +149,7 @@ def test_n6_qp_is_committed_and_the_7_joint_names_are_unchanged():
     for name in ("opvc_qp_N5", "opvc_qp_N10", "opvc_qp_rows_N5", "opvc_qp_n6_N5", "opvc_qp_n6_N10",
                  "opvc_qp_rows_n6_N5"):
         assert name in codegen.ARTIFACTS  # hence under `opvc codegen --check`
-    assert codegen.qp_artifact_name(5) == "opvc_qp_N5" and codegen.qp_artifact_name(5, n=6) == "opvc_qp_n6_N5"
+    assert codegen.locate_qp(5) == ("opvc_qp_N5", None)
     assert codegen.locate_qp(5, False, 6) == ("opvc_qp_n6_N5", None)
 
 

@@ -125,11 +125,12 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     from opvc_codegen.step import ARTIFACT
     from opvc_codegen.topp_grid import DEFAULT_K
     from opvc_codegen.topp_nlp import artifact_name
-    from opvc_runtime.backend.build import build_all, qp_artifact_name
+    from opvc_codegen.qp import qp_name
+    from opvc_runtime.backend.build import build_all
 
     # the QPs, the TOPP and the cylinder's compiled step (simulate's default engine) through the
     # one build step; `opvc build` compiles every committed library
-    only = ",".join([*(qp_artifact_name(N) for N in QP_HORIZONS), artifact_name(DEFAULT_K), ARTIFACT])
+    only = ",".join([*(qp_name(N) for N in QP_HORIZONS), artifact_name(DEFAULT_K), ARTIFACT])
     for b in build_all(only=only):
         print(f"built {b.path}" + (" (cached)" if b.cached else f" ({b.compile_s:.1f} s)"))
     return 0

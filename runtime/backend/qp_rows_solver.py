@@ -12,12 +12,10 @@ OpvcSolver`; one instance per thread.
 
 from __future__ import annotations
 
-import ctypes
 from pathlib import Path
 
 import numpy as np
 
-from opvc_codegen import artifacts
 from opvc_codegen.errors import CodegenError, InputShapeError
 from opvc_codegen.qp import N_JOINTS, STATUS_NAMES, ReferenceOpvcSolver
 
@@ -42,31 +40,15 @@ class OpvcRowsSolver:
         if isinstance(N, bool) or int(N) != N or N < 1:
             raise InputShapeError(f"N must be a positive integer, got {N!r}")
         self.N = N = int(N)
-        name, source_dir = codegen.locate_qp(N, True, int(n))  # n joints: the robot's (issue 11)
-        loaded = artifacts.load(name, source_dir, library=library)
+        nj = int(n)  # the robot's joint count
+        loaded = codegen.load_qp(N, True, nj, library)
         self.library_path = loaded.path
-        lib = loaded.lib
-        ll = ctypes.c_longlong
-        work = lib[f"{name}_work"]
-        work.restype = ctypes.c_int
-        sz = [ll() for _ in range(4)]
-        work(*[ctypes.byref(s) for s in sz])
-        sz_arg, sz_res, sz_iw, sz_w = (int(s.value) for s in sz)
-        shp = (N, int(n))
-        self._bufs = {"a": np.zeros(shp), "c": np.zeros(shp), "w": np.zeros(N), "x_prev": np.zeros(1),
-                      "lb": np.zeros(shp), "ub": np.zeros(shp), "x_b": np.zeros(1)}
-        self._x = np.zeros(1)
-        self._st = np.zeros(1)
-        self._iw = np.zeros(max(sz_iw, 1), dtype=np.int64)
-        self._wk = np.zeros(max(sz_w, 1))
-        self._arg = (ctypes.c_void_p * max(sz_arg, 7))(*[b.ctypes.data for b in self._bufs.values()])
-        self._res = (ctypes.c_void_p * max(sz_res, 2))(self._x.ctypes.data, self._st.ctypes.data)
-        fn = lib[name]
-        fn.restype = ctypes.c_int
-        self._fn = fn
-        self._call_args = (ctypes.c_void_p(ctypes.addressof(self._arg)), ctypes.c_void_p(ctypes.addressof(self._res)),
-                           ctypes.c_void_p(self._iw.ctypes.data), ctypes.c_void_p(self._wk.ctypes.data),
-                           ctypes.c_int(0))
+        self._f = f = loaded.function()
+        f.check_inputs((N * nj, N * nj, N, 1, N * nj, N * nj, 1))
+        shapes = {"a": (N, nj), "c": (N, nj), "w": (N,), "x_prev": (1,), "lb": (N, nj), "ub": (N, nj),
+                  "x_b": (1,)}  # row-major views of the flat inputs (entry (k, j) is k·n + j)
+        self._bufs = {k: b.reshape(shapes[k]) for k, b in zip(shapes, f.inputs)}
+        self._x, self._st = f.outputs
 
     def solve(self, a, c, w, x_prev, lb, ub, x_b) -> tuple[float, str]:
         for nm, v in (("a", a), ("c", c), ("w", w), ("x_prev", x_prev), ("lb", lb), ("ub", ub), ("x_b", x_b)):
@@ -77,6 +59,6 @@ class OpvcRowsSolver:
             if src.shape != dst.shape and not (dst.shape == (1,) and src.shape == ()):
                 raise InputShapeError(f"{nm} must have shape {dst.shape if dst.size > 1 else ()}, got {src.shape}")
             dst[...] = src
-        if self._fn(*self._call_args) != 0:
+        if self._f() != 0:
             raise CodegenError("generated robust-OPVC QP solver returned an error code")
         return float(self._x[0]), _STATUS[int(self._st[0])]

@@ -12,12 +12,10 @@ NaN/inf inputs and negative weights are not Python errors: they reach the C code
 
 from __future__ import annotations
 
-import ctypes
 from pathlib import Path
 
 import numpy as np
 
-from opvc_codegen import artifacts
 from opvc_codegen.errors import CodegenError, InputShapeError
 from opvc_codegen.qp import N_JOINTS, STATUS_NAMES, ReferenceOpvcSolver
 
@@ -48,51 +46,17 @@ class OpvcSolver:
             raise InputShapeError(f"n (joints) must be a positive integer, got {n!r}")
         self.N = N = int(N)
         self.n = nj = int(n)
-        name, source_dir = codegen.locate_qp(N, False, nj)
-        # one loader for every artifact: builds into the cache, checks the exported symbols and
-        # the library's formulation hash against manifest.json (no symbolic work, no casadi)
-        loaded = artifacts.load(name, source_dir, library=library)
-        self.library_path = path = loaded.path
-        self._lib = lib = loaded.lib
-        fn = lib[name]
-        ll = ctypes.c_longlong
-        sp = lib[f"{name}_sparsity_in"]
-        sp.restype = ctypes.POINTER(ll)
-        sp.argtypes = [ll]
-        n_in = lib[f"{name}_n_in"]
-        n_in.restype = ll
-        expect_rows = (nj * N, nj * N, N, 1, nj, nj)
-        rows = tuple(int(sp(i)[0]) for i in range(int(n_in())))
-        if rows != expect_rows:
-            raise CodegenError(f"library {path}: {name} has input sizes {rows}, expected {expect_rows} "
-                               "(stale or foreign library): run `opvc codegen`")
-        work = lib[f"{name}_work"]
-        work.restype = ctypes.c_int
-        sz = [ll() for _ in range(4)]
-        work(*[ctypes.byref(s) for s in sz])
-        sz_arg, sz_res, sz_iw, sz_w = (int(s.value) for s in sz)
-
+        # the one loader: builds into the cache, checks the exported symbols and the library's
+        # formulation hash against manifest.json (no symbolic work, no casadi)
+        loaded = codegen.load_qp(N, False, nj, library)
+        self.library_path = loaded.path
+        self._f = f = loaded.function()
+        f.check_inputs((nj * N, nj * N, N, 1, nj, nj))
         self._shapes = {"a": (N, nj), "c": (N, nj), "w": (N,), "tau_min": (nj,), "tau_max": (nj,)}
-        self._a = np.zeros((N, nj))
-        self._c = np.zeros((N, nj))
-        self._w = np.zeros(N)
-        self._xp = np.zeros(1)
-        self._tmin = np.zeros(nj)
-        self._tmax = np.zeros(nj)
-        self._x = np.zeros(1)
-        self._st = np.zeros(1)
-        self._iw = np.zeros(max(sz_iw, 1), dtype=np.int64)
-        self._wk = np.zeros(max(sz_w, 1))
-        bufs_in = (self._a, self._c, self._w, self._xp, self._tmin, self._tmax)
-        self._arg = (ctypes.c_void_p * max(sz_arg, 6))(*[b.ctypes.data for b in bufs_in])
-        self._res = (ctypes.c_void_p * max(sz_res, 2))(self._x.ctypes.data, self._st.ctypes.data)
-        fn.restype = ctypes.c_int
-        self._fn = fn
-        # pre-built ctypes argument objects (no per-call argtypes conversion); the buffers they point
-        # to are owned by this object and never reallocated
-        self._call_args = (ctypes.c_void_p(ctypes.addressof(self._arg)), ctypes.c_void_p(ctypes.addressof(self._res)),
-                           ctypes.c_void_p(self._iw.ctypes.data), ctypes.c_void_p(self._wk.ctypes.data),
-                           ctypes.c_int(0))
+        # row-major (N, n) views of the flat inputs: entry (k, j) is a[k·n + j], the QP's layout
+        a, c, self._w, self._xp, self._tmin, self._tmax = f.inputs
+        self._a, self._c = a.reshape(N, nj), c.reshape(N, nj)
+        self._x, self._st = f.outputs
 
     def _put(self, dst: np.ndarray, src, name: str) -> None:
         if type(src) is not np.ndarray:
@@ -133,11 +97,7 @@ class OpvcSolver:
             if xp.shape not in ((), (1,)) or xp.dtype.kind not in _OK_KINDS:
                 raise InputShapeError(f"x_prev must be a real scalar, got shape {xp.shape} dtype {xp.dtype}")
             self._xp[0] = xp.reshape(())
-        rc = self._fn(*self._call_args)
+        rc = self._f()
         if rc != 0:  # cannot happen for this function; be explicit rather than return garbage
             raise CodegenError(f"generated OPVC QP solver returned error code {rc}")
         return float(self._x[0]), _STATUS[int(self._st[0])]
-
-    def solve_raw(self) -> int:
-        """Solve with the inputs already in the buffers ``_a, _c, _w, _xp, _tmin, _tmax`` (benchmarks)."""
-        return self._fn(*self._call_args)
