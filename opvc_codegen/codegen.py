@@ -31,8 +31,10 @@ import os
 import re
 import sys
 import tempfile
+import functools
 from functools import lru_cache
 from pathlib import Path
+from typing import Callable
 
 import casadi as ca
 
@@ -47,7 +49,11 @@ CASADI_WARNING = "regenerating with this casadi would give different bytes"
 #: horizons for which the OPVC QP solver is generated (N = 5 is the paper's, Table II)
 QP_HORIZONS = (5, 10)
 
+#: the committed artifacts (``generated/``, its manifest, ``opvc codegen [--check]``)
 ARTIFACTS: dict[str, Artifact] = {}
+#: the built-in artifacts generated on first use into the build cache (name -> the folder of its
+#: sources and manifest, written by the first call): known to ``opvc build``, not committed
+ON_DEMAND: dict[str, Callable[[], Path]] = {}
 
 
 def register_artifact(artifact: Artifact, *, replace: bool = False) -> Artifact:
@@ -55,6 +61,11 @@ def register_artifact(artifact: Artifact, *, replace: bool = False) -> Artifact:
         raise ValueError(f"artifact {artifact.name!r} is already registered")
     ARTIFACTS[artifact.name] = artifact
     return artifact
+
+
+def register_on_demand(name: str, source_dir: Callable[[], Path]) -> None:
+    """Register a built-in artifact generated on first use (idempotent)."""
+    ON_DEMAND.setdefault(name, source_dir)
 
 
 default_out_dir = generated_dir
@@ -70,11 +81,15 @@ QP_ROWS_TEMPLATES = ("qp_rows_wrapper.c", "qp_rows_wrapper.h")
 QP_ROWS_HORIZONS = (5,)
 
 
-#: joint counts for which the QPs are committed in ``generated/``: the built-in robots' (Panda and
-#: xArm7 7, UR5 6). n = 7 keeps the names ``opvc_qp_N<N>`` / ``opvc_qp_rows_N<N>`` (and their
-#: bytes); other n are ``opvc_qp_n<n>_N<N>`` / ``opvc_qp_rows_n<n>_N<N>``. A robot with another
-#: joint count gets its QPs generated on first use into the build cache (:func:`qp_source_dir`).
+#: joint counts of the built-in QPs: the built-in robots' (Panda and xArm7 7, UR5 6). n = 7 keeps
+#: the names ``opvc_qp_N<N>`` / ``opvc_qp_rows_N<N>`` (and their bytes); other n are
+#: ``opvc_qp_n<n>_N<N>`` / ``opvc_qp_rows_n<n>_N<N>``. A robot with another joint count gets its
+#: QPs generated on first use as well (:func:`qp_source_dir`).
 QP_JOINT_COUNTS = (7, 6)
+#: the QPs committed in ``generated/`` as (N, rows, n): the paper's (the Panda, N = 5, Table II);
+#: every other built-in QP is generated on first use into the build cache (generated/README.md,
+#: "What is committed")
+COMMITTED_QPS = ((5, False, 7),)
 
 
 def _qp_templates(rows: bool) -> tuple[str, str]:
@@ -137,17 +152,11 @@ def qp_artifact(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> Artifact:
     return art
 
 
-for _n in QP_JOINT_COUNTS:
-    for _rows, _horizons in ((False, QP_HORIZONS), (True, QP_ROWS_HORIZONS)):
-        for _N in _horizons:
-            register_artifact(qp_artifact(_N, _rows, _n))
-
-
 def qp_source_dir(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> Path | None:
     """Where the QP for horizon N and n joints is: ``None`` (the committed ``generated/``) when it
-    is registered, else a folder of the build cache holding its generated sources and their
+    is committed, else a folder of the build cache holding its generated sources and their
     manifest, written on first use (a progress line on stderr; a few seconds of code generation)
-    and keyed by its formulation hash, so a changed formulation regenerates."""
+    and keyed by :func:`_qp_source_key`, so a changed generator regenerates."""
     if _qp.qp_name(N, rows, rows, n) in ARTIFACTS:
         return None
     from .artifacts import cache_root
@@ -155,15 +164,35 @@ def qp_source_dir(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> Path | N
     return _cached_qp_source_dir(int(N), bool(rows), int(n), str(cache_root()))
 
 
+def _qp_source_key(name: str) -> str:
+    """What a QP generated on first use depends on, without symbolic work: the generator (the QP
+    modules, this module, the templates) and the casadi version."""
+    here = Path(__file__).resolve().parent
+    files = [*sorted(here.glob("qp*.py")), here / "codegen.py"]
+    parts = [GENERATOR_VERSION, name, ca.__version__, *(f.read_text() for f in files),
+             *(template(t) for t in QP_TEMPLATES + QP_ROWS_TEMPLATES)]
+    return sha256_text("\n".join(parts))[:16]
+
+
 @lru_cache(maxsize=None)
 def _cached_qp_source_dir(N: int, rows: bool, n: int, root: str) -> Path:
-    """:func:`qp_source_dir` once per process and cache root (the hash needs the symbolic solver)."""
+    """:func:`qp_source_dir` once per process and cache root."""
     name = _qp.qp_name(N, rows, rows, n)
-    art = qp_artifact(N, rows, n)
-    out = Path(root) / "generated" / f"{name}-{art.hash()[:16]}"
+    out = Path(root) / "generated" / f"{name}-{_qp_source_key(name)}"
     if (out / MANIFEST).is_file():
         return out
-    return generate_on_first_use(art, out, f"the OPVC QP solver {name} (n = {n} joints, N = {N})")
+    return generate_on_first_use(qp_artifact(N, rows, n), out,
+                                 f"the OPVC QP solver {name} (n = {n} joints, N = {N})")
+
+
+for _n in QP_JOINT_COUNTS:
+    for _rows, _horizons in ((False, QP_HORIZONS), (True, QP_ROWS_HORIZONS)):
+        for _N in _horizons:
+            if (_N, _rows, _n) in COMMITTED_QPS:
+                register_artifact(qp_artifact(_N, _rows, _n))
+            else:
+                register_on_demand(_qp.qp_name(_N, _rows, _rows, _n),
+                                   functools.partial(qp_source_dir, _N, _rows, _n))
 
 
 def generate_on_first_use(art: Artifact, out: Path, what: str) -> Path:
@@ -186,16 +215,16 @@ def generate_on_first_use(art: Artifact, out: Path, what: str) -> Path:
 
 
 def locate_qp(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> tuple[str, Path | None]:
-    """(artifact name, source folder) of the QP for horizon N and n joints: a committed one
-    (folder ``None``: ``generated/``) for the joint counts of :data:`QP_JOINT_COUNTS`, a one-line
-    :class:`CodegenError` when that N is not committed, else generated on first use
-    (:func:`qp_source_dir`). The one resolver of a QP's name: :func:`load_qp` loads through it."""
+    """(artifact name, source folder) of the QP for horizon N and n joints: folder ``None``
+    (``generated/``) for a committed one, a folder of the build cache for any other
+    (:func:`qp_source_dir`, generated on first use), a one-line :class:`CodegenError` for an N
+    that is not built in for the joint counts of :data:`QP_JOINT_COUNTS`. The one resolver of a QP's name: :func:`load_qp` loads through it."""
     from .errors import CodegenError
 
     name = _qp.qp_name(N, rows, rows, n)
     if n not in QP_JOINT_COUNTS:
         return name, qp_source_dir(N, rows, n)
-    if name not in ARTIFACTS:
+    if name not in ARTIFACTS and name not in ON_DEMAND:
         key, hs = ("QP_ROWS_HORIZONS", QP_ROWS_HORIZONS) if rows else ("QP_HORIZONS", QP_HORIZONS)
         what = "robust-OPVC QP solver" if rows else "OPVC QP solver"
         raise CodegenError(f"no generated {what} for N={N} (available: N = "

@@ -80,10 +80,10 @@ from opvc_codegen import artifacts, codegen, topp_solvers
 from opvc_runtime import OpvcSolver
 
 out = {}
-s = OpvcSolver(5, n=6)                     # the smallest committed QP (the cold compile: about 1 s)
-a = np.ones((5, 6))
-out["qp"] = list(s.solve(a, np.zeros((5, 6)), np.zeros(5), 0.5, -np.ones(6), np.ones(6)))
-out["qp_infeasible"] = list(s.solve(a, np.full((5, 6), 5.0), np.ones(5), 0.5, -np.ones(6), np.ones(6)))
+s = OpvcSolver(5)                          # the committed QP (the cold compile: about 2 s)
+a = np.ones((5, 7))
+out["qp"] = list(s.solve(a, np.zeros((5, 7)), np.zeros(5), 0.5, -np.ones(7), np.ones(7)))
+out["qp_infeasible"] = list(s.solve(a, np.full((5, 7), 5.0), np.ones(5), 0.5, -np.ones(7), np.ones(7)))
 out["qp_library_in_cache"] = str(s.library_path).startswith(sys.argv[2])
 try:
     topp_solvers.ToppSolver(1000, "generated")
@@ -101,8 +101,8 @@ print(json.dumps(out))
 def two_processes_another_casadi(shared, tmp_path_factory):
     """Two fresh processes started together on one cold build cache (``OPVC_CACHE_DIR``), each
     with ``casadi.__version__`` patched to :data:`OTHER_CASADI` and the symbolic QP formulation
-    booby-trapped before opvc is imported, each building, loading and solving the smallest QP
-    (n = 6, N = 5), trying the casadi-linked TOPP and running ``codegen.check``; once per session
+    booby-trapped before opvc is imported, each building, loading and solving the committed QP
+    (n = 7, N = 5), trying the casadi-linked TOPP and running ``codegen.check``; once per session
     (``shared``). ``{"returncodes", "stderr", "outputs": [each one's JSON], "libraries": the
     cache's .so files, "leftovers": its .build-* folders}``, listed after both ended."""
 

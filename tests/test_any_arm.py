@@ -145,12 +145,13 @@ def _cases(rng, n, N=5, count=300):
         yield a, c, w, float(rng.uniform(0, 1)), -lim, lim
 
 
-def test_n6_qp_is_committed_and_the_7_joint_names_are_unchanged():
-    for name in ("opvc_qp_N5", "opvc_qp_N10", "opvc_qp_rows_N5", "opvc_qp_n6_N5", "opvc_qp_n6_N10",
-                 "opvc_qp_rows_n6_N5"):
-        assert name in codegen.ARTIFACTS  # hence under `opvc codegen --check`
+def test_builtin_qps_keep_their_names_and_only_the_papers_is_committed():
+    assert list(n for n in codegen.ARTIFACTS if n.startswith("opvc_qp")) == ["opvc_qp_N5"]  # under --check
+    for name in ("opvc_qp_N10", "opvc_qp_rows_N5", "opvc_qp_n6_N5", "opvc_qp_n6_N10", "opvc_qp_rows_n6_N5"):
+        assert name in codegen.ON_DEMAND  # built by `opvc build`, generated on first use
     assert codegen.locate_qp(5) == ("opvc_qp_N5", None)
-    assert codegen.locate_qp(5, False, 6) == ("opvc_qp_n6_N5", None)
+    name, folder = codegen.locate_qp(5, False, 6)
+    assert name == "opvc_qp_n6_N5" and folder.parent.name == "generated" and folder.name.startswith(name + "-")
 
 
 @pytest.mark.codegen

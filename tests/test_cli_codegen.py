@@ -24,8 +24,8 @@ def test_codegen_rebuilds_libraries_into_the_cache(capsys, regenerated):
     out = capsys.readouterr().out
     assert "already up to date" in out            # regeneration changes nothing
     built = [ln for ln in out.splitlines() if ln.startswith("built ")]
-    assert len(built) == 4
-    for name in ("libopvc_qp_N5.so", "libopvc_qp_N10.so", "libopvc_topp_K1000.so", "libopvc_step_panda_ct.so"):
+    assert len(built) == 3
+    for name in ("libopvc_qp_N5.so", "libopvc_topp_K1000.so", "libopvc_step_panda_ct.so"):
         lib = Path(next(ln for ln in built if name in ln).split()[1])
         assert lib.is_file() and lib.parent.parent == artifacts.cache_root()
         assert artifacts.build(name[3:-3])[0] == lib  # the one cache key of that artifact
@@ -50,35 +50,37 @@ def test_bench_json_has_the_issue_keys(bench_cli):
 
 
 def test_build_compiles_into_a_fresh_cache_then_reports_cached(tmp_path, monkeypatch, capsys):
-    """`opvc build` compiles the committed libraries it is asked for (here the two smallest QPs,
-    through artifacts.build_sources) into the build cache, one line each, then a total; the
-    second call finds both cached."""
-    from opvc_codegen import artifacts
+    """`opvc build` compiles the libraries it is asked for (here the committed QP and one
+    generated on first use, its sources generated first) into the build cache, one line each,
+    then a total; the second call finds both cached."""
+    from opvc_codegen import artifacts, codegen
 
     cache = tmp_path / "cache"
     monkeypatch.setenv("OPVC_CACHE_DIR", str(cache))
-    only = "opvc_qp_n6_N5,opvc_qp_rows_n6_*"
+    only = "opvc_qp_N5,opvc_qp_rows_n6_*"
     assert main(["build", "--only", only]) == 0
     out = capsys.readouterr().out.splitlines()
     lines = {ln.split()[0]: ln.split()[1:] for ln in out[:-1]}
-    assert set(lines) == {"opvc_qp_n6_N5", "opvc_qp_rows_n6_N5"}
+    assert set(lines) == {"opvc_qp_N5", "opvc_qp_rows_n6_N5"}
     assert all(rest[1] == "s" and float(rest[0]) > 0 for rest in lines.values()), out
     assert out[-1].startswith(f"2 libraries in {cache}: 2 compiled, 0 cached;"), out[-1]
-    for lib in (artifacts.build("opvc_qp_n6_N5")[0], artifacts.build("opvc_qp_rows_n6_N5")[0]):
+    for lib in (artifacts.build("opvc_qp_N5")[0],
+                artifacts.build("opvc_qp_rows_n6_N5", codegen.locate_qp(5, True, 6)[1])[0]):
         assert lib.is_file() and lib.parent.parent == cache  # where load() finds it: no compile
     assert main(["build", "--only", only]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert sorted(out[:-1]) == sorted(f"{n:<26} cached" for n in ("opvc_qp_n6_N5", "opvc_qp_rows_n6_N5"))
+    assert sorted(out[:-1]) == sorted(f"{n:<26} cached" for n in ("opvc_qp_N5", "opvc_qp_rows_n6_N5"))
     assert out[-1].startswith(f"2 libraries in {cache}: 0 compiled, 2 cached;")
 
 
-def test_build_lists_every_committed_library():
-    from opvc_codegen import artifacts
-    from opvc_runtime.backend.build import committed_libraries
+def test_build_lists_every_builtin_library():
+    from opvc_codegen import artifacts, codegen
+    from opvc_runtime.backend.build import builtin_libraries, committed_libraries
 
     names = committed_libraries()
     assert names == sorted(artifacts.read_manifest()["artifacts"])
-    assert committed_libraries("opvc_step_robust_*") == [f"opvc_step_robust_{r}" for r in ("panda", "ur5", "xarm7")]
+    assert builtin_libraries() == sorted({*names, *codegen.ON_DEMAND})
+    assert builtin_libraries("opvc_step_robust_*") == [f"opvc_step_robust_{r}" for r in ("panda", "ur5", "xarm7")]
 
 
 @pytest.mark.parametrize("case", ["unwritable_cache", "no_compiler", "no_match"])

@@ -65,7 +65,7 @@ def test_manifest_content(regenerated):
         assert entry["formulation_hash"] == art.hash()
         for fn, digest in entry["files"].items():
             assert codegen.sha256_text((GEN / fn).read_text()) == digest
-    assert {"opvc_qp_N5", "opvc_qp_N10"} <= set(m["artifacts"])
+    assert {"opvc_qp_N5", "opvc_topp_K1000", "opvc_step_panda_ct", "opvc_step_panda_exp"} <= set(m["artifacts"])
 
 
 def test_tampered_and_missing_files_are_reported(tmp_path, capsys, regenerated):
@@ -73,13 +73,13 @@ def test_tampered_and_missing_files_are_reported(tmp_path, capsys, regenerated):
     assert codegen.check(d) == []
     c = d / "opvc_qp_N5.c"
     c.write_text(c.read_text().replace("casadi_fmax", "casadi_fmaX", 1))
-    (d / "opvc_qp_N10.h").unlink()
+    (d / "opvc_step_panda_exp.h").unlink()
     problems = codegen.check(d)
     assert any(p.startswith("opvc_qp_N5.c: stale") for p in problems), problems
-    assert any(p.startswith("opvc_qp_N10.h: missing") for p in problems), problems
+    assert any(p.startswith("opvc_step_panda_exp.h: missing") for p in problems), problems
     shallow = codegen.check(d, deep=False)
     assert any(p.startswith("opvc_qp_N5.c: modified") for p in shallow), shallow
-    assert any(p.startswith("opvc_qp_N10.h: missing") for p in shallow), shallow
+    assert any(p.startswith("opvc_step_panda_exp.h: missing") for p in shallow), shallow
     assert codegen.main_codegen(check=True, out_dir=d) == 1
     err = capsys.readouterr().err
     assert "opvc_qp_N5.c" in err and "opvc codegen" in err
@@ -193,14 +193,14 @@ def test_header_compiles_as_cxx_if_available(tmp_path):
     if cxx is None:
         pytest.skip("no C++ compiler")
     src = tmp_path / "t.cpp"
-    src.write_text('#include "opvc_qp_N5.h"\n#include "opvc_qp_N10.h"\n'
+    src.write_text('#include "opvc_qp_N5.h"\n'
                    "int main() { double x; return opvc_qp_N5_N == 5 ? 0 : 1; }\n")
     subprocess.run([cxx, "-fsyntax-only", "-I", str(GEN), str(src)], check=True, capture_output=True)
 
 
 def test_generated_has_no_malloc_or_mutable_static():
-    for N in codegen.QP_HORIZONS:
-        text = (GEN / f"opvc_qp_N{N}.c").read_text()
+    for name in (n for n in codegen.ARTIFACTS if n.startswith("opvc_qp")):  # the committed QPs
+        text = (GEN / f"{name}.c").read_text()
         assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", text)
         for line in text.splitlines():
             s = line.strip()
@@ -211,7 +211,7 @@ def test_generated_has_no_malloc_or_mutable_static():
 def test_work_sizes_match_readme_claims():
     """README promises about 5 KB (N = 5) / 9 KB (N = 10) of stack for the convenience entry point, no iw."""
     for N, limit in ((5, 5e3), (10, 9e3)):
-        h = (GEN / f"opvc_qp_N{N}.h").read_text()
+        h = ((codegen.locate_qp(N)[1] or GEN) / f"opvc_qp_N{N}.h").read_text()  # N = 10: on first use
         sz = {k: int(re.search(rf"#define opvc_qp_N{N}_SZ_{k} (\d+)", h).group(1)) for k in ("ARG", "RES", "IW", "W")}
         assert sz["IW"] == 0
         assert 8 * (sz["W"] + sz["ARG"] + sz["RES"]) <= limit, sz

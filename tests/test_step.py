@@ -332,12 +332,12 @@ def _hash():
 def test_readme_work_sizes_are_current():
     """generated/README.md quotes the kernels' work sizes; they must be those of the committed
     headers (which tests/test_codegen.py holds equal to what the formulations generate), read
-    back without regenerating fifteen libraries; one library's regenerated table agrees."""
+    back without regenerating them; one library's regenerated table agrees."""
     from opvc_codegen.artifacts import generated_dir
 
     table = sc.work_table_of_headers(generated_dir())
     assert table in (generated_dir() / "README.md").read_text()
-    assert sc.work_table(sc.ROBUST_ARTIFACT) in table
+    assert sc.work_table(sc.artifact_name("panda", "exp")) in table
 
 
 def test_engine_switch_and_fallback(cylinder_offline):
@@ -630,7 +630,7 @@ def test_other_arms_run_their_own_libraries(arm_offline, circle_reproduce_of):
         _whole_runs_agree(py, c)
     cs = se.CompiledStep(off, "opvc", make_reference(off, "opvc"), make_law(off))
     assert cs.lib.artifact == sc.artifact_name(robot, "ct") and cs.nj == off.robot.model.nv
-    assert cs.name == f"opvc_step_{robot}_opvc5_ct" and sc.artifact_name(robot, "ct") in sc.STEP_ARTIFACTS
+    assert cs.name == f"opvc_step_{robot}_opvc5_ct" and sc.artifact_name(robot, "ct") in sc.BUILTIN_STEP_ARTIFACTS
 
 
 def _user_arm(folder, extra_mass: float):
@@ -669,7 +669,7 @@ def test_user_urdf_step_source_generated_on_first_use(tmp_path, monkeypatch, cap
     name = sc.artifact_name(key, "ct")
     where = sc.source_dir(name)
     assert f"generating the compiled step {name}" in capfd.readouterr().err
-    assert str(where).startswith(str(tmp_path / "cache")) and name not in sc.STEP_ARTIFACTS
+    assert str(where).startswith(str(tmp_path / "cache")) and name not in sc.BUILTIN_STEP_ARTIFACTS
     art = artifacts.describe(name, where)
     assert set(art.digests) == {f"{name}.c", f"{name}.h"} and f"{key}_opvc5_ct" in " ".join(art.exports)
     assert sc.source_dir(name) == where and "generating" not in capfd.readouterr().err

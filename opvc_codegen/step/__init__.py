@@ -3,8 +3,9 @@
 One kernel per (method, control law, robot): ``pvc``, ``adaptive``, ``opvc`` (N = 5 and N = 10,
 the generated QP horizons) and ``opvc_robust`` (:func:`build_robust_kernel`) × computed torque
 (18) / the experiment's law (37), in five libraries per robot (:func:`artifact_name`: ``_ct``,
-``_exp``, ``_ct_n10``, ``_exp_n10``, ``robust``; committed for :data:`BUILTIN_STEP_ROBOTS`, a
-user's URDF on first use, :func:`source_dir`). The inversion policy (``saturate`` / ``least_violation``) and every gain,
+``_exp``, ``_ct_n10``, ``_exp_n10``, ``robust``; the paper's Panda ``_ct`` and ``_exp`` committed
+(:data:`STEP_ARTIFACTS`), every other built-in and a user's URDF generated on first use,
+:func:`source_dir`). The inversion policy (``saturate`` / ``least_violation``) and every gain,
 limit and method parameter are run-time data (``par``), so one library serves every scenario of
 its robot's nominal model; every layout is sized by the joint count (:func:`layout`). The
 rigid-body dynamics of the *nominal* model are compiled in (:mod:`opvc_codegen.casadi_dynamics`,
@@ -53,7 +54,8 @@ from .layouts import (DEFAULT_LAYOUT, EVENT_DIVERGED, EVENT_END, EVENT_NAMES, EV
                      EVENT_REST, EVENT_STALL, EVENT_STATE, LOCAL, LOCAL_FIELDS, MEAS, MEAS_FIELDS, NB_CELL,
                      NJ, NL_CELL, NLOCAL, NMEAS, NMPAR, NMSTATE, NOUT, NP_CELL, NPAR, NSTATE, OUT,
                      OUT_FIELDS, PAR, PAR_FIELDS, STATE, STATE_FIELDS, StepLayout, layout, nmstate)
-from .library import (GENERATOR_VERSION, REGENERATE_HINT, ROBUST_DESCRIPTION, STEP_ARTIFACTS, exports,
+from .library import (BUILTIN_STEP_ARTIFACTS, GENERATOR_VERSION, REGENERATE_HINT, ROBUST_DESCRIPTION,
+                      STEP_ARTIFACTS, exports,
                       register, source_dir, step_artifact, step_files, step_hash, tip_frame, work_table,
                       work_table_of_headers)
 from .methods import (ARTIFACT, BUILTIN_STEP_ROBOTS, LAWS, LIBRARY_KINDS, ROBUST_ARTIFACT, ROBUST_M,

@@ -116,8 +116,12 @@ def _generated(artifact: str = ARTIFACT) -> tuple[str, str, str, str]:
 
 
 ROBUST_DESCRIPTION = "robust OPVC (opvc_robust, beyond the paper; M = %d look-ahead)" % ROBUST_M
-#: the committed step libraries (generated/)
-STEP_ARTIFACTS = tuple(artifact_name(r, k) for r in BUILTIN_STEP_ROBOTS for k in LIBRARY_KINDS)
+#: every built-in robot's step libraries
+BUILTIN_STEP_ARTIFACTS = tuple(artifact_name(r, k) for r in BUILTIN_STEP_ROBOTS for k in LIBRARY_KINDS)
+#: the committed step libraries (generated/): the paper's, the Panda under law (18) (Sec. IV,
+#: Table II) and law (37) (Sec. V); the other built-ins are generated on first use into the build
+#: cache (:func:`source_dir`; generated/README.md, "What is committed")
+STEP_ARTIFACTS = (artifact_name("panda", "ct"), artifact_name("panda", "exp"))
 
 
 def work_table(artifact: str | None = None) -> str:
@@ -179,11 +183,16 @@ def step_artifact(artifact: str = ARTIFACT) -> Artifact:
 
 
 def register() -> None:
-    """Register the committed step artifacts in :data:`opvc_codegen.codegen.ARTIFACTS` (idempotent)."""
+    """Register the committed step artifacts in :data:`opvc_codegen.codegen.ARTIFACTS`, the other
+    built-ins in :data:`opvc_codegen.codegen.ON_DEMAND` (idempotent)."""
+    import functools
+
     from .. import codegen
 
-    for a in STEP_ARTIFACTS:
-        if a not in codegen.ARTIFACTS:
+    for a in BUILTIN_STEP_ARTIFACTS:
+        if a not in STEP_ARTIFACTS:
+            codegen.register_on_demand(a, functools.partial(source_dir, a))
+        elif a not in codegen.ARTIFACTS:
             codegen.register_artifact(step_artifact(a))
 
 
@@ -210,12 +219,13 @@ def _generator_files() -> list[Path]:
 
 
 def source_dir(artifact: str):
-    """Where the step library ``artifact`` is: ``None`` (the committed ``generated/``) for a
-    built-in robot, else a folder of the build cache with its generated sources and manifest,
-    written on first use (a progress line on stderr; code generation takes a few seconds, the
-    compile that follows 10-30 s) and keyed by :func:`_source_key`."""
+    """Where the step library ``artifact`` is: ``None`` (the committed ``generated/``) for one of
+    :data:`STEP_ARTIFACTS`, else (another built-in, a user robot's) a folder of the build cache
+    with its generated sources and manifest, written on first use (a progress line on stderr;
+    code generation takes a few seconds, the compile that follows 10-30 s) and keyed by
+    :func:`_source_key`."""
     robot, _ = parse_artifact(artifact)
-    if robot in BUILTIN_STEP_ROBOTS:
+    if artifact in STEP_ARTIFACTS:
         return None
     from ..artifacts import MANIFEST, cache_root
     from ..codegen import generate_on_first_use

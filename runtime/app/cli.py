@@ -117,7 +117,7 @@ def cmd_topp(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------- codegen
 def cmd_codegen(args: argparse.Namespace) -> int:
     """Regenerate generated/ (or --check it), then rebuild the shared libraries from it."""
-    from opvc_codegen.codegen import QP_HORIZONS, main_codegen
+    from opvc_codegen.codegen import COMMITTED_QPS, main_codegen
 
     code = main_codegen(check=args.check)
     if code != 0 or args.check:
@@ -128,9 +128,10 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     from opvc_codegen.qp import qp_name
     from opvc_runtime.backend.build import build_all
 
-    # the QPs, the TOPP and the cylinder's compiled step (simulate's default engine) through the
-    # one build step; `opvc build` compiles every committed library
-    only = ",".join([*(qp_name(N) for N in QP_HORIZONS), artifact_name(DEFAULT_K), ARTIFACT])
+    # the committed QP, the TOPP and the cylinder's compiled step (simulate's default engine)
+    # through the one build step; `opvc build` compiles every built-in library
+    only = ",".join([*(qp_name(N, rows, rows, n) for N, rows, n in COMMITTED_QPS), artifact_name(DEFAULT_K),
+                     ARTIFACT])
     for b in build_all(only=only):
         print(f"built {b.path}" + (" (cached)" if b.cached else f" ({b.compile_s:.1f} s)"))
     return 0
