@@ -218,19 +218,18 @@ def locate_qp(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> tuple[str, P
     """(artifact name, source folder) of the QP for horizon N and n joints: folder ``None``
     (``generated/``) for a committed one, a folder of the build cache for any other
     (:func:`qp_source_dir`, generated on first use), a one-line :class:`CodegenError` for an N
-    that is not built in for the joint counts of :data:`QP_JOINT_COUNTS`. The one resolver of a QP's name: :func:`load_qp` loads through it."""
+    that is not built in for the joint counts of :data:`QP_JOINT_COUNTS`. The one resolver of a
+    QP's name: :func:`load_qp` loads through it."""
     from .errors import CodegenError
 
     name = _qp.qp_name(N, rows, rows, n)
-    if n not in QP_JOINT_COUNTS:
-        return name, qp_source_dir(N, rows, n)
-    if name not in ARTIFACTS and name not in ON_DEMAND:
+    if n in QP_JOINT_COUNTS and name not in ARTIFACTS and name not in ON_DEMAND:
         key, hs = ("QP_ROWS_HORIZONS", QP_ROWS_HORIZONS) if rows else ("QP_HORIZONS", QP_HORIZONS)
         what = "robust-OPVC QP solver" if rows else "OPVC QP solver"
         raise CodegenError(f"no generated {what} for N={N} (available: N = "
                            f"{', '.join(map(str, hs))}); add N to {key} in opvc_codegen/codegen.py "
                            "and run `opvc codegen`")
-    return name, None
+    return name, qp_source_dir(N, rows, n)
 
 
 def load_qp(N: int, rows: bool = False, n: int = _qp.N_JOINTS, library: str | os.PathLike | None = None):
