@@ -156,14 +156,14 @@ def test_apply_overrides_validates_like_the_toml():
 def test_method_sections_are_the_dataclasses():
     from dataclasses import fields
 
-    from opvc_codegen.scenario import PVC_ONLY_PARAMS, AdaptiveParams, OpvcParams, PvcParams, _SCHEMA
+    from opvc_codegen.scenario import PVC_ONLY_PARAMS, SCHEMA, AdaptiveParams, OpvcParams, PvcParams
 
     def own(cls):  # the shared end rule is set in [pvc] only
         return [f.name for f in fields(cls) if f.name not in PVC_ONLY_PARAMS]
 
-    assert list(_SCHEMA["pvc"]) == [f.name for f in fields(PvcParams)]
-    assert list(_SCHEMA["opvc"]) == own(OpvcParams)
-    assert list(_SCHEMA["adaptive"]) == own(AdaptiveParams) + ["k_gamma_paper"]
+    assert list(SCHEMA["pvc"]) == [f.name for f in fields(PvcParams)]
+    assert list(SCHEMA["opvc"]) == own(OpvcParams)
+    assert list(SCHEMA["adaptive"]) == own(AdaptiveParams) + ["k_gamma_paper"]
     # [pvc] is the base; a method section overrides only what it sets
     sc = parse_scenario("[path]\nbuiltin = 'cylinder'\n[pvc]\nalpha = 50\n[opvc]\ninversion_policy = "
                         "'least_violation'")

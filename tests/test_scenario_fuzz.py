@@ -33,7 +33,7 @@ def _keys():
 
 
 def test_every_numeric_key_has_a_documented_range():
-    """A key that takes numbers (a scalar or a list) has its range and reason in scenario.py;
+    """A key that takes numbers (a scalar or a list) has its range and reason in scenario_keys.py;
     a new key without one fails here."""
     missing = [f"{sec}.{key}" for sec, key in _keys()
                if SCHEMA[sec][key] not in (str, bool) and (sec, key) not in NAME_LISTS
