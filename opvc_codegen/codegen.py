@@ -37,6 +37,7 @@ from pathlib import Path
 import casadi as ca
 
 from . import qp as _qp
+from . import qp_explicit as _qpx
 from .artifacts import MANIFEST, Artifact, fill, generated_dir, read_manifest, sha256_text, template  # noqa: F401
 
 #: bump when the emitted text changes for the same formulation (wrapper code, file layout, ...)
@@ -82,10 +83,10 @@ def _qp_templates(rows: bool) -> tuple[str, str]:
 
 
 def _qp_function(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> ca.Function:
-    """The QP's explicit solver (built once per process by ``qp.build_explicit_solver``): its hash
+    """The QP's explicit solver (built once per process by ``qp_explicit.build_explicit_solver``): its hash
     and its C text both need it."""
-    return _qp.build_explicit_solver(N, name=_qp.qp_name(N, rows, rows, n), row_bounds=rows,
-                                     x_bound=rows, n=n)
+    return _qpx.build_explicit_solver(N, name=_qp.qp_name(N, rows, rows, n), row_bounds=rows,
+                                      x_bound=rows, n=n)
 
 
 def _qp_hash(N: int, rows: bool = False, n: int = _qp.N_JOINTS) -> str:

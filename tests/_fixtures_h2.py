@@ -70,12 +70,13 @@ import casadi
 casadi.__version__ = sys.argv[1]            # "another casadi is installed"
 import numpy as np
 import opvc_codegen.qp as qp
+import opvc_codegen.qp_explicit as qp_explicit
 
 def boom(*a, **k):
     raise AssertionError("the symbolic QP formulation was rebuilt at load")
 
 qp.formulation = boom                      # loading must not touch the formulation
-qp.build_explicit_solver = boom
+qp_explicit.build_explicit_solver = boom
 from opvc_codegen import artifacts, codegen, topp_solvers
 from opvc_runtime import OpvcSolver
 

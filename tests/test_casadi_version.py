@@ -14,7 +14,7 @@ import pytest
 
 from _fixtures_h2 import OTHER_CASADI as OTHER
 from _fixtures_h2 import two_processes_another_casadi  # noqa: F401
-from opvc_codegen import artifacts, codegen
+from opvc_codegen import artifacts, codegen, qp_explicit
 
 pytestmark = pytest.mark.codegen
 
@@ -65,6 +65,6 @@ def test_qp_formulation_hash_ignores_the_casadi_version(monkeypatch):
 
     want = codegen.read_manifest()["artifacts"]["opvc_qp_N5"]["formulation_hash"]
     monkeypatch.setattr(casadi, "__version__", OTHER)
-    codegen._qp._explicit_solver.cache_clear()  # the explicit solver, too, built under the other version
+    qp_explicit.clear_built_solvers()  # the explicit solver, too, built under the other version
     assert codegen._qp_hash(5) == want
     assert artifacts.describe("opvc_qp_N5").casadi is None  # no casadi requirement recorded

@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from opvc_codegen.errors import CodegenError, InputShapeError
-from opvc_codegen.qp import N_JOINTS, STATUS_NAMES, ReferenceOpvcSolver, build_explicit_solver
+from opvc_codegen.qp import N_JOINTS, STATUS_NAMES, ReferenceOpvcSolver
+from opvc_codegen.qp_explicit import build_explicit_solver
 from opvc_runtime import OpvcSolver
 from qp_reference import BatchReference
 import contract
@@ -211,13 +212,13 @@ def test_fast_path_certifies_the_common_case_and_equals_the_exact_solver():
     solver (flag 1)."""
     import casadi as ca
 
-    from opvc_codegen import qp
+    from opvc_codegen import qp, qp_explicit
 
     F = qp.formulation(N)
-    x_u, A, C, lb, ub = qp._derived(F)
-    x_f, flag, _ = qp._fast_decision(F, x_u, qp._fast_rows(A, C, lb, ub))
+    x_u, A, C, lb, ub = qp_explicit.derived(F)
+    x_f, flag, _ = qp_explicit.fast_decision(F, x_u, qp_explicit.fast_rows(A, C, lb, ub))
     fast = ca.Function("fast", list(F.params), [x_f, flag])
-    exact = qp._exact_solver(N)
+    exact = qp_explicit.exact_solver(N)
     rng = np.random.default_rng(11)
     n_fast = 0
     kinds = [list(KINDS)[i % len(KINDS)] for i in range(1300)]
@@ -546,12 +547,12 @@ def test_rows_generated_agrees_with_casadi_function_and_fast_path(gen_rows):
     feasible cases."""
     import casadi as ca
 
-    from opvc_codegen import qp
+    from opvc_codegen import qp, qp_explicit
 
     f = build_explicit_solver(N, row_bounds=True, x_bound=True)
     F = qp.formulation(N, True, True)
-    x_u, A, C, lb, ub = qp._derived(F)
-    x_f, flag, _ = qp._fast_decision(F, x_u, qp._fast_rows(A, C, lb, ub))
+    x_u, A, C, lb, ub = qp_explicit.derived(F)
+    x_f, flag, _ = qp_explicit.fast_decision(F, x_u, qp_explicit.fast_rows(A, C, lb, ub))
     fast = ca.Function("fast", list(F.params), [x_f, flag])
     rng = np.random.default_rng(8)
     n_fast = 0

@@ -23,7 +23,7 @@ operation so that both agree to rounding:
 2. q̇_r = f' ṡ; the law's feedback fb: (18) Δv = K_q (f − q) + D_q (q̇_r − q̇), (37)
    K_q Δq + D_q Δq̇ (diagonal gains);
 3. the method's γ update (:data:`STEP_METHODS`): none (PVC), implicit Euler of (17) (adaptive),
-   QP (33)-(36) + the low-pass on γ (OPVC; the QP is :func:`opvc_codegen.qp.build_explicit_solver`
+   QP (33)-(36) + the low-pass on γ (OPVC; the QP is :func:`opvc_codegen.qp_explicit.build_explicit_solver`
    called as a sub-function, and its rows use the law's (dv_k, τ_c) split of (34));
 4. u of (13)/(14) with the end-of-path rule (terminal stop or guard), the online bounds (6) from
    τ = β1 s̈ + β2 of the law in force, inverted flag (eq. 11), s̈ = sat(u) or the least-violation

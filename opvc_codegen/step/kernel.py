@@ -7,7 +7,7 @@ from functools import cached_property, lru_cache
 
 import casadi as ca
 
-from .. import qp as _qp
+from .. import qp_explicit as _qpx
 from .bounds import all_finite, bounds6, end_rule, policy_function
 from .laws import Law
 from .layouts import (EVENT_DIVERGED, EVENT_END, EVENT_NONE, EVENT_REST, EVENT_STALL, EVENT_STATE, NJ,
@@ -331,7 +331,7 @@ def build_robust_kernel(law: str, N: int | None = None, M: int | None = None, na
 @lru_cache(maxsize=None)
 def _qp_function(N: int, n: int = NJ) -> ca.Function:
     """The generated QP (33)-(36) as a sub-function, one object per (N, n) (shared by the kernels)."""
-    return _qp.build_explicit_solver(N, n=n)
+    return _qpx.build_explicit_solver(N, n=n)
 
 
 

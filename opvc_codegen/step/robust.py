@@ -9,7 +9,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from .. import qp as _qp
+from .. import qp_explicit as _qpx
 from .bounds import BETA_EPS, bounds6, end_rule, pmax, pmin, policy_function
 from .layouts import DEFAULT_LAYOUT, NJ, PAR_FIELDS, layout
 
@@ -338,5 +338,5 @@ def robust_core_function(N: int, M: int, name: str | None = None, n: int = NJ) -
 @lru_cache(maxsize=None)
 def _rows_qp_function(N: int, n: int = NJ) -> ca.Function:
     """opvc_robust's QP (per-row bounds, x <= x_b) as a sub-function, one object per (N, n)."""
-    return _qp.build_explicit_solver(N, row_bounds=True, x_bound=True, n=n)
+    return _qpx.build_explicit_solver(N, row_bounds=True, x_bound=True, n=n)
 
