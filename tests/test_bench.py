@@ -33,7 +33,7 @@ def test_bench_c_program_solves_the_ctypes_problems(bench_cli):
     OpvcSolver's (ctypes) solves, and so does the infeasible count."""
     import json
 
-    from opvc_runtime.app.bench import _split, make_instances
+    from opvc_runtime.app.bench import make_instances, split_instance
     from opvc_runtime.backend.qp_solver import OpvcSolver
 
     r = json.loads(bench_cli["stdout"])["qp"]
@@ -41,7 +41,7 @@ def test_bench_c_program_solves_the_ctypes_problems(bench_cli):
     solver = OpvcSolver(r["N"])
     total, infeasible = 0.0, 0
     for row in make_instances(r["N"], 1000)[:r["n"]]:
-        x, status = solver.solve(*_split(row, r["N"]))
+        x, status = solver.solve(*split_instance(row, r["N"]))
         total += x
         infeasible += status == "infeasible"
     assert r["c_checksum"] == total
