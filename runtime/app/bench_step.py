@@ -107,17 +107,20 @@ def _step_bench_exe(cs, td: str, exes: dict) -> Path:
     """The C step benchmark program for ``cs``'s library, compiled into ``td`` once per library
     and header (``exes``): the kernel is chosen at run time from the tables (``opvc_step_find``),
     so the methods of one library share one program."""
+    from opvc_codegen import step as sc
     from opvc_codegen.artifacts import generated_dir
 
     lib = cs.lib.path
     key = (str(lib), cs.lib.header)
     if key not in exes:
         gen_dir = generated_dir()
+        # the library's header: in generated/, or beside its sources generated on first use
+        src_dir = sc.source_dir(cs.lib.artifact) or gen_dir
         src = Path(td, "bench_step.c")
         src.write_text(_BENCH_STEP_C)
         exe = Path(td, f"bench_step_{len(exes)}")
         flags = [f for f in CFLAGS if f not in ("-shared", "-fPIC")]
-        cmd = [find_compiler(), *flags, f"-I{gen_dir}", f"-I{gen_dir / 'example'}",
+        cmd = [find_compiler(), *flags, f"-I{src_dir}", f"-I{gen_dir}", f"-I{gen_dir / 'example'}",
                f'-DOPVC_STEP_HEADER="{cs.lib.header}"', "-o", str(exe),
                str(src), str(lib), f"-Wl,-rpath,{os.path.dirname(lib)}", "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
