@@ -208,11 +208,11 @@ def _source_key(artifact: str) -> str:
 
 def _generator_files() -> list[Path]:
     """The Python sources the step kernels are generated from: this package, the symbolic dynamics
-    and the QP (a module or a package)."""
-    from .. import casadi_dynamics, qp
+    and the QP with its explicit solver (a module or a package)."""
+    from .. import casadi_dynamics, qp, qp_explicit
 
     files = sorted(Path(__file__).resolve().parent.glob("*.py"))
-    for mod in (casadi_dynamics, qp):
+    for mod in (casadi_dynamics, qp, qp_explicit):
         f = Path(mod.__file__).resolve()
         files += sorted(f.parent.glob("*.py")) if f.name == "__init__.py" else [f]
     return files
