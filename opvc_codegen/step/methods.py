@@ -19,8 +19,8 @@ from .bounds import pmax, pmin
 LIBRARY_KINDS = ("ct", "exp", "ct_n10", "exp_n10", "robust")
 #: the OPVC horizon of the main libraries (the paper's); every other generated N has its own
 STEP_HORIZON = 5
-#: the robots whose step libraries are committed in generated/ (a user's URDF: generated on first
-#: use into the build cache, :func:`opvc_codegen.step.source_dir`)
+#: the robots with built-in step libraries (the Panda's ``_ct``/``_exp`` committed in generated/,
+#: the others and a user's URDF's generated on first use, :func:`opvc_codegen.step.source_dir`)
 BUILTIN_STEP_ROBOTS = ("panda", "ur5", "xarm7")
 ARTIFACT = "opvc_step_panda_ct"
 ROBUST_ARTIFACT = "opvc_step_robust_panda"

@@ -138,8 +138,8 @@ def cmd_codegen(args: argparse.Namespace) -> int:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    """Compile every committed library into the build cache (parallel, cached ones skipped): the
-    visible build step, so that the first test or run that loads a library does not compile it."""
+    """Compile every built-in library into the build cache (parallel, cached ones skipped; the
+    sources of those not committed generated first): the visible build step, so that the first test or run that loads a library does not compile it."""
     import resource
     import time
 
@@ -211,8 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
     cg.add_argument("--check", action="store_true", help="exit 1 if generated/ is stale")
     cg.set_defaults(func=cmd_codegen)
 
-    bd = sub.add_parser("build", help="compile every committed library into the build cache (parallel; "
-                        "skips cached ones)")
+    bd = sub.add_parser("build", help="compile every built-in library into the build cache (parallel; "
+                        "skips cached ones; generates the sources of those not committed)")
     bd.add_argument("--only", metavar="PATTERN", help="only the libraries matching these shell patterns "
                     "(comma-separated, e.g. 'opvc_qp_*,opvc_step_panda_ct')")
     bd.add_argument("-j", "--jobs", type=int, default=None, metavar="K",

@@ -1,1 +1,1 @@
-"""Loaders of the generated C libraries (OPVC QP, TOPP) and the build of every committed library."""
+"""Loaders of the generated C libraries (OPVC QP, TOPP) and the build of every built-in library."""

@@ -33,8 +33,8 @@ class OpvcSolver:
 
     ``a``, ``c``: (N, n); ``w``: (N,); ``x_prev``: scalar; ``tau_min``, ``tau_max``: (n,); real numeric
     arrays (or nested sequences).  ``status`` in {"optimal", "infeasible", "invalid_input"}.
-    ``n``: the robot's joint count (7 and 6 are committed in ``generated/``; another n is generated
-    on first use into the build cache, :func:`opvc_codegen.codegen.qp_source_dir`).
+    ``n``: the robot's joint count (the QP of n = 7, N = 5 is committed in ``generated/``; any other
+    is generated on first use into the build cache, :func:`opvc_codegen.codegen.qp_source_dir`).
     ``library`` overrides the shared library (default: built from ``opvc_generated`` on first use)."""
 
     def __init__(self, N: int = 5, library: str | Path | None = None, n: int = N_JOINTS):
