@@ -36,19 +36,13 @@ ALLOWED = frozenset({
     ("tests/test_step.py", "ref._bounds_vec_np"),
     # runtime/control/step_engine.py: the law parameters the compiled step receives
     ("tests/test_plant_features.py", "from opvc_runtime.control.step_engine import _law_par"),
-    # runtime/app: the bench's instance split, the text table, the local sweep pool
-    ("tests/test_bench.py", "from opvc_runtime.app.bench import _split"),
+    # runtime/app: the text table, the local sweep pool
     ("tests/test_papercuts.py", "from opvc_runtime.app.commands import _print_rows"),
     ("tests/test_sweep.py", "sw._LocalPool"),
     # opvc_codegen/ik.py: the minimum-motion pass (step 2) and the branch check
     ("tests/test_ik.py", "ik._build"),
     ("tests/test_ik.py", "ik._integrate"),
     ("tests/test_robots.py", "ik._check_branch"),
-    # opvc_codegen/qp.py: the fast path and the exact solver of the explicit QP
-    ("tests/test_qp.py", "qp._derived"),
-    ("tests/test_qp.py", "qp._fast_decision"),
-    ("tests/test_qp.py", "qp._fast_rows"),
-    ("tests/test_qp.py", "qp._exact_solver"),
 })
 
 
