@@ -1,9 +1,4 @@
-"""`opvc bench`'s QP and TOPP sections (the session's one bench run, conftest.bench_cli).
-
-Here rather than in tests/test_codegen.py and tests/test_topp_codegen.py: pytest-xdist joins every xdist_group marker of a test,
-so inside those modules (groups codegen, topp_codegen) these tests would form a group of its own and could wait on
-the other worker for the bench run.
-"""
+"""`opvc bench`'s QP and TOPP sections (the session's one bench run, conftest.bench_cli)."""
 
 import numpy as np
 import pytest
@@ -11,7 +6,6 @@ import pytest
 pytestmark = [pytest.mark.codegen, pytest.mark.dart, pytest.mark.slow]
 
 
-@pytest.mark.xdist_group("bench")
 def test_bench_smoke(bench_cli):
     """The QP section of the session's `opvc bench --json -n 200` (conftest.bench_cli)."""
     import json
@@ -26,14 +20,13 @@ def test_bench_smoke(bench_cli):
         assert r[k] > 0, k
 
 
-@pytest.mark.xdist_group("bench")
 def test_bench_c_program_solves_the_ctypes_problems(bench_cli):
     """The C timing program of the session's bench run links the library the controller loads:
     its sum of x over the n = 200 timed instances equals, bit for bit, the same sum of
     OpvcSolver's (ctypes) solves, and so does the infeasible count."""
     import json
 
-    from opvc_runtime.app.bench import _split, make_instances
+    from opvc_runtime.app.bench import make_instances, split_instance
     from opvc_runtime.backend.qp_solver import OpvcSolver
 
     r = json.loads(bench_cli["stdout"])["qp"]
@@ -41,14 +34,13 @@ def test_bench_c_program_solves_the_ctypes_problems(bench_cli):
     solver = OpvcSolver(r["N"])
     total, infeasible = 0.0, 0
     for row in make_instances(r["N"], 1000)[:r["n"]]:
-        x, status = solver.solve(*_split(row, r["N"]))
+        x, status = solver.solve(*split_instance(row, r["N"]))
         total += x
         infeasible += status == "infeasible"
     assert r["c_checksum"] == total
     assert r["infeasible_fraction"] == infeasible / r["n"] and infeasible > 0
 
 
-@pytest.mark.xdist_group("bench")
 def test_bench_step_records_the_states_it_times(bench_cli):
     """Each step entry of the session's bench (n = 200, so n_python = 200 too) times the first
     200 states of the method's compiled cylinder run (a run is thousands of steps long)."""
@@ -60,7 +52,6 @@ def test_bench_step_records_the_states_it_times(bench_cli):
         assert out["sim"][label]["simulated_s"] > 1.0, label
 
 
-@pytest.mark.xdist_group("bench")
 def test_bench_topp_keys(bench_cli):
     """The TOPP section of the session's `opvc bench --json -n 200` (conftest.bench_cli)."""
     import json
@@ -83,7 +74,6 @@ def test_bench_topp_keys(bench_cli):
     assert all(r["backend"] == "tridiag" and r["cold_s"] > 0 and r["iterations"] > 0 for r in sc)
 
 
-@pytest.mark.xdist_group("bench")
 def test_bench_experiment_section(bench_cli):
     """The experiment section of the session's `opvc bench --json -n 200` (a short bench: one
     repeat, the Python engine on EXPERIMENT_SHORT_PYTHON_METHODS only): per method, the compiled
@@ -93,8 +83,8 @@ def test_bench_experiment_section(bench_cli):
     per method."""
     import json
 
-    from opvc_runtime.app.bench import format_bench
-    from opvc_runtime.app.bench_loop import EXPERIMENT_SCENARIO, EXPERIMENT_SHORT_PYTHON_METHODS, STEP_BENCH_METHODS
+    from opvc_runtime.app.bench import (EXPERIMENT_SCENARIO, EXPERIMENT_SHORT_PYTHON_METHODS, STEP_BENCH_METHODS,
+                                    format_bench)
 
     ex = json.loads(bench_cli["stdout"])["experiment"]
     assert ex["scenario"] == EXPERIMENT_SCENARIO == "cylinder_experiment" and ex["repeats"] == 1
@@ -115,7 +105,6 @@ def test_bench_experiment_section(bench_cli):
     assert "cylinder_experiment" in text and all(f"  {label} " in text for label in STEP_BENCH_METHODS)
 
 
-@pytest.mark.xdist_group("bench")
 def test_topp_scaling_example_writes_plot_and_record(bench_cli, tmp_path):
     """examples/topp_scaling.py on the session's bench output: the record (command, commit, the
     bench's TOPP section) and the scaling figure."""

@@ -1,7 +1,7 @@
 """Generated code must not break when casadi moves (issue 7 item 3).
 
 Two fresh processes pretend another casadi is installed (``casadi.__version__`` patched before opvc
-is imported; tests/_fixtures_h2.py ``two_processes_another_casadi``, started together on one cold
+is imported; conftest.py ``two_processes_another_casadi``, started together on one cold
 build cache, the runs test_codegen.py's concurrent-build test reads too). The self-contained QP must
 still compile (cold cache), load and solve without any symbolic work; the casadi-linked TOPP library
 must refuse with a one-line error naming the version it needs; ``opvc codegen --check`` must warn,
@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from _fixtures_h2 import OTHER_CASADI as OTHER
-from _fixtures_h2 import two_processes_another_casadi  # noqa: F401
+from conftest import OTHER_CASADI as OTHER
 from opvc_codegen import artifacts, codegen
 
 pytestmark = pytest.mark.codegen
@@ -65,6 +64,7 @@ def test_qp_formulation_hash_ignores_the_casadi_version(monkeypatch):
 
     want = codegen.read_manifest()["artifacts"]["opvc_qp_N5"]["formulation_hash"]
     monkeypatch.setattr(casadi, "__version__", OTHER)
-    codegen._qp._explicit_solver.cache_clear()  # the explicit solver, too, built under the other version
-    assert codegen._qp_hash(5) == want
+    # (the fresh processes build the explicit solver under the other version too: their
+    # codegen.check finds no stale formulation, test_codegen_check_warns_instead_of_failing)
+    assert codegen.qp_artifact(5).formulation() == want
     assert artifacts.describe("opvc_qp_N5").casadi is None  # no casadi requirement recorded

@@ -18,10 +18,8 @@ from opvc_runtime import OpvcSolver
 from opvc_runtime import ReferenceOpvcSolver
 from opvc_runtime.backend import build as rbuild
 
-from _fixtures_h2 import regenerated, two_processes_another_casadi  # noqa: F401
-
-# one worker: the tests that read every artifact's text (check, generate, the manifest's hashes)
-# take it from the session's one fresh-process regeneration (_fixtures_h2.regenerated)
+# one worker: every artifact's text (check, generate, the manifest's hashes) is made once per
+# process, the fresh-process regeneration (conftest.regenerated) once per session
 pytestmark = [pytest.mark.codegen, pytest.mark.xdist_group("codegen")]
 
 GEN = codegen.default_out_dir()
@@ -37,7 +35,7 @@ def _copy_generated(dst: Path) -> Path:
     return dst
 
 
-def test_committed_generated_is_up_to_date(regenerated):
+def test_committed_generated_is_up_to_date():
     assert codegen.check() == []
     assert codegen.check(GEN, deep=False) == []
 
@@ -57,7 +55,7 @@ def test_regeneration_is_byte_identical(tmp_path, regenerated):
     assert codegen.generate(tmp_path) == []  # second run: nothing to write
 
 
-def test_manifest_content(regenerated):
+def test_manifest_content():
     m = codegen.read_manifest()
     assert m["regenerate"] == "opvc codegen"
     for name, art in codegen.ARTIFACTS.items():
@@ -65,21 +63,21 @@ def test_manifest_content(regenerated):
         assert entry["formulation_hash"] == art.hash()
         for fn, digest in entry["files"].items():
             assert codegen.sha256_text((GEN / fn).read_text()) == digest
-    assert {"opvc_qp_N5", "opvc_qp_N10"} <= set(m["artifacts"])
+    assert {"opvc_qp_N5", "opvc_topp_K1000", "opvc_step_panda_ct", "opvc_step_panda_exp"} <= set(m["artifacts"])
 
 
-def test_tampered_and_missing_files_are_reported(tmp_path, capsys, regenerated):
+def test_tampered_and_missing_files_are_reported(tmp_path, capsys):
     d = _copy_generated(tmp_path / "g")
     assert codegen.check(d) == []
     c = d / "opvc_qp_N5.c"
     c.write_text(c.read_text().replace("casadi_fmax", "casadi_fmaX", 1))
-    (d / "opvc_qp_N10.h").unlink()
+    (d / "opvc_step_panda_exp.h").unlink()
     problems = codegen.check(d)
     assert any(p.startswith("opvc_qp_N5.c: stale") for p in problems), problems
-    assert any(p.startswith("opvc_qp_N10.h: missing") for p in problems), problems
+    assert any(p.startswith("opvc_step_panda_exp.h: missing") for p in problems), problems
     shallow = codegen.check(d, deep=False)
     assert any(p.startswith("opvc_qp_N5.c: modified") for p in shallow), shallow
-    assert any(p.startswith("opvc_qp_N10.h: missing") for p in shallow), shallow
+    assert any(p.startswith("opvc_step_panda_exp.h: missing") for p in shallow), shallow
     assert codegen.main_codegen(check=True, out_dir=d) == 1
     err = capsys.readouterr().err
     assert "opvc_qp_N5.c" in err and "opvc codegen" in err
@@ -88,7 +86,7 @@ def test_tampered_and_missing_files_are_reported(tmp_path, capsys, regenerated):
     assert codegen.main_codegen(check=True, out_dir=d) == 0
 
 
-def test_stale_manifest_formulation_hash(tmp_path, regenerated):
+def test_stale_manifest_formulation_hash(tmp_path):
     d = _copy_generated(tmp_path / "g")
     m = json.loads((d / "manifest.json").read_text())
     m["artifacts"]["opvc_qp_N5"]["formulation_hash"] = "0" * 64
@@ -136,9 +134,9 @@ def test_missing_compiler_message(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_concurrent_builds_are_atomic(two_processes_another_casadi):
-    """Two processes started together want the same library on a fresh cache (the smallest QP,
-    n = 6): one compiles, the other waits on the folder's lock and reuses it; both solve; one
-    library, no leftovers. The two are _fixtures_h2.two_processes_another_casadi (they also pretend
+    """Two processes started together want the same library on a fresh cache (the committed
+    QP, n = 7): one compiles, the other waits on the folder's lock and reuses it; both solve; one
+    library, no leftovers. The two are conftest.two_processes_another_casadi (they also pretend
     another casadi is installed, which a self-contained QP's build ignores: test_casadi_version.py)."""
     runs = two_processes_another_casadi
     assert runs["returncodes"] == [0, 0], runs["stderr"]
@@ -193,14 +191,14 @@ def test_header_compiles_as_cxx_if_available(tmp_path):
     if cxx is None:
         pytest.skip("no C++ compiler")
     src = tmp_path / "t.cpp"
-    src.write_text('#include "opvc_qp_N5.h"\n#include "opvc_qp_N10.h"\n'
+    src.write_text('#include "opvc_qp_N5.h"\n'
                    "int main() { double x; return opvc_qp_N5_N == 5 ? 0 : 1; }\n")
     subprocess.run([cxx, "-fsyntax-only", "-I", str(GEN), str(src)], check=True, capture_output=True)
 
 
 def test_generated_has_no_malloc_or_mutable_static():
-    for N in codegen.QP_HORIZONS:
-        text = (GEN / f"opvc_qp_N{N}.c").read_text()
+    for name in (n for n in codegen.ARTIFACTS if n.startswith("opvc_qp")):  # the committed QPs
+        text = (GEN / f"{name}.c").read_text()
         assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", text)
         for line in text.splitlines():
             s = line.strip()
@@ -211,7 +209,7 @@ def test_generated_has_no_malloc_or_mutable_static():
 def test_work_sizes_match_readme_claims():
     """README promises about 5 KB (N = 5) / 9 KB (N = 10) of stack for the convenience entry point, no iw."""
     for N, limit in ((5, 5e3), (10, 9e3)):
-        h = (GEN / f"opvc_qp_N{N}.h").read_text()
+        h = ((codegen.locate_qp(N)[1] or GEN) / f"opvc_qp_N{N}.h").read_text()  # N = 10: on first use
         sz = {k: int(re.search(rf"#define opvc_qp_N{N}_SZ_{k} (\d+)", h).group(1)) for k in ("ARG", "RES", "IW", "W")}
         assert sz["IW"] == 0
         assert 8 * (sz["W"] + sz["ARG"] + sz["RES"]) <= limit, sz
@@ -250,7 +248,7 @@ def test_wrapper_templates_are_files():
     assert "@NAME@_formulation_hash" in artifacts.template("qp_wrapper.c")
 
 
-def test_register_artifact_is_generic(tmp_path, regenerated):
+def test_register_artifact_is_generic(tmp_path):
     art = codegen.Artifact("dummy_test", c_file="dummy.txt", exports=(),
                            produce=lambda: {"dummy.txt": "hello\n"},
                            formulation=lambda: codegen.sha256_text("dummy"))

@@ -157,13 +157,9 @@ def _per_step_agreement(off, method, params, label, every=173):
 
 
 @pytest.fixture(scope="module")
-def both_engines(cylinder_offline, cylinder_run, bench_run):
+def both_engines(cylinder_offline, cylinder_run):
     """(Python-engine run, compiled run) per row and law; the compiled runs of the cylinder's own
-    law are the session's (conftest.cylinder_run: the same call, same numbers), and so are its
-    Python-engine runs that `opvc bench` makes (conftest.bench_run: the same simulate call on the
-    cylinder, same numbers)."""
-    from opvc_runtime.simulation.simulate import validate_params
-
+    law are the session's (conftest.cylinder_run: the same call, same numbers)."""
     out = {}
     for law in LAWS:
         off = _offline(cylinder_offline, law)
@@ -172,23 +168,21 @@ def both_engines(cylinder_offline, cylinder_run, bench_run):
             if (label, law) not in WHOLE_RUNS:
                 continue
             p = _params(off, method, over)
-            py = (bench_run["python_runs"].get((method, validate_params(method, p)))
-                  if off is cylinder_offline else None)
-            out[label, law] = (simulate(off, method, p, plant=plant, engine="python") if py is None else py,
+            out[label, law] = (simulate(off, method, p, plant=plant, engine="python"),
                                cylinder_run(method, p) if off is cylinder_offline
                                else simulate(off, method, p, plant=plant))
     return out
 
 
-#: the whole runs compared across engines: every row under (18), whose Python-engine runs the
-#: session's bench already made; under (37) (the general path: the plant's friction and armature,
-#: F̂, RobotPlant.step per step) the paper's OPVC, the row that exercises the most of the step —
+#: the whole runs compared across engines: every row under (18); under (37) (the general path: the
+#: plant's friction and armature, F̂, RobotPlant.step per step) the paper's OPVC, the row that
+#: exercises the most of the step —
 #: the other rows' (37) steps are held to the Python reference state by state
 #: (test_step_agrees_with_python_per_step), which costs a fraction of a whole Python-engine run
 WHOLE_RUNS = [(r[0], "computed_torque") for r in ROWS] + [("opvc", "experiment")]
 
 
-@pytest.mark.xdist_group("bench")  # one worker builds both_engines, beside the bench it reads
+@pytest.mark.xdist_group("both_engines")  # one worker builds both_engines
 @pytest.mark.parametrize("label, law", WHOLE_RUNS)
 def test_whole_runs_agree(both_engines, label, law):
     py, c = both_engines[label, law]
@@ -344,12 +338,12 @@ def _hash():
 def test_readme_work_sizes_are_current():
     """generated/README.md quotes the kernels' work sizes; they must be those of the committed
     headers (which tests/test_codegen.py holds equal to what the formulations generate), read
-    back without regenerating fifteen libraries; one library's regenerated table agrees."""
+    back without regenerating them; one library's regenerated table agrees."""
     from opvc_codegen.artifacts import generated_dir
 
     table = sc.work_table_of_headers(generated_dir())
     assert table in (generated_dir() / "README.md").read_text()
-    assert sc.work_table(sc.ROBUST_ARTIFACT) in table
+    assert sc.work_table(sc.artifact_name("panda", "exp")) in table
 
 
 def test_engine_switch_and_fallback(cylinder_offline):
@@ -376,13 +370,12 @@ def test_engine_switch_and_fallback(cylinder_offline):
         simulate(off, "pvc", engine="fortran")
 
 
-@pytest.mark.xdist_group("bench")
 def test_bench_step_keys(bench_cli):
     """opvc bench's step/sim sections: every method, every key, both engines on the same run
     (the session's `opvc bench --json -n 200`, conftest.bench_cli)."""
     import json
 
-    from opvc_runtime.app.bench_loop import PYTHON_RUN_METHODS, STEP_BENCH_METHODS
+    from opvc_runtime.app.bench import PYTHON_RUN_METHODS, STEP_BENCH_METHODS
 
     out = json.loads(bench_cli["stdout"])
     assert {"pvc", "adaptive", "opvc"} <= set(PYTHON_RUN_METHODS) <= set(STEP_BENCH_METHODS)
@@ -401,8 +394,7 @@ def test_bench_step_keys(bench_cli):
             assert sim["python_T"] is None and sim["python_realtime_factor"] is None, label
         assert sim["status"] in ("finished", "overran_end"), label
     # a method without compiled kernel: the Python timing only, the reason, and the engine that ran
-    from opvc_runtime.app.bench import format_bench
-    from opvc_runtime.app.bench_loop import PYTHON_ONLY_BENCH_METHODS
+    from opvc_runtime.app.bench import PYTHON_ONLY_BENCH_METHODS, format_bench
 
     for label in PYTHON_ONLY_BENCH_METHODS:
         st, sim = out["step"][label], out["sim"][label]
@@ -628,7 +620,6 @@ def _reproduced_run(res, offline, method, params=None):
 
 
 @pytest.mark.dart
-@pytest.mark.xdist_group("arm_reproduce")  # the worker that runs test_any_arm's reproduce of the arm
 def test_other_arms_run_their_own_libraries(arm_offline, circle_reproduce_of):
     """The UR5 (6 joints) and the xArm7: their committed step libraries (their nominal dynamics,
     layouts sized by the joint count); OPVC per step under the contract (lost measurements
@@ -647,7 +638,7 @@ def test_other_arms_run_their_own_libraries(arm_offline, circle_reproduce_of):
         _whole_runs_agree(py, c)
     cs = se.CompiledStep(off, "opvc", make_reference(off, "opvc"), make_law(off))
     assert cs.lib.artifact == sc.artifact_name(robot, "ct") and cs.nj == off.robot.model.nv
-    assert cs.name == f"opvc_step_{robot}_opvc5_ct" and sc.artifact_name(robot, "ct") in sc.STEP_ARTIFACTS
+    assert cs.name == f"opvc_step_{robot}_opvc5_ct" and sc.artifact_name(robot, "ct") in sc.BUILTIN_STEP_ARTIFACTS
 
 
 def _user_arm(folder, extra_mass: float):
@@ -655,10 +646,10 @@ def _user_arm(folder, extra_mass: float):
     (0: the UR5's dynamics)."""
     import re
 
-    from test_any_arm import _user_scenario
+    from test_any_arm import user_scenario
 
     folder.mkdir(parents=True, exist_ok=True)
-    text = _user_scenario(folder, "acceleration_limits = [4, 4, 4, 4, 4, 4]\n")
+    text = user_scenario(folder, "acceleration_limits = [4, 4, 4, 4, 4, 4]\n")
     f = folder / "robots" / "my_arm.urdf"
     urdf = f.read_text()
     if extra_mass:
@@ -686,7 +677,7 @@ def test_user_urdf_step_source_generated_on_first_use(tmp_path, monkeypatch, cap
     name = sc.artifact_name(key, "ct")
     where = sc.source_dir(name)
     assert f"generating the compiled step {name}" in capfd.readouterr().err
-    assert str(where).startswith(str(tmp_path / "cache")) and name not in sc.STEP_ARTIFACTS
+    assert str(where).startswith(str(tmp_path / "cache")) and name not in sc.BUILTIN_STEP_ARTIFACTS
     art = artifacts.describe(name, where)
     assert set(art.digests) == {f"{name}.c", f"{name}.h"} and f"{key}_opvc5_ct" in " ".join(art.exports)
     assert sc.source_dir(name) == where and "generating" not in capfd.readouterr().err

@@ -1,7 +1,8 @@
-"""``opvc bench``'s compiled 1 kHz step and whole closed-loop runs: the step in C per call
-against the Python reference step on the same states, whole cylinder runs with their per-step
-breakdown (:func:`bench_step`), whole runs on the realistic plant (:func:`bench_experiment`).
-:mod:`opvc_runtime.app.bench` runs them with the QP and TOPP benches and formats the report."""
+"""``opvc bench``'s step part: the compiled 1 kHz step in C per call against the Python reference
+step on the same states, whole cylinder runs with their per-step breakdown (:func:`bench_step`),
+whole runs on the realistic plant, the compiled step against the Python engine
+(:func:`bench_experiment`).
+"""
 
 from __future__ import annotations
 
@@ -14,13 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
+from opvc_codegen.artifacts import CFLAGS, find_compiler
 from opvc_codegen.defaults import CONTROL_DT, SETTLE_TIME
 from opvc_codegen.errors import CodegenError
+from opvc_runtime.app.bench_qp import BENCH_C_TIMER
 
-from opvc_codegen.artifacts import CFLAGS, find_compiler
-from opvc_runtime.app.bench import BENCH_C_COMMON
-
-_BENCH_STEP_C = BENCH_C_COMMON + r"""
+_BENCH_STEP_C = BENCH_C_TIMER + r"""
 #include "opvc_step_tables.h"
 
 int main(int argc, char** argv) {
@@ -108,17 +108,20 @@ def _step_bench_exe(cs, td: str, exes: dict) -> Path:
     """The C step benchmark program for ``cs``'s library, compiled into ``td`` once per library
     and header (``exes``): the kernel is chosen at run time from the tables (``opvc_step_find``),
     so the methods of one library share one program."""
+    from opvc_codegen import step as sc
     from opvc_codegen.artifacts import generated_dir
 
     lib = cs.lib.path
     key = (str(lib), cs.lib.header)
     if key not in exes:
         gen_dir = generated_dir()
+        # the library's header: in generated/, or beside its sources generated on first use
+        src_dir = sc.source_dir(cs.lib.artifact) or gen_dir
         src = Path(td, "bench_step.c")
         src.write_text(_BENCH_STEP_C)
         exe = Path(td, f"bench_step_{len(exes)}")
         flags = [f for f in CFLAGS if f not in ("-shared", "-fPIC")]
-        cmd = [find_compiler(), *flags, f"-I{gen_dir}", f"-I{gen_dir / 'example'}",
+        cmd = [find_compiler(), *flags, f"-I{src_dir}", f"-I{gen_dir}", f"-I{gen_dir / 'example'}",
                f'-DOPVC_STEP_HEADER="{cs.lib.header}"', "-o", str(exe),
                str(src), str(lib), f"-Wl,-rpath,{os.path.dirname(lib)}", "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -410,5 +413,3 @@ def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_B
                      python_status=str(rp.status), c_over_python=rf * wall_p / simulated)
         out[label] = e
     return {"scenario": off.scenario.name, "repeats": max(1, repeats), "methods": out}
-
-
