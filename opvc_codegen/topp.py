@@ -59,13 +59,55 @@ class ProfileTables:
     inv_h: float
 
 
+@dataclass(frozen=True, eq=False)
+class HorizonTables:
+    """Per cell j of :attr:`ProfileTables.s` (the table intervals [s_j, s_j+1], cell coordinate
+    w ∈ [0, 1]) the data of the OPVC prediction (34) as polynomials in w: ``P`` (cells, 5, n) =
+    (A0, A1, A2, Ĝ, dĜ) with the scalable torque Γ1 s̈_r + Γ2 ṡ_r² = A0 + A1 w + A2 w² and
+    Ĝ + w dĜ; ``B`` (cells, 2, n, n) = (B̂, dB̂), B̂ + w dB̂. ``s``: the cell edges (cells + 1);
+    ``uniform`` (equal cells to 1e-9 relative), ``s0`` = s[0] and ``inv_h`` = 1/(s[1] − s[0]):
+    the arithmetic cell location of :meth:`ToppProfile.cell_of` (and of the generated C)."""
+
+    P: np.ndarray
+    B: np.ndarray
+    s: np.ndarray
+    uniform: bool
+    s0: float
+    inv_h: float
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.P.shape[0])
+
+
+def _horizon_tables(s: np.ndarray, b: np.ndarray, a: np.ndarray, tb: ProfileTables) -> HorizonTables:
+    """:class:`HorizonTables` of the profile (s, b, a) on its dynamics tables ``tb``.
+
+    Γ1, Γ2, Ĝ, B̂ are linear on every cell; every cell lies in one profile interval k, where
+    s̈_r = a_k and ṡ_r² is linear, so the scalable torque Γ1 a_k + Γ2 ṡ_r² is a quadratic in w."""
+    h = np.diff(tb.s)
+    k = np.arange(h.size) // 2  # profile interval of cell j
+    ak = a[k][:, None]
+    b0 = (b[k] + 2.0 * a[k] * (tb.s[:-1] - s[k]))[:, None]  # ṡ_r² at the cell's start
+    b1 = (2.0 * a[k] * h)[:, None]                           # its rise over the cell
+    A0 = ak * tb.Gamma1[:-1] + b0 * tb.Gamma2[:-1]
+    A1 = ak * tb.dGamma1 + b1 * tb.Gamma2[:-1] + b0 * tb.dGamma2
+    A2 = b1 * tb.dGamma2
+    P = np.stack([A0, A1, A2, tb.G[:-1], tb.dG], axis=1)
+    Bt = np.stack([tb.B[:-1], tb.dB], axis=1)
+    uniform = bool(np.allclose(h, h[0], rtol=1e-9, atol=0.0))
+    return HorizonTables(P, Bt, tb.s, uniform, float(tb.s[0]), 1.0 / float(h[0]))
+
+
 @dataclass
 class ToppProfile:
     """Solution of (23)-(27) with Δv = 0 and cheap vectorised queries (tables on the grid).
 
     ``s`` (K+1,), ``b`` = ṡ² at the nodes, ``a`` = s̈ per interval (K,), b linear on each
-    interval. The tables of Γ1, Γ2, G, B hold the nodes and midpoints (2K+1 points) and are
-    interpolated linearly; queries accept scalars or arrays and return (..., 7) arrays.
+    interval. The tables of Γ1, Γ2, G, B (:attr:`tables`, :class:`ProfileTables`) hold the nodes
+    and midpoints (2K+1 points) and are interpolated linearly; queries accept scalars or arrays and
+    return (..., n) arrays. :meth:`locate` is the one table lookup; :meth:`horizon_tables` and
+    :meth:`cell_of` are the horizon's per-cell form of the same tables (what the compiled step reads).
     """
 
     s: np.ndarray
@@ -81,11 +123,6 @@ class ToppProfile:
     iterations: int = 0
     setup_time_s: float = 0.0
     t_nodes: np.ndarray = field(init=False, repr=False)
-    _tab_s: np.ndarray = field(init=False, repr=False)
-    _tab_G1: np.ndarray = field(init=False, repr=False)
-    _tab_G2: np.ndarray = field(init=False, repr=False)
-    _tab_G: np.ndarray = field(init=False, repr=False)
-    _tab_B: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.s = np.asarray(self.s, float)
@@ -99,26 +136,19 @@ class ToppProfile:
         # uniform grid: locate an s by arithmetic instead of a binary search
         self._uniform = bool(np.allclose(h, h[0], rtol=1e-12, atol=0))
         self._inv_h = 1.0 / h[0]
-        # scalar fast path (the 1 kHz loop): Python lists and bisection, no array creation
+        # scalar state(s) of the 1 kHz loop: Python lists and bisection, no array creation
         self._s_list, self._b_list, self._a_list = self.s.tolist(), self.b.tolist(), self.a.tolist()
-        self._horizon = None
+        self._horizon: HorizonTables | None = None
+        self._tables: ProfileTables | None = None
         if self.robot is not None and self.joint_path is not None:
             tab_s = np.empty(2 * self.s.size - 1)
             tab_s[0::2] = self.s
             tab_s[1::2] = 0.5 * (self.s[:-1] + self.s[1:])
             d = path_dynamics(self.robot, self.joint_path, tab_s, with_mass_matrix=True)
-            self._tab_s = tab_s
-            self._tab_G1, self._tab_G2, self._tab_G, self._tab_B = d.Gamma1, d.Gamma2, d.G, d.B
-            # slopes per table interval (value at i + w * slope)
-            self._d_G1 = np.diff(d.Gamma1, axis=0)
-            self._d_G2 = np.diff(d.Gamma2, axis=0)
-            self._d_G = np.diff(d.G, axis=0)
-            self._d_B = np.diff(d.B, axis=0)
-            self._tables = ProfileTables(tab_s, d.Gamma1, d.Gamma2, d.G, d.B, self._d_G1, self._d_G2,
-                                         self._d_G, self._d_B, self._s0, self._s1, self._uniform,
+            self._tables = ProfileTables(tab_s, d.Gamma1, d.Gamma2, d.G, d.B, np.diff(d.Gamma1, axis=0),
+                                         np.diff(d.Gamma2, axis=0), np.diff(d.G, axis=0),
+                                         np.diff(d.B, axis=0), self._s0, self._s1, self._uniform,
                                          self._inv_h)
-        else:
-            self._tables = None
 
     # -- locating s ----------------------------------------------------------------------
     @property
@@ -130,10 +160,16 @@ class ToppProfile:
         """The dynamics tables (None for a profile made without ``robot`` and ``joint_path``)."""
         return self._tables
 
+    def _need_tables(self) -> ProfileTables:
+        if self._tables is None:
+            raise InputShapeError("this profile has no dynamics tables: make it with robot= and joint_path=")
+        return self._tables
+
     def locate(self, s):
         """(clamped s, profile interval k, table interval i, table weight w) of the points ``s``:
         s_k <= s < s_k+1 on the nodes, tables.s[i] <= s < tables.s[i+1] with the weight w of
-        tables.s[i+1] (every query interpolates ``value[i] + w · slope[i]``)."""
+        tables.s[i+1] (every query interpolates ``value[i] + w · slope[i]``; without tables i = k
+        and w = 0)."""
         ss = np.minimum(np.maximum(np.asarray(s, float), self._s0), self._s1)
         K = self.s.size - 1
         if self._uniform:
@@ -141,14 +177,13 @@ class ToppProfile:
             k = np.minimum(x.astype(np.intp), K - 1)
             x2 = 2.0 * x
             i = np.minimum(x2.astype(np.intp), 2 * K - 1)
-            w = x2 - i
-        else:
-            k = np.clip(np.searchsorted(self.s, ss, side="right") - 1, 0, K - 1)
-            i = np.clip(np.searchsorted(self._tab_s, ss, side="right") - 1, 0, 2 * K - 1) \
-                if hasattr(self, "_tab_s") else k
-            w = (ss - self._tab_s[i]) / (self._tab_s[i + 1] - self._tab_s[i]) \
-                if hasattr(self, "_tab_s") else np.zeros_like(ss)
-        return ss, k, i, w
+            return ss, k, i, x2 - i
+        k = np.clip(np.searchsorted(self.s, ss, side="right") - 1, 0, K - 1)
+        if self._tables is None:
+            return ss, k, k, np.zeros_like(ss)
+        ts = self._tables.s
+        i = np.clip(np.searchsorted(ts, ss, side="right") - 1, 0, 2 * K - 1)
+        return ss, k, i, (ss - ts[i]) / (ts[i + 1] - ts[i])
 
     def _interval(self, s):
         ss, k, _, _ = self.locate(s)
@@ -169,7 +204,8 @@ class ToppProfile:
         return self.a[k]
 
     def state(self, s) -> tuple[np.ndarray, np.ndarray]:
-        """(ṡ_r, s̈_r) at s in one call; a Python float gives two floats (fast scalar path)."""
+        """(ṡ_r, s̈_r) at s in one call; a Python float gives two floats (the 1 kHz loop's case,
+        without arrays)."""
         if type(s) is float:
             s = min(max(s, self._s0), self._s1)
             k = bisect.bisect_right(self._s_list, s) - 1
@@ -177,8 +213,7 @@ class ToppProfile:
             a = self._a_list[k]
             b = self._b_list[k] + 2.0 * a * (s - self._s_list[k])
             return (math.sqrt(b) if b > 0.0 else 0.0), a
-        ss, k = self._interval(s)
-        return np.sqrt(np.maximum(self.b[k] + 2 * self.a[k] * (ss - self.s[k]), 0.0)), self.a[k]
+        return np.sqrt(self.s_dot_sq(s)), self.s_ddot(s)
 
     def t(self, s) -> np.ndarray:
         """Time at which the profile reaches s: t_k + 2(s − s_k)/(√b_k + √b(s)) (exact)."""
@@ -199,153 +234,77 @@ class ToppProfile:
         return np.clip(self.s[k] + ds, self.s[k], self.s[k + 1])
 
     # -- tabulated dynamics (nodes and midpoints, linear interpolation) -------------------
-    @staticmethod
-    def _lerp(tab, dtab, i, w):
-        ww = np.reshape(w, np.shape(w) + (1,) * (tab.ndim - 1))
-        return tab[i] + ww * dtab[i]
+    def _lerp(self, name: str, s) -> np.ndarray:
+        tb = self._need_tables()
+        _, _, i, w = self.locate(s)
+        tab, dtab = getattr(tb, name), getattr(tb, "d" + name)
+        return tab[i] + np.reshape(w, np.shape(w) + (1,) * (tab.ndim - 1)) * dtab[i]
 
     def gamma1(self, s) -> np.ndarray:
-        _, _, i, w = self.locate(s)
-        return self._lerp(self._tab_G1, self._d_G1, i, w)
+        """Γ1(s) (…, n)."""
+        return self._lerp("Gamma1", s)
 
     def gamma2(self, s) -> np.ndarray:
-        _, _, i, w = self.locate(s)
-        return self._lerp(self._tab_G2, self._d_G2, i, w)
+        """Γ2(s) (…, n)."""
+        return self._lerp("Gamma2", s)
 
     def gravity(self, s) -> np.ndarray:
-        """Ĝ(s) (…, 7)."""
-        _, _, i, w = self.locate(s)
-        return self._lerp(self._tab_G, self._d_G, i, w)
+        """Ĝ(s) (…, n)."""
+        return self._lerp("G", s)
 
     def mass_matrix(self, s) -> np.ndarray:
-        """B̂(s) (…, 7, 7)."""
-        _, _, i, w = self.locate(s)
-        return self._lerp(self._tab_B, self._d_B, i, w)
+        """B̂(s) (…, n, n)."""
+        return self._lerp("B", s)
 
     def scalable_torque(self, s) -> np.ndarray:
-        """Γ1 s̈_r + Γ2 ṡ_r² (eq. 28 with γ = 1), shape (..., 7)."""
-        ss, k, i, w = self.locate(s)
-        a = self.a[k]
-        b = np.maximum(self.b[k] + 2 * a * (ss - self.s[k]), 0.0)
-        ww = w[..., None]
-        g1 = self._tab_G1[i] + ww * self._d_G1[i]
-        g2 = self._tab_G2[i] + ww * self._d_G2[i]
-        return g1 * a[..., None] + g2 * b[..., None]
+        """Γ1 s̈_r + Γ2 ṡ_r² (eq. 28 with γ = 1), shape (..., n)."""
+        return self.gamma1(s) * self.s_ddot(s)[..., None] + self.gamma2(s) * self.s_dot_sq(s)[..., None]
 
     def tau(self, s) -> np.ndarray:
         """Nominal torque along the profile, Γ1 s̈_r + Γ2 ṡ_r² + G (tabulated)."""
-        _, _, i, w = self.locate(s)
-        return self.scalable_torque(s) + self._tab_G[i] + w[..., None] * self._d_G[i]
+        return self.scalable_torque(s) + self.gravity(s)
 
     def qp_data(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(scalable torque (…,7), Ĝ (…,7), B̂ (…,7,7)) at s in one call — what (34) needs."""
-        ss, k, i, w = self.locate(s)
-        a = self.a[k]
-        b = np.maximum(self.b[k] + 2 * a * (ss - self.s[k]), 0.0)
-        ww = w[..., None]
-        sc = (self._tab_G1[i] + ww * self._d_G1[i]) * a[..., None] \
-            + (self._tab_G2[i] + ww * self._d_G2[i]) * b[..., None]
-        G = self._tab_G[i] + ww * self._d_G[i]
-        B = self._tab_B[i] + ww[..., None] * self._d_B[i]
-        return sc, G, B
+        """(scalable torque (…, n), Ĝ (…, n), B̂ (…, n, n)) at s in one call — what (34) needs."""
+        return self.scalable_torque(s), self.gravity(s), self.mass_matrix(s)
 
-    def _build_horizon_tables(self) -> None:
-        """Per-cell polynomial tables on the nodes + midpoints (the cells of the dynamics tables).
-
-        Γ1, Γ2, Ĝ, B̂ are linear on every cell [t_j, t_j+1]; every cell lies in one profile
-        interval k, where s̈_r = a_k and ṡ_r² is linear, so the scalable torque Γ1 a_k + Γ2 ṡ_r²
-        is a quadratic A0 + A1 w + A2 w² in the cell coordinate w ∈ [0, 1]. One gather per step
-        then gives all N horizon points of (34).
-        """
-        s, tab_s = self.s, self._tab_s
-        G1, G2, G, B = self._tab_G1, self._tab_G2, self._tab_G, self._tab_B
-        h = np.diff(tab_s)
-        k = np.arange(h.size) // 2  # profile interval of cell j
-        ak = self.a[k][:, None]
-        beta0 = (self.b[k] + 2.0 * self.a[k] * (tab_s[:-1] - s[k]))[:, None]
-        beta1 = (2.0 * self.a[k] * h)[:, None]
-        A0 = ak * G1[:-1] + beta0 * G2[:-1]
-        A1 = ak * self._d_G1 + beta1 * G2[:-1] + beta0 * self._d_G2
-        A2 = beta1 * self._d_G2
-        P = np.stack([A0, A1, A2, G[:-1], self._d_G], axis=1)  # (cells, 5, n)
-        Bt = np.stack([B[:-1], self._d_B], axis=1)  # (cells, 2, n, n)
-        uniform = bool(np.allclose(h, h[0], rtol=1e-9, atol=0.0))
-        self._horizon = (P, Bt, h.size, uniform, float(tab_s[0]), 1.0 / float(h[0]))
-        self._tab_s_list = tab_s.tolist()  # horizon_data's scalar cell location
-
-    def horizon_tables(self) -> tuple[np.ndarray, np.ndarray]:
-        """(P, Bt): per cell j of ``tables.s``, P[j] = (A0, A1, A2, Ĝ, dĜ) (5, n) with the scalable
-        torque A0 + A1 w + A2 w² and Ĝ + w dĜ, and Bt[j] = (B̂, dB̂) (2, n, n), w the cell
-        coordinate (built on first use, then shared with :meth:`horizon_data`)."""
+    # -- the horizon's per-cell tables (34) ------------------------------------------------
+    def horizon_tables(self) -> HorizonTables:
+        """The :class:`HorizonTables` of this profile (built on first use)."""
         if self._horizon is None:
-            self._build_horizon_tables()
-        return self._horizon[0], self._horizon[1]
+            self._horizon = _horizon_tables(self.s, self.b, self.a, self._need_tables())
+        return self._horizon
+
+    def cell_of(self, sk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(cell j, cell coordinate w) of the points ``sk``: s_j <= s < s_j+1 (the last cell
+        includes its end; points outside the tables extrapolate the first or last cell)."""
+        ht = self.horizon_tables()
+        sk = np.asarray(sk, float)
+        last = ht.n_cells - 1
+        if ht.uniform:
+            j = np.clip(((sk - ht.s0) * ht.inv_h).astype(np.intp), 0, last)
+            # rounding at a cell edge: t_j <= s < t_j+1 (the profile's right convention)
+            j = j - ((sk < ht.s[j]) & (j > 0))
+            j = j + ((sk >= ht.s[j + 1]) & (j < last))
+        else:
+            j = np.clip(np.searchsorted(ht.s, sk, side="right") - 1, 0, last)
+        t0 = ht.s[j]
+        return j, (sk - t0) / (ht.s[j + 1] - t0)
 
     def horizon_data(self, sk: np.ndarray, dv: np.ndarray | None = None
                      ) -> tuple[np.ndarray, np.ndarray]:
         """a_k = Γ1 s̈_r + Γ2 ṡ_r² and c_k = Ĝ + B̂ Δv at the points ``sk`` (N,) — the data of (34),
-        equal to ``scalable_torque(sk)`` and ``gravity(sk) + mass_matrix(sk) @ Δv`` to rounding.
-
-        ``dv = None`` means Δv = 0 (law (37), opvc_robust): c_k = Ĝ without the product B̂ · 0.
-        On a uniform grid the cells are located in Python floats (the N points of one step)."""
-        if self._horizon is None:
-            self._build_horizon_tables()
-        P_all, Bt, ncell, uniform, t0_, inv_h = self._horizon
-        if uniform and sk.ndim == 1:
-            tl = self._tab_s_list
-            js, ws = [], []
-            try:
-                for x in sk.tolist():
-                    j = int((x - t0_) * inv_h)  # = astype(intp): truncation toward 0
-                    if j > ncell - 1:
-                        j = ncell - 1
-                    elif j < 0:
-                        j = 0
-                    # rounding at a cell edge: t_j <= s < t_j+1 (the profile's right convention)
-                    if x < tl[j]:
-                        j -= 1  # (−1 below s_0 indexes the last cell, as numpy's ts[j] does)
-                    if x >= tl[j + 1] and j < ncell - 1:
-                        j += 1
-                    t0 = tl[j]
-                    js.append(j)
-                    ws.append((x - t0) / (tl[j + 1] - t0))
-            except (ValueError, OverflowError, ZeroDivisionError):  # NaN / inf s: numpy's semantics
-                return self.horizon_data_reference(sk, np.zeros(Bt.shape[-1]) if dv is None else dv)
-            w = np.array(ws)[:, None]
-            ja = np.array(js, dtype=np.intp)
-            P = P_all.take(ja, axis=0)  # (take: the same gather as P_all[j], less overhead)
-            a = P[:, 0] + w * (P[:, 1] + w * P[:, 2])
-            if dv is None:
-                c = P[:, 3] + w * P[:, 4]
-            else:
-                Bd = Bt.take(ja, axis=0) @ dv  # (N, 2, n)
-                c = P[:, 3] + w * P[:, 4] + Bd[:, 0] + w * Bd[:, 1]
-            return a, c
-        return self.horizon_data_reference(sk, np.zeros(Bt.shape[-1]) if dv is None else dv)
-
-    def horizon_data_reference(self, sk: np.ndarray, dv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`horizon_data` in array operations (the reference form; any grid and ``sk``)."""
-        if self._horizon is None:
-            self._build_horizon_tables()
-        P_all, Bt, ncell, uniform, t0_, inv_h = self._horizon
-        ts = self._tab_s
-        if uniform:
-            j = ((sk - t0_) * inv_h).astype(np.intp)
-            np.minimum(j, ncell - 1, out=j)
-            np.maximum(j, 0, out=j)
-            # rounding at a cell edge: enforce t_j <= s < t_j+1 (the profile's right convention)
-            j -= sk < ts[j]
-            j += (sk >= ts[j + 1]) & (j < ncell - 1)
-        else:
-            j = np.searchsorted(ts, sk, side="right") - 1
-            np.minimum(j, ncell - 1, out=j)
-            np.maximum(j, 0, out=j)
-        t0 = ts[j]
-        w = ((sk - t0) / (ts[j + 1] - t0))[:, None]
-        P = P_all[j]
+        equal to ``scalable_torque(sk)`` and ``gravity(sk) + mass_matrix(sk) @ Δv`` to rounding
+        (``dv = None``: Δv = 0)."""
+        ht = self.horizon_tables()
+        j, w = self.cell_of(sk)
+        w = w[:, None]
+        P = ht.P[j]
         a = P[:, 0] + w * (P[:, 1] + w * P[:, 2])
-        Bd = Bt[j] @ dv  # (N, 2, n)
-        c = P[:, 3] + w * P[:, 4] + Bd[:, 0] + w * Bd[:, 1]
+        c = P[:, 3] + w * P[:, 4]
+        if dv is not None:
+            Bd = ht.B[j] @ dv  # (N, 2, n)
+            c = c + Bd[:, 0] + w * Bd[:, 1]
         return a, c
 
     def torque_on(self, robot=None, joint_path=None, s=None) -> tuple[np.ndarray, np.ndarray]:

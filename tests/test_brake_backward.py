@@ -1,7 +1,8 @@
-"""OPVCRobust's braking look-ahead recursion (runtime/control/reference.py): the fast form (speculation on
-capped grid steps + a Python-float walk, ``_brake_backward``) against the numpy reference form
-(``_brake_backward_np``) under the tolerance contract (tests/contract.py ``close_lists``), on rows like the look-ahead's (7 joints, 46 grid points),
-with capped and uncapped stretches and joints that do not constrain s̈ (−inf / +inf, 0)."""
+"""OPVCRobust's braking look-ahead recursion: the reference (runtime/control/robust.py
+``brake_backward``) against the CasADi backward step the generated step runs
+(opvc_codegen.step.robust, one step per grid interval) under the tolerance contract
+(tests/contract.py ``close_lists``), on rows like the look-ahead's (7 joints, 46 grid points), with
+capped and uncapped stretches and joints that do not constrain s̈ (−inf / +inf, 0)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import numpy as np
 import pytest
 
 import contract
-from opvc_runtime.control.reference import _brake_backward, _brake_backward_np
+from opvc_codegen.step import robust as sr
+from opvc_runtime.control.robust import brake_backward
 
 
 def _rows(rng, n_pts=46, nj=7, free=0.0):
@@ -21,7 +23,7 @@ def _rows(rng, n_pts=46, nj=7, free=0.0):
     l1, l2 = np.where(flip, hi, lo), np.where(flip, lo, hi)
     cq = rng.normal(0.0, 1.0, (n_pts, nj))
     off = rng.random((n_pts, nj)) < free
-    off[:, 0] = False  # every row keeps a constraining joint (the fast form's domain)
+    off[:, 0] = False  # every row keeps a constraining joint
     l1, l2, cq = np.where(off, -np.inf, l1), np.where(off, np.inf, l2), np.where(off, 0.0, cq)
     # a smooth ṡ² cap with 0-2 steep dips (the braking ahead of them leaves the cap: uncapped)
     j = np.arange(n_pts)
@@ -33,37 +35,44 @@ def _rows(rng, n_pts=46, nj=7, free=0.0):
 
 
 
+def _formulation(blim, l1, l2, cq, ds2):
+    """(B_0, B'_0) and the B_j (j = M−1, ..., 0) of the CasADi recursion (the generated step's)."""
+    bstep = sr._robust_brake_step_function(l1.shape[1])
+    B = Bn = blim[-1]
+    trace = []
+    for j in range(blim.size - 2, -1, -1):
+        B, Bn = (float(x) for x in bstep(B, ds2[j], blim[j], np.concatenate([l1[j], l2[j], cq[j]])))
+        trace.append(B)
+    return (B, Bn), trace
+
+
 def _stretches(blim, trace) -> int:
-    """Number of maximal runs of uncapped grid steps (B_j < b_lim,j), from the reference form's
-    own B_j (``trace``: j = M−1, ..., 0, as the recursion runs backward)."""
+    """Number of maximal runs of uncapped grid steps (B_j < b_lim,j), from the B_j of the
+    recursion (``trace``: j = M−1, ..., 0, as the recursion runs backward)."""
     unc = [B < blim[j] for j, B in zip(range(blim.size - 2, -1, -1), trace)]
     unc.reverse()
     return sum(1 for j, u in enumerate(unc) if u and (j + 1 == len(unc) or not unc[j + 1]))
 
 
 @pytest.mark.parametrize("free", [0.0, 0.3])
-def test_fast_recursion_agrees_with_the_reference(free):
+def test_recursion_agrees_with_the_formulation(free):
     rng = np.random.default_rng(11)
     kinds = {0: 0, 1: 0, 2: 0}  # no / one / several uncapped stretches
     for _ in range(80):
         blim, l1, l2, cq, ds2 = _rows(rng, free=free)
-        trace: list = []
-        ref = _brake_backward_np(blim, l1, l2, cq, ds2, trace)
-        fast = _brake_backward(blim, np.minimum(l1, l2), np.maximum(l1, l2), cq, ds2)
-        assert contract.close_lists(fast, ref)
-        assert len(trace) == blim.size - 1 and contract.close_lists([trace[-1]], [ref[0]])
+        want, trace = _formulation(blim, l1, l2, cq, ds2)
+        assert contract.close_lists(brake_backward(blim, l1, l2, cq, ds2), want)
         kinds[min(_stretches(blim, trace), 2)] += 1
-    # the data exercise the all-capped return, the walk, and its jumps over capped stretches
+    # the data exercise the all-capped case and one or several uncapped stretches
     assert min(kinds.values()) >= 5, kinds
 
 
-def test_fast_recursion_on_a_rest_state_and_an_empty_interval():
+def test_recursion_on_a_rest_state_and_an_empty_interval():
     """b_lim = 0 everywhere (at rest on the MVC) and a row whose s̈ interval is empty."""
     rng = np.random.default_rng(3)
     blim, l1, l2, cq, ds2 = _rows(rng)
     blim[:] = 0.0
     l1[10], l2[10] = 5.0, 6.0          # s̈ ∈ [5, 6] ∩ ... and
     l1[10, 1], l2[10, 1] = -4.0, -3.0  # s̈ ∈ [−4, −3]: empty at ṡ² = 0
-    ref = _brake_backward_np(blim, l1, l2, cq, ds2)
-    fast = _brake_backward(blim, np.minimum(l1, l2), np.maximum(l1, l2), cq, ds2)
-    assert contract.close_lists(fast, ref)
+    want, _ = _formulation(blim, l1, l2, cq, ds2)
+    assert contract.close_lists(brake_backward(blim, l1, l2, cq, ds2), want)

@@ -1,5 +1,7 @@
-"""Reference generators: parameter validation, online bounds (6), inversion policies, adaptive law,
-fast path evaluation. Uses the real pinocchio model, JointPath, ToppProfile and controller."""
+"""The Python reference (runtime/control/: bounds, pvc, opvc, robust, params): parameter validation,
+online bounds (6), inversion policies, adaptive law, and the reference as the oracle of the CasADi
+formulation the generated C runs (opvc_codegen.step), on sampled data under the tolerance
+contract. Uses the real pinocchio model, JointPath, ToppProfile and controller."""
 
 from __future__ import annotations
 
@@ -181,7 +183,7 @@ def _inverted_case(rng):
         b1 = rng.normal(0, 5.0, 7)
         b2 = rng.normal(0, 40.0, 7)
         tmax = np.array([54.0, 54, 54, 54, 12, 12, 12])
-        lo, hi = ref.sddot_bounds(b1, b2, -tmax, tmax)
+        lo, hi, _ = ref.sddot_bounds(b1, b2, -tmax, tmax)
         if lo > hi:
             return b1, b2, -tmax, tmax
 
@@ -190,7 +192,7 @@ def test_least_violation_is_exact_minimax():
     rng = np.random.default_rng(11)
     for _ in range(60):
         b1, b2, tmin, tmax = _inverted_case(rng)
-        lo, hi = ref.sddot_bounds(b1, b2, tmin, tmax)
+        lo, hi, _ = ref.sddot_bounds(b1, b2, tmin, tmax)
         x = ref.least_violation(0.0, b1, b2, tmin, tmax)
         v = ref.max_violation(x, b1, b2, tmin, tmax)
         # brute force around the bounds: the violation is a max of affine functions (convex), so
@@ -215,7 +217,7 @@ def test_least_violation_equals_saturate_when_feasible():
         b1 = rng.normal(0, 5.0, 7)
         b2 = rng.normal(0, 3.0, 7)
         tmax = np.full(7, 54.0)
-        lo, hi = ref.sddot_bounds(b1, b2, -tmax, tmax)
+        lo, hi, _ = ref.sddot_bounds(b1, b2, -tmax, tmax)
         if lo > hi:
             continue
         n += 1
@@ -227,7 +229,7 @@ def test_least_violation_policy_used_only_when_inverted(robot):
     jp = _joint_path()
     gen = ref.make_generator("pvc", robot, jp, _profile(), {"inversion_policy": "least_violation"})
     gen.beta1, gen.beta2 = _inverted_case(np.random.default_rng(2))[:2]
-    gen.lo, gen.hi = ref.sddot_bounds(gen.beta1, gen.beta2, gen.tau_min, gen.tau_max)
+    gen.lo, gen.hi, _ = ref.sddot_bounds(gen.beta1, gen.beta2, gen.tau_min, gen.tau_max)
     gen.inverted = True
     x = gen.sat(0.0)
     assert x == pytest.approx(ref.least_violation(0.0, gen.beta1, gen.beta2, gen.tau_lo_b, gen.tau_hi_b))
@@ -302,19 +304,72 @@ def test_opvc_needs_weighting_and_uses_generated_solver(robot):
     assert gen10.solver.N == 10 and gen10.horizon(0.0).size == 10
 
 
-# ---------------------------------------------------------------------------- fast paths
+# ---------------------------------------------------------------------------- the oracle of the formulation
 
-def test_fast_paths_equal_their_reference_forms(robot):
-    """The 1 kHz Python-engine fast paths against the reference forms beside them, under the
-    tolerance contract (``contract.close_lists``): ToppProfile.horizon_data (Python-float cell location; Δv = None
-    skips B̂·0), OPVCRobust.braking_bound (joint-major table gather), JointPath.eval(float),
-    HoldLastValid's finiteness test."""
-    from opvc_runtime.simulation.sensors import HoldLastValid
+def _sampled_betas(rng, n_cases=3000):
+    """(β1, β2, limits) of (6): β1 over 16 decades, a flat joint (β1 = 0) every 7th case, NaN or
+    ±inf every 11th, s̈ = 0 feasible every 3rd."""
+    lim = rng.uniform(5, 90, 7)
+    for i in range(n_cases):
+        b1 = rng.uniform(-3, 3, 7) * 10.0 ** rng.integers(-14, 2, 7)
+        b2 = rng.uniform(-0.5, 0.5, 7) * lim if i % 3 == 0 else rng.uniform(-120, 120, 7)
+        if i % 7 == 3:
+            b1[rng.integers(7)] = 0.0
+        if i % 11 == 5:
+            (b1 if i % 2 else b2)[rng.integers(7)] = rng.choice([np.nan, np.inf, -np.inf])
+        yield b1, b2, -lim, lim
 
-    jp = _joint_path()
-    base = _profile(60)
-    prof = ToppProfile(s=base.s, b=16.0 * base.b, a=16.0 * base.a, T=float("nan"), solve_time_s=0.0,
+
+def test_bounds_and_policies_agree_with_the_formulation():
+    """The bounds (6), the inversion flag (11), sat(·) and the least violation: the reference
+    (bounds.py) against the CasADi functions of the generated step (opvc_codegen.step.bounds), on
+    sampled β's (flat joints, NaN and inf included), under the contract."""
+    import casadi as ca
+
+    from opvc_codegen.step import bounds as sb
+
+    b1s, b2s = ca.SX.sym("b1", 7), ca.SX.sym("b2", 7)
+    tlo, thi = ca.SX.sym("tlo", 7), ca.SX.sym("thi", 7)
+    bounds6 = ca.Function("b6", [b1s, b2s, tlo, thi], list(sb.bounds6(b1s, b2s, tlo, thi)))
+    lv = sb.least_violation_function()
+    rng = np.random.default_rng(11)
+    kinds = set()
+    n_lv = 0
+    for b1, b2, tmin, tmax in _sampled_betas(rng):
+        lo, hi, inv = ref.sddot_bounds(b1, b2, tmin, tmax)
+        clo, chi, cinv = (float(x) for x in bounds6(b1, b2, tmin, tmax))
+        finite = bool(np.isfinite(b1).all() and np.isfinite(b2).all())
+        if finite:
+            assert contract.close_lists([lo, hi], [clo, chi]) and inv == bool(cinv), (b1, b2, lo, hi, clo, chi)
+        else:  # non-finite data: the same bounds, or the reference's are unusable (NaN: the step
+            # diverges; the compiled step's guard stops the run before its bounds matter)
+            assert contract.close_lists([lo, hi], [clo, chi]) or math.isnan(lo) or math.isnan(hi), (b1, b2)
+        kinds.add((finite, inv))
+        if finite and inv and n_lv < 300:
+            u = float(rng.uniform(-50, 50))
+            got = ref.least_violation(u, b1, b2, tmin, tmax)
+            want = float(lv(u, clo, chi, b1, b2, tmin, tmax))
+            scale = max(1.0, abs(want), *(abs(x) for x in (lo, hi) if math.isfinite(x)))
+            assert contract.close_scaled(got, want, scale), (u, b1, b2, got, want)
+            n_lv += 1
+        u = float(rng.uniform(-50, 50))
+        assert ref.saturate(u, lo, hi) == float(sb.saturate_function()(u, lo, hi, b1, b2, tmin, tmax)) or not finite
+    assert {(True, False), (True, True)} <= kinds and n_lv >= 100
+
+
+def _tabled_profile(robot, jp, K=60):
+    base = _profile(K)
+    return ToppProfile(s=base.s, b=16.0 * base.b, a=16.0 * base.a, T=float("nan"), solve_time_s=0.0,
                        status="test", robot=robot, joint_path=jp)
+
+
+def test_horizon_data_is_the_profile_tables(robot):
+    """The OPVC prediction's data (34) from the per-cell tables (what the compiled step reads)
+    against the profile's own queries Γ1 s̈_r + Γ2 ṡ_r², Ĝ + B̂ Δv, at random s, the table nodes
+    and their neighbours, under the contract (s̈_r jumps at a profile node: there a point's
+    interval is a matter of rounding, so a is compared off the nodes); NaN s gives NaN."""
+    jp = _joint_path()
+    prof = _tabled_profile(robot, jp)
     rng = np.random.default_rng(5)
     ts = prof.tables.s
     s_all = np.concatenate([rng.uniform(0.0, 1.0, 300), ts, np.nextafter(ts, -1.0)[1:],
@@ -323,32 +378,83 @@ def test_fast_paths_equal_their_reference_forms(robot):
     for s in s_all:
         sk = np.minimum(s + ks, 1.0)
         dv = rng.normal(0.0, 20.0, 7)
-        for fast, ref_dv in ((None, np.zeros(7)), (dv, dv)):
-            got, want = prof.horizon_data(sk, fast), prof.horizon_data_reference(sk, ref_dv)
-            assert contract.close_lists(got, want), s
-    nan_sk = np.array([0.2, np.nan])  # NaN: the array form's semantics
-    with np.errstate(invalid="ignore"):  # (its cast of NaN to an index)
-        for x, y in zip(prof.horizon_data(nan_sk), prof.horizon_data_reference(nan_sk, np.zeros(7))):
-            assert np.array_equal(x, y, equal_nan=True)
+        off = np.abs(sk[:, None] - prof.s[None, :]).min(axis=1) > 1e-9
+        a, c = prof.horizon_data(sk, dv)
+        assert contract.close_lists([a[off], c], [prof.scalable_torque(sk)[off], prof.gravity(sk)
+                                                  + prof.mass_matrix(sk) @ dv]), s
+        a0, c0 = prof.horizon_data(sk)
+        assert contract.close_lists([a0[off], c0], [prof.scalable_torque(sk)[off], prof.gravity(sk)]), s
+    with np.errstate(invalid="ignore"):  # (the cast of NaN to a cell index)
+        a, c = prof.horizon_data(np.array([0.2, np.nan]))
+    assert np.isfinite(a[0]).all() and not np.isfinite(a[1]).all()
 
-    # braking look-ahead: limits at 35 % so that the rows cap the grid (X < 1) on part of it
+
+def test_braking_look_ahead_agrees_with_the_formulation(robot):
+    """opvc_robust's braking look-ahead (robust.py: the corrected rows on the grid, X_j, the
+    backward recursion, x_b, B_0) against the CasADi function of the generated step
+    (opvc_codegen.step.robust_braking_function), at random θ, r̂, m and s, with limits at 35 % so
+    that the rows cap the grid on part of it, under the contract."""
+    from opvc_codegen import step as sc
+
+    jp = _joint_path()
+    prof = _tabled_profile(robot, jp)
+    rng = np.random.default_rng(7)
     tau_max = 0.35 * robot.limits.tau_max
     gen = ref.make_generator("opvc_robust", robot, jp, prof, tau_min=-tau_max, tau_max=tau_max)
+    p = gen.params
+    brk = sc.robust_braking_function(p.brake_N)
     kinds = {"capped": 0, "free": 0, "finite_xb": 0}
     for s in np.concatenate([rng.uniform(0.0, 1.0, 150), [0.0, 0.75, 0.99, 1.0]]):
         gen.theta = rng.uniform(-0.3, 0.5, 7)
         gen.r_hat = rng.normal(0.0, 1.0, 7)
         gen.margin = rng.uniform(0.0, 2.0, 7)
         x_b = gen.braking_bound(float(s))
-        X, B0 = gen.X_grid.copy(), gen.B0
-        x_r = gen.braking_bound_reference(float(s))
-        assert contract.close_lists([x_b, B0], [x_r, gen.B0]), s
-        assert contract.close_lists([X], [gen.X_grid]), s
-        kinds["capped" if (X < 1.0).any() else "free"] += 1
+        sk = np.minimum(s + gen.brake_offsets, 1.0)
+        grid = (sk, prof.s_dot_sq(sk), prof.scalable_torque(sk).ravel(), prof.gravity(sk).ravel(),
+                prof.gamma1(sk).ravel(), prof.gamma2(sk).ravel())
+        cx_b, cB0, cX = brk(*grid, gen.theta, gen.r_hat, gen.margin, gen.tau_min, gen.tau_max,
+                            p.margin_headroom, p.brake_kappa)
+        assert contract.close_lists([x_b, gen.B0], [float(cx_b), float(cB0)]), s
+        assert contract.close_lists([gen.X_grid], [np.asarray(cX).ravel()]), s
+        kinds["capped" if (gen.X_grid < 1.0).any() else "free"] += 1
         kinds["finite_xb"] += math.isfinite(x_b)
     assert min(kinds.values()) >= 10, kinds
 
-    for s in s_all[:200]:
+
+def test_theta_is_one_formula(robot):
+    """θ of the estimator (OPVCRobust.estimate) is theta_estimate of its sums, which the compiled
+    engine reads its kernel's state through."""
+    gen = ref.make_generator("opvc_robust", robot, _joint_path(), _profile(), critical_regions=[])
+    rng = np.random.default_rng(2)
+    S_dt, S_tt = rng.normal(0, 1, 7), rng.uniform(0, 2, 7)
+    th = ref.theta_estimate(S_dt, S_tt, gen.step_params)
+    p = gen.params
+    want = np.clip(S_dt / (S_tt + (1 - gen.lam) * gen.reg2), p.theta_min, p.theta_max)
+    assert contract.close_lists([th], [want])
+
+
+def test_step_params_are_validated_once_and_shared(robot):
+    """StepParams: validated when made, frozen, shared by the generator (the compiled step is
+    built from the same object, tests/test_step.py)."""
+    sp = ref.step_params("opvc", {"N": 10}, tau_min=-robot.limits.tau_max, tau_max=robot.limits.tau_max)
+    assert sp.N == 10 and sp.horizon_offsets.size == 10 and not sp.horizon_offsets.flags.writeable
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sp.N = 5  # type: ignore[misc]
+    gen = ref.make_generator("opvc", robot, _joint_path(), _profile(), sp, critical_regions=[])
+    assert gen.step_params is sp and gen.params is sp.params
+    with pytest.raises(ParameterError, match="step parameters of 'opvc'"):
+        ref.make_generator("pvc", robot, _joint_path(), _profile(), sp)
+    with pytest.raises(ParameterError, match="dt"):
+        ref.step_params("pvc", None, tau_min=-robot.limits.tau_max, tau_max=robot.limits.tau_max, dt=0.0)
+
+
+def test_scalar_paths_of_the_loop(robot):
+    """JointPath.eval(float) against the array form; HoldLastValid's finiteness test."""
+    from opvc_runtime.simulation.sensors import HoldLastValid
+
+    jp = _joint_path()
+    rng = np.random.default_rng(5)
+    for s in rng.uniform(0.0, 1.0, 200):
         got, want = jp.eval(float(s)), jp.eval(np.float64(s))  # the dispatch, not the array form
         assert contract.close_lists(got, want)
 

@@ -287,9 +287,9 @@ def test_c_example_loop(cylinder_offline, tmp_path):
     off = cylinder_offline
     law = make_law(off)
     gen = make_reference(off, "opvc", law=law)
-    cs = se.CompiledStep(off, "opvc", gen, law)
+    cs = se.CompiledStep(off, gen.step_params, law)
     q0 = np.asarray(gen.path(0.0)[0], float)
-    cs.reset(gen, law, q0)
+    cs.reset(q0)
     tables = tmp_path / "tables.bin"
     se.export_tables(cs, tables)
     gen_dir = generated_dir()
@@ -399,7 +399,7 @@ def test_bench_step_keys(bench_cli):
 
 
 def _robust_rpar(gen) -> list[float]:
-    rp = se.robust_rpar(gen)
+    rp = se.robust_rpar(gen.step_params)
     return [rp[k] for k in sc.ROBUST_PAR]
 
 
@@ -427,7 +427,7 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
     qpd = sc.robust_qp_data_function(params.N)
     den = sc.robust_denoised_bounds_function()
     core = sc.robust_core_function(params.N, params.brake_N)
-    fp = gen.fprof
+    fp = gen.profile
     mask = sc.robust_window_mask(*gen.window_bounds, params.brake_N).ravel()
     rpar = _robust_rpar(gen)
     qs = {"optimal": 0, "infeasible": 1, "invalid_input": 2}
@@ -441,9 +441,9 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
     guard = HoldLastValid(plant.q, plant.dq, n=7)
     fb = law.feedback(plant.q, plant.dq, f0, np.zeros(7))
     rng = np.random.default_rng(3)
-    cs = se.CompiledStep(off, "opvc_robust", gen, law, tau_plant=plant.tau_max, meas_is_true=False)
+    cs = se.CompiledStep(off, gen.step_params, law, tau_plant=plant.tau_max, meas_is_true=False)
     assert cs.name == sc.kernel_name("opvc_robust", law_name) and cs.lib.artifact == sc.ROBUST_ARTIFACT
-    cs.reset(gen, law, plant.q, plant.dq)
+    cs.reset(plant.q, plant.dq)
     s = sd = 0.0
     checked = n_high = n_denoised = n_c = n_fault = 0
     # (18) clean: the whole run (the end: terminal stop, brake now); the others: past the warm-up
@@ -628,7 +628,7 @@ def test_other_arms_run_their_own_libraries(arm_offline, circle_reproduce_of):
         c, py = _reproduced_run(res, off, method, pm), simulate(off, method, pm, plant=plant, engine="python")
         assert any(r is c for r in res["results"]), method  # the reproduce's row itself, not a rerun
         _whole_runs_agree(py, c)
-    cs = se.CompiledStep(off, "opvc", make_reference(off, "opvc"), make_law(off))
+    cs = se.CompiledStep(off, make_reference(off, "opvc").step_params, make_law(off))
     assert cs.lib.artifact == sc.artifact_name(robot, "ct") and cs.nj == off.robot.model.nv
     assert cs.name == f"opvc_step_{robot}_opvc5_ct" and sc.artifact_name(robot, "ct") in sc.STEP_ARTIFACTS
 
@@ -694,7 +694,7 @@ def test_opvc_n10_runs_its_own_library(cylinder_offline):
     main libraries hold N = 5 only) and equals the Python engine on a prefix of the run."""
     off = cylinder_offline
     p = _params(off, "opvc", {"N": 10})
-    cs = se.CompiledStep(off, "opvc", make_reference(off, "opvc", p), make_law(off))
+    cs = se.CompiledStep(off, make_reference(off, "opvc", p).step_params, make_law(off))
     assert cs.lib.artifact == sc.artifact_of("opvc", "computed_torque", "panda", 10) == "opvc_step_panda_ct_n10"
     c, py = simulate(off, "opvc", p, t_max=0.8), simulate(off, "opvc", p, t_max=0.8, engine="python")
     assert c.extra["engine"] == "c" and py.extra["engine"] == "python"
@@ -702,34 +702,15 @@ def test_opvc_n10_runs_its_own_library(cylinder_offline):
 
 
 def test_python_engine_fast_paths_equal_their_reference_forms(cylinder_offline):
-    """The Python engine's 1 kHz shortcuts agree with the forms they replace (contract): the online
-    bounds (6) in Python floats (``_bounds_vec``) against the numpy form (flat joints, NaN and inf
-    included), OPVC's w(s) (``simulate.horizon_weighting``) against ``offline.weighting`` on every
-    horizon of a fine grid (and at the interval ends), and (37)'s F̂ against
-    c · ``JointFriction.torque`` for tanh, sign and mixed joints."""
+    """The Python engine's 1 kHz shortcuts agree with the forms they replace (contract): OPVC's
+    w(s) (``simulate.horizon_weighting``) against ``offline.weighting`` on every horizon of a fine
+    grid (and at the interval ends), and (37)'s F̂ against c · ``JointFriction.torque`` for tanh,
+    sign and mixed joints. (The bounds (6) against the formulation: tests/test_reference.py.)"""
     from opvc_codegen.model_error import JointFriction
-    from opvc_runtime.control import reference as ref
     from opvc_runtime.control.controller import ExperimentLaw
     from opvc_runtime.simulation.simulate import horizon_weighting
 
     rng = np.random.default_rng(11)
-    lim = rng.uniform(5, 90, 7)
-    lo_l, hi_l = (-lim).tolist(), lim.tolist()
-    kinds = set()
-    for i in range(3000):
-        b1 = rng.uniform(-3, 3, 7) * 10.0 ** rng.integers(-14, 2, 7)
-        b2 = rng.uniform(-0.5, 0.5, 7) * lim if i % 3 == 0 else rng.uniform(-120, 120, 7)  # s̈ = 0 feasible
-        if i % 7 == 3:
-            b1[rng.integers(7)] = 0.0  # a joint that does not constrain s̈
-        if i % 11 == 5:
-            (b1 if i % 2 else b2)[rng.integers(7)] = rng.choice([np.nan, np.inf, -np.inf])
-        got = ref._bounds_vec(b1, b2, lo_l, hi_l)
-        want = ref._bounds_vec_np(b1, b2, -lim, lim)
-        assert len(got) == 3 and all(type(x) is type(y) for x, y in zip(got, want)), (got, want)
-        assert contract.close_lists(got[:2], want[:2]) and got[2] == want[2], (i, b1, b2, got, want)
-        kinds.add((bool(np.isfinite(got[:2]).all()), bool(got[0] > got[1]), got[2]))
-    assert {(True, False, False), (True, True, False)} <= kinds and any(k[2] for k in kinds)
-
     off = cylinder_offline
     w = horizon_weighting(off, 1.0, 1000.0)
     ends = [x for ab in off.w_high_intervals for x in ab]

@@ -277,7 +277,7 @@ def _load_row_libraries(data, sc, plant) -> None:
     """Load every library the rows' compiled runs use (on a cold build cache: compile it, the
     work of ``opvc build``) before the closed-loop clock starts, so that ``wall_s["rows"]`` is
     the closed loop alone and the one-time build is reported apart (``wall_s["build"]``)."""
-    from opvc_runtime.control.reference import validate_params
+    from opvc_runtime.control.params import validate_params
     from opvc_runtime.control.step_engine import compiled_support, start_run
 
     for label in ROWS:

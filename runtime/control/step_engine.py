@@ -18,8 +18,8 @@ and position integration, ``getPositions``/``getVelocities``; clipping and the s
 forward kinematics (the plant's geometry is the nominal model's: mass errors and payload change no
 frame), not per step.
 
-Parameters are read from the Python generator and law objects of the same run
-(:func:`opvc_runtime.simulation.simulate.make_reference`, :class:`~opvc_runtime.control.controller.ControlLaw`), so
+Parameters come from the run's :class:`~opvc_runtime.control.params.StepParams` (the one object the
+Python reference is built from too) and its :class:`~opvc_runtime.control.controller.ControlLaw`, so
 both engines use the same numbers (α/2, 1 − 1/α, the bound limits with their 1e-9 margin, ...).
 """
 
@@ -35,6 +35,9 @@ import numpy as np
 from opvc_codegen import artifacts
 from opvc_codegen import step as sc
 from opvc_codegen.errors import CodegenError
+
+from opvc_runtime.control.params import StepParams, validate_params
+from opvc_runtime.control.robust import theta_estimate
 
 NJ = sc.NJ  # the Panda's; a library's own joint count is StepLibrary.lay.nj
 _dbl_p = ctypes.POINTER(ctypes.c_double)
@@ -168,9 +171,7 @@ def _weighting_matches(offline, w_low: float, w_high: float) -> bool:
 
 
 def _robust_support(params) -> str | None:
-    """Why the compiled opvc_robust kernel cannot run these parameters (None: it can)."""
-    if params is None:
-        return None
+    """Why the compiled opvc_robust kernel cannot run these (validated) parameters (None: it can)."""
     if params.prediction != "theta":
         return f'the compiled opvc_robust step has prediction = "theta" only (given {params.prediction!r})'
     if params.weighting not in ("online", "uniform"):
@@ -194,7 +195,7 @@ def compiled_support(offline, method: str, params=None, solver=None) -> str | No
         return why
     law = offline.scenario.law if getattr(offline, "scenario", None) is not None else "computed_torque"
     if method == sc.ROBUST_METHOD:
-        why = _robust_support(params)
+        why = _robust_support(validate_params(method, params))
         if why is not None:
             return why
         ok, why = supports(offline, sc.artifact_of(method, law, robot))
@@ -203,7 +204,8 @@ def compiled_support(offline, method: str, params=None, solver=None) -> str | No
         return f"no compiled step for method {method!r}"
     N = 0
     if sc.STEP_METHODS[method].horizon:
-        N = int(getattr(params, "N", 5))
+        params = validate_params(method, params)
+        N = int(params.N)
         if N not in sc.qp_horizons():
             return f"no compiled OPVC step for N = {N} (generated: {', '.join(map(str, sc.qp_horizons()))})"
         if not _weighting_matches(offline, float(params.w_low), float(params.w_high)):
@@ -234,28 +236,31 @@ def _law_par(law, nj: int) -> dict:
 
 
 class CompiledStep:
-    """The compiled step of ``method`` bound to one run: tables, parameters, state and buffers.
+    """The compiled step of one run: tables, parameters, state and buffers.
 
-    ``gen``: the Python reference generator of the same run (:func:`simulate.make_reference`),
-    read for its parameters only; ``law``: the :class:`~opvc_runtime.control.controller.ControlLaw`;
-    ``tau_plant``: the plant's clipping limits. ``include_friction``: F̂ in the bounds (6) and the
-    OPVC rows (law (37) only; the controller's ``include_friction``).
+    ``step_params``: the run's :class:`~opvc_runtime.control.params.StepParams` (method, validated
+    parameters and what derives from them: the same object the Python reference is built from);
+    ``law``: the :class:`~opvc_runtime.control.controller.ControlLaw`; ``tau_plant``: the plant's
+    clipping limits. ``include_friction``: F̂ in the bounds (6) and the OPVC rows (law (37) only;
+    the controller's ``include_friction``).
     """
 
-    def __init__(self, offline, method: str, gen, law, *, tau_plant=None, end_tol: float = 1e-5,
+    def __init__(self, offline, step_params: StepParams, law, *, tau_plant=None, end_tol: float = 1e-5,
                  n_stall: int = 500, meas_is_true: bool = True, include_friction: bool = False,
                  library: StepLibrary | None = None) -> None:
+        sp = step_params
+        method, p = sp.method, sp.params
         robust = method == sc.ROBUST_METHOD
         robot, why = robot_of(offline)
         if robot is None:
             raise CodegenError(f"{why}: use engine='python' (--engine python)")
         if robust:
-            why = _robust_support(gen.params)
+            why = _robust_support(p)
             if why is not None:
                 raise CodegenError(f"{why}; use engine='python'")
         elif method not in sc.STEP_METHODS:
             raise CodegenError(f"no compiled step for method {method!r}; use engine='python'")
-        N = int(getattr(gen, "N", 0)) if robust or sc.STEP_METHODS[method].horizon else 0
+        N = sp.N
         if N and not robust and N not in sc.qp_horizons():
             raise CodegenError(f"no compiled OPVC step for N = {N} (generated: "
                                f"{', '.join(map(str, sc.qp_horizons()))}); use engine='python'")
@@ -265,47 +270,45 @@ class CompiledStep:
         ok, why = supports(offline, self.lib.artifact)
         if not ok:
             raise CodegenError(f"{why}: use engine='python' (--engine python)")
-        self.method, self.N, self.law = method, N, law
+        self.method, self.N, self.law, self.step_params = method, N, law, sp
         self.name = sc.kernel_name(method, law.law, N, robot)
         self.fn = self.lib.kernel(self.name)
         self.fn_row = self.lib.row_kernel(self.name)
         jp, prof = offline.joint_path, offline.profile
+        self.f0 = np.asarray(jp.eval(0.0)[0], float).copy()  # f(0): the start of the path
+        tb, ht = prof.tables, prof.horizon_tables()
         keep = {}
         keep["path_s"] = np.ascontiguousarray(jp.s, float)
         keep["path_coef"] = np.ascontiguousarray(jp.monomial_coefficients, float)
         keep["prof_s"] = np.ascontiguousarray(prof.s, float)
         keep["prof_b"] = np.ascontiguousarray(prof.b, float)
         keep["prof_a"] = np.ascontiguousarray(prof.a, float)
-        tb = prof.tables
-        P_all, Bt = prof.horizon_tables()
-        keep["cell_s"] = np.ascontiguousarray(tb.s, float)
-        keep["cell_P"] = np.ascontiguousarray(P_all, float)
-        keep["cell_B"] = np.ascontiguousarray(Bt, float)
+        keep["cell_s"] = np.ascontiguousarray(ht.s, float)
+        keep["cell_P"] = np.ascontiguousarray(ht.P, float)
+        keep["cell_B"] = np.ascontiguousarray(ht.B, float)
         keep["regions"] = np.ascontiguousarray(weight_intervals(offline))
         if robust:  # the look-ahead's cell table (Γ1, dΓ1, Γ2, dΓ2) and the online-w window
             keep["cell_L"] = np.ascontiguousarray(np.stack(
                 [tb.Gamma1[:-1], tb.dGamma1, tb.Gamma2[:-1], tb.dGamma2], axis=1), float)
-            keep["mask"] = np.ascontiguousarray(sc.robust_window_mask(*gen.window_bounds, sc.ROBUST_M).ravel())
+            keep["mask"] = np.ascontiguousarray(
+                sc.robust_window_mask(sp.window_lo, sp.window_hi, sc.ROBUST_M).ravel())
         par = np.zeros(lay.NPAR)
         vals = {
             "armature": np.asarray(offline.robot.model.armature, float),
-            "tau_lo_b": gen.tau_lo_b, "tau_hi_b": gen.tau_hi_b, "tau_min": gen.tau_min,
-            "tau_max": gen.tau_max,
+            "tau_lo_b": sp.tau_lo_b, "tau_hi_b": sp.tau_hi_b, "tau_min": sp.tau_min, "tau_max": sp.tau_max,
             "tau_plant": np.asarray(offline.tau_max if tau_plant is None else tau_plant, float),
             "fric_in_bounds": float(bool(include_friction)),
-            "half_alpha": gen.half_alpha, "s_guard": gen.s_guard, "terminal_stop": float(gen.terminal_stop),
-            "dt": float(getattr(gen, "dt", 1e-3)), "least_violation": float(gen.least),
-            "k_gamma": float(getattr(gen, "k_gamma", 0.0)),
-            "sdot_r_min": float(getattr(gen, "sdot_r_min", 0.0)),
-            "gamma_min": float(getattr(gen, "gamma_min", 0.01)), "end_tol": float(end_tol),
+            "half_alpha": sp.half_alpha, "s_guard": sp.s_guard, "terminal_stop": float(sp.terminal_stop),
+            "dt": sp.dt, "least_violation": float(sp.least_violation), "k_gamma": sp.k_gamma,
+            "sdot_r_min": sp.sdot_r_min, "gamma_min": sp.gamma_min, "end_tol": float(end_tol),
             "n_stall": float(n_stall), "meas_is_true": float(bool(meas_is_true)),
             **_law_par(law, self.nj),
         }
         if robust:
-            rp = robust_rpar(gen)
+            rp = robust_rpar(sp)
             mpar = [rp[k] for k in sc.ROBUST_MPAR]
-        else:
-            mpar = [float(getattr(gen, a)) for a in sc.STEP_METHODS[method].par]
+        else:  # the method's own parameters, by their StepParams names
+            mpar = [float(getattr(sp, a)) for a in sc.STEP_METHODS[method].par]
         if len(mpar) > sc.NMPAR:
             raise CodegenError(f"method {method!r} has {len(mpar)} parameters, the step holds {sc.NMPAR}")
         vals["mpar"] = np.array(mpar + [0.0] * (sc.NMPAR - len(mpar)))
@@ -320,18 +323,18 @@ class CompiledStep:
         d.path_s, d.path_coef = _ptr(keep["path_s"]), _ptr(keep["path_coef"])
         d.prof_n = keep["prof_s"].size
         d.prof_s, d.prof_b, d.prof_a = _ptr(keep["prof_s"]), _ptr(keep["prof_b"]), _ptr(keep["prof_a"])
-        d.cell_n = keep["cell_s"].size - 1
+        d.cell_n = ht.n_cells
         d.cell_s, d.cell_P, d.cell_B = _ptr(keep["cell_s"]), _ptr(keep["cell_P"]), _ptr(keep["cell_B"])
         d.n_regions = keep["regions"].shape[0]
         d.regions = _ptr(keep["regions"])
         if N:
-            d.w_low, d.w_high = float(gen.params.w_low), float(gen.params.w_high)
-            d.delta_step = float(gen.horizon_offsets[1])
+            d.w_low, d.w_high = float(p.w_low), float(p.w_high)
+            d.delta_step = float(sp.horizon_offsets[1])
         d.par = _ptr(par)
         if robust:
             d.cell_L, d.mask = _ptr(keep["cell_L"]), _ptr(keep["mask"])
             d.prof_uniform, d.prof_inv_h = int(bool(tb.uniform)), float(tb.inv_h)
-            d.look_step = float(gen.brake_step)
+            d.look_step = float(sp.brake_step)
         self.data = d
         self.state = np.zeros(lay.NSTATE)
         self.meas = np.zeros(lay.NMEAS)
@@ -342,19 +345,15 @@ class CompiledStep:
         self.optr = self.out.ctypes.data
 
     # -- state -----------------------------------------------------------------------------
-    def reset(self, gen, law, q0, dq0=None) -> None:
+    def reset(self, q0, dq0=None) -> None:
         """Start state of a run from rest at q0 (the plant reset there): path state (0, 0), the
-        generator's initial γ, γ̂, x*, x_prev, and the held measurement (q0, q̇0) with its
-        feedback at s = 0 (what ``simulate`` starts from)."""
+        method's start γ, γ̂, x*, x_prev (:meth:`StepParams.start_state`), no QP status yet, and the
+        held measurement (q0, q̇0) with its feedback at s = 0 (what the Python reference starts from)."""
         q0 = np.asarray(q0, float)
         dq0 = np.zeros(self.nj) if dq0 is None else np.asarray(dq0, float)
-        f0 = np.asarray(gen.path(0.0)[0], float)
-        qs = {"optimal": 0.0, "infeasible": 1.0, "invalid_input": 2.0}
         self.state[:] = 0.0
-        self.set_state({"gamma": gen.gamma, "gamma_hat": gen.gamma_hat, "x_opt": gen.x_opt,
-                        "qp_status": qs.get(str(gen.qp_status), -1.0),
-                        "x_prev": float(getattr(gen, "x_prev", 1.0)), "q_hold": q0, "dq_hold": dq0,
-                        "fb_held": law.feedback(q0, dq0, f0, np.zeros(self.nj)),
+        self.set_state({**self.step_params.start_state(), "qp_status": -1.0, "q_hold": q0, "dq_hold": dq0,
+                        "fb_held": self.law.feedback(q0, dq0, self.f0, np.zeros(self.nj)),
                         "mstate": _padded(getattr(sc.STEP_METHODS.get(self.method), "mstate0", ()),
                                           self.lay.NMSTATE)})
 
@@ -383,33 +382,32 @@ class CompiledStep:
         return self.out
 
 
-def robust_rpar(gen) -> dict:
+def robust_rpar(step_params: StepParams) -> dict:
     """The run-time parameters of the opvc_robust kernel (:data:`~opvc_codegen.step.
-    ROBUST_PAR`) from an :class:`~opvc_runtime.control.reference.OPVCRobust` generator."""
-    p = gen.params
-    v = {"lam": gen.lam, "reg2": gen.reg2, "lam_r": gen.lam_r or 0.0, "has_r": gen.lam_r is not None,
+    ROBUST_PAR`) from the run's :class:`~opvc_runtime.control.params.StepParams`."""
+    sp = step_params
+    p = sp.params
+    v = {"lam": sp.lam, "reg2": sp.reg2, "lam_r": sp.lam_r or 0.0, "has_r": sp.lam_r is not None,
          "theta_min": p.theta_min, "theta_max": p.theta_max, "huber": p.huber, "margin_sigma": p.margin_sigma,
-         "margin_headroom": p.margin_headroom, "brake_kappa": p.brake_kappa, "warmup_steps": gen.warmup_steps,
-         "step": gen.brake_step, "w_low": p.w_low, "w_high": p.w_high, "braking": p.braking,
-         "brake_state": p.brake_state, "terminal_stop": gen.terminal_stop,
+         "margin_headroom": p.margin_headroom, "brake_kappa": p.brake_kappa, "warmup_steps": sp.warmup_steps,
+         "step": sp.brake_step, "w_low": p.w_low, "w_high": p.w_high, "braking": p.braking,
+         "brake_state": p.brake_state, "terminal_stop": sp.terminal_stop,
          "denoised_bounds": p.denoised_bounds,
-         "online": p.weighting == "online", "half_alpha": gen.half_alpha, "s_guard": gen.s_guard,
-         "k_gamma": gen.k_gamma, "dt": gen.dt, "gamma_min": gen.gamma_min, "least_violation": gen.least}
+         "online": p.weighting == "online", "half_alpha": sp.half_alpha, "s_guard": sp.s_guard,
+         "k_gamma": sp.k_gamma, "dt": sp.dt, "gamma_min": sp.gamma_min, "least_violation": sp.least_violation}
     return {k: float(v[k]) for k in sc.ROBUST_PAR}
 
 
-def robust_extra(cstep: "CompiledStep", gen, trace: np.ndarray, n: int) -> dict:
+def robust_extra(cstep: "CompiledStep", trace: np.ndarray, n: int) -> dict:
     """OPVCRobust.result_extra of a compiled run: the own (de-noised) inversions over the first
-    ``n`` trace rows and θ of the state after the path (the estimator's formula, eq. in
-    OPVCRobust's docstring)."""
+    ``n`` trace rows and θ (:func:`~opvc_runtime.control.robust.theta_estimate`) of the kernel's
+    state after the path."""
     lay, nj = cstep.lay, cstep.nj
     o, m = lay.STATE["mstate"]
     rs = cstep.state[o:o + m]
     S_dt = rs[lay.RSTATE["S_dt"][0]:lay.RSTATE["S_dt"][0] + nj]
     S_tt = rs[lay.RSTATE["S_tt"][0]:lay.RSTATE["S_tt"][0] + nj]
-    lam, p = gen.lam, gen.params
-    th = S_dt / (S_tt + (1.0 - lam) * gen.reg2 + 1e-300)
-    theta = np.minimum(np.maximum(th, p.theta_min), p.theta_max)
+    theta = theta_estimate(S_dt, S_tt, cstep.step_params)
     own = int((trace[:n, lay.OUT["inverted"][0]] > 0).sum())
     return {"own_inversions": own, "theta": theta.tolist()}
 
@@ -425,9 +423,9 @@ def start_run(offline, method: str, params=None, plant=None, *, meas_is_true: bo
         plant = make_plant(offline)
     law = make_law(offline)
     gen = make_reference(offline, method, params, law=law, dt=dt)
-    cs = CompiledStep(offline, method, gen, law, tau_plant=plant.tau_max, meas_is_true=meas_is_true, **kw)
-    plant.reset(np.asarray(gen.path(0.0)[0], float).copy())
-    cs.reset(gen, law, plant.q, plant.dq)
+    cs = CompiledStep(offline, gen.step_params, law, tau_plant=plant.tau_max, meas_is_true=meas_is_true, **kw)
+    plant.reset(cs.f0.copy())
+    cs.reset(plant.q, plant.dq)
     return plant, law, gen, cs
 
 
@@ -578,7 +576,6 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
 
     from opvc_runtime.simulation import simulate as sim
     from opvc_runtime.simulation.metrics import SimResult
-    from opvc_runtime.control.reference import validate_params
     params = validate_params(method, params)
     tau_max = np.asarray(offline.tau_max, float)
     if plant is None:
@@ -636,7 +633,7 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
     saturated_steps, steps = int(plant.saturated_steps), int(plant.steps)
     rate_limited_steps = int(getattr(plant, "rate_limited_steps", 0))
     # the method's extras from the state after the path (the settle window below advances it)
-    extra = (robust_extra(cstep, gen, tr, r["n"]) if method == sc.ROBUST_METHOD
+    extra = (robust_extra(cstep, tr, r["n"]) if method == sc.ROBUST_METHOD
              else gen.result_extra() if hasattr(gen, "result_extra") else {})
     settle_emax_mm = None
     if end_speed is not None:  # the reference reached s = 1: hold q_r = f(1) and watch the tip

@@ -86,9 +86,9 @@ from opvc_codegen.scenario import AdaptiveParams, PvcParams
 from opvc_codegen.status import END_SPEED_TOL, QpStatus, RunStatus
 
 from opvc_runtime.simulation.metrics import SimResult
-from opvc_runtime.control.reference import make_generator, validate_params
+from opvc_runtime.control.params import DT, validate_params
+from opvc_runtime.control.reference import make_generator
 
-DT = 1e-3
 #: ``engine`` of :func:`simulate`: the compiled step (opvc_runtime.control.step_engine, generated C) or this
 #: module's Python implementation, the reference
 ENGINES = ("c", "python")
