@@ -483,7 +483,7 @@ def online_bounds_terms_function(model, dtype=ca.SX, name: str = "beta") -> ca.F
 
     β1 = B̂(q) f' (gravity-free RNEA with v = 0) and β2 = rnea(q, q̇, a0) with a0 = f'' ṡ² + Δv;
     both passes share one set of joint transforms (one cos/sin per joint). β1 is formed directly
-    (runtime/control/reference.py takes rnea(q, q̇, a0 + f') − β2): the two agree to rounding
+    (runtime/control/robust.py takes rnea(q, q̇, a0 + f') − β2): the two agree to rounding
     (2e-14 N·m on 200 random Panda states).
     """
     d = _dyn(model, dtype)

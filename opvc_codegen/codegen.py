@@ -37,6 +37,7 @@ from pathlib import Path
 import casadi as ca
 
 from . import qp as _qp
+from .defaults import N_JOINTS, OPVC_N
 from .artifacts import MANIFEST, Artifact, fill, generated_dir, read_manifest, sha256_text, template  # noqa: F401
 
 #: bump when the emitted text changes for the same formulation (wrapper code, file layout, ...)
@@ -45,7 +46,7 @@ REGENERATE_COMMAND = "opvc codegen"
 CASADI_WARNING = "regenerating with this casadi would give different bytes"
 
 #: horizons for which the OPVC QP solver is generated (N = 5 is the paper's, Table II)
-QP_HORIZONS = (5, 10)
+QP_HORIZONS = (OPVC_N, 10)
 
 ARTIFACTS: dict[str, Artifact] = {}
 
@@ -67,14 +68,14 @@ QP_TEMPLATES = ("qp_wrapper.c", "qp_wrapper.h")
 #: both options): its own wrapper templates (the C entry point has two more arguments)
 QP_ROWS_TEMPLATES = ("qp_rows_wrapper.c", "qp_rows_wrapper.h")
 #: horizons for which the robust OPVC's QP is generated (opvc_robust's default N = 5)
-QP_ROWS_HORIZONS = (5,)
+QP_ROWS_HORIZONS = (OPVC_N,)
 
 
 #: joint counts for which the QPs are committed in ``generated/``: the built-in robots' (Panda and
 #: xArm7 7, UR5 6). n = 7 keeps the names ``opvc_qp_N<N>`` / ``opvc_qp_rows_N<N>`` (and their
 #: bytes); other n are ``opvc_qp_n<n>_N<N>`` / ``opvc_qp_rows_n<n>_N<N>``. A robot with another
 #: joint count gets its QPs generated on first use into the build cache (:func:`qp_source_dir`).
-QP_JOINT_COUNTS = (7, 6)
+QP_JOINT_COUNTS = (N_JOINTS, 6)
 
 
 def _qp_templates(rows: bool) -> tuple[str, str]:

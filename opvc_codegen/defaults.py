@@ -12,3 +12,6 @@ OPVC_N = 5
 BRAKE_N = 45
 #: TOPP grid intervals K (eq. 23-27; the scenarios' default)
 TOPP_K = 1000
+#: a joint with |β1| <= BETA_EPS does not bound s̈ in the online bounds (6) (its torque does not
+#: depend on s̈); the bounds of the Python reference and of the generated step
+BETA_EPS = 1e-12

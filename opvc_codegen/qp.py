@@ -84,8 +84,8 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-N_JOINTS = 7
-DEFAULT_N = 5
+from .defaults import N_JOINTS  # noqa: F401  (the QPs' default row width)
+from .defaults import OPVC_N as DEFAULT_N
 
 #: use C99 fmin/fmax (libm calls) rather than compare-and-select in the feasible pre-stage / the
 #: infeasible stage (measured A/B with gcc 12 -O2; see build_explicit_solver)

@@ -94,6 +94,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, ClassVar, Mapping
 
+from .defaults import BRAKE_N, N_JOINTS, OPVC_N
 from .errors import ParameterError, ScenarioError
 
 BUILTIN_SCENARIOS = ("cylinder", "zigzag", "cylinder_experiment", "zigzag_experiment", "ur5_circle",
@@ -224,7 +225,7 @@ class OpvcParams(PvcParams):
     w_high: float = 1.5e3
     w_low: float = 50.0
     delta_s: float = 0.04
-    N: int = 5
+    N: int = OPVC_N
     gamma_min: float = 0.01
 
     def _check(self, name: str) -> None:
@@ -249,7 +250,7 @@ ROBUST_PREDICTIONS = ("theta", "paper")
 
 @dataclass(frozen=True)
 class OpvcRobustParams(OpvcParams):
-    """Robust OPVC (``opvc_robust``, beyond the paper; design in opvc_runtime.control.reference.OPVCRobust).
+    """Robust OPVC (``opvc_robust``, beyond the paper; design in opvc_runtime.control.robust.OPVCRobust).
 
     The OPVC fields (the paper's QP (33)-(36), filter, horizon) are OpvcParams' — the Python
     class shares their definitions and checks — but the TOML section is ``[opvc_robust]`` only:
@@ -283,7 +284,7 @@ class OpvcRobustParams(OpvcParams):
     margin_sigma: float = 0.75
     margin_headroom: float = 0.5
     brake_horizon: float = 0.3
-    brake_N: int = 45
+    brake_N: int = BRAKE_N
     brake_kappa: float = 0.85
     braking: int = 1
     prediction: str = "theta"
@@ -366,7 +367,7 @@ class Scenario:
     velocity_limits: tuple[float, ...] | None = None
     acceleration_limits: tuple[float, ...] | None = None
     q_home: tuple[float, ...] | None = None
-    n_joints: int = 7                             # the robot's joint count (every per-joint list)
+    n_joints: int = N_JOINTS                      # the robot's joint count (every per-joint list)
     tool_rpy: tuple[float, float, float] | None = None   # [path] tool_rpy; None: tool z down
     mass_scale: float = 1.1
     payload_kg: float = 0.0

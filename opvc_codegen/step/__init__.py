@@ -15,7 +15,7 @@ and hands the kernel pointers into the caller's tables (no copy), which is why t
 embedded — one compiled library serves every path, and a path change needs no code generation.
 
 What one kernel computes, in the order of the Python reference (``runtime/simulation/simulate.py``,
-``runtime/control/reference.py``, ``runtime/control/controller.py``, ``runtime/simulation/sensors.py``), operation for
+``runtime/control/`` bounds, pvc, opvc, robust, ``runtime/control/controller.py``, ``runtime/simulation/sensors.py``), operation for
 operation so that both agree to rounding:
 
 1. hold last valid: the measurement (q_m, q̇_m) if every entry is finite, else the held (q, q̇)

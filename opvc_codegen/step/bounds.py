@@ -8,13 +8,12 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from ..defaults import BETA_EPS
 from .layouts import NJ
-
-BETA_EPS = 1e-12  # = opvc_runtime.control.reference.BETA_EPS (a joint with |β1| <= eps does not bound s̈)
 
 
 # --------------------------------------------------------------------------- small exact helpers
-# Python's max/min/sat semantics (runtime/control/reference.py): max(a, b) is b only if b > a, etc.
+# Python's max/min/sat semantics (runtime/control/bounds.py): max(a, b) is b only if b > a, etc.
 
 def pmax(a, b):
     return ca.if_else(b > a, b, a)
@@ -25,12 +24,12 @@ def pmin(a, b):
 
 
 def sat(u, lo, hi):
-    """min(max(u, lo), hi) with Python's builtins (reference.saturate)."""
+    """min(max(u, lo), hi) with Python's builtins (runtime/control/bounds.py saturate)."""
     return pmin(pmax(u, lo), hi)
 
 
 def end_rule(u, s, sd, s_guard, terminal_stop):
-    """ReferenceGenerator.end_rule (runtime/control/reference.py): within 1/α of the end (s > s_guard,
+    """ReferenceGenerator.end_rule (runtime/control/pvc.py): within 1/α of the end (s > s_guard,
     ṡ > 0) u_stop = −ṡ²/(2(1 − s)) itself when ``terminal_stop`` > 0, else u raised to u_stop
     (the guard); outside, u. (1 − s is replaced by 1 where the rule is off: no division by 0.)"""
     zone = ca.logic_and(s > s_guard, sd > 0.0)
@@ -50,7 +49,7 @@ def _select(c, a, b):
 
 def bounds6(beta1, beta2, tlo, thi):
     """s̈_min, s̈_max of τ = β1 s̈ + β2 within [τ_lo, τ_hi] (eq. 6) and the inverted flag (eq. 11),
-    reference._bounds_vec operation for operation."""
+    runtime/control/bounds.py sddot_bounds operation for operation."""
     lo, hi = ca.SX(-np.inf), ca.SX(np.inf)
     stuck = ca.SX(0)
     for j in range(beta1.numel()):
@@ -73,7 +72,7 @@ def bounds6(beta1, beta2, tlo, thi):
 
 @lru_cache(maxsize=None)
 def least_violation_function(name: str = "opvc_step_least_violation", n: int = NJ) -> ca.Function:
-    """reference.least_violation (exact 1-D minimax over the 14 violation lines), on SX.
+    """runtime/control/bounds.py least_violation (exact 1-D minimax over the 14 violation lines), on SX.
 
     Inputs (u, lo, hi, β1, β2, τ_lo, τ_hi) -> s̈; lo, hi are the bounds (6) of the same data.
     The rising lines are l⁺_j = β1_j s̈ + β2_j − τ_hi_j for β1_j > eps and l⁻_j = −β1_j s̈ − β2_j

@@ -256,7 +256,7 @@ def _par_mx(mp, key: str, lay: StepLayout):
 
 def build_robust_kernel(law: str, N: int | None = None, M: int | None = None, name: str | None = None,
                         robot: str = "panda") -> ca.Function:
-    """The ``opvc_robust`` step kernel under ``law`` (OPVCRobust.step, runtime/control/reference.py): the
+    """The ``opvc_robust`` step kernel under ``law`` (OPVCRobust.step, runtime/control/robust.py): the
     stages of :func:`build_kernel` (hold last valid, the law's feedback; τ, clipping, integration,
     events) around :func:`robust_core_function` (estimate, raw and de-noised bounds (6),
     look-ahead, online w, the rows QP, the filter, the end rule, brake now, the inversion policy).

@@ -7,11 +7,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+from ..defaults import N_JOINTS
+
 #: free internal parameters of a method (``mpar``; opvc_robust uses 18) and, for 7 joints, its
 #: internal state (``mstate``, :func:`nmstate`)
 NMSTATE = 32
 NMPAR = 32
-NJ = 7
+NJ = N_JOINTS  # the default robot's (the Panda); a library's own count is StepLayout.nj
 
 #: event codes (kernel output ``event``; also the C function's return value)
 EVENT_NONE = 0
@@ -99,7 +101,7 @@ class StepLayout:
 
 
 @lru_cache(maxsize=None)
-def layout(nj: int = 7) -> StepLayout:
+def layout(nj: int = NJ) -> StepLayout:
     """The :class:`StepLayout` of a robot with ``nj`` joints."""
     f = _fields(nj)
     kw = {}

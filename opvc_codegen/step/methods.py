@@ -8,6 +8,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from ..defaults import BRAKE_N, OPVC_N
 from .bounds import pmax, pmin
 
 #: the step libraries of a robot ``r`` (:func:`artifact_name`): ``opvc_step_<r>_ct`` and
@@ -18,7 +19,7 @@ from .bounds import pmax, pmin
 #: tip FK.
 LIBRARY_KINDS = ("ct", "exp", "ct_n10", "exp_n10", "robust")
 #: the OPVC horizon of the main libraries (the paper's); every other generated N has its own
-STEP_HORIZON = 5
+STEP_HORIZON = OPVC_N
 #: the robots whose step libraries are committed in generated/ (a user's URDF: generated on first
 #: use into the build cache, :func:`opvc_codegen.step.source_dir`)
 BUILTIN_STEP_ROBOTS = ("panda", "ur5", "xarm7")
@@ -27,8 +28,8 @@ ROBUST_ARTIFACT = "opvc_step_robust_panda"
 ROBUST_METHOD = "opvc_robust"
 #: the compiled opvc_robust horizon N and look-ahead grid M (brake_N): the defaults of
 #: OpvcRobustParams; another N or brake_N runs on the Python engine (compiled_support says so)
-ROBUST_N = 5
-ROBUST_M = 45
+ROBUST_N = OPVC_N
+ROBUST_M = BRAKE_N
 LAWS = {"computed_torque": "ct", "experiment": "exp"}
 
 

@@ -54,7 +54,7 @@ def robust_denoised_bounds_function(name: str = "opvc_step_robust_bounds", n: in
 # --------------------------------------------------------------------------- opvc_robust pieces
 # Building blocks of the opvc_robust kernel (not yet in the generated library: compiled_support
 # still sends opvc_robust to the Python reference). Each mirrors OPVCRobust in
-# runtime/control/reference.py operation for operation; tests/test_step.py checks them against it to 1e-10
+# runtime/control/robust.py operation for operation; tests/test_step.py checks them against it to 1e-10
 # on states of a cylinder run.
 
 
@@ -192,7 +192,7 @@ def robust_braking_function(M: int, name: str | None = None, n: int = NJ) -> ca.
 def robust_weights_function(M: int, N: int, name: str | None = None) -> ca.Function:
     """OPVCRobust.online_weights on SX (the online w(s) of the QP from the look-ahead's X_j).
 
-    Inputs: X_j (M+1), the grid offsets s_j − s (M+1, ``OPVCRobust._kf``), the window mask
+    Inputs: X_j (M+1), the grid offsets s_j − s (M+1, ``StepParams.brake_offsets``), the window mask
     (N·(M+1), row k = 1 on the grid points [k'−1, k'+2] of horizon point k), s, n, the
     warm-up length 3 T_θ/dt, one grid step L/M, w_low, w_high and the state ``start_end`` with
     its flag ``start_set`` (0: the reference's None; a flag, not a NaN, since an SX select

@@ -30,7 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from opvc_codegen.errors import CodegenError
-from opvc_codegen.qp import N_JOINTS, ReferenceOpvcSolver
+from opvc_codegen.defaults import N_JOINTS, OPVC_N
+from opvc_codegen.qp import ReferenceOpvcSolver
 
 from opvc_codegen.artifacts import CFLAGS, build, describe, find_compiler, sources
 from opvc_runtime.backend.qp_solver import OpvcSolver
@@ -152,7 +153,7 @@ def _c_bench(N: int, inst: np.ndarray, n: int) -> dict:
         return json.loads(out.stdout)
 
 
-def bench_qp(N: int = 5, n: int = 20000, n_reference: int | None = None, seed: int = 20260) -> dict:
+def bench_qp(N: int = OPVC_N, n: int = 20000, n_reference: int | None = None, seed: int = 20260) -> dict:
     """Median/p99 solve times in microseconds: C, Python (ctypes) per call, reference; and ratios."""
     m = 1000
     inst = make_instances(N, m, seed)
@@ -544,7 +545,7 @@ def bench_experiment(offline=None, repeats: int = 3, python_methods=tuple(STEP_B
     return {"scenario": off.scenario.name, "repeats": max(1, repeats), "methods": out}
 
 
-def bench_all(n: int = 20000, N: int = 5, topp: bool = True, step: bool = True) -> dict:
+def bench_all(n: int = 20000, N: int = OPVC_N, topp: bool = True, step: bool = True) -> dict:
     """``{"qp": bench_qp(N, n), "topp": bench_topp(), "step": ..., "sim": ..., "experiment": ...}``
     (the TOPP part if its solver module is installed; an :class:`~opvc_codegen.errors.OpvcError`
     there is reported as ``{"error": message}``; ``step``/``sim`` from :func:`bench_step` on the

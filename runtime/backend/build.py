@@ -13,6 +13,7 @@ from typing import Callable
 
 from opvc_codegen.artifacts import (CFLAGS, STALE, build, cache_root, check_cache_writable, describe,  # noqa: F401
                                     find_compiler, read_manifest, sources)
+from opvc_codegen.defaults import OPVC_N
 from opvc_codegen.errors import CodegenError
 
 
@@ -28,7 +29,7 @@ def qp_artifact_name(N: int) -> str:
     return name
 
 
-def build_qp_library(N: int = 5, source_dir: str | os.PathLike | None = None) -> Path:
+def build_qp_library(N: int = OPVC_N, source_dir: str | os.PathLike | None = None) -> Path:
     """Shared library of the generated OPVC QP solver for horizon N (built on first use)."""
     return build(qp_artifact_name(N), source_dir)[0]
 

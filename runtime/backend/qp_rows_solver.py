@@ -19,14 +19,15 @@ import numpy as np
 
 from opvc_codegen import artifacts
 from opvc_codegen.errors import CodegenError, InputShapeError
-from opvc_codegen.qp import N_JOINTS, STATUS_NAMES, ReferenceOpvcSolver
+from opvc_codegen.defaults import N_JOINTS, OPVC_N
+from opvc_codegen.qp import STATUS_NAMES, ReferenceOpvcSolver
 
 __all__ = ["OpvcRowsSolver", "ReferenceOpvcRowsSolver"]
 
 _STATUS = tuple(STATUS_NAMES[i] for i in range(3))
 
 
-def ReferenceOpvcRowsSolver(N: int = 5) -> ReferenceOpvcSolver:
+def ReferenceOpvcRowsSolver(N: int = OPVC_N) -> ReferenceOpvcSolver:
     """The independent HiGHS reference of the same problem (:class:`ReferenceOpvcSolver` with
     both options): ``.solve(a, c, w, x_prev, lb, ub, x_b)``."""
     return ReferenceOpvcSolver(N, row_bounds=True, x_bound=True)
@@ -36,7 +37,7 @@ class OpvcRowsSolver:
     """``OpvcRowsSolver(N=5).solve(a, c, w, x_prev, lb, ub, x_b) -> (x, status)``; a, c, lb, ub
     (N, 7), w (N,), x_prev and x_b scalars (x_b = inf: no extra bound)."""
 
-    def __init__(self, N: int = 5, library: str | Path | None = None, n: int = N_JOINTS):
+    def __init__(self, N: int = OPVC_N, library: str | Path | None = None, n: int = N_JOINTS):
         from opvc_codegen import codegen
 
         if isinstance(N, bool) or int(N) != N or N < 1:

@@ -19,7 +19,8 @@ import numpy as np
 
 from opvc_codegen import artifacts
 from opvc_codegen.errors import CodegenError, InputShapeError
-from opvc_codegen.qp import N_JOINTS, STATUS_NAMES, ReferenceOpvcSolver
+from opvc_codegen.defaults import N_JOINTS, OPVC_N
+from opvc_codegen.qp import STATUS_NAMES, ReferenceOpvcSolver
 
 
 __all__ = ["OpvcSolver", "ReferenceOpvcSolver"]
@@ -39,7 +40,7 @@ class OpvcSolver:
     on first use into the build cache, :func:`opvc_codegen.codegen.qp_source_dir`).
     ``library`` overrides the shared library (default: built from ``opvc_generated`` on first use)."""
 
-    def __init__(self, N: int = 5, library: str | Path | None = None, n: int = N_JOINTS):
+    def __init__(self, N: int = OPVC_N, library: str | Path | None = None, n: int = N_JOINTS):
         from opvc_codegen import codegen
 
         if isinstance(N, bool) or int(N) != N or N < 1:

@@ -24,8 +24,7 @@ import math
 
 import numpy as np
 
-#: a joint with |β1| <= BETA_EPS does not bound s̈ (its torque does not depend on it)
-BETA_EPS = 1e-12
+from opvc_codegen.defaults import BETA_EPS
 
 
 def sddot_bounds(beta1, beta2, tau_min, tau_max) -> tuple[float, float, bool]:

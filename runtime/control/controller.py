@@ -60,6 +60,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from opvc_codegen.defaults import N_JOINTS
 from opvc_codegen.errors import InputShapeError, ScenarioError
 from opvc_codegen.model import RobotModel
 from opvc_codegen.model_error import JointFriction, validate_friction
@@ -73,7 +74,7 @@ EXPERIMENT_KQ = np.array(_KQ)
 EXPERIMENT_KD = np.array(_KD)
 
 
-def _gain_vector(name: str, value, default: np.ndarray, n: int = 7) -> np.ndarray:
+def _gain_vector(name: str, value, default: np.ndarray, n: int = N_JOINTS) -> np.ndarray:
     """A diagonal gain as n finite numbers >= 0 (``None``: ``default``, which must have n
     entries: the paper's gains are the Panda's), else a one-line error."""
     if value is None:
