@@ -447,7 +447,7 @@ def _param_schema(cls: type[PvcParams]) -> dict[str, type | tuple[type, ...]]:
 
 
 _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
-    "scenario": {"name": str, "description": str},
+    "scenario": {"name": str, "description": str, "levels": str},
     "robot": {"model": str, "urdf": str, "joints": list, "tip_frame": str,
               "torque_limits": (str, list), "velocity_limits": list, "acceleration_limits": list,
               "q_home": list},
@@ -970,9 +970,34 @@ def _weighting_rule(crit: Mapping[str, Any], origin: str) -> dict[str, Any]:
     return {"critical_criterion": criterion, "critical_halfwidth": halfwidth}
 
 
+#: ``[scenario] levels``: named sets of realism levels a scenario starts from (its own keys
+#: override them), each a partial scenario ``scenarios/<name>_levels.toml`` with their basis
+LEVEL_SETS = ("experiment",)
+
+
+def level_set(name: str) -> dict[str, dict[str, Any]]:
+    """The sections and keys of the level set ``name`` (:data:`LEVEL_SETS`), as parsed TOML."""
+    if name not in LEVEL_SETS:
+        raise ScenarioError(f"unknown levels {name!r}; choose one of {', '.join(LEVEL_SETS)}")
+    return tomllib.loads(resources.files("opvc_codegen.scenarios").joinpath(f"{name}_levels.toml").read_text())
+
+
+def _with_levels(data: dict[str, Any], origin: str) -> dict[str, Any]:
+    """``data`` on top of the level set its ``[scenario] levels`` names (none: ``data`` itself)."""
+    name = data.get("scenario", {}).get("levels")
+    if name is None:
+        return data
+    try:
+        base = level_set(name)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{origin}: [scenario] {exc}") from None
+    return {**base, **{sec: {**base.get(sec, {}), **body} for sec, body in data.items()}}
+
+
 def _from_data(data: dict[str, Any], text: str, origin: str, name: str | None,
                base_dir: str | Path | None = None) -> Scenario:
     _check_types(data, origin)
+    data = _with_levels(data, origin)
     if "path" not in data:
         raise ScenarioError(f"{origin}: missing [path] section")
     sc = data.get("scenario", {})

@@ -305,6 +305,24 @@ def test_experiment_scenarios_use_the_stated_levels(name):
     assert (sc.opvc.w_low, sc.opvc.delta_s) == ((50.0, 0.04) if name.startswith("cyl") else (100.0, 0.06))
 
 
+def test_level_sets_are_defaults_under_the_scenarios_own_keys():
+    """``[scenario] levels``: the named level set's keys, each overridden by the scenario's own
+    (TOML or --set); an unknown set is a one-line error."""
+    from opvc_codegen.scenario import level_set
+
+    text = 'levels = "experiment"\n'
+    base = '[scenario]\n{}[path]\nbuiltin = "cylinder"\n[sensors]\nq_noise_std = 2e-5\n'
+    sc = parse_scenario(base.format(text))
+    lv = level_set("experiment")
+    assert sc.q_noise_std == 2e-5 and sc.dq_noise_std == lv["sensors"]["dq_noise_std"]
+    assert sc.delay_steps == lv["controller"]["delay_steps"] and sc.friction_model == "gaz"
+    assert apply_overrides(sc, {"sensors.dropout": 0.01}).armature == tuple(lv["true_model"]["armature"])
+    plain = parse_scenario(base.format(""))
+    assert plain.delay_steps == 0 and plain.q_noise_std == 2e-5
+    with pytest.raises(ScenarioError, match="unknown levels 'lab'"):
+        parse_scenario(base.format('levels = "lab"\n'))
+
+
 def test_true_model_topp_robot_has_the_true_bodies():
     """T_true is planned on the true robot's bodies: per-link error and armature included."""
     import numpy as np

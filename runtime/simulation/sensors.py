@@ -25,8 +25,8 @@ last valid step's feedback input, see that module)::
     q_m, dq_m = guard(*sensor.measure(plant.q, plant.dq))
     # controller, bounds and reference use q_m, dq_m; results get guard.sensor_faults
 
-:data:`EXPERIMENT_LEVELS` holds the default realism levels proposed for the ``cylinder_experiment``
-and ``zigzag_experiment`` scenarios, with their sources.
+:data:`EXPERIMENT_LEVELS` are the realism levels of the ``cylinder_experiment`` and
+``zigzag_experiment`` scenarios (their level set, :func:`opvc_codegen.scenario.level_set`).
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ import math
 import numpy as np
 
 from opvc_codegen.errors import InputShapeError, ScenarioError
+from opvc_codegen.scenario import level_set
 
 
 def _std(name: str, value) -> float:
@@ -172,41 +173,6 @@ GAZ2019_FRICTION = {
     "phi3": (0.039533, 0.025882, -0.04607, 0.036194, 0.026226, -0.021047, 0.0035526),
 }
 
-#: Default realism levels for the ``*_experiment`` scenarios (issue 8 item 5), with their basis.
-#: Friction is sourced (above); everything else is a stated assumption.
-EXPERIMENT_LEVELS: dict[str, object] = {
-    # Assumption. The Panda's joint positions come from encoders behind the gearbox; Franka quotes
-    # a pose repeatability of ±0.1 mm, i.e. joint-level errors of order 1e-5 rad at ~0.8 m reach.
-    "q_noise_std": 1e-5,
-    # Assumption. FCI's q̇ is the robot's own velocity estimate; a raw 1 kHz difference of q with
-    # σ_q = 1e-5 would have σ ≈ √2·1e-5/1e-3 = 1.4e-2 rad/s, Franka filters it; we take 1e-3 rad/s
-    # (the level of issue 8's noise table).
-    "dq_noise_std": 1e-3,
-    "dropout": 0.0,
-    # Assumption: the paper's own uncertainty level (Sec. IV: every mass +10 %), now drawn per
-    # link (mass, inertia and CoM) instead of one common factor.
-    "link_mass_error": 0.1,
-    # Gaz et al. 2019 (above): their whole sigmoid, friction_model = "gaz" with F_c = φ1/2,
-    # v_s = 2/φ2 (5 digits) and the offset φ3; their model has no viscous term, so F_v = 0.
-    "friction_model": "gaz",
-    "coulomb_friction": [0.273075, 0.43612, 0.32034, 0.6397, 0.41952, 0.151505, 0.282445],
-    "coulomb_velocity": [0.39077, 0.22061, 0.19732, 0.35776, 0.23961, 0.11673, 0.1935],
-    "friction_offset": [0.039533, 0.025882, -0.04607, 0.036194, 0.026226, -0.021047, 0.0035526],
-    "viscous_friction": [0.0] * 7,
-    # Assumption: the robot's friction differs from the identified one by ±20 % per joint (F_c and
-    # v_s); the controller's F̂ stays the identified model without φ3
-    # (opvc_codegen.scenario.PANDA_CONTROLLER_FRICTION).
-    "friction_error": 0.2,
-    # libfranka's kMaxTorqueRate (include/franka/rate_limiting.h): 1000 N m/s per joint on the
-    # torque the user sends.
-    "torque_rate_limit": 1000.0,
-    # Assumption: FCI's internal compensation F̂ of (37) is 90 % of its friction model.
-    "friction_compensation": 0.9,
-    # Assumption: reflected motor inertia 0.1 kg m² per joint, the order of a ~1e-5 kg m² rotor
-    # behind a ~100:1 harmonic drive, and the value MuJoCo Menagerie's Panda uses
-    # (google-deepmind/mujoco_menagerie, franka_emika_panda/panda.xml, armature="0.1"). Needed:
-    # without it (37)'s D_q on joints 5 and 7 is unstable at 1 kHz on this URDF (runtime/simulation/plant.py).
-    "armature": [0.1] * 7,
-    # Assumption: one 1 ms control interval between the state FCI sends and the torque it applies.
-    "delay_steps": 1,
-}
+#: The realism levels of the ``*_experiment`` scenarios, {key: value} over their sections: the level
+#: set ``experiment`` (opvc_codegen/scenarios/experiment_levels.toml, the basis of each beside it).
+EXPERIMENT_LEVELS: dict[str, object] = {k: v for body in level_set("experiment").values() for k, v in body.items()}
