@@ -2,7 +2,8 @@
 
 Sections and keys (every key optional except the path; unknown keys are errors)::
 
-    [scenario]   name, description
+    [scenario]   name, description, levels (a level set the scenario starts from: "experiment",
+                 scenarios/experiment_levels.toml; its own keys override it)
     [robot]      model = "panda" | "ur5" | "xarm7" (built in, example-robot-data), or
                  urdf = "path/to/robot.urdf" (relative: to the scenario file's folder) with
                  joints = ["j1", ...] (the actuated chain, base to tip; other joints locked at 0)
