@@ -32,10 +32,13 @@ def _decel(l1, l2, cq, Bq: float) -> float:
     l2 − cq Bq, either order), 0 if their s̈ interval is empty or s̈_min >= 0."""
     smin, smax = -math.inf, math.inf
     for a, b, c in zip(l1, l2, cq):
-        r1 = a - c * Bq
-        r2 = b - c * Bq
-        smin = max(smin, min(r1, r2))
-        smax = min(smax, max(r1, r2))
+        lo, hi = a - c * Bq, b - c * Bq
+        if lo > hi:
+            lo, hi = hi, lo
+        if lo > smin:
+            smin = lo
+        if hi < smax:
+            smax = hi
     return -smin if (smin <= smax and smin < 0.0) else 0.0
 
 
