@@ -284,7 +284,7 @@ def _load_row_libraries(data, sc, plant) -> None:
         method, params = row_method(sc, label)
         p = validate_params(method, params)
         if compiled_support(data, method, p) is None:
-            start_run(data, method, p, plant)
+            start_run(data, method, p, plant, reference=False)
 
 
 def reproduce(scenario="cylinder", out_dir: str | Path | None = None,

@@ -91,6 +91,13 @@ class StepParams:
                 "x_prev": 1.0}
 
 
+def run_step_params(offline, method: str, params: PvcParams | Mapping[str, Any] | None = None,
+                    dt: float = DT) -> StepParams:
+    """The :class:`StepParams` of a run of ``method`` on ``offline`` (an
+    :class:`~opvc_codegen.pipeline.OfflineResult`: the QP's limits are its ``tau_min``, ``tau_max``)."""
+    return step_params(method, params, tau_min=offline.tau_min, tau_max=offline.tau_max, dt=dt)
+
+
 def step_params(method: str, params: PvcParams | Mapping[str, Any] | None, *, tau_min, tau_max,
                 dt: float = DT) -> StepParams:
     """The :class:`StepParams` of ``method`` with ``params`` (validated here, once) and the QP's

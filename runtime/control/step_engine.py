@@ -36,7 +36,7 @@ from opvc_codegen import artifacts
 from opvc_codegen import step as sc
 from opvc_codegen.errors import CodegenError
 
-from opvc_runtime.control.params import StepParams, validate_params
+from opvc_runtime.control.params import DT, StepParams, run_step_params, validate_params
 from opvc_runtime.control.robust import theta_estimate
 
 NJ = sc.NJ  # the Panda's; a library's own joint count is StepLibrary.lay.nj
@@ -413,17 +413,19 @@ def robust_extra(cstep: "CompiledStep", trace: np.ndarray, n: int) -> dict:
 
 
 def start_run(offline, method: str, params=None, plant=None, *, meas_is_true: bool = True,
-              dt: float = 1e-3, **kw):
+              dt: float = DT, reference: bool = True, **kw):
     """(plant, law, gen, cstep) of one run at rest at the start of the path: the plant (new, or
-    the given one) reset to q = f(0), the scenario's law, the Python generator (read for its
-    parameters) and the compiled step bound to them and reset. ``kw`` go to :class:`CompiledStep`."""
+    the given one) reset to q = f(0), the scenario's law, the Python reference of the run's
+    :class:`StepParams` (``gen``; None with ``reference=False``: the compiled step needs none) and
+    the compiled step built from the same object, reset. ``kw`` go to :class:`CompiledStep`."""
     from opvc_runtime.simulation.simulate import make_law, make_plant, make_reference
 
     if plant is None:
         plant = make_plant(offline)
     law = make_law(offline)
-    gen = make_reference(offline, method, params, law=law, dt=dt)
-    cs = CompiledStep(offline, gen.step_params, law, tau_plant=plant.tau_max, meas_is_true=meas_is_true, **kw)
+    sp = run_step_params(offline, method, params, dt)
+    gen = make_reference(offline, method, sp, law=law) if reference else None
+    cs = CompiledStep(offline, sp, law, tau_plant=plant.tau_max, meas_is_true=meas_is_true, **kw)
     plant.reset(cs.f0.copy())
     cs.reset(plant.q, plant.dq)
     return plant, law, gen, cs

@@ -86,7 +86,7 @@ from opvc_codegen.scenario import AdaptiveParams, PvcParams
 from opvc_codegen.status import END_SPEED_TOL, QpStatus, RunStatus
 
 from opvc_runtime.simulation.metrics import SimResult
-from opvc_runtime.control.params import DT, validate_params
+from opvc_runtime.control.params import DT, StepParams, run_step_params, validate_params
 from opvc_runtime.control.reference import make_generator
 
 #: ``engine`` of :func:`simulate`: the compiled step (opvc_runtime.control.step_engine, generated C) or this
@@ -169,20 +169,19 @@ def make_sensors(offline: OfflineResult):
                        n=int(np.asarray(offline.tau_max).shape[0]))
 
 
-def make_reference(offline: OfflineResult, method: str, params: PvcParams | Mapping[str, Any] | None = None,
+def make_reference(offline: OfflineResult, method: str,
+                   params: StepParams | PvcParams | Mapping[str, Any] | None = None,
                    *, solver=None, dt: float = DT, law=None):
     """The reference generator of ``method`` wired to ``offline`` (profile, limits, w(s)) and to
-    the control law in force (``law``, default :func:`make_law`)."""
-    params = validate_params(method, params)
+    the control law in force (``law``, default :func:`make_law`); ``params``: the run's
+    :class:`StepParams` (:func:`run_step_params`), or the method's parameters with the period ``dt``."""
+    sp = params if isinstance(params, StepParams) else run_step_params(offline, method, params, dt)
     kw: dict[str, Any] = {"law": make_law(offline) if law is None else law}
     if method in ("opvc", "opvc_robust"):
-        kw["weighting"] = horizon_weighting(offline, params.w_low, params.w_high)
+        kw["weighting"] = horizon_weighting(offline, sp.params.w_low, sp.params.w_high)
         if solver is not None:
             kw["solver"] = solver
-    if method in ("adaptive", "opvc", "opvc_robust"):
-        kw["dt"] = dt
-    return make_generator(method, offline.robot, offline.joint_path, offline.profile, params,
-                          tau_min=offline.tau_min, tau_max=offline.tau_max, **kw)
+    return make_generator(method, offline.robot, offline.joint_path, offline.profile, sp, **kw)
 
 
 def horizon_weighting(offline: OfflineResult, w_low: float, w_high: float) -> Callable[[Any], np.ndarray]:
