@@ -58,6 +58,16 @@ class ProfileTables:
     uniform: bool
     inv_h: float
 
+    def __post_init__(self) -> None:
+        _read_only(self)
+
+
+def _read_only(tables) -> None:
+    """Every array field of ``tables`` read-only (the profile's tables are shared, never changed)."""
+    for v in vars(tables).values():
+        if isinstance(v, np.ndarray):
+            v.setflags(write=False)
+
 
 @dataclass(frozen=True, eq=False)
 class HorizonTables:
@@ -74,6 +84,9 @@ class HorizonTables:
     uniform: bool
     s0: float
     inv_h: float
+
+    def __post_init__(self) -> None:
+        _read_only(self)
 
     @property
     def n_cells(self) -> int:

@@ -12,7 +12,7 @@ The rule, checked on the AST of every .py file of the product, opvc_codegen/ and
   (`_replace`, `_asdict`, `_fields`, `_make`): they are allowed.
 
 tests/ is not checked: a test may call a module's private helper to hold it to its reference form
-(``_brake_backward`` against ``_brake_backward_np``, the QP's fast and exact paths), which is the
+(the braking look-ahead's CasADi backward step against the reference, the QP's fast and exact paths), which is the
 point of a white-box test; the product's layers talk through public names only.
 """
 

@@ -370,6 +370,8 @@ def test_horizon_data_is_the_profile_tables(robot):
     interval is a matter of rounding, so a is compared off the nodes); NaN s gives NaN."""
     jp = _joint_path()
     prof = _tabled_profile(robot, jp)
+    ht = prof.horizon_tables()
+    assert not (prof.tables.Gamma1.flags.writeable or ht.P.flags.writeable or ht.B.flags.writeable)
     rng = np.random.default_rng(5)
     ts = prof.tables.s
     s_all = np.concatenate([rng.uniform(0.0, 1.0, 300), ts, np.nextafter(ts, -1.0)[1:],
