@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import contract
-from opvc_codegen.step import robust as sr
+from opvc_codegen.step import robust_brake_step_function
 from opvc_runtime.control.robust import brake_backward
 
 
@@ -37,7 +37,7 @@ def _rows(rng, n_pts=46, nj=7, free=0.0):
 
 def _formulation(blim, l1, l2, cq, ds2):
     """(B_0, B'_0) and the B_j (j = M−1, ..., 0) of the CasADi recursion (the generated step's)."""
-    bstep = sr._robust_brake_step_function(l1.shape[1])
+    bstep = robust_brake_step_function(l1.shape[1])
     B = Bn = blim[-1]
     trace = []
     for j in range(blim.size - 2, -1, -1):

@@ -31,7 +31,7 @@ def _with(offline, overrides):
 def test_the_law_never_reads_the_plants_friction(cylinder_offline):
     """(37)'s F̂ is the controller's model: the default (Gaz et al.'s, rounded, no φ3) or its own
     [controller] keys, whatever the plant's friction; the compiled step gets the same numbers."""
-    from opvc_runtime.control.step_engine import _law_par
+    from opvc_runtime.control.step_engine import law_par
 
     exp = {"controller.law": "experiment", "controller.friction_compensation": 0.9}
     plants = ({}, {"true_model.coulomb_friction": [2.0] * 7, "true_model.coulomb_velocity": [0.05] * 7,
@@ -42,7 +42,7 @@ def test_the_law_never_reads_the_plants_friction(cylinder_offline):
         np.testing.assert_array_equal(law.friction.coulomb, PANDA_CONTROLLER_FRICTION["friction_coulomb"])
         np.testing.assert_array_equal(law.friction.coulomb_velocity, PANDA_CONTROLLER_FRICTION["friction_velocity"])
         np.testing.assert_array_equal(law.friction.viscous, PANDA_CONTROLLER_FRICTION["friction_viscous"])
-        par = _law_par(law, 7)
+        par = law_par(law, 7)
         np.testing.assert_array_equal(par["fric_c"], PANDA_CONTROLLER_FRICTION["friction_coulomb"])
         assert par["fric_comp"] == 0.9 and par["fric_on"] == 1.0
     dq = np.linspace(-0.5, 0.5, 7)

@@ -61,6 +61,6 @@ from .methods import (ARTIFACT, BUILTIN_STEP_ROBOTS, LAWS, LIBRARY_KINDS, ROBUST
                       artifact_name, artifact_of, kernel_name, kernel_names, library_kind, parse_artifact,
                       qp_horizons)
 from .robots import StepRobot, model_fingerprint, robot_key, step_robot
-from .robust import (NRSTATE, ROBUST_MPAR, ROBUST_PAR, ROBUST_STATE, RSTATE, robust_braking_function,
-                     robust_core_function, robust_denoised_bounds_function, robust_estimate_function,
+from .robust import (NRSTATE, ROBUST_MPAR, ROBUST_PAR, ROBUST_STATE, RSTATE, robust_brake_step_function,
+                     robust_braking_function, robust_core_function, robust_denoised_bounds_function, robust_estimate_function,
                      robust_qp_data_function, robust_weights_function, robust_window_mask)

@@ -130,8 +130,10 @@ def _robust_grid_point_function(n: int = NJ) -> ca.Function:
 
 
 @lru_cache(maxsize=None)
-def _robust_brake_step_function(n: int = NJ) -> ca.Function:
-    """One backward step j of the braking recursion with its corrector (SX)."""
+def robust_brake_step_function(n: int = NJ) -> ca.Function:
+    """One backward step j of the braking recursion with its corrector (SX), what
+    :func:`robust_braking_function` calls M times (the reference: runtime/control/robust.py
+    ``brake_backward``)."""
     NJ = n
     B, ds2, blim = ca.SX.sym("B"), ca.SX.sym("ds2"), ca.SX.sym("blim")
     rows = ca.SX.sym("rows", 3 * NJ)
@@ -171,7 +173,7 @@ def robust_braking_function(M: int, name: str | None = None, n: int = NJ) -> ca.
     tabs = [ca.MX.sym(k, n1 * NJ) for k in ("A", "G", "G1", "G2")]
     vec = [ca.MX.sym(k, NJ) for k in ("theta", "r_hat", "margin", "tau_min", "tau_max")]
     beta, kappa = ca.MX.sym("beta"), ca.MX.sym("kappa")
-    point, bstep = _robust_grid_point_function(n), _robust_brake_step_function(n)
+    point, bstep = _robust_grid_point_function(n), robust_brake_step_function(n)
     X, blim, rows = [], [], []
     for j in range(n1):
         Xj, bj, rj = point(*(tb[j * NJ:(j + 1) * NJ] for tb in tabs), b[j], *vec, beta)

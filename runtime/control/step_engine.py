@@ -224,7 +224,7 @@ def _ptr(a: np.ndarray):
     return a.ctypes.data_as(_dbl_p)
 
 
-def _law_par(law, nj: int) -> dict:
+def law_par(law, nj: int) -> dict:
     """Gains and friction compensation of a ControlLaw as run-time parameters."""
     if law.law == "computed_torque":
         return {"kq": np.full(nj, law.kp), "kd": np.full(nj, law.kd), "fric_on": 0.0}
@@ -302,7 +302,7 @@ class CompiledStep:
             "dt": sp.dt, "least_violation": float(sp.least_violation), "k_gamma": sp.k_gamma,
             "sdot_r_min": sp.sdot_r_min, "gamma_min": sp.gamma_min, "end_tol": float(end_tol),
             "n_stall": float(n_stall), "meas_is_true": float(bool(meas_is_true)),
-            **_law_par(law, self.nj),
+            **law_par(law, self.nj),
         }
         if robust:
             rp = robust_rpar(sp)
