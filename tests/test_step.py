@@ -21,6 +21,7 @@ import pytest
 from opvc_codegen import step as sc
 from opvc_codegen.scenario import apply_overrides, method_params
 from opvc_runtime.control import step_engine as se
+from opvc_runtime.control.params import run_step_params
 from opvc_runtime.simulation.sensors import HoldLastValid
 from opvc_runtime.simulation.simulate import make_law, make_plant, make_reference, simulate
 import contract
@@ -620,7 +621,7 @@ def test_other_arms_run_their_own_libraries(arm_offline, circle_reproduce_of):
         c, py = _reproduced_run(res, off, method, pm), simulate(off, method, pm, plant=plant, engine="python")
         assert any(r is c for r in res["results"]), method  # the reproduce's row itself, not a rerun
         _whole_runs_agree(py, c)
-    cs = se.CompiledStep(off, make_reference(off, "opvc").step_params, make_law(off))
+    cs = se.CompiledStep(off, run_step_params(off, "opvc"), make_law(off))
     assert cs.lib.artifact == sc.artifact_name(robot, "ct") and cs.nj == off.robot.model.nv
     assert cs.name == f"opvc_step_{robot}_opvc5_ct" and sc.artifact_name(robot, "ct") in sc.STEP_ARTIFACTS
 
@@ -686,7 +687,7 @@ def test_opvc_n10_runs_its_own_library(cylinder_offline):
     main libraries hold N = 5 only) and equals the Python engine on a prefix of the run."""
     off = cylinder_offline
     p = _params(off, "opvc", {"N": 10})
-    cs = se.CompiledStep(off, make_reference(off, "opvc", p).step_params, make_law(off))
+    cs = se.CompiledStep(off, run_step_params(off, "opvc", p), make_law(off))
     assert cs.lib.artifact == sc.artifact_of("opvc", "computed_torque", "panda", 10) == "opvc_step_panda_ct_n10"
     c, py = simulate(off, "opvc", p, t_max=0.8), simulate(off, "opvc", p, t_max=0.8, engine="python")
     assert c.extra["engine"] == "c" and py.extra["engine"] == "python"
