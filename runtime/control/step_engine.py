@@ -588,7 +588,7 @@ def simulate_compiled(offline, method: str, params=None, *, label: str | None = 
     n_max = int(math.ceil(t_max / dt))
     n_stall = max(1, int(round(stall_time / dt)))
     plant, law, gen, cstep = start_run(offline, method, params, plant, meas_is_true=not sensor.active,
-                                       dt=dt, end_tol=end_tol, n_stall=n_stall)
+                                       dt=dt, end_tol=end_tol, n_stall=n_stall, reference=False)
     wall0 = time.perf_counter()
     r = run(cstep, plant, n_max, sensor=sensor)
     wall = time.perf_counter() - wall0
