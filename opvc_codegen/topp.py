@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .dynamics import path_dynamics
-from .errors import ToppInfeasibleError
+from .errors import InputShapeError, ToppInfeasibleError
 from .topp_fast import TridiagToppSolver
 from .topp_feasibility import check_feasibility
 from .topp_grid import DEFAULT_K, N_JOINTS, VIOLATION_TOL, ToppGrid, check_K, make_grid

@@ -391,6 +391,18 @@ def test_horizon_data_is_the_profile_tables(robot):
     assert np.isfinite(a[0]).all() and not np.isfinite(a[1]).all()
 
 
+def test_a_profile_without_tables_says_so():
+    """A profile made without robot and joint_path has no dynamics tables: their queries raise
+    the one-line InputShapeError, the speed queries work."""
+    from opvc_codegen.errors import InputShapeError
+
+    prof = _profile()
+    assert prof.tables is None and prof.s_dot_sq(np.array([0.5])).shape == (1,)
+    for query in (prof.gravity, prof.gamma1, prof.horizon_data):
+        with pytest.raises(InputShapeError, match="no dynamics tables"):
+            query(np.array([0.5]))
+
+
 def test_braking_look_ahead_agrees_with_the_formulation(robot):
     """opvc_robust's braking look-ahead (robust.py: the corrected rows on the grid, X_j, the
     backward recursion, x_b, B_0) against the CasADi function of the generated step
