@@ -156,7 +156,7 @@ def test_apply_overrides_validates_like_the_toml():
 def test_method_sections_are_the_dataclasses():
     from dataclasses import fields
 
-    from opvc_codegen.scenario import PVC_ONLY_PARAMS, AdaptiveParams, OpvcParams, PvcParams, SCHEMA
+    from opvc_codegen.scenario import PVC_ONLY_PARAMS, SCHEMA, AdaptiveParams, OpvcParams, PvcParams
 
     def own(cls):  # the shared end rule is set in [pvc] only
         return [f.name for f in fields(cls) if f.name not in PVC_ONLY_PARAMS]

@@ -117,7 +117,7 @@ def cmd_topp(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------- codegen
 def cmd_codegen(args: argparse.Namespace) -> int:
     """Regenerate generated/ (or --check it), then rebuild the shared libraries from it."""
-    from opvc_codegen.codegen import QP_HORIZONS, main_codegen
+    from opvc_codegen.codegen import COMMITTED_QPS, main_codegen
 
     code = main_codegen(check=args.check)
     if code != 0 or args.check:
@@ -125,19 +125,21 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     from opvc_codegen.step import ARTIFACT
     from opvc_codegen.topp_grid import DEFAULT_K
     from opvc_codegen.topp_nlp import artifact_name
-    from opvc_runtime.backend.build import build_all, qp_artifact_name
+    from opvc_codegen.qp import qp_name
+    from opvc_runtime.backend.build import build_all
 
-    # the QPs, the TOPP and the cylinder's compiled step (simulate's default engine) through the
-    # one build step; `opvc build` compiles every committed library
-    only = ",".join([*(qp_artifact_name(N) for N in QP_HORIZONS), artifact_name(DEFAULT_K), ARTIFACT])
+    # the committed QP, the TOPP and the cylinder's compiled step (simulate's default engine)
+    # through the one build step; `opvc build` compiles every built-in library
+    only = ",".join([*(qp_name(N, rows, rows, n) for N, rows, n in COMMITTED_QPS), artifact_name(DEFAULT_K),
+                     ARTIFACT])
     for b in build_all(only=only):
         print(f"built {b.path}" + (" (cached)" if b.cached else f" ({b.compile_s:.1f} s)"))
     return 0
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    """Compile every committed library into the build cache (parallel, cached ones skipped): the
-    visible build step, so that the first test or run that loads a library does not compile it."""
+    """Compile every built-in library into the build cache (parallel, cached ones skipped; the
+    sources of those not committed generated first): the visible build step, so that the first test or run that loads a library does not compile it."""
     import resource
     import time
 
@@ -209,8 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
     cg.add_argument("--check", action="store_true", help="exit 1 if generated/ is stale")
     cg.set_defaults(func=cmd_codegen)
 
-    bd = sub.add_parser("build", help="compile every committed library into the build cache (parallel; "
-                        "skips cached ones)")
+    bd = sub.add_parser("build", help="compile every built-in library into the build cache (parallel; "
+                        "skips cached ones; generates the sources of those not committed)")
     bd.add_argument("--only", metavar="PATTERN", help="only the libraries matching these shell patterns "
                     "(comma-separated, e.g. 'opvc_qp_*,opvc_step_panda_ct')")
     bd.add_argument("-j", "--jobs", type=int, default=None, metavar="K",
