@@ -40,6 +40,7 @@ import casadi as ca
 
 from . import qp as _qp
 from . import qp_explicit as _qpx
+from .defaults import N_JOINTS, OPVC_N
 from .artifacts import MANIFEST, Artifact, fill, generated_dir, read_manifest, sha256_text, template  # noqa: F401
 
 #: bump when the emitted text changes for the same formulation (wrapper code, file layout, ...)
@@ -48,7 +49,7 @@ REGENERATE_COMMAND = "opvc codegen"
 CASADI_WARNING = "regenerating with this casadi would give different bytes"
 
 #: horizons for which the OPVC QP solver is generated (N = 5 is the paper's, Table II)
-QP_HORIZONS = (5, 10)
+QP_HORIZONS = (OPVC_N, 10)
 
 #: the committed artifacts (``generated/``, its manifest, ``opvc codegen [--check]``)
 ARTIFACTS: dict[str, Artifact] = {}
@@ -79,18 +80,18 @@ QP_TEMPLATES = ("qp_wrapper.c", "qp_wrapper.h")
 #: both options): its own wrapper templates (the C entry point has two more arguments)
 QP_ROWS_TEMPLATES = ("qp_rows_wrapper.c", "qp_rows_wrapper.h")
 #: horizons for which the robust OPVC's QP is generated (opvc_robust's default N = 5)
-QP_ROWS_HORIZONS = (5,)
+QP_ROWS_HORIZONS = (OPVC_N,)
 
 
 #: joint counts of the built-in QPs: the built-in robots' (Panda and xArm7 7, UR5 6). n = 7 keeps
 #: the names ``opvc_qp_N<N>`` / ``opvc_qp_rows_N<N>`` (and their bytes); other n are
 #: ``opvc_qp_n<n>_N<N>`` / ``opvc_qp_rows_n<n>_N<N>``. A robot with another joint count gets its
 #: QPs generated on first use as well (:func:`qp_source_dir`).
-QP_JOINT_COUNTS = (7, 6)
+QP_JOINT_COUNTS = (N_JOINTS, 6)
 #: the QPs committed in ``generated/`` as (N, rows, n): the paper's (the Panda, N = 5, Table II);
 #: every other built-in QP is generated on first use into the build cache (generated/README.md,
 #: "What is committed")
-COMMITTED_QPS = ((5, False, 7),)
+COMMITTED_QPS = ((OPVC_N, False, N_JOINTS),)
 
 
 def _qp_templates(rows: bool) -> tuple[str, str]:

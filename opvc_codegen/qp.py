@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-N_JOINTS = 7
-DEFAULT_N = 5
+from .defaults import N_JOINTS  # noqa: F401  (the QPs' default row width)
+from .defaults import OPVC_N as DEFAULT_N
 
 STATUS_OPTIMAL = 0
 STATUS_INFEASIBLE = 1

@@ -2,7 +2,8 @@
 
 Sections and keys (every key optional except the path; unknown keys are errors)::
 
-    [scenario]   name, description
+    [scenario]   name, description, levels (a level set the scenario starts from: "experiment",
+                 scenarios/experiment_levels.toml; its own keys override it)
     [robot]      model = "panda" | "ur5" | "xarm7" (built in, example-robot-data), or
                  urdf = "path/to/robot.urdf" (relative: to the scenario file's folder) with
                  joints = ["j1", ...] (the actuated chain, base to tip; other joints locked at 0)
@@ -141,7 +142,7 @@ __all__ = [
     "PANDA_CONTROLLER_FRICTION", "PARAM_RANGES", "PVC_ONLY_PARAMS", "PathSpec", "PvcParams",
     "ROBUST_PREDICTIONS", "ROBUST_WEIGHTINGS", "SCHEMA", "Scenario", "apply_overrides",
     "builtin_scenario_text", "check_range", "check_types", "controller_friction", "key_listing",
-    "key_range", "load_scenario", "method_params", "param_schema", "parse_scenario", "parse_set",
+    "key_range", "level_set", "load_scenario", "method_params", "param_schema", "parse_scenario", "parse_set",
 ]
 
 BUILTIN_SCENARIOS = ("cylinder", "zigzag", "cylinder_experiment", "zigzag_experiment", "ur5_circle",
@@ -399,9 +400,34 @@ def _weighting_rule(crit: Mapping[str, Any], origin: str) -> dict[str, Any]:
     return {"critical_criterion": criterion, "critical_halfwidth": halfwidth}
 
 
+#: ``[scenario] levels``: named sets of realism levels a scenario starts from (its own keys
+#: override them), each a partial scenario ``scenarios/<name>_levels.toml`` with their basis
+LEVEL_SETS = ("experiment",)
+
+
+def level_set(name: str) -> dict[str, dict[str, Any]]:
+    """The sections and keys of the level set ``name`` (:data:`LEVEL_SETS`), as parsed TOML."""
+    if name not in LEVEL_SETS:
+        raise ScenarioError(f"unknown levels {name!r}; choose one of {', '.join(LEVEL_SETS)}")
+    return tomllib.loads(resources.files("opvc_codegen.scenarios").joinpath(f"{name}_levels.toml").read_text())
+
+
+def _with_levels(data: dict[str, Any], origin: str) -> dict[str, Any]:
+    """``data`` on top of the level set its ``[scenario] levels`` names (none: ``data`` itself)."""
+    name = data.get("scenario", {}).get("levels")
+    if name is None:
+        return data
+    try:
+        base = level_set(name)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{origin}: [scenario] {exc}") from None
+    return {**base, **{sec: {**base.get(sec, {}), **body} for sec, body in data.items()}}
+
+
 def _from_data(data: dict[str, Any], text: str, origin: str, name: str | None,
                base_dir: str | Path | None = None) -> Scenario:
     check_types(data, origin)
+    data = _with_levels(data, origin)
     if "path" not in data:
         raise ScenarioError(f"{origin}: missing [path] section")
     sc = data.get("scenario", {})

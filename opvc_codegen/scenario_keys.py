@@ -33,7 +33,7 @@ def param_schema(cls: type[PvcParams]) -> dict[str, type | tuple[type, ...]]:
 
 #: The schema (section -> key -> accepted TOML types), read-only: what the fuzz test enumerates.
 SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
-    "scenario": {"name": str, "description": str},
+    "scenario": {"name": str, "description": str, "levels": str},
     "robot": {"model": str, "urdf": str, "joints": list, "tip_frame": str,
               "torque_limits": (str, list), "velocity_limits": list, "acceleration_limits": list,
               "q_home": list},

@@ -29,13 +29,6 @@ BY_NAME = frozenset({"getattr", "setattr", "hasattr", "delattr"})
 #: helpers that tests hold to a reference form or drive directly, grouped by the module that is to
 #: export them. Every entry must still occur; the list is to become empty.
 ALLOWED = frozenset({
-    # runtime/control/reference.py: the braking look-ahead and the bound vector, fast vs numpy form
-    ("tests/test_brake_backward.py", "from opvc_runtime.control.reference import _brake_backward"),
-    ("tests/test_brake_backward.py", "from opvc_runtime.control.reference import _brake_backward_np"),
-    ("tests/test_step.py", "ref._bounds_vec"),
-    ("tests/test_step.py", "ref._bounds_vec_np"),
-    # runtime/control/step_engine.py: the law parameters the compiled step receives
-    ("tests/test_plant_features.py", "from opvc_runtime.control.step_engine import _law_par"),
     # runtime/app: the text table, the local sweep pool
     ("tests/test_papercuts.py", "from opvc_runtime.app.commands import _print_rows"),
     ("tests/test_sweep.py", "sw._LocalPool"),

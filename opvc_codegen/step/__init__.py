@@ -16,7 +16,7 @@ and hands the kernel pointers into the caller's tables (no copy), which is why t
 embedded — one compiled library serves every path, and a path change needs no code generation.
 
 What one kernel computes, in the order of the Python reference (``runtime/simulation/simulate.py``,
-``runtime/control/reference.py``, ``runtime/control/controller.py``, ``runtime/simulation/sensors.py``), operation for
+``runtime/control/`` bounds, pvc, opvc, robust, ``runtime/control/controller.py``, ``runtime/simulation/sensors.py``), operation for
 operation so that both agree to rounding:
 
 1. hold last valid: the measurement (q_m, q̇_m) if every entry is finite, else the held (q, q̇)
@@ -63,6 +63,6 @@ from .methods import (ARTIFACT, BUILTIN_STEP_ROBOTS, LAWS, LIBRARY_KINDS, ROBUST
                       artifact_name, artifact_of, kernel_name, kernel_names, library_kind, parse_artifact,
                       qp_horizons)
 from .robots import StepRobot, model_fingerprint, robot_key, step_robot
-from .robust import (NRSTATE, ROBUST_MPAR, ROBUST_PAR, ROBUST_STATE, RSTATE, robust_braking_function,
-                     robust_core_function, robust_denoised_bounds_function, robust_estimate_function,
+from .robust import (NRSTATE, ROBUST_MPAR, ROBUST_PAR, ROBUST_STATE, RSTATE, robust_brake_step_function,
+                     robust_braking_function, robust_core_function, robust_denoised_bounds_function, robust_estimate_function,
                      robust_qp_data_function, robust_weights_function, robust_window_mask)

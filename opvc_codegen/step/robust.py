@@ -54,7 +54,7 @@ def robust_denoised_bounds_function(name: str = "opvc_step_robust_bounds", n: in
 # --------------------------------------------------------------------------- opvc_robust pieces
 # Building blocks of the opvc_robust kernel (not yet in the generated library: compiled_support
 # still sends opvc_robust to the Python reference). Each mirrors OPVCRobust in
-# runtime/control/reference.py operation for operation; tests/test_step.py checks them against it to 1e-10
+# runtime/control/robust.py operation for operation; tests/test_step.py checks them against it to 1e-10
 # on states of a cylinder run.
 
 
@@ -130,8 +130,10 @@ def _robust_grid_point_function(n: int = NJ) -> ca.Function:
 
 
 @lru_cache(maxsize=None)
-def _robust_brake_step_function(n: int = NJ) -> ca.Function:
-    """One backward step j of the braking recursion with its corrector (SX)."""
+def robust_brake_step_function(n: int = NJ) -> ca.Function:
+    """One backward step j of the braking recursion with its corrector (SX), what
+    :func:`robust_braking_function` calls M times (the reference: runtime/control/robust.py
+    ``brake_backward``)."""
     NJ = n
     B, ds2, blim = ca.SX.sym("B"), ca.SX.sym("ds2"), ca.SX.sym("blim")
     rows = ca.SX.sym("rows", 3 * NJ)
@@ -171,7 +173,7 @@ def robust_braking_function(M: int, name: str | None = None, n: int = NJ) -> ca.
     tabs = [ca.MX.sym(k, n1 * NJ) for k in ("A", "G", "G1", "G2")]
     vec = [ca.MX.sym(k, NJ) for k in ("theta", "r_hat", "margin", "tau_min", "tau_max")]
     beta, kappa = ca.MX.sym("beta"), ca.MX.sym("kappa")
-    point, bstep = _robust_grid_point_function(n), _robust_brake_step_function(n)
+    point, bstep = _robust_grid_point_function(n), robust_brake_step_function(n)
     X, blim, rows = [], [], []
     for j in range(n1):
         Xj, bj, rj = point(*(tb[j * NJ:(j + 1) * NJ] for tb in tabs), b[j], *vec, beta)
@@ -192,7 +194,7 @@ def robust_braking_function(M: int, name: str | None = None, n: int = NJ) -> ca.
 def robust_weights_function(M: int, N: int, name: str | None = None) -> ca.Function:
     """OPVCRobust.online_weights on SX (the online w(s) of the QP from the look-ahead's X_j).
 
-    Inputs: X_j (M+1), the grid offsets s_j − s (M+1, ``OPVCRobust._kf``), the window mask
+    Inputs: X_j (M+1), the grid offsets s_j − s (M+1, ``StepParams.brake_offsets``), the window mask
     (N·(M+1), row k = 1 on the grid points [k'−1, k'+2] of horizon point k), s, n, the
     warm-up length 3 T_θ/dt, one grid step L/M, w_low, w_high and the state ``start_end`` with
     its flag ``start_set`` (0: the reference's None; a flag, not a NaN, since an SX select

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 
+from opvc_codegen.defaults import OPVC_N
+
 from opvc_runtime.app.bench_qp import bench_qp, make_instances, split_instance
 from opvc_runtime.app.bench_step import (
     EXPERIMENT_FULL_N,
@@ -26,7 +28,7 @@ __all__ = [
 ]
 
 
-def bench_all(n: int = 20000, N: int = 5, topp: bool = True, step: bool = True) -> dict:
+def bench_all(n: int = 20000, N: int = OPVC_N, topp: bool = True, step: bool = True) -> dict:
     """``{"qp": bench_qp(N, n), "topp": bench_topp(), "step": ..., "sim": ..., "experiment": ...}``
     (the TOPP part if its solver module is installed; an :class:`~opvc_codegen.errors.OpvcError`
     there is reported as ``{"error": message}``; ``step``/``sim`` from :func:`bench_step` on the

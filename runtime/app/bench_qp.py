@@ -27,7 +27,8 @@ import numpy as np
 
 from opvc_codegen.artifacts import CFLAGS, build, describe, find_compiler, sources
 from opvc_codegen.errors import CodegenError
-from opvc_codegen.qp import N_JOINTS, ReferenceOpvcSolver
+from opvc_codegen.defaults import N_JOINTS, OPVC_N
+from opvc_codegen.qp import ReferenceOpvcSolver
 from opvc_runtime.backend.qp_solver import OpvcSolver
 
 #: timer and sort of the C benchmark programs (this one and :mod:`opvc_runtime.app.bench_step`'s)
@@ -147,7 +148,7 @@ def _c_bench(N: int, inst: np.ndarray, n: int) -> dict:
         return json.loads(out.stdout)
 
 
-def bench_qp(N: int = 5, n: int = 20000, n_reference: int | None = None, seed: int = 20260) -> dict:
+def bench_qp(N: int = OPVC_N, n: int = 20000, n_reference: int | None = None, seed: int = 20260) -> dict:
     """Median/p99 solve times in microseconds: C, Python (ctypes) per call, reference; and ratios."""
     m = 1000
     inst = make_instances(N, m, seed)

@@ -225,8 +225,8 @@ def loop_breakdown(off, method, params, plant, run, repeats: int = 3) -> dict | 
     clock = (pc() - t0) / n  # three clock reads per step
     best = None
     for _ in range(max(1, repeats)):
-        plant, law, gen, cs = start_run(off, method, params, plant)
-        backend = CompiledBackend(cs, gen, law, off.robot)
+        plant, law, gen, cs = start_run(off, method, params, plant, reference=False)
+        backend = CompiledBackend(cs, law, off.robot)
         backend.start(plant.q, plant.dq, measured=False)
         trace = np.zeros((n + 1, cs.lay.NOUT))
         step, step_ideal, cmd = backend.bind(trace), plant.step_ideal, backend.cmd

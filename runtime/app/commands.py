@@ -277,7 +277,7 @@ def _load_row_libraries(data, sc, plant) -> None:
     """Load every library the rows' compiled runs use (on a cold build cache: compile it, the
     work of ``opvc build``) before the closed-loop clock starts, so that ``wall_s["rows"]`` is
     the closed loop alone and the one-time build is reported apart (``wall_s["build"]``)."""
-    from opvc_runtime.control.reference import validate_params
+    from opvc_runtime.control.params import validate_params
     from opvc_runtime.control.step_engine import compiled_support
     from opvc_runtime.simulation.simulate import start_run
 
@@ -285,7 +285,7 @@ def _load_row_libraries(data, sc, plant) -> None:
         method, params = row_method(sc, label)
         p = validate_params(method, params)
         if compiled_support(data, method, p) is None:
-            start_run(data, method, p, plant)
+            start_run(data, method, p, plant, reference=False)
 
 
 def reproduce(scenario="cylinder", out_dir: str | Path | None = None,

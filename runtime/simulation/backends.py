@@ -215,13 +215,13 @@ class ReferenceBackend:
 
 class CompiledBackend:
     """The compiled step (:class:`StepBackend`): a :class:`~opvc_runtime.control.step_engine.
-    CompiledStep` bound to the run, with the generator and law it was built from (for its start
-    state, the robot torque and the extras)."""
+    CompiledStep` bound to the run, with the law it was built from (the robot torque of the
+    rate limit's split) and the robot (the tips' forward kinematics)."""
 
     clips = True
 
-    def __init__(self, cstep: se.CompiledStep, gen, law, robot) -> None:
-        self.cstep, self.gen, self.law, self.robot = cstep, gen, law, robot
+    def __init__(self, cstep: se.CompiledStep, law, robot) -> None:
+        self.cstep, self.law, self.robot = cstep, law, robot
         self.lay = lay = cstep.lay
         nj = lay.nj
         m = cstep.meas
@@ -232,10 +232,10 @@ class CompiledBackend:
         self._o_settle = lay.PAR["settle"][0]
 
     def start_configuration(self) -> np.ndarray:
-        return np.asarray(self.gen.path(0.0)[0], float).copy()
+        return self.cstep.f0.copy()
 
     def start(self, q0, dq0, measured: bool) -> None:
-        self.cstep.reset(self.gen, self.law, q0, dq0)
+        self.cstep.reset(q0, dq0)
         self.cstep.par[self._o_settle] = 0.0
         self.cstep.par[self.lay.PAR["meas_is_true"][0]] = 0.0 if measured else 1.0
 
@@ -253,9 +253,10 @@ class CompiledBackend:
         self.cstep.par[self._o_settle] = 1.0 if on else 0.0
 
     def result_extra(self, trace: np.ndarray, n: int) -> dict:
+        """opvc_robust's extras from the kernel's state (no other method has any)."""
         if self.cstep.method == sc.ROBUST_METHOD:
-            return se.robust_extra(self.cstep, self.gen, trace, n)
-        return self.gen.result_extra() if hasattr(self.gen, "result_extra") else {}
+            return se.robust_extra(self.cstep, trace, n)
+        return {}
 
     def tip_positions(self, q: np.ndarray) -> np.ndarray:
         return se.tip_positions(self.robot, q, self.cstep.lib)

@@ -19,7 +19,8 @@ from opvc_codegen.pipeline import OfflineResult
 from opvc_codegen.scenario import AdaptiveParams, PvcParams
 
 from opvc_runtime.control import step_engine as se
-from opvc_runtime.control.reference import make_generator, validate_params
+from opvc_runtime.control.params import StepParams, run_step_params, validate_params
+from opvc_runtime.control.reference import make_generator
 from opvc_runtime.simulation import loop
 from opvc_runtime.simulation.backends import CompiledBackend, ReferenceBackend
 from opvc_runtime.simulation.metrics import SimResult
@@ -103,20 +104,19 @@ def make_sensors(offline: OfflineResult):
                        n=int(np.asarray(offline.tau_max).shape[0]))
 
 
-def make_reference(offline: OfflineResult, method: str, params: PvcParams | Mapping[str, Any] | None = None,
+def make_reference(offline: OfflineResult, method: str,
+                   params: StepParams | PvcParams | Mapping[str, Any] | None = None,
                    *, solver=None, dt: float = CONTROL_DT, law=None):
     """The reference generator of ``method`` wired to ``offline`` (profile, limits, w(s)) and to
-    the control law in force (``law``, default :func:`make_law`)."""
-    params = validate_params(method, params)
+    the control law in force (``law``, default :func:`make_law`); ``params``: the run's
+    :class:`StepParams` (:func:`run_step_params`), or the method's parameters with the period ``dt``."""
+    sp = params if isinstance(params, StepParams) else run_step_params(offline, method, params, dt)
     kw: dict[str, Any] = {"law": make_law(offline) if law is None else law}
     if method in ("opvc", "opvc_robust"):
-        kw["weighting"] = horizon_weighting(offline, params.w_low, params.w_high)
+        kw["weighting"] = horizon_weighting(offline, sp.params.w_low, sp.params.w_high)
         if solver is not None:
             kw["solver"] = solver
-    if method in ("adaptive", "opvc", "opvc_robust"):
-        kw["dt"] = dt
-    return make_generator(method, offline.robot, offline.joint_path, offline.profile, params,
-                          tau_min=offline.tau_min, tau_max=offline.tau_max, **kw)
+    return make_generator(method, offline.robot, offline.joint_path, offline.profile, sp, **kw)
 
 
 def horizon_weighting(offline: OfflineResult, w_low: float, w_high: float) -> Callable[[Any], np.ndarray]:
@@ -186,14 +186,15 @@ def simulate(
         plant = make_plant(offline, mass_scale)
     sensor = make_sensors(offline)
     law = make_law(offline)
-    gen = make_reference(offline, method, params, solver=None if compiled else solver, dt=dt, law=law)
+    sp = run_step_params(offline, method, params, dt)
     n_stall = loop.stall_steps(stall_time, dt)
-    if compiled:
-        cs = se.CompiledStep(offline, method, gen, law, tau_plant=plant.tau_max, end_tol=end_tol,
+    if compiled:  # no Python reference: the compiled step derives from the same StepParams
+        cs = se.CompiledStep(offline, sp, law, tau_plant=plant.tau_max, end_tol=end_tol,
                              n_stall=n_stall, meas_is_true=not sensor.active)
-        backend = CompiledBackend(cs, gen, law, offline.robot)
+        backend = CompiledBackend(cs, law, offline.robot)
         extra = {"engine": "c"}
     else:
+        gen = make_reference(offline, method, sp, solver=solver, law=law)
         backend = ReferenceBackend(gen, law, offline.robot, dt=dt, end_tol=end_tol, n_stall=n_stall)
         extra = {"engine": "python", **({"engine_note": note} if note else {})}
     return loop.closed_loop(offline, backend, plant, sensor, method=method, params=params, label=label,
@@ -202,19 +203,21 @@ def simulate(
 
 
 def start_run(offline, method: str, params=None, plant=None, *, meas_is_true: bool = True,
-              dt: float = CONTROL_DT, **kw):
+              dt: float = CONTROL_DT, reference: bool = True, **kw):
     """(plant, law, gen, cstep) of one compiled run at rest at the start of the path, for
-    driving the compiled step by hand (tests, the bench): the plant (new, or the given one)
-    reset to q = f(0), the scenario's law, the Python generator and the
-    :class:`~opvc_runtime.control.step_engine.CompiledStep` bound to them and reset. ``kw`` go to
-    :class:`~opvc_runtime.control.step_engine.CompiledStep`."""
+    driving the compiled step by hand (tests, the bench, the libraries' preload): the plant (new,
+    or the given one) reset to q = f(0), the scenario's law, the Python reference of the run's
+    :class:`~opvc_runtime.control.params.StepParams` (``gen``; None with ``reference=False``: the
+    compiled step needs none) and the :class:`~opvc_runtime.control.step_engine.CompiledStep`
+    built from the same object, reset. ``kw`` go to the CompiledStep."""
     if plant is None:
         plant = make_plant(offline)
     law = make_law(offline)
-    gen = make_reference(offline, method, params, law=law, dt=dt)
-    cs = se.CompiledStep(offline, method, gen, law, tau_plant=plant.tau_max, meas_is_true=meas_is_true, **kw)
-    plant.reset(np.asarray(gen.path(0.0)[0], float).copy())
-    cs.reset(gen, law, plant.q, plant.dq)
+    sp = run_step_params(offline, method, params, dt)
+    gen = make_reference(offline, method, sp, law=law) if reference else None
+    cs = se.CompiledStep(offline, sp, law, tau_plant=plant.tau_max, meas_is_true=meas_is_true, **kw)
+    plant.reset(cs.f0.copy())
+    cs.reset(plant.q, plant.dq)
     return plant, law, gen, cs
 
 
