@@ -164,8 +164,8 @@ def zigzag_reproduce(zigzag_offline):
 def circle_reproduce_of(tmp_path_factory):
     """``get(name)``: ``opvc reproduce <name>`` (``ur5_circle``, ``xarm7_circle``; results.json and
     table.md, no figures), run on first use: (output directory, the dict
-    :func:`opvc_runtime.app.commands.reproduce` returns). test_any_arm checks its rows; test_step's
-    other-arm tests take its compiled PVC and OPVC runs."""
+    :func:`opvc_runtime.app.commands.reproduce` returns). test_any_arm checks its rows; test_step_arms's
+    tests take its compiled PVC and OPVC runs."""
     from opvc_runtime.app.commands import reproduce
 
     memo = {}

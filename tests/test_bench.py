@@ -123,3 +123,40 @@ def test_topp_scaling_example_writes_plot_and_record(bench_cli, tmp_path):
     assert rec["command"] == "opvc bench --json" and len(rec["commit"]) == 40
     assert rec["topp"] == json.loads(bench_cli["stdout"])["topp"]
     assert (tmp_path / "docs" / "topp_scaling.png").stat().st_size > 10000
+
+
+def test_bench_step_keys(bench_cli):
+    """opvc bench's step/sim sections: every method, every key, both engines on the same run
+    (the session's `opvc bench --json -n 200`, conftest.bench_cli)."""
+    import json
+
+    from opvc_runtime.app.bench import PYTHON_RUN_METHODS, STEP_BENCH_METHODS
+
+    out = json.loads(bench_cli["stdout"])
+    assert {"pvc", "adaptive", "opvc"} <= set(PYTHON_RUN_METHODS) <= set(STEP_BENCH_METHODS)
+    for label in STEP_BENCH_METHODS:
+        st, sim = out["step"][label], out["sim"][label]
+        for k in ("c_median_us", "c_p99_us", "python_median_us"):
+            assert st[k] > 0, (label, k)
+        assert sim["realtime_factor"] > 0, label
+        b = sim["per_step"]  # the cylinder's plant is ideal: the breakdown replays the run's rows
+        assert b["replayed"] and b["dart_us"] > 0 and b["step_call_us"] > 0, (label, b)
+        assert b["loop_us"] == pytest.approx(b["dart_us"] + b["step_call_us"] + b["loop_overhead_us"]), label
+        if label in PYTHON_RUN_METHODS:  # both engines on the same run (their agreement: test_whole_runs_agree)
+            assert sim["python_status"] == sim["status"] and sim["python_realtime_factor"] > 0, label
+            assert (sim["python_T"] is None) == (sim["T"] is None), label
+        else:  # opvc_robust: test_robust_whole_run_cylinder compares the engines' whole runs
+            assert sim["python_T"] is None and sim["python_realtime_factor"] is None, label
+        assert sim["status"] in ("finished", "overran_end"), label
+    # a method without compiled kernel: the Python timing only, the reason, and the engine that ran
+    from opvc_runtime.app.bench import PYTHON_ONLY_BENCH_METHODS, format_bench
+
+    for label in PYTHON_ONLY_BENCH_METHODS:
+        st, sim = out["step"][label], out["sim"][label]
+        assert st["c_median_us"] is None and st["compiled"] and st["python_median_us"] > 0, label
+        assert st["n"] == 200, label
+        assert sim["engine"] == "python" and sim["engine_note"] == st["compiled"], label
+        assert sim["realtime_factor"] > 0 and sim["status"] == "finished", label
+    text = format_bench(out)
+    assert all(label in text for label in (*STEP_BENCH_METHODS, *PYTHON_ONLY_BENCH_METHODS))
+    assert text.count("loop overhead") == len(STEP_BENCH_METHODS)

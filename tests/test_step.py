@@ -22,8 +22,7 @@ from opvc_codegen import step as sc
 from opvc_codegen.scenario import apply_overrides, method_params
 from opvc_runtime.control import step_engine as se
 from opvc_runtime.control.params import run_step_params
-from opvc_runtime.simulation import loop
-from opvc_runtime.simulation.backends import CompiledBackend, reference_step
+from opvc_runtime.simulation.backends import reference_step
 from opvc_runtime.simulation.sensors import HoldLastValid
 from opvc_runtime.simulation.simulate import make_law, make_plant, make_reference, simulate, start_run
 import contract
@@ -213,75 +212,6 @@ def test_sensor_runs_agree(cylinder_offline, sensors):
     _whole_runs_agree(py, c)
 
 
-class _General:
-    """A plant that says it is not ideal: the loop steps it through RobotPlant.step (World.step
-    under the unclipped command) instead of step_ideal."""
-
-    ideal = False
-
-    def __init__(self, plant):
-        self._plant = plant
-
-    def __getattr__(self, name):
-        return getattr(self._plant, name)
-
-
-def _started(off, method, plant):
-    """The compiled step of ``method`` on ``plant``, both at rest at the start of the path."""
-    plant, law, gen, cs = start_run(off, method, plant=plant, reference=False)
-    backend = CompiledBackend(cs, law, off.robot)
-    backend.start(plant.q, plant.dq, measured=False)
-    return backend
-
-
-def test_ideal_step_agrees_with_plant_step(cylinder_offline):
-    """The ideal plant's step (setForces / forward dynamics / integration / getPositions /
-    getVelocities with the C step's clipped torque, without World.step's constraint solver)
-    against RobotPlant.step (World.step under the unclipped command) for the same compiled step
-    through the loop's one segment runner: traces, final state, clock, saturation and step counts."""
-    off = cylinder_offline
-    runs = []
-    for plant in (make_plant(off), _General(make_plant(off))):
-        seg = loop.run_segment(_started(off, "opvc", plant), plant, None, 1500)
-        assert seg.diverged is None and seg.event == 0
-        runs.append((seg.trace[:seg.n], plant.q, plant.saturated_steps, plant.steps, plant.time))
-    (ta, qa, sa, na, tma), (tb, qb, sb, nb, tmb) = runs
-    assert ta.shape == tb.shape == (1500, sc.NOUT)
-    for k in ("q", "tau", "tau_applied", "s", "sd", "gamma"):
-        o, m = sc.OUT[k]
-        x, y = ta[:, o:o + m], tb[:, o:o + m]
-        contract.assert_close_scaled(x, y, contract.vector_scale(x, y), what=k)
-    contract.assert_close_scaled(qa, qb, 1.0, what="q_final")
-    assert (sa, na) == (sb, nb) == (0, 1500) and _close(tma, tmb)
-
-
-def test_loop_reports_a_plant_that_diverges(cylinder_offline):
-    """A plant whose DART state is made infinite behind its back: with either plant step the
-    segment ends after its first plant step (RobotPlant.step's divergence error; the ideal step:
-    the compiled step's non-finite-state event on the next step), with a message, no traceback."""
-    off = cylinder_offline
-    for general in (False, True):
-        plant = make_plant(off)
-        plant = _General(plant) if general else plant
-        backend = _started(off, "pvc", plant)
-        plant.skeleton.setVelocities(np.full(7, np.inf))
-        seg = loop.run_segment(backend, plant, None, 50)
-        assert seg.diverged is not None, general
-        assert seg.n == 1, (general, seg.n)  # the plant's step that diverged, then no other
-
-
-def test_compiled_runs_are_deterministic(cylinder_offline):
-    """The same compiled run twice (fresh plants, the same seeded sensor streams: noise and
-    dropout through the general path): identical numbers, bit for bit (same code, same seed)."""
-    off = dataclasses.replace(cylinder_offline, scenario=apply_overrides(
-        cylinder_offline.scenario, {"sensors.q_noise_std": 1e-5, "sensors.dq_noise_std": 1e-3,
-                                    "sensors.dropout": 0.01}))
-    a, b = (simulate(off, "opvc", t_max=0.4, engine="c") for _ in range(2))
-    for k in ("s", "sd", "tau_cmd", "tau_applied", "q", "gamma", "tip_error"):
-        assert np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True), k
-    assert a.sensor_faults == b.sensor_faults > 0 and a.status == b.status
-
-
 def test_c_example_loop(cylinder_offline, tmp_path):
     """generated/example/opvc_step_example.c: exported tables, compiled against the step library,
     run; its stand-in loop ends like the same loop driven from Python through ctypes (the same
@@ -369,43 +299,6 @@ def test_engine_switch_and_fallback(cylinder_offline):
     assert r.extra["engine"] == "python" and "model" in r.extra["engine_note"]
     with pytest.raises(ScenarioError, match="unknown engine"):
         simulate(off, "pvc", engine="fortran")
-
-
-def test_bench_step_keys(bench_cli):
-    """opvc bench's step/sim sections: every method, every key, both engines on the same run
-    (the session's `opvc bench --json -n 200`, conftest.bench_cli)."""
-    import json
-
-    from opvc_runtime.app.bench import PYTHON_RUN_METHODS, STEP_BENCH_METHODS
-
-    out = json.loads(bench_cli["stdout"])
-    assert {"pvc", "adaptive", "opvc"} <= set(PYTHON_RUN_METHODS) <= set(STEP_BENCH_METHODS)
-    for label in STEP_BENCH_METHODS:
-        st, sim = out["step"][label], out["sim"][label]
-        for k in ("c_median_us", "c_p99_us", "python_median_us"):
-            assert st[k] > 0, (label, k)
-        assert sim["realtime_factor"] > 0, label
-        b = sim["per_step"]  # the cylinder's plant is ideal: the breakdown replays the run's rows
-        assert b["replayed"] and b["dart_us"] > 0 and b["step_call_us"] > 0, (label, b)
-        assert b["loop_us"] == pytest.approx(b["dart_us"] + b["step_call_us"] + b["loop_overhead_us"]), label
-        if label in PYTHON_RUN_METHODS:  # both engines on the same run (their agreement: test_whole_runs_agree)
-            assert sim["python_status"] == sim["status"] and sim["python_realtime_factor"] > 0, label
-            assert (sim["python_T"] is None) == (sim["T"] is None), label
-        else:  # opvc_robust: test_robust_whole_run_cylinder compares the engines' whole runs
-            assert sim["python_T"] is None and sim["python_realtime_factor"] is None, label
-        assert sim["status"] in ("finished", "overran_end"), label
-    # a method without compiled kernel: the Python timing only, the reason, and the engine that ran
-    from opvc_runtime.app.bench import PYTHON_ONLY_BENCH_METHODS, format_bench
-
-    for label in PYTHON_ONLY_BENCH_METHODS:
-        st, sim = out["step"][label], out["sim"][label]
-        assert st["c_median_us"] is None and st["compiled"] and st["python_median_us"] > 0, label
-        assert st["n"] == 200, label
-        assert sim["engine"] == "python" and sim["engine_note"] == st["compiled"], label
-        assert sim["realtime_factor"] > 0 and sim["status"] == "finished", label
-    text = format_bench(out)
-    assert all(label in text for label in (*STEP_BENCH_METHODS, *PYTHON_ONLY_BENCH_METHODS))
-    assert text.count("loop overhead") == len(STEP_BENCH_METHODS)
 
 
 def _robust_rpar(gen) -> list[float]:
@@ -595,107 +488,6 @@ def test_robust_whole_run_braking_path():
     contract.assert_run_properties(c, py)
     assert c.bound_inversions > 0 and c.extra["own_inversions"] > 0
     assert py.bound_inversions > 0 and py.extra["own_inversions"] > 0
-
-
-# --------------------------------------------------------------------------- other robots (issue 11)
-
-
-@pytest.fixture(scope="module", params=["ur5_circle", "xarm7_circle"])
-def arm_offline(request):
-    from opvc_runtime.simulation.simulate import build_offline
-
-    return build_offline(request.param)
-
-
-def _reproduced_run(res, offline, method, params=None):
-    """The SimResult of ``simulate(offline, method, params)`` (compiled engine, a fresh plant of the
-    scenario): the row of the reproduce result ``res`` made with the same method and parameters
-    (same call, same numbers), else simulated now."""
-    from opvc_runtime.simulation.simulate import simulate, validate_params
-
-    params = validate_params(method, params)
-    for r in res["results"]:
-        if (r.method, r.params) == (method, params):
-            return r
-    return simulate(offline, method, params)
-
-
-@pytest.mark.dart
-def test_other_arms_run_their_own_libraries(arm_offline, circle_reproduce_of):
-    """The UR5 (6 joints) and the xArm7: their committed step libraries (their nominal dynamics,
-    layouts sized by the joint count); OPVC per step under the contract (lost measurements
-    included) and PVC and OPVC whole runs agreeing with the Python engine's (the compiled runs: the rows of the
-    session's `opvc reproduce <arm>_circle`, the same call)."""
-    off = arm_offline
-    robot = off.scenario.name.removesuffix("_circle")
-    p = _params(off, "opvc", {})
-    _per_step_agreement(off, "opvc", p, off.scenario.name, every=61)
-    _, res = circle_reproduce_of(off.scenario.name)
-    plant = make_plant(off)
-    for method in ("pvc", "opvc"):
-        pm = _params(off, method, {})
-        c, py = _reproduced_run(res, off, method, pm), simulate(off, method, pm, plant=plant, engine="python")
-        assert any(r is c for r in res["results"]), method  # the reproduce's row itself, not a rerun
-        _whole_runs_agree(py, c)
-    cs = se.CompiledStep(off, run_step_params(off, "opvc"), make_law(off))
-    assert cs.lib.artifact == sc.artifact_name(robot, "ct") and cs.nj == off.robot.model.nv
-    assert cs.name == f"opvc_step_{robot}_opvc5_ct" and sc.artifact_name(robot, "ct") in sc.BUILTIN_STEP_ARTIFACTS
-
-
-def _user_arm(folder, extra_mass: float):
-    """A scenario on a copy of the UR5's URDF by path, its upper arm ``extra_mass`` kg heavier
-    (0: the UR5's dynamics)."""
-    import re
-
-    from test_any_arm import user_scenario
-
-    folder.mkdir(parents=True, exist_ok=True)
-    text = user_scenario(folder, "acceleration_limits = [4, 4, 4, 4, 4, 4]\n")
-    f = folder / "robots" / "my_arm.urdf"
-    urdf = f.read_text()
-    if extra_mass:
-        urdf, n = re.subn(r'<mass value="8.393"/>', f'<mass value="{8.393 + extra_mass!r}"/>', urdf)
-        assert n == 1
-    f.write_text(urdf)
-    (folder / "mine.toml").write_text(text)
-    return folder / "mine.toml"
-
-
-def test_user_urdf_step_source_generated_on_first_use(tmp_path, monkeypatch, capfd):
-    """A user's URDF whose dynamics are no built-in's: its step library's sources are generated
-    on first use into the build cache (a progress line; the second use finds them, silently),
-    with a manifest the artifact pipeline builds from; a copy of a built-in uses the built-in's."""
-    from opvc_codegen import artifacts
-    from opvc_codegen.model import load_robot
-    from opvc_codegen.scenario import load_scenario
-
-    monkeypatch.setenv("OPVC_CACHE_DIR", str(tmp_path / "cache"))
-    same = load_robot(load_scenario(str(_user_arm(tmp_path / "a", 0.0))).robot_spec)
-    assert sc.robot_key(same) == "ur5"
-    other = load_robot(load_scenario(str(_user_arm(tmp_path / "b", 0.1))).robot_spec)
-    key = sc.robot_key(other)
-    assert key.startswith("u") and key not in sc.BUILTIN_STEP_ROBOTS and sc.step_robot(key).nj == 6
-    name = sc.artifact_name(key, "ct")
-    where = sc.source_dir(name)
-    assert f"generating the compiled step {name}" in capfd.readouterr().err
-    assert str(where).startswith(str(tmp_path / "cache")) and name not in sc.BUILTIN_STEP_ARTIFACTS
-    art = artifacts.describe(name, where)
-    assert set(art.digests) == {f"{name}.c", f"{name}.h"} and f"{key}_opvc5_ct" in " ".join(art.exports)
-    assert sc.source_dir(name) == where and "generating" not in capfd.readouterr().err
-
-
-@pytest.mark.dart
-def test_user_urdf_runs_on_its_generated_library(tmp_path):
-    """simulate on that user URDF runs the compiled step (its library generated and compiled on
-    first use into the session's build cache) and equals the Python engine."""
-    from opvc_runtime.simulation.simulate import build_offline
-
-    off = build_offline(str(_user_arm(tmp_path, 0.1)))
-    p = _params(off, "opvc", {})
-    c, py = simulate(off, "opvc", p), simulate(off, "opvc", p, engine="python")
-    assert c.extra["engine"] == "c", c.extra.get("engine_note")
-    _whole_runs_agree(py, c)
-    assert c.reached_end
 
 
 def test_opvc_n10_runs_its_own_library(cylinder_offline):
