@@ -1,4 +1,4 @@
-"""Issue 9: the measured trade-offs of opvc_robust's defaults (README, "Robust OPVC").
+"""The measured trade-offs of opvc_robust's defaults (README, "Robust OPVC").
 
 Two figures, each drawn from ``opvc sweep`` outputs (sweep.json or its directory) and nothing
 else, so the same sweeps give the same figure:
@@ -58,7 +58,7 @@ def cell_key(run: dict) -> tuple[float, float]:
 
 
 def passes_braking(run: dict) -> bool:
-    """A braking-critical path's acceptance (issue 9): finished (not overran_end), no inversion,
+    """A braking-critical path's acceptance: finished (not overran_end), no inversion,
     Δp_true <= 10 %."""
     return (run["status"] == "finished" and run["bound_inversions"] == 0 and run["dp_true"] is not None
             and run["dp_true"] <= 0.10)

@@ -43,10 +43,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Callable
 
-from .errors import CodegenError
+from .casadi_binding import CasadiFunction
+from .errors import REGENERATE, CodegenError
 
 MANIFEST = "manifest.json"
-REGENERATE = "opvc codegen"
 STALE = f"generated/ is stale: run `{REGENERATE}`"
 #: compile flags of every library, deliberately without -ffast-math (the solvers rely on IEEE
 #: inf/NaN)
@@ -354,8 +354,6 @@ class Loaded:
     def function(self, name: str | None = None, *, per_call_memory: bool = False):
         """The generated CasADi function ``name`` (default: the artifact's own name) of this
         library, bound to its buffers: a :class:`~opvc_codegen.casadi_binding.CasadiFunction`."""
-        from .casadi_binding import CasadiFunction
-
         return CasadiFunction(self.lib, name or self.artifact.name, self.path,
                               per_call_memory=per_call_memory)
 

@@ -11,8 +11,7 @@ import weakref
 
 import numpy as np
 
-from .artifacts import REGENERATE
-from .errors import CodegenError
+from .errors import REGENERATE, CodegenError
 
 
 class CasadiFunction:

@@ -41,11 +41,11 @@ import casadi as ca
 from . import qp as _qp
 from . import qp_explicit as _qpx
 from .defaults import N_JOINTS, OPVC_N
+from .errors import REGENERATE
 from .artifacts import MANIFEST, Artifact, fill, generated_dir, read_manifest, sha256_text, template  # noqa: F401
 
 #: bump when the emitted text changes for the same formulation (wrapper code, file layout, ...)
 GENERATOR_VERSION = "opvc-codegen 2"
-REGENERATE_COMMAND = "opvc codegen"
 CASADI_WARNING = "regenerating with this casadi would give different bytes"
 
 #: horizons for which the OPVC QP solver is generated (N = 5 is the paper's, Table II)
@@ -274,7 +274,7 @@ def _manifest(artifacts: dict[str, Artifact]) -> str:
     data = {
         "generator": GENERATOR_VERSION,
         "casadi": ca.__version__,
-        "regenerate": REGENERATE_COMMAND,
+        "regenerate": REGENERATE,
         "artifacts": {a.name: a.manifest_entry(ca.__version__) for a in artifacts.values()},
     }
     return json.dumps(data, indent=2, sort_keys=True) + "\n"
@@ -402,7 +402,7 @@ def main_codegen(check: bool = False, out_dir: str | os.PathLike | None = None) 
             print(f"generated code in {out} is out of date:", file=sys.stderr)
             for p in problems:
                 print(f"  {p}", file=sys.stderr)
-            print(f"regenerate with: {REGENERATE_COMMAND}", file=sys.stderr)
+            print(f"regenerate with: {REGENERATE}", file=sys.stderr)
             return 1
         print(f"generated code in {out} is up to date ({len(ARTIFACTS)} artifacts: {', '.join(ARTIFACTS)})")
         return 0

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 
+#: the command that regenerates generated/, named by every message about a stale or missing source
+REGENERATE = "opvc codegen"
+
+
 class OpvcError(ValueError):
     """Base class: a user-facing problem with a message that names the cause and the fix."""
 

@@ -124,7 +124,7 @@ def validate_friction_error(value) -> float:
 
 @dataclass(frozen=True)
 class JointFriction:
-    """Joint friction (issue 8): F(q̇) = F_v q̇ + F_c σ(q̇), per joint; the plant's, or the
+    """Joint friction: F(q̇) = F_v q̇ + F_c σ(q̇), per joint; the plant's, or the
     controller's own model of it (F̂ of (37)).
 
     ``model = "tanh"`` (default): σ(q̇) = sign(q̇) where ``coulomb_velocity`` v_s = 0 (ideal
@@ -215,7 +215,7 @@ class JointFriction:
 
 @dataclass(frozen=True)
 class LinkPerturbation:
-    """Per-body model error of the true robot (issue 8): u (nb,) on mass and inertia, v (nb, 3) on
+    """Per-body model error of the true robot: u (nb,) on mass and inertia, v (nb, 3) on
     CoM, nb the number of bodies (the Panda: 8, :data:`PERTURBED_BODIES`).
 
     For body b of :attr:`RobotDescription.bodies` (row b of ``u``, ``v``):

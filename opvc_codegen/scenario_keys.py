@@ -1,5 +1,75 @@
 """The scenario schema (section -> key -> accepted TOML types) and every numeric key's range, with
 the checks the loader (:mod:`opvc_codegen.scenario`) runs on the TOML and on ``--set`` alike.
+
+Sections and keys (every key optional except the path; unknown keys are errors)::
+
+    [scenario]   name, description, levels (a level set the scenario starts from: "experiment",
+                 scenarios/experiment_levels.toml; its own keys override it)
+    [robot]      model = "panda" | "ur5" | "xarm7" (built in, example-robot-data), or
+                 urdf = "path/to/robot.urdf" (relative: to the scenario file's folder) with
+                 joints = ["j1", ...] (the actuated chain, base to tip; other joints locked at 0)
+                 and tip_frame = "<link>"; for a built-in both default to the robot's own.
+                 torque_limits = "cylindrical" | "zigzag" (Table I, Panda only) | [n numbers, N m,
+                 symmetric] (default: the Panda's "cylindrical", else the URDF's <limit effort>),
+                 velocity_limits = [n numbers, rad/s] (default: Franka's / the URDF's),
+                 acceleration_limits = [n numbers, rad/s²] (required but for the Panda: a URDF
+                 has none), q_home = [n numbers, rad] (the IK's initial guess at s = 0).
+                 n is the robot's joint count; every per-joint list below has n entries.
+                 (opvc_codegen.robot_description.RobotSpec / describe_robot: the checks and their errors.)
+    [path]       exactly one of: builtin = "cylinder" | "zigzag"
+                                 x, y, z = expressions in s (numbers, s, pi, e, elementary functions)
+                                 waypoints = [[x, y, z], ...]   (a smooth C2 path is fitted)
+                 and tool_rpy = [roll, pitch, yaw] (rad, URDF convention: the constant tool
+                 orientation R0 = Rz Ry Rx, kinematics.tool_rotation; default the tool's z axis
+                 pointing down, R0 = diag(1, -1, -1) = [pi, 0, 0])
+    [true_model] mass_scale = 1.1, payload_kg = 0.0, payload_com = [0, 0, 0] (m, in the tool frame),
+                 link_mass_error = 0.0 (per body b: mass and rotational inertia × (1 + u_b), CoM
+                 × (1 + v_b) componentwise, u_b, v_b uniform in ±value, on top of mass_scale/payload;
+                 model.LinkPerturbation), link_seed = 0,
+                 viscous_friction = [n numbers] (N m s/rad), coulomb_friction = [n numbers] (N m)
+                 (joint friction of the DART plant, model.JointFriction), coulomb_velocity =
+                 [n numbers] (rad/s; v_s > 0 smooths sign(q̇) into tanh(q̇/v_s), Gaz et al.
+                 2019), armature = [n numbers] (kg m², reflected
+                 motor inertia added to the diagonal of B(q)). Unset lists mean zeros.
+                 friction_model = "tanh" (F_c tanh(q̇/v_s), or sign with v_s = 0) | "gaz" (Gaz et
+                 al.'s sigmoid with the offset friction_offset = [n numbers] φ3 in [-1, 1] rad/s;
+                 model.JointFriction), friction_error = 0.0 in [0, 1) with friction_seed = 0
+                 (per joint F_c, F_v × (1 + u_j), v_s × (1 + w_j), u, w uniform in ±value),
+                 torque_rate_limit = N m/s, a number or [n numbers] in [0, 1e6] (libfranka's
+                 limitRate on the torque the user sends, gravity and F̂ excluded; libfranka's
+                 kMaxTorqueRate = 1000; default off), substeps = 1 (DART steps per 1 ms control
+                 step, 1..100, the torque held).
+    [sensors]    q_noise_std = 0.0 (rad), dq_noise_std = 0.0 (rad/s): white Gaussian noise on each
+                 measured joint position / velocity; seed = 0; dropout = 0.0 (probability in
+                 [0, 1) per step that the measurement is lost: NaN delivered, the last valid one held)
+    [grid]       topp_intervals = 1000 (K of the TOPP), ik_points = 2001
+    [ik]         motion_weights = [1, 1, 1, 1, 1, 1, 3] (W of the posture objective, ik.IkSettings)
+    [controller] law = "computed_torque" (eq. 18) | "experiment" (eq. 37),
+                 omega0 = 40 pi (rad/s, the gains of (18)),
+                 kq = [n], kd = [n] (K_q, D_q diagonals of (37), only with law = "experiment";
+                 default the paper's EXPERIMENT_KQ / EXPERIMENT_KD, which are the Panda's: any
+                 other robot must give both, there is no scaling rule for another arm's gains),
+                 friction_compensation = 1.0 (the scale c of the F̂ (37) adds),
+                 friction_viscous, friction_coulomb, friction_velocity = [n numbers] (the
+                 controller's own friction model F̂ = c (F_v q̇ + F_c tanh(q̇/v_s)), never the
+                 plant's; law = "experiment" only; default PANDA_CONTROLLER_FRICTION on the Panda,
+                 zeros on another robot: controller_friction),
+                 delay_steps = 0 (the commanded torque reaches the plant this many 1 ms steps late)
+    [critical]   eps = 0.1   (relative torque margin of the critical-region criterion, see mvc.py)
+                 criterion = "margin" | "points" (where w(s) of eq. 33 is w_high: the critical
+                 regions, dilated, or the paper's ± halfwidth around every critical/tangency
+                 point; mvc.WEIGHTING_CRITERIA), halfwidth = 0.02 (in s, only with "points";
+                 mvc.DEFAULT_HALFWIDTH gives the reason)
+    [pvc]        alpha = 100 (eq. 13), inversion_policy = "saturate" | "least_violation"
+                 (the base of every method: [adaptive] and [opvc] inherit them unless they set them),
+                 terminal_stop = true (the end-of-path rule of every method, [opvc_robust] included,
+                 set here only: opvc_runtime.control.reference; false = the paper's law (13) with the guard)
+    [adaptive]   the fields of AdaptiveParams (k_gamma = 5, smallest inversion-free on this setup),
+                 k_gamma_paper = 1900
+    [opvc]       the fields of OpvcParams (k_gamma = 200, w_high = 1500, w_low = 50, delta_s = 0.04,
+                 N = 5: Table II)
+    [opvc_robust] the fields of OpvcRobustParams (robust OPVC, beyond the paper; inherits neither
+                 [opvc] nor [pvc], but for [pvc] terminal_stop: the same defaults for every scenario)
 """
 
 from __future__ import annotations

@@ -299,7 +299,7 @@ class Scenario:
     opvc: OpvcParams = field(default_factory=OpvcParams)
     opvc_robust: OpvcRobustParams = field(default_factory=OpvcRobustParams)
     k_gamma_paper: float = 1900.0
-    # [true_model] beyond the mass scale (issue 8); None lists mean zeros
+    # [true_model] beyond the mass scale; None lists mean zeros
     link_mass_error: float = 0.0
     link_seed: int = 0
     viscous_friction: tuple[float, ...] | None = None

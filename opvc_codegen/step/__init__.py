@@ -1,4 +1,4 @@
-"""The whole 1 kHz control step as CasADi functions, generated into C (issue 10).
+"""The whole 1 kHz control step as CasADi functions, generated into C.
 
 One kernel per (method, control law, robot): ``pvc``, ``adaptive``, ``opvc`` (N = 5 and N = 10,
 the generated QP horizons) and ``opvc_robust`` (:func:`build_robust_kernel`) × computed torque

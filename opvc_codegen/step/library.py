@@ -10,6 +10,7 @@ from pathlib import Path
 import casadi as ca
 
 from ..artifacts import Artifact, fill, sha256_text, template
+from ..errors import REGENERATE
 from .kernel import build_kernel
 from .layouts import EVENT_NAMES, StepLayout, layout
 from .methods import (ARTIFACT, BUILTIN_STEP_ROBOTS, LIBRARY_KINDS, ROBUST_M, ROBUST_N, STEP_METHODS,
@@ -149,7 +150,7 @@ def work_table_of_headers(folder) -> str:
     return "\n".join(rows)
 
 
-REGENERATE_HINT = "regenerate with `opvc codegen`"
+REGENERATE_HINT = f"regenerate with `{REGENERATE}`"
 
 
 def step_files(artifact: str = ARTIFACT) -> dict[str, str]:

@@ -188,7 +188,7 @@ def offline_key(scenario) -> str:
 
 
 def _seed_supported(scenario) -> bool:
-    """Whether the scenario schema knows ``sensors.seed`` (issue 8's [sensors] section)."""
+    """Whether the scenario schema knows ``sensors.seed`` (the [sensors] section)."""
     from opvc_codegen.scenario import apply_overrides
 
     try:

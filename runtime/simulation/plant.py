@@ -25,7 +25,7 @@ rewritten as revolute), loaded into DART with:
   (:class:`opvc_codegen.model_error.LinkPerturbation`): the skeleton is parsed from the *same*
   perturbed URDF text as ``load_robot(spec, link_mass_error=e, link_seed=k)``, so plant and pinocchio
   model have identical inertial parameters (mass_scale and payload act on top, as above);
-* optional joint friction (issue 8), ``viscous_friction`` F_v (N m s/rad) and
+* optional joint friction, ``viscous_friction`` F_v (N m s/rad) and
   ``coulomb_friction`` F_c (N m), per joint, and optionally ``coulomb_velocity`` v_s (rad/s) that
   smooths sign(q̇) into tanh(q̇/v_s) (:class:`opvc_codegen.model_error.JointFriction`).
 

@@ -1,4 +1,4 @@
-"""Joint measurements of the true robot (issue 8): white noise, dropouts, and the fault handling.
+"""Joint measurements of the true robot: white noise, dropouts, and the fault handling.
 
 :class:`SensorModel` turns the plant's exact state (q, q̇) into what the controller measures:
 
