@@ -130,10 +130,11 @@ def test_bench_step_keys(bench_cli):
     (the session's `opvc bench --json -n 200`, conftest.bench_cli)."""
     import json
 
-    from opvc_runtime.app.bench import PYTHON_RUN_METHODS, STEP_BENCH_METHODS
+    from opvc_runtime.app.bench import PYTHON_RUN_METHODS, SHORT_PYTHON_RUN_METHODS, STEP_BENCH_METHODS
 
     out = json.loads(bench_cli["stdout"])
     assert {"pvc", "adaptive", "opvc"} <= set(PYTHON_RUN_METHODS) <= set(STEP_BENCH_METHODS)
+    assert set(SHORT_PYTHON_RUN_METHODS) <= set(PYTHON_RUN_METHODS)  # -n 200 is the short bench
     for label in STEP_BENCH_METHODS:
         st, sim = out["step"][label], out["sim"][label]
         for k in ("c_median_us", "c_p99_us", "python_median_us"):
@@ -142,10 +143,10 @@ def test_bench_step_keys(bench_cli):
         b = sim["per_step"]  # the cylinder's plant is ideal: the breakdown replays the run's rows
         assert b["replayed"] and b["dart_us"] > 0 and b["step_call_us"] > 0, (label, b)
         assert b["loop_us"] == pytest.approx(b["dart_us"] + b["step_call_us"] + b["loop_overhead_us"]), label
-        if label in PYTHON_RUN_METHODS:  # both engines on the same run (their agreement: test_whole_runs_agree)
+        if label in SHORT_PYTHON_RUN_METHODS:  # both engines on the same run (agreement: test_whole_runs_agree)
             assert sim["python_status"] == sim["status"] and sim["python_realtime_factor"] > 0, label
             assert (sim["python_T"] is None) == (sim["T"] is None), label
-        else:  # opvc_robust: test_robust_whole_run_cylinder compares the engines' whole runs
+        else:  # the full bench's others, opvc_robust (test_robust_whole_run_cylinder compares its engines)
             assert sim["python_T"] is None and sim["python_realtime_factor"] is None, label
         assert sim["status"] in ("finished", "overran_end"), label
     # a method without compiled kernel: the Python timing only, the reason, and the engine that ran

@@ -53,7 +53,7 @@ def _offline(cylinder_offline, law):
     return dataclasses.replace(cylinder_offline, scenario=apply_overrides(cylinder_offline.scenario, over))
 
 
-def _params(offline, method, over):
+def method_params_of(offline, method, over):
     return method_params(method, offline.scenario.params(method), **over)
 
 
@@ -98,12 +98,12 @@ def _close(a, b, scale=1.0):
 @pytest.mark.parametrize("label,method,over", ROWS, ids=[r[0] for r in ROWS])
 def test_step_agrees_with_python_per_step(cylinder_offline, law, label, method, over):
     off = _offline(cylinder_offline, law)
-    kinds = _per_step_agreement(off, method, _params(off, method, over), f"{label}/{law}")
+    kinds = per_step_agreement(off, method, method_params_of(off, method, over), f"{label}/{law}")
     if label.startswith("pvc") and law == "computed_torque":
         assert kinds["inverted"] > 0  # the inversion policy was exercised
 
 
-def _per_step_agreement(off, method, params, label, every=173):
+def per_step_agreement(off, method, params, label, every=173):
     """The compiled kernel and the Python loop body at the same sampled states agree under the
     contract; returns how many sampled steps were held (lost measurement) and inverted, and the
     worst scaled difference seen ("worst")."""
@@ -167,7 +167,7 @@ def both_engines(cylinder_offline, cylinder_run):
         for label, method, over in ROWS:
             if (label, law) not in WHOLE_RUNS:
                 continue
-            p = _params(off, method, over)
+            p = method_params_of(off, method, over)
             out[label, law] = (simulate(off, method, p, plant=plant, engine="python"),
                                cylinder_run(method, p) if off is cylinder_offline
                                else simulate(off, method, p, plant=plant))
@@ -186,10 +186,10 @@ WHOLE_RUNS = [(r[0], "computed_torque") for r in ROWS] + [("opvc", "experiment")
 @pytest.mark.parametrize("label, law", WHOLE_RUNS)
 def test_whole_runs_agree(both_engines, label, law):
     py, c = both_engines[label, law]
-    _whole_runs_agree(py, c)
+    whole_runs_agree(py, c)
 
 
-def _whole_runs_agree(py, c):
+def whole_runs_agree(py, c):
     """The whole-run contract (status and properties; the numbers where well conditioned)."""
     assert c.extra["engine"] == "c"
     contract.assert_runs_agree(c, py)
@@ -204,12 +204,12 @@ def test_sensor_runs_agree(cylinder_offline, sensors):
     well conditioned: T and e_max compared; the noise moves the run onto one saturated,
     inverted step: status and properties)."""
     off = dataclasses.replace(cylinder_offline, scenario=apply_overrides(cylinder_offline.scenario, sensors))
-    p = _params(off, "opvc", {})
+    p = method_params_of(off, "opvc", {})
     py = simulate(off, "opvc", p, engine="python")
     c = simulate(off, "opvc", p, engine="c")
     assert c.sensor_faults == py.sensor_faults and (py.sensor_faults > 0) == ("sensors.dropout" in sensors)
     assert contract.well_conditioned(c, py) == ("sensors.dropout" in sensors)
-    _whole_runs_agree(py, c)
+    whole_runs_agree(py, c)
 
 
 def test_c_example_loop(cylinder_offline, tmp_path):
@@ -319,7 +319,7 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
     body (hold last valid, feedback, OPVCRobust.step, the law's torque); with noise also on lost
     measurements (NaN, held)."""
     off = _offline(cylinder_offline, law_name)
-    params = _params(off, "opvc_robust", {})
+    params = method_params_of(off, "opvc_robust", {})
     plant = make_plant(off)
     law = make_law(off)
     gen = make_reference(off, "opvc_robust", params, law=law, dt=1e-3)
@@ -460,7 +460,7 @@ def test_robust_whole_run_cylinder(cylinder_offline, cylinder_run):
     """opvc_robust on the cylinder: the compiled run (reproduce cylinder's row) agrees with the
     Python engine's; a well-conditioned run (no inversion, no saturation), so T, e_max, γ, θ and
     the counts are compared."""
-    p = _params(cylinder_offline, "opvc_robust", {})
+    p = method_params_of(cylinder_offline, "opvc_robust", {})
     c = cylinder_run("opvc_robust", p)
     py = simulate(cylinder_offline, "opvc_robust", p, engine="python")
     assert contract.well_conditioned(c, py)
@@ -478,12 +478,12 @@ def test_robust_whole_run_braking_path():
     from opvc_runtime.simulation.simulate import build_offline
 
     off = build_offline(str(Path(__file__).parent / "data" / "brake1.toml"))
-    p = _params(off, "opvc_robust", {})
+    p = method_params_of(off, "opvc_robust", {})
     c, py = simulate(off, "opvc_robust", p), simulate(off, "opvc_robust", p, engine="python")
     contract.assert_run_properties(c, py)
     assert c.reached_end and c.extra["engine"] == "c"
     # without the braking row and margins the bounds invert: the least-violation policy runs
-    p = _params(off, "opvc_robust", {"inversion_policy": "least_violation", "braking": 0, "margin_sigma": 0.0})
+    p = method_params_of(off, "opvc_robust", {"inversion_policy": "least_violation", "braking": 0, "margin_sigma": 0.0})
     c, py = simulate(off, "opvc_robust", p), simulate(off, "opvc_robust", p, engine="python")
     contract.assert_run_properties(c, py)
     assert c.bound_inversions > 0 and c.extra["own_inversions"] > 0
@@ -494,7 +494,7 @@ def test_opvc_n10_runs_its_own_library(cylinder_offline):
     """OPVC with N = 10 runs the compiled step from its own library (opvc_step_panda_ct_n10: the
     main libraries hold N = 5 only) and equals the Python engine on a prefix of the run."""
     off = cylinder_offline
-    p = _params(off, "opvc", {"N": 10})
+    p = method_params_of(off, "opvc", {"N": 10})
     cs = se.CompiledStep(off, run_step_params(off, "opvc", p), make_law(off))
     assert cs.lib.artifact == sc.artifact_of("opvc", "computed_torque", "panda", 10) == "opvc_step_panda_ct_n10"
     c, py = simulate(off, "opvc", p, t_max=0.8), simulate(off, "opvc", p, t_max=0.8, engine="python")

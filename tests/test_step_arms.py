@@ -10,7 +10,7 @@ from opvc_codegen import step as sc
 from opvc_runtime.control import step_engine as se
 from opvc_runtime.control.params import run_step_params
 from opvc_runtime.simulation.simulate import make_law, make_plant, simulate
-from test_step import _params, _per_step_agreement, _whole_runs_agree
+from test_step import method_params_of, per_step_agreement, whole_runs_agree
 
 
 @pytest.fixture(scope="module", params=["ur5_circle", "xarm7_circle"])
@@ -41,15 +41,15 @@ def test_other_arms_run_their_own_libraries(arm_offline, circle_reproduce_of):
     session's `opvc reproduce <arm>_circle`, the same call)."""
     off = arm_offline
     robot = off.scenario.name.removesuffix("_circle")
-    p = _params(off, "opvc", {})
-    _per_step_agreement(off, "opvc", p, off.scenario.name, every=61)
+    p = method_params_of(off, "opvc", {})
+    per_step_agreement(off, "opvc", p, off.scenario.name, every=61)
     _, res = circle_reproduce_of(off.scenario.name)
     plant = make_plant(off)
     for method in ("pvc", "opvc"):
-        pm = _params(off, method, {})
+        pm = method_params_of(off, method, {})
         c, py = _reproduced_run(res, off, method, pm), simulate(off, method, pm, plant=plant, engine="python")
         assert any(r is c for r in res["results"]), method  # the reproduce's row itself, not a rerun
-        _whole_runs_agree(py, c)
+        whole_runs_agree(py, c)
     cs = se.CompiledStep(off, run_step_params(off, "opvc"), make_law(off))
     assert cs.lib.artifact == sc.artifact_name(robot, "ct") and cs.nj == off.robot.model.nv
     assert cs.name == f"opvc_step_{robot}_opvc5_ct" and sc.artifact_name(robot, "ct") in sc.BUILTIN_STEP_ARTIFACTS
@@ -104,8 +104,8 @@ def test_user_urdf_runs_on_its_generated_library(tmp_path):
     from opvc_runtime.simulation.simulate import build_offline
 
     off = build_offline(str(_user_arm(tmp_path, 0.1)))
-    p = _params(off, "opvc", {})
+    p = method_params_of(off, "opvc", {})
     c, py = simulate(off, "opvc", p), simulate(off, "opvc", p, engine="python")
     assert c.extra["engine"] == "c", c.extra.get("engine_note")
-    _whole_runs_agree(py, c)
+    whole_runs_agree(py, c)
     assert c.reached_end

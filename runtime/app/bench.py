@@ -16,6 +16,7 @@ from opvc_runtime.app.bench_step import (
     EXPERIMENT_SHORT_PYTHON_METHODS,
     PYTHON_ONLY_BENCH_METHODS,
     PYTHON_RUN_METHODS,
+    SHORT_PYTHON_RUN_METHODS,
     STEP_BENCH_METHODS,
     bench_experiment,
     bench_step,
@@ -23,7 +24,8 @@ from opvc_runtime.app.bench_step import (
 
 __all__ = [
     "EXPERIMENT_FULL_N", "EXPERIMENT_SCENARIO", "EXPERIMENT_SHORT_PYTHON_METHODS",
-    "PYTHON_ONLY_BENCH_METHODS", "PYTHON_RUN_METHODS", "STEP_BENCH_METHODS", "bench_all",
+    "PYTHON_ONLY_BENCH_METHODS", "PYTHON_RUN_METHODS", "SHORT_PYTHON_RUN_METHODS", "STEP_BENCH_METHODS",
+    "bench_all",
     "bench_experiment", "bench_qp", "bench_step", "format_bench", "make_instances", "split_instance",
 ]
 
@@ -33,18 +35,20 @@ def bench_all(n: int = 20000, N: int = OPVC_N, topp: bool = True, step: bool = T
     (the TOPP part if its solver module is installed; an :class:`~opvc_codegen.errors.OpvcError`
     there is reported as ``{"error": message}``; ``step``/``sim`` from :func:`bench_step` on the
     cylinder, ``experiment`` from :func:`bench_experiment`; below :data:`EXPERIMENT_FULL_N` a short
-    bench: every whole run and TOPP solve timed once, the experiment section short)."""
+    bench: every whole run and TOPP solve timed once, one Python-engine cylinder run,
+    the experiment section short)."""
     from opvc_runtime.simulation.simulate import build_offline
 
     out = {"qp": bench_qp(N=N, n=n)}
     off = None
     # a short bench (n below EXPERIMENT_FULL_N: a smoke run, e.g. the test suite's -n 200) times every
-    # whole run and TOPP solve once; the full one takes the median of 3
+    # whole run and TOPP solve once (one Python-engine cylinder run); the full one the median of 3
     full = n >= EXPERIMENT_FULL_N
     repeats = 3 if full else 1
     if step:  # the cylinder's offline result, also the TOPP bench's robot and joint path
         off = build_offline("cylinder")
-        out.update(bench_step(off, n=n, n_python=min(3000, n), sim_repeats=repeats))
+        out.update(bench_step(off, n=n, n_python=min(3000, n), sim_repeats=repeats,
+                              python_methods=PYTHON_RUN_METHODS if full else SHORT_PYTHON_RUN_METHODS))
         out["experiment"] = bench_experiment(repeats=repeats, python_methods=(
             tuple(STEP_BENCH_METHODS) if full else EXPERIMENT_SHORT_PYTHON_METHODS))
     if topp:

@@ -77,6 +77,8 @@ STEP_BENCH_METHODS = {"pvc": ("pvc", {"inversion_policy": "least_violation"}),
 #: compiled run is tests/test_step.py::test_robust_whole_run_cylinder's, its Python step time is in
 #: ``step``. The others' ``python_*`` keys are None.
 PYTHON_RUN_METHODS = ("pvc", "adaptive", "opvc")
+#: the short bench's (a smoke run): one Python-engine cylinder run
+SHORT_PYTHON_RUN_METHODS = ("opvc",)
 #: methods the bench reports although simulate(engine="c") runs them on the Python reference
 #: (no compiled kernel yet, step_engine.compiled_support says why): their step entry has the
 #: Python timing only, their sim entry the realtime factor of the engine that actually ran
@@ -256,7 +258,8 @@ def loop_breakdown(off, method, params, plant, run, repeats: int = 3) -> dict | 
             "replayed": bool(np.array_equal(trace[:n, o:o + nj], run.tau_applied[:n]))}
 
 
-def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: int = 3) -> dict:
+def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: int = 3,
+               python_methods: tuple[str, ...] = PYTHON_RUN_METHODS) -> dict:
     """The compiled step alone (C, per call) against the Python reference on the same states, and
     whole cylinder runs: ``{"step": {label: {c_median_us, c_p99_us, python_median_us, ...}},
     "sim": {label: {realtime_factor, ...}}}`` for :data:`STEP_BENCH_METHODS`. The step timings
@@ -266,8 +269,9 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
     ``realtime_factor`` = simulated time (path steps plus the 0.5 s settle window) / wall time of
     the whole ``simulate(..., engine="c")`` call on a plant built beforehand (DART stepping, C
     step, traces, tip FK, settle; the median of ``sim_repeats`` runs); ``python_realtime_factor`` the
-    same for ``engine="python"`` (one run; :data:`PYTHON_RUN_METHODS` only, else None);
-    ``per_step`` the median run's :func:`loop_breakdown`. :data:`PYTHON_ONLY_BENCH_METHODS` (no
+    same for ``engine="python"`` (one run; ``python_methods`` only, by default
+    :data:`PYTHON_RUN_METHODS`, else None); ``per_step`` the median run's :func:`loop_breakdown` (the least of ``sim_repeats``
+    replays). :data:`PYTHON_ONLY_BENCH_METHODS` (no
     compiled kernel yet): ``step`` has the Python timing along the method's own run with ``c_*`` = None and
     ``compiled`` = the reason, ``sim`` the realtime factor of the engine that ran (``engine``).
     """
@@ -297,12 +301,12 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
             plant = make_plant(off)
             rf, wall, simulated, r = _median_compiled_run(off, method, params, plant, sim_repeats)
             sim[label] = {"realtime_factor": rf, "wall_s": wall, "simulated_s": simulated,
-                          "per_step": loop_breakdown(off, method, params, plant, r),
+                          "per_step": loop_breakdown(off, method, params, plant, r, repeats=sim_repeats),
                           "loop_realtime_factor": r.extra["steps"] * CONTROL_DT / r.wall_time_s,
                           "status": str(r.status), "T": r.T,
                           "python_realtime_factor": None, "python_wall_s": None, "python_T": None,
                           "python_status": None}
-            if label in PYTHON_RUN_METHODS:
+            if label in python_methods:
                 t0 = time.perf_counter()
                 rp = simulate(off, method, params, plant=plant, engine="python")
                 wall_p = time.perf_counter() - t0
