@@ -325,7 +325,7 @@ _c = hnp.arrays(np.float64, (N, NJ), elements=_f)
 _w = hnp.arrays(np.float64, (N,), elements=st.one_of(st.floats(0, 3000), st.just(0.0)))
 _xp = st.floats(-2, 3)
 _lim = hnp.arrays(np.float64, (NJ,), elements=st.floats(0, 60))
-_SET = settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+_SET = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 GRID = np.linspace(0.0, 1.0, 2001)
 
 

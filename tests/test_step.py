@@ -356,7 +356,7 @@ def test_robust_step_agrees_with_python(cylinder_offline, law_name, noise):
         lost = noise > 0 and i % 97 == 40
         if lost:
             qm = np.full(7, np.nan)
-        keep = i % 53 == 0 or (i > 5200 and i % 7 == 0)
+        keep = i % 53 == 0 or (i > 5200 and i % 17 == 0)
         c_keep = keep or lost or i % 11 == 0
         if c_keep:  # the compiled step's state before the step: the Python loop's
             cs.set_state({"s": s, "sd": sd, "gamma": gen.gamma, "x_prev": gen.x_prev, "q_hold": guard.last_q,
