@@ -154,7 +154,7 @@ def joint_potential(q: ca.SX, q_min: np.ndarray, q_max: np.ndarray,
 
 
 @dataclass(frozen=True)
-class _IkFunctions:
+class IkFunctions:
     kin: TipKinematics
     node: ca.Function       # (q, s, spline piece) -> (φ, f'')
     step: ca.Function       # (q, s0, spline piece) -> q after one node interval
@@ -164,8 +164,8 @@ class _IkFunctions:
 _DEG = 5
 
 
-def _build(kin: TipKinematics, path: CartesianPath, settings: IkSettings, ds: float,
-           k_n: float) -> _IkFunctions:
+def ik_functions(kin: TipKinematics, path: CartesianPath, settings: IkSettings, ds: float,
+           k_n: float) -> IkFunctions:
     q, s = kin.q, path.s_sym
     nq = q.shape[0]
     piece = ca.SX.sym("piece", 1 + (_DEG + 1) * nq)
@@ -195,7 +195,7 @@ def _build(kin: TipKinematics, path: CartesianPath, settings: IkSettings, ds: fl
         k4 = phi_f(x + h * k3, sk + h, pm)
         x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
     step = ca.Function("ik_step", [qm, sm, pm], [x]).expand()
-    return _IkFunctions(kin=kin, node=node, step=step)
+    return IkFunctions(kin=kin, node=node, step=step)
 
 
 def _pieces(spline: PPoly | None, s_nodes: np.ndarray, nq: int) -> np.ndarray:
@@ -222,7 +222,7 @@ def _quintic_spline(s: np.ndarray, Q: np.ndarray) -> PPoly:
     return PPoly(c, np.append(x[keep], x[keep[-1] + 1]))
 
 
-def _integrate(fns: _IkFunctions, path: CartesianPath, s_grid: np.ndarray, q0: np.ndarray,
+def integrate_path(fns: IkFunctions, path: CartesianPath, s_grid: np.ndarray, q0: np.ndarray,
                spline: PPoly | None, lo: np.ndarray, hi: np.ndarray, q_min: np.ndarray,
                q_max: np.ndarray, settings: IkSettings, far) -> tuple[np.ndarray, np.ndarray]:
     """RK4 over ``s_grid`` from q0 with failure checks per chunk; returns (Q, pieces)."""
@@ -447,12 +447,12 @@ def solve_ik(robot, path: CartesianPath, n_points: int = 2001, limit_margin: flo
     s_c = np.linspace(0.0, 1.0, n_c + 1)
     far_c = _reach_check(robot, path, s_c)
     free = np.full(q0.size, np.inf)
-    plain = _build(kin, path, settings, 1.0 / n_c, k_n=0.0)
-    Q0 = _integrate(plain, path, s_c, q0, None, -free, free, q_min, q_max, settings, far_c)
+    plain = ik_functions(kin, path, settings, 1.0 / n_c, k_n=0.0)
+    Q0 = integrate_path(plain, path, s_c, q0, None, -free, free, q_min, q_max, settings, far_c)
     if n == 6:
         # Non-redundant: no posture to choose; the branch of q(0) is continued (step 4 checks
         # the limits on the fine grid). A sign change of det J is a branch switch.
-        _check_branch(kin, path, s_c, Q0)
+        check_branch(kin, path, s_c, Q0)
         Q_star = Q0
     else:
         # Step 3: least-motion posture within the limits; step 4: exact joint path following
@@ -460,18 +460,18 @@ def solve_ik(robot, path: CartesianPath, n_points: int = 2001, limit_margin: flo
         lo_opt, hi_opt = q_min + 0.6 * limit_margin, q_max - 0.6 * limit_margin
         Q_star = _optimise_posture(kin, path, s_c, Q0, lo_opt, hi_opt, q_min, q_max, settings, W)
     spline = _quintic_spline(s_c, Q_star)
-    fns = _build(kin, path, settings, 1.0 / (n_points - 1), k_n=settings.k_n)
+    fns = ik_functions(kin, path, settings, 1.0 / (n_points - 1), k_n=settings.k_n)
     lo_run, hi_run = q_min + 0.5 * limit_margin, q_max - 0.5 * limit_margin
-    Q = _integrate(fns, path, s_grid, Q_star[0], spline, lo_run, hi_run, q_min, q_max,
+    Q = integrate_path(fns, path, s_grid, Q_star[0], spline, lo_run, hi_run, q_min, q_max,
                    settings, far)
     if n == 6:
-        _check_branch(kin, path, s_grid, Q)
+        check_branch(kin, path, s_grid, Q)
     P_nodes = _pieces(spline, s_grid, q0.size)
     dq, ddq = fns.node.map(n_points)(Q.T, s_grid.reshape(1, -1), P_nodes)
     return JointPath(s=s_grid, q=Q, dq=np.asarray(dq).T, ddq=np.asarray(ddq).T)
 
 
-def _check_nodes(fns: _IkFunctions, path: CartesianPath, s_grid: np.ndarray,
+def _check_nodes(fns: IkFunctions, path: CartesianPath, s_grid: np.ndarray,
                  Q: np.ndarray, i0: int, i1: int, lo: np.ndarray, hi: np.ndarray,
                  q_min: np.ndarray, q_max: np.ndarray, settings: IkSettings,
                  far: tuple[int, UnreachablePathError] | None) -> None:
@@ -539,7 +539,7 @@ def manipulability(kin: TipKinematics, Q: np.ndarray) -> np.ndarray:
     return np.prod(np.linalg.svd(J, compute_uv=False), axis=1)
 
 
-def _check_branch(kin: TipKinematics, path: CartesianPath, s: np.ndarray, Q: np.ndarray) -> None:
+def check_branch(kin: TipKinematics, path: CartesianPath, s: np.ndarray, Q: np.ndarray) -> None:
     """A non-redundant arm's det J keeps its sign along one IK branch; a change between two nodes
     means the continuation crossed a singular configuration into another branch."""
     J = np.moveaxis(np.asarray(kin.jac.map(Q.shape[0])(Q.T)).reshape(6, Q.shape[0], -1), 1, 0)

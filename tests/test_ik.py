@@ -157,8 +157,8 @@ def test_cylinder_keeps_joint_4_off_its_lower_limit(robot, solved):
     kin = ik.robot_tip_kinematics(robot)
     s_c = np.linspace(0.0, 1.0, 201)
     free = np.full(7, np.inf)
-    plain = ik._build(kin, path, settings, 1.0 / 200, k_n=0.0)
-    Q0 = ik._integrate(plain, path, s_c, jp.q[0], None, -free, free, robot.limits.q_min,
+    plain = ik.ik_functions(kin, path, settings, 1.0 / 200, k_n=0.0)
+    Q0 = ik.integrate_path(plain, path, s_c, jp.q[0], None, -free, free, robot.limits.q_min,
                        robot.limits.q_max, settings, None)
     k = int(np.argmin(Q0[:, 3]))
     assert Q0[k, 3] < robot.limits.q_min[3]

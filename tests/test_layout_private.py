@@ -25,19 +25,6 @@ CHECKED = ("opvc_codegen", "runtime", "examples", "tests")
 NAMEDTUPLE_API = frozenset({"_replace", "_asdict", "_fields", "_make", "_field_defaults"})
 BY_NAME = frozenset({"getattr", "setattr", "hasattr", "delattr"})
 
-#: (file, access) pairs the rule rejects that stay until the product names them publicly: private
-#: helpers that tests hold to a reference form or drive directly, grouped by the module that is to
-#: export them. Every entry must still occur; the list is to become empty.
-ALLOWED = frozenset({
-    # runtime/app: the text table, the local sweep pool
-    ("tests/test_papercuts.py", "from opvc_runtime.app.commands import _print_rows"),
-    ("tests/test_sweep.py", "sw._LocalPool"),
-    # opvc_codegen/ik.py: the minimum-motion pass (step 2) and the branch check
-    ("tests/test_ik.py", "ik._build"),
-    ("tests/test_ik.py", "ik._integrate"),
-    ("tests/test_robots.py", "ik._check_branch"),
-})
-
 
 def _is_private(name):
     return isinstance(name, str) and name.startswith("_") and not name.startswith("__") and name != "_"
@@ -115,10 +102,8 @@ def test_no_private_state_read_across_modules():
     files = checked_files()
     assert len(files) > 80
     found = [v for p in files for v in violations(p.read_text(), p.relative_to(ROOT).as_posix())]
-    bad = [f"{f}:{line}: {text}" for f, line, text in found if (f, text) not in ALLOWED]
+    bad = [f"{f}:{line}: {text}" for f, line, text in found]
     assert not bad, "private names read across modules:\n" + "\n".join(bad)
-    stale = ALLOWED - {(f, text) for f, _, text in found}
-    assert not stale, f"allowed but no longer there (drop them from ALLOWED): {sorted(stale)}"
 
 
 def test_the_rule_rejects_and_allows_what_it_says():

@@ -17,7 +17,7 @@ from opvc_codegen import path as path_mod
 from opvc_codegen.errors import DegeneratePathError
 from opvc_codegen.scenario import apply_overrides, load_scenario
 from opvc_runtime.app.cli import main
-from opvc_runtime.app.commands import Progress, _print_rows, adaptive_min_k_gamma_row
+from opvc_runtime.app.commands import Progress, print_rows, adaptive_min_k_gamma_row
 from opvc_runtime.app.table import K_GAMMA_NONE, PAPER_TABLE_II, markdown_table
 
 ZERO = ["--set", "path.x=0.5", "--set", "path.y=0", "--set", "path.z=0.3"]
@@ -126,7 +126,7 @@ OVERRAN = {**UNFINISHED, "label": "pvc_least_violation", "status": "overran_end"
 
 
 def test_text_table_aligned_and_blanked(capsys):
-    _print_rows([UNFINISHED, OVERRAN])
+    print_rows([UNFINISHED, OVERRAN])
     lines = capsys.readouterr().out.splitlines()
     head = lines[0][:lines[0].index("  flags")]
     for ln in lines[1:]:
@@ -157,7 +157,7 @@ def test_k_gamma_search_without_inversion_free_candidate(capsys):
     assert [k for k, _, _ in row["k_gamma_tried"]] == [0.0, 0.5]
     assert all(n > 0 for _, n, _ in row["k_gamma_tried"])
     assert f"k_γ search: {K_GAMMA_NONE}" in markdown_table([row], "cylinder", PAPER_TABLE_II)
-    _print_rows([row])
+    print_rows([row])
     assert f"k_γ search: {K_GAMMA_NONE}" in capsys.readouterr().out
     ok = adaptive_min_k_gamma_row(off, sc, candidates=(5.0,)).metrics()
     assert ok["k_gamma_search"] == "inversion-free" and ok["bound_inversions"] == 0

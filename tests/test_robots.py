@@ -161,8 +161,8 @@ def test_ur5_branch_switch_is_named():
     Q = np.tile(robot.description.q_home, (11, 1))
     Q[:, 4] = np.linspace(-0.5, 0.5, 11) + 0.05       # q5 crosses 0 between s = 0.4 and 0.5
     with pytest.raises(UnreachablePathError, match=r"switches branch between s=0\.400 and s=0\.500"):
-        ik._check_branch(kin, circle("ur5"), s, Q)
-    ik._check_branch(kin, circle("ur5"), s[:5], Q[:5])  # one side only: no error
+        ik.check_branch(kin, circle("ur5"), s, Q)
+    ik.check_branch(kin, circle("ur5"), s[:5], Q[:5])  # one side only: no error
 
 
 def test_tool_rpy_reaches_the_ik():

@@ -151,7 +151,7 @@ def test_pool_workers_fork_from_the_server_with_the_parents_environment(local, m
     assert sw.pool_context().get_start_method() == "forkserver"
     monkeypatch.setenv("OPVC_SWEEP_PROBE", "42")
     monkeypatch.chdir(tmp_path)
-    pool = sw._LocalPool(1, {})
+    pool = sw.LocalPool(1, {})
     try:
         ppid = pool.ex.submit(os.getppid).result()
         assert ppid != os.getpid()

@@ -159,7 +159,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         json.dump(row, sys.stdout, indent=2)
         sys.stdout.write("\n")
         return 0
-    _print_rows([row])
+    print_rows([row])
     if r.message:
         print(r.message)
     return 0
@@ -203,7 +203,7 @@ def guarded_run(run, data, method: str, params, label: str):
         return failed_result(data, method, params, label, "diverged", f"{type(exc).__name__}: {exc}")
 
 
-def _print_rows(rows) -> None:
+def print_rows(rows) -> None:
     """The text table; metrics of a run that did not reach s = 1 are blanked (see table.row_flags)."""
     from opvc_runtime.app.table import row_flags, shown_metrics
 
@@ -382,7 +382,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                     allow_unstable=args.allow_unstable)
     off = res["offline"]
     print(f"scenario {off['scenario']}: T_nominal {off['T_nominal']:.3f} s, T_true {off['T_true']:.3f} s")
-    _print_rows(res["rows"])
+    print_rows(res["rows"])
     if res["experiment"]:  # the experiment's layout (Table III/IV) beside the paper's values
         print()
         print(res["table_md"], end="")

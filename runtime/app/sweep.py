@@ -352,7 +352,7 @@ def pool_context():
     return ctx
 
 
-class _LocalPool:
+class LocalPool:
     """Worker processes from :func:`pool_context` (never a fork of the parent)."""
 
     def __init__(self, workers: int, blobs: dict[str, bytes]) -> None:
@@ -479,7 +479,7 @@ def sweep(
 
     t0 = time.perf_counter()
     pool = _DaskPool(client, blobs) if client is not None else \
-        _LocalPool(min(workers, max(len(todo), 1)), blobs)
+        LocalPool(min(workers, max(len(todo), 1)), blobs)
     try:
         pending = {pool.submit(t): t for t in todo}
         while pending:
