@@ -42,6 +42,8 @@ class OfflineResult:
     critical_points: list[dict]
     infeasible_regions: list[list[float]]
     timings: dict[str, float] = field(default_factory=dict)
+    #: the TOPP solve both profiles came from (``ToppSolve``; None: :func:`topp.solve_topp`)
+    topp_solve: Callable | None = field(default=None, repr=False)
 
     # -- what the online side reads (opvc_runtime.simulation.simulate): one type for both sides
     @property
@@ -211,7 +213,28 @@ def _run_offline(scenario: Scenario, solve: ToppSolve | None = None,
         critical_points=points,
         infeasible_regions=infeasible,
         timings=timings,
+        topp_solve=solve,
     )
+
+
+def conservative_profile(offline: OfflineResult, eps: float) -> ToppProfile:
+    """The practitioner's plan (method ``conservative``): the nominal TOPP (23)-(27) re-solved with
+    the torque limits shrunk to τ_max/(1 + ε), τ_min/(1 + ε), on the nominal model, the same joint
+    path and grid and with the TOPP solve of ``offline.profile`` (cached like it: ε = 0 gives the
+    nominal profile itself). Raises :class:`~opvc_codegen.errors.ToppInfeasibleError` when no
+    profile meets the shrunk limits."""
+    from .errors import ToppInfeasibleError
+
+    robot = offline.robot
+    lim = robot.limits
+    shrunk = dataclasses.replace(robot, limits=dataclasses.replace(
+        lim, tau_max=np.asarray(lim.tau_max, float) / (1.0 + float(eps))))
+    solve = topp.solve_topp if offline.topp_solve is None else offline.topp_solve
+    try:
+        return solve(shrunk, offline.joint_path, offline.scenario.topp_intervals)
+    except ToppInfeasibleError as exc:
+        raise ToppInfeasibleError(f"conservative: no plan meets the torque limits / (1 + eps) with "
+                                  f"eps = {float(eps):g}: {exc}") from None
 
 
 #: The one definition of what :func:`run_offline` never reads (method parameters, law, sensors,
@@ -227,6 +250,7 @@ ONLINE_SECTIONS: dict[str, tuple[str, ...]] = {
     "adaptive": ("adaptive", "k_gamma_paper"),
     "opvc": ("opvc",),
     "opvc_robust": ("opvc_robust",),
+    "conservative": ("conservative",),  # its plan: conservative_profile, after the pipeline
 }
 #: ... and the single keys of the other sections (``section.key`` -> field): friction acts only on
 #: the DART plant; the w(s) rule is read from the run's scenario (OfflineResult.weighted_regions),

@@ -59,6 +59,7 @@ from .scenario_params import (
     ROBUST_PREDICTIONS,
     ROBUST_WEIGHTINGS,
     AdaptiveParams,
+    ConservativeParams,
     OpvcParams,
     OpvcRobustParams,
     PathSpec,
@@ -69,7 +70,7 @@ from .scenario_params import (
 )
 
 __all__ = [
-    "AdaptiveParams", "BUILTIN_SCENARIOS", "CONTROL_LAWS", "EXPERIMENT_KD", "EXPERIMENT_KQ",
+    "AdaptiveParams", "BUILTIN_SCENARIOS", "CONTROL_LAWS", "ConservativeParams", "EXPERIMENT_KD", "EXPERIMENT_KQ",
     "INVERSION_POLICIES", "KEY_RANGES", "KeyRange", "MAX_SUBSTEPS", "MAX_TORQUE_RATE",
     "METHOD_PARAMS", "METHOD_SECTIONS", "METHODS", "OpvcParams", "OpvcRobustParams",
     "PANDA_CONTROLLER_FRICTION", "PARAM_RANGES", "PVC_ONLY_PARAMS", "PathSpec", "PvcParams",
@@ -404,6 +405,8 @@ def _from_data(data: dict[str, Any], text: str, origin: str, name: str | None,
     # every scenario
     opvc_robust = _section_params(OpvcRobustParams, data.get("opvc_robust", {}),
                                   {"terminal_stop": pvc.terminal_stop}, origin, "opvc_robust")
+    conservative = _section_params(ConservativeParams, data.get("conservative", {}), base, origin,
+                                   "conservative")
     scenario = Scenario(
         name=sc.get("name", name or (Path(origin).stem if origin.endswith(".toml") else origin)),
         description=sc.get("description", D["description"]),
@@ -424,6 +427,7 @@ def _from_data(data: dict[str, Any], text: str, origin: str, name: str | None,
         adaptive=adaptive,  # type: ignore[arg-type]
         opvc=opvc,  # type: ignore[arg-type]
         opvc_robust=opvc_robust,  # type: ignore[arg-type]
+        conservative=conservative,  # type: ignore[arg-type]
         k_gamma_paper=_positive(origin, "[adaptive] k_gamma_paper",
                                 ada_body.get("k_gamma_paper", D["k_gamma_paper"]), allow_zero=True),
         **_realism(data, origin, n, robot_name),

@@ -70,6 +70,8 @@ Sections and keys (every key optional except the path; unknown keys are errors):
                  N = 5: Table II)
     [opvc_robust] the fields of OpvcRobustParams (robust OPVC, beyond the paper; inherits neither
                  [opvc] nor [pvc], but for [pvc] terminal_stop: the same defaults for every scenario)
+    [conservative] eps = 0.1 (the plan re-solved with τ/(1 + eps), ConservativeParams) and the PVC
+                 fields, inherited from [pvc] unless set here
 """
 
 from __future__ import annotations
@@ -84,6 +86,7 @@ from .scenario_params import (
     MAX_TORQUE_RATE,
     METHOD_PARAMS,
     AdaptiveParams,
+    ConservativeParams,
     OpvcParams,
     OpvcRobustParams,
     PvcParams,
@@ -126,6 +129,7 @@ SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
     "adaptive": {**param_schema(AdaptiveParams), "k_gamma_paper": (int, float)},
     "opvc": param_schema(OpvcParams),
     "opvc_robust": param_schema(OpvcRobustParams),
+    "conservative": param_schema(ConservativeParams),
 }
 
 
@@ -274,10 +278,12 @@ PARAM_RANGES: dict[str, KeyRange] = {
                         "step)", integer=True),
     "brake_kappa": KeyRange(0, 1, "", "fraction of the deceleration capability", lo_open=True),
     "braking": _SWITCH, "brake_state": _SWITCH, "denoised_bounds": _SWITCH,
+    "eps": KeyRange(0, 1, "", "ε of the conservative plan, τ/(1 + ε): a relative torque-model error "
+                    "bound (0: the nominal plan); 1 halves the limits"),
 }
 
 #: Method sections (their numeric keys take their range from PARAM_RANGES).
-METHOD_SECTIONS = ("pvc", "adaptive", "opvc", "opvc_robust")
+METHOD_SECTIONS = ("pvc", "adaptive", "opvc", "opvc_robust", "conservative")
 
 
 def key_range(section: str, key: str) -> KeyRange | None:

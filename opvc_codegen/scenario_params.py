@@ -237,9 +237,31 @@ class OpvcRobustParams(OpvcParams):
                 raise ParameterError(f"{name}: {f} must be 0 or 1 (a switch), got {getattr(self, f)!r}")
 
 
+@dataclass(frozen=True)
+class ConservativeParams(PvcParams):
+    """The practitioner's baseline (``conservative``, beyond the paper): the nominal plan re-solved
+    offline with the torque limits shrunk to τ_max/(1 + ε), τ_min/(1 + ε) (an assumed bound ε on
+    the relative torque-model error), tracked by PVC (12)-(13) whose bounds (6) keep the real
+    limits. The PVC fields are [pvc]'s unless [conservative] sets them.
+
+    eps: ε (>= 0; 0 is PVC on the nominal plan). Its own key, not ``[critical] eps`` (that one
+    places w(s) of (33)); its default 0.1 is the paper's mass error, where the plan is the true
+    model's optimum.
+    """
+
+    method: ClassVar[str] = "conservative"
+    eps: float = 0.1
+
+    def _check(self, name: str) -> None:
+        if self.eps < 0:
+            raise ParameterError(f"{name}: eps must be >= 0 (the limits shrunk to τ/(1 + eps)), "
+                                 f"got {self.eps!r}")
+
+
 #: The parameter class of each method.
 METHOD_PARAMS: dict[str, type[PvcParams]] = {"pvc": PvcParams, "adaptive": AdaptiveParams,
                                              "opvc": OpvcParams, "opvc_robust": OpvcRobustParams}
+METHOD_PARAMS["conservative"] = ConservativeParams
 METHODS = tuple(METHOD_PARAMS)
 
 
@@ -298,6 +320,7 @@ class Scenario:
     adaptive: AdaptiveParams = field(default_factory=AdaptiveParams)
     opvc: OpvcParams = field(default_factory=OpvcParams)
     opvc_robust: OpvcRobustParams = field(default_factory=OpvcRobustParams)
+    conservative: ConservativeParams = field(default_factory=ConservativeParams)
     k_gamma_paper: float = 1900.0
     # [true_model] beyond the mass scale; None lists mean zeros
     link_mass_error: float = 0.0

@@ -29,7 +29,8 @@ class RunStatus(StrEnum):
     DID_NOT_FINISH = "did_not_finish"  # t_max reached or stalled before s = 1
     DIVERGED = "diverged"          # non-finite state, torque or s̈ (path, settle window, any run)
     REJECTED = "rejected"          # not run: the law's sampled feedback loop is unstable on this
-                                   # plant (opvc_runtime.simulation.stability), named before any simulation
+                                   # plant (opvc_runtime.simulation.stability), named before any simulation,
+                                   # or the run's own plan cannot be made (conservative's τ/(1 + ε))
 
 
 #: ṡ (1/s) at s = 1 up to which a run counts as having stopped at the end of the path.

@@ -25,6 +25,7 @@ log = logging.getLogger("opvc")
 REACHED_END = ("finished", "overran_end")
 ROWS = ("pvc", "pvc_least_violation", "adaptive_min_k_gamma", "adaptive_paper_k_gamma", "opvc",
         "opvc_robust")
+ROWS += ("conservative",)  # beyond the paper: the plan re-solved with τ/(1 + ε), tracked by PVC
 
 # Grid of `opvc tune` (w_low, w_high): the paper picked the pair with the shortest inversion-free T.
 TUNE_W_LOW = (0.0, 10.0, 50.0, 100.0, 200.0)
@@ -188,12 +189,13 @@ def stable_plant(offline, mass_scale: float | None = None, allow_unstable: bool 
 
 
 def guarded_run(run, data, method: str, params, label: str):
-    """``run()`` (a closed-loop run returning a SimResult), or, if it raises a divergence
+    """``run()`` (a closed-loop run returning a SimResult), or ``rejected`` if the run's own plan
+    cannot be made (:class:`~opvc_codegen.errors.ToppInfeasibleError`), or, if it raises a divergence
     anyway (:class:`~opvc_codegen.errors.SimulationError`, a singular or non-finite linear
     algebra), the ``diverged`` result naming it: one run never aborts a job of many."""
     import numpy as np
 
-    from opvc_codegen.errors import SimulationError
+    from opvc_codegen.errors import SimulationError, ToppInfeasibleError
 
     from opvc_runtime.simulation.simulate import failed_result
 
@@ -201,6 +203,8 @@ def guarded_run(run, data, method: str, params, label: str):
         return run()
     except (SimulationError, FloatingPointError, np.linalg.LinAlgError) as exc:
         return failed_result(data, method, params, label, "diverged", f"{type(exc).__name__}: {exc}")
+    except ToppInfeasibleError as exc:  # a plan of its own that cannot be made (conservative)
+        return failed_result(data, method, params, label, "rejected", str(exc))
 
 
 def print_rows(rows) -> None:
@@ -246,6 +250,8 @@ def row_method(scenario, label: str) -> tuple[str, dict[str, Any]]:
         return "opvc", method_params(scenario, "opvc")
     if label == "opvc_robust":  # beyond the paper: [opvc_robust], the same defaults everywhere
         return "opvc_robust", method_params(scenario, "opvc_robust")
+    if label == "conservative":  # beyond the paper: [conservative] (its PVC fields: [pvc]'s)
+        return "conservative", method_params(scenario, "conservative")
     raise ScenarioError(f"unknown row {label!r}; use one of {', '.join(ROWS)}")
 
 
@@ -344,6 +350,7 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     run("adaptive_paper_k_gamma", *row_method(sc, "adaptive_paper_k_gamma"))
     run("opvc", *row_method(sc, "opvc"))
     run("opvc_robust", *row_method(sc, "opvc_robust"))
+    run("conservative", *row_method(sc, "conservative"))
 
     wall = {"rows": time.perf_counter() - t_rows, "build": t_rows - t_build}
     rows = [r.metrics() for r in results]

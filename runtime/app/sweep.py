@@ -310,18 +310,19 @@ def _simulate_row(off, scenario, label: str, k_gamma: float | None,
 
 def run_task(task: dict[str, Any], blob: bytes | None = None) -> dict[str, Any]:
     """One run (or the seed-0 k_γ search) on a worker; never raises: errors become the row
-    (``rejected``: the law's loop is unstable on the cell's plant, not run; ``diverged``: a
+    (``rejected``: the law's loop is unstable on the cell's plant, or the run's own plan cannot be
+    made (``conservative``), not run; ``diverged``: a
     divergence that escaped the run itself; ``error``: anything else)."""
     import numpy as np
 
-    from opvc_codegen.errors import SimulationError, UnstableLoopError
+    from opvc_codegen.errors import SimulationError, ToppInfeasibleError, UnstableLoopError
 
     try:
         off = _offline_result(task["case_key"], blob)
         row, k = _simulate_row(off, task["scenario"], task["label"], task["k_gamma"],
                                task.get("allow_unstable", False))
         return {"row": row, "k_gamma": k}
-    except UnstableLoopError as exc:
+    except (UnstableLoopError, ToppInfeasibleError) as exc:  # the loop or the run's own plan
         return {"row": _error_row(task["label"], str(exc), "rejected"), "k_gamma": None}
     except (SimulationError, FloatingPointError, np.linalg.LinAlgError) as exc:
         return {"row": _error_row(task["label"], f"{type(exc).__name__}: {exc}", "diverged"),

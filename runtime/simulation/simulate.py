@@ -38,6 +38,24 @@ def scenario_params(scenario, method: str) -> PvcParams:
     return scenario.params(method)
 
 
+#: Methods whose step is another method's on a plan of their own: method -> that step's method.
+TRACKED_BY = {"conservative": "pvc"}
+
+
+def step_inputs(offline: OfflineResult, method: str, params: PvcParams) -> tuple[OfflineResult, str, PvcParams]:
+    """(offline data, method, validated parameters) the step of a run of ``method`` runs on:
+    ``conservative`` is PVC (its [pvc] fields, the real limits in the bounds (6)) tracking its own
+    plan (:func:`~opvc_codegen.pipeline.conservative_profile`); every other method its own, as given."""
+    if method not in TRACKED_BY:
+        return offline, method, params
+    from opvc_codegen.pipeline import conservative_profile
+
+    step_method = TRACKED_BY[method]
+    plan = conservative_profile(offline, params.eps)
+    base = {k: v for k, v in params.as_dict().items() if k in validate_params(step_method).as_dict()}
+    return replace(offline, profile=plan), step_method, validate_params(step_method, base)
+
+
 def make_plant(offline: OfflineResult, mass_scale: float | None = None):
     """The DART plant of the scenario's true robot: ``[true_model]`` (mass scale, payload,
     per-link error, friction with its shape and error, armature, torque rate limit, sub-steps)
@@ -171,6 +189,7 @@ def simulate(
     The law, sensors and plant come from ``offline.scenario`` (:func:`make_law`,
     :func:`make_sensors`, :func:`make_plant`).
 
+    ``conservative`` runs PVC on its own plan (:func:`step_inputs`; ``extra["T_plan"]``).
     ``engine``: ``"c"`` (default) runs the compiled step; where it cannot
     (:func:`~opvc_runtime.control.step_engine.compiled_support`: a method without compiled
     kernel, a controller model other than the compiled one, a ``solver`` object) the Python
@@ -180,23 +199,26 @@ def simulate(
     if engine not in ENGINES:
         raise ScenarioError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
     params = validate_params(method, params)
-    note = se.compiled_support(offline, method, params, solver) if engine == "c" else None
+    run_off, step_method, step_p = step_inputs(offline, method, params)
+    note = se.compiled_support(run_off, step_method, step_p, solver) if engine == "c" else None
     compiled = engine == "c" and note is None
     if plant is None:
         plant = make_plant(offline, mass_scale)
     sensor = make_sensors(offline)
     law = make_law(offline)
-    sp = run_step_params(offline, method, params, dt)
+    sp = run_step_params(run_off, step_method, step_p, dt)
     n_stall = loop.stall_steps(stall_time, dt)
     if compiled:  # no Python reference: the compiled step derives from the same StepParams
-        cs = se.CompiledStep(offline, sp, law, tau_plant=plant.tau_max, end_tol=end_tol,
+        cs = se.CompiledStep(run_off, sp, law, tau_plant=plant.tau_max, end_tol=end_tol,
                              n_stall=n_stall, meas_is_true=not sensor.active)
         backend = CompiledBackend(cs, law, offline.robot)
         extra = {"engine": "c"}
     else:
-        gen = make_reference(offline, method, sp, solver=solver, law=law)
+        gen = make_reference(run_off, step_method, sp, solver=solver, law=law)
         backend = ReferenceBackend(gen, law, offline.robot, dt=dt, end_tol=end_tol, n_stall=n_stall)
         extra = {"engine": "python", **({"engine_note": note} if note else {})}
+    if run_off is not offline:  # its own plan: the nominal one stays the row's T_nominal
+        extra["T_plan"] = float(run_off.profile.T)
     return loop.closed_loop(offline, backend, plant, sensor, method=method, params=params, label=label,
                             t_max=t_max, stall_time=stall_time, settle_time=settle_time,
                             raise_on_divergence=raise_on_divergence, dt=dt, extra=extra)
@@ -209,9 +231,11 @@ def start_run(offline, method: str, params=None, plant=None, *, meas_is_true: bo
     or the given one) reset to q = f(0), the scenario's law, the Python reference of the run's
     :class:`~opvc_runtime.control.params.StepParams` (``gen``; None with ``reference=False``: the
     compiled step needs none) and the :class:`~opvc_runtime.control.step_engine.CompiledStep`
-    built from the same object, reset. ``kw`` go to the CompiledStep."""
+    built from the same object, reset (a :data:`TRACKED_BY` method: its step's, on its plan).
+    ``kw`` go to the CompiledStep."""
     if plant is None:
         plant = make_plant(offline)
+    offline, method, params = step_inputs(offline, method, validate_params(method, params))
     law = make_law(offline)
     sp = run_step_params(offline, method, params, dt)
     gen = make_reference(offline, method, sp, law=law) if reference else None
