@@ -196,8 +196,8 @@ def test_scenario_keys_lists_every_key_with_its_range(capsys):
     from opvc_runtime.app.cli import main
 
     assert main(["scenario", "keys"]) == 0
-    out = capsys.readouterr().out
+    lines = capsys.readouterr().out.splitlines()
     for sec, key in _keys():
-        rng = key_range(sec, key)
-        line = next(x for x in out.splitlines() if x.split()[:1] == [key])
+        rng = key_range(sec, key)  # the key's line in its own section (eps: [critical], [conservative])
+        line = next(x for x in lines[lines.index(f"[{sec}]") + 1:] if x.split()[:1] == [key])
         assert rng is None or rng.describe() in line, line

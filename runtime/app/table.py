@@ -97,7 +97,7 @@ def shown_metrics(row: Mapping) -> dict:
     if row.get("status") not in (None, "-", RunStatus.FINISHED, RunStatus.OVERRAN_END):
         for k in PATH_METRICS:
             out[k] = None
-    if row.get("method") == "pvc":
+    if row.get("method") in ("pvc", "conservative"):
         out["gamma_mean"] = out["gamma_f"] = None  # γ ≡ 1, not a scaling method
     return out
 
