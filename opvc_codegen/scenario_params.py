@@ -1,5 +1,6 @@
 """The parameters of a scenario as frozen dataclasses: the methods' (:class:`PvcParams`,
-:class:`AdaptiveParams`, :class:`OpvcParams`, :class:`OpvcRobustParams`; each validates in
+:class:`AdaptiveParams`, :class:`OpvcParams`, :class:`OpvcRobustParams`,
+:class:`ConservativeParams`; each validates in
 ``__post_init__`` and holds the one set of defaults), the whole :class:`Scenario`, and the
 controller's constants. The TOML format and its loading: :mod:`opvc_codegen.scenario`; the key
 schema and ranges: :mod:`opvc_codegen.scenario_keys`.
