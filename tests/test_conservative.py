@@ -77,3 +77,12 @@ def test_bad_eps_is_one_line(cylinder_offline, capsys):
     assert "conservative: no plan meets the torque limits / (1 + eps)" in err[1], err
     with pytest.raises(ToppInfeasibleError):
         conservative_profile(cylinder_offline, 0.5)
+
+
+def test_it_is_a_row_of_reproduce_and_sweep(cylinder_offline):
+    from opvc_runtime.app.commands import ROWS, row_method
+    from opvc_runtime.app.sweep import parse_methods
+
+    method, params = row_method(cylinder_offline.scenario, "conservative")
+    assert "conservative" in ROWS and parse_methods("opvc,conservative") == ["opvc", "conservative"]
+    assert method == "conservative" and params.eps == 0.1 and params.alpha == cylinder_offline.scenario.pvc.alpha
