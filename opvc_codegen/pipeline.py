@@ -227,6 +227,7 @@ ONLINE_SECTIONS: dict[str, tuple[str, ...]] = {
     "adaptive": ("adaptive", "k_gamma_paper"),
     "opvc": ("opvc",),
     "opvc_robust": ("opvc_robust",),
+    "opvc_replan": ("opvc_replan",),
 }
 #: ... and the single keys of the other sections (``section.key`` -> field): friction acts only on
 #: the DART plant; the w(s) rule is read from the run's scenario (OfflineResult.weighted_regions),

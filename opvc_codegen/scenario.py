@@ -60,6 +60,7 @@ from .scenario_params import (
     ROBUST_WEIGHTINGS,
     AdaptiveParams,
     OpvcParams,
+    OpvcReplanParams,
     OpvcRobustParams,
     PathSpec,
     PvcParams,
@@ -71,7 +72,7 @@ from .scenario_params import (
 __all__ = [
     "AdaptiveParams", "BUILTIN_SCENARIOS", "CONTROL_LAWS", "EXPERIMENT_KD", "EXPERIMENT_KQ",
     "INVERSION_POLICIES", "KEY_RANGES", "KeyRange", "MAX_SUBSTEPS", "MAX_TORQUE_RATE",
-    "METHOD_PARAMS", "METHOD_SECTIONS", "METHODS", "OpvcParams", "OpvcRobustParams",
+    "METHOD_PARAMS", "METHOD_SECTIONS", "METHODS", "OpvcParams", "OpvcReplanParams", "OpvcRobustParams",
     "PANDA_CONTROLLER_FRICTION", "PARAM_RANGES", "PVC_ONLY_PARAMS", "PathSpec", "PvcParams",
     "ROBUST_PREDICTIONS", "ROBUST_WEIGHTINGS", "SCHEMA", "Scenario", "apply_overrides",
     "builtin_scenario_text", "check_range", "check_types", "controller_friction", "key_listing",
@@ -404,6 +405,8 @@ def _from_data(data: dict[str, Any], text: str, origin: str, name: str | None,
     # every scenario
     opvc_robust = _section_params(OpvcRobustParams, data.get("opvc_robust", {}),
                                   {"terminal_stop": pvc.terminal_stop}, origin, "opvc_robust")
+    opvc_replan = _section_params(OpvcReplanParams, data.get("opvc_replan", {}),
+                                  {"terminal_stop": pvc.terminal_stop}, origin, "opvc_replan")
     scenario = Scenario(
         name=sc.get("name", name or (Path(origin).stem if origin.endswith(".toml") else origin)),
         description=sc.get("description", D["description"]),
@@ -424,6 +427,7 @@ def _from_data(data: dict[str, Any], text: str, origin: str, name: str | None,
         adaptive=adaptive,  # type: ignore[arg-type]
         opvc=opvc,  # type: ignore[arg-type]
         opvc_robust=opvc_robust,  # type: ignore[arg-type]
+        opvc_replan=opvc_replan,  # type: ignore[arg-type]
         k_gamma_paper=_positive(origin, "[adaptive] k_gamma_paper",
                                 ada_body.get("k_gamma_paper", D["k_gamma_paper"]), allow_zero=True),
         **_realism(data, origin, n, robot_name),

@@ -70,6 +70,8 @@ Sections and keys (every key optional except the path; unknown keys are errors):
                  N = 5: Table II)
     [opvc_robust] the fields of OpvcRobustParams (robust OPVC, beyond the paper; inherits neither
                  [opvc] nor [pvc], but for [pvc] terminal_stop: the same defaults for every scenario)
+    [opvc_replan] the fields of OpvcReplanParams (opvc_robust's, then replan_period R = 50 ms and
+                 replan_latency L = 5 ms; inherits like [opvc_robust])
 """
 
 from __future__ import annotations
@@ -85,6 +87,7 @@ from .scenario_params import (
     METHOD_PARAMS,
     AdaptiveParams,
     OpvcParams,
+    OpvcReplanParams,
     OpvcRobustParams,
     PvcParams,
 )
@@ -126,6 +129,7 @@ SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
     "adaptive": {**param_schema(AdaptiveParams), "k_gamma_paper": (int, float)},
     "opvc": param_schema(OpvcParams),
     "opvc_robust": param_schema(OpvcRobustParams),
+    "opvc_replan": param_schema(OpvcReplanParams),
 }
 
 
@@ -274,10 +278,13 @@ PARAM_RANGES: dict[str, KeyRange] = {
                         "step)", integer=True),
     "brake_kappa": KeyRange(0, 1, "", "fraction of the deceleration capability", lo_open=True),
     "braking": _SWITCH, "brake_state": _SWITCH, "denoised_bounds": _SWITCH,
+    "replan_period": KeyRange(1, 60000, "ms", "R, a re-plan every R steps", integer=True),
+    "replan_latency": KeyRange(0, 60000, "ms", "L, the plan takes effect L steps after its state "
+                               "(<= replan_period)", integer=True),
 }
 
 #: Method sections (their numeric keys take their range from PARAM_RANGES).
-METHOD_SECTIONS = ("pvc", "adaptive", "opvc", "opvc_robust")
+METHOD_SECTIONS = ("pvc", "adaptive", "opvc", "opvc_robust", "opvc_replan")
 
 
 def key_range(section: str, key: str) -> KeyRange | None:

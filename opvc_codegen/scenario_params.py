@@ -1,5 +1,6 @@
 """The parameters of a scenario as frozen dataclasses: the methods' (:class:`PvcParams`,
-:class:`AdaptiveParams`, :class:`OpvcParams`, :class:`OpvcRobustParams`; each validates in
+:class:`AdaptiveParams`, :class:`OpvcParams`, :class:`OpvcRobustParams`, :class:`OpvcReplanParams`;
+each validates in
 ``__post_init__`` and holds the one set of defaults), the whole :class:`Scenario`, and the
 controller's constants. The TOML format and its loading: :mod:`opvc_codegen.scenario`; the key
 schema and ranges: :mod:`opvc_codegen.scenario_keys`.
@@ -237,9 +238,36 @@ class OpvcRobustParams(OpvcParams):
                 raise ParameterError(f"{name}: {f} must be 0 or 1 (a switch), got {getattr(self, f)!r}")
 
 
+@dataclass(frozen=True)
+class OpvcReplanParams(OpvcRobustParams):
+    """OPVC with re-planning on the learned model (``opvc_replan``, beyond the paper; design in
+    opvc_runtime.control.replan.OPVCReplan): opvc_robust whose reference profile is replaced by
+    the fast TOPP re-solved over the remaining path on the corrected model (1 + θ)⊙(…) + r̂.
+
+    Section ``[opvc_replan]`` only (like [opvc_robust]: it inherits no other section but [pvc]
+    terminal_stop); every opvc_robust field is its own here, with the same defaults. Additional
+    fields: replan_period R (ms, a re-plan every R steps of 1 ms once θ has settled),
+    replan_latency L (ms, the new profile takes effect L ms after the state it was planned from;
+    5 >= 2 × the solve's p99 measured on this machine, docs: opvc_replan).
+    """
+
+    method: ClassVar[str] = "opvc_replan"
+    replan_period: int = 50
+    replan_latency: int = 5
+
+    def _check(self, name: str) -> None:
+        super()._check(name)
+        if self.replan_period < 1:
+            raise ParameterError(f"{name}: replan_period must be >= 1 (ms), got {self.replan_period!r}")
+        if not 0 <= self.replan_latency <= self.replan_period:
+            raise ParameterError(f"{name}: replan_latency must be in [0, replan_period] (ms; one plan "
+                                 f"in flight at a time), got {self.replan_latency!r}")
+
+
 #: The parameter class of each method.
 METHOD_PARAMS: dict[str, type[PvcParams]] = {"pvc": PvcParams, "adaptive": AdaptiveParams,
-                                             "opvc": OpvcParams, "opvc_robust": OpvcRobustParams}
+                                             "opvc": OpvcParams, "opvc_robust": OpvcRobustParams,
+                                             "opvc_replan": OpvcReplanParams}
 METHODS = tuple(METHOD_PARAMS)
 
 
@@ -298,6 +326,7 @@ class Scenario:
     adaptive: AdaptiveParams = field(default_factory=AdaptiveParams)
     opvc: OpvcParams = field(default_factory=OpvcParams)
     opvc_robust: OpvcRobustParams = field(default_factory=OpvcRobustParams)
+    opvc_replan: OpvcReplanParams = field(default_factory=OpvcReplanParams)
     k_gamma_paper: float = 1900.0
     # [true_model] beyond the mass scale; None lists mean zeros
     link_mass_error: float = 0.0

@@ -135,6 +135,8 @@ class ToppProfile:
     max_violation: float = 0.0
     iterations: int = 0
     setup_time_s: float = 0.0
+    #: the dynamics tables of another profile on the same nodes (:meth:`with_speeds`)
+    shared_tables: ProfileTables | None = field(default=None, repr=False, compare=False)
     t_nodes: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -152,8 +154,10 @@ class ToppProfile:
         # scalar state(s) of the 1 kHz loop: Python lists and bisection, no array creation
         self._s_list, self._b_list, self._a_list = self.s.tolist(), self.b.tolist(), self.a.tolist()
         self._horizon: HorizonTables | None = None
-        self._tables: ProfileTables | None = None
-        if self.robot is not None and self.joint_path is not None:
+        self._tables: ProfileTables | None = self.shared_tables
+        if self._tables is not None and self._tables.s.size != 2 * self.s.size - 1:
+            raise InputShapeError("shared_tables belong to a profile on another grid")
+        if self._tables is None and self.robot is not None and self.joint_path is not None:
             tab_s = np.empty(2 * self.s.size - 1)
             tab_s[0::2] = self.s
             tab_s[1::2] = 0.5 * (self.s[:-1] + self.s[1:])
@@ -340,6 +344,13 @@ class ToppProfile:
                            joint_path=self.joint_path if joint_path is None else joint_path,
                            grid=self.grid, max_violation=self.max_violation,
                            iterations=self.iterations, setup_time_s=self.setup_time_s)
+
+    def with_speeds(self, b, a, T: float, status: str = "optimal",
+                    solve_time_s: float = 0.0) -> "ToppProfile":
+        """Another (b, a) on the same nodes and dynamics tables (a re-planned profile: no path
+        dynamics recomputed)."""
+        return ToppProfile(s=self.s, b=b, a=a, T=T, solve_time_s=solve_time_s, status=status,
+                           grid=self.grid, shared_tables=self.tables)
 
     def constraint_violation(self, robot=None, joint_path=None) -> dict[str, float]:
         """Max violation of torque, joint acceleration (midpoints) and velocity (nodes) limits."""

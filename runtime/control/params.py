@@ -17,7 +17,8 @@ import numpy as np
 
 from opvc_codegen.defaults import CONTROL_DT
 from opvc_codegen.errors import ParameterError
-from opvc_codegen.scenario import AdaptiveParams, OpvcParams, OpvcRobustParams, PvcParams, method_params
+from opvc_codegen.scenario import (AdaptiveParams, OpvcParams, OpvcReplanParams, OpvcRobustParams, PvcParams,
+                                   method_params)
 
 #: relative shrink of the torque limits of the online bounds (6) (module docstring of
 #: :mod:`opvc_runtime.control.pvc`): an s̈ exactly on a bound never commands a torque a rounding
@@ -52,6 +53,7 @@ class StepParams:
     robust.OPVCRobust`): ``lam`` = exp(−dt/T_θ), ``reg2`` = ρ², ``lam_r`` (None: no r̂),
     ``warmup_steps`` = 3 T_θ/dt, the look-ahead grid ``brake_offsets`` = j L/M with spacing
     ``brake_step``, and the online-w windows ``window_lo`` <= j < ``window_hi`` per horizon point.
+    opvc_replan: ``replan_steps`` = R/dt, ``latency_steps`` = L/dt (0 for every other method).
     """
 
     method: str
@@ -78,6 +80,8 @@ class StepParams:
     brake_step: float = 0.0
     window_lo: np.ndarray | None = None
     window_hi: np.ndarray | None = None
+    replan_steps: int = 0
+    latency_steps: int = 0
 
     @property
     def n(self) -> int:
@@ -127,6 +131,9 @@ def step_params(method: str, params: PvcParams | Mapping[str, Any] | None, *, ta
               "warmup_steps": 3.0 * p.theta_time / dt,
               "brake_offsets": _frozen(np.arange(M + 1) * step), "brake_step": step,
               "window_lo": _frozen(np.maximum(kk - 1, 0)), "window_hi": _frozen(np.minimum(kk + 2, M) + 1)}
+    if isinstance(p, OpvcReplanParams):
+        kw["replan_steps"] = max(int(round(p.replan_period * 1e-3 / dt)), 1)
+        kw["latency_steps"] = int(round(p.replan_latency * 1e-3 / dt))
     return StepParams(
         method=method, params=p, dt=dt, tau_min=_frozen(tau_min), tau_max=_frozen(tau_max),
         tau_lo_b=_frozen(mid - half), tau_hi_b=_frozen(mid + half),

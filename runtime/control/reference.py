@@ -32,16 +32,18 @@ from opvc_runtime.control.controller import ControlLaw
 from opvc_runtime.control.opvc import OPVC, region_weighting
 from opvc_runtime.control.params import DT, TAU_MARGIN, StepParams, step_params, validate_params
 from opvc_runtime.control.pvc import PVC, AdaptivePVC, ReferenceGenerator
+from opvc_runtime.control.replan import OPVCReplan
 from opvc_runtime.control.robust import OPVCRobust, brake_backward, theta_estimate
 
-__all__ = ["BETA_EPS", "DT", "GENERATORS", "OPVC", "PVC", "TAU_MARGIN", "AdaptivePVC", "OPVCRobust",
+__all__ = ["BETA_EPS", "DT", "GENERATORS", "OPVC", "PVC", "TAU_MARGIN", "AdaptivePVC", "OPVCReplan", "OPVCRobust",
            "ReferenceGenerator", "StepParams", "brake_backward", "least_violation", "make_generator",
            "max_violation", "region_weighting", "saturate", "sddot_bounds", "step_params",
            "theta_estimate", "validate_params"]
 
 #: the generator class of each method
 GENERATORS: dict[str, type[ReferenceGenerator]] = {
-    "pvc": PVC, "adaptive": AdaptivePVC, "opvc": OPVC, "opvc_robust": OPVCRobust}
+    "pvc": PVC, "adaptive": AdaptivePVC, "opvc": OPVC, "opvc_robust": OPVCRobust,
+    "opvc_replan": OPVCReplan}
 
 
 def make_generator(method: str, robot, joint_path, profile,
@@ -50,7 +52,8 @@ def make_generator(method: str, robot, joint_path, profile,
                    weighting: Callable[[np.ndarray], np.ndarray] | None = None,
                    critical_regions: Sequence[tuple[float, float]] | None = None,
                    dt: float = DT) -> ReferenceGenerator:
-    """The generator of ``method`` (``pvc``, ``adaptive``, ``opvc`` or ``opvc_robust``) on
+    """The generator of ``method`` (``pvc``, ``adaptive``, ``opvc``, ``opvc_robust`` or
+    ``opvc_replan``) on
     ``robot``, ``joint_path`` and ``profile``. ``params``: the run's :class:`StepParams`, or the
     method's parameters (validated here) with the QP's limits ``tau_min``, ``tau_max`` (default
     the robot's, symmetric) and the period ``dt``. ``law``: the control law in force (default

@@ -200,6 +200,8 @@ def compiled_support(offline, method: str, params=None, solver=None) -> str | No
     model other than the compiled nominal Panda."""
     if solver is not None:
         return "a QP solver object was given (the compiled step calls the generated QP itself)"
+    if method == "opvc_replan":
+        return "no compiled opvc_replan step yet: its re-plan runs on the Python reference"
     robot, why = robot_of(offline)
     if robot is None:
         return why

@@ -324,6 +324,9 @@ def closed_loop(offline, backend: StepBackend, plant: Plant, sensor: SensorModel
     saturated_steps, steps = int(plant.saturated_steps), int(plant.steps)
     rate_limited_steps = int(getattr(plant, "rate_limited_steps", 0))
     method_extra = backend.result_extra(tr, n_path)  # the state after the path
+    note = method_extra.pop("message_note", None)  # a method's word on the run (opvc_replan's fallback)
+    if note:
+        message = f"{message}; {note}" if message else note
     settle_emax_mm = None
     if end_speed is not None:  # the reference reached s = 1: hold q_r = f(1) and watch the tip
         settle_emax_mm, more, why = _settle(backend, plant, sensor, offline, settle_time, dt)

@@ -112,7 +112,7 @@ def make_reference(offline: OfflineResult, method: str,
     :class:`StepParams` (:func:`run_step_params`), or the method's parameters with the period ``dt``."""
     sp = params if isinstance(params, StepParams) else run_step_params(offline, method, params, dt)
     kw: dict[str, Any] = {"law": make_law(offline) if law is None else law}
-    if method in ("opvc", "opvc_robust"):
+    if method in ("opvc", "opvc_robust", "opvc_replan"):
         kw["weighting"] = horizon_weighting(offline, sp.params.w_low, sp.params.w_high)
         if solver is not None:
             kw["solver"] = solver

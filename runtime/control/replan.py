@@ -1,0 +1,121 @@
+"""OPVC with re-planning on the learned model (``opvc_replan``, beyond the paper):
+:class:`OPVCReplan`, opvc_robust whose reference profile is re-solved online."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from opvc_codegen.errors import ScenarioError
+from opvc_codegen.topp_fast import TridiagToppSolver, corrected_model
+from opvc_codegen.topp_grid import traversal_time
+
+from opvc_runtime.control.controller import ControlLaw
+from opvc_runtime.control.params import StepParams
+from opvc_runtime.control.robust import OPVCRobust
+
+
+class OPVCReplan(OPVCRobust):
+    """opvc_robust (:class:`~opvc_runtime.control.robust.OPVCRobust`: θ, r̂, σ̂, the QP with its
+    braking row) whose reference profile ṡ_r(s) is replaced by the TOPP (23)-(27) re-solved over
+    the remaining path on the corrected model (parameters :class:`OpvcReplanParams
+    <opvc_codegen.scenario.OpvcReplanParams>`, R = ``replan_period``, L = ``replan_latency``).
+
+    Every R steps once θ has settled (n > 3 T_θ/dt), at the step's (s, ṡ):
+
+    1. start node i0: the first grid node at or after s + ṡ L (where the path state is when the
+       plan takes effect); none within 2 intervals of the end;
+    2. model τ = (1 + θ)⊙(Γ1 s̈ + Γ2 ṡ² + G) + r̂ (:func:`~opvc_codegen.topp_fast.corrected_model`)
+       with the limits shrunk by the noise margin m (at most β = ``margin_headroom`` of the half
+       range), the acceleration and velocity limits of the offline grid;
+    3. the fast TOPP (:class:`~opvc_codegen.topp_fast.TridiagToppSolver`) from node i0 with
+       ṡ(s_{i0}) = ṡ, warm from the run's previous plan (a cold solve if the warm one fails);
+       the nodes before i0 keep the profile in force;
+    4. if the start is infeasible (too fast to brake on this model) or the path is (a set
+       empty), the solver's maximum-braking profile from (s_{i0}, ṡ) is the plan, and the run's
+       message says so (``fallbacks``);
+    5. the plan replaces the profile L steps later (``pending``); at the switch γ and x_prev
+       restart at 1 (the plan starts at the measured speed). The QP and its braking row keep
+       scaling against what the model misses between plans.
+
+    State beyond opvc_robust's: ``profile`` (the one in force; ``nominal`` at reset), ``pending``
+    ((step, profile) or None), ``replans``, ``fallbacks`` ((t, s, message) each), ``warm``.
+    """
+
+    method = "opvc_replan"
+
+    def __init__(self, robot, joint_path, profile, step_params: StepParams, *, solver=None,
+                 weighting=None, critical_regions=None, law: ControlLaw | None = None) -> None:
+        if profile.grid is None:
+            raise ScenarioError("opvc_replan needs the offline profile's TOPP grid (profile.grid)")
+        self.nominal = profile
+        self.grid = profile.grid
+        self.topp = TridiagToppSolver(self.grid.K, self.grid.n)
+        super().__init__(robot, joint_path, profile, step_params, solver=solver, weighting=weighting,
+                         critical_regions=critical_regions, law=law)
+
+    def reset(self) -> None:
+        super().reset()
+        self.profile = self.nominal
+        self.pending: tuple[int, Any] | None = None
+        self.replans = 0
+        self.fallbacks: list[tuple[float, float, str]] = []
+        self.warm = False
+        self.t = 0.0
+
+    def result_extra(self) -> dict[str, Any]:
+        out = {**super().result_extra(), "replans": self.replans, "replan_fallbacks": len(self.fallbacks)}
+        if self.fallbacks:
+            t, s, msg = self.fallbacks[0]
+            more = f" (and {len(self.fallbacks) - 1} more)" if len(self.fallbacks) > 1 else ""
+            out["message_note"] = (f"opvc_replan fell back to maximum braking on the corrected model "
+                                   f"at t = {t:.3f} s, s = {s:.4f}{more}: {msg}")
+        return out
+
+    # -- the plan ---------------------------------------------------------------------------------
+    def plan(self, s: float, sd: float):
+        """The re-planned profile from (s, ṡ) (class docstring, steps 1-4), or None at the end."""
+        sp, p, g = self.step_params, self.params, self.grid
+        s_eff = s + sd * sp.latency_steps * sp.dt
+        i0 = int(np.searchsorted(g.s, s_eff - 1e-12, side="left"))
+        if i0 >= g.K - 2:
+            return None
+        half = 0.5 * (g.tau_max - g.tau_min)
+        m = np.minimum(self.margin, p.margin_headroom * half)
+        grid = replace(g, tau_max=g.tau_max - m, tau_min=g.tau_min + m)
+        self.topp.set_grid(grid, corrected_model(grid, self.theta, self.r_hat))
+        res = self.topp.solve_from(i0, sd, warm=self.warm)
+        if res.status != "optimal" and self.warm:
+            res = self.topp.solve_from(i0, sd, warm=False)
+        self.warm = res.status == "optimal"
+        b = self.profile.b.copy()
+        b[i0:] = np.maximum(res.b[i0:], 0.0)
+        if res.status != "optimal":
+            why = res.worst["message"] if res.worst else res.solver_status
+            self.fallbacks.append((self.t, s, why))
+        a = np.diff(b) / (2.0 * np.diff(g.s))
+        self.replans += 1
+        with np.errstate(divide="ignore"):  # a braking plan that stops: T = inf
+            T = traversal_time(g.s, b)
+        return self.nominal.with_speeds(b, a, T, status=res.status,
+                                        solve_time_s=res.solve_time_s)
+
+    # -- the step -------------------------------------------------------------------------------
+    def step(self, t: float, s: float, sd: float, q, dq, fb, f1, f2) -> float:
+        sp = self.step_params
+        self.t = t
+        if self.pending is not None and self.n + 1 >= self.pending[0]:
+            self.profile = self.pending[1]
+            self.pending = None
+            self.gamma = 1.0
+            self.x_prev = 1.0
+        sdd = super().step(t, s, sd, q, dq, fb, f1, f2)
+        if (self.pending is None and self.n > self.warmup_steps
+                and self.n % sp.replan_steps == 0 and math.isfinite(sd)):
+            prof = self.plan(s, sd)
+            if prof is not None:
+                self.pending = (self.n + sp.latency_steps, prof)
+        return sdd

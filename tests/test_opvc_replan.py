@@ -1,0 +1,100 @@
+"""opvc_replan (issue 19, on the Python reference): the method in the registry, a short run that
+re-plans, determinism, one-line parameter errors and a control layer without the plant."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from opvc_codegen.errors import ParameterError, ScenarioError
+from opvc_codegen.scenario import OpvcReplanParams, method_params, parse_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+T_SHORT = 1.2  # past the 3 T_θ warm-up: re-plans happen
+
+
+def _short_run(offline, **over):
+    from opvc_runtime.simulation.simulate import simulate
+
+    p = dataclasses.replace(offline.scenario.opvc_replan, **over)
+    return simulate(offline, "opvc_replan", p, t_max=T_SHORT)
+
+
+def test_registry_defaults_and_compiled_support(cylinder_offline):
+    from opvc_runtime.control import step_engine as se
+    from opvc_runtime.control.reference import GENERATORS, OPVCReplan
+
+    p = method_params("opvc_replan")
+    assert isinstance(p, OpvcReplanParams) and (p.replan_period, p.replan_latency) == (50, 5)
+    assert cylinder_offline.scenario.opvc_replan == p
+    assert GENERATORS["opvc_replan"] is OPVCReplan
+    why = se.compiled_support(cylinder_offline, "opvc_replan", p)
+    assert why is not None and "Python reference" in why
+
+
+def test_short_run_replans_and_is_deterministic(cylinder_offline):
+    a = _short_run(cylinder_offline)
+    b = _short_run(cylinder_offline)
+    assert a.extra["engine"] == "python" and "opvc_replan" in a.extra["engine_note"]
+    assert a.extra["replans"] >= 5
+    assert a.bound_inversions == 0
+    assert np.array_equal(a.s, b.s) and np.array_equal(a.tau_cmd, b.tau_cmd)
+    assert a.message == b.message
+
+
+def test_replan_period_changes_the_run(cylinder_offline):
+    a = _short_run(cylinder_offline, replan_period=200, replan_latency=5)
+    assert 1 <= a.extra["replans"] <= 3
+
+
+@pytest.mark.parametrize("over, word", [({"replan_period": 0}, "replan_period"),
+                                        ({"replan_latency": 60, "replan_period": 50}, "replan_latency"),
+                                        ({"replan_latency": -1}, "replan_latency")])
+def test_bad_params_one_line(over, word):
+    with pytest.raises(ParameterError) as e:
+        method_params("opvc_replan", over)
+    assert word in str(e.value) and "\n" not in str(e.value)
+
+
+def test_toml_section_and_range():
+    text = ('[scenario]\nname = "x"\n[path]\nbuiltin = "cylinder"\n'
+            '[opvc_replan]\nreplan_period = 20\nreplan_latency = 4\n')
+    sc = parse_scenario(text)
+    assert (sc.opvc_replan.replan_period, sc.opvc_replan.replan_latency) == (20, 4)
+    assert sc.opvc_robust == method_params("opvc_robust")  # its own section only
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario(text.replace("replan_period = 20", "replan_period = 2.5"))
+    assert "replan_period" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_cli_bad_param_exit_2(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "opvc_runtime.app.cli", "simulate", "cylinder",
+                          "--method", "opvc_replan", "--set", "opvc_replan.replan_period=0"],
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and "replan_period" in out.stderr
+
+
+def test_control_layer_imports_nothing_of_the_plant():
+    """No plant module is loaded with the control layer, and replan.py's own imports are the
+    nominal model's TOPP, the errors and the control layer (the true model lives in
+    opvc_codegen.model_error, which it never names)."""
+    code = ("import sys\n"
+            "import opvc_runtime.control.replan, opvc_runtime.control.reference\n"
+            "bad = sorted(k for k in sys.modules if k.startswith('opvc_runtime.simulation')\n"
+            "             or k.split('.')[0] == 'dartpy' or k == 'opvc_codegen.pipeline')\n"
+            "print(','.join(bad))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "", out.stdout
+    tree = ast.parse((ROOT / "runtime/control/replan.py").read_text())
+    mods = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    mods |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    allowed = {"__future__", "math", "dataclasses", "typing", "numpy", "opvc_codegen.errors",
+               "opvc_codegen.topp_fast", "opvc_codegen.topp_grid"}
+    assert {m for m in mods if not m.startswith("opvc_runtime.control.")} <= allowed, mods
