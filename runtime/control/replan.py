@@ -34,9 +34,11 @@ class OPVCReplan(OPVCRobust):
     3. the fast TOPP (:class:`~opvc_codegen.topp_fast.TridiagToppSolver`) from node i0 with
        ṡ(s_{i0}) = ṡ, warm from the run's previous plan (a cold solve if the warm one fails);
        the nodes before i0 keep the profile in force;
-    4. if the start is infeasible (too fast to brake on this model) or the path is (a set
-       empty), the solver's maximum-braking profile from (s_{i0}, ṡ) is the plan, and the run's
-       message says so (``fallbacks``);
+    4. if the start is infeasible (too fast to brake in time on this model), the plan is the
+       solver's maximum-braking profile on it from (s_{i0}, ṡ) up to the first node j of
+       i0 + 1, i0 + 2, i0 + 4, ... from which its speed can be re-planned, and the re-plan from
+       there (to rest if none can); a path the model cannot hold (a set empty) gives the
+       maximum-braking profile to rest. The run's message says so (``fallbacks``);
     5. the plan replaces the profile L steps later (``pending``); at the switch γ and x_prev
        restart at 1 (the plan starts at the measured speed). The QP and its braking row keep
        scaling against what the model misses between plans.
@@ -87,21 +89,37 @@ class OPVCReplan(OPVCRobust):
         m = np.minimum(self.margin, p.margin_headroom * half)
         grid = replace(g, tau_max=g.tau_max - m, tau_min=g.tau_min + m)
         self.topp.set_grid(grid, corrected_model(grid, self.theta, self.r_hat))
-        res = self.topp.solve_from(i0, sd, warm=self.warm)
-        if res.status != "optimal" and self.warm:
-            res = self.topp.solve_from(i0, sd, warm=False)
-        self.warm = res.status == "optimal"
+        res = self.solve(i0, sd)
         b = self.profile.b.copy()
         b[i0:] = np.maximum(res.b[i0:], 0.0)
-        if res.status != "optimal":
+        if res.status != "optimal":  # b from i0: the solver's maximum-braking profile
             why = res.worst["message"] if res.worst else res.solver_status
-            self.fallbacks.append((self.t, s, why))
+            j, more = i0 + 1, "; braking to rest"
+            while res.worst and res.worst["kind"] == "start" and j < g.K - 2:
+                again = self.solve(j, math.sqrt(b[j]))
+                if again.status == "optimal":
+                    b[j:] = np.maximum(again.b[j:], 0.0)
+                    more = f"; braking to s = {g.s[j]:.4f}, re-planned from there"
+                    break
+                if b[j] <= 0.0:
+                    break
+                j = i0 + 2 * (j - i0)
+            self.fallbacks.append((self.t, s, why + more))
         a = np.diff(b) / (2.0 * np.diff(g.s))
         self.replans += 1
         with np.errstate(divide="ignore"):  # a braking plan that stops: T = inf
             T = traversal_time(g.s, b)
         return self.nominal.with_speeds(b, a, T, status=res.status,
                                         solve_time_s=res.solve_time_s)
+
+    def solve(self, i0: int, sd: float):
+        """The fast TOPP on the model set last from node i0 at ṡ = ``sd``: warm when the run's
+        last solve was optimal, cold if that fails."""
+        res = self.topp.solve_from(i0, sd, warm=self.warm)
+        if res.status != "optimal" and self.warm:
+            res = self.topp.solve_from(i0, sd, warm=False)
+        self.warm = res.status == "optimal"
+        return res
 
     # -- the step -------------------------------------------------------------------------------
     def step(self, t: float, s: float, sd: float, q, dq, fb, f1, f2) -> float:
