@@ -281,6 +281,7 @@ PARAM_RANGES: dict[str, KeyRange] = {
     "replan_period": KeyRange(1, 60000, "ms", "R, a re-plan every R steps", integer=True),
     "replan_latency": KeyRange(0, 60000, "ms", "L, the plan takes effect L steps after its state "
                                "(<= replan_period)", integer=True),
+    "replan_start": KeyRange(0, 600000, "ms", "the first re-plan (θ learned by then)", integer=True),
 }
 
 #: Method sections (their numeric keys take their range from PARAM_RANGES).

@@ -246,7 +246,7 @@ class OpvcReplanParams(OpvcRobustParams):
 
     Section ``[opvc_replan]`` only (like [opvc_robust]: it inherits no other section but [pvc]
     terminal_stop); every opvc_robust field is its own here, with the same defaults. Additional
-    fields: replan_period R (ms, a re-plan every R steps of 1 ms once θ has settled),
+    fields: replan_period R (ms, a re-plan every R steps of 1 ms from replan_start, ms),
     replan_latency L (ms, the new profile takes effect L ms after the state it was planned from;
     5 >= 2 × the solve's p99 measured on this machine, docs: opvc_replan).
     """
@@ -254,6 +254,7 @@ class OpvcReplanParams(OpvcRobustParams):
     method: ClassVar[str] = "opvc_replan"
     replan_period: int = 50
     replan_latency: int = 5
+    replan_start: int = 600
 
     def _check(self, name: str) -> None:
         super()._check(name)
@@ -262,6 +263,8 @@ class OpvcReplanParams(OpvcRobustParams):
         if not 0 <= self.replan_latency <= self.replan_period:
             raise ParameterError(f"{name}: replan_latency must be in [0, replan_period] (ms; one plan "
                                  f"in flight at a time), got {self.replan_latency!r}")
+        if self.replan_start < 0:
+            raise ParameterError(f"{name}: replan_start must be >= 0 (ms), got {self.replan_start!r}")
 
 
 #: The parameter class of each method.

@@ -50,7 +50,9 @@ def test_short_run_replans_and_is_deterministic(cylinder_offline):
 
 def test_replan_period_changes_the_run(cylinder_offline):
     a = _short_run(cylinder_offline, replan_period=200, replan_latency=5)
-    assert 1 <= a.extra["replans"] <= 3
+    # plans at steps 600, 800, 1000, 1200 (replan_start = 600 ms, T_SHORT = 1.2 s)
+    assert a.extra["replans"] + a.extra["replan_kept"] == 4
+    assert a.extra["replan_time_us"]["n"] == 4
 
 
 @pytest.mark.parametrize("over, word", [({"replan_period": 0}, "replan_period"),
@@ -95,6 +97,6 @@ def test_control_layer_imports_nothing_of_the_plant():
     tree = ast.parse((ROOT / "runtime/control/replan.py").read_text())
     mods = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     mods |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    allowed = {"__future__", "math", "dataclasses", "typing", "numpy", "opvc_codegen.errors",
+    allowed = {"__future__", "math", "time", "dataclasses", "typing", "numpy", "opvc_codegen.errors",
                "opvc_codegen.topp_fast", "opvc_codegen.topp_grid"}
     assert {m for m in mods if not m.startswith("opvc_runtime.control.")} <= allowed, mods

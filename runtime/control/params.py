@@ -53,7 +53,8 @@ class StepParams:
     robust.OPVCRobust`): ``lam`` = exp(−dt/T_θ), ``reg2`` = ρ², ``lam_r`` (None: no r̂),
     ``warmup_steps`` = 3 T_θ/dt, the look-ahead grid ``brake_offsets`` = j L/M with spacing
     ``brake_step``, and the online-w windows ``window_lo`` <= j < ``window_hi`` per horizon point.
-    opvc_replan: ``replan_steps`` = R/dt, ``latency_steps`` = L/dt (0 for every other method).
+    opvc_replan: ``replan_steps`` = R/dt, ``latency_steps`` = L/dt, ``replan_start_steps`` (0 for
+    every other method).
     """
 
     method: str
@@ -82,6 +83,7 @@ class StepParams:
     window_hi: np.ndarray | None = None
     replan_steps: int = 0
     latency_steps: int = 0
+    replan_start_steps: int = 0
 
     @property
     def n(self) -> int:
@@ -134,6 +136,7 @@ def step_params(method: str, params: PvcParams | Mapping[str, Any] | None, *, ta
     if isinstance(p, OpvcReplanParams):
         kw["replan_steps"] = max(int(round(p.replan_period * 1e-3 / dt)), 1)
         kw["latency_steps"] = int(round(p.replan_latency * 1e-3 / dt))
+        kw["replan_start_steps"] = int(round(p.replan_start * 1e-3 / dt))
     return StepParams(
         method=method, params=p, dt=dt, tau_min=_frozen(tau_min), tau_max=_frozen(tau_max),
         tau_lo_b=_frozen(mid - half), tau_hi_b=_frozen(mid + half),

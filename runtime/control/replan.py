@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import replace
 from typing import Any
 
@@ -24,10 +25,11 @@ class OPVCReplan(OPVCRobust):
     the remaining path on the corrected model (parameters :class:`OpvcReplanParams
     <opvc_codegen.scenario.OpvcReplanParams>`, R = ``replan_period``, L = ``replan_latency``).
 
-    Every R steps once θ has settled (n > 3 T_θ/dt), at the step's (s, ṡ):
+    Every R steps from step ``replan_start``/dt on (θ learned), at the step's (s, ṡ):
 
-    1. start node i0: the first grid node at or after s + ṡ L (where the path state is when the
-       plan takes effect); none within 2 intervals of the end;
+    1. start node i0: the last grid node at or before s + ṡ L (where the path state is when the
+       plan takes effect: inside the plan's first interval, never behind a node where the plan
+       starts near rest, which it could only approach); none within 2 intervals of the end;
     2. model τ = (1 + θ)⊙(Γ1 s̈ + Γ2 ṡ² + G) + r̂ (:func:`~opvc_codegen.topp_fast.corrected_model`)
        with the limits shrunk by the noise margin m (at most β = ``margin_headroom`` of the half
        range), the acceleration and velocity limits of the offline grid;
@@ -37,14 +39,16 @@ class OPVCReplan(OPVCRobust):
     4. if the start is infeasible (too fast to brake in time on this model), the plan is the
        solver's maximum-braking profile on it from (s_{i0}, ṡ) up to the first node j of
        i0 + 1, i0 + 2, i0 + 4, ... from which its speed can be re-planned, and the re-plan from
-       there (to rest if none can); a path the model cannot hold (a set empty) gives the
-       maximum-braking profile to rest. The run's message says so (``fallbacks``);
+       there (to rest if none can): ``fallbacks``. If the model cannot hold the path at all (a
+       set empty) or the solver fails, no plan: the profile in force stays (``kept``). The
+       run's message says both;
     5. the plan replaces the profile L steps later (``pending``); at the switch γ and x_prev
        restart at 1 (the plan starts at the measured speed). The QP and its braking row keep
        scaling against what the model misses between plans.
 
     State beyond opvc_robust's: ``profile`` (the one in force; ``nominal`` at reset), ``pending``
-    ((step, profile) or None), ``replans``, ``fallbacks`` ((t, s, message) each), ``warm``.
+    ((step, profile) or None), ``replans``, ``fallbacks`` and ``kept`` ((t, s, message) each),
+    ``warm``, ``plan_times`` (s, wall clock: reported, never read by the step).
     """
 
     method = "opvc_replan"
@@ -65,16 +69,27 @@ class OPVCReplan(OPVCRobust):
         self.pending: tuple[int, Any] | None = None
         self.replans = 0
         self.fallbacks: list[tuple[float, float, str]] = []
+        self.kept: list[tuple[float, float, str]] = []
+        self.plan_times: list[float] = []
         self.warm = False
         self.t = 0.0
 
     def result_extra(self) -> dict[str, Any]:
-        out = {**super().result_extra(), "replans": self.replans, "replan_fallbacks": len(self.fallbacks)}
-        if self.fallbacks:
-            t, s, msg = self.fallbacks[0]
-            more = f" (and {len(self.fallbacks) - 1} more)" if len(self.fallbacks) > 1 else ""
-            out["message_note"] = (f"opvc_replan fell back to maximum braking on the corrected model "
-                                   f"at t = {t:.3f} s, s = {s:.4f}{more}: {msg}")
+        out = {**super().result_extra(), "replans": self.replans,
+               "replan_fallbacks": len(self.fallbacks), "replan_kept": len(self.kept)}
+        if self.plan_times:  # wall time of a whole plan (every solve of it, the model set)
+            us = np.asarray(self.plan_times) * 1e6
+            out["replan_time_us"] = {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
+                                     "max": float(us.max()), "n": int(us.size)}
+        notes = []
+        for events, what in ((self.fallbacks, "fell back to maximum braking on the corrected model"),
+                             (self.kept, "kept the profile in force")):
+            if events:
+                t, s, msg = events[0]
+                more = f" (and {len(events) - 1} more)" if len(events) > 1 else ""
+                notes.append(f"opvc_replan {what} at t = {t:.3f} s, s = {s:.4f}{more}: {msg}")
+        if notes:
+            out["message_note"] = "; ".join(notes)
         return out
 
     # -- the plan ---------------------------------------------------------------------------------
@@ -82,7 +97,7 @@ class OPVCReplan(OPVCRobust):
         """The re-planned profile from (s, ṡ) (class docstring, steps 1-4), or None at the end."""
         sp, p, g = self.step_params, self.params, self.grid
         s_eff = s + sd * sp.latency_steps * sp.dt
-        i0 = int(np.searchsorted(g.s, s_eff - 1e-12, side="left"))
+        i0 = int(np.searchsorted(g.s, s_eff, side="right")) - 1
         if i0 >= g.K - 2:
             return None
         half = 0.5 * (g.tau_max - g.tau_min)
@@ -90,12 +105,16 @@ class OPVCReplan(OPVCRobust):
         grid = replace(g, tau_max=g.tau_max - m, tau_min=g.tau_min + m)
         self.topp.set_grid(grid, corrected_model(grid, self.theta, self.r_hat))
         res = self.solve(i0, sd)
+        if res.status != "optimal" and not (res.worst and res.worst["kind"] == "start"):
+            why = res.worst["message"] if res.worst else f"TOPP solver: {res.solver_status}"
+            self.kept.append((self.t, s, why))
+            return None
         b = self.profile.b.copy()
         b[i0:] = np.maximum(res.b[i0:], 0.0)
         if res.status != "optimal":  # b from i0: the solver's maximum-braking profile
             why = res.worst["message"] if res.worst else res.solver_status
             j, more = i0 + 1, "; braking to rest"
-            while res.worst and res.worst["kind"] == "start" and j < g.K - 2:
+            while j < g.K - 2:
                 again = self.solve(j, math.sqrt(b[j]))
                 if again.status == "optimal":
                     b[j:] = np.maximum(again.b[j:], 0.0)
@@ -105,6 +124,9 @@ class OPVCReplan(OPVCRobust):
                     break
                 j = i0 + 2 * (j - i0)
             self.fallbacks.append((self.t, s, why + more))
+        if not np.all(np.isfinite(b)):
+            self.kept.append((self.t, s, "the re-planned profile is not finite"))
+            return None
         a = np.diff(b) / (2.0 * np.diff(g.s))
         self.replans += 1
         with np.errstate(divide="ignore"):  # a braking plan that stops: T = inf
@@ -131,9 +153,11 @@ class OPVCReplan(OPVCRobust):
             self.gamma = 1.0
             self.x_prev = 1.0
         sdd = super().step(t, s, sd, q, dq, fb, f1, f2)
-        if (self.pending is None and self.n > self.warmup_steps
-                and self.n % sp.replan_steps == 0 and math.isfinite(sd)):
+        if (self.pending is None and self.n >= sp.replan_start_steps
+                and (self.n - sp.replan_start_steps) % sp.replan_steps == 0 and math.isfinite(sd)):
+            t0 = time.perf_counter()
             prof = self.plan(s, sd)
+            self.plan_times.append(time.perf_counter() - t0)
             if prof is not None:
                 self.pending = (self.n + sp.latency_steps, prof)
         return sdd
