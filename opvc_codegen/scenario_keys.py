@@ -70,8 +70,8 @@ Sections and keys (every key optional except the path; unknown keys are errors):
                  N = 5: Table II)
     [opvc_robust] the fields of OpvcRobustParams (robust OPVC, beyond the paper; inherits neither
                  [opvc] nor [pvc], but for [pvc] terminal_stop: the same defaults for every scenario)
-    [opvc_replan] the fields of OpvcReplanParams (opvc_robust's, then replan_period R = 50 ms and
-                 replan_latency L = 5 ms; inherits like [opvc_robust])
+    [opvc_replan] the fields of OpvcReplanParams (opvc_robust's, then replan_period R = 50 ms,
+                 replan_latency L = 10 ms, replan_start = 600 ms; inherits like [opvc_robust])
 """
 
 from __future__ import annotations

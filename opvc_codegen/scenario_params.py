@@ -246,14 +246,17 @@ class OpvcReplanParams(OpvcRobustParams):
 
     Section ``[opvc_replan]`` only (like [opvc_robust]: it inherits no other section but [pvc]
     terminal_stop); every opvc_robust field is its own here, with the same defaults. Additional
-    fields: replan_period R (ms, a re-plan every R steps of 1 ms from replan_start, ms),
-    replan_latency L (ms, the new profile takes effect L ms after the state it was planned from;
-    5 >= 2 × the solve's p99 measured on this machine, docs: opvc_replan).
+    fields: replan_period R (ms, a re-plan every R steps of 1 ms),
+    replan_latency L (ms, the new profile takes effect L ms after the state it was planned from:
+    10 >= 2 × the p99 of one solve, ~1.3-4 ms, and ≈ 2 × that of a whole plan, ~4.5 ms, the
+    model set and every solve of a fallback, measured in the runs on this shared 2-core
+    machine), replan_start (ms, the first re-plan: 600 = 3 T_θ, θ settled; earlier plans on
+    the cylinder's heavy start find the path unholdable or cost inversions).
     """
 
     method: ClassVar[str] = "opvc_replan"
     replan_period: int = 50
-    replan_latency: int = 5
+    replan_latency: int = 10
     replan_start: int = 600
 
     def _check(self, name: str) -> None:

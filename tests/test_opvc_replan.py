@@ -31,7 +31,7 @@ def test_registry_defaults_and_compiled_support(cylinder_offline):
     from opvc_runtime.control.reference import GENERATORS, OPVCReplan
 
     p = method_params("opvc_replan")
-    assert isinstance(p, OpvcReplanParams) and (p.replan_period, p.replan_latency) == (50, 5)
+    assert isinstance(p, OpvcReplanParams) and (p.replan_period, p.replan_latency, p.replan_start) == (50, 10, 600)
     assert cylinder_offline.scenario.opvc_replan == p
     assert GENERATORS["opvc_replan"] is OPVCReplan
     why = se.compiled_support(cylinder_offline, "opvc_replan", p)

@@ -37,8 +37,8 @@ class OPVCReplan(OPVCRobust):
        ṡ(s_{i0}) = ṡ, warm from the run's previous plan (a cold solve if the warm one fails);
        the nodes before i0 keep the profile in force;
     4. if the start is infeasible (too fast to brake in time on this model), the plan is the
-       solver's maximum-braking profile on it from (s_{i0}, ṡ) up to the first node j of
-       i0 + 1, i0 + 2, i0 + 4, ... from which its speed can be re-planned, and the re-plan from
+       solver's maximum-braking profile on it from (s_{i0}, ṡ) up to the first node j > i0
+       from which its speed can be re-planned, and the re-plan from
        there (to rest if none can): ``fallbacks``. If the model cannot hold the path at all (a
        set empty) or the solver fails, no plan: the profile in force stays (``kept``). The
        run's message says both;
@@ -122,7 +122,7 @@ class OPVCReplan(OPVCRobust):
                     break
                 if b[j] <= 0.0:
                     break
-                j = i0 + 2 * (j - i0)
+                j += 1  # an infeasible start costs the backward pass only (~50 us)
             self.fallbacks.append((self.t, s, why + more))
         if not np.all(np.isfinite(b)):
             self.kept.append((self.t, s, "the re-planned profile is not finite"))
