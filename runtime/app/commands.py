@@ -24,7 +24,8 @@ log = logging.getLogger("opvc")
 #: The rows of ``opvc reproduce`` (Table II), in order.
 REACHED_END = ("finished", "overran_end")
 ROWS = ("pvc", "pvc_least_violation", "adaptive_min_k_gamma", "adaptive_paper_k_gamma", "opvc",
-        "opvc_robust")
+        "opvc_robust",
+        "opvc_replan")
 
 # Grid of `opvc tune` (w_low, w_high): the paper picked the pair with the shortest inversion-free T.
 TUNE_W_LOW = (0.0, 10.0, 50.0, 100.0, 200.0)
@@ -246,6 +247,8 @@ def row_method(scenario, label: str) -> tuple[str, dict[str, Any]]:
         return "opvc", method_params(scenario, "opvc")
     if label == "opvc_robust":  # beyond the paper: [opvc_robust], the same defaults everywhere
         return "opvc_robust", method_params(scenario, "opvc_robust")
+    if label == "opvc_replan":  # beyond the paper, on the Python reference: [opvc_replan]
+        return "opvc_replan", method_params(scenario, "opvc_replan")
     raise ScenarioError(f"unknown row {label!r}; use one of {', '.join(ROWS)}")
 
 
@@ -344,6 +347,7 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     run("adaptive_paper_k_gamma", *row_method(sc, "adaptive_paper_k_gamma"))
     run("opvc", *row_method(sc, "opvc"))
     run("opvc_robust", *row_method(sc, "opvc_robust"))
+    run("opvc_replan", *row_method(sc, "opvc_replan"))
 
     wall = {"rows": time.perf_counter() - t_rows, "build": t_rows - t_build}
     rows = [r.metrics() for r in results]

@@ -61,6 +61,7 @@ ROW_NAMES = {
     "adaptive_min_k_gamma": "PVC+adapt. (min k_γ)", "adaptive_paper_k_gamma": "PVC+adapt. (paper k_γ)",
     "opvc": "OPVC",
     "opvc_robust": "OPVC (robust, beyond the paper)",
+    "opvc_replan": "OPVC (re-plan, beyond the paper)",
 }
 
 

@@ -236,7 +236,8 @@ class SimResult:
             "rate_limited_steps": int(self.rate_limited_steps),
             "wall_time_s": _f(self.wall_time_s),
             # the k_γ search of the adaptive_min_k_gamma row (opvc_runtime.app.commands); opvc_robust's
-            # inversions of its own de-noised bounds (ReferenceGenerator.result_extra)
-            **{k: _jsonable(self.extra[k]) for k in ("k_gamma_search", "k_gamma_tried", "own_inversions")
+            # inversions of its own de-noised bounds (ReferenceGenerator.result_extra); opvc_replan's plan counts
+            **{k: _jsonable(self.extra[k]) for k in ("k_gamma_search", "k_gamma_tried", "own_inversions",
+                                                     "replans", "replan_fallbacks", "replan_kept")
                if k in self.extra},
         }
