@@ -47,11 +47,13 @@ def test_outputs_written(cylinder):
 def test_closed_loop_clock_excludes_the_library_build(cylinder):
     """wall_s["rows"] (the "closed loop: ... after the offline step" line) is the closed loop
     alone: every library the rows use is loaded (compiled, on a cold cache) before its clock
-    starts and reported apart as wall_s["build"]; every row ran the compiled step."""
+    starts and reported apart as wall_s["build"]; every row with a compiled step ran it."""
     _, res = cylinder
     w = res["wall_s"]
     assert {"rows", "build", "figures"} <= set(w) and w["rows"] > 0 and w["build"] >= 0
-    assert [r.extra["engine"] for r in res["results"]] == ["c"] * len(ROWS)
+    # but opvc_replan's, which has no compiled step yet (step_engine.compiled_support says so)
+    assert [r.extra["engine"] for r in res["results"]] == [
+        "python" if label == "opvc_replan" else "c" for label in ROWS]
 
 
 def test_pvc_inverts_at_both_critical_points(cylinder):
