@@ -82,7 +82,9 @@ SHORT_PYTHON_RUN_METHODS = ("opvc",)
 #: methods the bench reports although simulate(engine="c") runs them on the Python reference
 #: (no compiled kernel yet, step_engine.compiled_support says why): their step entry has the
 #: Python timing only, their sim entry the realtime factor of the engine that actually ran
-PYTHON_ONLY_BENCH_METHODS: dict = {}
+PYTHON_ONLY_BENCH_METHODS: dict = {
+    "opvc_replan": ("opvc_replan", {}),
+}
 
 
 def _record_states(offline, method, params, cap: int = 8000):
@@ -329,7 +331,8 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
         simulated = simulated_time(r)
         sim[label] = {"realtime_factor": simulated / wall, "engine": r.extra["engine"],
                       "engine_note": r.extra.get("engine_note", ""), "wall_s": wall,
-                      "simulated_s": simulated, "status": str(r.status), "T": r.T}
+                      "simulated_s": simulated, "status": str(r.status), "T": r.T,
+                      **({"replan_time_us": r.extra["replan_time_us"]} if "replan_time_us" in r.extra else {})}
     return {"step": step, "sim": sim}
 
 
