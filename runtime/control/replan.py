@@ -94,7 +94,8 @@ class OPVCReplan(OPVCRobust):
 
     # -- the plan ---------------------------------------------------------------------------------
     def plan(self, s: float, sd: float):
-        """The re-planned profile from (s, ṡ) (class docstring, steps 1-4), or None at the end."""
+        """The re-planned profile from (s, ṡ) (class docstring, steps 1-4), or None: near the end,
+        or kept."""
         sp, p, g = self.step_params, self.params, self.grid
         s_eff = s + sd * sp.latency_steps * sp.dt
         i0 = int(np.searchsorted(g.s, s_eff, side="right")) - 1
