@@ -100,3 +100,11 @@ def test_control_layer_imports_nothing_of_the_plant():
     allowed = {"__future__", "math", "time", "dataclasses", "typing", "numpy", "opvc_codegen.errors",
                "opvc_codegen.topp_fast", "opvc_codegen.topp_grid"}
     assert {m for m in mods if not m.startswith("opvc_runtime.control.")} <= allowed, mods
+
+
+def test_with_speeds_shares_the_tables(cylinder_offline):
+    prof = cylinder_offline.profile
+    b = 0.5 * prof.b
+    other = prof.with_speeds(b, np.diff(b) / (2.0 * np.diff(prof.s)), 2.0 * prof.T)
+    assert other.tables is prof.tables and other.grid is prof.grid
+    assert other.state(0.3)[0] == pytest.approx(prof.state(0.3)[0] / np.sqrt(2.0))
