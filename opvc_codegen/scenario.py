@@ -61,6 +61,7 @@ from .scenario_params import (
     AdaptiveParams,
     ConservativeParams,
     OpvcParams,
+    OpvcReplanParams,
     OpvcRobustParams,
     PathSpec,
     PvcParams,
@@ -72,7 +73,7 @@ from .scenario_params import (
 __all__ = [
     "AdaptiveParams", "BUILTIN_SCENARIOS", "CONTROL_LAWS", "ConservativeParams", "EXPERIMENT_KD", "EXPERIMENT_KQ",
     "INVERSION_POLICIES", "KEY_RANGES", "KeyRange", "MAX_SUBSTEPS", "MAX_TORQUE_RATE",
-    "METHOD_PARAMS", "METHOD_SECTIONS", "METHODS", "OpvcParams", "OpvcRobustParams",
+    "METHOD_PARAMS", "METHOD_SECTIONS", "METHODS", "OpvcParams", "OpvcReplanParams", "OpvcRobustParams",
     "PANDA_CONTROLLER_FRICTION", "PARAM_RANGES", "PVC_ONLY_PARAMS", "PathSpec", "PvcParams",
     "ROBUST_PREDICTIONS", "ROBUST_WEIGHTINGS", "SCHEMA", "Scenario", "apply_overrides",
     "builtin_scenario_text", "check_range", "check_types", "controller_friction", "key_listing",
@@ -407,6 +408,8 @@ def _from_data(data: dict[str, Any], text: str, origin: str, name: str | None,
                                   {"terminal_stop": pvc.terminal_stop}, origin, "opvc_robust")
     conservative = _section_params(ConservativeParams, data.get("conservative", {}), base, origin,
                                    "conservative")
+    opvc_replan = _section_params(OpvcReplanParams, data.get("opvc_replan", {}),
+                                  {"terminal_stop": pvc.terminal_stop}, origin, "opvc_replan")
     scenario = Scenario(
         name=sc.get("name", name or (Path(origin).stem if origin.endswith(".toml") else origin)),
         description=sc.get("description", D["description"]),
@@ -428,6 +431,7 @@ def _from_data(data: dict[str, Any], text: str, origin: str, name: str | None,
         opvc=opvc,  # type: ignore[arg-type]
         opvc_robust=opvc_robust,  # type: ignore[arg-type]
         conservative=conservative,  # type: ignore[arg-type]
+        opvc_replan=opvc_replan,  # type: ignore[arg-type]
         k_gamma_paper=_positive(origin, "[adaptive] k_gamma_paper",
                                 ada_body.get("k_gamma_paper", D["k_gamma_paper"]), allow_zero=True),
         **_realism(data, origin, n, robot_name),

@@ -72,6 +72,8 @@ Sections and keys (every key optional except the path; unknown keys are errors):
                  [opvc] nor [pvc], but for [pvc] terminal_stop: the same defaults for every scenario)
     [conservative] eps = 0.1 (the plan re-solved with τ/(1 + eps), ConservativeParams) and the PVC
                  fields, inherited from [pvc] unless set here
+    [opvc_replan] the fields of OpvcReplanParams (opvc_robust's, then replan_period R = 50 ms,
+                 replan_latency L = 10 ms, replan_start = 600 ms; inherits like [opvc_robust])
 """
 
 from __future__ import annotations
@@ -88,6 +90,7 @@ from .scenario_params import (
     AdaptiveParams,
     ConservativeParams,
     OpvcParams,
+    OpvcReplanParams,
     OpvcRobustParams,
     PvcParams,
 )
@@ -130,6 +133,7 @@ SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
     "opvc": param_schema(OpvcParams),
     "opvc_robust": param_schema(OpvcRobustParams),
     "conservative": param_schema(ConservativeParams),
+    "opvc_replan": param_schema(OpvcReplanParams),
 }
 
 
@@ -280,10 +284,14 @@ PARAM_RANGES: dict[str, KeyRange] = {
     "braking": _SWITCH, "brake_state": _SWITCH, "denoised_bounds": _SWITCH,
     "eps": KeyRange(0, 1, "", "ε of the conservative plan, τ/(1 + ε): a relative torque-model error "
                     "bound (0: the nominal plan); 1 halves the limits"),
+    "replan_period": KeyRange(1, 60000, "ms", "R, a re-plan every R steps", integer=True),
+    "replan_latency": KeyRange(0, 60000, "ms", "L, the plan takes effect L steps after its state "
+                               "(<= replan_period)", integer=True),
+    "replan_start": KeyRange(0, 600000, "ms", "the first re-plan (θ learned by then)", integer=True),
 }
 
 #: Method sections (their numeric keys take their range from PARAM_RANGES).
-METHOD_SECTIONS = ("pvc", "adaptive", "opvc", "opvc_robust", "conservative")
+METHOD_SECTIONS = ("pvc", "adaptive", "opvc", "opvc_robust", "opvc_replan", "conservative")
 
 
 def key_range(section: str, key: str) -> KeyRange | None:

@@ -1,5 +1,5 @@
 """The parameters of a scenario as frozen dataclasses: the methods' (:class:`PvcParams`,
-:class:`AdaptiveParams`, :class:`OpvcParams`, :class:`OpvcRobustParams`,
+:class:`AdaptiveParams`, :class:`OpvcParams`, :class:`OpvcRobustParams`, :class:`OpvcReplanParams`,
 :class:`ConservativeParams`; each validates in
 ``__post_init__`` and holds the one set of defaults), the whole :class:`Scenario`, and the
 controller's constants. The TOML format and its loading: :mod:`opvc_codegen.scenario`; the key
@@ -257,11 +257,41 @@ class ConservativeParams(PvcParams):
         if self.eps < 0:
             raise ParameterError(f"{name}: eps must be >= 0 (the limits shrunk to τ/(1 + eps)), "
                                  f"got {self.eps!r}")
+class OpvcReplanParams(OpvcRobustParams):
+    """OPVC with re-planning on the learned model (``opvc_replan``, beyond the paper; design in
+    opvc_runtime.control.replan.OPVCReplan): opvc_robust whose reference profile is replaced by
+    the fast TOPP re-solved over the remaining path on the corrected model (1 + θ)⊙(…) + r̂.
+
+    Section ``[opvc_replan]`` only (like [opvc_robust]: it inherits no other section but [pvc]
+    terminal_stop); every opvc_robust field is its own here, with the same defaults. Additional
+    fields: replan_period R (ms, a re-plan every R steps of 1 ms),
+    replan_latency L (ms, the new profile takes effect L ms after the state it was planned from:
+    10 >= 2 × the p99 of one solve, ~1.3-4 ms, and ≈ 2 × that of a whole plan, ~4.5 ms, the
+    model set and every solve of a fallback, measured in the runs on this shared 2-core
+    machine), replan_start (ms, the first re-plan: 600 = 3 T_θ, θ settled; earlier plans on
+    the cylinder's heavy start find the path unholdable or cost inversions).
+    """
+
+    method: ClassVar[str] = "opvc_replan"
+    replan_period: int = 50
+    replan_latency: int = 10
+    replan_start: int = 600
+
+    def _check(self, name: str) -> None:
+        super()._check(name)
+        if self.replan_period < 1:
+            raise ParameterError(f"{name}: replan_period must be >= 1 (ms), got {self.replan_period!r}")
+        if not 0 <= self.replan_latency <= self.replan_period:
+            raise ParameterError(f"{name}: replan_latency must be in [0, replan_period] (ms; one plan "
+                                 f"in flight at a time), got {self.replan_latency!r}")
+        if self.replan_start < 0:
+            raise ParameterError(f"{name}: replan_start must be >= 0 (ms), got {self.replan_start!r}")
 
 
 #: The parameter class of each method.
 METHOD_PARAMS: dict[str, type[PvcParams]] = {"pvc": PvcParams, "adaptive": AdaptiveParams,
-                                             "opvc": OpvcParams, "opvc_robust": OpvcRobustParams}
+                                             "opvc": OpvcParams, "opvc_robust": OpvcRobustParams,
+                                             "opvc_replan": OpvcReplanParams}
 METHOD_PARAMS["conservative"] = ConservativeParams
 METHODS = tuple(METHOD_PARAMS)
 
@@ -322,6 +352,7 @@ class Scenario:
     opvc: OpvcParams = field(default_factory=OpvcParams)
     opvc_robust: OpvcRobustParams = field(default_factory=OpvcRobustParams)
     conservative: ConservativeParams = field(default_factory=ConservativeParams)
+    opvc_replan: OpvcReplanParams = field(default_factory=OpvcReplanParams)
     k_gamma_paper: float = 1900.0
     # [true_model] beyond the mass scale; None lists mean zeros
     link_mass_error: float = 0.0

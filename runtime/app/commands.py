@@ -252,6 +252,8 @@ def row_method(scenario, label: str) -> tuple[str, dict[str, Any]]:
         return "opvc_robust", method_params(scenario, "opvc_robust")
     if label == "conservative":  # beyond the paper: [conservative] (its PVC fields: [pvc]'s)
         return "conservative", method_params(scenario, "conservative")
+    if label == "opvc_replan":  # beyond the paper, on the Python reference: [opvc_replan]
+        return "opvc_replan", method_params(scenario, "opvc_replan")
     raise ScenarioError(f"unknown row {label!r}; use one of {', '.join(ROWS)}")
 
 

@@ -62,6 +62,7 @@ ROW_NAMES = {
     "opvc": "OPVC",
     "opvc_robust": "OPVC (robust, beyond the paper)",
     "conservative": "PVC on the τ/(1+ε) plan (beyond the paper)",
+    "opvc_replan": "OPVC (re-plan, beyond the paper)",
 }
 
 

@@ -1,0 +1,164 @@
+"""OPVC with re-planning on the learned model (``opvc_replan``, beyond the paper):
+:class:`OPVCReplan`, opvc_robust whose reference profile is re-solved online."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from opvc_codegen.errors import ScenarioError
+from opvc_codegen.topp_fast import TridiagToppSolver, corrected_model
+from opvc_codegen.topp_grid import traversal_time
+
+from opvc_runtime.control.controller import ControlLaw
+from opvc_runtime.control.params import StepParams
+from opvc_runtime.control.robust import OPVCRobust
+
+
+class OPVCReplan(OPVCRobust):
+    """opvc_robust (:class:`~opvc_runtime.control.robust.OPVCRobust`: θ, r̂, σ̂, the QP with its
+    braking row) whose reference profile ṡ_r(s) is replaced by the TOPP (23)-(27) re-solved over
+    the remaining path on the corrected model (parameters :class:`OpvcReplanParams
+    <opvc_codegen.scenario.OpvcReplanParams>`, R = ``replan_period``, L = ``replan_latency``).
+
+    Every R steps from step ``replan_start``/dt on (θ learned), at the step's (s, ṡ):
+
+    1. start node i0: the last grid node at or before s + ṡ L (where the path state is when the
+       plan takes effect: inside the plan's first interval, never behind a node where the plan
+       starts near rest, which it could only approach); none within 2 intervals of the end;
+    2. model τ = (1 + θ)⊙(Γ1 s̈ + Γ2 ṡ² + G) + r̂ (:func:`~opvc_codegen.topp_fast.corrected_model`)
+       with the limits shrunk by the noise margin m (at most β = ``margin_headroom`` of the half
+       range), the acceleration and velocity limits of the offline grid;
+    3. the fast TOPP (:class:`~opvc_codegen.topp_fast.TridiagToppSolver`) from node i0 with
+       ṡ(s_{i0}) = ṡ, warm from the run's previous plan (a cold solve if the warm one fails);
+       the nodes before i0 keep the profile in force;
+    4. if the start is infeasible (too fast to brake in time on this model), the plan is the
+       solver's maximum-braking profile on it from (s_{i0}, ṡ) up to the first node j > i0
+       from which its speed can be re-planned, and the re-plan from
+       there (to rest if none can): ``fallbacks``. If the model cannot hold the path at all (a
+       set empty) or the solver fails, no plan: the profile in force stays (``kept``). The
+       run's message says both;
+    5. the plan replaces the profile L steps later (``pending``); at the switch γ and x_prev
+       restart at 1 (the plan starts at the measured speed). The QP and its braking row keep
+       scaling against what the model misses between plans.
+
+    State beyond opvc_robust's: ``profile`` (the one in force; ``nominal`` at reset), ``pending``
+    ((step, profile) or None), ``replans``, ``fallbacks`` and ``kept`` ((t, s, message) each),
+    ``warm``, ``plan_times`` (s, wall clock: reported, never read by the step).
+    """
+
+    method = "opvc_replan"
+
+    def __init__(self, robot, joint_path, profile, step_params: StepParams, *, solver=None,
+                 weighting=None, critical_regions=None, law: ControlLaw | None = None) -> None:
+        if profile.grid is None:
+            raise ScenarioError("opvc_replan needs the offline profile's TOPP grid (profile.grid)")
+        self.nominal = profile
+        self.grid = profile.grid
+        self.topp = TridiagToppSolver(self.grid.K, self.grid.n)
+        super().__init__(robot, joint_path, profile, step_params, solver=solver, weighting=weighting,
+                         critical_regions=critical_regions, law=law)
+
+    def reset(self) -> None:
+        super().reset()
+        self.profile = self.nominal
+        self.pending: tuple[int, Any] | None = None
+        self.replans = 0
+        self.fallbacks: list[tuple[float, float, str]] = []
+        self.kept: list[tuple[float, float, str]] = []
+        self.plan_times: list[float] = []
+        self.warm = False
+        self.t = 0.0
+
+    def result_extra(self) -> dict[str, Any]:
+        out = {**super().result_extra(), "replans": self.replans,
+               "replan_fallbacks": len(self.fallbacks), "replan_kept": len(self.kept)}
+        if self.plan_times:  # wall time of a whole plan (every solve of it, the model set)
+            us = np.asarray(self.plan_times) * 1e6
+            out["replan_time_us"] = {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
+                                     "max": float(us.max()), "n": int(us.size)}
+        notes = []
+        for events, what in ((self.fallbacks, "fell back to maximum braking on the corrected model"),
+                             (self.kept, "kept the profile in force")):
+            if events:
+                t, s, msg = events[0]
+                more = f" (and {len(events) - 1} more)" if len(events) > 1 else ""
+                notes.append(f"opvc_replan {what} at t = {t:.3f} s, s = {s:.4f}{more}: {msg}")
+        if notes:
+            out["message_note"] = "; ".join(notes)
+        return out
+
+    # -- the plan ---------------------------------------------------------------------------------
+    def plan(self, s: float, sd: float):
+        """The re-planned profile from (s, ṡ) (class docstring, steps 1-4), or None: near the end,
+        or kept."""
+        sp, p, g = self.step_params, self.params, self.grid
+        s_eff = s + sd * sp.latency_steps * sp.dt
+        i0 = int(np.searchsorted(g.s, s_eff, side="right")) - 1
+        if i0 >= g.K - 2:
+            return None
+        half = 0.5 * (g.tau_max - g.tau_min)
+        m = np.minimum(self.margin, p.margin_headroom * half)
+        grid = replace(g, tau_max=g.tau_max - m, tau_min=g.tau_min + m)
+        self.topp.set_grid(grid, corrected_model(grid, self.theta, self.r_hat))
+        res = self.solve(i0, sd)
+        if res.status != "optimal" and not (res.worst and res.worst["kind"] == "start"):
+            why = res.worst["message"] if res.worst else f"TOPP solver: {res.solver_status}"
+            self.kept.append((self.t, s, why))
+            return None
+        b = self.profile.b.copy()
+        b[i0:] = np.maximum(res.b[i0:], 0.0)
+        if res.status != "optimal":  # b from i0: the solver's maximum-braking profile
+            why = res.worst["message"] if res.worst else res.solver_status
+            j, more = i0 + 1, "; braking to rest"
+            while j < g.K - 2:
+                again = self.solve(j, math.sqrt(b[j]))
+                if again.status == "optimal":
+                    b[j:] = np.maximum(again.b[j:], 0.0)
+                    more = f"; braking to s = {g.s[j]:.4f}, re-planned from there"
+                    break
+                if b[j] <= 0.0:
+                    break
+                j += 1  # an infeasible start costs the backward pass only (~50 us)
+            self.fallbacks.append((self.t, s, why + more))
+        if not np.all(np.isfinite(b)):
+            self.kept.append((self.t, s, "the re-planned profile is not finite"))
+            return None
+        a = np.diff(b) / (2.0 * np.diff(g.s))
+        self.replans += 1
+        with np.errstate(divide="ignore"):  # a braking plan that stops: T = inf
+            T = traversal_time(g.s, b)
+        return self.nominal.with_speeds(b, a, T, status=res.status,
+                                        solve_time_s=res.solve_time_s)
+
+    def solve(self, i0: int, sd: float):
+        """The fast TOPP on the model set last from node i0 at ṡ = ``sd``: warm when the run's
+        last solve was optimal, cold if that fails."""
+        res = self.topp.solve_from(i0, sd, warm=self.warm)
+        if res.status != "optimal" and self.warm:
+            res = self.topp.solve_from(i0, sd, warm=False)
+        self.warm = res.status == "optimal"
+        return res
+
+    # -- the step -------------------------------------------------------------------------------
+    def step(self, t: float, s: float, sd: float, q, dq, fb, f1, f2) -> float:
+        sp = self.step_params
+        self.t = t
+        if self.pending is not None and self.n + 1 >= self.pending[0]:
+            self.profile = self.pending[1]
+            self.pending = None
+            self.gamma = 1.0
+            self.x_prev = 1.0
+        sdd = super().step(t, s, sd, q, dq, fb, f1, f2)
+        if (self.pending is None and self.n >= sp.replan_start_steps
+                and (self.n - sp.replan_start_steps) % sp.replan_steps == 0 and math.isfinite(sd)):
+            t0 = time.perf_counter()
+            prof = self.plan(s, sd)
+            self.plan_times.append(time.perf_counter() - t0)
+            if prof is not None:
+                self.pending = (self.n + sp.latency_steps, prof)
+        return sdd
