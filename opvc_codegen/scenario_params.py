@@ -257,6 +257,9 @@ class ConservativeParams(PvcParams):
         if self.eps < 0:
             raise ParameterError(f"{name}: eps must be >= 0 (the limits shrunk to τ/(1 + eps)), "
                                  f"got {self.eps!r}")
+
+
+@dataclass(frozen=True)
 class OpvcReplanParams(OpvcRobustParams):
     """OPVC with re-planning on the learned model (``opvc_replan``, beyond the paper; design in
     opvc_runtime.control.replan.OPVCReplan): opvc_robust whose reference profile is replaced by
