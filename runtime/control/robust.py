@@ -27,14 +27,12 @@ def theta_estimate(S_dt: np.ndarray, S_tt: np.ndarray, step_params: StepParams) 
     return np.minimum(np.maximum(th, p.theta_min), p.theta_max)
 
 
-def _decel(l1, l2, cq, Bq: float) -> float:
-    """−s̈_min of one grid point's rows at ṡ² = Bq (per joint s̈ between l1 − cq Bq and
-    l2 − cq Bq, either order), 0 if their s̈ interval is empty or s̈_min >= 0."""
+def _decel(lo_s, hi_s, cq, Bq: float) -> float:
+    """−s̈_min of one grid point's rows at ṡ² = Bq (per joint s̈ between lo_s − cq Bq and
+    hi_s − cq Bq, lo_s <= hi_s), 0 if their s̈ interval is empty or s̈_min >= 0."""
     smin, smax = -math.inf, math.inf
-    for a, b, c in zip(l1, l2, cq):
+    for a, b, c in zip(lo_s, hi_s, cq):
         lo, hi = a - c * Bq, b - c * Bq
-        if lo > hi:
-            lo, hi = hi, lo
         if lo > smin:
             smin = lo
         if hi < smax:
@@ -51,15 +49,17 @@ def brake_backward(blim, l1, l2, cq, ds2) -> tuple[float, float]:
     blim = np.asarray(blim, float).tolist()
     if any(math.isnan(x) for x in blim):
         return math.nan, math.nan
-    l1, l2, cq = (np.asarray(x, float).tolist() for x in (l1, l2, cq))
+    l1, l2 = np.asarray(l1, float), np.asarray(l2, float)
+    # the ends' order does not depend on ṡ² (both move by −cq ṡ²): sort them once
+    lo_s, hi_s, cq = (x.tolist() for x in (np.minimum(l1, l2), np.maximum(l1, l2), np.asarray(cq, float)))
     ds2 = np.asarray(ds2, float).tolist()
     B = Bn = blim[-1]
     for j in range(len(blim) - 2, -1, -1):
-        D = _decel(l1[j], l2[j], cq[j], B)
+        D = _decel(lo_s[j], hi_s[j], cq[j], B)
         # the capability at the faster end of the interval too (it shrinks with ṡ²): one
         # corrector step with the smaller of the two (an empty interval there means B + ds2 D is
         # above the MVC at s_j, which b_lim,j already caps)
-        D2 = _decel(l1[j], l2[j], cq[j], B + ds2[j] * D)
+        D2 = _decel(lo_s[j], hi_s[j], cq[j], B + ds2[j] * D)
         if D2 > 0.0:
             D = min(D, D2)
         Bn = B + ds2[j] * D
