@@ -248,7 +248,7 @@ def load_qp(N: int, rows: bool = False, n: int = _qp.N_JOINTS, library: str | os
 
 #: modules of this package that define further artifacts through a ``register()`` function (called
 #: lazily by generate/check so that importing this module stays cheap; missing modules are skipped)
-OPTIONAL_ARTIFACT_MODULES = ("topp_codegen", "topp_fast", "step")
+OPTIONAL_ARTIFACT_MODULES = ("topp_codegen", "topp_fast", "step", "replan_codegen")
 
 
 def load_artifacts() -> dict[str, Artifact]:

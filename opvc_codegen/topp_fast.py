@@ -23,6 +23,7 @@ from __future__ import annotations
 import ctypes
 import math
 import time
+from dataclasses import replace
 from functools import lru_cache
 
 import casadi as ca
@@ -37,6 +38,8 @@ NAME = "opvc_topp_tridiag"
 BACKEND = "tridiag"
 GENERATOR_VERSION = "topp_fast/1"
 TEMPLATES = ("topp_tridiag.c", "topp_tridiag.h")
+#: the relative tolerance of the solver's start test L_i <= b0 <= U_i (templates/topp_tridiag.c)
+SET_TOL = 1e-9
 #: status codes of NAME_solve (templates/topp_tridiag.c)
 STATUS = {0: "optimal", 1: "infeasible", 2: "infeasible", 3: "max_iterations", 4: "invalid_input"}
 REASON = {1: "start state outside the controllable set", 2: "no feasible profile (a set is empty)",
@@ -105,7 +108,7 @@ def register() -> None:
     if NAME not in codegen.ARTIFACTS:
         codegen.register_artifact(Artifact(
             NAME, c_file=f"{NAME}.c", links="libm",
-            exports=(f"{NAME}_create", f"{NAME}_free", f"{NAME}_set_grid", f"{NAME}_solve",
+            exports=(f"{NAME}_create", f"{NAME}_free", f"{NAME}_set_grid", f"{NAME}_set_model", f"{NAME}_sets", f"{NAME}_solve",
                      f"{NAME}_sizes", f"{NAME}_formulation_hash"),
             produce=generate_tridiag_artifact, formulation=tridiag_formulation_hash,
             description="convex TOPP (23)-(27) solver: tridiagonal interior point on b = ṡ², any "
@@ -131,6 +134,10 @@ def _library(source_dir=None):
     getattr(lib, f"{NAME}_free").argtypes = [ctypes.c_void_p]
     getattr(lib, f"{NAME}_set_grid").restype = ctypes.c_int
     getattr(lib, f"{NAME}_set_grid").argtypes = [ctypes.c_void_p] + [_dbl_p] * 11
+    getattr(lib, f"{NAME}_set_model").restype = ctypes.c_int
+    getattr(lib, f"{NAME}_set_model").argtypes = [ctypes.c_void_p, ctypes.c_int] + [_dbl_p] * 5
+    getattr(lib, f"{NAME}_sets").restype = ctypes.c_int
+    getattr(lib, f"{NAME}_sets").argtypes = [ctypes.c_void_p, _dbl_p, _dbl_p]
     getattr(lib, f"{NAME}_solve").restype = ctypes.c_int
     getattr(lib, f"{NAME}_solve").argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_int,
                                      _dbl_p, _dbl_p]
@@ -191,6 +198,16 @@ class TridiagToppSolver:
             free(ws)
             self._ws = None
 
+    @property
+    def handle(self) -> int:
+        """The address of the solver's workspace (for C code that calls the solver itself, with
+        :meth:`function_address`)."""
+        return int(self._ws)
+
+    def function_address(self, name: str) -> int:
+        """The address of the library's ``opvc_topp_tridiag_<name>`` (``set_grid``, ``solve``)."""
+        return int(ctypes.cast(getattr(self._lib, f"{NAME}_{name}"), ctypes.c_void_p).value)
+
     def set_grid(self, grid, model=None) -> None:
         """Grid data (a :class:`ToppGrid`) and the torque model (m, c, g) per interval midpoint
         ((K, n) each; default the grid's nominal Γ1, Γ2, G)."""
@@ -209,6 +226,32 @@ class TridiagToppSolver:
             raise InputShapeError("TOPP grid data rejected by the solver (non-increasing s, negative "
                                   "velocity bound or a limit pair with upper <= lower)")
         self.grid, self.model = g, (arrs[1], arrs[2], arrs[3])
+
+    def set_model(self, i0: int, model, tau_max, tau_min) -> None:
+        """Another torque model (m, c, g) ((K, n) each; the rows before ``i0`` are not read) and
+        torque limits (n,) on the intervals from ``i0`` on; the grid and the acceleration rows
+        stay. For solves from ``i0`` or later: a re-plan of the remaining path costs the rows it
+        uses only."""
+        g = self._need_grid()
+        if isinstance(i0, bool) or not isinstance(i0, (int, np.integer)) or not 0 <= i0 < self.K:
+            raise InputShapeError(f"start node i0={i0!r} must be an integer in [0, {self.K})")
+        shape = (self.K, self.n)
+        arrs = [_vec(x, shape, k) for x, k in zip(model, ("m", "c", "g"))]
+        arrs += [_vec(tau_max, (self.n,), "tau_max"), _vec(tau_min, (self.n,), "tau_min")]
+        rc = getattr(self._lib, f"{NAME}_set_model")(self._ws, int(i0), *(a.ctypes.data_as(_dbl_p) for a in arrs))
+        if rc != 0:
+            raise InputShapeError("TOPP torque model rejected by the solver (a limit pair with upper <= "
+                                  "lower, or non-finite coefficients)")
+        self.grid = replace(g, tau_max=arrs[3], tau_min=arrs[4])  # the limits the residual checks
+        self.model = (arrs[0], arrs[1], arrs[2])
+
+    def controllable_sets(self) -> tuple[np.ndarray, np.ndarray]:
+        """(L, U) (K+1,): the controllable sets L_k <= b_k <= U_k of b = ṡ² from the last solve's
+        start node on (its backward pass; entries before that node are not defined). A start b0
+        at node i is feasible iff L_i <= b0 <= U_i (to :data:`SET_TOL` relative)."""
+        L, U = np.zeros(self.K + 1), np.zeros(self.K + 1)
+        getattr(self._lib, f"{NAME}_sets")(self._ws, L.ctypes.data_as(_dbl_p), U.ctypes.data_as(_dbl_p))
+        return L, U
 
     def start_index(self, s0: float) -> int:
         """The grid node at s0 (s0 must be a node of the grid, in [s_0, s_K))."""

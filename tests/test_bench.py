@@ -149,15 +149,15 @@ def test_bench_step_keys(bench_cli):
         else:  # the full bench's others, opvc_robust (test_robust_whole_run_cylinder compares its engines)
             assert sim["python_T"] is None and sim["python_realtime_factor"] is None, label
         assert sim["status"] in ("finished", "overran_end"), label
-    # a method without compiled kernel: the Python timing only, the reason, and the engine that ran
-    from opvc_runtime.app.bench import PYTHON_ONLY_BENCH_METHODS, format_bench
+    # a re-planning step: the closed-loop step times without and with a re-plan, the whole run
+    from opvc_runtime.app.bench import REPLAN_BENCH_METHODS, format_bench
 
-    for label in PYTHON_ONLY_BENCH_METHODS:
+    for label in REPLAN_BENCH_METHODS:
         st, sim = out["step"][label], out["sim"][label]
-        assert st["c_median_us"] is None and st["compiled"] and st["python_median_us"] > 0, label
-        assert st["n"] == 200, label
-        assert sim["engine"] == "python" and sim["engine_note"] == st["compiled"], label
-        assert sim["realtime_factor"] > 0 and sim["status"] == "finished", label
+        for k in ("c_median_us", "c_p99_us", "c_max_us", "replan_median_us", "replan_p99_us", "replan_max_us"):
+            assert st[k] > 0, (label, k)
+        assert st["n_replan"] == sim["replans"] > 0 and st["n"] + st["n_replan"] == st["states"], label
+        assert sim["realtime_factor"] > 0 and sim["status"] == "finished" and sim["per_step"]["replayed"], label
     text = format_bench(out)
-    assert all(label in text for label in (*STEP_BENCH_METHODS, *PYTHON_ONLY_BENCH_METHODS))
-    assert text.count("loop overhead") == len(STEP_BENCH_METHODS)
+    assert all(label in text for label in (*STEP_BENCH_METHODS, *REPLAN_BENCH_METHODS))
+    assert text.count("loop overhead") == len(STEP_BENCH_METHODS) + len(REPLAN_BENCH_METHODS)

@@ -1,5 +1,5 @@
-"""opvc_replan (issue 19, on the Python reference): the method in the registry, a short run that
-re-plans, determinism, one-line parameter errors and a control layer without the plant."""
+"""opvc_replan (issue 19): the method in the registry, the compiled re-plan against the Python
+reference, determinism, one-line parameter errors and a control layer without the plant."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import contract
 import numpy as np
 import pytest
 
@@ -19,11 +20,11 @@ ROOT = Path(__file__).resolve().parents[1]
 T_SHORT = 1.2  # past the 3 T_θ warm-up: re-plans happen
 
 
-def _short_run(offline, **over):
+def _short_run(offline, engine="c", **over):
     from opvc_runtime.simulation.simulate import simulate
 
     p = dataclasses.replace(offline.scenario.opvc_replan, **over)
-    return simulate(offline, "opvc_replan", p, t_max=T_SHORT)
+    return simulate(offline, "opvc_replan", p, t_max=T_SHORT, engine=engine)
 
 
 def test_registry_defaults_and_compiled_support(cylinder_offline):
@@ -34,25 +35,57 @@ def test_registry_defaults_and_compiled_support(cylinder_offline):
     assert isinstance(p, OpvcReplanParams) and (p.replan_period, p.replan_latency, p.replan_start) == (50, 10, 600)
     assert cylinder_offline.scenario.opvc_replan == p
     assert GENERATORS["opvc_replan"] is OPVCReplan
-    why = se.compiled_support(cylinder_offline, "opvc_replan", p)
-    assert why is not None and "Python reference" in why
+    assert se.compiled_support(cylinder_offline, "opvc_replan", p) is None
 
 
 def test_short_run_replans_and_is_deterministic(cylinder_offline):
     a = _short_run(cylinder_offline)
     b = _short_run(cylinder_offline)
-    assert a.extra["engine"] == "python" and "opvc_replan" in a.extra["engine_note"]
+    assert a.extra["engine"] == "c"
     assert a.extra["replans"] >= 5
     assert a.bound_inversions == 0
     assert np.array_equal(a.s, b.s) and np.array_equal(a.tau_cmd, b.tau_cmd)
     assert a.message == b.message
 
 
+def test_compiled_replan_agrees_with_the_python_reference(cylinder_offline):
+    """The generated re-plan (C, opvc_replan_row around the opvc_robust kernel) and OPVCReplan
+    (Python, the same generated TOPP through its binding) on the cylinder's first 1.2 s: the same
+    plans and switches, and path state and torques within the whole-run tolerance (a well
+    conditioned run: its spread under a 1e-12 perturbation of q0 is 2.5e-10 in T, DESIGN.md)."""
+    c = _short_run(cylinder_offline)
+    p = _short_run(cylinder_offline, engine="python")
+    assert p.extra["engine"] == "python"
+    for k in ("replans", "replan_fallbacks", "replan_kept"):
+        assert c.extra[k] == p.extra[k], k
+    assert c.s.size == p.s.size and c.saturated_steps == p.saturated_steps == 0
+    assert np.max(np.abs(c.s - p.s)) <= contract.RUN_RTOL
+    assert np.max(np.abs(c.sd - p.sd)) <= contract.RUN_RTOL * np.max(p.sd)
+    scale = np.max(np.abs(p.tau_cmd))
+    assert np.max(np.abs(c.tau_cmd - p.tau_cmd)) <= contract.RUN_RTOL * scale
+
+
 def test_replan_period_changes_the_run(cylinder_offline):
     a = _short_run(cylinder_offline, replan_period=200, replan_latency=5)
     # plans at steps 600, 800, 1000, 1200 (replan_start = 600 ms, T_SHORT = 1.2 s)
     assert a.extra["replans"] + a.extra["replan_kept"] == 4
-    assert a.extra["replan_time_us"]["n"] == 4
+
+
+def test_a_second_run_starts_from_the_nominal_profile(cylinder_offline):
+    """The compiled step's profile tables are the run's own: reset restores the nominal ones and
+    the offline profile is never written."""
+    from opvc_runtime.simulation.simulate import start_run
+
+    prof = cylinder_offline.profile
+    b0 = prof.b.copy()
+    plant, law, _, cs = start_run(cylinder_offline, "opvc_replan", reference=False)
+    assert cs.replan is not None
+    cs.tables["prof_b"][:] = 0.0  # as if a plan had switched
+    cs.reset(plant.q, plant.dq)
+    np.testing.assert_array_equal(cs.tables["prof_b"], prof.b)
+    assert cs.replan.info().replans == 0
+    _short_run(cylinder_offline)
+    np.testing.assert_array_equal(prof.b, b0)
 
 
 @pytest.mark.parametrize("over, word", [({"replan_period": 0}, "replan_period"),

@@ -373,3 +373,41 @@ def test_replanning_on_the_same_model_keeps_the_remaining_optimum(cylinder_offli
         assert r.status == "optimal"
         assert r.T == pytest.approx(tail, rel=1e-8)
         assert np.max(np.abs(r.b[i0:] - full.b[i0:])) <= 1e-6 * np.max(full.b)
+
+
+def test_set_model_from_i0_is_set_grid_on_the_remaining_path(cylinder_offline):
+    """set_model(i0, ...) changes the torque rows from i0 on only; a solve from i0 then equals the
+    same solve on a grid set whole with that model and those limits (the same rows: T to the
+    contract's SOLUTION_RTOL)."""
+    from dataclasses import replace
+
+    grid = cylinder_offline.profile.grid
+    model = tf.corrected_model(grid, theta=np.full(7, 0.08), r=np.linspace(-0.5, 0.5, 7))
+    tmax, tmin = grid.tau_max - 0.3, grid.tau_min + 0.3
+    a = _solver(grid.K)
+    a.set_grid(grid)
+    i0 = 400
+    sd0 = 0.9 * np.sqrt(cylinder_offline.profile.b[i0])
+    a.set_model(i0, model, tmax, tmin)
+    got = a.solve_from(i0, sd0)
+    b = _solver(grid.K)
+    b.set_grid(replace(grid, tau_max=tmax, tau_min=tmin), model)
+    ref = b.solve_from(i0, sd0)
+    assert got.status == ref.status == "optimal"
+    assert got.T == pytest.approx(ref.T, rel=contract.SOLUTION_RTOL)
+    with pytest.raises(InputShapeError):
+        a.set_model(grid.K, model, tmax, tmin)
+
+
+def test_controllable_sets_decide_the_start(cylinder_offline):
+    """A start just inside U_i of the last backward pass is feasible, just outside it is not."""
+    grid = cylinder_offline.profile.grid
+    s = _solver(grid.K)
+    s.set_grid(grid)
+    i0 = 300
+    s.solve_from(i0, 0.0)
+    L, U = s.controllable_sets()
+    assert np.all(L[i0:] <= U[i0:]) and U[i0] > 0
+    j = 600
+    assert s.solve_from(j, np.sqrt(U[j] * (1 - 1e-6))).status == "optimal"
+    assert s.solve_from(j, np.sqrt(U[j] * (1 + 1e-6))).status == "infeasible"

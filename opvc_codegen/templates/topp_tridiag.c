@@ -160,6 +160,70 @@ static int td_inactive(double Aa, double Ab, double C, double alo, double ahi, d
   return mx < C - 1e-6 * (fabs(C) + 1.0);
 }
 
+/* The rows of interval k (ds = s_{k+1} - s_k set) from the torque model m, c, g and, unless
+ * dq == NULL (then the joint-acceleration rows of the last set_grid are kept), the acceleration
+ * model dq, ddq (K x n, row-major), the limits (n each); then the rows that can be active in the
+ * velocity box, compacted after the *pk kept so far. Returns 0, or TD_BAD_INPUT. */
+static int td_interval(@NAME@_ws* w, int k, const double* m, const double* c, const double* g,
+                       const double* dq, const double* ddq, const double* tau_max,
+                       const double* tau_min, const double* ddq_max, const double* ddq_min,
+                       size_t* pk) {
+  const int n = w->n, M = w->m;
+  const double ds = w->ds[k];
+  const double* bmax = w->bmax;
+  casadi_real res_[6];
+  casadi_real* res[6];
+  const casadi_real* arg[6];
+  casadi_real wk[@ROWS_SZW@ + 1];
+  casadi_int iw[@ROWS_SZIW@ + 1];
+  for (int i = 0; i < 6; ++i) res[i] = res_ + i;
+  for (int j = 0; j < n; ++j) {
+    for (int kind = 0; kind < 2; ++kind) {
+      /* rows 4j + 2 kind + {0: upper, 1: lower} */
+      size_t r0 = (size_t)k * M + 4 * j + 2 * kind;
+      if (kind == 0 || dq != NULL) {
+        size_t q = (size_t)k * n + j;
+        double p_ = kind ? dq[q] : m[q], q_ = kind ? ddq[q] : c[q], r_ = kind ? 0.0 : g[q];
+        double lo = kind ? ddq_min[j] : tau_min[j], hi = kind ? ddq_max[j] : tau_max[j];
+        if (!isfinite(p_) || !isfinite(q_) || !isfinite(r_)) return TD_BAD_INPUT;
+        arg[0] = &ds; arg[1] = &p_; arg[2] = &q_; arg[3] = &r_; arg[4] = &lo; arg[5] = &hi;
+        @ROWS@(arg, res, iw, wk, 0);
+        w->A[r0] = res_[0]; w->B[r0] = res_[1]; w->C[r0] = res_[2];
+        w->A[r0 + 1] = res_[3]; w->B[r0 + 1] = res_[4]; w->C[r0 + 1] = res_[5];
+      }
+      for (size_t q = r0; q < r0 + 2; ++q) {
+        /* (a, b̄) coordinates: A x + B y = (B - A) Δs a + (A + B) b̄ */
+        w->Aa[q] = (w->B[q] - w->A[q]) * ds; w->Ab[q] = w->A[q] + w->B[q];
+        w->iB[q] = w->B[q] != 0.0 ? 1.0 / w->B[q] : 0.0;
+        w->iAa[q] = w->Aa[q] != 0.0 ? 1.0 / w->Aa[q] : 0.0;
+      }
+    }
+  }
+  /* every profile stays in the velocity box 0 <= b <= bmax: the rows that cannot be active in
+   * it are left out of every pass but the braking profile's (on the cylinder 85 % of them) */
+  const size_t o = (size_t)k * M;
+  double alo, ahi;
+  td_arange(w->Aa + o, w->Ab + o, w->C + o, w->iAa + o, M, ds, 0.0, bmax[k], bmax[k + 1], &alo, &ahi);
+  const double bh = 0.5 * (bmax[k] + bmax[k + 1]);
+  int q = 0;
+  for (int r = 0; r < M; ++r) {
+    const size_t i = o + r, j = *pk + q; /* j <= i: compacted in place */
+    if (td_inactive(w->Aa[i], w->Ab[i], w->C[i], alo, ahi, bh)) continue;
+    w->As[j] = w->A[i]; w->Bs[j] = w->B[i]; w->Cs[j] = w->C[i]; w->rid[j] = r;
+    w->Aa[j] = w->Aa[i]; w->Ab[j] = w->Ab[i]; w->iB[j] = w->iB[i]; w->iAa[j] = w->iAa[i];
+    ++q;
+  }
+  w->mk[k] = (int)*pk;
+  *pk += q;
+  return 0;
+}
+
+static int td_limits_ok(int n, const double* hi, const double* lo) {
+  for (int j = 0; j < n; ++j)
+    if (!(hi[j] > lo[j]) || !isfinite(hi[j]) || !isfinite(lo[j])) return 0;
+  return 1;
+}
+
 /* Grid and torque model: s (K+1) nodes, per interval midpoint (K x n, row-major) the torque
  * model τ = m a + c b̄ + g and the joint-acceleration model q̈ = dq a + ddq b̄, bmax (K+1) the
  * joint-velocity bound of b at the nodes, the limits (n each). Returns 0, or TD_BAD_INPUT. */
@@ -167,68 +231,40 @@ int @NAME@_set_grid(void* wv, const double* s, const double* m, const double* c,
                     const double* dq, const double* ddq, const double* bmax, const double* tau_max,
                     const double* tau_min, const double* ddq_max, const double* ddq_min) {
   @NAME@_ws* w = (@NAME@_ws*)wv;
-  const int K = w->K, n = w->n, M = w->m;
+  const int K = w->K;
   for (int k = 0; k <= K; ++k) {
     if (!isfinite(s[k]) || !isfinite(bmax[k]) || bmax[k] < 0) return TD_BAD_INPUT;
     if (k > 0 && !(s[k] > s[k - 1])) return TD_BAD_INPUT;
   }
-  for (int j = 0; j < n; ++j)
-    if (!(tau_max[j] > tau_min[j]) || !(ddq_max[j] > ddq_min[j]) || !isfinite(tau_max[j]) ||
-        !isfinite(tau_min[j]) || !isfinite(ddq_max[j]) || !isfinite(ddq_min[j]))
-      return TD_BAD_INPUT;
+  if (!td_limits_ok(w->n, tau_max, tau_min) || !td_limits_ok(w->n, ddq_max, ddq_min)) return TD_BAD_INPUT;
+  w->have_grid = 0;
   memcpy(w->s, s, sizeof(double) * (size_t)(K + 1));
   memcpy(w->bmax, bmax, sizeof(double) * (size_t)(K + 1));
-  casadi_real res_[6];
-  casadi_real* res[6];
-  const casadi_real* arg[6];
-  casadi_real wk[@ROWS_SZW@ + 1];
-  casadi_int iw[@ROWS_SZIW@ + 1];
-  for (int i = 0; i < 6; ++i) res[i] = res_ + i;
+  for (int k = 0; k < K; ++k) w->ds[k] = s[k + 1] - s[k];
   size_t pk = 0; /* the kept rows so far (<= k*M: compacted in place) */
-  for (int k = 0; k < K; ++k) {
-    double ds = s[k + 1] - s[k];
-    w->ds[k] = ds;
-    for (int j = 0; j < n; ++j) {
-      for (int kind = 0; kind < 2; ++kind) {
-        size_t q = (size_t)k * n + j;
-        double p_ = kind ? dq[q] : m[q], q_ = kind ? ddq[q] : c[q], r_ = kind ? 0.0 : g[q];
-        double lo = kind ? ddq_min[j] : tau_min[j], hi = kind ? ddq_max[j] : tau_max[j];
-        if (!isfinite(p_) || !isfinite(q_) || !isfinite(r_)) return TD_BAD_INPUT;
-        arg[0] = &ds; arg[1] = &p_; arg[2] = &q_; arg[3] = &r_; arg[4] = &lo; arg[5] = &hi;
-        @ROWS@(arg, res, iw, wk, 0);
-        /* rows 4j + 2 kind + {0: upper, 1: lower} */
-        size_t r0 = (size_t)k * M + 4 * j + 2 * kind;
-        w->A[r0] = res_[0]; w->B[r0] = res_[1]; w->C[r0] = res_[2];
-        w->A[r0 + 1] = res_[3]; w->B[r0 + 1] = res_[4]; w->C[r0 + 1] = res_[5];
-        /* (a, b̄) coordinates: A x + B y = (B - A) Δs a + (A + B) b̄ */
-        w->Aa[r0] = (res_[1] - res_[0]) * ds; w->Ab[r0] = res_[0] + res_[1];
-        w->Aa[r0 + 1] = (res_[4] - res_[3]) * ds; w->Ab[r0 + 1] = res_[3] + res_[4];
-        for (size_t q = r0; q < r0 + 2; ++q) {
-          w->iB[q] = w->B[q] != 0.0 ? 1.0 / w->B[q] : 0.0;
-          w->iAa[q] = w->Aa[q] != 0.0 ? 1.0 / w->Aa[q] : 0.0;
-        }
-      }
-    }
-    /* every profile stays in the velocity box 0 <= b <= bmax: the rows that cannot be active in
-     * it are left out of every pass but the braking profile's (on the cylinder 85 % of them) */
-    const size_t o = (size_t)k * M;
-    double alo, ahi;
-    td_arange(w->Aa + o, w->Ab + o, w->C + o, w->iAa + o, M, ds, 0.0, bmax[k], bmax[k + 1], &alo,
-              &ahi);
-    const double bh = 0.5 * (bmax[k] + bmax[k + 1]);
-    int q = 0;
-    for (int r = 0; r < M; ++r) {
-      const size_t i = o + r, j = pk + q; /* j <= i: compacted in place */
-      if (td_inactive(w->Aa[i], w->Ab[i], w->C[i], alo, ahi, bh)) continue;
-      w->As[j] = w->A[i]; w->Bs[j] = w->B[i]; w->Cs[j] = w->C[i]; w->rid[j] = r;
-      w->Aa[j] = w->Aa[i]; w->Ab[j] = w->Ab[i]; w->iB[j] = w->iB[i]; w->iAa[j] = w->iAa[i];
-      ++q;
-    }
-    w->mk[k] = (int)pk;
-    pk += q;
-  }
+  for (int k = 0; k < K; ++k)
+    if (td_interval(w, k, m, c, g, dq, ddq, tau_max, tau_min, ddq_max, ddq_min, &pk)) return TD_BAD_INPUT;
   w->mk[K] = (int)pk;
   w->have_grid = 1; /* the previous solution stays: a warm start blends it with an interior point */
+  return 0;
+}
+
+/* Another torque model (m, c, g: K x n as in set_grid; only the intervals k >= i0 are read) and
+ * torque limits on the intervals k >= i0, the grid, the acceleration rows and the intervals before
+ * i0 as they are: for solves from i0 or later (a re-plan over the remaining path). Returns 0, or
+ * TD_BAD_INPUT (then the grid must be set again). */
+int @NAME@_set_model(void* wv, int i0, const double* m, const double* c, const double* g,
+                     const double* tau_max, const double* tau_min) {
+  @NAME@_ws* w = (@NAME@_ws*)wv;
+  const int K = w->K;
+  if (!w->have_grid || i0 < 0 || i0 >= K) return TD_BAD_INPUT;
+  if (!td_limits_ok(w->n, tau_max, tau_min)) return TD_BAD_INPUT;
+  w->have_grid = 0;
+  size_t pk = (size_t)w->mk[i0];
+  for (int k = i0; k < K; ++k)
+    if (td_interval(w, k, m, c, g, NULL, NULL, tau_max, tau_min, NULL, NULL, &pk)) return TD_BAD_INPUT;
+  w->mk[K] = (int)pk;
+  w->have_grid = 1;
   return 0;
 }
 
@@ -755,6 +791,15 @@ static int td_solve(@NAME@_ws* w, int i0, double b0, int warm, double tau_max, d
     w->have_prev = 1; w->prev_i0 = i0;
   }
   return status;
+}
+
+/* The controllable sets [L_k, U_k] of b at the nodes from the last solve's start node on (its
+ * backward pass; the start b0 is feasible iff L_{i0} <= b0 <= U_{i0} to 1e-9 relative). */
+int @NAME@_sets(void* wv, double* L, double* U) {
+  @NAME@_ws* w = (@NAME@_ws*)wv;
+  memcpy(L, w->L, sizeof(double) * (size_t)(w->K + 1));
+  memcpy(U, w->U, sizeof(double) * (size_t)(w->K + 1));
+  return 0;
 }
 
 int @NAME@_solve(void* wv, int i0, double b0, int warm, double* b_out, double* info) {

@@ -9,7 +9,9 @@
  * tau_max, tau_min, ddq_max, ddq_min) with per-interval-midpoint (K x n, row-major) torque model
  * τ = m a + c b̄ + g and acceleration model q̈ = dq a + ddq b̄; then @NAME@_solve(w, i0, b0, warm,
  * b_out, info) from node i0 with b_{i0} = b0 = ṡ0² (b_K = 0), any number of times (change the grid
- * or model with set_grid; warm != 0 starts from the previous optimal solution); @NAME@_free(w).
+ * or model with set_grid; warm != 0 starts from the previous optimal solution); @NAME@_set_model(w,
+ * i0, m, c, g, tau_max, tau_min) changes the torque model and limits of the intervals from i0 on
+ * only (for solves from i0 or later: a re-plan of the remaining path); @NAME@_free(w).
  * Return codes: 0 optimal, 1 start outside the controllable set (b_out: the maximum-braking profile),
  * 2 no feasible profile, 3 iteration limit, 4 invalid input. info[0..7]: T, iterations, largest
  * feasible b0, smallest feasible b0, final duality gap, rows kept, first empty-set node, relaxation.
@@ -25,5 +27,8 @@ int @NAME@_sizes(void* w, int* K, int* n);
 int @NAME@_set_grid(void* w, const double* s, const double* m, const double* c, const double* g,
                     const double* dq, const double* ddq, const double* bmax, const double* tau_max,
                     const double* tau_min, const double* ddq_max, const double* ddq_min);
+int @NAME@_set_model(void* w, int i0, const double* m, const double* c, const double* g,
+                     const double* tau_max, const double* tau_min);
+int @NAME@_sets(void* w, double* L, double* U);
 int @NAME@_solve(void* w, int i0, double b0, int warm, double* b_out, double* info);
 #endif

@@ -14,9 +14,9 @@ from opvc_runtime.app.bench_step import (
     EXPERIMENT_FULL_N,
     EXPERIMENT_SCENARIO,
     EXPERIMENT_SHORT_PYTHON_METHODS,
-    PYTHON_ONLY_BENCH_METHODS,
     PYTHON_RUN_METHODS,
     SHORT_PYTHON_RUN_METHODS,
+    REPLAN_BENCH_METHODS,
     STEP_BENCH_METHODS,
     bench_experiment,
     bench_step,
@@ -24,7 +24,7 @@ from opvc_runtime.app.bench_step import (
 
 __all__ = [
     "EXPERIMENT_FULL_N", "EXPERIMENT_SCENARIO", "EXPERIMENT_SHORT_PYTHON_METHODS",
-    "PYTHON_ONLY_BENCH_METHODS", "PYTHON_RUN_METHODS", "SHORT_PYTHON_RUN_METHODS", "STEP_BENCH_METHODS",
+    "PYTHON_RUN_METHODS", "REPLAN_BENCH_METHODS", "SHORT_PYTHON_RUN_METHODS", "STEP_BENCH_METHODS",
     "bench_all",
     "bench_experiment", "bench_qp", "bench_step", "format_bench", "make_instances", "split_instance",
 ]
@@ -93,19 +93,17 @@ def format_bench(result: dict) -> str:
         lines.append("Compiled 1 kHz step (cylinder states; C per call vs the Python reference)")
         lines.append(f"  {'':10s} {'C median us':>12s} {'C p99 us':>10s} {'Python median us':>17s} {'ratio':>7s}")
         for label, v in st.items():
-            if v["c_median_us"] is None:
-                lines.append(f"  {label:10s} {'-':>12s} {'-':>10s} {v['python_median_us']:17.2f} "
-                             f"{'-':>7s}  ({v['compiled']})")
+            if "replan_median_us" in v:
+                lines.append(f"  {label:10s} {v['c_median_us']:12.3f} {v['c_p99_us']:10.3f} {'-':>17s} {'-':>7s}  "
+                             f"(closed loop; max {v['c_max_us']:.1f}; the {v['n_replan']} steps with a "
+                             f"re-plan: median {_fmt(v['replan_median_us'])}, p99 {_fmt(v['replan_p99_us'])}, "
+                             f"max {_fmt(v['replan_max_us'])} us)")
                 continue
             lines.append(f"  {label:10s} {v['c_median_us']:12.3f} {v['c_p99_us']:10.3f} "
                          f"{v['python_median_us']:17.2f} {v['python_over_c_median']:6.0f}x")
     if sim:
         lines.append("Whole cylinder runs (simulated time / wall time, DART plant included)")
         for label, v in sim.items():
-            if "python_realtime_factor" not in v:
-                lines.append(f"  {label:10s} engine {v['engine']} {v['realtime_factor']:6.1f}x real time "
-                             f"({v['simulated_s']:.2f} s in {v['wall_s']:.3f} s; {v['engine_note']})")
-                continue
             py = "-" if v["python_realtime_factor"] is None else f"{v['python_realtime_factor']:5.1f}x"
             lines.append(f"  {label:10s} engine c {v['realtime_factor']:6.1f}x real time "
                          f"({v['simulated_s']:.2f} s in {v['wall_s']:.3f} s), python {py}")

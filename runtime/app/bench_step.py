@@ -79,10 +79,9 @@ STEP_BENCH_METHODS = {"pvc": ("pvc", {"inversion_policy": "least_violation"}),
 PYTHON_RUN_METHODS = ("pvc", "adaptive", "opvc")
 #: the short bench's (a smoke run): one Python-engine cylinder run
 SHORT_PYTHON_RUN_METHODS = ("opvc",)
-#: methods the bench reports although simulate(engine="c") runs them on the Python reference
-#: (no compiled kernel yet, step_engine.compiled_support says why): their step entry has the
-#: Python timing only, their sim entry the realtime factor of the engine that actually ran
-PYTHON_ONLY_BENCH_METHODS: dict = {
+#: methods whose compiled step re-plans (the opvc_robust kernel inside the re-plan's row entry):
+#: their step times are taken in the closed loop, split into steps without and with a re-plan
+REPLAN_BENCH_METHODS: dict = {
     "opvc_replan": ("opvc_replan", {}),
 }
 
@@ -273,9 +272,8 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
     step, traces, tip FK, settle; the median of ``sim_repeats`` runs); ``python_realtime_factor`` the
     same for ``engine="python"`` (one run; ``python_methods`` only, by default
     :data:`PYTHON_RUN_METHODS`, else None); ``per_step`` the median run's :func:`loop_breakdown` (the least of ``sim_repeats``
-    replays). :data:`PYTHON_ONLY_BENCH_METHODS` (no
-    compiled kernel yet): ``step`` has the Python timing along the method's own run with ``c_*`` = None and
-    ``compiled`` = the reason, ``sim`` the realtime factor of the engine that ran (``engine``).
+    replays). :data:`REPLAN_BENCH_METHODS`: ``step`` has the closed-loop step times without and with
+    a re-plan (:func:`replan_step_times`), ``sim`` as above without the Python engine.
     """
     from opvc_codegen.scenario import method_params
 
@@ -314,26 +312,51 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
                 wall_p = time.perf_counter() - t0
                 sim[label].update(python_realtime_factor=simulated / wall_p, python_wall_s=wall_p,
                                   python_T=rp.T, python_status=str(rp.status))
-    for label, (method, over) in PYTHON_ONLY_BENCH_METHODS.items():
+    for label, (method, over) in REPLAN_BENCH_METHODS.items():
         params = method_params(method, off.scenario.params(method), **over)
-        why = se.compiled_support(off, method, params)
-        if why is None:
-            raise CodegenError(f"bench: {method} has a compiled step now; move it to STEP_BENCH_METHODS")
-        tp, n_states = _python_run_step_times(off, method, params, n_python)
-        step[label] = {"kernel": None, "compiled": why, "states": n_states, "n": int(tp.size),
-                       "c_median_us": None, "c_p99_us": None,
-                       "python_median_us": float(np.median(tp)) * us,
-                       "python_p99_us": float(np.percentile(tp, 99)) * us}
         plant = make_plant(off)
-        t0 = time.perf_counter()
-        r = simulate(off, method, params, plant=plant)  # engine "c" requested: falls back (``why``)
-        wall = time.perf_counter() - t0
-        simulated = simulated_time(r)
-        sim[label] = {"realtime_factor": simulated / wall, "engine": r.extra["engine"],
-                      "engine_note": r.extra.get("engine_note", ""), "wall_s": wall,
-                      "simulated_s": simulated, "status": str(r.status), "T": r.T,
-                      **({"replan_time_us": r.extra["replan_time_us"]} if "replan_time_us" in r.extra else {})}
+        rf, wall, simulated, r = _median_compiled_run(off, method, params, plant, sim_repeats)
+        step[label] = replan_step_times(off, method, params, plant, int(r.extra["steps"]))
+        sim[label] = {"realtime_factor": rf, "wall_s": wall, "simulated_s": simulated,
+                      "per_step": loop_breakdown(off, method, params, plant, r, repeats=sim_repeats),
+                      "loop_realtime_factor": r.extra["steps"] * CONTROL_DT / r.wall_time_s,
+                      "status": str(r.status), "T": r.T, "replans": r.extra.get("replans"),
+                      "python_realtime_factor": None, "python_wall_s": None, "python_T": None,
+                      "python_status": None}
     return {"step": step, "sim": sim}
+
+
+def replan_step_times(off, method, params, plant, n: int) -> dict:
+    """Per-step times of a re-planning compiled step in the closed loop (ideal ``plant``, the
+    run's first ``n`` steps replayed as :func:`loop_breakdown` does), each step call timed alone
+    through ctypes (its ~0.1 µs call overhead included): ``c_*_us`` over the steps without a
+    re-plan, ``replan_*_us`` over those with one (median, p99, max), and their counts."""
+    from opvc_runtime.simulation.backends import CompiledBackend
+    from opvc_runtime.simulation.simulate import start_run
+
+    plant, law, _, cs = start_run(off, method, params, plant, reference=False)
+    backend = CompiledBackend(cs, law, off.robot)
+    backend.start(plant.q, plant.dq, measured=False)
+    trace = np.zeros((n + 1, cs.lay.NOUT))
+    step, step_ideal, cmd, qv, dqv = backend.bind(trace), plant.step_ideal, backend.cmd, backend.q, backend.dq
+    qv[:], dqv[:] = plant.q, plant.dq
+    times, planned = np.empty(n), np.zeros(n, bool)
+    pc, info = time.perf_counter_ns, cs.replan.info
+    for i in range(n):
+        a = pc()
+        step(i)
+        times[i] = pc() - a
+        planned[i] = info().last_planned == i
+        qv[:], dqv[:] = step_ideal(cmd)
+    us = 1e-3
+    out = {"kernel": f"opvc_replan_row({cs.name})", "states": n, "n": int((~planned).sum()),
+           "n_replan": int(planned.sum())}
+    for key, sel in (("c", ~planned), ("replan", planned)):
+        x = times[sel] * us
+        out.update({f"{key}_median_us": float(np.median(x)) if x.size else None,
+                    f"{key}_p99_us": float(np.percentile(x, 99)) if x.size else None,
+                    f"{key}_max_us": float(x.max()) if x.size else None})
+    return out
 
 
 def _python_run_step_times(offline, method, params, n: int) -> tuple[np.ndarray, int]:

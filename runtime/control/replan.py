@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from opvc_codegen.errors import ScenarioError
-from opvc_codegen.topp_fast import TridiagToppSolver, corrected_model
+from opvc_codegen.topp_fast import SET_TOL, TridiagToppSolver, corrected_model
 from opvc_codegen.topp_grid import traversal_time
 
 from opvc_runtime.control.controller import ControlLaw
@@ -32,14 +31,16 @@ class OPVCReplan(OPVCRobust):
        starts near rest, which it could only approach); none within 2 intervals of the end;
     2. model τ = (1 + θ)⊙(Γ1 s̈ + Γ2 ṡ² + G) + r̂ (:func:`~opvc_codegen.topp_fast.corrected_model`)
        with the limits shrunk by the noise margin m (at most β = ``margin_headroom`` of the half
-       range), the acceleration and velocity limits of the offline grid;
+       range), the acceleration and velocity limits of the offline grid, set on the intervals from
+       i0 on (``set_model``: the rows a solve from i0 reads);
     3. the fast TOPP (:class:`~opvc_codegen.topp_fast.TridiagToppSolver`) from node i0 with
        ṡ(s_{i0}) = ṡ, warm from the run's previous plan (a cold solve if the warm one fails);
        the nodes before i0 keep the profile in force;
     4. if the start is infeasible (too fast to brake in time on this model), the plan is the
        solver's maximum-braking profile on it from (s_{i0}, ṡ) up to the first node j > i0
-       from which its speed can be re-planned, and the re-plan from
-       there (to rest if none can): ``fallbacks``. If the model cannot hold the path at all (a
+       from which its speed can be re-planned (inside the controllable set of the same backward
+       pass: :meth:`first_replannable`), and the re-plan from there (to rest if none can):
+       ``fallbacks``. If the model cannot hold the path at all (a
        set empty) or the solver fails, no plan: the profile in force stays (``kept``). The
        run's message says both;
     5. the plan replaces the profile L steps later (``pending``); at the switch γ and x_prev
@@ -60,6 +61,7 @@ class OPVCReplan(OPVCRobust):
         self.nominal = profile
         self.grid = profile.grid
         self.topp = TridiagToppSolver(self.grid.K, self.grid.n)
+        self.topp.set_grid(self.grid)  # the grid and the acceleration rows; each plan sets the torque rows
         super().__init__(robot, joint_path, profile, step_params, solver=solver, weighting=weighting,
                          critical_regions=critical_regions, law=law)
 
@@ -103,8 +105,7 @@ class OPVCReplan(OPVCRobust):
             return None
         half = 0.5 * (g.tau_max - g.tau_min)
         m = np.minimum(self.margin, p.margin_headroom * half)
-        grid = replace(g, tau_max=g.tau_max - m, tau_min=g.tau_min + m)
-        self.topp.set_grid(grid, corrected_model(grid, self.theta, self.r_hat))
+        self.topp.set_model(i0, corrected_model(g, self.theta, self.r_hat), g.tau_max - m, g.tau_min + m)
         res = self.solve(i0, sd)
         if res.status != "optimal" and not (res.worst and res.worst["kind"] == "start"):
             why = res.worst["message"] if res.worst else f"TOPP solver: {res.solver_status}"
@@ -114,16 +115,13 @@ class OPVCReplan(OPVCRobust):
         b[i0:] = np.maximum(res.b[i0:], 0.0)
         if res.status != "optimal":  # b from i0: the solver's maximum-braking profile
             why = res.worst["message"] if res.worst else res.solver_status
-            j, more = i0 + 1, "; braking to rest"
-            while j < g.K - 2:
+            more = "; braking to rest"
+            j = self.first_replannable(i0, b)
+            if j is not None:
                 again = self.solve(j, math.sqrt(b[j]))
                 if again.status == "optimal":
                     b[j:] = np.maximum(again.b[j:], 0.0)
                     more = f"; braking to s = {g.s[j]:.4f}, re-planned from there"
-                    break
-                if b[j] <= 0.0:
-                    break
-                j += 1  # an infeasible start costs the backward pass only (~50 us)
             self.fallbacks.append((self.t, s, why + more))
         if not np.all(np.isfinite(b)):
             self.kept.append((self.t, s, "the re-planned profile is not finite"))
@@ -135,13 +133,28 @@ class OPVCReplan(OPVCRobust):
         return self.nominal.with_speeds(b, a, T, status=res.status,
                                         solve_time_s=res.solve_time_s)
 
+    def first_replannable(self, i0: int, b: np.ndarray) -> int | None:
+        """The first node j in (i0, K − 2) at which the braking profile ``b`` is inside the
+        controllable set of the last solve's backward pass (from i0: the same sets), where a plan
+        from (s_j, √b_j) is feasible; None if there is none before b reaches 0."""
+        L, U = self.topp.controllable_sets()
+        for j in range(i0 + 1, self.grid.K - 2):
+            tol = SET_TOL * (U[j] + 1e-9)
+            if L[j] - tol <= b[j] <= U[j] + tol:
+                return j
+            if b[j] <= 0.0:
+                return None
+        return None
+
     def solve(self, i0: int, sd: float):
-        """The fast TOPP on the model set last from node i0 at ṡ = ``sd``: warm when the run's
-        last solve was optimal, cold if that fails."""
+        """The fast TOPP on the model set last from node i0 at ṡ = ``sd``: warm once the run has
+        an optimal solve, cold if that fails (an infeasible start is not retried: the start test
+        does not depend on the warm start)."""
         res = self.topp.solve_from(i0, sd, warm=self.warm)
-        if res.status != "optimal" and self.warm:
+        start = res.worst is not None and res.worst["kind"] == "start"
+        if res.status != "optimal" and self.warm and not start:
             res = self.topp.solve_from(i0, sd, warm=False)
-        self.warm = res.status == "optimal"
+        self.warm = self.warm or res.status == "optimal"
         return res
 
     # -- the step -------------------------------------------------------------------------------

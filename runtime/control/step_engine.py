@@ -33,6 +33,9 @@ from opvc_runtime.control.params import StepParams, validate_params
 from opvc_runtime.control.robust import theta_estimate
 
 NJ = sc.NJ  # the Panda's; a library's own joint count is StepLibrary.lay.nj
+#: the method whose step is the opvc_robust kernel with the compiled re-plan around it
+#: (:mod:`opvc_runtime.control.replan_step`)
+REPLAN_METHOD = "opvc_replan"
 _dbl_p = ctypes.POINTER(ctypes.c_double)
 
 
@@ -200,17 +203,17 @@ def compiled_support(offline, method: str, params=None, solver=None) -> str | No
     model other than the compiled nominal Panda."""
     if solver is not None:
         return "a QP solver object was given (the compiled step calls the generated QP itself)"
-    if method == "opvc_replan":
-        return "no compiled opvc_replan step yet: its re-plan runs on the Python reference"
     robot, why = robot_of(offline)
     if robot is None:
         return why
     law = offline.scenario.law if getattr(offline, "scenario", None) is not None else "computed_torque"
-    if method == sc.ROBUST_METHOD:
+    if method == REPLAN_METHOD and offline.profile.grid is None:
+        return "opvc_replan re-plans on the offline profile's TOPP grid; this profile has none"
+    if method in (sc.ROBUST_METHOD, REPLAN_METHOD):
         why = _robust_support(validate_params(method, params))
         if why is not None:
             return why
-        ok, why = supports(offline, sc.artifact_of(method, law, robot))
+        ok, why = supports(offline, sc.artifact_of(sc.ROBUST_METHOD, law, robot))
         return None if ok else why
     if method not in sc.STEP_METHODS:
         return f"no compiled step for method {method!r}"
@@ -262,7 +265,8 @@ class CompiledStep:
                  include_friction: bool = False, library: StepLibrary | None = None) -> None:
         sp = step_params
         method, p = sp.method, sp.params
-        robust = method == sc.ROBUST_METHOD
+        kmethod = sc.ROBUST_METHOD if method == REPLAN_METHOD else method  # the kernel's method
+        robust = kmethod == sc.ROBUST_METHOD
         robot, why = robot_of(offline)
         if robot is None:
             raise CodegenError(f"{why}: use engine='python' (--engine python)")
@@ -270,20 +274,20 @@ class CompiledStep:
             why = _robust_support(p)
             if why is not None:
                 raise CodegenError(f"{why}; use engine='python'")
-        elif method not in sc.STEP_METHODS:
+        elif kmethod not in sc.STEP_METHODS:
             raise CodegenError(f"no compiled step for method {method!r}; use engine='python'")
         N = sp.N
         if N and not robust and N not in sc.qp_horizons():
             raise CodegenError(f"no compiled OPVC step for N = {N} (generated: "
                                f"{', '.join(map(str, sc.qp_horizons()))}); use engine='python'")
-        self.lib = library or load_library(sc.artifact_of(method, law.law, robot, N))
+        self.lib = library or load_library(sc.artifact_of(kmethod, law.law, robot, N))
         self.lay = lay = self.lib.lay
         self.nj = lay.nj
         ok, why = supports(offline, self.lib.artifact)
         if not ok:
             raise CodegenError(f"{why}: use engine='python' (--engine python)")
-        self.method, self.N, self.law, self.step_params = method, N, law, sp
-        self.name = sc.kernel_name(method, law.law, N, robot)
+        self.method, self.kernel_method, self.N, self.law, self.step_params = method, kmethod, N, law, sp
+        self.name = sc.kernel_name(kmethod, law.law, N, robot)
         self.fn = self.lib.kernel(self.name)
         self.fn_row = self.lib.row_kernel(self.name)
         jp, prof = offline.joint_path, offline.profile
@@ -293,10 +297,11 @@ class CompiledStep:
         keep["path_s"] = np.ascontiguousarray(jp.s, float)
         keep["path_coef"] = np.ascontiguousarray(jp.monomial_coefficients, float)
         keep["prof_s"] = np.ascontiguousarray(prof.s, float)
-        keep["prof_b"] = np.ascontiguousarray(prof.b, float)
-        keep["prof_a"] = np.ascontiguousarray(prof.a, float)
+        # the run's own copies of what a re-plan rewrites (the offline profile stays as it is)
+        keep["prof_b"] = np.array(prof.b, float)
+        keep["prof_a"] = np.array(prof.a, float)
         keep["cell_s"] = np.ascontiguousarray(ht.s, float)
-        keep["cell_P"] = np.ascontiguousarray(ht.P, float)
+        keep["cell_P"] = np.array(ht.P, float)
         keep["cell_B"] = np.ascontiguousarray(ht.B, float)
         keep["regions"] = np.ascontiguousarray(weight_intervals(offline))
         if robust:  # the look-ahead's cell table (Γ1, dΓ1, Γ2, dΓ2) and the online-w window
@@ -330,6 +335,7 @@ class CompiledStep:
         keep["par"] = par
         self.par = par  # the kernel reads it through the data structure's pointer
         self._keep = keep
+        self._nominal = prof
         d = StepData()
         d.path_n = keep["path_s"].size
         d.path_s, d.path_coef = _ptr(keep["path_s"]), _ptr(keep["path_coef"])
@@ -355,6 +361,17 @@ class CompiledStep:
         self.sptr = self.state.ctypes.data
         self.mptr = self.meas.ctypes.data
         self.optr = self.out.ctypes.data
+        self.replan = None
+        if method == REPLAN_METHOD:
+            from opvc_runtime.control.replan_step import ReplanDriver
+
+            self.replan = ReplanDriver(self, prof, sp)
+
+    @property
+    def tables(self) -> dict[str, np.ndarray]:
+        """The run's tables by ``opvc_step_data`` field (the kernel reads them by pointer; a
+        re-plan rewrites ``prof_b``, ``prof_a`` and ``cell_P``)."""
+        return self._keep
 
     # -- state -----------------------------------------------------------------------------
     def reset(self, q0, dq0=None) -> None:
@@ -364,9 +381,13 @@ class CompiledStep:
         q0 = np.asarray(q0, float)
         dq0 = np.zeros(self.nj) if dq0 is None else np.asarray(dq0, float)
         self.state[:] = 0.0
+        if self.replan is not None:  # the nominal profile again, no plan pending
+            k, prof = self._keep, self._nominal
+            k["prof_b"][:], k["prof_a"][:], k["cell_P"][:] = prof.b, prof.a, prof.horizon_tables().P
+            self.replan.reset()
         self.set_state({**self.step_params.start_state(), "qp_status": -1.0, "q_hold": q0, "dq_hold": dq0,
                         "fb_held": self.law.feedback(q0, dq0, self.f0, np.zeros(self.nj)),
-                        "mstate": _padded(getattr(sc.STEP_METHODS.get(self.method), "mstate0", ()),
+                        "mstate": _padded(getattr(sc.STEP_METHODS.get(self.kernel_method), "mstate0", ()),
                                           self.lay.NMSTATE)})
 
     def set_state(self, values: dict) -> None:
@@ -388,6 +409,9 @@ class CompiledStep:
         m[NJ:2 * NJ] = dq
         m[2 * NJ:3 * NJ] = q if q_m is None else q_m
         m[3 * NJ:4 * NJ] = dq if dq_m is None else dq_m
+        if self.replan is not None:
+            raise CodegenError(f"{self.method}: a re-planning step runs in the closed loop (its row "
+                               "entry), not one step at a time")
         ev = self.fn(self.dptr, self.sptr, self.mptr, self.optr)
         if ev < 0:
             raise CodegenError(f"{self.name}: internal error {ev}")

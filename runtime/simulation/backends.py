@@ -242,6 +242,8 @@ class CompiledBackend:
     def bind(self, trace: np.ndarray) -> Callable[[int], int]:
         cs = self.cstep
         self._loop = se.StepLoop(cs.dptr, cs.sptr, cs.mptr, trace.ctypes.data, self.cmd.ctypes.data)
+        if cs.replan is not None:  # the re-plan around the kernel, in the same foreign call
+            return functools.partial(cs.replan.row, cs.replan.ws, ctypes.addressof(self._loop))
         return functools.partial(cs.fn_row, ctypes.addressof(self._loop))
 
     def robot_torque(self) -> np.ndarray:
@@ -253,10 +255,14 @@ class CompiledBackend:
         self.cstep.par[self._o_settle] = 1.0 if on else 0.0
 
     def result_extra(self, trace: np.ndarray, n: int) -> dict:
-        """opvc_robust's extras from the kernel's state (no other method has any)."""
-        if self.cstep.method == sc.ROBUST_METHOD:
-            return se.robust_extra(self.cstep, trace, n)
-        return {}
+        """opvc_robust's extras from the kernel's state and opvc_replan's from its re-plan (no
+        other method has any)."""
+        out = {}
+        if self.cstep.kernel_method == sc.ROBUST_METHOD:
+            out = se.robust_extra(self.cstep, trace, n)
+        if self.cstep.replan is not None:
+            out.update(self.cstep.replan.extra())
+        return out
 
     def tip_positions(self, q: np.ndarray) -> np.ndarray:
         return se.tip_positions(self.robot, q, self.cstep.lib)

@@ -1,0 +1,227 @@
+
+/* ---- opvc_replan's re-plan (template opvc_codegen/templates/replan.c) -----------------------------
+ * The loop of opvc_runtime.control.replan.OPVCReplan.plan in C, around three CasADi functions:
+ * @JOINT@ (θ, the shrunk limits of one joint), @MODEL@ (the corrected torque model of one interval
+ * and joint) and @CELL@ (one horizon cell's A0, A1, A2 of (34) on the new profile). The TOPP is
+ * the generated tridiagonal solver, called through the pointers of the spec. All memory is made by
+ * @NAME@_create: a step allocates nothing.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include "@NAME@.h"
+
+const char* @NAME@_formulation_hash(void) { return "@HASH@"; }
+
+typedef int (*rp_row_fn)(const void*, long long);
+typedef int (*rp_set_model_fn)(void*, int, const double*, const double*, const double*,
+                               const double*, const double*);
+typedef int (*rp_solve_fn)(void*, int, double, int, double*, double*);
+typedef int (*rp_sets_fn)(void*, double*, double*);
+
+/* the leading members of opvc_step_loop (the generated step headers) */
+typedef struct { const void* d; double* state; } rp_loop_head;
+
+typedef struct {
+  @NAME@_spec sp;
+  @NAME@_info info;
+  double *m, *c, *g;          /* K x nj the corrected model of the plan */
+  double *tmax, *tmin;        /* nj its limits */
+  double *b_sol, *b_new, *a_new; /* K+1 the solver's output, K+1 / K the plan */
+  double *L, *U;              /* K+1 the controllable sets of the last backward pass */
+  double sol[8];
+  long long pending_at;       /* the row index at which the pending plan takes effect (-1: none) */
+  long long pending_k0;       /* its first changed interval */
+  int warm;
+} rp_ws;
+
+static double* rp_alloc(size_t n, int* ok) {
+  double* p = (double*)calloc(n ? n : 1, sizeof(double));
+  if (!p) *ok = 0;
+  return p;
+}
+
+void @NAME@_free(void* wv) {
+  rp_ws* w = (rp_ws*)wv;
+  if (!w) return;
+  free(w->m); free(w->c); free(w->g); free(w->tmax); free(w->tmin);
+  free(w->b_sol); free(w->b_new); free(w->a_new); free(w->L); free(w->U);
+  free(w);
+}
+
+void @NAME@_reset(void* wv) {
+  rp_ws* w = (rp_ws*)wv;
+  memset(&w->info, 0, sizeof(w->info));
+  w->info.last_planned = -1;
+  w->info.fallback_to = -1.0;
+  w->pending_at = -1;
+  w->pending_k0 = 0;
+  w->warm = 0;
+}
+
+void* @NAME@_create(const @NAME@_spec* spec) {
+  if (!spec || spec->K < 3 || spec->nj < 1 || !spec->row || !spec->topp || !spec->set_model || !spec->sets ||
+      !spec->solve || spec->period < 1 || spec->latency < 0)
+    return NULL;
+  rp_ws* w = (rp_ws*)calloc(1, sizeof(rp_ws));
+  if (!w) return NULL;
+  w->sp = *spec;
+  int ok = 1;
+  size_t K = (size_t)spec->K, n = (size_t)spec->nj;
+  w->m = rp_alloc(K * n, &ok); w->c = rp_alloc(K * n, &ok); w->g = rp_alloc(K * n, &ok);
+  w->tmax = rp_alloc(n, &ok); w->tmin = rp_alloc(n, &ok);
+  w->b_sol = rp_alloc(K + 1, &ok); w->b_new = rp_alloc(K + 1, &ok); w->a_new = rp_alloc(K, &ok);
+  w->L = rp_alloc(K + 1, &ok); w->U = rp_alloc(K + 1, &ok);
+  if (!ok) { @NAME@_free(w); return NULL; }
+  @NAME@_reset(w);
+  return w;
+}
+
+void @NAME@_get_info(const void* wv, @NAME@_info* info) { *info = ((const rp_ws*)wv)->info; }
+
+/* one solve from node i0 at b0 = ṡ²: warm once the run has an optimal solve, cold if that fails
+ * (not an infeasible start: the start test does not depend on the warm start) */
+static int rp_solve(rp_ws* w, int i0, double b0) {
+  rp_solve_fn solve = (rp_solve_fn)w->sp.solve;
+  int st = solve(w->sp.topp, i0, b0, w->warm, w->b_sol, w->sol);
+  w->info.solve_iterations += w->sol[1];
+  if (st != 0 && st != 1 && w->warm) {
+    st = solve(w->sp.topp, i0, b0, 0, w->b_sol, w->sol);
+    w->info.solve_iterations += w->sol[1];
+  }
+  if (st == 0) w->warm = 1;
+  return st;
+}
+
+/* the first node j in (i0, K-2) where the braking profile b_new is inside the controllable sets
+ * of the last backward pass (the solver's start test), -1 if none before it reaches 0 */
+static int rp_first_replannable(rp_ws* w, int i0) {
+  const int K = (int)w->sp.K;
+  ((rp_sets_fn)w->sp.sets)(w->sp.topp, w->L, w->U);
+  for (int j = i0 + 1; j < K - 2; ++j) {
+    const double tol = @SET_TOL@ * (w->U[j] + 1e-9), b = w->b_new[j];
+    if (b >= w->L[j] - tol && b <= w->U[j] + tol) return j;
+    if (b <= 0.0) return -1;
+  }
+  return -1;
+}
+
+static void rp_kept(rp_ws* w, long long i, double s, long long code) {
+  if (w->info.kept++ == 0) {
+    w->info.kept_t = (double)i * w->sp.dt; w->info.kept_s = s; w->info.kept_code = code;
+  }
+}
+
+/* the plan from (s, ṡ) at row i (OPVCReplan.plan, steps 1-4): pending, or kept, or none near the end */
+static void rp_plan(rp_ws* w, const double* st, double s, double sd, long long i) {
+  const @NAME@_spec* p = &w->sp;
+  const int K = (int)p->K, n = (int)p->nj;
+  /* 1. the start node: the last node at or before s + ṡ L */
+  const double s_eff = s + sd * (double)p->latency * p->dt;
+  int lo = 0, hi = K + 1; /* first node with s_k > s_eff, in [lo, hi) */
+  while (lo < hi) { int mid = (lo + hi) / 2; if (p->s[mid] > s_eff) hi = mid; else lo = mid + 1; }
+  int i0 = lo - 1;
+  if (i0 < 0) i0 = 0;
+  if (i0 >= K - 2) return;
+  /* 2. the corrected model and the shrunk limits */
+  {
+    const double* arg[12];
+    double r_[4];
+    double* res[4] = {r_, r_ + 1, r_ + 2, r_ + 3};
+    casadi_real wk[@JOINT_SZW@ + 1];
+    casadi_int iw[@JOINT_SZIW@ + 1];
+    double g1[64], rh[64];
+    double pr[6] = {p->lam, p->reg2, p->theta_min, p->theta_max, p->margin_sigma, p->margin_headroom};
+    if (n > 64) { rp_kept(w, i, s, 4); return; }
+    for (int j = 0; j < n; ++j) {
+      arg[0] = st + p->o_S_dt + j; arg[1] = st + p->o_S_tt + j; arg[2] = st + p->o_var_r + j;
+      arg[3] = st + p->o_r_hat + j; arg[4] = p->tau_max + j; arg[5] = p->tau_min + j;
+      for (int k = 0; k < 6; ++k) arg[6 + k] = pr + k;
+      @JOINT@(arg, res, iw, wk, 0);
+      g1[j] = r_[0]; rh[j] = r_[1]; w->tmax[j] = r_[2]; w->tmin[j] = r_[3];
+    }
+    casadi_real wm[@MODEL_SZW@ + 1];
+    casadi_int iwm[@MODEL_SZIW@ + 1];
+    for (int k = i0; k < K; ++k)
+      for (int j = 0; j < n; ++j) {
+        const size_t q = (size_t)k * n + j;
+        arg[0] = g1 + j; arg[1] = rh + j; arg[2] = p->Gamma1 + q; arg[3] = p->Gamma2 + q; arg[4] = p->G + q;
+        res[0] = w->m + q; res[1] = w->c + q; res[2] = w->g + q;
+        @MODEL@(arg, res, iwm, wm, 0);
+      }
+  }
+  /* the torque rows of the intervals from i0 on (the grid and the acceleration rows were set once) */
+  int rc = ((rp_set_model_fn)p->set_model)(p->topp, i0, w->m, w->c, w->g, w->tmax, w->tmin);
+  if (rc != 0) { rp_kept(w, i, s, 4); return; }
+  /* 3. the fast TOPP from node i0 at ṡ */
+  int status = rp_solve(w, i0, sd * sd);
+  if (status != 0 && status != 1) { rp_kept(w, i, s, status); return; }
+  memcpy(w->b_new, p->prof_b, sizeof(double) * (size_t)(K + 1));
+  for (int k = i0; k <= K; ++k) w->b_new[k] = w->b_sol[k] > 0.0 ? w->b_sol[k] : 0.0;
+  if (status == 1) {
+    /* 4. too fast to brake in time: the maximum-braking profile up to the first node from which
+     * the speed can be re-planned, the re-plan from there (to rest if none can) */
+    double to = -1.0;
+    const int j = rp_first_replannable(w, i0);
+    if (j >= 0 && rp_solve(w, j, w->b_new[j]) == 0) {
+      for (int k = j; k <= K; ++k) w->b_new[k] = w->b_sol[k] > 0.0 ? w->b_sol[k] : 0.0;
+      to = p->s[j];
+    }
+    if (w->info.fallbacks++ == 0) {
+      w->info.fallback_t = (double)i * p->dt; w->info.fallback_s = s; w->info.fallback_to = to;
+      w->info.fallback_code = status;
+    }
+  }
+  for (int k = 0; k <= K; ++k)
+    if (!isfinite(w->b_new[k])) { rp_kept(w, i, s, 5); return; }
+  for (int k = 0; k < K; ++k) w->a_new[k] = (w->b_new[k + 1] - w->b_new[k]) / (2.0 * (p->s[k + 1] - p->s[k]));
+  w->info.replans++;
+  w->info.last_planned = i;
+  w->pending_at = i + p->latency;
+  w->pending_k0 = i0 > 0 ? i0 - 1 : 0; /* a_{i0-1} changes with b_{i0} */
+}
+
+/* 5. the switch: the plan becomes the step's profile (b, a and the horizon cells from k0 on) */
+static void rp_switch(rp_ws* w, double* st) {
+  const @NAME@_spec* p = &w->sp;
+  const int K = (int)p->K, n = (int)p->nj, k0 = (int)w->pending_k0;
+  memcpy(p->prof_b + k0, w->b_new + k0, sizeof(double) * (size_t)(K + 1 - k0));
+  memcpy(p->prof_a + k0, w->a_new + k0, sizeof(double) * (size_t)(K - k0));
+  const double* arg[7];
+  double* res[3];
+  casadi_real wk[@CELL_SZW@ + 1];
+  casadi_int iw[@CELL_SZIW@ + 1];
+  for (int c = 2 * k0; c < 2 * K; ++c) {
+    const int k = c / 2;
+    const double h = p->cell_s[c + 1] - p->cell_s[c];
+    const double a = p->prof_a[k];
+    const double b0 = p->prof_b[k] + 2.0 * a * (p->cell_s[c] - p->s[k]), b1 = 2.0 * a * h;
+    const double* L = p->cell_L + (size_t)c * 4 * n;
+    double* P = p->cell_P + (size_t)c * 5 * n;
+    for (int j = 0; j < n; ++j) {
+      arg[0] = &a; arg[1] = &b0; arg[2] = &b1;
+      arg[3] = L + j; arg[4] = L + n + j; arg[5] = L + 2 * n + j; arg[6] = L + 3 * n + j;
+      res[0] = P + j; res[1] = P + n + j; res[2] = P + 2 * n + j;
+      @CELL@(arg, res, iw, wk, 0);
+    }
+  }
+  st[p->o_gamma] = 1.0; /* the plan starts at the measured speed */
+  st[p->o_x_prev] = 1.0;
+  w->pending_at = -1;
+  w->info.switches++;
+}
+
+int @NAME@_row(void* wv, const void* loop, long long i) {
+  rp_ws* w = (rp_ws*)wv;
+  const @NAME@_spec* p = &w->sp;
+  double* st = ((const rp_loop_head*)loop)->state;
+  const int settle = p->par[p->o_settle] != 0.0;
+  if (!settle && w->pending_at >= 0 && i >= w->pending_at) rp_switch(w, st);
+  const double s = st[p->o_s], sd = st[p->o_sd];
+  const int ev = ((rp_row_fn)p->row)(loop, i);
+  const long long done = i + 1; /* steps run, this one included */
+  if (!settle && w->pending_at < 0 && done >= p->start && (done - p->start) % p->period == 0 &&
+      isfinite(sd) && isfinite(s))
+    rp_plan(w, st, s, sd, i);
+  return ev;
+}
