@@ -228,6 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_online_commands(sub)
     __import__("opvc_runtime.app.sweep").app.sweep.add_sweep_command(sub)  # opvc sweep
+    from opvc_runtime.app.circles import add_circles_command
+
+    add_circles_command(sub)  # opvc circles
     return p
 
 

@@ -66,7 +66,8 @@ ROW_NAMES = {
 }
 
 
-def _fmt(key: str, value) -> str:
+def format_value(key: str, value) -> str:
+    """A table cell: ``value`` of the column ``key`` ('-' for None/NaN; fractions as per cent)."""
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
     if key in _PERCENT:
@@ -166,9 +167,9 @@ def markdown_table(rows: Iterable[Mapping], title: str, paper: Mapping[str, Mapp
             inv += f" (own {row['own_inversions']})"
         cells = [ROW_NAMES.get(label, label), str(row.get("status", "-")), inv]
         for key, _ in columns:
-            cell = _fmt(key, ours.get(key))
+            cell = format_value(key, ours.get(key))
             if ref.get(key) is not None:
-                cell += f" ({_fmt(key, ref[key])})"
+                cell += f" ({format_value(key, ref[key])})"
             cells.append(cell)
         cells.append("; ".join(row_flags(row)))
         lines.append("| " + " | ".join(cells) + " |")
