@@ -143,17 +143,19 @@ def _t_true(row: dict[str, Any]) -> str:
 def markdown(res: dict[str, Any]) -> str:
     """One row per circle: its geometry and T_true, then per method status, Δp_true, inversions
     and e_max (blanked unless the run reached s = 1: :func:`~opvc_runtime.app.table.shown_metrics`)."""
-    from opvc_runtime.app.table import format_value, shown_metrics
+    from opvc_runtime.app.table import format_value, row_flags, shown_metrics
 
     labels = res["methods"]
     head = ["circle", "centre (m)", "r (m)", "ψ (°)", "T_true (s)"]
     for lab in labels:
         head += [f"{lab} status", "Δp_true", "inv", "e_max (mm)"]
+    head.append("flags")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in res["circles"]:
         cells = [row["circle"], "(" + ", ".join(f"{v:.3f}" for v in row["centre_m"]) + ")",
                  f"{row['radius_m']:.3f}", f"{row['plane_angle_deg']:.1f}", _t_true(row)]
         runs = {r["label"]: r for r in row["runs"]}
+        flags = [f"{r['label']}: {f}" for r in row["runs"] for f in row_flags(r)]
         for lab in labels:
             r = runs.get(lab)
             if r is None:
@@ -162,13 +164,15 @@ def markdown(res: dict[str, Any]) -> str:
             v = shown_metrics(r)
             cells += [r["status"], format_value("dp_true", v.get("dp_true")),
                       str(r.get("bound_inversions", "-")), format_value("emax_mm", v.get("emax_mm"))]
+        cells.append("; ".join(flags))
         lines.append("| " + " | ".join(cells) + " |")
     d = res["distribution"]
     lines += ["", f"{res['n']} circles of `random_vertical_circles(n={res['n']}, seed={res['seed']})`, "
               f"every draw shown: centre distance ρ ~ U{list(d['rho_m'])} m, height h ~ U{list(d['h_m'])} m, "
               f"radius r ~ U{list(d['r_m'])} m, plane angle ψ ~ U{list(d['psi_deg'])}° about z; tool down, "
               f"true masses ×{d['mass_scale']}. Each method with its defaults. Δp_true = (T − T_true)/T_true; "
-              "metrics of a run that did not reach s = 1 are blanked; inv: bound inversions of (6).", ""]
+              "metrics of a run that did not reach s = 1 are blanked; inv: bound inversions of (6); "
+              "flags as in `opvc reproduce`.", ""]
     lines += [summary_line(res, lab) for lab in labels]
     return "\n".join(lines) + "\n"
 
