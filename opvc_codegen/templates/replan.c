@@ -20,7 +20,7 @@ typedef int (*rp_solve_fn)(void*, int, double, int, double*, double*);
 typedef int (*rp_sets_fn)(void*, double*, double*);
 
 /* the leading members of opvc_step_loop (the generated step headers) */
-typedef struct { const void* d; double* state; } rp_loop_head;
+typedef struct { const void* d; double* state; const double* meas; double* trace; } rp_loop_head;
 
 typedef struct {
   @NAME@_spec sp;
@@ -112,17 +112,22 @@ static void rp_kept(rp_ws* w, long long i, double s, long long code) {
   }
 }
 
-/* the plan from (s, ṡ) at row i (OPVCReplan.plan, steps 1-4): pending, or kept, or none near the end */
-static void rp_plan(rp_ws* w, const double* st, double s, double sd, long long i) {
+/* the plan from (s, ṡ, s̈) at row i (OPVCReplan.plan, steps 1-4): pending, or kept, or none near the end */
+static void rp_plan(rp_ws* w, const double* st, double s, double sd, double sdd, long long i) {
   const @NAME@_spec* p = &w->sp;
   const int K = (int)p->K, n = (int)p->nj;
-  /* 1. the start node: the last node at or before s + ṡ L */
-  const double s_eff = s + sd * (double)p->latency * p->dt;
-  int lo = 0, hi = K + 1; /* first node with s_k > s_eff, in [lo, hi) */
-  while (lo < hi) { int mid = (lo + hi) / 2; if (p->s[mid] > s_eff) hi = mid; else lo = mid + 1; }
+  /* 1. the start node (replan.start_node): the path state L later, s̈ held, is in node i0's
+   * interval; the plan passes through it */
+  const double lat = (double)p->latency * p->dt;
+  const double s_L = (sdd < 0.0 && sd + sdd * lat < 0.0) ? s + sd * sd / (-2.0 * sdd)
+                                                         : s + sd * lat + 0.5 * sdd * lat * lat;
+  int lo = 0, hi = K + 1; /* first node with s_k > s_L, in [lo, hi) */
+  while (lo < hi) { int mid = (lo + hi) / 2; if (p->s[mid] > s_L) hi = mid; else lo = mid + 1; }
   int i0 = lo - 1;
   if (i0 < 0) i0 = 0;
   if (i0 >= K - 2) return;
+  double b0 = sd * sd + 2.0 * sdd * (p->s[i0] - s);
+  if (!(b0 > 0.0)) b0 = 0.0;
   /* 2. the corrected model and the shrunk limits */
   {
     const double* arg[12];
@@ -154,7 +159,7 @@ static void rp_plan(rp_ws* w, const double* st, double s, double sd, long long i
   int rc = ((rp_set_model_fn)p->set_model)(p->topp, i0, w->m, w->c, w->g, w->tmax, w->tmin);
   if (rc != 0) { rp_kept(w, i, s, 4); return; }
   /* 3. the fast TOPP from node i0 at ṡ */
-  int status = rp_solve(w, i0, sd * sd);
+  int status = rp_solve(w, i0, b0);
   if (status != 0 && status != 1) { rp_kept(w, i, s, status); return; }
   memcpy(w->b_new, p->prof_b, sizeof(double) * (size_t)(K + 1));
   for (int k = i0; k <= K; ++k) w->b_new[k] = w->b_sol[k] > 0.0 ? w->b_sol[k] : 0.0;
@@ -221,7 +226,9 @@ int @NAME@_row(void* wv, const void* loop, long long i) {
   const int ev = ((rp_row_fn)p->row)(loop, i);
   const long long done = i + 1; /* steps run, this one included */
   if (!settle && w->pending_at < 0 && done >= p->start && (done - p->start) % p->period == 0 &&
-      isfinite(sd) && isfinite(s))
-    rp_plan(w, st, s, sd, i);
+      isfinite(sd) && isfinite(s)) {
+    const double sdd = ((const rp_loop_head*)loop)->trace[i * p->nout + p->o_out_sdd];
+    if (isfinite(sdd)) rp_plan(w, st, s, sd, sdd, i);
+  }
   return ev;
 }

@@ -38,6 +38,7 @@ typedef struct @NAME@_spec {
   long long o_settle;
   long long o_s, o_sd, o_gamma, o_x_prev;        /* state offsets of the step */
   long long o_S_dt, o_S_tt, o_r_hat, o_var_r;    /* opvc_robust's estimator sums in the state */
+  long long nout, o_out_sdd;        /* the output row's length and its s̈ (the trace of the loop) */
   long long period, latency, start; /* R, L and the first plan, in steps */
   double dt, lam, reg2, theta_min, theta_max, margin_sigma, margin_headroom;
 } @NAME@_spec;

@@ -26,6 +26,7 @@ REACHED_END = ("finished", "overran_end")
 ROWS = ("pvc", "pvc_least_violation", "adaptive_min_k_gamma", "adaptive_paper_k_gamma", "opvc",
         "opvc_robust")
 ROWS += ("conservative",)  # beyond the paper: the plan re-solved with τ/(1 + ε), tracked by PVC
+ROWS += ("opvc_replan",)  # beyond the paper: opvc_robust with the TOPP re-solved on the learned model
 
 # Grid of `opvc tune` (w_low, w_high): the paper picked the pair with the shortest inversion-free T.
 TUNE_W_LOW = (0.0, 10.0, 50.0, 100.0, 200.0)
@@ -252,7 +253,7 @@ def row_method(scenario, label: str) -> tuple[str, dict[str, Any]]:
         return "opvc_robust", method_params(scenario, "opvc_robust")
     if label == "conservative":  # beyond the paper: [conservative] (its PVC fields: [pvc]'s)
         return "conservative", method_params(scenario, "conservative")
-    if label == "opvc_replan":  # beyond the paper, on the Python reference: [opvc_replan]
+    if label == "opvc_replan":  # beyond the paper: [opvc_replan]
         return "opvc_replan", method_params(scenario, "opvc_replan")
     raise ScenarioError(f"unknown row {label!r}; use one of {', '.join(ROWS)}")
 
@@ -353,6 +354,7 @@ def reproduce(scenario="cylinder", out_dir: str | Path | None = None,
     run("opvc", *row_method(sc, "opvc"))
     run("opvc_robust", *row_method(sc, "opvc_robust"))
     run("conservative", *row_method(sc, "conservative"))
+    run("opvc_replan", *row_method(sc, "opvc_replan"))
 
     wall = {"rows": time.perf_counter() - t_rows, "build": t_rows - t_build}
     rows = [r.metrics() for r in results]

@@ -18,6 +18,23 @@ from opvc_runtime.control.params import StepParams
 from opvc_runtime.control.robust import OPVCRobust
 
 
+def start_node(s_nodes: np.ndarray, s: float, sd: float, sdd: float, latency: float) -> tuple[int, float]:
+    """(i0, ṡ0) of a plan made at (s, ṡ, s̈) that takes effect ``latency`` seconds later: the path
+    state then, predicted with s̈ held (eq. 7: s_L = s + ṡL + ½s̈L², or where ṡ reaches 0), lies in
+    the interval of node i0 (the last node at or before s_L), and ṡ0 is the speed of the same
+    constant-s̈ motion at s_{i0}: ṡ0² = max(ṡ² + 2 s̈ (s_{i0} − s), 0) (b is linear in s at
+    constant s̈), so the plan passes through the robot's state instead of starting the node's
+    interval at the robot's speed (which would put the reference ahead of it at the switch)."""
+    if sdd < 0.0 and sd + sdd * latency < 0.0:
+        s_L = s + sd * sd / (-2.0 * sdd)
+    else:
+        s_L = s + sd * latency + 0.5 * sdd * latency * latency
+    i0 = max(int(np.searchsorted(s_nodes, s_L, side="right")) - 1, 0)
+    if i0 >= s_nodes.size - 1:
+        return i0, 0.0
+    return i0, math.sqrt(max(sd * sd + 2.0 * sdd * (float(s_nodes[i0]) - s), 0.0))
+
+
 class OPVCReplan(OPVCRobust):
     """opvc_robust (:class:`~opvc_runtime.control.robust.OPVCRobust`: θ, r̂, σ̂, the QP with its
     braking row) whose reference profile ṡ_r(s) is replaced by the TOPP (23)-(27) re-solved over
@@ -26,9 +43,9 @@ class OPVCReplan(OPVCRobust):
 
     Every R steps from step ``replan_start``/dt on (θ learned), at the step's (s, ṡ):
 
-    1. start node i0: the last grid node at or before s + ṡ L (where the path state is when the
-       plan takes effect: inside the plan's first interval, never behind a node where the plan
-       starts near rest, which it could only approach); none within 2 intervals of the end;
+    1. start node i0 and speed ṡ0 (:func:`start_node`): the path state when the plan takes effect
+       (L later, s̈ held) lies in node i0's interval, and the plan passes through it; none within
+       2 intervals of the end;
     2. model τ = (1 + θ)⊙(Γ1 s̈ + Γ2 ṡ² + G) + r̂ (:func:`~opvc_codegen.topp_fast.corrected_model`)
        with the limits shrunk by the noise margin m (at most β = ``margin_headroom`` of the half
        range), the acceleration and velocity limits of the offline grid, set on the intervals from
@@ -95,18 +112,17 @@ class OPVCReplan(OPVCRobust):
         return out
 
     # -- the plan ---------------------------------------------------------------------------------
-    def plan(self, s: float, sd: float):
-        """The re-planned profile from (s, ṡ) (class docstring, steps 1-4), or None: near the end,
-        or kept."""
+    def plan(self, s: float, sd: float, sdd: float):
+        """The re-planned profile from the step's (s, ṡ, s̈) (class docstring, steps 1-4), or
+        None: near the end, or kept."""
         sp, p, g = self.step_params, self.params, self.grid
-        s_eff = s + sd * sp.latency_steps * sp.dt
-        i0 = int(np.searchsorted(g.s, s_eff, side="right")) - 1
+        i0, sd0 = start_node(g.s, s, sd, sdd, sp.latency_steps * sp.dt)
         if i0 >= g.K - 2:
             return None
         half = 0.5 * (g.tau_max - g.tau_min)
         m = np.minimum(self.margin, p.margin_headroom * half)
         self.topp.set_model(i0, corrected_model(g, self.theta, self.r_hat), g.tau_max - m, g.tau_min + m)
-        res = self.solve(i0, sd)
+        res = self.solve(i0, sd0)
         if res.status != "optimal" and not (res.worst and res.worst["kind"] == "start"):
             why = res.worst["message"] if res.worst else f"TOPP solver: {res.solver_status}"
             self.kept.append((self.t, s, why))
@@ -168,9 +184,10 @@ class OPVCReplan(OPVCRobust):
             self.x_prev = 1.0
         sdd = super().step(t, s, sd, q, dq, fb, f1, f2)
         if (self.pending is None and self.n >= sp.replan_start_steps
-                and (self.n - sp.replan_start_steps) % sp.replan_steps == 0 and math.isfinite(sd)):
+                and (self.n - sp.replan_start_steps) % sp.replan_steps == 0
+                and math.isfinite(sd) and math.isfinite(sdd)):
             t0 = time.perf_counter()
-            prof = self.plan(s, sd)
+            prof = self.plan(s, sd, sdd)
             self.plan_times.append(time.perf_counter() - t0)
             if prof is not None:
                 self.pending = (self.n + sp.latency_steps, prof)

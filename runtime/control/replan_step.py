@@ -39,7 +39,7 @@ class ReplanSpec(ctypes.Structure):
                 + [(k, _dbl_p) for k in ("s", "Gamma1", "Gamma2", "G", "tau_max", "tau_min", "cell_s",
                                          "cell_L", "prof_b", "prof_a", "cell_P", "par")]
                 + [(k, _ll) for k in ("o_settle", "o_s", "o_sd", "o_gamma", "o_x_prev", "o_S_dt", "o_S_tt",
-                                      "o_r_hat", "o_var_r", "period", "latency", "start")]
+                                      "o_r_hat", "o_var_r", "nout", "o_out_sdd", "period", "latency", "start")]
                 + [(k, ctypes.c_double) for k in ("dt", *replan_codegen.JOINT_PARAMS)])
 
 
@@ -101,7 +101,7 @@ class ReplanDriver:
                           o_gamma=lay.STATE["gamma"][0], o_x_prev=lay.STATE["x_prev"][0],
                           o_S_dt=o_m + lay.RSTATE["S_dt"][0], o_S_tt=o_m + lay.RSTATE["S_tt"][0],
                           o_r_hat=o_m + lay.RSTATE["r_hat"][0], o_var_r=o_m + lay.RSTATE["var_r"][0],
-                          period=sp.replan_steps, latency=sp.latency_steps, start=sp.replan_start_steps,
+                          nout=lay.NOUT, o_out_sdd=lay.OUT["sdd"][0], period=sp.replan_steps, latency=sp.latency_steps, start=sp.replan_start_steps,
                           dt=sp.dt, lam=sp.lam, reg2=sp.reg2, theta_min=p.theta_min, theta_max=p.theta_max,
                           margin_sigma=p.margin_sigma, margin_headroom=p.margin_headroom,
                           **{k: _ptr(v) for k, v in keep.items()})
