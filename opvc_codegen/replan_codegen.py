@@ -6,10 +6,12 @@ corrected model (:class:`opvc_runtime.control.replan.OPVCReplan` is the Python r
 same loop). Three CasADi functions are the formulation, written into C:
 
 * ``joint``: per joint, θ = clip(S_dτ / (S_ττ + (1 − λ) ρ²), θ_min, θ_max) of opvc_robust's
-  estimator sums, r̂, and the plan's limits τ_max − m, τ_min + m with the noise margin
-  m = min(σ_m √σ̂², β (τ_max − τ_min)/2);
+  estimator sums, r̂, the noise σ̂ = √σ̂², the half range h and middle μ of the limits;
 * ``model``: per interval and joint, the torque model τ = m a + c b̄ + g of the TOPP on the
-  corrected model m = (1 + θ) Γ1, c = (1 + θ) Γ2, g = (1 + θ) G + r̂;
+  corrected model (1 + θ)⊙(Γ1 a + Γ2 b̄ + G) + r̂ with the limits shrunk by the noise margin
+  m_k = min(κ_k σ̂, β h) (κ_k = κ_σ, times ``plan_margin_critical`` in the weighted critical
+  regions), written on the nominal limits as the model scaled about μ by h/(h − m_k)
+  (:meth:`opvc_runtime.control.replan.OPVCReplan.plan_model`);
 * ``cell``: per horizon cell and joint, the scalable torque Γ1 s̈_r + Γ2 ṡ_r² = A0 + A1 w + A2 w²
   of the OPVC rows (34) on the new profile (:func:`opvc_codegen.topp.ToppProfile.horizon_tables`).
 
@@ -40,16 +42,20 @@ JOINT_PARAMS = ("lam", "reg2", "theta_min", "theta_max", "margin_sigma", "margin
 def functions() -> tuple[ca.Function, ca.Function, ca.Function]:
     """(joint, model, cell) as CasADi functions (the module docstring)."""
     S_dt, S_tt, var_r, r_hat, tmax, tmin = (ca.SX.sym(k) for k in ("S_dt", "S_tt", "var_r", "r_hat", "tau_max", "tau_min"))
-    lam, reg2, th_lo, th_hi, msig, head = (ca.SX.sym(k) for k in JOINT_PARAMS)
+    lam, reg2, th_lo, th_hi = (ca.SX.sym(k) for k in JOINT_PARAMS[:4])
     theta = ca.fmin(ca.fmax(S_dt / (S_tt + (1 - lam) * reg2 + 1e-300), th_lo), th_hi)
-    margin = ca.fmin(msig * ca.sqrt(var_r), head * 0.5 * (tmax - tmin))
-    joint = ca.Function(f"{NAME}_joint", [S_dt, S_tt, var_r, r_hat, tmax, tmin, lam, reg2, th_lo, th_hi, msig, head],
-                        [1 + theta, r_hat, tmax - margin, tmin + margin],
-                        ["S_dt", "S_tt", "var_r", "r_hat", "tau_max", "tau_min", *JOINT_PARAMS],
-                        ["g1", "r", "tau_hi", "tau_lo"])
-    g1, r, G1, G2, G = (ca.SX.sym(k) for k in ("g1", "r", "Gamma1", "Gamma2", "G"))
-    model = ca.Function(f"{NAME}_model", [g1, r, G1, G2, G], [g1 * G1, g1 * G2, g1 * G + r],
-                        ["g1", "r", "Gamma1", "Gamma2", "G"], ["m", "c", "g"])
+    joint = ca.Function(f"{NAME}_joint", [S_dt, S_tt, var_r, r_hat, tmax, tmin, lam, reg2, th_lo, th_hi],
+                        [1 + theta, r_hat, ca.sqrt(var_r), 0.5 * (tmax - tmin), 0.5 * (tmax + tmin)],
+                        ["S_dt", "S_tt", "var_r", "r_hat", "tau_max", "tau_min", *JOINT_PARAMS[:4]],
+                        ["g1", "r", "sigma", "half", "mid"])
+    g1, r, G1, G2, G, sigma, h, mu, kap, head = (ca.SX.sym(k) for k in (
+        "g1", "r", "Gamma1", "Gamma2", "G", "sigma", "half", "mid", "kappa", "margin_headroom"))
+    m = ca.fmin(kap * sigma, head * h)
+    k = h / (h - m)
+    model = ca.Function(f"{NAME}_model", [g1, r, G1, G2, G, sigma, h, mu, kap, head],
+                        [k * (g1 * G1), k * (g1 * G2), mu + k * ((g1 * G + r) - mu)],
+                        ["g1", "r", "Gamma1", "Gamma2", "G", "sigma", "half", "mid", "kappa", "margin_headroom"],
+                        ["m", "c", "g"])
     a, b0, b1, L1, dL1, L2, dL2 = (ca.SX.sym(k) for k in ("a", "b0", "b1", "Gamma1", "dGamma1", "Gamma2", "dGamma2"))
     cell = ca.Function(f"{NAME}_cell", [a, b0, b1, L1, dL1, L2, dL2],
                        [a * L1 + b0 * L2, a * dL1 + b1 * L2 + b0 * dL2, b1 * dL2],

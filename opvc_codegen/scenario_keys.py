@@ -73,7 +73,8 @@ Sections and keys (every key optional except the path; unknown keys are errors):
     [conservative] eps = 0.1 (the plan re-solved with τ/(1 + eps), ConservativeParams) and the PVC
                  fields, inherited from [pvc] unless set here
     [opvc_replan] the fields of OpvcReplanParams (opvc_robust's, then replan_period R = 50 ms,
-                 replan_latency L = 10 ms, replan_start = 600 ms; inherits like [opvc_robust])
+                 replan_latency L = 10 ms, replan_start = 600 ms, observer_time = 5 ms; inherits
+                 like [opvc_robust])
 """
 
 from __future__ import annotations
@@ -288,6 +289,8 @@ PARAM_RANGES: dict[str, KeyRange] = {
     "replan_latency": KeyRange(0, 60000, "ms", "L, the plan takes effect L steps after its state "
                                "(<= replan_period)", integer=True),
     "replan_start": KeyRange(0, 600000, "ms", "the first re-plan (θ learned by then)", integer=True),
+    "observer_time": KeyRange(0, 1e6, "ms", "T_o of the velocity observer of measured q̇ (0: off; "
+                              "at least one step, dt)"),
 }
 
 #: Method sections (their numeric keys take their range from PARAM_RANGES).

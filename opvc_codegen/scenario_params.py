@@ -272,13 +272,17 @@ class OpvcReplanParams(OpvcRobustParams):
     10 >= 2 × the p99 of one solve, ~1.3-4 ms, and ≈ 2 × that of a whole plan, ~4.5 ms, the
     model set and every solve of a fallback, measured in the runs on this shared 2-core
     machine), replan_start (ms, the first re-plan: 600 = 3 T_θ, θ settled; earlier plans on
-    the cylinder's heavy start find the path unholdable or cost inversions).
+    the cylinder's heavy start find the path unholdable or cost inversions), observer_time T_o
+    (ms, the velocity observer of measured joint velocities, :class:`opvc_runtime.control.
+    observer.VelocityObserver`; 0: off).
     """
 
     method: ClassVar[str] = "opvc_replan"
     replan_period: int = 50
     replan_latency: int = 10
     replan_start: int = 600
+    observer_time: float = 5.0
+    plan_margin_critical: float = 2.0
 
     def _check(self, name: str) -> None:
         super()._check(name)
@@ -289,6 +293,9 @@ class OpvcReplanParams(OpvcRobustParams):
                                  f"in flight at a time), got {self.replan_latency!r}")
         if self.replan_start < 0:
             raise ParameterError(f"{name}: replan_start must be >= 0 (ms), got {self.replan_start!r}")
+        if not (isinstance(self.observer_time, (int, float)) and 0 <= self.observer_time < 1e6):
+            raise ParameterError(f"{name}: observer_time must be a time in ms >= 0 (0: no observer), got "
+                                 f"{self.observer_time!r}")
 
 
 #: The parameter class of each method.

@@ -20,15 +20,16 @@ typedef int (*rp_solve_fn)(void*, int, double, int, double*, double*);
 typedef int (*rp_sets_fn)(void*, double*, double*);
 
 /* the leading members of opvc_step_loop (the generated step headers) */
-typedef struct { const void* d; double* state; const double* meas; double* trace; } rp_loop_head;
+typedef struct { const void* d; double* state; const double* meas; double* trace; double* cmd; } rp_loop;
 
 typedef struct {
   @NAME@_spec sp;
   @NAME@_info info;
   double *m, *c, *g;          /* K x nj the corrected model of the plan */
-  double *tmax, *tmin;        /* nj its limits */
+  double *sig, *half, *mid;   /* nj the noise σ̂, the half range and middle of the limits */
   double *b_sol, *b_new, *a_new; /* K+1 the solver's output, K+1 / K the plan */
   double *L, *U;              /* K+1 the controllable sets of the last backward pass */
+  double *v, *a, *meas;       /* the observer: v̂, q̈_cmd (nj), the measurement block the kernel reads (4 nj) */
   double sol[8];
   long long pending_at;       /* the row index at which the pending plan takes effect (-1: none) */
   long long pending_k0;       /* its first changed interval */
@@ -44,13 +45,15 @@ static double* rp_alloc(size_t n, int* ok) {
 void @NAME@_free(void* wv) {
   rp_ws* w = (rp_ws*)wv;
   if (!w) return;
-  free(w->m); free(w->c); free(w->g); free(w->tmax); free(w->tmin);
+  free(w->m); free(w->c); free(w->g); free(w->sig); free(w->half); free(w->mid);
   free(w->b_sol); free(w->b_new); free(w->a_new); free(w->L); free(w->U);
+  free(w->v); free(w->a); free(w->meas);
   free(w);
 }
 
-void @NAME@_reset(void* wv) {
+void @NAME@_reset(void* wv, const double* dq0) {
   rp_ws* w = (rp_ws*)wv;
+  for (long long j = 0; j < w->sp.nj; ++j) { w->v[j] = dq0[j]; w->a[j] = 0.0; }
   memset(&w->info, 0, sizeof(w->info));
   w->info.last_planned = -1;
   w->info.fallback_to = -1.0;
@@ -69,11 +72,12 @@ void* @NAME@_create(const @NAME@_spec* spec) {
   int ok = 1;
   size_t K = (size_t)spec->K, n = (size_t)spec->nj;
   w->m = rp_alloc(K * n, &ok); w->c = rp_alloc(K * n, &ok); w->g = rp_alloc(K * n, &ok);
-  w->tmax = rp_alloc(n, &ok); w->tmin = rp_alloc(n, &ok);
+  w->sig = rp_alloc(n, &ok); w->half = rp_alloc(n, &ok); w->mid = rp_alloc(n, &ok);
   w->b_sol = rp_alloc(K + 1, &ok); w->b_new = rp_alloc(K + 1, &ok); w->a_new = rp_alloc(K, &ok);
   w->L = rp_alloc(K + 1, &ok); w->U = rp_alloc(K + 1, &ok);
+  w->v = rp_alloc(n, &ok); w->a = rp_alloc(n, &ok); w->meas = rp_alloc(4 * n, &ok);
   if (!ok) { @NAME@_free(w); return NULL; }
-  @NAME@_reset(w);
+  @NAME@_reset(w, w->v); /* at rest */
   return w;
 }
 
@@ -128,35 +132,39 @@ static void rp_plan(rp_ws* w, const double* st, double s, double sd, double sdd,
   if (i0 >= K - 2) return;
   double b0 = sd * sd + 2.0 * sdd * (p->s[i0] - s);
   if (!(b0 > 0.0)) b0 = 0.0;
-  /* 2. the corrected model and the shrunk limits */
+  /* 2. the corrected model on the limits shrunk by the noise margin (OPVCReplan.plan_model) */
   {
-    const double* arg[12];
-    double r_[4];
-    double* res[4] = {r_, r_ + 1, r_ + 2, r_ + 3};
+    const double* arg[10];
+    double r_[5];
+    double* res[5] = {r_, r_ + 1, r_ + 2, r_ + 3, r_ + 4};
     casadi_real wk[@JOINT_SZW@ + 1];
     casadi_int iw[@JOINT_SZIW@ + 1];
     double g1[64], rh[64];
-    double pr[6] = {p->lam, p->reg2, p->theta_min, p->theta_max, p->margin_sigma, p->margin_headroom};
+    double pr[4] = {p->lam, p->reg2, p->theta_min, p->theta_max};
     if (n > 64) { rp_kept(w, i, s, 4); return; }
     for (int j = 0; j < n; ++j) {
       arg[0] = st + p->o_S_dt + j; arg[1] = st + p->o_S_tt + j; arg[2] = st + p->o_var_r + j;
       arg[3] = st + p->o_r_hat + j; arg[4] = p->tau_max + j; arg[5] = p->tau_min + j;
-      for (int k = 0; k < 6; ++k) arg[6 + k] = pr + k;
+      for (int k = 0; k < 4; ++k) arg[6 + k] = pr + k;
       @JOINT@(arg, res, iw, wk, 0);
-      g1[j] = r_[0]; rh[j] = r_[1]; w->tmax[j] = r_[2]; w->tmin[j] = r_[3];
+      g1[j] = r_[0]; rh[j] = r_[1]; w->sig[j] = r_[2]; w->half[j] = r_[3]; w->mid[j] = r_[4];
     }
     casadi_real wm[@MODEL_SZW@ + 1];
     casadi_int iwm[@MODEL_SZIW@ + 1];
-    for (int k = i0; k < K; ++k)
+    const double kap_out = p->margin_sigma, kap_in = p->margin_sigma * p->plan_margin_critical;
+    for (int k = i0; k < K; ++k) {
+      const double* kap = p->critical[k] != 0.0 ? &kap_in : &kap_out;
       for (int j = 0; j < n; ++j) {
         const size_t q = (size_t)k * n + j;
         arg[0] = g1 + j; arg[1] = rh + j; arg[2] = p->Gamma1 + q; arg[3] = p->Gamma2 + q; arg[4] = p->G + q;
+        arg[5] = w->sig + j; arg[6] = w->half + j; arg[7] = w->mid + j; arg[8] = kap; arg[9] = &p->margin_headroom;
         res[0] = w->m + q; res[1] = w->c + q; res[2] = w->g + q;
         @MODEL@(arg, res, iwm, wm, 0);
       }
+    }
   }
   /* the torque rows of the intervals from i0 on (the grid and the acceleration rows were set once) */
-  int rc = ((rp_set_model_fn)p->set_model)(p->topp, i0, w->m, w->c, w->g, w->tmax, w->tmin);
+  int rc = ((rp_set_model_fn)p->set_model)(p->topp, i0, w->m, w->c, w->g, p->tau_max, p->tau_min);
   if (rc != 0) { rp_kept(w, i, s, 4); return; }
   /* 3. the fast TOPP from node i0 at ṡ */
   int status = rp_solve(w, i0, b0);
@@ -219,15 +227,36 @@ static void rp_switch(rp_ws* w, double* st) {
 int @NAME@_row(void* wv, const void* loop, long long i) {
   rp_ws* w = (rp_ws*)wv;
   const @NAME@_spec* p = &w->sp;
-  double* st = ((const rp_loop_head*)loop)->state;
+  const rp_loop* Lp = (const rp_loop*)loop;
+  double* st = Lp->state;
   const int settle = p->par[p->o_settle] != 0.0;
   if (!settle && w->pending_at >= 0 && i >= w->pending_at) rp_switch(w, st);
   const double s = st[p->o_s], sd = st[p->o_sd];
-  const int ev = ((rp_row_fn)p->row)(loop, i);
+  int ev;
+  const int n = (int)p->nj;
+  if (p->obs_gain > 0.0 && p->par[p->o_meas_is_true] == 0.0) {
+    /* the velocity observer on the measured block (the kernel reads q_m, q̇_m) */
+    rp_loop obs = *Lp;
+    memcpy(w->meas, Lp->meas, sizeof(double) * 4 * (size_t)n);
+    double* dq_m = w->meas + 3 * n;
+    for (int j = 0; j < n; ++j) {
+      double v = w->v[j] + p->dt * w->a[j];
+      if (isfinite(dq_m[j])) v = v + p->obs_gain * (dq_m[j] - v);
+      w->v[j] = v;
+      dq_m[j] = v;
+    }
+    obs.meas = w->meas;
+    ev = ((rp_row_fn)p->row)(&obs, i);
+    const double* row = Lp->trace + i * p->nout;
+    for (int j = 0; j < n; ++j)
+      w->a[j] = row[p->o_out_ddq_r + j] + (p->obs_fb ? row[p->o_out_fb + j] : 0.0);
+  } else {
+    ev = ((rp_row_fn)p->row)(loop, i);
+  }
   const long long done = i + 1; /* steps run, this one included */
   if (!settle && w->pending_at < 0 && done >= p->start && (done - p->start) % p->period == 0 &&
       isfinite(sd) && isfinite(s)) {
-    const double sdd = ((const rp_loop_head*)loop)->trace[i * p->nout + p->o_out_sdd];
+    const double sdd = Lp->trace[i * p->nout + p->o_out_sdd];
     if (isfinite(sdd)) rp_plan(w, st, s, sd, sdd, i);
   }
   return ev;

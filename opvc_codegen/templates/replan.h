@@ -9,7 +9,10 @@
  * runs the kernel, and every `period` steps from `start` on re-solves the TOPP (23)-(27) over the
  * remaining path from the step's (s, ṡ) on the corrected model τ = (1 + θ)⊙(Γ1 s̈ + Γ2 ṡ² + G) + r̂
  * with the limits shrunk by the noise margin; the plan takes effect `latency` steps later.
- * @NAME@_reset(w) before a run (after the caller restored the nominal tables); @NAME@_free(w).
+ * Measured joint velocities are filtered first (the velocity observer, obs_gain > 0, when the step
+ * reads a measurement: v⁻ = v̂ + dt q̈_cmd, v̂ = v⁻ + ℓ (q̇_m − v⁻); q̈_cmd = q̈_r + Δv of the last
+ * step under law (18), q̈_r under law (37)) and the kernel reads v̂ instead of q̇_m.
+ * @NAME@_reset(w, dq0) before a run (after the caller restored the nominal tables); @NAME@_free(w).
  * The kernel and the TOPP solver (opvc_topp_tridiag_*) are given as function pointers, so this
  * library links neither.
  */
@@ -29,6 +32,7 @@ typedef struct @NAME@_spec {
   const double* G;
   const double* tau_max;            /* nj the torque limits of the plan (before the margin) */
   const double* tau_min;
+  const double* critical;           /* K 1: the interval is in a weighted critical region of w(s) */
   const double* cell_s;             /* 2K+1 horizon-cell edges */
   const double* cell_L;             /* 2K x 4nj per cell Γ1, dΓ1, Γ2, dΓ2 */
   double* prof_b;                   /* K+1 the step's profile in force (rewritten at a switch) */
@@ -39,8 +43,12 @@ typedef struct @NAME@_spec {
   long long o_s, o_sd, o_gamma, o_x_prev;        /* state offsets of the step */
   long long o_S_dt, o_S_tt, o_r_hat, o_var_r;    /* opvc_robust's estimator sums in the state */
   long long nout, o_out_sdd;        /* the output row's length and its s̈ (the trace of the loop) */
+  long long o_out_ddq_r, o_out_fb;  /* its q̈_r and feedback (the observer's commanded acceleration) */
+  long long o_meas_is_true;         /* par: the step reads the exact state (no observer then) */
+  double obs_gain;                  /* ℓ of the velocity observer (0: off) */
+  long long obs_fb;                 /* 1: q̈_cmd = q̈_r + Δv (law (18)), 0: q̈_r */
   long long period, latency, start; /* R, L and the first plan, in steps */
-  double dt, lam, reg2, theta_min, theta_max, margin_sigma, margin_headroom;
+  double dt, lam, reg2, theta_min, theta_max, margin_sigma, margin_headroom, plan_margin_critical;
 } @NAME@_spec;
 
 /* what happened in a run (@NAME@_info): counts, and the first fallback and the first kept plan */
@@ -56,7 +64,7 @@ typedef struct @NAME@_info {
 
 const char* @NAME@_formulation_hash(void);
 void* @NAME@_create(const @NAME@_spec* spec);
-void @NAME@_reset(void* w);
+void @NAME@_reset(void* w, const double* dq0);
 int @NAME@_row(void* w, const void* loop, long long i);
 void @NAME@_get_info(const void* w, @NAME@_info* info);
 void @NAME@_free(void* w);

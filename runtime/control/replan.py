@@ -14,6 +14,7 @@ from opvc_codegen.topp_fast import SET_TOL, TridiagToppSolver, corrected_model
 from opvc_codegen.topp_grid import traversal_time
 
 from opvc_runtime.control.controller import ControlLaw
+from opvc_runtime.control.observer import VelocityObserver, observer_gain
 from opvc_runtime.control.params import StepParams
 from opvc_runtime.control.robust import OPVCRobust
 
@@ -64,6 +65,10 @@ class OPVCReplan(OPVCRobust):
        restart at 1 (the plan starts at the measured speed). The QP and its braking row keep
        scaling against what the model misses between plans.
 
+    The measured joint velocities reach all of it through the velocity observer ``observer``
+    (:class:`~opvc_runtime.control.observer.VelocityObserver`, ``observer_time``; the step
+    back-end applies it before the step when the step reads a measurement).
+
     State beyond opvc_robust's: ``profile`` (the one in force; ``nominal`` at reset), ``pending``
     ((step, profile) or None), ``replans``, ``fallbacks`` and ``kept`` ((t, s, message) each),
     ``warm``, ``plan_times`` (s, wall clock: reported, never read by the step).
@@ -79,8 +84,14 @@ class OPVCReplan(OPVCRobust):
         self.grid = profile.grid
         self.topp = TridiagToppSolver(self.grid.K, self.grid.n)
         self.topp.set_grid(self.grid)  # the grid and the acceleration rows; each plan sets the torque rows
+        p = step_params.params
+        self.observer = VelocityObserver(self.grid.n, observer_gain(p.observer_time, step_params.dt),
+                                         step_params.dt, law is None or law.law == "computed_torque")
         super().__init__(robot, joint_path, profile, step_params, solver=solver, weighting=weighting,
                          critical_regions=critical_regions, law=law)
+        #: the intervals in the weighted critical regions of w(s) (their plan margin is larger)
+        self.critical = (np.asarray(weighting(self.grid.s_mid), float) > p.w_low if weighting is not None
+                         else np.zeros(self.grid.K, bool))
 
     def reset(self) -> None:
         super().reset()
@@ -119,9 +130,7 @@ class OPVCReplan(OPVCRobust):
         i0, sd0 = start_node(g.s, s, sd, sdd, sp.latency_steps * sp.dt)
         if i0 >= g.K - 2:
             return None
-        half = 0.5 * (g.tau_max - g.tau_min)
-        m = np.minimum(self.margin, p.margin_headroom * half)
-        self.topp.set_model(i0, corrected_model(g, self.theta, self.r_hat), g.tau_max - m, g.tau_min + m)
+        self.topp.set_model(i0, self.plan_model(), g.tau_max, g.tau_min)
         res = self.solve(i0, sd0)
         if res.status != "optimal" and not (res.worst and res.worst["kind"] == "start"):
             why = res.worst["message"] if res.worst else f"TOPP solver: {res.solver_status}"
@@ -161,6 +170,22 @@ class OPVCReplan(OPVCRobust):
             if b[j] <= 0.0:
                 return None
         return None
+
+    def plan_model(self):
+        """The plan's torque model (m, c, g) (K, n): the corrected model τ = (1 + θ)⊙(Γ1 a + Γ2 b̄
+        + G) + r̂ (:func:`~opvc_codegen.topp_fast.corrected_model`) on limits shrunk by the margin
+        m_k = κ_k σ̂ (κ_k = ``margin_sigma``, times ``plan_margin_critical`` on the intervals in the
+        weighted critical regions of w(s)), at most β = ``margin_headroom`` of the half range h;
+        written as the nominal limits on the model scaled about their middle μ: τ' = μ + (τ − μ)
+        h/(h − m_k)."""
+        p, g = self.params, self.grid
+        h, mid = 0.5 * (g.tau_max - g.tau_min), 0.5 * (g.tau_max + g.tau_min)
+        sigma = np.sqrt(self.var_r)
+        kappa = p.margin_sigma * np.where(self.critical, p.plan_margin_critical, 1.0)[:, None]
+        m = np.minimum(kappa * sigma[None, :], p.margin_headroom * h[None, :])
+        k = h / (h - m)
+        M, C, G = corrected_model(g, self.theta, self.r_hat)
+        return k * M, k * C, mid + k * (G - mid)
 
     def solve(self, i0: int, sd: float):
         """The fast TOPP on the model set last from node i0 at ṡ = ``sd``: warm once the run has

@@ -20,6 +20,7 @@ from opvc_codegen import artifacts, replan_codegen
 from opvc_codegen.errors import CodegenError, ScenarioError
 from opvc_codegen.topp_fast import TridiagToppSolver
 
+from opvc_runtime.control.observer import observer_gain
 from opvc_runtime.control.params import StepParams
 
 _dbl_p = ctypes.POINTER(ctypes.c_double)
@@ -36,11 +37,13 @@ class ReplanSpec(ctypes.Structure):
 
     _fields_ = ([("K", _ll), ("nj", _ll), ("row", ctypes.c_void_p), ("topp", ctypes.c_void_p),
                  ("set_model", ctypes.c_void_p), ("solve", ctypes.c_void_p), ("sets", ctypes.c_void_p)]
-                + [(k, _dbl_p) for k in ("s", "Gamma1", "Gamma2", "G", "tau_max", "tau_min", "cell_s",
+                + [(k, _dbl_p) for k in ("s", "Gamma1", "Gamma2", "G", "tau_max", "tau_min", "critical", "cell_s",
                                          "cell_L", "prof_b", "prof_a", "cell_P", "par")]
                 + [(k, _ll) for k in ("o_settle", "o_s", "o_sd", "o_gamma", "o_x_prev", "o_S_dt", "o_S_tt",
-                                      "o_r_hat", "o_var_r", "nout", "o_out_sdd", "period", "latency", "start")]
-                + [(k, ctypes.c_double) for k in ("dt", *replan_codegen.JOINT_PARAMS)])
+                                      "o_r_hat", "o_var_r", "nout", "o_out_sdd", "o_out_ddq_r", "o_out_fb", "o_meas_is_true")]
+                + [("obs_gain", ctypes.c_double), ("obs_fb", _ll)]
+                + [(k, _ll) for k in ("period", "latency", "start")]
+                + [(k, ctypes.c_double) for k in ("dt", *replan_codegen.JOINT_PARAMS, "plan_margin_critical")])
 
 
 class ReplanInfo(ctypes.Structure):
@@ -65,9 +68,11 @@ def _ptr(a: np.ndarray):
 class ReplanDriver:
     """The re-plan of one compiled run: ``cstep`` (the opvc_robust kernel's CompiledStep whose
     ``tables`` are the run's writable copies), the offline profile ``profile`` (its TOPP grid and
-    its nominal ṡ_r², s̈_r, horizon cells) and the run's :class:`StepParams`."""
+    its nominal ṡ_r², s̈_r, horizon cells), the run's :class:`StepParams` and ``critical`` (K,):
+    the intervals in the weighted critical regions (:attr:`OPVCReplan.critical
+    <opvc_runtime.control.replan.OPVCReplan.critical>`)."""
 
-    def __init__(self, cstep, profile, step_params: StepParams) -> None:
+    def __init__(self, cstep, profile, step_params: StepParams, critical: np.ndarray) -> None:
         g = profile.grid
         if g is None:
             raise ScenarioError("opvc_replan needs the offline profile's TOPP grid (profile.grid)")
@@ -75,7 +80,7 @@ class ReplanDriver:
         pre = replan_codegen.NAME
         self._create, self._reset, self._info, self._free = (lib[f"{pre}_{k}"] for k in ("create", "reset", "get_info", "free"))
         self._create.restype, self._create.argtypes = ctypes.c_void_p, [ctypes.POINTER(ReplanSpec)]
-        self._reset.restype, self._reset.argtypes = None, [ctypes.c_void_p]
+        self._reset.restype, self._reset.argtypes = None, [ctypes.c_void_p, _dbl_p]
         self._info.restype, self._info.argtypes = None, [ctypes.c_void_p, ctypes.POINTER(ReplanInfo)]
         self._free.restype, self._free.argtypes = None, [ctypes.c_void_p]
         self.row = lib[f"{pre}_row"]
@@ -89,7 +94,7 @@ class ReplanDriver:
                                f"{tb['cell_s'].size - 1} cells) is not on its TOPP grid (K = {g.K})")
         keep = {k: np.ascontiguousarray(v, float) for k, v in (
             ("s", g.s), ("Gamma1", g.Gamma1), ("Gamma2", g.Gamma2), ("G", g.G), ("tau_max", g.tau_max),
-            ("tau_min", g.tau_min))}
+            ("tau_min", g.tau_min), ("critical", np.asarray(critical, float)))}
         self._keep = keep
         o_m = lay.STATE["mstate"][0]
         spec = ReplanSpec(K=g.K, nj=nj, row=ctypes.cast(cstep.fn_row, ctypes.c_void_p).value,
@@ -101,9 +106,13 @@ class ReplanDriver:
                           o_gamma=lay.STATE["gamma"][0], o_x_prev=lay.STATE["x_prev"][0],
                           o_S_dt=o_m + lay.RSTATE["S_dt"][0], o_S_tt=o_m + lay.RSTATE["S_tt"][0],
                           o_r_hat=o_m + lay.RSTATE["r_hat"][0], o_var_r=o_m + lay.RSTATE["var_r"][0],
-                          nout=lay.NOUT, o_out_sdd=lay.OUT["sdd"][0], period=sp.replan_steps, latency=sp.latency_steps, start=sp.replan_start_steps,
+                          nout=lay.NOUT, o_out_sdd=lay.OUT["sdd"][0], o_out_ddq_r=lay.OUT["ddq_r"][0],
+                          o_out_fb=lay.OUT["fb"][0], o_meas_is_true=lay.PAR["meas_is_true"][0],
+                          obs_gain=observer_gain(p.observer_time, sp.dt),
+                          obs_fb=int(cstep.law.law == "computed_torque"), period=sp.replan_steps, latency=sp.latency_steps, start=sp.replan_start_steps,
                           dt=sp.dt, lam=sp.lam, reg2=sp.reg2, theta_min=p.theta_min, theta_max=p.theta_max,
                           margin_sigma=p.margin_sigma, margin_headroom=p.margin_headroom,
+                          plan_margin_critical=p.plan_margin_critical,
                           **{k: _ptr(v) for k, v in keep.items()})
         self.spec = spec
         self.ws = self._create(ctypes.byref(spec))
@@ -116,9 +125,11 @@ class ReplanDriver:
             free(ws)
             self.ws = None
 
-    def reset(self) -> None:
-        """No plan pending, counters at 0, cold solver (the caller restores the nominal tables)."""
-        self._reset(self.ws)
+    def reset(self, dq0) -> None:
+        """No plan pending, counters at 0, cold solver, the observer at q̇0 (the caller restores
+        the nominal tables)."""
+        dq0 = np.ascontiguousarray(dq0, float)
+        self._reset(self.ws, _ptr(dq0))
 
     def info(self) -> ReplanInfo:
         out = ReplanInfo()

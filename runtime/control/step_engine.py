@@ -365,7 +365,10 @@ class CompiledStep:
         if method == REPLAN_METHOD:
             from opvc_runtime.control.replan_step import ReplanDriver
 
-            self.replan = ReplanDriver(self, prof, sp)
+            g = prof.grid
+            critical = (np.asarray(offline.weighting(g.s_mid, p.w_low, p.w_high), float) > p.w_low
+                        if g is not None else None)
+            self.replan = ReplanDriver(self, prof, sp, critical)
 
     @property
     def tables(self) -> dict[str, np.ndarray]:
@@ -384,7 +387,7 @@ class CompiledStep:
         if self.replan is not None:  # the nominal profile again, no plan pending
             k, prof = self._keep, self._nominal
             k["prof_b"][:], k["prof_a"][:], k["cell_P"][:] = prof.b, prof.a, prof.horizon_tables().P
-            self.replan.reset()
+            self.replan.reset(dq0)
         self.set_state({**self.step_params.start_state(), "qp_status": -1.0, "q_hold": q0, "dq_hold": dq0,
                         "fb_held": self.law.feedback(q0, dq0, self.f0, np.zeros(self.nj)),
                         "mstate": _padded(getattr(sc.STEP_METHODS.get(self.kernel_method), "mstate0", ()),

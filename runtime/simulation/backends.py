@@ -148,6 +148,7 @@ class ReferenceBackend:
         self.q, self.dq, self.q_m, self.dq_m = (np.zeros(nj) for _ in range(4))
         self.cmd = np.zeros(nj)
         self.guard = HoldLastValid(np.zeros(nj), n=nj)
+        self.observer = None  # the generator's velocity observer, when the step reads a measurement
         self._settle = False
         O = self.lay.OUT
         self._vec = tuple(slice(O[k][0], O[k][0] + nj) for k in ("tau", "q", "q_r", "ddq_r", "fb"))
@@ -162,6 +163,11 @@ class ReferenceBackend:
         self.zero_run = 0
         self.measured = bool(measured)
         self.guard.reset(q0, dq0)  # the known start state: the first valid measurement
+        self.observer = getattr(self.gen, "observer", None) if self.measured else None
+        if self.observer is not None and self.observer.gain <= 0.0:
+            self.observer = None
+        if self.observer is not None:
+            self.observer.reset(dq0)
         f0 = self.start_configuration()
         self.fb_held = self.law.feedback(q0, dq0, f0, np.zeros_like(f0))
         self._settle = False
@@ -177,9 +183,12 @@ class ReferenceBackend:
         gen, guard, row, (tau_s, q_s, qr_s, ddqr_s, fb_s) = self.gen, self.guard, self.trace[i], self._vec
         s, sd, dt = self.s, self.sd, self.dt
         q_m, dq_m = (self.q_m, self.dq_m) if self.measured else (self.q, self.dq)
+        dq_m = dq_m.copy() if self.observer is None else self.observer.update(dq_m)
         n_inv = len(gen.inversions)
-        sdd, tau, fb, f, ddq_r = _reference_core(gen, self.law, guard, s, sd, q_m.copy(), dq_m.copy(),
+        sdd, tau, fb, f, ddq_r = _reference_core(gen, self.law, guard, s, sd, q_m.copy(), dq_m,
                                                  self.fb_held, i * dt, self._settle)
+        if self.observer is not None:
+            self.observer.command(ddq_r, fb)
         self.fb_held = fb
         self._q_used, self._dq_used = guard.last_q, guard.last_dq
         row[tau_s], row[q_s], row[qr_s], row[ddqr_s], row[fb_s] = tau, self.q, f, ddq_r, fb
