@@ -12,6 +12,11 @@ OPVC_N = 5
 BRAKE_N = 45
 #: TOPP grid intervals K (eq. 23-27; the scenarios' default)
 TOPP_K = 1000
+#: the TOPP (23)-(27) backend of the offline pipeline, ``solve_topp`` and ``opvc topp --solver``:
+#: the generated tridiagonal interior point (opvc_codegen/topp_fast.py; T within ~1e-6 of IPOPT's,
+#: tests/test_topp_fast.py, at a few ms instead of ~1 s per K = 1000 solve); the others
+#: (opvc_codegen.topp_solvers.BACKENDS) stay selectable
+TOPP_BACKEND = "tridiag"
 #: a joint with |β1| <= BETA_EPS does not bound s̈ in the online bounds (6) (its torque does not
 #: depend on s̈); the bounds of the Python reference and of the generated step
 BETA_EPS = 1e-12

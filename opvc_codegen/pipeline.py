@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from . import ik, mvc, path, topp, topp_grid
+from .defaults import TOPP_BACKEND
 from .joint_path import JointPath
 from .kinematics import tool_rotation
 from .model import RobotModel, load_robot
@@ -171,8 +172,9 @@ ToppSolve = Callable[[RobotModel, JointPath, int], ToppProfile]
 def run_offline(scenario: Scenario, solve: ToppSolve | None = None) -> OfflineResult:
     """Solve the offline side of ``scenario``: IK, nominal and true TOPP, regions.
 
-    ``solve(robot, joint_path, K) -> ToppProfile`` solves (23)-(27); default the in-process
-    IPOPT solve :func:`opvc_codegen.topp.solve_topp` (the online side offers the generated C
+    ``solve(robot, joint_path, K) -> ToppProfile`` solves (23)-(27); default
+    :func:`opvc_codegen.topp.solve_topp` with its default backend
+    (:data:`~opvc_codegen.defaults.TOPP_BACKEND`; the online side offers the generated fatrop C
     solver, ``opvc_runtime.backend.topp_solver.solve_profile``, with the same signature).
     """
     return _run_offline(scenario, solve)
@@ -275,7 +277,7 @@ ONLINE_KEYS: dict[str, str] = {
 ONLINE_FIELDS = (*(f for fs in ONLINE_SECTIONS.values() for f in fs), *ONLINE_KEYS.values(), "source")
 
 
-def cached_offline(scenario: Scenario, backend: str = "ipopt") -> OfflineResult:
+def cached_offline(scenario: Scenario, backend: str = TOPP_BACKEND) -> OfflineResult:
     """:func:`run_offline` of ``scenario`` with the TOPP ``backend`` of
     :func:`~opvc_codegen.topp.solve_topp`, once per process and offline case: the pipeline is
     deterministic, so commands run in one process (the CLI's in-process calls, a test session, a

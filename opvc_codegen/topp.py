@@ -19,8 +19,9 @@ from typing import Any
 
 import numpy as np
 
+from .defaults import TOPP_BACKEND
 from .dynamics import path_dynamics
-from .errors import InputShapeError, ToppInfeasibleError
+from .errors import InputShapeError, ScenarioError, ToppInfeasibleError
 from .topp_fast import TridiagToppSolver
 from .topp_feasibility import check_feasibility
 from .topp_grid import DEFAULT_K, N_JOINTS, VIOLATION_TOL, ToppGrid, check_K, make_grid
@@ -376,12 +377,13 @@ class ToppProfile:
 
 
 def solve_topp(robot, joint_path, K: int = DEFAULT_K, check: bool = True,
-               backend: str | ToppSolver = "ipopt", tol_violation: float = VIOLATION_TOL,
+               backend: str | ToppSolver = TOPP_BACKEND, tol_violation: float = VIOLATION_TOL,
                ipopt_options: dict | None = None, grid: ToppGrid | None = None) -> ToppProfile:
     """Solve (23)-(27) with Δv = 0 on a uniform K-interval grid (deterministic).
 
-    ``backend``: ``"ipopt"`` (default), ``"fatrop"``, ``"generated"``, ``"tridiag"`` or a solver
-    object with ``solve(grid, precheck=)`` (a :class:`ToppSolver`, a ``TridiagToppSolver``).
+    ``backend``: ``"tridiag"`` (default: :data:`~opvc_codegen.defaults.TOPP_BACKEND`), ``"ipopt"``,
+    ``"fatrop"``, ``"generated"`` or a solver object with ``solve(grid, precheck=)`` (a
+    :class:`ToppSolver`, a ``TridiagToppSolver``); ``ipopt_options``: the NLP backends only.
     ``grid``: ``make_grid(robot, joint_path, K)`` when the caller has made it already.
     Raises :class:`ToppInfeasibleError` if the problem is infeasible (named s and joint) or the
     solution violates a constraint by more than ``tol_violation`` (relative to the limit's
@@ -391,6 +393,9 @@ def solve_topp(robot, joint_path, K: int = DEFAULT_K, check: bool = True,
     t0 = time.perf_counter()
     grid = make_grid(robot, joint_path, K) if grid is None else grid
     gravity_msg = check_feasibility(grid) if check else None
+    if ipopt_options and backend == "tridiag":  # not silently dropped now that tridiag is the default
+        raise ScenarioError("solve_topp: ipopt_options apply to the NLP backends only; pass "
+                            "backend=\"ipopt\" with them")
     if not isinstance(backend, str):
         solver = backend
     elif backend == "tridiag":

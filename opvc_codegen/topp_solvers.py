@@ -16,6 +16,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .defaults import TOPP_BACKEND
 from .errors import InputShapeError, ScenarioError
 from .topp_fast import TridiagToppSolver
 from .topp_feasibility import initial_guess, pointwise_infeasibility
@@ -101,7 +102,7 @@ class ToppSolver:
     pre-check and the residual check (generated fatrop code returns 0 even when infeasible).
     """
 
-    def __init__(self, K: int = DEFAULT_K, backend: str = "ipopt", tol: float = VIOLATION_TOL,
+    def __init__(self, K: int, backend: str, tol: float = VIOLATION_TOL,
                  source_dir=None, options: dict | None = None, n: int = N_JOINTS):
         if backend not in NLP_BACKENDS:
             raise ScenarioError(f"TOPP NLP backend must be one of {', '.join(NLP_BACKENDS)}, got "
@@ -192,7 +193,7 @@ class ToppSolver:
 
 
 @lru_cache(maxsize=8)
-def toppsolver(K: int = DEFAULT_K, backend: str = "ipopt", n: int = N_JOINTS):
+def toppsolver(K: int = DEFAULT_K, backend: str = TOPP_BACKEND, n: int = N_JOINTS):
     """A cached solver of ``backend`` (one nlpsol / one loaded library / one workspace per (K,
     backend, n joints)): a :class:`ToppSolver`, or for ``"tridiag"`` a
     :class:`opvc_codegen.topp_fast.TridiagToppSolver` (the same ``solve(grid)`` interface)."""

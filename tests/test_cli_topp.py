@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from opvc_codegen import mvc
+from opvc_codegen.defaults import TOPP_BACKEND
 from opvc_codegen.pipeline import cached_offline, run_offline
 from opvc_codegen.scenario import apply_overrides, load_scenario
 from opvc_runtime.app.cli import main
@@ -147,12 +148,12 @@ def test_zigzag_critical_regions_sit_at_reversals(capsys):
 
 
 def test_generated_topp_solver_in_the_pipeline(capsys, tmp_path):
-    ipopt = run_json(capsys, "cylinder")
+    default = run_json(capsys, "cylinder")
     gen = run_json(capsys, "cylinder", "--solver", "generated")
-    assert gen["solver"] == "generated" and ipopt["solver"] == "ipopt"
-    assert gen["T_nominal"] == pytest.approx(ipopt["T_nominal"], rel=1e-6)
-    assert gen["T_true"] == pytest.approx(ipopt["T_true"], rel=1e-6)
-    assert gen["infeasible_regions"] == ipopt["infeasible_regions"]
+    assert gen["solver"] == "generated" and default["solver"] == TOPP_BACKEND
+    assert gen["T_nominal"] == pytest.approx(default["T_nominal"], rel=1e-6)
+    assert gen["T_true"] == pytest.approx(default["T_true"], rel=1e-6)
+    assert gen["infeasible_regions"] == default["infeasible_regions"]
     f = tmp_path / "k200.toml"
     f.write_text('[path]\nbuiltin = "cylinder"\n[grid]\ntopp_intervals = 200\n')
     assert main(["topp", str(f), "--solver", "generated"]) == 2

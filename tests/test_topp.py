@@ -8,6 +8,7 @@ import toppra.constraint
 from opvc_codegen import topp, topp_feasibility, topp_grid, topp_nlp, topp_solvers
 from opvc_codegen.errors import ScenarioError, ToppInfeasibleError
 from opvc_codegen.model import load_panda
+from opvc_codegen.status import ToppStatus
 from opvc_codegen.toppra_ref import toppra_T
 from synthetic import Q1, TIGHT, synthetic_path, with_limits
 import contract
@@ -39,7 +40,7 @@ def check_profile(prof, robot, jp, tol=1e-6):
 
 def test_synthetic_profile_feasible_and_consistent(setup):
     robot, jp, prof = setup
-    assert prof.status == "Solve_Succeeded"
+    assert prof.status == ToppStatus.OPTIMAL  # the default backend's residual check (IPOPT: its own word)
     check_profile(prof, robot, jp)
     # torque actually binds somewhere (otherwise the torque rows are not exercised)
     _, tau = prof.torque_on()
@@ -141,7 +142,7 @@ def test_parametric_nlp_serves_other_paths(setup):
         grid = topp_grid.make_grid(robot, jp, K)
         sol = solver(x0=lay.pack(topp_feasibility.initial_guess(grid)), p=topp_nlp.pack_parameters(grid),
                      lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
-        ref = topp.solve_topp(robot, jp, K=K)
+        ref = topp.solve_topp(robot, jp, K=K, backend="ipopt")  # the same NLP through solve_topp
         np.testing.assert_allclose(lay.unpack(sol["x"]), ref.b, atol=1e-7)
         assert float(sol["f"]) == pytest.approx(ref.T, rel=contract.SOLUTION_RTOL)
 
@@ -160,7 +161,7 @@ def test_with_model_tables(setup):
 def test_heavier_model_is_slower(setup):
     robot, jp, prof = setup
     heavy = with_limits(load_panda(mass_scale=1.1), TIGHT)
-    p2 = topp.solve_topp(heavy, jp, K=1000, backend="fatrop")  # physics, not IPOPT: the faster backend
+    p2 = topp.solve_topp(heavy, jp, K=1000)  # physics, not a backend: the default one
     check_profile(p2, heavy, jp)
     assert p2.T > prof.T
     # the nominal profile violates the heavy model's torque limits somewhere
@@ -174,7 +175,7 @@ def test_grid_size_validated():
     for K in (5, 9, 0, -3, 10.5, "100", True):
         with pytest.raises(ScenarioError, match="K"):
             topp.solve_topp(robot, jp, K=K)
-    assert topp.solve_topp(robot, jp, K=10).status == "Solve_Succeeded"
+    assert topp.solve_topp(robot, jp, K=10).status == ToppStatus.OPTIMAL
 
 
 def test_gravity_infeasible_names_joint_and_s():
@@ -218,14 +219,14 @@ def test_cylinder_nominal_and_true(cylinder):
     robot, heavy, jp, prof, prof_true = cylinder
     check_profile(prof, robot, jp)
     check_profile(prof_true, heavy, jp)
-    assert prof.status == prof_true.status == "Solve_Succeeded"
+    assert prof.status == prof_true.status == ToppStatus.OPTIMAL
     assert prof.solve_time_s > 0
     assert prof_true.T > prof.T
     # the nominal profile is not feasible on the heavier model
     _, tau = prof.torque_on(heavy, jp)
     assert np.max(np.abs(tau) / heavy.limits.tau_max) > 1.0
-    print(f"cylinder T nominal {prof.T:.4f} s ({prof.solve_time_s:.2f} s IPOPT), "
-          f"x1.1 {prof_true.T:.4f} s ({prof_true.solve_time_s:.2f} s)")
+    print(f"cylinder T nominal {prof.T:.4f} s ({prof.solve_time_s * 1e3:.2f} ms), "
+          f"x1.1 {prof_true.T:.4f} s ({prof_true.solve_time_s * 1e3:.2f} ms)")
 
 
 @pytest.mark.parametrize("which", ["nominal", "true"])

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from opvc_codegen import artifacts, topp, topp_codegen as tc, topp_feasibility, topp_grid, topp_nlp, topp_solvers
+from opvc_codegen.defaults import TOPP_BACKEND
 from opvc_codegen.errors import CodegenError, InputShapeError, ScenarioError, ToppInfeasibleError
 from opvc_codegen.model import Limits, RobotModel
 from opvc_runtime.backend import topp_solver as ts
@@ -83,22 +84,20 @@ def _load(grid, b):
             "velocity": float(np.max(b[1:-1] / grid.b_max_nodes[1:-1]))}
 
 
-def test_same_optimum_as_topp_py_and_ipopt(cylinder, cyl_solutions, cylinder_offline):
-    """The generated solver's optimum is topp.py's IPOPT one. That IPOPT solve is the session
-    cylinder's own: the pipeline's solve_topp(robot, jp, K=1000) ran ReferenceToppSolver(K,
-    plugin="ipopt")'s solver (topp_solvers.ToppSolver(K, "ipopt"), topp_solvers.make_nlpsol) on this very grid
-    and passed the residual check (solve_topp raises otherwise): it is not solved again here."""
+def test_same_optimum_as_the_pipeline(cylinder, cyl_solutions, cylinder_offline):
+    """The generated solver's optimum is the pipeline's. That solve is the session cylinder's own:
+    the pipeline's solve_topp(robot, jp, K=1000) ran the default backend (defaults.TOPP_BACKEND,
+    the tridiagonal interior point) on this very grid and passed the residual check (solve_topp
+    raises otherwise): it is not solved again here (IPOPT's: test_solve_topp_backends_agree)."""
     _, _, grid = cylinder
     (rg, _), _ = cyl_solutions
     prof = cylinder_offline.profile  # topp.solve_topp(robot, jp, K=1000): the pipeline's own solve
     assert cylinder_offline.scenario.topp_intervals == K
     assert rg.T == pytest.approx(prof.T, rel=1e-6)
     np.testing.assert_allclose(rg.b, prof.b, rtol=1e-4, atol=1e-6)
-    ri = ts.ReferenceToppSolver(K, plugin="ipopt")  # topp_solvers.ToppSolver(K, "ipopt"): solve_topp's default
-    assert ri.backend == ri.plugin == "ipopt" and ri.tol == topp_grid.VIOLATION_TOL and ri.K == K
     for f in dataclasses.fields(grid):  # the pipeline solved this grid, bit for bit
         assert np.array_equal(getattr(prof.grid, f.name), getattr(grid, f.name)), f.name
-    assert prof.status == "Solve_Succeeded" and prof.max_violation <= ri.tol
+    assert prof.status == "optimal" and prof.max_violation <= topp_grid.VIOLATION_TOL
 
 
 def test_within_0p1_percent_of_toppra(cyl_solutions, cylinder_toppra_1000):
@@ -112,7 +111,7 @@ def test_within_0p1_percent_of_toppra(cyl_solutions, cylinder_toppra_1000):
 
 def test_one_generated_solver_serves_other_paths_and_limits(gen, ref, synthetic_topp):
     """The grid data and limits are parameters: same library, another path and torque set (the
-    session's synthetic_topp: the Panda with TIGHT torque limits, its IPOPT solve at K=1000)."""
+    session's synthetic_topp: the Panda with TIGHT torque limits, its default-backend solve at K=1000)."""
     robot, jp, prof = synthetic_topp
     assert np.array_equal(robot.limits.tau_max, TIGHT)
     grid = topp_grid.make_grid(robot, jp, K)
@@ -254,25 +253,31 @@ def test_missing_compiler_says_how_to_install(monkeypatch, tmp_path):
 @pytest.mark.parametrize("backend", topp_solvers.BACKENDS)
 def test_solve_topp_backends_agree(cylinder, cylinder_offline, fatrop_profile, backend):
     """solve_topp(..., backend=...) gives the same ToppProfile type and T from every backend
-    (ipopt, the default: the session's cylinder offline made exactly this call; generated: the
+    (tridiag, the default: the session's cylinder offline made exactly this call; generated: the
     cylinder's offline case with that backend made it, solve_topp(robot, jp, K, backend=
     "generated", grid=make_grid(robot, jp, K)), the case `opvc topp cylinder --solver generated`
     reads in tests/test_cli_topp.py: pipeline.cached_offline, once per session; fatrop: the
-    module's fatrop_profile)."""
+    module's fatrop_profile; ipopt: solved here on the pipeline's grid). T agrees with the
+    default's to 1e-6, the solvers' tolerance on this problem (fatrop and tridiag 3.4e-9 apart,
+    docs/performance.md; IPOPT stops earliest, its T the highest: tests/test_topp_fast.py)."""
     from opvc_codegen.pipeline import cached_offline
 
-    robot, jp, _ = cylinder
-    if backend == "ipopt":
+    robot, jp, grid = cylinder
+    if backend == TOPP_BACKEND:
         prof = cylinder_offline.profile
+    elif backend == "ipopt":
+        prof = topp.solve_topp(robot, jp, K, backend="ipopt", grid=grid)
     elif backend == "generated":
         off = cached_offline(cylinder_offline.scenario, "generated")
         assert np.array_equal(off.joint_path.q, jp.q) and np.array_equal(off.robot.limits.tau_max,
                                                                           robot.limits.tau_max)
         prof = off.profile
     else:
+        assert backend == "fatrop"
         prof = fatrop_profile  # solve_topp(robot, jp, K, backend="fatrop")
     assert isinstance(prof, topp.ToppProfile)
     assert prof.T == pytest.approx(5.5764, abs=1e-4)  # the cylinder's nominal T (README, Table II)
+    assert prof.T == pytest.approx(cylinder_offline.profile.T, rel=1e-6)
     assert prof.max_violation <= topp_grid.VIOLATION_TOL
     assert prof.status == ("Solve_Succeeded" if backend == "ipopt" else "optimal")
 

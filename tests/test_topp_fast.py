@@ -172,8 +172,9 @@ def test_stage_function_matches_casadi_derivatives():
 @pytest.mark.parametrize("name", BUILTINS)
 def test_builtin_scenarios_match_reference(name):
     """The nominal and the true-model TOPP of every built-in scenario: T within 1e-6 and b within
-    1e-5 of its scale of the in-process fatrop reference on the same grid, T within 1e-6 of the
-    pipeline's IPOPT profile (whose b is the least accurate of the three: its T is the highest)."""
+    1e-5 of its scale of the in-process fatrop reference on the same grid; the pipeline's profile
+    is this solve (tridiag is its default backend: the same T, bit for bit). IPOPT against the
+    pipeline: tests/test_topp_codegen.py test_solve_topp_backends_agree, and the random cases."""
     from opvc_runtime.simulation.simulate import build_offline
 
     off = build_offline(name)
@@ -183,7 +184,7 @@ def test_builtin_scenarios_match_reference(name):
         ref, ref_status = topp_solvers.toppsolver(grid.K, "fatrop", grid.n).solve(grid)
         assert status == ref_status == "optimal", res.message()
         assert res.T == pytest.approx(ref.T, rel=1e-6)
-        assert res.T == pytest.approx(prof.T, rel=1e-6)
+        assert res.T == prof.T and np.array_equal(res.b, prof.b)  # deterministic
         assert np.max(np.abs(res.b - ref.b)) <= 1e-5 * np.max(ref.b)
         assert res.max_violation <= topp_grid.VIOLATION_TOL
 

@@ -14,6 +14,7 @@ import os
 import sys
 from typing import NoReturn, Sequence
 
+from opvc_codegen.defaults import TOPP_BACKEND
 from opvc_codegen.errors import OpvcError
 
 
@@ -81,7 +82,7 @@ def cmd_topp(args: argparse.Namespace) -> int:
     if args.solver == "generated" and sc.topp_intervals != 1000:
         raise ScenarioError(
             f"the generated TOPP solver is built for K = 1000 intervals, the scenario has "
-            f"topp_intervals = {sc.topp_intervals}: use --solver ipopt or set [grid] "
+            f"topp_intervals = {sc.topp_intervals}: use --solver tridiag (any K) or set [grid] "
             "topp_intervals = 1000")
     off = cached_offline(sc, args.solver)  # backends of opvc_codegen.topp.solve_topp
     summary = topp_summary(off)
@@ -202,9 +203,9 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--plot", metavar="FILE.png", help="save a figure like the paper's Fig. 1")
     tp.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                     help="override a scenario key, validated like the TOML (repeatable)")
-    tp.add_argument("--solver", choices=("ipopt", "fatrop", "generated", "tridiag"), default="ipopt",
-                    help="in-process IPOPT (default) or fatrop, the generated C fatrop solver "
-                         "(K = 1000), or the generated tridiagonal interior point (any K)")
+    tp.add_argument("--solver", choices=("ipopt", "fatrop", "generated", "tridiag"), default=TOPP_BACKEND,
+                    help="the generated tridiagonal interior point (any K; the default), in-process "
+                         "IPOPT or fatrop, or the generated C fatrop solver (K = 1000)")
     tp.set_defaults(func=cmd_topp)
 
     cg = sub.add_parser("codegen", help="regenerate the C sources in generated/ (or --check them)")
