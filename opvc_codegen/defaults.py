@@ -17,6 +17,9 @@ TOPP_K = 1000
 #: tests/test_topp_fast.py, at a few ms instead of ~1 s per K = 1000 solve); the others
 #: (opvc_codegen.topp_solvers.BACKENDS) stay selectable
 TOPP_BACKEND = "tridiag"
+#: the backend ``solve_topp`` re-solves with when "tridiag" stops without a verdict (its iteration
+#: limit: a Newton pivot broke down, e.g. the vertical circle's true model at K = 500)
+TOPP_FALLBACK = "ipopt"
 #: a joint with |β1| <= BETA_EPS does not bound s̈ in the online bounds (6) (its torque does not
 #: depend on s̈); the bounds of the Python reference and of the generated step
 BETA_EPS = 1e-12

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .defaults import TOPP_BACKEND
+from .defaults import TOPP_BACKEND, TOPP_FALLBACK
 from .dynamics import path_dynamics
 from .errors import InputShapeError, ScenarioError, ToppInfeasibleError
 from .topp_fast import TridiagToppSolver
@@ -376,6 +376,16 @@ class ToppProfile:
 # --------------------------------------------------------------------------------------------
 
 
+def _solver(backend: str, K: int, n: int, tol_violation: float, ipopt_options: dict | None):
+    """The (cached, at the default tolerance and options) solver of a backend name."""
+    if backend == "tridiag":
+        return (toppsolver(K, backend, n) if tol_violation == VIOLATION_TOL else
+                TridiagToppSolver(K, n, tol=tol_violation))
+    if ipopt_options or tol_violation != VIOLATION_TOL:
+        return ToppSolver(K, backend, tol=tol_violation, options=ipopt_options, n=n)
+    return toppsolver(K, backend) if n == N_JOINTS else toppsolver(K, backend, n)
+
+
 def solve_topp(robot, joint_path, K: int = DEFAULT_K, check: bool = True,
                backend: str | ToppSolver = TOPP_BACKEND, tol_violation: float = VIOLATION_TOL,
                ipopt_options: dict | None = None, grid: ToppGrid | None = None) -> ToppProfile:
@@ -383,7 +393,9 @@ def solve_topp(robot, joint_path, K: int = DEFAULT_K, check: bool = True,
 
     ``backend``: ``"tridiag"`` (default: :data:`~opvc_codegen.defaults.TOPP_BACKEND`), ``"ipopt"``,
     ``"fatrop"``, ``"generated"`` or a solver object with ``solve(grid, precheck=)`` (a
-    :class:`ToppSolver`, a ``TridiagToppSolver``); ``ipopt_options``: the NLP backends only.
+    :class:`ToppSolver`, a ``TridiagToppSolver``); ``ipopt_options``: the NLP backends only. The
+    ``"tridiag"`` name falls back to :data:`~opvc_codegen.defaults.TOPP_FALLBACK` (IPOPT) when it
+    stops at its iteration limit without a verdict (a solver object never does).
     ``grid``: ``make_grid(robot, joint_path, K)`` when the caller has made it already.
     Raises :class:`ToppInfeasibleError` if the problem is infeasible (named s and joint) or the
     solution violates a constraint by more than ``tol_violation`` (relative to the limit's
@@ -396,19 +408,16 @@ def solve_topp(robot, joint_path, K: int = DEFAULT_K, check: bool = True,
     if ipopt_options and backend == "tridiag":  # not silently dropped now that tridiag is the default
         raise ScenarioError("solve_topp: ipopt_options apply to the NLP backends only; pass "
                             "backend=\"ipopt\" with them")
-    if not isinstance(backend, str):
-        solver = backend
-    elif backend == "tridiag":
-        solver = (toppsolver(K, backend, grid.n) if tol_violation == VIOLATION_TOL else
-                  TridiagToppSolver(K, grid.n, tol=tol_violation))
-    elif ipopt_options or tol_violation != VIOLATION_TOL:
-        solver = ToppSolver(K, backend, tol=tol_violation, options=ipopt_options, n=grid.n)
-    elif grid.n == N_JOINTS:
-        solver = toppsolver(K, backend)      # the Panda's cached solver, as before
-    else:
-        solver = toppsolver(K, backend, grid.n)  # sized by the robot
+    solver = backend if not isinstance(backend, str) else _solver(backend, K, grid.n, tol_violation,
+                                                                  ipopt_options)
     setup = time.perf_counter() - t0
     res, status = solver.solve(grid, precheck=False)
+    if isinstance(backend, str) and backend == "tridiag" and res.solver_status == "max_iterations":
+        # stopped without a verdict (feasible or not): the NLP decides (TOPP_FALLBACK's own status
+        # word in the profile says so). Seen on the vertical circle's true model (K = 500), where
+        # the interior point's Newton pivots break down near the optimum.
+        solver = _solver(TOPP_FALLBACK, K, grid.n, tol_violation, None)
+        res, status = solver.solve(grid, precheck=False)
     if status != "optimal":
         if gravity_msg is not None:
             raise ToppInfeasibleError(gravity_msg)

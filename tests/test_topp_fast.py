@@ -374,3 +374,26 @@ def test_replanning_on_the_same_model_keeps_the_remaining_optimum(cylinder_offli
         assert r.status == "optimal"
         assert r.T == pytest.approx(tail, rel=1e-8)
         assert np.max(np.abs(r.b[i0:] - full.b[i0:])) <= 1e-6 * np.max(full.b)
+
+
+def test_solve_topp_falls_back_to_ipopt_where_tridiag_stops():
+    """The vertical circle's true model (examples/vertical_circle.toml, K = 500): the tridiagonal
+    interior point stops at its iteration limit (its Newton pivots break down near the optimum),
+    without a verdict; solve_topp's "tridiag" then re-solves with defaults.TOPP_FALLBACK (IPOPT:
+    its own status word), whose T is fatrop's to 1e-6 as elsewhere. When the solver is fixed the
+    first assertion fails: then this case is no longer the fallback's example."""
+    from pathlib import Path
+
+    from opvc_codegen.defaults import TOPP_FALLBACK
+    from opvc_runtime.simulation.simulate import build_offline
+
+    off = build_offline(str(Path(__file__).resolve().parents[1] / "examples" / "vertical_circle.toml"))
+    grid = off.profile_true.grid
+    res, status = topp_solvers.toppsolver(grid.K, "tridiag", grid.n).solve(grid)
+    assert status == res.solver_status == "max_iterations"
+    assert TOPP_FALLBACK == "ipopt" and off.profile_true.status == "Solve_Succeeded"
+    ref, ref_status = topp_solvers.toppsolver(grid.K, "fatrop", grid.n).solve(grid)
+    assert ref_status == "optimal" and off.profile_true.T == pytest.approx(ref.T, rel=1e-6)
+    assert off.profile.status == "optimal"  # the nominal model: tridiag's own solve
+    with pytest.raises(OpvcError, match="ipopt_options"):
+        topp.solve_topp(off.robot, off.joint_path, grid.K, ipopt_options={"ipopt.max_iter": 5})
