@@ -77,7 +77,7 @@ def ipopt_reference(grid, model, i0, b0) -> tuple[float, np.ndarray]:
     start.set_grid(grid, model)
     x0 = 0.5 * start.solve_from(i0, np.sqrt(b0)).b[i0 + 1:K]
     solver = ca.nlpsol("ref", "ipopt", {"x": x, "f": f, "g": g},
-                       {**topp_solvers.IPOPT_OPTIONS, "ipopt.max_iter": 1000,  # the pipeline's settings,
+                       {**topp_solvers.IPOPT_OPTIONS, "ipopt.max_iter": 1000,  # solve_topp's IPOPT settings,
                         "ipopt.tol": topp_solvers.IPOPT_OPTIONS["ipopt.tol"] / 100})  # 100x tighter
     sol = solver(x0=x0, lbx=np.zeros(nv), ubx=grid.b_max_nodes[i0 + 1:K], lbg=lo, ubg=hi)
     assert solver.stats()["success"], solver.stats()["return_status"]
