@@ -71,7 +71,9 @@ def ipopt_reference(grid, model, i0, b0) -> tuple[float, np.ndarray]:
     ds = grid.ds[i0:]
     sq = ca.sqrt(b)
     f = ca.sum1(2 * ca.DM(ds) / (sq[:-1] + sq[1:]))
-    Asub = ca.DM(A[:, i0:])
+    from scipy.sparse import csc_matrix
+
+    Asub = ca.DM(csc_matrix(A[:, i0:]))  # two nonzeros per row: a dense DM costs most of the set-up
     g = ca.mtimes(Asub, b)
     start = tf.TridiagToppSolver(K, grid.n)  # an interior start: half of the tridiag optimum
     start.set_grid(grid, model)
