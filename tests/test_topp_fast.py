@@ -71,13 +71,15 @@ def ipopt_reference(grid, model, i0, b0) -> tuple[float, np.ndarray]:
     ds = grid.ds[i0:]
     sq = ca.sqrt(b)
     f = ca.sum1(2 * ca.DM(ds) / (sq[:-1] + sq[1:]))
-    Asub = ca.DM(A[:, i0:])
+    from scipy.sparse import csc_matrix
+
+    Asub = ca.DM(csc_matrix(A[:, i0:]))  # two nonzeros per row: a dense DM costs most of the set-up
     g = ca.mtimes(Asub, b)
     start = tf.TridiagToppSolver(K, grid.n)  # an interior start: half of the tridiag optimum
     start.set_grid(grid, model)
     x0 = 0.5 * start.solve_from(i0, np.sqrt(b0)).b[i0 + 1:K]
     solver = ca.nlpsol("ref", "ipopt", {"x": x, "f": f, "g": g},
-                       {**topp_solvers.IPOPT_OPTIONS, "ipopt.max_iter": 1000,  # the pipeline's settings,
+                       {**topp_solvers.IPOPT_OPTIONS, "ipopt.max_iter": 1000,  # solve_topp's IPOPT settings,
                         "ipopt.tol": topp_solvers.IPOPT_OPTIONS["ipopt.tol"] / 100})  # 100x tighter
     sol = solver(x0=x0, lbx=np.zeros(nv), ubx=grid.b_max_nodes[i0 + 1:K], lbg=lo, ubg=hi)
     assert solver.stats()["success"], solver.stats()["return_status"]
@@ -172,8 +174,9 @@ def test_stage_function_matches_casadi_derivatives():
 @pytest.mark.parametrize("name", BUILTINS)
 def test_builtin_scenarios_match_reference(name):
     """The nominal and the true-model TOPP of every built-in scenario: T within 1e-6 and b within
-    1e-5 of its scale of the in-process fatrop reference on the same grid, T within 1e-6 of the
-    pipeline's IPOPT profile (whose b is the least accurate of the three: its T is the highest)."""
+    1e-5 of its scale of the in-process fatrop reference on the same grid; the pipeline's profile
+    is this solve (tridiag is its default backend: the same T, bit for bit). IPOPT against the
+    pipeline: tests/test_topp_codegen.py test_solve_topp_backends_agree, and the random cases."""
     from opvc_runtime.simulation.simulate import build_offline
 
     off = build_offline(name)
@@ -183,7 +186,7 @@ def test_builtin_scenarios_match_reference(name):
         ref, ref_status = topp_solvers.toppsolver(grid.K, "fatrop", grid.n).solve(grid)
         assert status == ref_status == "optimal", res.message()
         assert res.T == pytest.approx(ref.T, rel=1e-6)
-        assert res.T == pytest.approx(prof.T, rel=1e-6)
+        assert res.T == prof.T and np.array_equal(res.b, prof.b)  # deterministic
         assert np.max(np.abs(res.b - ref.b)) <= 1e-5 * np.max(ref.b)
         assert res.max_violation <= topp_grid.VIOLATION_TOL
 
@@ -411,3 +414,26 @@ def test_controllable_sets_decide_the_start(cylinder_offline):
     j = 600
     assert s.solve_from(j, np.sqrt(U[j] * (1 - 1e-6))).status == "optimal"
     assert s.solve_from(j, np.sqrt(U[j] * (1 + 1e-6))).status == "infeasible"
+
+
+def test_solve_topp_falls_back_to_ipopt_where_tridiag_stops():
+    """The vertical circle's true model (examples/vertical_circle.toml, K = 500): the tridiagonal
+    interior point stops at its iteration limit (its Newton pivots break down near the optimum),
+    without a verdict; solve_topp's "tridiag" then re-solves with defaults.TOPP_FALLBACK (IPOPT:
+    its own status word), whose T is fatrop's to 1e-6 as elsewhere. When the solver is fixed the
+    first assertion fails: then this case is no longer the fallback's example."""
+    from pathlib import Path
+
+    from opvc_codegen.defaults import TOPP_FALLBACK
+    from opvc_runtime.simulation.simulate import build_offline
+
+    off = build_offline(str(Path(__file__).resolve().parents[1] / "examples" / "vertical_circle.toml"))
+    grid = off.profile_true.grid
+    res, status = topp_solvers.toppsolver(grid.K, "tridiag", grid.n).solve(grid)
+    assert status == res.solver_status == "max_iterations"
+    assert TOPP_FALLBACK == "ipopt" and off.profile_true.status == "Solve_Succeeded"
+    ref, ref_status = topp_solvers.toppsolver(grid.K, "fatrop", grid.n).solve(grid)
+    assert ref_status == "optimal" and off.profile_true.T == pytest.approx(ref.T, rel=1e-6)
+    assert off.profile.status == "optimal"  # the nominal model: tridiag's own solve
+    with pytest.raises(OpvcError, match="ipopt_options"):
+        topp.solve_topp(off.robot, off.joint_path, grid.K, ipopt_options={"ipopt.max_iter": 5})
