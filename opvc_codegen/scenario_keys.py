@@ -73,7 +73,7 @@ Sections and keys (every key optional except the path; unknown keys are errors):
     [conservative] eps = 0.1 (the plan re-solved with τ/(1 + eps), ConservativeParams) and the PVC
                  fields, inherited from [pvc] unless set here
     [opvc_replan] the fields of OpvcReplanParams (opvc_robust's, then replan_period R = 50 ms,
-                 replan_latency L = 10 ms, replan_start = 600 ms, observer_time = 5 ms; inherits
+                 replan_latency L = 10 ms, replan_start = 600 ms, observer_time = 5 ms, plan_margin_critical = 2, plan_learned = 1; inherits
                  like [opvc_robust])
 """
 
@@ -282,7 +282,7 @@ PARAM_RANGES: dict[str, KeyRange] = {
     "brake_N": KeyRange(1, 1000, "", "intervals of the look-ahead grid (its recursion runs every "
                         "step)", integer=True),
     "brake_kappa": KeyRange(0, 1, "", "fraction of the deceleration capability", lo_open=True),
-    "braking": _SWITCH, "brake_state": _SWITCH, "denoised_bounds": _SWITCH,
+    "braking": _SWITCH, "brake_state": _SWITCH, "denoised_bounds": _SWITCH, "plan_learned": _SWITCH,
     "eps": KeyRange(0, 1, "", "ε of the conservative plan, τ/(1 + ε): a relative torque-model error "
                     "bound (0: the nominal plan); 1 halves the limits"),
     "replan_period": KeyRange(1, 60000, "ms", "R, a re-plan every R steps", integer=True),
@@ -291,6 +291,8 @@ PARAM_RANGES: dict[str, KeyRange] = {
     "replan_start": KeyRange(0, 600000, "ms", "the first re-plan (θ learned by then)", integer=True),
     "observer_time": KeyRange(0, 1e6, "ms", "T_o of the velocity observer of measured q̇ (0: off; "
                               "at least one step, dt)"),
+    "plan_margin_critical": KeyRange(0, 100, "", "the plan's noise-margin factor in the weighted critical "
+                                     "regions (times margin_sigma)"),
 }
 
 #: Method sections (their numeric keys take their range from PARAM_RANGES).

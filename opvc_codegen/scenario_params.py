@@ -274,7 +274,10 @@ class OpvcReplanParams(OpvcRobustParams):
     machine), replan_start (ms, the first re-plan: 600 = 3 T_θ, θ settled; earlier plans on
     the cylinder's heavy start find the path unholdable or cost inversions), observer_time T_o
     (ms, the velocity observer of measured joint velocities, :class:`opvc_runtime.control.
-    observer.VelocityObserver`; 0: off).
+    observer.VelocityObserver`; 0: off), plan_margin_critical (the plan's noise margin κ_σ σ̂
+    times this in the weighted critical regions of w(s), where noise flips the bounds (6) of a
+    profile at the MVC), plan_learned (1: plan on the learned model; 0: on the nominal one, the
+    ablation "learning off": θ = r̂ = 0 in the plan, the QP still corrected).
     """
 
     method: ClassVar[str] = "opvc_replan"
@@ -283,6 +286,7 @@ class OpvcReplanParams(OpvcRobustParams):
     replan_start: int = 600
     observer_time: float = 5.0
     plan_margin_critical: float = 2.0
+    plan_learned: int = 1
 
     def _check(self, name: str) -> None:
         super()._check(name)
@@ -293,6 +297,10 @@ class OpvcReplanParams(OpvcRobustParams):
                                  f"in flight at a time), got {self.replan_latency!r}")
         if self.replan_start < 0:
             raise ParameterError(f"{name}: replan_start must be >= 0 (ms), got {self.replan_start!r}")
+        if self.plan_learned not in (0, 1):
+            raise ParameterError(f"{name}: plan_learned must be 0 or 1, got {self.plan_learned!r}")
+        if not (isinstance(self.plan_margin_critical, (int, float)) and self.plan_margin_critical >= 0):
+            raise ParameterError(f"{name}: plan_margin_critical must be >= 0, got {self.plan_margin_critical!r}")
         if not (isinstance(self.observer_time, (int, float)) and 0 <= self.observer_time < 1e6):
             raise ParameterError(f"{name}: observer_time must be a time in ms >= 0 (0: no observer), got "
                                  f"{self.observer_time!r}")

@@ -43,12 +43,18 @@ def test_bench_c_program_solves_the_ctypes_problems(bench_cli):
 
 def test_bench_step_records_the_states_it_times(bench_cli):
     """Each step entry of the session's bench (n = 200, so n_python = 200 too) times the first
-    200 states of the method's compiled cylinder run (a run is thousands of steps long)."""
+    200 states of the method's compiled cylinder run (a run is thousands of steps long); a
+    re-planning step's entry times every step of its run."""
     import json
+
+    from opvc_runtime.app.bench import REPLAN_BENCH_METHODS
 
     out = json.loads(bench_cli["stdout"])
     for label, st in out["step"].items():
-        assert st["states"] == st["n"] == 200, label
+        if label in REPLAN_BENCH_METHODS:  # its whole closed-loop run: the steps with a re-plan come late
+            assert st["states"] == round(out["sim"][label]["simulated_s"] * 1000) - 500, label
+        else:
+            assert st["states"] == st["n"] == 200, label
         assert out["sim"][label]["simulated_s"] > 1.0, label
 
 

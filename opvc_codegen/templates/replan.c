@@ -147,7 +147,7 @@ static void rp_plan(rp_ws* w, const double* st, double s, double sd, double sdd,
       arg[3] = st + p->o_r_hat + j; arg[4] = p->tau_max + j; arg[5] = p->tau_min + j;
       for (int k = 0; k < 4; ++k) arg[6 + k] = pr + k;
       @JOINT@(arg, res, iw, wk, 0);
-      g1[j] = r_[0]; rh[j] = r_[1]; w->sig[j] = r_[2]; w->half[j] = r_[3]; w->mid[j] = r_[4];
+      g1[j] = p->plan_learned ? r_[0] : 1.0; rh[j] = p->plan_learned ? r_[1] : 0.0; w->sig[j] = r_[2]; w->half[j] = r_[3]; w->mid[j] = r_[4];
     }
     casadi_real wm[@MODEL_SZW@ + 1];
     casadi_int iwm[@MODEL_SZIW@ + 1];

@@ -47,6 +47,7 @@ typedef struct @NAME@_spec {
   long long o_meas_is_true;         /* par: the step reads the exact state (no observer then) */
   double obs_gain;                  /* ℓ of the velocity observer (0: off) */
   long long obs_fb;                 /* 1: q̈_cmd = q̈_r + Δv (law (18)), 0: q̈_r */
+  long long plan_learned;           /* 1: the plan on the learned model, 0: on the nominal one */
   long long period, latency, start; /* R, L and the first plan, in steps */
   double dt, lam, reg2, theta_min, theta_max, margin_sigma, margin_headroom, plan_margin_critical;
 } @NAME@_spec;

@@ -184,7 +184,7 @@ class OPVCReplan(OPVCRobust):
         kappa = p.margin_sigma * np.where(self.critical, p.plan_margin_critical, 1.0)[:, None]
         m = np.minimum(kappa * sigma[None, :], p.margin_headroom * h[None, :])
         k = h / (h - m)
-        M, C, G = corrected_model(g, self.theta, self.r_hat)
+        M, C, G = corrected_model(g, self.theta, self.r_hat) if p.plan_learned else corrected_model(g)
         return k * M, k * C, mid + k * (G - mid)
 
     def solve(self, i0: int, sd: float):

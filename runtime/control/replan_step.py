@@ -41,7 +41,7 @@ class ReplanSpec(ctypes.Structure):
                                          "cell_L", "prof_b", "prof_a", "cell_P", "par")]
                 + [(k, _ll) for k in ("o_settle", "o_s", "o_sd", "o_gamma", "o_x_prev", "o_S_dt", "o_S_tt",
                                       "o_r_hat", "o_var_r", "nout", "o_out_sdd", "o_out_ddq_r", "o_out_fb", "o_meas_is_true")]
-                + [("obs_gain", ctypes.c_double), ("obs_fb", _ll)]
+                + [("obs_gain", ctypes.c_double), ("obs_fb", _ll), ("plan_learned", _ll)]
                 + [(k, _ll) for k in ("period", "latency", "start")]
                 + [(k, ctypes.c_double) for k in ("dt", *replan_codegen.JOINT_PARAMS, "plan_margin_critical")])
 
@@ -109,7 +109,8 @@ class ReplanDriver:
                           nout=lay.NOUT, o_out_sdd=lay.OUT["sdd"][0], o_out_ddq_r=lay.OUT["ddq_r"][0],
                           o_out_fb=lay.OUT["fb"][0], o_meas_is_true=lay.PAR["meas_is_true"][0],
                           obs_gain=observer_gain(p.observer_time, sp.dt),
-                          obs_fb=int(cstep.law.law == "computed_torque"), period=sp.replan_steps, latency=sp.latency_steps, start=sp.replan_start_steps,
+                          obs_fb=int(cstep.law.law == "computed_torque"), plan_learned=int(p.plan_learned),
+                          period=sp.replan_steps, latency=sp.latency_steps, start=sp.replan_start_steps,
                           dt=sp.dt, lam=sp.lam, reg2=sp.reg2, theta_min=p.theta_min, theta_max=p.theta_max,
                           margin_sigma=p.margin_sigma, margin_headroom=p.margin_headroom,
                           plan_margin_critical=p.plan_margin_critical,
