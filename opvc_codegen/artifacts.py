@@ -15,7 +15,7 @@ Rules (the same for every artifact):
 * cache key (:func:`cache_key`): sha256 of the sources, the flags and the compiler identity
   (path and ``--version`` banner); the library lands in ``$OPVC_CACHE_DIR/<key>/`` (default
   ``~/.cache/opvc``), built in a temporary directory and renamed into place (atomic);
-* dependencies: a ``"libm"`` artifact needs no casadi at all; a ``"casadi-fatrop"`` artifact needs
+* dependencies: a ``"libm"`` (or ``"libm-pthread"``: with POSIX threads) artifact needs no casadi at all; a ``"casadi-fatrop"`` artifact needs
   exactly the casadi version it was generated with (recorded in the manifest), else
   :class:`CasadiVersionError`.
 
@@ -54,7 +54,7 @@ CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
 #: extra compile flags from the environment, appended after :data:`CFLAGS` and part of the cache
 #: key (e.g. ``OPVC_CFLAGS="-O3 -march=native -ffp-contract=fast"``, as .ci/portability builds)
 CFLAGS_ENV = "OPVC_CFLAGS"
-LINKS = ("libm", "casadi-fatrop")
+LINKS = ("libm", "libm-pthread", "casadi-fatrop")
 TEMPLATE_DIR = Path(__file__).resolve().parent / "templates"
 
 
@@ -164,6 +164,8 @@ def _link_flags(links: str) -> tuple[list[str], list[str]]:
     """(compile flags, link flags) beyond :data:`CFLAGS` of a link kind of :data:`LINKS`."""
     if links == "libm":
         return [], ["-lm"]
+    if links == "libm-pthread":  # self-contained C with a POSIX thread of its own
+        return ["-pthread"], ["-pthread", "-lm"]
     import casadi
 
     d = os.path.dirname(casadi.__file__)

@@ -86,7 +86,7 @@ def generate() -> dict[str, str]:
 
 
 def artifact() -> Artifact:
-    return Artifact(NAME, c_file=f"{NAME}.c", links="libm",
+    return Artifact(NAME, c_file=f"{NAME}.c", links="libm-pthread",
                     exports=tuple(f"{NAME}_{k}" for k in ("create", "reset", "row", "get_info", "free",
                                                           "formulation_hash")),
                     produce=generate, formulation=formulation_hash,

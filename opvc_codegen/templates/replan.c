@@ -6,7 +6,11 @@
  * the generated tridiagonal solver, called through the pointers of the spec. All memory is made by
  * @NAME@_create: a step allocates nothing.
  */
+#ifndef _POSIX_C_SOURCE
+#define _POSIX_C_SOURCE 200809L /* pthread under -std=c99 */
+#endif
 #include <math.h>
+#include <pthread.h>
 #include <stdlib.h>
 #include <string.h>
 #include "@NAME@.h"
@@ -31,9 +35,18 @@ typedef struct {
   double *L, *U;              /* K+1 the controllable sets of the last backward pass */
   double *v, *a, *meas;       /* the observer: v̂, q̈_cmd (nj), the measurement block the kernel reads (4 nj) */
   double sol[8];
-  long long pending_at;       /* the row index at which the pending plan takes effect (-1: none) */
+  long long pending_at;       /* the row index at which the plan in flight takes effect (-1: none) */
   long long pending_k0;       /* its first changed interval */
   int warm;
+  int inflight, ready;        /* a plan requested and not yet switched to; it gave a profile */
+  /* the request: the step's (s, ṡ, s̈, row) and its estimator state S_dτ, S_ττ, σ̂², r̂ (4 nj) */
+  double js, jsd, jsdd, *snap;
+  long long ji;
+  /* the planning thread (spec.threaded): the step waits for it only at the switch */
+  pthread_t th;
+  pthread_mutex_t mu;
+  pthread_cond_t go, fin;
+  int job, done, quit, has_thread;
 } rp_ws;
 
 static double* rp_alloc(size_t n, int* ok) {
@@ -45,14 +58,30 @@ static double* rp_alloc(size_t n, int* ok) {
 void @NAME@_free(void* wv) {
   rp_ws* w = (rp_ws*)wv;
   if (!w) return;
+  if (w->has_thread) {
+    pthread_mutex_lock(&w->mu);
+    w->quit = 1;
+    pthread_cond_signal(&w->go);
+    pthread_mutex_unlock(&w->mu);
+    pthread_join(w->th, NULL);
+    pthread_mutex_destroy(&w->mu);
+    pthread_cond_destroy(&w->go);
+    pthread_cond_destroy(&w->fin);
+  }
+  free(w->snap);
   free(w->m); free(w->c); free(w->g); free(w->sig); free(w->half); free(w->mid);
   free(w->b_sol); free(w->b_new); free(w->a_new); free(w->L); free(w->U);
   free(w->v); free(w->a); free(w->meas);
   free(w);
 }
 
+static void rp_wait(rp_ws* w, int consume);
+static void* rp_worker(void* arg);
+
 void @NAME@_reset(void* wv, const double* dq0) {
   rp_ws* w = (rp_ws*)wv;
+  if (w->inflight) rp_wait(w, 1);
+  w->inflight = w->ready = 0;
   for (long long j = 0; j < w->sp.nj; ++j) { w->v[j] = dq0[j]; w->a[j] = 0.0; }
   memset(&w->info, 0, sizeof(w->info));
   w->info.last_planned = -1;
@@ -76,12 +105,25 @@ void* @NAME@_create(const @NAME@_spec* spec) {
   w->b_sol = rp_alloc(K + 1, &ok); w->b_new = rp_alloc(K + 1, &ok); w->a_new = rp_alloc(K, &ok);
   w->L = rp_alloc(K + 1, &ok); w->U = rp_alloc(K + 1, &ok);
   w->v = rp_alloc(n, &ok); w->a = rp_alloc(n, &ok); w->meas = rp_alloc(4 * n, &ok);
+  w->snap = rp_alloc(4 * n, &ok);
   if (!ok) { @NAME@_free(w); return NULL; }
+  if (spec->threaded) {
+    if (pthread_mutex_init(&w->mu, NULL) || pthread_cond_init(&w->go, NULL) || pthread_cond_init(&w->fin, NULL) ||
+        pthread_create(&w->th, NULL, rp_worker, w)) {
+      @NAME@_free(w);
+      return NULL;
+    }
+    w->has_thread = 1;
+  }
   @NAME@_reset(w, w->v); /* at rest */
   return w;
 }
 
-void @NAME@_get_info(const void* wv, @NAME@_info* info) { *info = ((const rp_ws*)wv)->info; }
+void @NAME@_get_info(void* wv, @NAME@_info* info) {
+  rp_ws* w = (rp_ws*)wv;
+  if (w->inflight) rp_wait(w, 0); /* the plan in flight has written its counts */
+  *info = w->info;
+}
 
 /* one solve from node i0 at b0 = ṡ²: warm once the run has an optimal solve, cold if that fails
  * (not an infeasible start: the start test does not depend on the warm start) */
@@ -117,7 +159,7 @@ static void rp_kept(rp_ws* w, long long i, double s, long long code) {
 }
 
 /* the plan from (s, ṡ, s̈) at row i (OPVCReplan.plan, steps 1-4): pending, or kept, or none near the end */
-static void rp_plan(rp_ws* w, const double* st, double s, double sd, double sdd, long long i) {
+static int rp_plan(rp_ws* w, const double* snap, double s, double sd, double sdd, long long i) {
   const @NAME@_spec* p = &w->sp;
   const int K = (int)p->K, n = (int)p->nj;
   /* 1. the start node (replan.start_node): the path state L later, s̈ held, is in node i0's
@@ -129,7 +171,7 @@ static void rp_plan(rp_ws* w, const double* st, double s, double sd, double sdd,
   while (lo < hi) { int mid = (lo + hi) / 2; if (p->s[mid] > s_L) hi = mid; else lo = mid + 1; }
   int i0 = lo - 1;
   if (i0 < 0) i0 = 0;
-  if (i0 >= K - 2) return;
+  if (i0 >= K - 2) return 0;
   double b0 = sd * sd + 2.0 * sdd * (p->s[i0] - s);
   if (!(b0 > 0.0)) b0 = 0.0;
   /* 2. the corrected model on the limits shrunk by the noise margin (OPVCReplan.plan_model) */
@@ -141,10 +183,10 @@ static void rp_plan(rp_ws* w, const double* st, double s, double sd, double sdd,
     casadi_int iw[@JOINT_SZIW@ + 1];
     double g1[64], rh[64];
     double pr[4] = {p->lam, p->reg2, p->theta_min, p->theta_max};
-    if (n > 64) { rp_kept(w, i, s, 4); return; }
+    if (n > 64) { rp_kept(w, i, s, 4); return 0; }
     for (int j = 0; j < n; ++j) {
-      arg[0] = st + p->o_S_dt + j; arg[1] = st + p->o_S_tt + j; arg[2] = st + p->o_var_r + j;
-      arg[3] = st + p->o_r_hat + j; arg[4] = p->tau_max + j; arg[5] = p->tau_min + j;
+      arg[0] = snap + j; arg[1] = snap + n + j; arg[2] = snap + 2 * n + j;
+      arg[3] = snap + 3 * n + j; arg[4] = p->tau_max + j; arg[5] = p->tau_min + j;
       for (int k = 0; k < 4; ++k) arg[6 + k] = pr + k;
       @JOINT@(arg, res, iw, wk, 0);
       g1[j] = p->plan_learned ? r_[0] : 1.0; rh[j] = p->plan_learned ? r_[1] : 0.0; w->sig[j] = r_[2]; w->half[j] = r_[3]; w->mid[j] = r_[4];
@@ -165,10 +207,10 @@ static void rp_plan(rp_ws* w, const double* st, double s, double sd, double sdd,
   }
   /* the torque rows of the intervals from i0 on (the grid and the acceleration rows were set once) */
   int rc = ((rp_set_model_fn)p->set_model)(p->topp, i0, w->m, w->c, w->g, p->tau_max, p->tau_min);
-  if (rc != 0) { rp_kept(w, i, s, 4); return; }
+  if (rc != 0) { rp_kept(w, i, s, 4); return 0; }
   /* 3. the fast TOPP from node i0 at ṡ */
   int status = rp_solve(w, i0, b0);
-  if (status != 0 && status != 1) { rp_kept(w, i, s, status); return; }
+  if (status != 0 && status != 1) { rp_kept(w, i, s, status); return 0; }
   memcpy(w->b_new, p->prof_b, sizeof(double) * (size_t)(K + 1));
   for (int k = i0; k <= K; ++k) w->b_new[k] = w->b_sol[k] > 0.0 ? w->b_sol[k] : 0.0;
   if (status == 1) {
@@ -186,12 +228,59 @@ static void rp_plan(rp_ws* w, const double* st, double s, double sd, double sdd,
     }
   }
   for (int k = 0; k <= K; ++k)
-    if (!isfinite(w->b_new[k])) { rp_kept(w, i, s, 5); return; }
+    if (!isfinite(w->b_new[k])) { rp_kept(w, i, s, 5); return 0; }
   for (int k = 0; k < K; ++k) w->a_new[k] = (w->b_new[k + 1] - w->b_new[k]) / (2.0 * (p->s[k + 1] - p->s[k]));
   w->info.replans++;
+  w->pending_k0 = i0 > 0 ? i0 - 1 : 0; /* a_{i0-1} changes with b_{i0} */
+  return 1;
+}
+
+static void* rp_worker(void* arg) {
+  rp_ws* w = (rp_ws*)arg;
+  pthread_mutex_lock(&w->mu);
+  for (;;) {
+    while (!w->job && !w->quit) pthread_cond_wait(&w->go, &w->mu);
+    if (w->quit) break;
+    w->job = 0;
+    pthread_mutex_unlock(&w->mu);
+    const int ready = rp_plan(w, w->snap, w->js, w->jsd, w->jsdd, w->ji);
+    pthread_mutex_lock(&w->mu);
+    w->ready = ready;
+    w->done = 1;
+    pthread_cond_signal(&w->fin);
+  }
+  pthread_mutex_unlock(&w->mu);
+  return NULL;
+}
+
+/* wait for the plan in flight (threaded); ``consume``: it is switched to (or dropped) now */
+static void rp_wait(rp_ws* w, int consume) {
+  if (w->has_thread) {
+    pthread_mutex_lock(&w->mu);
+    while (!w->done) pthread_cond_wait(&w->fin, &w->mu);
+    if (consume) w->done = 0;
+    pthread_mutex_unlock(&w->mu);
+  }
+  if (consume) w->inflight = 0;
+}
+
+/* the request at row i: the snapshot, then the plan (on the thread, or here) */
+static void rp_request(rp_ws* w, const double* st, double s, double sd, double sdd, long long i) {
+  const @NAME@_spec* p = &w->sp;
+  const int n = (int)p->nj;
+  for (int j = 0; j < n; ++j) {
+    w->snap[j] = st[p->o_S_dt + j]; w->snap[n + j] = st[p->o_S_tt + j];
+    w->snap[2 * n + j] = st[p->o_var_r + j]; w->snap[3 * n + j] = st[p->o_r_hat + j];
+  }
+  w->inflight = 1;
   w->info.last_planned = i;
   w->pending_at = i + p->latency;
-  w->pending_k0 = i0 > 0 ? i0 - 1 : 0; /* a_{i0-1} changes with b_{i0} */
+  if (!w->has_thread) { w->ready = rp_plan(w, w->snap, s, sd, sdd, i); return; }
+  pthread_mutex_lock(&w->mu);
+  w->js = s; w->jsd = sd; w->jsdd = sdd; w->ji = i;
+  w->job = 1;
+  pthread_cond_signal(&w->go);
+  pthread_mutex_unlock(&w->mu);
 }
 
 /* 5. the switch: the plan becomes the step's profile (b, a and the horizon cells from k0 on) */
@@ -220,7 +309,6 @@ static void rp_switch(rp_ws* w, double* st) {
   }
   st[p->o_gamma] = 1.0; /* the plan starts at the measured speed */
   st[p->o_x_prev] = 1.0;
-  w->pending_at = -1;
   w->info.switches++;
 }
 
@@ -230,7 +318,10 @@ int @NAME@_row(void* wv, const void* loop, long long i) {
   const rp_loop* Lp = (const rp_loop*)loop;
   double* st = Lp->state;
   const int settle = p->par[p->o_settle] != 0.0;
-  if (!settle && w->pending_at >= 0 && i >= w->pending_at) rp_switch(w, st);
+  if (!settle && w->inflight && i >= w->pending_at) {
+    rp_wait(w, 1);
+    if (w->ready) rp_switch(w, st);
+  }
   const double s = st[p->o_s], sd = st[p->o_sd];
   int ev;
   const int n = (int)p->nj;
@@ -254,10 +345,10 @@ int @NAME@_row(void* wv, const void* loop, long long i) {
     ev = ((rp_row_fn)p->row)(loop, i);
   }
   const long long done = i + 1; /* steps run, this one included */
-  if (!settle && w->pending_at < 0 && done >= p->start && (done - p->start) % p->period == 0 &&
+  if (!settle && !w->inflight && done >= p->start && (done - p->start) % p->period == 0 &&
       isfinite(sd) && isfinite(s)) {
     const double sdd = Lp->trace[i * p->nout + p->o_out_sdd];
-    if (isfinite(sdd)) rp_plan(w, st, s, sd, sdd, i);
+    if (isfinite(sdd)) rp_request(w, st, s, sd, sdd, i);
   }
   return ev;
 }

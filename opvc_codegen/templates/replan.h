@@ -48,6 +48,8 @@ typedef struct @NAME@_spec {
   double obs_gain;                  /* ℓ of the velocity observer (0: off) */
   long long obs_fb;                 /* 1: q̈_cmd = q̈_r + Δv (law (18)), 0: q̈_r */
   long long plan_learned;           /* 1: the plan on the learned model, 0: on the nominal one */
+  long long threaded;               /* 1: plan on a thread of its own (the step waits for it only at
+                                     * the switch, L steps later: the same numbers), 0: in the step */
   long long period, latency, start; /* R, L and the first plan, in steps */
   double dt, lam, reg2, theta_min, theta_max, margin_sigma, margin_headroom, plan_margin_critical;
 } @NAME@_spec;
@@ -55,7 +57,7 @@ typedef struct @NAME@_spec {
 /* what happened in a run (@NAME@_info): counts, and the first fallback and the first kept plan */
 typedef struct @NAME@_info {
   long long replans, fallbacks, kept, switches;
-  long long last_planned;           /* the row index of the last step that planned (-1: none) */
+  long long last_planned;           /* the row index of the last step that asked for a plan (-1: none) */
   double fallback_t, fallback_s, fallback_to; /* first fallback: time, s, the node s it braked to (-1: to rest) */
   long long fallback_code;          /* the TOPP status of the start (1: outside the controllable set) */
   double kept_t, kept_s;
@@ -67,6 +69,6 @@ const char* @NAME@_formulation_hash(void);
 void* @NAME@_create(const @NAME@_spec* spec);
 void @NAME@_reset(void* w, const double* dq0);
 int @NAME@_row(void* w, const void* loop, long long i);
-void @NAME@_get_info(const void* w, @NAME@_info* info);
+void @NAME@_get_info(void* w, @NAME@_info* info);
 void @NAME@_free(void* w);
 #endif

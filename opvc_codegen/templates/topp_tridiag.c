@@ -68,6 +68,8 @@ typedef struct {
   double *As, *Bs, *Cs;        /* K*m those rows' coefficients */
   double *Cr;                  /* K*m right-hand sides after folding fixed nodes / relaxing */
   double *Aa, *Ab;             /* K*m those rows in (a, b̄) coordinates (screening) */
+  double *AaF, *AbF, *iBF, *iAaF; /* K*m every row's Aa, Ab, 1/B, 1/Aa, not compacted (set_model
+                                * keeps the acceleration rows' as they are) */
   double *iB, *iAa;            /* K*m 1/B and 1/Aa (0 where B, Aa = 0) */
   double *Aw, *Bw;             /* the active rows of the current solve, compacted, and Cr */
   int *ro;                     /* K+1 the active rows of interval k are ro[k] .. ro[k+1]-1 */
@@ -96,7 +98,8 @@ void @NAME@_free(void* wv) {
                    &w->U, &w->up, &w->b, &w->bprev, &w->lam, &w->sl, &w->dsa, &w->dla,
                    &w->isl, &w->lml, &w->lmu, &w->sll, &w->slu, &w->isll, &w->islu, &w->dll, &w->dlu,
                    &w->dsla, &w->dsua, &w->dlla, &w->dlua, &w->dx,
-                   &w->gr, &w->ldl_d, &w->ldl_l, &w->lamp, &w->lmlp, &w->lmup, &w->As, &w->Bs, &w->Cs};
+                   &w->gr, &w->ldl_d, &w->ldl_l, &w->lamp, &w->lmlp, &w->lmup, &w->As, &w->Bs, &w->Cs,
+                   &w->AaF, &w->AbF, &w->iBF, &w->iAaF};
   for (size_t i = 0; i < sizeof(ps) / sizeof(ps[0]); ++i) free(*ps[i]);
   free(w->ro); free(w->ri); free(w->mk); free(w->rid);
   free(w);
@@ -128,6 +131,7 @@ void* @NAME@_create(int K, int n) {
   w->mk = (int*)calloc(K1, sizeof(int));
   w->rid = (int*)calloc(Km, sizeof(int));
   w->As = td_alloc(Km, &ok); w->Bs = td_alloc(Km, &ok); w->Cs = td_alloc(Km, &ok);
+  w->AaF = td_alloc(Km, &ok); w->AbF = td_alloc(Km, &ok); w->iBF = td_alloc(Km, &ok); w->iAaF = td_alloc(Km, &ok);
   if (!w->ro || !w->ri || !w->mk || !w->rid) ok = 0;
   if (!ok) { @NAME@_free(w); return NULL; }
   return w;
@@ -190,12 +194,12 @@ static int td_interval(@NAME@_ws* w, int k, const double* m, const double* c, co
         @ROWS@(arg, res, iw, wk, 0);
         w->A[r0] = res_[0]; w->B[r0] = res_[1]; w->C[r0] = res_[2];
         w->A[r0 + 1] = res_[3]; w->B[r0 + 1] = res_[4]; w->C[r0 + 1] = res_[5];
-      }
-      for (size_t q = r0; q < r0 + 2; ++q) {
-        /* (a, b̄) coordinates: A x + B y = (B - A) Δs a + (A + B) b̄ */
-        w->Aa[q] = (w->B[q] - w->A[q]) * ds; w->Ab[q] = w->A[q] + w->B[q];
-        w->iB[q] = w->B[q] != 0.0 ? 1.0 / w->B[q] : 0.0;
-        w->iAa[q] = w->Aa[q] != 0.0 ? 1.0 / w->Aa[q] : 0.0;
+        for (size_t q = r0; q < r0 + 2; ++q) {
+          /* (a, b̄) coordinates: A x + B y = (B - A) Δs a + (A + B) b̄ */
+          w->AaF[q] = (w->B[q] - w->A[q]) * ds; w->AbF[q] = w->A[q] + w->B[q];
+          w->iBF[q] = w->B[q] != 0.0 ? 1.0 / w->B[q] : 0.0;
+          w->iAaF[q] = w->AaF[q] != 0.0 ? 1.0 / w->AaF[q] : 0.0;
+        }
       }
     }
   }
@@ -203,14 +207,14 @@ static int td_interval(@NAME@_ws* w, int k, const double* m, const double* c, co
    * it are left out of every pass but the braking profile's (on the cylinder 85 % of them) */
   const size_t o = (size_t)k * M;
   double alo, ahi;
-  td_arange(w->Aa + o, w->Ab + o, w->C + o, w->iAa + o, M, ds, 0.0, bmax[k], bmax[k + 1], &alo, &ahi);
+  td_arange(w->AaF + o, w->AbF + o, w->C + o, w->iAaF + o, M, ds, 0.0, bmax[k], bmax[k + 1], &alo, &ahi);
   const double bh = 0.5 * (bmax[k] + bmax[k + 1]);
   int q = 0;
   for (int r = 0; r < M; ++r) {
-    const size_t i = o + r, j = *pk + q; /* j <= i: compacted in place */
-    if (td_inactive(w->Aa[i], w->Ab[i], w->C[i], alo, ahi, bh)) continue;
+    const size_t i = o + r, j = *pk + q; /* j <= i: compacted */
+    if (td_inactive(w->AaF[i], w->AbF[i], w->C[i], alo, ahi, bh)) continue;
     w->As[j] = w->A[i]; w->Bs[j] = w->B[i]; w->Cs[j] = w->C[i]; w->rid[j] = r;
-    w->Aa[j] = w->Aa[i]; w->Ab[j] = w->Ab[i]; w->iB[j] = w->iB[i]; w->iAa[j] = w->iAa[i];
+    w->Aa[j] = w->AaF[i]; w->Ab[j] = w->AbF[i]; w->iB[j] = w->iBF[i]; w->iAa[j] = w->iAaF[i];
     ++q;
   }
   w->mk[k] = (int)*pk;

@@ -328,13 +328,14 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
 
 def replan_step_times(off, method, params, plant, n: int) -> dict:
     """Per-step times of a re-planning compiled step in the closed loop (ideal ``plant``, the
-    run's first ``n`` steps replayed as :func:`loop_breakdown` does), each step call timed alone
-    through ctypes (its ~0.1 µs call overhead included): ``c_*_us`` over the steps without a
-    re-plan, ``replan_*_us`` over those with one (median, p99, max), and their counts."""
+    run's first ``n`` steps replayed as :func:`loop_breakdown` does, the plan inside the step:
+    ``replan_threaded=False``), each step call timed alone through ctypes (its ~0.1 µs call
+    overhead included): ``c_*_us`` over the steps without a re-plan, ``replan_*_us`` over those
+    with one (median, p99, max), and their counts."""
     from opvc_runtime.simulation.backends import CompiledBackend
     from opvc_runtime.simulation.simulate import start_run
 
-    plant, law, _, cs = start_run(off, method, params, plant, reference=False)
+    plant, law, _, cs = start_run(off, method, params, plant, reference=False, replan_threaded=False)
     backend = CompiledBackend(cs, law, off.robot)
     backend.start(plant.q, plant.dq, measured=False)
     trace = np.zeros((n + 1, cs.lay.NOUT))

@@ -41,7 +41,7 @@ class ReplanSpec(ctypes.Structure):
                                          "cell_L", "prof_b", "prof_a", "cell_P", "par")]
                 + [(k, _ll) for k in ("o_settle", "o_s", "o_sd", "o_gamma", "o_x_prev", "o_S_dt", "o_S_tt",
                                       "o_r_hat", "o_var_r", "nout", "o_out_sdd", "o_out_ddq_r", "o_out_fb", "o_meas_is_true")]
-                + [("obs_gain", ctypes.c_double), ("obs_fb", _ll), ("plan_learned", _ll)]
+                + [("obs_gain", ctypes.c_double), ("obs_fb", _ll), ("plan_learned", _ll), ("threaded", _ll)]
                 + [(k, _ll) for k in ("period", "latency", "start")]
                 + [(k, ctypes.c_double) for k in ("dt", *replan_codegen.JOINT_PARAMS, "plan_margin_critical")])
 
@@ -70,9 +70,13 @@ class ReplanDriver:
     ``tables`` are the run's writable copies), the offline profile ``profile`` (its TOPP grid and
     its nominal ṡ_r², s̈_r, horizon cells), the run's :class:`StepParams` and ``critical`` (K,):
     the intervals in the weighted critical regions (:attr:`OPVCReplan.critical
-    <opvc_runtime.control.replan.OPVCReplan.critical>`)."""
+    <opvc_runtime.control.replan.OPVCReplan.critical>`). ``threaded``: each plan runs on a thread of
+    the library's own from the step that asks for it, and the step L steps later waits for it
+    before the switch (a real controller's second thread; the numbers are those of a plan inside
+    the step, ``threaded=False``)."""
 
-    def __init__(self, cstep, profile, step_params: StepParams, critical: np.ndarray) -> None:
+    def __init__(self, cstep, profile, step_params: StepParams, critical: np.ndarray,
+                 threaded: bool = True) -> None:
         g = profile.grid
         if g is None:
             raise ScenarioError("opvc_replan needs the offline profile's TOPP grid (profile.grid)")
@@ -110,6 +114,7 @@ class ReplanDriver:
                           o_out_fb=lay.OUT["fb"][0], o_meas_is_true=lay.PAR["meas_is_true"][0],
                           obs_gain=observer_gain(p.observer_time, sp.dt),
                           obs_fb=int(cstep.law.law == "computed_torque"), plan_learned=int(p.plan_learned),
+                          threaded=int(bool(threaded)),
                           period=sp.replan_steps, latency=sp.latency_steps, start=sp.replan_start_steps,
                           dt=sp.dt, lam=sp.lam, reg2=sp.reg2, theta_min=p.theta_min, theta_max=p.theta_max,
                           margin_sigma=p.margin_sigma, margin_headroom=p.margin_headroom,

@@ -257,12 +257,14 @@ class CompiledStep:
     parameters and what derives from them: the same object the Python reference is built from);
     ``law``: the :class:`~opvc_runtime.control.controller.ControlLaw`; ``tau_plant``: the plant's
     clipping limits. ``include_friction``: F̂ in the bounds (6) and the OPVC rows (law (37) only;
-    the controller's ``include_friction``).
+    the controller's ``include_friction``). ``replan_threaded`` (opvc_replan): its plans on a thread
+    of their own (the same numbers; False: inside the step, to time a step with a re-plan).
     """
 
     def __init__(self, offline, step_params: StepParams, law, *, tau_plant=None, end_tol: float = END_TOL,
                  n_stall: int = round(STALL_TIME / CONTROL_DT), meas_is_true: bool = True,
-                 include_friction: bool = False, library: StepLibrary | None = None) -> None:
+                 include_friction: bool = False, library: StepLibrary | None = None,
+                 replan_threaded: bool = True) -> None:
         sp = step_params
         method, p = sp.method, sp.params
         kmethod = sc.ROBUST_METHOD if method == REPLAN_METHOD else method  # the kernel's method
@@ -368,7 +370,7 @@ class CompiledStep:
             g = prof.grid
             critical = (np.asarray(offline.weighting(g.s_mid, p.w_low, p.w_high), float) > p.w_low
                         if g is not None else None)
-            self.replan = ReplanDriver(self, prof, sp, critical)
+            self.replan = ReplanDriver(self, prof, sp, critical, threaded=replan_threaded)
 
     @property
     def tables(self) -> dict[str, np.ndarray]:
