@@ -141,3 +141,109 @@ def test_with_speeds_shares_the_tables(cylinder_offline):
     other = prof.with_speeds(b, np.diff(b) / (2.0 * np.diff(prof.s)), 2.0 * prof.T)
     assert other.tables is prof.tables and other.grid is prof.grid
     assert other.state(0.3)[0] == pytest.approx(prof.state(0.3)[0] / np.sqrt(2.0))
+
+
+def _compiled_run(offline, threaded, t_max=T_SHORT, **over):
+    """A compiled opvc_replan run through the closed loop with its plans on the library's thread
+    or inside the step."""
+    from opvc_runtime.control.step_engine import CompiledStep
+    from opvc_runtime.simulation import loop
+    from opvc_runtime.simulation.backends import CompiledBackend
+    from opvc_runtime.simulation.simulate import make_law, make_plant, make_sensors, run_step_params
+
+    p = dataclasses.replace(offline.scenario.opvc_replan, **over)
+    law, plant, sensor = make_law(offline), make_plant(offline), make_sensors(offline)
+    cs = CompiledStep(offline, run_step_params(offline, "opvc_replan", p), law, tau_plant=plant.tau_max,
+                      meas_is_true=not sensor.active, replan_threaded=threaded)
+    return loop.closed_loop(offline, CompiledBackend(cs, law, offline.robot), plant, sensor,
+                            method="opvc_replan", params=p, t_max=t_max)
+
+
+def test_plans_on_the_thread_give_the_same_run(cylinder_offline):
+    """The plan thread only moves where the plan is computed: the step waits for it at the switch,
+    L steps after the request, so the run is the one with the plan inside the step, bit for bit
+    (determinism, one program)."""
+    a = _compiled_run(cylinder_offline, threaded=True)
+    b = _compiled_run(cylinder_offline, threaded=False)
+    assert a.extra["replans"] == b.extra["replans"] >= 5
+    assert np.array_equal(a.s, b.s) and np.array_equal(a.tau_cmd, b.tau_cmd)
+
+
+def test_start_node_passes_through_the_predicted_state():
+    """ṡ0² at the start node is that of the constant-s̈ motion through (s, ṡ), and node i0 holds
+    the state L later (s̈ held), or where it stops."""
+    from opvc_runtime.control.replan import start_node
+
+    nodes = np.linspace(0.0, 1.0, 101)
+    i0, sd0 = start_node(nodes, 0.5005, 0.4, 2.0, 0.01)  # s_L = 0.5005 + 0.004 + 1e-4 = 0.5046
+    assert i0 == 50 and sd0 ** 2 == pytest.approx(0.16 + 2 * 2.0 * (0.5 - 0.5005))
+    i0, sd0 = start_node(nodes, 0.5, 0.1, -20.0, 0.01)  # stops within L: at s + ṡ²/(2|s̈|) = 0.50025
+    assert i0 == 50 and sd0 == pytest.approx(0.1)
+    assert start_node(nodes, 0.2, 0.0, -1.0, 0.01) == (20, 0.0)
+
+
+def test_plan_margin_is_larger_in_the_critical_regions(cylinder_offline):
+    """plan_model: the corrected model on limits shrunk by κ σ̂ (κ times plan_margin_critical in
+    the weighted critical regions), as the model scaled about the limits' middle; with σ̂ = 0 the
+    corrected model itself; plan_learned = 0: the nominal model."""
+    from opvc_codegen.topp_fast import corrected_model
+    from opvc_runtime.simulation.simulate import make_reference, run_step_params
+
+    off = cylinder_offline
+    gen = make_reference(off, "opvc_replan", run_step_params(off, "opvc_replan", off.scenario.opvc_replan))
+    g = gen.grid
+    assert gen.critical.any() and not gen.critical.all()
+    gen.theta, gen.r_hat, gen.var_r = np.full(7, 0.1), np.full(7, 0.2), np.zeros(7)
+    for got, want in zip(gen.plan_model(), corrected_model(g, gen.theta, gen.r_hat)):
+        np.testing.assert_allclose(got, want, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
+    gen.var_r = np.full(7, 0.5 ** 2)
+    m = gen.plan_model()[0] / corrected_model(g, gen.theta, gen.r_hat)[0]  # h/(h − m_k)
+    h = 0.5 * (g.tau_max - g.tau_min)
+    k_out = h / (h - 0.75 * 0.5)
+    k_in = h / (h - 2.0 * 0.75 * 0.5)
+    np.testing.assert_allclose(m[~gen.critical], np.broadcast_to(k_out, m[~gen.critical].shape), rtol=contract.FORMULA_TOL)
+    np.testing.assert_allclose(m[gen.critical], np.broadcast_to(k_in, m[gen.critical].shape), rtol=contract.FORMULA_TOL)
+    gen.params = dataclasses.replace(gen.params, plan_learned=0)
+    gen.var_r = np.zeros(7)
+    for got, want in zip(gen.plan_model(), corrected_model(g)):
+        np.testing.assert_allclose(got, want, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
+
+
+def test_velocity_observer_filters_white_noise():
+    """On a constant velocity with white noise σ the estimate's error has the standard deviation
+    σ √(ℓ/(2 − ℓ)) (ℓ = 0.2: 0.33 σ; 20000 seeded samples: within 5 %), no bias; a lost sample
+    (NaN) is the prediction alone."""
+    from opvc_runtime.control.observer import VelocityObserver, observer_gain
+
+    ell = observer_gain(5.0, 1e-3)
+    assert ell == pytest.approx(0.2) and observer_gain(0.0, 1e-3) == 0.0 and observer_gain(0.5, 1e-3) == 1.0
+    obs = VelocityObserver(2, ell, 1e-3, uses_feedback=True)
+    obs.reset(np.array([0.3, -0.1]))
+    rng = np.random.default_rng(7)
+    est = np.array([obs.update(np.array([0.3, -0.1]) + 1e-3 * rng.standard_normal(2)) for _ in range(20000)])
+    err = est[100:] - np.array([0.3, -0.1])
+    assert np.all(np.abs(err.std(axis=0) / (1e-3 * np.sqrt(ell / (2 - ell))) - 1) < 0.05)
+    assert np.all(np.abs(err.mean(axis=0)) < 1e-4)
+    obs.command(np.array([1.0, 0.0]), np.array([0.5, 0.0]))  # q̈_cmd = q̈_r + Δv
+    v = obs.v.copy()
+    np.testing.assert_array_equal(obs.update(np.array([np.nan, np.nan])), v + 1e-3 * np.array([1.5, 0.0]))
+
+
+def test_observer_runs_agree_between_engines(cylinder_offline):
+    """Under encoder noise the observer runs in both engines (the compiled one in the re-plan's
+    row entry): the first 0.3 s, before any plan, agree to the whole-run tolerance; without a
+    sensor model it is off (the exact state is read)."""
+    import contract as c
+    from opvc_runtime.simulation.simulate import build_offline, simulate
+
+    off = build_offline("cylinder", {"sensors.q_noise_std": 1e-5, "sensors.dq_noise_std": 1e-3})
+    p = off.scenario.opvc_replan
+    a = simulate(off, "opvc_replan", p, t_max=0.3)
+    b = simulate(off, "opvc_replan", p, t_max=0.3, engine="python")
+    assert np.max(np.abs(a.s - b.s)) <= c.RUN_RTOL
+    assert np.max(np.abs(a.tau_cmd - b.tau_cmd)) <= c.RUN_RTOL * np.max(np.abs(b.tau_cmd))
+    off_obs = simulate(off, "opvc_replan", dataclasses.replace(p, observer_time=0.0), t_max=0.3)
+    assert not np.array_equal(off_obs.tau_cmd, a.tau_cmd)  # the observer changes the noisy run
+    clean = simulate(cylinder_offline, "opvc_replan", dataclasses.replace(p, observer_time=0.0), t_max=0.3)
+    same = simulate(cylinder_offline, "opvc_replan", p, t_max=0.3)
+    assert np.array_equal(clean.tau_cmd, same.tau_cmd)  # nothing to filter on the exact state
