@@ -162,7 +162,7 @@ def test_bench_step_keys(bench_cli):
         st, sim = out["step"][label], out["sim"][label]
         for k in ("c_median_us", "c_p99_us", "c_max_us", "replan_median_us", "replan_p99_us", "replan_max_us"):
             assert st[k] > 0, (label, k)
-        assert st["n_replan"] == sim["replans"] > 0 and st["n"] + st["n_replan"] == st["states"], label
+        assert st["n_replan"] >= sim["replans"] > 0 and st["n"] + st["n_replan"] == st["states"], label  # asked, made
         assert sim["realtime_factor"] > 0 and sim["status"] == "finished" and sim["per_step"]["replayed"], label
     text = format_bench(out)
     assert all(label in text for label in (*STEP_BENCH_METHODS, *REPLAN_BENCH_METHODS))
