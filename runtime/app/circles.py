@@ -20,23 +20,10 @@ from typing import Any, Sequence
 from opvc_codegen.errors import ScenarioError
 
 from opvc_runtime.app import provenance
-from opvc_runtime.app.commands import ROWS, Progress
+from opvc_runtime.app.commands import ROWS, Progress, parse_rows
 
-#: The labels ``--methods`` takes: the rows of ``opvc reproduce`` and opvc_replan.
-LABELS = (*ROWS, "opvc_replan")
 DEFAULT_METHODS = ("opvc", "opvc_robust", "opvc_replan")
 MAX_CIRCLES = 1000
-
-
-def parse_methods(text: str) -> list[str]:
-    labels = [m.strip() for m in text.split(",") if m.strip()]
-    bad = [m for m in labels if m not in LABELS]
-    if not labels or bad:
-        raise ScenarioError(f"--methods: unknown label {', '.join(bad) or repr(text)}; use a "
-                            f"comma-separated list of {', '.join(LABELS)}")
-    if len(set(labels)) != len(labels):
-        raise ScenarioError(f"--methods {text!r}: a label is listed twice")
-    return labels
 
 
 def _run(off, sc, label: str, plant, engine: str) -> dict[str, Any]:
@@ -193,7 +180,7 @@ def summary_line(res: dict[str, Any], label: str) -> str:
 
 # -------------------------------------------------------------------------------------------- CLI
 def cmd_circles(args: argparse.Namespace) -> int:
-    res = circles_study(args.n, args.seed, parse_methods(args.methods), args.out,
+    res = circles_study(args.n, args.seed, parse_rows(args.methods), args.out,
                         progress=not args.quiet, engine=args.engine)
     if args.json:
         json.dump({k: v for k, v in res.items() if k != "table_md"}, sys.stdout, indent=2)
@@ -213,7 +200,7 @@ def add_circles_command(sub) -> None:
     ci.add_argument("--n", type=int, default=10, help="circles (default 10)")
     ci.add_argument("--seed", type=int, default=0, help="seed of numpy's default_rng (default 0)")
     ci.add_argument("--methods", default=",".join(DEFAULT_METHODS), metavar="M1,M2,...",
-                    help=f"labels of {', '.join(LABELS)} (default {','.join(DEFAULT_METHODS)})")
+                    help=f"labels of {', '.join(ROWS)} (default {','.join(DEFAULT_METHODS)})")
     ci.add_argument("--out", metavar="DIR", help="write results.json and table.md here")
     ci.add_argument("--json", action="store_true", help="print results.json's object on stdout")
     ci.add_argument("--quiet", action="store_true", help="no progress bar")

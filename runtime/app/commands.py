@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Sequence
 
-from opvc_codegen.errors import DependencyError, OutputPathError, ParameterError, ScenarioError
+from opvc_codegen.errors import DependencyError, OpvcError, OutputPathError, ParameterError, ScenarioError
 
 from opvc_runtime.app import provenance
 
@@ -27,6 +27,20 @@ ROWS = ("pvc", "pvc_least_violation", "adaptive_min_k_gamma", "adaptive_paper_k_
         "opvc_robust")
 ROWS += ("conservative",)  # beyond the paper: the plan re-solved with τ/(1 + ε), tracked by PVC
 ROWS += ("opvc_replan",)  # beyond the paper: opvc_robust with the TOPP re-solved on the learned model
+
+
+def parse_rows(text: str, error: type[OpvcError] = ScenarioError) -> list[str]:
+    """The labels of a ``--methods M1,M2,...`` list, each one of :data:`ROWS`, none twice; bad
+    input raises ``error`` (one line: the CLI exits 2)."""
+    labels = [m.strip() for m in text.split(",") if m.strip()]
+    bad = [m for m in labels if m not in ROWS]
+    if not labels or bad:
+        raise error(f"--methods: unknown label {', '.join(bad) or repr(text)}; "
+                    f"use a comma-separated list of {', '.join(ROWS)}")
+    if len(set(labels)) != len(labels):
+        raise error(f"--methods {text!r}: a label is listed twice")
+    return labels
+
 
 # Grid of `opvc tune` (w_low, w_high): the paper picked the pair with the shortest inversion-free T.
 TUNE_W_LOW = (0.0, 10.0, 50.0, 100.0, 200.0)

@@ -49,7 +49,7 @@ from typing import Any, Sequence
 from opvc_codegen.errors import OpvcError, ScenarioError
 
 from opvc_runtime.app import provenance
-from opvc_runtime.app.commands import ROWS, Progress, require_simulation, writable_dir
+from opvc_runtime.app.commands import ROWS, Progress, parse_rows, require_simulation, writable_dir
 from opvc_runtime.app.sweep_report import (cell_name, fill_keys, format_summary, format_summary_markdown,
                                           plot_sweep, summarize, toml_text, write_csv)
 
@@ -110,14 +110,8 @@ def _plain(exc: Exception) -> str:
 
 
 def parse_methods(text: str) -> list[str]:
-    labels = [m.strip() for m in text.split(",") if m.strip()]
-    bad = [m for m in labels if m not in ROWS]
-    if not labels or bad:
-        raise SweepError(f"--methods: unknown label {', '.join(bad) or repr(text)}; "
-                         f"use a comma-separated list of {', '.join(ROWS)}")
-    if len(set(labels)) != len(labels):
-        raise SweepError(f"--methods {text!r}: a label is listed twice")
-    return labels
+    """``--methods`` of ``opvc sweep`` (:func:`~opvc_runtime.app.commands.parse_rows`)."""
+    return parse_rows(text, SweepError)
 
 
 def _positive_int(flag: str, text: Any) -> int:
