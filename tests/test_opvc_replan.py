@@ -199,8 +199,9 @@ def test_plan_margin_is_larger_in_the_critical_regions(cylinder_offline):
     gen.var_r = np.full(7, 0.5 ** 2)
     m = gen.plan_model()[0] / corrected_model(g, gen.theta, gen.r_hat)[0]  # h/(h − m_k)
     h = 0.5 * (g.tau_max - g.tau_min)
-    k_out = h / (h - 0.75 * 0.5)
-    k_in = h / (h - 2.0 * 0.75 * 0.5)
+    kappa = gen.params.margin_sigma
+    k_out = h / (h - kappa * 0.5)
+    k_in = h / (h - gen.params.plan_margin_critical * kappa * 0.5)
     np.testing.assert_allclose(m[~gen.critical], np.broadcast_to(k_out, m[~gen.critical].shape), rtol=contract.FORMULA_TOL)
     np.testing.assert_allclose(m[gen.critical], np.broadcast_to(k_in, m[gen.critical].shape), rtol=contract.FORMULA_TOL)
     gen.params = dataclasses.replace(gen.params, plan_learned=0)
@@ -218,15 +219,27 @@ def test_velocity_observer_filters_white_noise():
     ell = observer_gain(5.0, 1e-3)
     assert ell == pytest.approx(0.2) and observer_gain(0.0, 1e-3) == 0.0 and observer_gain(0.5, 1e-3) == 1.0
     obs = VelocityObserver(2, ell, 1e-3, uses_feedback=True)
-    obs.reset(np.array([0.3, -0.1]))
+    q0 = np.array([0.2, 0.4])
+    obs.reset(q0, np.array([0.3, -0.1]))
     rng = np.random.default_rng(7)
-    est = np.array([obs.update(np.array([0.3, -0.1]) + 1e-3 * rng.standard_normal(2)) for _ in range(20000)])
-    err = est[100:] - np.array([0.3, -0.1])
+    est = []
+    for k in range(20000):
+        q_true = q0 + 1e-3 * (k + 1) * np.array([0.3, -0.1])
+        est.append(obs.update(q_true + 1e-5 * rng.standard_normal(2),
+                              np.array([0.3, -0.1]) + 1e-3 * rng.standard_normal(2))[1])
+    err = np.array(est)[100:] - np.array([0.3, -0.1])
     assert np.all(np.abs(err.std(axis=0) / (1e-3 * np.sqrt(ell / (2 - ell))) - 1) < 0.05)
     assert np.all(np.abs(err.mean(axis=0)) < 1e-4)
+    q_end = q0 + 20.0 * np.array([0.3, -0.1])
+    assert np.all(np.abs(obs.q - q_end) < 1e-4)  # q̂ follows the motion
     obs.command(np.array([1.0, 0.0]), np.array([0.5, 0.0]))  # q̈_cmd = q̈_r + Δv
-    v = obs.v.copy()
-    np.testing.assert_array_equal(obs.update(np.array([np.nan, np.nan])), v + 1e-3 * np.array([1.5, 0.0]))
+    q, v = obs.q.copy(), obs.v.copy()
+    got_q, got_v = obs.update(np.array([np.nan, np.nan]), np.array([np.nan, np.nan]))
+    np.testing.assert_array_equal(got_v, v + 1e-3 * np.array([1.5, 0.0]))
+    np.testing.assert_array_equal(got_q, q + 1e-3 * v + 0.5e-6 * np.array([1.5, 0.0]))
+    law37 = VelocityObserver(2, ell, 1e-3, uses_feedback=False)  # law (37): q as measured
+    law37.reset(q0, np.zeros(2))
+    np.testing.assert_array_equal(law37.update(q0 + 1e-3, np.zeros(2))[0], q0 + 1e-3)
 
 
 def test_observer_runs_agree_between_engines(cylinder_offline):
@@ -247,3 +260,20 @@ def test_observer_runs_agree_between_engines(cylinder_offline):
     clean = simulate(cylinder_offline, "opvc_replan", dataclasses.replace(p, observer_time=0.0), t_max=0.3)
     same = simulate(cylinder_offline, "opvc_replan", p, t_max=0.3)
     assert np.array_equal(clean.tau_cmd, same.tau_cmd)  # nothing to filter on the exact state
+
+
+def test_an_unholdable_path_returns_to_the_nominal_profile(cylinder_offline):
+    """When the learned model cannot hold the rest of the path (a controllable set empty, here θ
+    at its largest on every joint: the end pose's gravity beyond joint 2's limit), the plan is the
+    nominal profile again (opvc_robust's reference), once, and the message says so."""
+    from opvc_runtime.simulation.simulate import make_reference, run_step_params
+
+    off = cylinder_offline
+    gen = make_reference(off, "opvc_replan", run_step_params(off, "opvc_replan", off.scenario.opvc_replan))
+    gen.reset()
+    gen.theta = np.full(7, gen.params.theta_max)
+    gen.profile = gen.nominal.with_speeds(0.9 * gen.nominal.b, 0.9 * gen.nominal.a, gen.nominal.T / np.sqrt(0.9))
+    assert gen.plan(0.5, 0.3, 0.0) is gen.nominal
+    gen.profile = gen.nominal
+    assert gen.plan(0.5, 0.3, 0.0) is None  # already on it
+    assert len(gen.reverts) == 2 and "returned to the nominal profile" in gen.result_extra()["message_note"]

@@ -31,14 +31,16 @@ typedef struct {
   @NAME@_info info;
   double *m, *c, *g;          /* K x nj the corrected model of the plan */
   double *sig, *half, *mid;   /* nj the noise σ̂, the half range and middle of the limits */
+  double *g1, *rh;            /* nj 1 + θ and r̂ of the plan */
   double *b_sol, *b_new, *a_new; /* K+1 the solver's output, K+1 / K the plan */
   double *L, *U;              /* K+1 the controllable sets of the last backward pass */
-  double *v, *a, *meas;       /* the observer: v̂, q̈_cmd (nj), the measurement block the kernel reads (4 nj) */
+  double *q, *v, *a, *meas;   /* the observer: q̂, v̂, q̈_cmd (nj), the measurement block the kernel reads (4 nj) */
   double sol[8];
   long long pending_at;       /* the row index at which the plan in flight takes effect (-1: none) */
   long long pending_k0;       /* its first changed interval */
   int warm;
   int inflight, ready;        /* a plan requested and not yet switched to; it gave a profile */
+  int on_nominal, pending_nominal; /* the profile in force is the nominal one; the pending one is */
   /* the request: the step's (s, ṡ, s̈, row) and its estimator state S_dτ, S_ττ, σ̂², r̂ (4 nj) */
   double js, jsd, jsdd, *snap;
   long long ji;
@@ -69,20 +71,22 @@ void @NAME@_free(void* wv) {
     pthread_cond_destroy(&w->fin);
   }
   free(w->snap);
-  free(w->m); free(w->c); free(w->g); free(w->sig); free(w->half); free(w->mid);
+  free(w->m); free(w->c); free(w->g); free(w->sig); free(w->half); free(w->mid); free(w->g1); free(w->rh);
   free(w->b_sol); free(w->b_new); free(w->a_new); free(w->L); free(w->U);
-  free(w->v); free(w->a); free(w->meas);
+  free(w->q); free(w->v); free(w->a); free(w->meas);
   free(w);
 }
 
 static void rp_wait(rp_ws* w, int consume);
 static void* rp_worker(void* arg);
 
-void @NAME@_reset(void* wv, const double* dq0) {
+void @NAME@_reset(void* wv, const double* q0, const double* dq0) {
   rp_ws* w = (rp_ws*)wv;
   if (w->inflight) rp_wait(w, 1);
   w->inflight = w->ready = 0;
-  for (long long j = 0; j < w->sp.nj; ++j) { w->v[j] = dq0[j]; w->a[j] = 0.0; }
+  w->on_nominal = 1;
+  w->pending_nominal = 0;
+  for (long long j = 0; j < w->sp.nj; ++j) { w->q[j] = q0[j]; w->v[j] = dq0[j]; w->a[j] = 0.0; }
   memset(&w->info, 0, sizeof(w->info));
   w->info.last_planned = -1;
   w->info.fallback_to = -1.0;
@@ -102,9 +106,10 @@ void* @NAME@_create(const @NAME@_spec* spec) {
   size_t K = (size_t)spec->K, n = (size_t)spec->nj;
   w->m = rp_alloc(K * n, &ok); w->c = rp_alloc(K * n, &ok); w->g = rp_alloc(K * n, &ok);
   w->sig = rp_alloc(n, &ok); w->half = rp_alloc(n, &ok); w->mid = rp_alloc(n, &ok);
+  w->g1 = rp_alloc(n, &ok); w->rh = rp_alloc(n, &ok);
   w->b_sol = rp_alloc(K + 1, &ok); w->b_new = rp_alloc(K + 1, &ok); w->a_new = rp_alloc(K, &ok);
   w->L = rp_alloc(K + 1, &ok); w->U = rp_alloc(K + 1, &ok);
-  w->v = rp_alloc(n, &ok); w->a = rp_alloc(n, &ok); w->meas = rp_alloc(4 * n, &ok);
+  w->q = rp_alloc(n, &ok); w->v = rp_alloc(n, &ok); w->a = rp_alloc(n, &ok); w->meas = rp_alloc(4 * n, &ok);
   w->snap = rp_alloc(4 * n, &ok);
   if (!ok) { @NAME@_free(w); return NULL; }
   if (spec->threaded) {
@@ -115,7 +120,7 @@ void* @NAME@_create(const @NAME@_spec* spec) {
     }
     w->has_thread = 1;
   }
-  @NAME@_reset(w, w->v); /* at rest */
+  @NAME@_reset(w, w->q, w->v); /* zeros until the run's reset */
   return w;
 }
 
@@ -158,6 +163,30 @@ static void rp_kept(rp_ws* w, long long i, double s, long long code) {
   }
 }
 
+/* the plan's model from i0 on (OPVCReplan.plan_model; ``factor`` in the critical regions) into
+ * the TOPP's torque rows (the grid and the acceleration rows were set once); 0, or the
+ * set_model error */
+static int rp_model(rp_ws* w, int i0, double factor) {
+  const @NAME@_spec* p = &w->sp;
+  const int K = (int)p->K, n = (int)p->nj;
+  const double* arg[10];
+  double* res[3];
+  casadi_real wm[@MODEL_SZW@ + 1];
+  casadi_int iwm[@MODEL_SZIW@ + 1];
+  const double kap_out = p->margin_sigma, kap_in = p->margin_sigma * factor;
+  for (int k = i0; k < K; ++k) {
+    const double* kap = p->critical[k] != 0.0 ? &kap_in : &kap_out;
+    for (int j = 0; j < n; ++j) {
+      const size_t q = (size_t)k * n + j;
+      arg[0] = w->g1 + j; arg[1] = w->rh + j; arg[2] = p->Gamma1 + q; arg[3] = p->Gamma2 + q; arg[4] = p->G + q;
+      arg[5] = w->sig + j; arg[6] = w->half + j; arg[7] = w->mid + j; arg[8] = kap; arg[9] = &p->margin_headroom;
+      res[0] = w->m + q; res[1] = w->c + q; res[2] = w->g + q;
+      @MODEL@(arg, res, iwm, wm, 0);
+    }
+  }
+  return ((rp_set_model_fn)p->set_model)(p->topp, i0, w->m, w->c, w->g, p->tau_max, p->tau_min);
+}
+
 /* the plan from (s, ṡ, s̈) at row i (OPVCReplan.plan, steps 1-4): pending, or kept, or none near the end */
 static int rp_plan(rp_ws* w, const double* snap, double s, double sd, double sdd, long long i) {
   const @NAME@_spec* p = &w->sp;
@@ -178,7 +207,7 @@ static int rp_plan(rp_ws* w, const double* snap, double s, double sd, double sdd
   {
     const double* arg[10];
     double r_[5];
-    double* res[5] = {r_, r_ + 1, r_ + 2, r_ + 3, r_ + 4};
+    double* res[5] = {r_, r_ + 1, r_ + 2, r_ + 3, r_ + 4};  /* the estimator state → the model's inputs */
     casadi_real wk[@JOINT_SZW@ + 1];
     casadi_int iw[@JOINT_SZIW@ + 1];
     double g1[64], rh[64];
@@ -191,25 +220,26 @@ static int rp_plan(rp_ws* w, const double* snap, double s, double sd, double sdd
       @JOINT@(arg, res, iw, wk, 0);
       g1[j] = p->plan_learned ? r_[0] : 1.0; rh[j] = p->plan_learned ? r_[1] : 0.0; w->sig[j] = r_[2]; w->half[j] = r_[3]; w->mid[j] = r_[4];
     }
-    casadi_real wm[@MODEL_SZW@ + 1];
-    casadi_int iwm[@MODEL_SZIW@ + 1];
-    const double kap_out = p->margin_sigma, kap_in = p->margin_sigma * p->plan_margin_critical;
-    for (int k = i0; k < K; ++k) {
-      const double* kap = p->critical[k] != 0.0 ? &kap_in : &kap_out;
-      for (int j = 0; j < n; ++j) {
-        const size_t q = (size_t)k * n + j;
-        arg[0] = g1 + j; arg[1] = rh + j; arg[2] = p->Gamma1 + q; arg[3] = p->Gamma2 + q; arg[4] = p->G + q;
-        arg[5] = w->sig + j; arg[6] = w->half + j; arg[7] = w->mid + j; arg[8] = kap; arg[9] = &p->margin_headroom;
-        res[0] = w->m + q; res[1] = w->c + q; res[2] = w->g + q;
-        @MODEL@(arg, res, iwm, wm, 0);
-      }
-    }
+    for (int j = 0; j < n; ++j) { w->g1[j] = g1[j]; w->rh[j] = rh[j]; }
   }
-  /* the torque rows of the intervals from i0 on (the grid and the acceleration rows were set once) */
-  int rc = ((rp_set_model_fn)p->set_model)(p->topp, i0, w->m, w->c, w->g, p->tau_max, p->tau_min);
-  if (rc != 0) { rp_kept(w, i, s, 4); return 0; }
-  /* 3. the fast TOPP from node i0 at ṡ */
-  int status = rp_solve(w, i0, b0);
+  /* 3. the fast TOPP from node i0 at ṡ; if the larger critical margin leaves a critical region
+   * unholdable (a set empty), the plain margin there */
+  int status = -1;
+  for (int pass = 0; pass < 2 && (pass == 0 || (status == 2 && p->plan_margin_critical != 1.0)); ++pass) {
+    if (rp_model(w, i0, pass == 0 ? p->plan_margin_critical : 1.0)) { rp_kept(w, i, s, 4); return 0; }
+    status = rp_solve(w, i0, b0);
+  }
+  if (status == 2) {
+    /* the learned model cannot hold the rest of the path: back to the nominal profile, which
+     * the QP scales as opvc_robust's (a stale plan could brake to rest on the way) */
+    if (w->info.reverts++ == 0) { w->info.revert_t = (double)i * p->dt; w->info.revert_s = s; }
+    if (w->on_nominal) return 0;
+    memcpy(w->b_new, p->nominal_b, sizeof(double) * (size_t)(K + 1));
+    memcpy(w->a_new, p->nominal_a, sizeof(double) * (size_t)K);
+    w->pending_k0 = 0;
+    w->pending_nominal = 1;
+    return 1;
+  }
   if (status != 0 && status != 1) { rp_kept(w, i, s, status); return 0; }
   memcpy(w->b_new, p->prof_b, sizeof(double) * (size_t)(K + 1));
   for (int k = i0; k <= K; ++k) w->b_new[k] = w->b_sol[k] > 0.0 ? w->b_sol[k] : 0.0;
@@ -232,6 +262,7 @@ static int rp_plan(rp_ws* w, const double* snap, double s, double sd, double sdd
   for (int k = 0; k < K; ++k) w->a_new[k] = (w->b_new[k + 1] - w->b_new[k]) / (2.0 * (p->s[k + 1] - p->s[k]));
   w->info.replans++;
   w->pending_k0 = i0 > 0 ? i0 - 1 : 0; /* a_{i0-1} changes with b_{i0} */
+  w->pending_nominal = 0;
   return 1;
 }
 
@@ -310,6 +341,7 @@ static void rp_switch(rp_ws* w, double* st) {
   st[p->o_gamma] = 1.0; /* the plan starts at the measured speed */
   st[p->o_x_prev] = 1.0;
   w->info.switches++;
+  w->on_nominal = w->pending_nominal;
 }
 
 int @NAME@_row(void* wv, const void* loop, long long i) {
@@ -326,14 +358,20 @@ int @NAME@_row(void* wv, const void* loop, long long i) {
   int ev;
   const int n = (int)p->nj;
   if (p->obs_gain > 0.0 && p->par[p->o_meas_is_true] == 0.0) {
-    /* the velocity observer on the measured block (the kernel reads q_m, q̇_m) */
+    /* the joint-state observer on the measured block (the kernel reads q_m, q̇_m) */
     rp_loop obs = *Lp;
     memcpy(w->meas, Lp->meas, sizeof(double) * 4 * (size_t)n);
-    double* dq_m = w->meas + 3 * n;
+    double *q_m = w->meas + 2 * n, *dq_m = w->meas + 3 * n;
+    const double dt = p->dt, ell = p->obs_gain;
     for (int j = 0; j < n; ++j) {
-      double v = w->v[j] + p->dt * w->a[j];
-      if (isfinite(dq_m[j])) v = v + p->obs_gain * (dq_m[j] - v);
+      double q = w->q[j] + dt * w->v[j] + (0.5 * dt * dt) * w->a[j];
+      double v = w->v[j] + dt * w->a[j];
+      if (!p->obs_fb) q = q_m[j]; /* law (37): q as measured (module docstring of observer.py) */
+      else if (isfinite(q_m[j])) q = q + ell * (q_m[j] - q);
+      if (isfinite(dq_m[j])) v = v + ell * (dq_m[j] - v);
+      w->q[j] = q;
       w->v[j] = v;
+      q_m[j] = q;
       dq_m[j] = v;
     }
     obs.meas = w->meas;

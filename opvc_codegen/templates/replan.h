@@ -9,10 +9,11 @@
  * runs the kernel, and every `period` steps from `start` on re-solves the TOPP (23)-(27) over the
  * remaining path from the step's (s, ṡ) on the corrected model τ = (1 + θ)⊙(Γ1 s̈ + Γ2 ṡ² + G) + r̂
  * with the limits shrunk by the noise margin; the plan takes effect `latency` steps later.
- * Measured joint velocities are filtered first (the velocity observer, obs_gain > 0, when the step
- * reads a measurement: v⁻ = v̂ + dt q̈_cmd, v̂ = v⁻ + ℓ (q̇_m − v⁻); q̈_cmd = q̈_r + Δv of the last
- * step under law (18), q̈_r under law (37)) and the kernel reads v̂ instead of q̇_m.
- * @NAME@_reset(w, dq0) before a run (after the caller restored the nominal tables); @NAME@_free(w).
+ * Measured joint positions and velocities are filtered first (the joint-state observer, obs_gain > 0,
+ * when the step reads a measurement: q⁻ = q̂ + dt v̂ + ½dt² q̈_cmd, q̂ = q⁻ + ℓ (q_m − q⁻),
+ * v⁻ = v̂ + dt q̈_cmd, v̂ = v⁻ + ℓ (q̇_m − v⁻); q̈_cmd = q̈_r + Δv of the last step under law (18),
+ * q̈_r under law (37)) and the kernel reads (q̂, v̂) instead of (q_m, q̇_m).
+ * @NAME@_reset(w, q0, dq0) before a run (after the caller restored the nominal tables); @NAME@_free(w).
  * The kernel and the TOPP solver (opvc_topp_tridiag_*) are given as function pointers, so this
  * library links neither.
  */
@@ -35,6 +36,8 @@ typedef struct @NAME@_spec {
   const double* critical;           /* K 1: the interval is in a weighted critical region of w(s) */
   const double* cell_s;             /* 2K+1 horizon-cell edges */
   const double* cell_L;             /* 2K x 4nj per cell Γ1, dΓ1, Γ2, dΓ2 */
+  const double* nominal_b;          /* K+1, K the nominal profile (a return to it) */
+  const double* nominal_a;
   double* prof_b;                   /* K+1 the step's profile in force (rewritten at a switch) */
   double* prof_a;                   /* K */
   double* cell_P;                   /* 2K x 5nj the step's horizon cells A0, A1, A2 (rewritten), Ĝ, dĜ */
@@ -63,11 +66,14 @@ typedef struct @NAME@_info {
   double kept_t, kept_s;
   long long kept_code;              /* why: 1 start, 2 path, 3 iterations, 4 input (TOPP status), 5 not finite */
   double solve_iterations;          /* iterations of every solve, summed */
+  long long reverts;                /* plans that found the path unholdable on the learned model:
+                                     * the nominal profile again (opvc_robust's reference) */
+  double revert_t, revert_s;
 } @NAME@_info;
 
 const char* @NAME@_formulation_hash(void);
 void* @NAME@_create(const @NAME@_spec* spec);
-void @NAME@_reset(void* w, const double* dq0);
+void @NAME@_reset(void* w, const double* q0, const double* dq0);
 int @NAME@_row(void* w, const void* loop, long long i);
 void @NAME@_get_info(void* w, @NAME@_info* info);
 void @NAME@_free(void* w);

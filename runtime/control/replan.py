@@ -49,8 +49,9 @@ class OPVCReplan(OPVCRobust):
        2 intervals of the end;
     2. model τ = (1 + θ)⊙(Γ1 s̈ + Γ2 ṡ² + G) + r̂ (:func:`~opvc_codegen.topp_fast.corrected_model`)
        with the limits shrunk by the noise margin m (at most β = ``margin_headroom`` of the half
-       range), the acceleration and velocity limits of the offline grid, set on the intervals from
-       i0 on (``set_model``: the rows a solve from i0 reads);
+       range; larger in the weighted critical regions, unless that leaves one unholdable), the
+       acceleration and velocity limits of the offline grid, set on the intervals from i0 on
+       (``set_model``: the rows a solve from i0 reads);
     3. the fast TOPP (:class:`~opvc_codegen.topp_fast.TridiagToppSolver`) from node i0 with
        ṡ(s_{i0}) = ṡ, warm from the run's previous plan (a cold solve if the warm one fails);
        the nodes before i0 keep the profile in force;
@@ -59,7 +60,9 @@ class OPVCReplan(OPVCRobust):
        from which its speed can be re-planned (inside the controllable set of the same backward
        pass: :meth:`first_replannable`), and the re-plan from there (to rest if none can):
        ``fallbacks``. If the model cannot hold the path at all (a
-       set empty) or the solver fails, no plan: the profile in force stays (``kept``). The
+       set empty, the plain margin too): the nominal profile again, scaled by the QP as
+       opvc_robust's (``reverts``); if the solver fails otherwise, the profile in force stays
+       (``kept``). The
        run's message says both;
     5. the plan replaces the profile L steps later (``pending``); at the switch γ and x_prev
        restart at 1 (the plan starts at the measured speed). The QP and its braking row keep
@@ -70,7 +73,7 @@ class OPVCReplan(OPVCRobust):
     back-end applies it before the step when the step reads a measurement).
 
     State beyond opvc_robust's: ``profile`` (the one in force; ``nominal`` at reset), ``pending``
-    ((step, profile) or None), ``replans``, ``fallbacks`` and ``kept`` ((t, s, message) each),
+    ((step, profile) or None), ``replans``, ``fallbacks``, ``kept`` and ``reverts`` ((t, s, message) each),
     ``warm``, ``plan_times`` (s, wall clock: reported, never read by the step).
     """
 
@@ -100,20 +103,23 @@ class OPVCReplan(OPVCRobust):
         self.replans = 0
         self.fallbacks: list[tuple[float, float, str]] = []
         self.kept: list[tuple[float, float, str]] = []
+        self.reverts: list[tuple[float, float, str]] = []
         self.plan_times: list[float] = []
         self.warm = False
         self.t = 0.0
 
     def result_extra(self) -> dict[str, Any]:
         out = {**super().result_extra(), "replans": self.replans,
-               "replan_fallbacks": len(self.fallbacks), "replan_kept": len(self.kept)}
+               "replan_fallbacks": len(self.fallbacks), "replan_kept": len(self.kept),
+               "replan_reverts": len(self.reverts)}
         if self.plan_times:  # wall time of a whole plan (every solve of it, the model set)
             us = np.asarray(self.plan_times) * 1e6
             out["replan_time_us"] = {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
                                      "max": float(us.max()), "n": int(us.size)}
         notes = []
         for events, what in ((self.fallbacks, "fell back to maximum braking on the corrected model"),
-                             (self.kept, "kept the profile in force")):
+                             (self.kept, "kept the profile in force"),
+                             (self.reverts, "returned to the nominal profile (the learned model cannot hold the path)")):
             if events:
                 t, s, msg = events[0]
                 more = f" (and {len(events) - 1} more)" if len(events) > 1 else ""
@@ -132,6 +138,15 @@ class OPVCReplan(OPVCRobust):
             return None
         self.topp.set_model(i0, self.plan_model(), g.tau_max, g.tau_min)
         res = self.solve(i0, sd0)
+        if res.worst is not None and res.worst["kind"] == "path" and p.plan_margin_critical != 1.0:
+            # the larger margin left a critical region unholdable: the plain margin there
+            self.topp.set_model(i0, self.plan_model(critical_factor=1.0), g.tau_max, g.tau_min)
+            res = self.solve(i0, sd0)
+        if res.worst is not None and res.worst["kind"] == "path":
+            # the learned model cannot hold the rest of the path: back to the nominal profile,
+            # which the QP scales as opvc_robust's (a stale plan could brake to rest on the way)
+            self.reverts.append((self.t, s, res.worst["message"]))
+            return None if self.profile is self.nominal else self.nominal
         if res.status != "optimal" and not (res.worst and res.worst["kind"] == "start"):
             why = res.worst["message"] if res.worst else f"TOPP solver: {res.solver_status}"
             self.kept.append((self.t, s, why))
@@ -171,17 +186,18 @@ class OPVCReplan(OPVCRobust):
                 return None
         return None
 
-    def plan_model(self):
+    def plan_model(self, critical_factor: float | None = None):
         """The plan's torque model (m, c, g) (K, n): the corrected model τ = (1 + θ)⊙(Γ1 a + Γ2 b̄
         + G) + r̂ (:func:`~opvc_codegen.topp_fast.corrected_model`) on limits shrunk by the margin
         m_k = κ_k σ̂ (κ_k = ``margin_sigma``, times ``plan_margin_critical`` on the intervals in the
         weighted critical regions of w(s)), at most β = ``margin_headroom`` of the half range h;
         written as the nominal limits on the model scaled about their middle μ: τ' = μ + (τ − μ)
-        h/(h − m_k)."""
+        h/(h − m_k). ``critical_factor``: another factor than ``plan_margin_critical``."""
         p, g = self.params, self.grid
+        factor = p.plan_margin_critical if critical_factor is None else critical_factor
         h, mid = 0.5 * (g.tau_max - g.tau_min), 0.5 * (g.tau_max + g.tau_min)
         sigma = np.sqrt(self.var_r)
-        kappa = p.margin_sigma * np.where(self.critical, p.plan_margin_critical, 1.0)[:, None]
+        kappa = p.margin_sigma * np.where(self.critical, factor, 1.0)[:, None]
         m = np.minimum(kappa * sigma[None, :], p.margin_headroom * h[None, :])
         k = h / (h - m)
         M, C, G = corrected_model(g, self.theta, self.r_hat) if p.plan_learned else corrected_model(g)

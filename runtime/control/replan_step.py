@@ -38,7 +38,7 @@ class ReplanSpec(ctypes.Structure):
     _fields_ = ([("K", _ll), ("nj", _ll), ("row", ctypes.c_void_p), ("topp", ctypes.c_void_p),
                  ("set_model", ctypes.c_void_p), ("solve", ctypes.c_void_p), ("sets", ctypes.c_void_p)]
                 + [(k, _dbl_p) for k in ("s", "Gamma1", "Gamma2", "G", "tau_max", "tau_min", "critical", "cell_s",
-                                         "cell_L", "prof_b", "prof_a", "cell_P", "par")]
+                                         "cell_L", "nominal_b", "nominal_a", "prof_b", "prof_a", "cell_P", "par")]
                 + [(k, _ll) for k in ("o_settle", "o_s", "o_sd", "o_gamma", "o_x_prev", "o_S_dt", "o_S_tt",
                                       "o_r_hat", "o_var_r", "nout", "o_out_sdd", "o_out_ddq_r", "o_out_fb", "o_meas_is_true")]
                 + [("obs_gain", ctypes.c_double), ("obs_fb", _ll), ("plan_learned", _ll), ("threaded", _ll)]
@@ -52,7 +52,8 @@ class ReplanInfo(ctypes.Structure):
     _fields_ = ([(k, _ll) for k in ("replans", "fallbacks", "kept", "switches", "last_planned")]
                 + [(k, ctypes.c_double) for k in ("fallback_t", "fallback_s", "fallback_to")]
                 + [("fallback_code", _ll), ("kept_t", ctypes.c_double), ("kept_s", ctypes.c_double),
-                   ("kept_code", _ll), ("solve_iterations", ctypes.c_double)])
+                   ("kept_code", _ll), ("solve_iterations", ctypes.c_double), ("reverts", _ll),
+                   ("revert_t", ctypes.c_double), ("revert_s", ctypes.c_double)])
 
 
 @lru_cache(maxsize=1)
@@ -84,7 +85,7 @@ class ReplanDriver:
         pre = replan_codegen.NAME
         self._create, self._reset, self._info, self._free = (lib[f"{pre}_{k}"] for k in ("create", "reset", "get_info", "free"))
         self._create.restype, self._create.argtypes = ctypes.c_void_p, [ctypes.POINTER(ReplanSpec)]
-        self._reset.restype, self._reset.argtypes = None, [ctypes.c_void_p, _dbl_p]
+        self._reset.restype, self._reset.argtypes = None, [ctypes.c_void_p, _dbl_p, _dbl_p]
         self._info.restype, self._info.argtypes = None, [ctypes.c_void_p, ctypes.POINTER(ReplanInfo)]
         self._free.restype, self._free.argtypes = None, [ctypes.c_void_p]
         self.row = lib[f"{pre}_row"]
@@ -98,7 +99,8 @@ class ReplanDriver:
                                f"{tb['cell_s'].size - 1} cells) is not on its TOPP grid (K = {g.K})")
         keep = {k: np.ascontiguousarray(v, float) for k, v in (
             ("s", g.s), ("Gamma1", g.Gamma1), ("Gamma2", g.Gamma2), ("G", g.G), ("tau_max", g.tau_max),
-            ("tau_min", g.tau_min), ("critical", np.asarray(critical, float)))}
+            ("tau_min", g.tau_min), ("critical", np.asarray(critical, float)),
+            ("nominal_b", profile.b), ("nominal_a", profile.a))}
         self._keep = keep
         o_m = lay.STATE["mstate"][0]
         spec = ReplanSpec(K=g.K, nj=nj, row=ctypes.cast(cstep.fn_row, ctypes.c_void_p).value,
@@ -131,11 +133,11 @@ class ReplanDriver:
             free(ws)
             self.ws = None
 
-    def reset(self, dq0) -> None:
-        """No plan pending, counters at 0, cold solver, the observer at q̇0 (the caller restores
-        the nominal tables)."""
-        dq0 = np.ascontiguousarray(dq0, float)
-        self._reset(self.ws, _ptr(dq0))
+    def reset(self, q0, dq0) -> None:
+        """No plan pending, counters at 0, cold solver, the observer at (q0, q̇0) (the caller
+        restores the nominal tables)."""
+        q0, dq0 = np.ascontiguousarray(q0, float), np.ascontiguousarray(dq0, float)
+        self._reset(self.ws, _ptr(q0), _ptr(dq0))
 
     def info(self) -> ReplanInfo:
         out = ReplanInfo()
@@ -146,7 +148,8 @@ class ReplanDriver:
         """The run's re-plan extras, named as :meth:`OPVCReplan.result_extra
         <opvc_runtime.control.replan.OPVCReplan.result_extra>` names them."""
         i = self.info()
-        out = {"replans": int(i.replans), "replan_fallbacks": int(i.fallbacks), "replan_kept": int(i.kept)}
+        out = {"replans": int(i.replans), "replan_fallbacks": int(i.fallbacks), "replan_kept": int(i.kept),
+               "replan_reverts": int(i.reverts)}
         notes = []
         if i.fallbacks:
             to = (f"braking to s = {i.fallback_to:.4f}, re-planned from there" if i.fallback_to >= 0
@@ -159,6 +162,10 @@ class ReplanDriver:
             more = f" (and {i.kept - 1} more)" if i.kept > 1 else ""
             notes.append(f"opvc_replan kept the profile in force at t = {i.kept_t:.3f} s, s = "
                          f"{i.kept_s:.4f}{more}: {KEPT_REASONS.get(int(i.kept_code), 'solver failure')}")
+        if i.reverts:
+            more = f" (and {i.reverts - 1} more)" if i.reverts > 1 else ""
+            notes.append(f"opvc_replan returned to the nominal profile (the learned model cannot hold the path) "
+                         f"at t = {i.revert_t:.3f} s, s = {i.revert_s:.4f}{more}: {KEPT_REASONS[2]}")
         if notes:
             out["message_note"] = "; ".join(notes)
         return out

@@ -389,7 +389,7 @@ class CompiledStep:
         if self.replan is not None:  # the nominal profile again, no plan pending
             k, prof = self._keep, self._nominal
             k["prof_b"][:], k["prof_a"][:], k["cell_P"][:] = prof.b, prof.a, prof.horizon_tables().P
-            self.replan.reset(dq0)
+            self.replan.reset(q0, dq0)
         self.set_state({**self.step_params.start_state(), "qp_status": -1.0, "q_hold": q0, "dq_hold": dq0,
                         "fb_held": self.law.feedback(q0, dq0, self.f0, np.zeros(self.nj)),
                         "mstate": _padded(getattr(sc.STEP_METHODS.get(self.kernel_method), "mstate0", ()),

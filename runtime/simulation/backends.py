@@ -167,7 +167,7 @@ class ReferenceBackend:
         if self.observer is not None and self.observer.gain <= 0.0:
             self.observer = None
         if self.observer is not None:
-            self.observer.reset(dq0)
+            self.observer.reset(q0, dq0)
         f0 = self.start_configuration()
         self.fb_held = self.law.feedback(q0, dq0, f0, np.zeros_like(f0))
         self._settle = False
@@ -183,9 +183,9 @@ class ReferenceBackend:
         gen, guard, row, (tau_s, q_s, qr_s, ddqr_s, fb_s) = self.gen, self.guard, self.trace[i], self._vec
         s, sd, dt = self.s, self.sd, self.dt
         q_m, dq_m = (self.q_m, self.dq_m) if self.measured else (self.q, self.dq)
-        dq_m = dq_m.copy() if self.observer is None else self.observer.update(dq_m)
+        q_m, dq_m = (q_m.copy(), dq_m.copy()) if self.observer is None else self.observer.update(q_m, dq_m)
         n_inv = len(gen.inversions)
-        sdd, tau, fb, f, ddq_r = _reference_core(gen, self.law, guard, s, sd, q_m.copy(), dq_m,
+        sdd, tau, fb, f, ddq_r = _reference_core(gen, self.law, guard, s, sd, q_m, dq_m,
                                                  self.fb_held, i * dt, self._settle)
         if self.observer is not None:
             self.observer.command(ddq_r, fb)
