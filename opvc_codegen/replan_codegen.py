@@ -9,8 +9,8 @@ same loop). Three CasADi functions are the formulation, written into C:
   estimator sums, r̂, the noise σ̂ = √σ̂², the half range h and middle μ of the limits;
 * ``model``: per interval and joint, the torque model τ = m a + c b̄ + g of the TOPP on the
   corrected model (1 + θ)⊙(Γ1 a + Γ2 b̄ + G) + r̂ with the limits shrunk by the noise margin
-  m_k = min(κ_k σ̂, β h) (κ_k = κ_σ, times ``plan_margin_critical`` in the weighted critical
-  regions), written on the nominal limits as the model scaled about μ by h/(h − m_k)
+  m_k = min(max(κ_k σ̂, f_k h), β h) (κ_k = κ_σ, times ``plan_margin_critical`` in the weighted
+  critical regions; f_k = ``plan_margin_floor`` there, 0 elsewhere), written on the nominal limits as the model scaled about μ by h/(h − m_k)
   (:meth:`opvc_runtime.control.replan.OPVCReplan.plan_model`);
 * ``cell``: per horizon cell and joint, the scalable torque Γ1 s̈_r + Γ2 ṡ_r² = A0 + A1 w + A2 w²
   of the OPVC rows (34) on the new profile (:func:`opvc_codegen.topp.ToppProfile.horizon_tables`).
@@ -48,14 +48,14 @@ def functions() -> tuple[ca.Function, ca.Function, ca.Function]:
                         [1 + theta, r_hat, ca.sqrt(var_r), 0.5 * (tmax - tmin), 0.5 * (tmax + tmin)],
                         ["S_dt", "S_tt", "var_r", "r_hat", "tau_max", "tau_min", *JOINT_PARAMS[:4]],
                         ["g1", "r", "sigma", "half", "mid"])
-    g1, r, G1, G2, G, sigma, h, mu, kap, head = (ca.SX.sym(k) for k in (
-        "g1", "r", "Gamma1", "Gamma2", "G", "sigma", "half", "mid", "kappa", "margin_headroom"))
-    m = ca.fmin(kap * sigma, head * h)
+    g1, r, G1, G2, G, sigma, h, mu, kap, head, floor = (ca.SX.sym(k) for k in (
+        "g1", "r", "Gamma1", "Gamma2", "G", "sigma", "half", "mid", "kappa", "margin_headroom", "floor"))
+    m = ca.fmin(ca.fmax(kap * sigma, floor * h), head * h)
     k = h / (h - m)
-    model = ca.Function(f"{NAME}_model", [g1, r, G1, G2, G, sigma, h, mu, kap, head],
+    model = ca.Function(f"{NAME}_model", [g1, r, G1, G2, G, sigma, h, mu, kap, head, floor],
                         [k * (g1 * G1), k * (g1 * G2), mu + k * ((g1 * G + r) - mu)],
-                        ["g1", "r", "Gamma1", "Gamma2", "G", "sigma", "half", "mid", "kappa", "margin_headroom"],
-                        ["m", "c", "g"])
+                        ["g1", "r", "Gamma1", "Gamma2", "G", "sigma", "half", "mid", "kappa", "margin_headroom",
+                         "floor"], ["m", "c", "g"])
     a, b0, b1, L1, dL1, L2, dL2 = (ca.SX.sym(k) for k in ("a", "b0", "b1", "Gamma1", "dGamma1", "Gamma2", "dGamma2"))
     cell = ca.Function(f"{NAME}_cell", [a, b0, b1, L1, dL1, L2, dL2],
                        [a * L1 + b0 * L2, a * dL1 + b1 * L2 + b0 * dL2, b1 * dL2],

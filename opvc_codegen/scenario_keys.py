@@ -73,7 +73,8 @@ Sections and keys (every key optional except the path; unknown keys are errors):
     [conservative] eps = 0.1 (the plan re-solved with τ/(1 + eps), ConservativeParams) and the PVC
                  fields, inherited from [pvc] unless set here
     [opvc_replan] the fields of OpvcReplanParams (opvc_robust's, then replan_period R = 50 ms,
-                 replan_latency L = 10 ms, replan_start = 600 ms, observer_time = 5 ms, plan_margin_critical = 2, plan_learned = 1; inherits
+                 replan_latency L = 10 ms, replan_start = 600 ms, observer_time = 5 ms, plan_margin_critical = 2, plan_margin_floor = 0.005, plan_learned = 1;
+                 inherits
                  like [opvc_robust])
 """
 
@@ -293,6 +294,8 @@ PARAM_RANGES: dict[str, KeyRange] = {
                               "at least one step, dt)"),
     "plan_margin_critical": KeyRange(0, 100, "", "the plan's noise-margin factor in the weighted critical "
                                      "regions (times margin_sigma)"),
+    "plan_margin_floor": KeyRange(0, 1, "", "the plan's least margin in the weighted critical regions, a "
+                                  "fraction of the half range", hi_open=True),
 }
 
 #: Method sections (their numeric keys take their range from PARAM_RANGES).

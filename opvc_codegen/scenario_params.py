@@ -276,7 +276,9 @@ class OpvcReplanParams(OpvcRobustParams):
     (ms, the velocity observer of measured joint velocities, :class:`opvc_runtime.control.
     observer.VelocityObserver`; 0: off), plan_margin_critical (the plan's noise margin κ_σ σ̂
     times this in the weighted critical regions of w(s), where noise flips the bounds (6) of a
-    profile at the MVC), plan_learned (1: plan on the learned model; 0: on the nominal one, the
+    profile at the MVC), plan_margin_floor (there the margin is at least this fraction of the
+    half range even without noise: what θ and r̂ leave of the model error, and the tracking error
+    at a switch, flip the bounds of a plan on the corrected MVC), plan_learned (1: plan on the learned model; 0: on the nominal one, the
     ablation "learning off": θ = r̂ = 0 in the plan, the QP still corrected).
     """
 
@@ -286,6 +288,7 @@ class OpvcReplanParams(OpvcRobustParams):
     replan_start: int = 600
     observer_time: float = 5.0
     plan_margin_critical: float = 2.0
+    plan_margin_floor: float = 0.005
     plan_learned: int = 1
 
     def _check(self, name: str) -> None:
@@ -299,6 +302,8 @@ class OpvcReplanParams(OpvcRobustParams):
             raise ParameterError(f"{name}: replan_start must be >= 0 (ms), got {self.replan_start!r}")
         if self.plan_learned not in (0, 1):
             raise ParameterError(f"{name}: plan_learned must be 0 or 1, got {self.plan_learned!r}")
+        if not (isinstance(self.plan_margin_floor, (int, float)) and 0 <= self.plan_margin_floor < 1):
+            raise ParameterError(f"{name}: plan_margin_floor must be in [0, 1), got {self.plan_margin_floor!r}")
         if not (isinstance(self.plan_margin_critical, (int, float)) and self.plan_margin_critical >= 0):
             raise ParameterError(f"{name}: plan_margin_critical must be >= 0, got {self.plan_margin_critical!r}")
         if not (isinstance(self.observer_time, (int, float)) and 0 <= self.observer_time < 1e6):

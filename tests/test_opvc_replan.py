@@ -183,29 +183,30 @@ def test_start_node_passes_through_the_predicted_state():
 
 
 def test_plan_margin_is_larger_in_the_critical_regions(cylinder_offline):
-    """plan_model: the corrected model on limits shrunk by κ σ̂ (κ times plan_margin_critical in
-    the weighted critical regions), as the model scaled about the limits' middle; with σ̂ = 0 the
-    corrected model itself; plan_learned = 0: the nominal model."""
+    """plan_model: the corrected model on limits shrunk by m = min(max(κ σ̂, f h), β h) (κ times
+    plan_margin_critical and the floor f = plan_margin_floor in the weighted critical regions, f = 0
+    elsewhere), as the model scaled about the limits' middle by h/(h − m); with σ̂ = 0 the
+    corrected model itself outside the critical regions; plan_learned = 0: the nominal model."""
     from opvc_codegen.topp_fast import corrected_model
     from opvc_runtime.simulation.simulate import make_reference, run_step_params
 
     off = cylinder_offline
     gen = make_reference(off, "opvc_replan", run_step_params(off, "opvc_replan", off.scenario.opvc_replan))
-    g = gen.grid
-    assert gen.critical.any() and not gen.critical.all()
-    gen.theta, gen.r_hat, gen.var_r = np.full(7, 0.1), np.full(7, 0.2), np.zeros(7)
-    for got, want in zip(gen.plan_model(), corrected_model(g, gen.theta, gen.r_hat)):
-        np.testing.assert_allclose(got, want, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
-    gen.var_r = np.full(7, 0.5 ** 2)
-    m = gen.plan_model()[0] / corrected_model(g, gen.theta, gen.r_hat)[0]  # h/(h − m_k)
+    g, p = gen.grid, gen.params
+    crit = gen.critical
+    assert crit.any() and not crit.all() and p.plan_margin_floor > 0
     h = 0.5 * (g.tau_max - g.tau_min)
-    kappa = gen.params.margin_sigma
-    k_out = h / (h - kappa * 0.5)
-    k_in = h / (h - gen.params.plan_margin_critical * kappa * 0.5)
-    np.testing.assert_allclose(m[~gen.critical], np.broadcast_to(k_out, m[~gen.critical].shape), rtol=contract.FORMULA_TOL)
-    np.testing.assert_allclose(m[gen.critical], np.broadcast_to(k_in, m[gen.critical].shape), rtol=contract.FORMULA_TOL)
-    gen.params = dataclasses.replace(gen.params, plan_learned=0)
+    gen.theta, gen.r_hat = np.full(7, 0.1), np.full(7, 0.2)
+    ref = corrected_model(g, gen.theta, gen.r_hat)[0]
+    for sigma in (0.0, 0.5):
+        gen.var_r = np.full(7, sigma ** 2)
+        k = gen.plan_model()[0] / ref  # h/(h − m_k)
+        m_out = p.margin_sigma * sigma
+        m_in = np.maximum(p.plan_margin_critical * p.margin_sigma * sigma, p.plan_margin_floor * h)
+        np.testing.assert_allclose(k[~crit], np.broadcast_to(h / (h - m_out), k[~crit].shape), rtol=contract.FORMULA_TOL)
+        np.testing.assert_allclose(k[crit], np.broadcast_to(h / (h - m_in), k[crit].shape), rtol=contract.FORMULA_TOL)
     gen.var_r = np.zeros(7)
+    gen.params = dataclasses.replace(p, plan_learned=0, plan_margin_floor=0.0)
     for got, want in zip(gen.plan_model(), corrected_model(g)):
         np.testing.assert_allclose(got, want, rtol=contract.FORMULA_TOL, atol=contract.FORMULA_TOL)
 

@@ -169,17 +169,20 @@ static void rp_kept(rp_ws* w, long long i, double s, long long code) {
 static int rp_model(rp_ws* w, int i0, double factor) {
   const @NAME@_spec* p = &w->sp;
   const int K = (int)p->K, n = (int)p->nj;
-  const double* arg[10];
+  const double* arg[11];
   double* res[3];
+  const double zero = 0.0;
   casadi_real wm[@MODEL_SZW@ + 1];
   casadi_int iwm[@MODEL_SZIW@ + 1];
   const double kap_out = p->margin_sigma, kap_in = p->margin_sigma * factor;
   for (int k = i0; k < K; ++k) {
-    const double* kap = p->critical[k] != 0.0 ? &kap_in : &kap_out;
+    const int crit = p->critical[k] != 0.0;
+    const double* kap = crit ? &kap_in : &kap_out;
     for (int j = 0; j < n; ++j) {
       const size_t q = (size_t)k * n + j;
       arg[0] = w->g1 + j; arg[1] = w->rh + j; arg[2] = p->Gamma1 + q; arg[3] = p->Gamma2 + q; arg[4] = p->G + q;
       arg[5] = w->sig + j; arg[6] = w->half + j; arg[7] = w->mid + j; arg[8] = kap; arg[9] = &p->margin_headroom;
+      arg[10] = crit ? &p->plan_margin_floor : &zero;
       res[0] = w->m + q; res[1] = w->c + q; res[2] = w->g + q;
       @MODEL@(arg, res, iwm, wm, 0);
     }

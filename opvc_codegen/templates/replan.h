@@ -54,7 +54,8 @@ typedef struct @NAME@_spec {
   long long threaded;               /* 1: plan on a thread of its own (the step waits for it only at
                                      * the switch, L steps later: the same numbers), 0: in the step */
   long long period, latency, start; /* R, L and the first plan, in steps */
-  double dt, lam, reg2, theta_min, theta_max, margin_sigma, margin_headroom, plan_margin_critical;
+  double dt, lam, reg2, theta_min, theta_max, margin_sigma, margin_headroom, plan_margin_critical,
+    plan_margin_floor;
 } @NAME@_spec;
 
 /* what happened in a run (@NAME@_info): counts, and the first fallback and the first kept plan */

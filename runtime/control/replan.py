@@ -190,7 +190,8 @@ class OPVCReplan(OPVCRobust):
         """The plan's torque model (m, c, g) (K, n): the corrected model τ = (1 + θ)⊙(Γ1 a + Γ2 b̄
         + G) + r̂ (:func:`~opvc_codegen.topp_fast.corrected_model`) on limits shrunk by the margin
         m_k = κ_k σ̂ (κ_k = ``margin_sigma``, times ``plan_margin_critical`` on the intervals in the
-        weighted critical regions of w(s)), at most β = ``margin_headroom`` of the half range h;
+        weighted critical regions of w(s), and there at least ``plan_margin_floor`` of the half
+        range h), at most β = ``margin_headroom`` of h;
         written as the nominal limits on the model scaled about their middle μ: τ' = μ + (τ − μ)
         h/(h − m_k). ``critical_factor``: another factor than ``plan_margin_critical``."""
         p, g = self.params, self.grid
@@ -198,7 +199,8 @@ class OPVCReplan(OPVCRobust):
         h, mid = 0.5 * (g.tau_max - g.tau_min), 0.5 * (g.tau_max + g.tau_min)
         sigma = np.sqrt(self.var_r)
         kappa = p.margin_sigma * np.where(self.critical, factor, 1.0)[:, None]
-        m = np.minimum(kappa * sigma[None, :], p.margin_headroom * h[None, :])
+        floor = np.where(self.critical, p.plan_margin_floor, 0.0)[:, None] * h[None, :]
+        m = np.minimum(np.maximum(kappa * sigma[None, :], floor), p.margin_headroom * h[None, :])
         k = h / (h - m)
         M, C, G = corrected_model(g, self.theta, self.r_hat) if p.plan_learned else corrected_model(g)
         return k * M, k * C, mid + k * (G - mid)

@@ -43,7 +43,8 @@ class ReplanSpec(ctypes.Structure):
                                       "o_r_hat", "o_var_r", "nout", "o_out_sdd", "o_out_ddq_r", "o_out_fb", "o_meas_is_true")]
                 + [("obs_gain", ctypes.c_double), ("obs_fb", _ll), ("plan_learned", _ll), ("threaded", _ll)]
                 + [(k, _ll) for k in ("period", "latency", "start")]
-                + [(k, ctypes.c_double) for k in ("dt", *replan_codegen.JOINT_PARAMS, "plan_margin_critical")])
+                + [(k, ctypes.c_double) for k in ("dt", *replan_codegen.JOINT_PARAMS, "plan_margin_critical",
+                                                  "plan_margin_floor")])
 
 
 class ReplanInfo(ctypes.Structure):
@@ -120,7 +121,7 @@ class ReplanDriver:
                           period=sp.replan_steps, latency=sp.latency_steps, start=sp.replan_start_steps,
                           dt=sp.dt, lam=sp.lam, reg2=sp.reg2, theta_min=p.theta_min, theta_max=p.theta_max,
                           margin_sigma=p.margin_sigma, margin_headroom=p.margin_headroom,
-                          plan_margin_critical=p.plan_margin_critical,
+                          plan_margin_critical=p.plan_margin_critical, plan_margin_floor=p.plan_margin_floor,
                           **{k: _ptr(v) for k, v in keep.items()})
         self.spec = spec
         self.ws = self._create(ctypes.byref(spec))
