@@ -277,7 +277,6 @@ def bench_step(offline=None, n: int = 20000, n_python: int = 3000, sim_repeats: 
     """
     from opvc_codegen.scenario import method_params
 
-    from opvc_runtime.control import step_engine as se
     from opvc_runtime.simulation.simulate import build_offline, make_plant, simulate
 
     off = build_offline("cylinder") if offline is None else offline

@@ -36,6 +36,24 @@ def start_node(s_nodes: np.ndarray, s: float, sd: float, sdd: float, latency: fl
     return i0, math.sqrt(max(sd * sd + 2.0 * sdd * (float(s_nodes[i0]) - s), 0.0))
 
 
+#: the events of a run's plans, in the order the message names them: key -> what happened
+PLAN_EVENTS = {"fallbacks": "fell back to maximum braking on the corrected model",
+               "kept": "kept the profile in force",
+               "reverts": "returned to the nominal profile (the learned model cannot hold the path)"}
+
+
+def plan_notes(first: dict[str, tuple[int, float, float, str]]) -> str:
+    """The row's message note of a run's plan events: per :data:`PLAN_EVENTS` key (count, t, s,
+    why) of the first such event; '' when there is none. Both engines report through it."""
+    notes = []
+    for key, what in PLAN_EVENTS.items():
+        n, t, s, why = first.get(key, (0, 0.0, 0.0, ""))
+        if n:
+            more = f" (and {n - 1} more)" if n > 1 else ""
+            notes.append(f"opvc_replan {what} at t = {t:.3f} s, s = {s:.4f}{more}: {why}")
+    return "; ".join(notes)
+
+
 class OPVCReplan(OPVCRobust):
     """opvc_robust (:class:`~opvc_runtime.control.robust.OPVCRobust`: θ, r̂, σ̂, the QP with its
     braking row) whose reference profile ṡ_r(s) is replaced by the TOPP (23)-(27) re-solved over
@@ -116,16 +134,10 @@ class OPVCReplan(OPVCRobust):
             us = np.asarray(self.plan_times) * 1e6
             out["replan_time_us"] = {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
                                      "max": float(us.max()), "n": int(us.size)}
-        notes = []
-        for events, what in ((self.fallbacks, "fell back to maximum braking on the corrected model"),
-                             (self.kept, "kept the profile in force"),
-                             (self.reverts, "returned to the nominal profile (the learned model cannot hold the path)")):
-            if events:
-                t, s, msg = events[0]
-                more = f" (and {len(events) - 1} more)" if len(events) > 1 else ""
-                notes.append(f"opvc_replan {what} at t = {t:.3f} s, s = {s:.4f}{more}: {msg}")
-        if notes:
-            out["message_note"] = "; ".join(notes)
+        note = plan_notes({key: (len(ev), *ev[0]) for key, ev in (("fallbacks", self.fallbacks),
+                           ("kept", self.kept), ("reverts", self.reverts)) if ev})
+        if note:
+            out["message_note"] = note
         return out
 
     # -- the plan ---------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ from opvc_codegen.topp_fast import TridiagToppSolver
 
 from opvc_runtime.control.observer import observer_gain
 from opvc_runtime.control.params import StepParams
+from opvc_runtime.control.replan import plan_notes
 
 _dbl_p = ctypes.POINTER(ctypes.c_double)
 _ll = ctypes.c_longlong
@@ -151,22 +152,13 @@ class ReplanDriver:
         i = self.info()
         out = {"replans": int(i.replans), "replan_fallbacks": int(i.fallbacks), "replan_kept": int(i.kept),
                "replan_reverts": int(i.reverts)}
-        notes = []
-        if i.fallbacks:
-            to = (f"braking to s = {i.fallback_to:.4f}, re-planned from there" if i.fallback_to >= 0
-                  else "braking to rest")
-            more = f" (and {i.fallbacks - 1} more)" if i.fallbacks > 1 else ""
-            notes.append(f"opvc_replan fell back to maximum braking on the corrected model at t = "
-                         f"{i.fallback_t:.3f} s, s = {i.fallback_s:.4f}{more}: start state outside the "
-                         f"controllable set; {to}")
-        if i.kept:
-            more = f" (and {i.kept - 1} more)" if i.kept > 1 else ""
-            notes.append(f"opvc_replan kept the profile in force at t = {i.kept_t:.3f} s, s = "
-                         f"{i.kept_s:.4f}{more}: {KEPT_REASONS.get(int(i.kept_code), 'solver failure')}")
-        if i.reverts:
-            more = f" (and {i.reverts - 1} more)" if i.reverts > 1 else ""
-            notes.append(f"opvc_replan returned to the nominal profile (the learned model cannot hold the path) "
-                         f"at t = {i.revert_t:.3f} s, s = {i.revert_s:.4f}{more}: {KEPT_REASONS[2]}")
-        if notes:
-            out["message_note"] = "; ".join(notes)
+        to = (f"braking to s = {i.fallback_to:.4f}, re-planned from there" if i.fallback_to >= 0
+              else "braking to rest")
+        note = plan_notes({
+            "fallbacks": (int(i.fallbacks), i.fallback_t, i.fallback_s,
+                          f"start state outside the controllable set; {to}"),
+            "kept": (int(i.kept), i.kept_t, i.kept_s, KEPT_REASONS.get(int(i.kept_code), "solver failure")),
+            "reverts": (int(i.reverts), i.revert_t, i.revert_s, KEPT_REASONS[2])})
+        if note:
+            out["message_note"] = note
         return out
