@@ -15,6 +15,7 @@ from opvc_codegen.errors import CodegenError, InputShapeError
 from opvc_codegen.qp import N_JOINTS, STATUS_NAMES, ReferenceOpvcSolver
 from opvc_codegen.qp_explicit import build_explicit_solver
 from opvc_runtime import OpvcSolver
+import contract
 from qp_reference import BatchReference
 import contract
 
@@ -359,10 +360,12 @@ def test_property_optimality_and_infeasibility(gen, a, c, w, xp, lim, shift):
 @_SET
 @given(a=_a, c=_c, w=_w, xp=_xp, lim=_lim, dxp=st.floats(0, 2))
 def test_property_monotone_in_x_prev(gen, a, c, w, xp, lim, dxp):
-    """x = clamp(x_prev + N / (2 sum w), interval) with an interval independent of x_prev."""
+    """x = clamp(x_prev + N / (2 sum w), interval) with an interval independent of x_prev, to
+    rounding (contract.FORMULA_TOL: an infeasible case's least-violation x, which x_prev does not
+    move, came out one ulp lower under hypothesis 6.30's examples)."""
     x1, s1 = gen.solve(a, c, w, xp, -lim, lim)
     x2, s2 = gen.solve(a, c, w, xp + dxp, -lim, lim)
-    assert s1 == s2 and x2 >= x1
+    assert s1 == s2 and x2 >= x1 - contract.FORMULA_TOL * max(1.0, abs(x1))
 
 
 @_SET
